@@ -41,13 +41,13 @@ METHODS = ("bnb", "bnb-continuous", "gd", "rw")
 PARAM_NAMES: Mapping[str, str] = {
     "method": "method", "r_max": "r_max", "tol": "tol", "rel_tol": "rel_tol",
     "time_limit_s": "time_limit_s", "t_ref": "t_ref", "min_events": "min_events",
-    "nonnegative": "must be >= 0 and finite",
+    "max_iterations": "max_iterations", "nonnegative": "must be >= 0 and finite",
 }
 #: ... and ``cm-bnb estimate``'s options.
 OPTION_NAMES: Mapping[str, str] = {
     "method": "--method", "r_max": "--rmax", "tol": "--tol", "rel_tol": "--rel-tol",
     "time_limit_s": "--time-limit", "t_ref": "--t-ref", "min_events": "--min-events",
-    "nonnegative": "must be a finite number >= 0",
+    "max_iterations": "--max-iterations", "nonnegative": "must be a finite number >= 0",
 }
 
 
@@ -62,7 +62,7 @@ def available_cores() -> int:
 # ------------------------------------------------------------------------ settings
 def check_settings(names: Mapping[str, str], *, method: str, r_max: float | None, tol: float,
                    rel_tol: float, time_limit_s: float, t_ref: str = "start",
-                   min_events: int = 1) -> None:
+                   min_events: int = 1, max_iterations: int = 1_000_000) -> None:
     """Validate solver settings, naming them as ``names`` says (:data:`PARAM_NAMES` or
     :data:`OPTION_NAMES`).
 
@@ -74,6 +74,7 @@ def check_settings(names: Mapping[str, str], *, method: str, r_max: float | None
         time_limit_s: seconds (> 0, may be inf).
         t_ref: ``"start"`` or ``"middle"``.
         min_events: an integer >= 1.
+        max_iterations: BnB boxes expanded per window at most, an integer >= 1.
     Raises:
         ConfigError: the first bad value.
     """
@@ -98,6 +99,10 @@ def check_settings(names: Mapping[str, str], *, method: str, r_max: float | None
         raise ConfigError(f"{n['t_ref']} must be 'start' or 'middle'; got {t_ref!r}")
     if isinstance(min_events, bool) or int(min_events) != min_events or min_events < 1:
         raise ConfigError(f"{n['min_events']} must be an integer >= 1; got {min_events!r}")
+    if (isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer))
+            or max_iterations < 1):
+        raise ConfigError(f"{n['max_iterations']} must be an integer >= 1 (boxes expanded per "
+                          f"window); got {max_iterations!r}")
 
 
 @dataclass(frozen=True)
@@ -116,6 +121,9 @@ class SolveSettings:
         min_events: ``cm-bnb estimate`` records windows with fewer events as ``skipped``
             (the node's pool solves every window).
         make_image: also return the motion-compensated event image (uint8) of each window.
+        max_iterations: BnB budget of boxes expanded per window (an integer >= 1); the best
+            estimate so far is kept, status ``iteration_limit``. Unlike the time limit it
+            gives the same result on any machine.
     Raises:
         ConfigError: a bad value (named as the node's parameters are: :data:`PARAM_NAMES`).
     """
@@ -128,11 +136,12 @@ class SolveSettings:
     t_ref: str = "start"
     min_events: int = 10
     make_image: bool = False
+    max_iterations: int = 1_000_000
 
     def __post_init__(self) -> None:
         check_settings(PARAM_NAMES, method=self.method, r_max=self.r_max, tol=self.tol,
                        rel_tol=self.rel_tol, time_limit_s=self.time_limit_s, t_ref=self.t_ref,
-                       min_events=self.min_events)
+                       min_events=self.min_events, max_iterations=self.max_iterations)
 
     @property
     def is_bnb(self) -> bool:
@@ -249,7 +258,8 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None) -> tu
 
         cfg = BnBConfig(r_max=float(settings.r_max), tol=settings.tol, rel_tol=settings.rel_tol,
                         objective="discrete" if settings.method == "bnb" else "continuous",
-                        time_limit=settings.time_limit_s)
+                        time_limit=settings.time_limit_s,
+                        max_iterations=int(settings.max_iterations))
         res = solve_bnb(problem, cfg, init=init_arr)
     else:
         from cm_bnb_ros.core.local import solve_local

@@ -26,6 +26,8 @@ rotation_estimator:
     tol: 0.001
     rel_tol: 0.0
     time_limit_s: 1.0                 # per window
+    max_iterations: 1000000           # BnB boxes per window at most
+    t_ref: start                      # start | middle (middle: a much faster BnB)
     # solver processes: pool_size * numba_threads <= cores
     pool_size: 1
     numba_threads: 1

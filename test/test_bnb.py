@@ -121,7 +121,10 @@ def test_iteration_limit_reports_gap():
 @pytest.mark.parametrize("kwargs", [dict(r_max=0.0), dict(r_max=-1.0), dict(r_max=float("nan")),
                                     dict(r_max=1.0, tol=-1.0), dict(r_max=1.0, tol=0.0),
                                     dict(r_max=1.0, objective="x"), dict(r_max=1.0, max_iterations=0),
-                                    dict(r_max=1.0, time_limit=0.0)])
+                                    dict(r_max=1.0, time_limit=0.0),
+                                    dict(r_max=1.0, multistart_events=5),
+                                    dict(r_max=1.0, multistart_starts=0),
+                                    dict(r_max=1.0, multistart_grid=2)])
 def test_config_validation(kwargs):
     with pytest.raises(InputError):
         BnBConfig(**kwargs)
@@ -143,3 +146,25 @@ def test_middle_reference_time():
     assert best <= r.contrast + TOL + 1e-12
     with pytest.raises(InputError, match="t_ref"):
         Problem.from_events([0.0, 0.001], [1, 2], [1, 2], CAM, t_ref="end")
+
+
+def test_multistart_only_raises_the_incumbent_and_keeps_the_certificate():
+    """The multistart heuristic changes where the search starts, never the answer's
+    guarantee: optimal runs agree within tol with and without it, a budgeted run with it
+    is never worse than the same budget without it, and its point is valued correctly."""
+    p = window(19, 250, (3.0, -2.0, 1.0), "middle")
+    on = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL))
+    off = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL, multistart=False))
+    assert on.status == off.status == STATUS_OPTIMAL
+    assert abs(on.contrast - off.contrast) <= TOL + 1e-12
+    assert on.upper_bound >= off.contrast and off.upper_bound >= on.contrast
+    for budget in (1, 3):
+        b_on = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=1e-9, max_iterations=budget,
+                                      multistart_events=100))
+        b_off = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=1e-9, max_iterations=budget,
+                                       multistart=False))
+        assert b_on.contrast >= b_off.contrast - 1e-12
+        assert b_on.contrast == pytest.approx(discrete_contrast(p, b_on.omega), rel=1e-12)
+        assert np.linalg.norm(b_on.omega) <= R_MAX + 1e-12
+        assert b_on.upper_bound >= b_on.contrast
+

@@ -206,6 +206,23 @@ def test_middle_reference_time(window, capsys):
     check_contrast(r, mid)
 
 
+def test_iteration_budget_stops_the_search_the_same_way_every_time(window, capsys):
+    argv = ["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-6",
+            "--max-iterations", "5", "--json"]
+    runs = []
+    for _ in range(2):
+        rc, out, err = run_main(argv, capsys)
+        assert rc == 0, err
+        runs.append(json.loads(out))
+    r = runs[0]
+    check_result_schema(r, local=False)
+    assert r["status"] == "iteration_limit" and r["iterations"] == 5
+    assert r["gap"] > 1e-6 and r["upper_bound"] >= r["contrast"]
+    assert {k: v for k, v in runs[1].items() if k != "seconds"} == \
+        {k: v for k, v in r.items() if k != "seconds"}
+    check_contrast(r, Problem.from_events(window["t"], window["x"], window["y"], CAMERA))
+
+
 def test_human_summary(window, capsys):
     rc, out, _ = run_main(["solve", window["npz"], *SOLVE_ARGS, "--method", "rw"], capsys)
     assert rc == 0
@@ -340,6 +357,8 @@ BAD_OPTIONS = [
     (["--init", "-1,2,a"], ["--init"]),
     (["--max-events", "0"], ["--max-events"]),
     (["--time-limit", "0"], ["--time-limit"]),
+    (["--max-iterations", "0"], ["--max-iterations", "positive integer"]),
+    (["--max-iterations", "2.5"], ["--max-iterations", "invalid int"]),
     (["--method", "newton"], ["--method", "invalid choice"]),
     (["--bogus"], ["unrecognized arguments: --bogus"]),
     (["--width", "64.5"], ["--width"]),

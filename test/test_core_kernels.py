@@ -9,8 +9,9 @@ import pytest
 
 from cm_bnb_ros.core.bounds import compute_discs
 from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
-from cm_bnb_ros.core.images import (continuous_contrast, continuous_image, discrete_contrast,
-                                    discrete_image, image_contrast)
+from cm_bnb_ros.core.images import (binned_sums_of_squares, continuous_contrast,
+                                    continuous_image, discrete_contrast, discrete_image,
+                                    image_contrast)
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.synthetic import synthetic_events
 from cm_bnb_ros.core.warp import rotate_bearings, rotation_matrix, warp_points
@@ -113,6 +114,29 @@ def test_discrete_image_and_contrast_match_numpy(small_problem):
         np.testing.assert_array_equal(img, ref)
         assert discrete_contrast(p, w) == pytest.approx(np.var(ref.astype(float)), rel=1e-12, abs=1e-15)
         assert image_contrast(img) == pytest.approx(np.var(ref.astype(float)))
+
+
+@pytest.mark.parametrize("cell", [1, 3, 4, 7])
+def test_binned_sums_of_squares_match_numpy(small_problem, cell):
+    p = small_problem
+    cam = p.camera
+    omegas = np.array([[0, 0, 0], [0.5, -1.0, 2.0], [5.0, 3.0, -40.0], [-9.0, 2.0, 1.0]])
+    s, n_in = binned_sums_of_squares(p, omegas, cell)
+    assert s.shape == n_in.shape == (4,)
+    for m, w in enumerate(omegas):
+        img = discrete_image(p, w)  # its own numpy reference is the test above
+        hc, wc = -(-cam.height // cell), -(-cam.width // cell)
+        pad = np.zeros((hc * cell, wc * cell), np.int64)
+        pad[:cam.height, :cam.width] = img
+        bins = pad.reshape(hc, cell, wc, cell).sum(axis=(1, 3))
+        assert s[m] == float((bins ** 2).sum())
+        assert n_in[m] == float(img.sum())
+    with pytest.raises(InputError, match="cell"):
+        binned_sums_of_squares(p, omegas, 0)
+    with pytest.raises(InputError, match="omegas"):
+        binned_sums_of_squares(p, [[0.0, np.nan, 0.0]], 2)
+    with pytest.raises(InputError, match="omegas"):
+        binned_sums_of_squares(p, [0.0, 0.0, 0.0], 2)
 
 
 def test_pixel_half_open_convention():

@@ -331,6 +331,7 @@ def test_estimate_bad_inputs_exit_2_with_one_line(bag, work):
           "--height", "48", *GD), "lie outside the 32x48 image"),
         ((work / "nothing_here.bag", *GD), "no such input"),
         ((bag.path, *GD, "--window", "0"), "--window must be a positive"),
+        ((bag.path, *BNB, "--max-iterations", "0"), "--max-iterations must be an integer >= 1"),
     ]
     corrupt = work / "corrupt.mcap"
     corrupt.write_bytes(b"\x89MCAP0\r\n" + os.urandom(200))

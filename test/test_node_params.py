@@ -29,6 +29,9 @@ def test_valid_config_is_frozen():
     assert cfg.window_s == 1.0 and isinstance(cfg.window_s, float)
     assert cfg.camera.width == 128 and cfg.camera.dist == (0.0,) * 5
     assert cfg.solver.method == "gd"
+    assert cfg.solver.t_ref == "start" and cfg.solver.max_iterations == 1_000_000
+    cfg = config_from_values({**INTR, "t_ref": "middle", "max_iterations": 400}, cores=2)
+    assert cfg.solver.t_ref == "middle" and cfg.solver.max_iterations == 400
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.window_s = 2.0
 
@@ -49,6 +52,8 @@ def test_valid_config_is_frozen():
     ({"events_topic": " "}, "'events_topic' must not be empty"),
     ({"windows_s": 0.01}, "unknown parameter"),
     ({"fx": -1.0}, "'fx' = -1.0 is out of range"),
+    ({"max_iterations": 0}, "'max_iterations' = 0 is out of range"),
+    ({"t_ref": "end"}, "parameter 't_ref' must be one of"),
 ])
 def test_bad_values_are_one_clear_line(values, match):
     with pytest.raises(ConfigError, match=match) as exc:

@@ -9,7 +9,15 @@ replaced by its radial projection onto the sphere), so the returned ``omega`` is
 Guarantee: when the status is ``"optimal"``, ``upper_bound`` is a valid upper bound of the
 contrast over the whole ball and ``upper_bound - contrast <= max(tol, rel_tol * contrast)``.
 An initial incumbent (``init``) can only speed the search up: it raises the lower bound,
-never removes a box that could hold a better point.
+never removes a box that could hold a better point. The same holds for the two primal
+heuristics run before the search (``local_incumbent``: a local ascent from 0 and from
+``init``; ``multistart``: ascents from the best points of a coarse grid over the ball):
+each only ever proposes a point of the ball, valued exactly on all events.
+
+Under an iteration or time budget (status ``iteration_limit`` / ``time_limit``) the result
+is the best point found, with ``upper_bound`` still valid over the whole ball; on
+240x180 windows of thousands of events the bounds do not close the gap within practical
+budgets, so there the estimate comes from these heuristics and the certificate is the gap.
 """
 
 from __future__ import annotations
@@ -89,6 +97,19 @@ class BnBConfig:
         max_iterations, time_limit: stopping limits (boxes expanded; seconds).
         local_incumbent: seed the incumbent with a local ascent (CMGD) from 0 and from
             ``init``; only raises the lower bound, so the result stays the global optimum.
+        multistart: with ``local_incumbent``, also run local ascents from the
+            ``multistart_starts`` best points of a coarse grid over the ball (at most
+            ``multistart_grid`` points, spaced so that the latest event moves about
+            ``MULTISTART_CELL`` pixels between neighbours, ranked by the sum of squares of
+            the image binned into such cells), on a fixed subset of at most
+            ``multistart_events`` events with the times centred on the window (wider
+            basins); each end point is valued on all events of the problem as posed, and
+            the best is polished on them. A primal heuristic: like every incumbent it
+            only raises the lower bound (the certificate is unchanged); under a time or
+            iteration budget it finds optima that the ascent from 0 misses (fast motion).
+        multistart_events: events of the heuristic's subset (>= 10).
+        multistart_starts: ascents started from the grid (>= 1).
+        multistart_grid: grid points at most (>= 8).
     """
 
     r_max: float
@@ -101,6 +122,10 @@ class BnBConfig:
     max_iterations: int = 1_000_000
     time_limit: float = math.inf
     local_incumbent: bool = True
+    multistart: bool = True
+    multistart_events: int = 1500
+    multistart_starts: int = 4
+    multistart_grid: int = 20_000
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.r_max) and self.r_max > 0):
@@ -117,6 +142,124 @@ class BnBConfig:
             raise InputError(f"max_iterations must be a positive integer; got {self.max_iterations!r}")
         if not self.time_limit > 0:
             raise InputError(f"time_limit must be > 0 seconds; got {self.time_limit!r}")
+        for name, lo in (("multistart_events", 10), ("multistart_starts", 1),
+                         ("multistart_grid", 8)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or v < lo:
+                raise InputError(f"{name} must be an integer >= {lo}; got {v!r}")
+
+
+def _subsample(problem: Problem, n: int) -> Problem:
+    """A fixed (seed 0) uniform subset of ``n`` events of ``problem``, in time order (or
+    ``problem`` itself when it has at most ``n``)."""
+    if problem.n_events <= n:
+        return problem
+    keep = np.sort(np.random.default_rng(0).choice(problem.n_events, size=int(n), replace=False))
+    return Problem(camera=problem.camera, bearings=np.ascontiguousarray(problem.bearings[keep]),
+                   t=np.ascontiguousarray(problem.t[keep]), n_total=problem.n_total,
+                   t_offset=problem.t_offset)
+
+
+#: Pixels an event at the window's extreme time moves between neighbouring points of the
+#: multistart grid (also the side of the cells of its ranking score).
+MULTISTART_CELL = 4
+
+
+def _ball_grid(r_max: float, step: float) -> np.ndarray:
+    """float64 (M, 3): the points ``step * (i, j, k)`` (integers) with norm <= ``r_max``."""
+    m = int(math.floor(r_max / step))
+    k = np.arange(-m, m + 1, dtype=np.float64) * step
+    g = np.stack(np.meshgrid(k, k, k, indexing="ij"), axis=-1).reshape(-1, 3)
+    return np.ascontiguousarray(g[np.einsum("ij,ij->i", g, g) <= r_max * r_max])
+
+
+def _grid_starts(sub: Problem, config: BnBConfig, n_total: int) -> np.ndarray:
+    """(K, 3) start points: the best-ranked points of a coarse grid over the ball, each more
+    than two grid steps from the ones ranked above it."""
+    from cm_bnb_ros.core.images import binned_sums_of_squares
+
+    r_max = float(config.r_max)
+    cam = sub.camera
+    t_abs = float(np.max(np.abs(sub.t))) if sub.n_events else 0.0
+    if t_abs <= 0.0:
+        return np.zeros((0, 3))
+    step = MULTISTART_CELL / (max(cam.fx, cam.fy) * t_abs)
+    step = max(step, r_max * (4.19 / float(config.multistart_grid)) ** (1.0 / 3.0))
+    step = min(step, r_max)
+    grid = _ball_grid(r_max, step)
+    while grid.shape[0] > config.multistart_grid:  # the cube-root estimate can fall short
+        step *= 1.1
+        grid = _ball_grid(r_max, step)
+    s, n_in = binned_sums_of_squares(sub, grid, MULTISTART_CELL)
+    # Rank by the estimated sum of squares of ALL events: a fraction f of the events keeps
+    # each pair of them with probability ~f^2 but each single one with f, so the subset's
+    # own S (n_in + 2 pairs) would overweight points that keep events inside the image.
+    f = sub.n_events / max(float(n_total), 1.0)
+    score = n_in / f + (s - n_in) / (f * f)
+    chosen: list[np.ndarray] = []
+    for i in np.argsort(-score, kind="stable"):
+        g = grid[i]
+        if all(float(np.linalg.norm(g - c)) > 2.0 * step for c in chosen):
+            chosen.append(g)
+            if len(chosen) >= config.multistart_starts:
+                break
+    return np.array(chosen, np.float64).reshape(-1, 3)
+
+
+def _ascend(p: Problem, start: np.ndarray, config: BnBConfig, engine, root_node,
+            t_start: float) -> tuple[np.ndarray, float] | None:
+    """One local ascent (CMGD, at most 50 iterations, within the time left) on ``p`` from
+    ``start``: its end point, projected onto the ball, and that point's objective on ALL
+    events (the engine's root node); None when no time is left."""
+    from cm_bnb_ros.core.local import solve_local
+
+    left = config.time_limit - (time.perf_counter() - t_start)
+    if left <= 0:
+        return None
+    loc = solve_local(p, "gd", start=start, sigma=config.sigma, truncate=config.truncate,
+                      r_max=float(config.r_max), max_iterations=50, time_limit=left)
+    w = _to_ball(np.asarray(loc.omega, np.float64), float(config.r_max))
+    return w, engine.value(root_node, w, True)
+
+
+def _best_ascent(p: Problem, starts, config: BnBConfig, engine, root_node, t_start: float,
+                 best_w: np.ndarray, best_v: float) -> tuple[np.ndarray, float, int]:
+    """Ascend (:func:`_ascend`) from each of ``starts`` in turn while time is left; the best
+    of ``(best_w, best_v)`` and the end points, and the number of ascents run."""
+    n = 0
+    for s0 in starts:
+        got = _ascend(p, s0, config, engine, root_node, t_start)
+        if got is None:
+            break
+        n += 1
+        if got[1] > best_v:
+            best_w, best_v = got
+    return best_w, best_v, n
+
+
+def _multistart(problem: Problem, config: BnBConfig, engine, root_node, t_start: float
+                ) -> tuple[np.ndarray, float, int]:
+    """The multistart heuristic (see :class:`BnBConfig`): ``(omega, objective, evaluations)``
+    of its best point, a point of the ball valued on all events (``-inf`` if none ran)."""
+    sub = _subsample(problem, int(config.multistart_events))
+    # The ascents run with the times centred on the window (t_ref "middle"): the same
+    # constant-omega model, with every event moving at most half as far, so the basins are
+    # wider. Their end points are valued, and the best is polished, on ``problem`` itself.
+    mid = 0.0 if problem.t_offset > 0 else 0.5 * (float(problem.t.max()) + float(problem.t.min()))
+    if mid != 0.0:  # a window-start problem (a "middle" one is left as it is)
+        sub = Problem(camera=sub.camera, bearings=sub.bearings,
+                      t=np.ascontiguousarray(sub.t - mid), n_total=sub.n_total,
+                      t_offset=sub.t_offset + mid)
+    best_w, best_v, n_obj = _best_ascent(sub, _grid_starts(sub, config, problem.n_events),
+                                         config, engine, root_node, t_start,
+                                         np.zeros(3), -math.inf)
+    if math.isfinite(best_v) and (sub.n_events < problem.n_events or mid != 0.0):
+        got = _ascend(problem, best_w.copy(), config, engine, root_node, t_start)
+        if got is not None:
+            n_obj += 1
+            if got[1] > best_v:
+                best_w, best_v = got
+    return best_w, best_v, n_obj
 
 
 def _to_ball(w: np.ndarray, r_max: float) -> np.ndarray:
@@ -227,20 +370,15 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
             best, best_w = v, w0
 
     if config.local_incumbent:
-        from cm_bnb_ros.core.local import solve_local
-
         starts = [np.zeros(3)] + ([best_w] if init is not None else [])
-        for s0 in starts:
-            left = config.time_limit - (time.perf_counter() - t_start)
-            if left <= 0:
-                break
-            loc = solve_local(problem, "gd", start=s0, sigma=config.sigma, truncate=config.truncate,
-                              r_max=r_max, max_iterations=50, time_limit=left)
-            wl = _to_ball(np.asarray(loc.omega, np.float64), r_max)
-            v = engine.value(root_node, wl, True)
-            n_obj += 1
-            if v > best:
-                best, best_w = v, wl
+        best_w, best, n = _best_ascent(problem, starts, config, engine, root_node, t_start,
+                                       best_w, best)
+        n_obj += n
+        if config.multistart:
+            w_ms, v_ms, n_ms = _multistart(problem, config, engine, root_node, t_start)
+            n_obj += n_ms
+            if v_ms > best:
+                best, best_w = v_ms, w_ms
 
     def tol_now() -> float:
         return max(config.tol, config.rel_tol * abs(best))

@@ -23,7 +23,7 @@ from cm_bnb_ros.errors import InputError
 
 __all__ = [
     "discrete_image", "continuous_image", "image_contrast",
-    "discrete_contrast", "continuous_contrast", "DEFAULT_TRUNCATE",
+    "discrete_contrast", "continuous_contrast", "binned_sums_of_squares", "DEFAULT_TRUNCATE",
 ]
 
 DEFAULT_TRUNCATE = 3.0
@@ -64,6 +64,37 @@ def _sos_kernel(bearings, t, idx, wx, wy, wz, fx, fy, cx, cy, width, height, cou
         if tmp[a] >= 0:
             counts[tmp[a]] -= 1
     return s, n_in
+
+
+@kernel
+def _binned_sos_kernel(bearings, t, omegas, fx, fy, cx, cy, width, height, cell, counts, tmp,
+                       out, n_in):
+    """out[m] = sum of squares of the discrete image at ``omegas[m]`` binned into
+    ``cell x cell`` pixel cells, n_in[m] = events landing inside the image (``counts``:
+    int32 zeros of at least ceil(H/cell)*ceil(W/cell); ``tmp``: int64 scratch of N entries;
+    both left as found)."""
+    wc = (width + cell - 1) // cell
+    for m in range(omegas.shape[0]):
+        s = 0
+        inside = 0
+        for i in range(t.shape[0]):
+            k = _landing_pixel(bearings[i, 0], bearings[i, 1], bearings[i, 2], t[i],
+                               omegas[m, 0], omegas[m, 1], omegas[m, 2],
+                               fx, fy, cx, cy, width, height)
+            if k < 0:
+                tmp[i] = -1
+                continue
+            b = ((k // width) // cell) * wc + (k % width) // cell
+            tmp[i] = b
+            c = counts[b]
+            s += 2 * c + 1
+            counts[b] = c + 1
+            inside += 1
+        for i in range(t.shape[0]):
+            if tmp[i] >= 0:
+                counts[tmp[i]] -= 1
+        out[m] = s
+        n_in[m] = inside
 
 
 @kernel
@@ -157,6 +188,39 @@ def discrete_contrast(problem: Problem, omega) -> float:
     p = float(cam.n_pixels)
     mu = n_in / p
     return s / p - mu * mu
+
+
+def binned_sums_of_squares(problem: Problem, omegas, cell: int
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """Sums of squares of the discrete image binned into ``cell x cell``-pixel cells, at
+    many angular velocities: a cheap, coarse sharpness score (used to rank start points of
+    the BnB's local-ascent heuristic; it bounds nothing).
+
+    Args:
+        problem: the window.
+        omegas: float (M, 3) angular velocities, rad/s, finite.
+        cell: cell side, pixels (integer >= 1; 1 gives the discrete image's own S).
+    Returns:
+        ``(S, n_in)``, float64 (M,) each: ``S[m] = sum_c B_c(omega_m)^2`` where ``B_c``
+        counts the events whose landing pixel (as in ``H_d``) lies in cell ``c``, and
+        ``n_in[m]`` the events landing inside the image (the others count nowhere).
+    Raises:
+        InputError: ``omegas`` not (M, 3) finite, or a bad ``cell``.
+    """
+    w = np.ascontiguousarray(np.asarray(omegas, dtype=np.float64))
+    if w.ndim != 2 or w.shape[1] != 3 or not np.all(np.isfinite(w)):
+        raise InputError(f"omegas must be a finite (M, 3) array (rad/s); got shape {w.shape}")
+    if isinstance(cell, bool) or int(cell) != cell or cell < 1:
+        raise InputError(f"cell must be an integer >= 1 (pixels); got {cell!r}")
+    cell = int(cell)
+    cam = problem.camera
+    n_cells = ((cam.height + cell - 1) // cell) * ((cam.width + cell - 1) // cell)
+    out = np.zeros(w.shape[0], np.float64)
+    n_in = np.zeros(w.shape[0], np.float64)
+    _binned_sos_kernel(problem.bearings, problem.t, w, cam.fx, cam.fy, cam.cx, cam.cy,
+                       cam.width, cam.height, cell, np.zeros(n_cells, np.int32),
+                       np.empty(problem.n_events, np.int64), out, n_in)
+    return out, n_in
 
 
 def continuous_contrast(problem: Problem, omega, sigma: float = 1.0,

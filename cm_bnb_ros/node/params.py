@@ -107,6 +107,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("time_limit_s", 1.0,
               "BnB time limit per window, seconds (the best estimate so far is published, "
               "with status time_limit in the diagnostics)", lo=1e-3, hi=3600.0),
+    ParamSpec("max_iterations", 1_000_000,
+              "BnB budget per window: boxes expanded at most (the best estimate so far is "
+              "published, with status iteration_limit; unlike time_limit_s, machine-independent)",
+              lo=1, hi=2**31 - 1),
+    ParamSpec("t_ref", "start",
+              "reference time of the warp: 'start' (the window start, the paper's) or 'middle' "
+              "(half the motion per box: a much faster BnB; omega is the same model)",
+              choices=("start", "middle")),
     # pool
     ParamSpec("pool_size", 1, "solver worker processes", lo=1, hi=256),
     ParamSpec("numba_threads", 1,
@@ -155,6 +163,8 @@ class NodeConfig:
     tol: float
     rel_tol: float
     time_limit_s: float
+    max_iterations: int
+    t_ref: str
     pool_size: int
     numba_threads: int
     max_in_flight: int
@@ -172,6 +182,7 @@ class NodeConfig:
         """The settings sent to the solver workers."""
         return SolverSettings(method=self.method, r_max=self.r_max, tol=self.tol,
                               rel_tol=self.rel_tol, time_limit_s=self.time_limit_s,
+                              max_iterations=self.max_iterations, t_ref=self.t_ref,
                               make_image=self.publish_image)
 
     def as_dict(self) -> dict:
@@ -279,7 +290,8 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
         camera_info_timeout_s=v["camera_info_timeout_s"], camera=camera,
         window_s=v["window_s"], max_events=v["max_events"], seed=v["seed"],
         method=v["method"], r_max=v["r_max"], tol=v["tol"], rel_tol=v["rel_tol"],
-        time_limit_s=v["time_limit_s"], pool_size=v["pool_size"],
+        time_limit_s=v["time_limit_s"], max_iterations=v["max_iterations"], t_ref=v["t_ref"],
+        pool_size=v["pool_size"],
         numba_threads=v["numba_threads"], max_in_flight=v["max_in_flight"],
         drop_policy=v["drop_policy"], frame_id=v["frame_id"], publish_image=v["publish_image"],
         twist_topic=v["twist_topic"], image_topic=v["image_topic"],

@@ -162,6 +162,10 @@ def _add_solve(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     sol.add_argument("--time-limit", type=float, default=None, metavar="S",
                      help="BnB time limit, seconds (default: none); the best estimate so far is "
                           "returned with status time_limit")
+    sol.add_argument("--max-iterations", type=int, default=1_000_000, metavar="N",
+                     help="BnB budget: boxes expanded at most (default 1000000); the best "
+                          "estimate so far is returned with status iteration_limit (unlike "
+                          "--time-limit, the same on every machine)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(handler=_cmd_solve, command_prog=p.prog)
     return p
@@ -392,6 +396,10 @@ def _add_solver_arguments(g: argparse._ArgumentGroup) -> None:
     g.add_argument("--time-limit", type=float, default=None, metavar="S",
                    help="BnB time limit per window, seconds (default: none); the best estimate "
                         "so far is kept, status time_limit")
+    g.add_argument("--max-iterations", type=int, default=1_000_000, metavar="N",
+                   help="BnB budget per window: boxes expanded at most (default 1000000); the "
+                        "best estimate so far is kept, status iteration_limit (unlike "
+                        "--time-limit, the same result on every machine)")
     g.add_argument("--t-ref", choices=("start", "middle"), default="start",
                    help="reference time of the warp: window start (default, the paper's) or "
                         "middle (half the motion per box: a much faster BnB)")

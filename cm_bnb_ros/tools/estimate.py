@@ -516,7 +516,8 @@ def settings_from_args(args: Any) -> SolveSettings:
     values = dict(method=_opt(args, "method", "bnb"), r_max=getattr(args, "rmax", None),
                   tol=float(_opt(args, "tol", 1e-3)), rel_tol=float(_opt(args, "rel_tol", 0.0)),
                   time_limit_s=float(_opt(args, "time_limit", math.inf)),
-                  t_ref=_opt(args, "t_ref", "start"), min_events=_opt(args, "min_events", 10))
+                  t_ref=_opt(args, "t_ref", "start"), min_events=_opt(args, "min_events", 10),
+                  max_iterations=_opt(args, "max_iterations", 1_000_000))
     solving.check_settings(solving.OPTION_NAMES, **values)
     return SolveSettings(**values)
 
@@ -629,6 +630,7 @@ def run_estimate(args: Any) -> dict:
         "frame_id": inp.frame_id, "method": settings.method, "start": start,
         "r_max": settings.r_max, "tol": settings.tol, "rel_tol": settings.rel_tol,
         "time_limit": settings.time_limit_s if math.isfinite(settings.time_limit_s) else None,
+        "max_iterations": settings.max_iterations,
         "t_ref": settings.t_ref, "window": window_s, "max_events": max_events,
         "workers": workers, "out": str(output.out), "csv": None if output.csv is None else str(output.csv),
         "windows": n_win, "written": output.count,
@@ -754,6 +756,8 @@ def format_summary(s: dict) -> str:
         + (f", tol {s['tol']:g}, rel_tol {s['rel_tol']:g}" if s["method"].startswith("bnb") else "")
         + (f", time limit {s['time_limit']:g} s" if s["time_limit"] is not None
            and s["method"].startswith("bnb") else "")
+        + (f", at most {s['max_iterations']} boxes" if s.get("max_iterations", 1_000_000)
+           != 1_000_000 and s["method"].startswith("bnb") else "")
         + f"; {s['workers']} worker{'s' if s['workers'] != 1 else ''}",
         f"windows    {s['written']} of {s['windows']} written: {s['solved']} solved, "
         f"{s['skipped']} skipped, {s['errors']} errors; statuses "

@@ -264,6 +264,8 @@ class MethodEvaluation:
         return {"label": self.label, "file": self.path, "method": self.method, "n": self.n,
                 "avg_eps": float(e.mean()), "avg_phi": float(f.mean()),
                 "sd_eps": self._sd(e), "sd_phi": self._sd(f),
+                "median_eps": float(np.median(e)), "max_eps": float(e.max()),
+                "windows_eps_over_100": int(np.count_nonzero(e > 100.0)),
                 "mean_seconds": float(self.seconds.mean()),
                 "left_out": {"unsolved": self.n_unsolved, "outside_ground_truth": self.n_outside},
                 "records": self.n_records, "statuses": self.statuses}

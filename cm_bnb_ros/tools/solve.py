@@ -276,7 +276,7 @@ def run_solve(args: Any) -> dict:
             optionally ``dist`` ("k1,k2,p1,p2,k3" or 5 numbers), ``tol`` (default 1e-3),
             ``rel_tol`` (0), ``method`` (one of :data:`METHODS`, default ``"bnb"``),
             ``init`` ("wx,wy,wz" or 3 numbers), ``max_events``, ``time_limit`` (seconds),
-            ``seed`` (0).
+            ``max_iterations`` (BnB boxes, default 1000000), ``seed`` (0).
     Returns:
         A JSON-ready dict with exactly the keys :data:`RESULT_KEYS`: ``omega`` (3 floats,
         rad/s), ``contrast`` (the discrete contrast at ``omega`` for every method),
@@ -303,6 +303,10 @@ def run_solve(args: Any) -> dict:
         raise ConfigError("--tol and --rel-tol cannot both be 0 (the search would not terminate)")
     time_limit = _check_number(_opt(args, "time_limit", math.inf), "--time-limit", positive=True,
                                allow_inf=True)
+    max_iterations = _opt(args, "max_iterations", 1_000_000)
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
+            or max_iterations < 1:
+        raise ConfigError(f"--max-iterations must be a positive integer; got {max_iterations!r}")
     max_events = _opt(args, "max_events")
     if max_events is not None:
         if isinstance(max_events, bool) or not isinstance(max_events, (int, np.integer)) \
@@ -325,7 +329,7 @@ def run_solve(args: Any) -> dict:
     from cm_bnb_ros.solving import SolveSettings, solve_problem
 
     settings = SolveSettings(method=method, r_max=r_max, tol=tol, rel_tol=rel_tol,
-                             time_limit_s=time_limit)
+                             time_limit_s=time_limit, max_iterations=int(max_iterations))
     res, contrast = solve_problem(settings, problem, init)
     omega = np.asarray(res.omega, np.float64)
     return {

@@ -124,6 +124,9 @@ class SolveSettings:
         max_iterations: BnB budget of boxes expanded per window (an integer >= 1); the best
             estimate so far is kept, status ``iteration_limit``. Unlike the time limit it
             gives the same result on any machine.
+        multistart: run the BnB's multistart heuristic (see
+            :class:`~cm_bnb_ros.core.bnb.BnBConfig`); False saves ~1.7 s per 5000-event
+            window but finds only the basin of the ascent from 0 under a small budget.
     Raises:
         ConfigError: a bad value (named as the node's parameters are: :data:`PARAM_NAMES`).
     """
@@ -137,11 +140,14 @@ class SolveSettings:
     min_events: int = 10
     make_image: bool = False
     max_iterations: int = 1_000_000
+    multistart: bool = True
 
     def __post_init__(self) -> None:
         check_settings(PARAM_NAMES, method=self.method, r_max=self.r_max, tol=self.tol,
                        rel_tol=self.rel_tol, time_limit_s=self.time_limit_s, t_ref=self.t_ref,
                        min_events=self.min_events, max_iterations=self.max_iterations)
+        if not isinstance(self.multistart, bool):
+            raise ConfigError(f"multistart must be true or false; got {self.multistart!r}")
 
     @property
     def is_bnb(self) -> bool:
@@ -259,7 +265,8 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None) -> tu
         cfg = BnBConfig(r_max=float(settings.r_max), tol=settings.tol, rel_tol=settings.rel_tol,
                         objective="discrete" if settings.method == "bnb" else "continuous",
                         time_limit=settings.time_limit_s,
-                        max_iterations=int(settings.max_iterations))
+                        max_iterations=int(settings.max_iterations),
+                        multistart=settings.multistart)
         res = solve_bnb(problem, cfg, init=init_arr)
     else:
         from cm_bnb_ros.core.local import solve_local

@@ -27,6 +27,7 @@ rotation_estimator:
     rel_tol: 0.0
     time_limit_s: 1.0                 # per window
     max_iterations: 1000000           # BnB boxes per window at most
+    multistart: true                  # BnB grid-started ascents (false: faster)
     t_ref: start                      # start | middle (middle: a much faster BnB)
     # solver processes: pool_size * numba_threads <= cores
     pool_size: 1

@@ -221,6 +221,11 @@ def test_iteration_budget_stops_the_search_the_same_way_every_time(window, capsy
     assert {k: v for k, v in runs[1].items() if k != "seconds"} == \
         {k: v for k, v in r.items() if k != "seconds"}
     check_contrast(r, Problem.from_events(window["t"], window["x"], window["y"], CAMERA))
+    # the same budget without the multistart heuristic: never a better point
+    rc, out, err = run_main(argv[:-1] + ["--no-multistart", "--json"], capsys)
+    assert rc == 0, err
+    plain = json.loads(out)
+    assert plain["status"] == "iteration_limit" and plain["contrast"] <= r["contrast"] + 1e-12
 
 
 def test_human_summary(window, capsys):

@@ -127,6 +127,16 @@ def test_bnb_is_optimal_near_the_truth_and_beats_gd(runs):
         assert rb.upper_bound >= rg.contrast
 
 
+def test_no_multistart_is_still_exact(runs, bag, work):
+    assert runs["bnb1"]["summary"]["multistart"] is True
+    s = estimate_json(bag.path, "--events-topic", "/events", *WIN, *BNB, "--workers", "1",
+                      "--no-multistart", "--out", work / "bnb_plain.mcap")
+    assert s["multistart"] is False
+    plain = read_results_mcap(work / "bnb_plain.mcap")
+    for rp, rm in zip(plain, runs["bnb1"]["records"]):
+        assert rp.status == "optimal" and abs(rp.contrast - rm.contrast) <= TOL + 1e-12
+
+
 def test_parallel_and_sequential_give_identical_records(runs):
     assert without_seconds(runs["bnb1"]["records"]) == without_seconds(runs["bnb2"]["records"])
 

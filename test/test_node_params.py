@@ -32,6 +32,8 @@ def test_valid_config_is_frozen():
     assert cfg.solver.t_ref == "start" and cfg.solver.max_iterations == 1_000_000
     cfg = config_from_values({**INTR, "t_ref": "middle", "max_iterations": 400}, cores=2)
     assert cfg.solver.t_ref == "middle" and cfg.solver.max_iterations == 400
+    assert cfg.solver.multistart is True
+    assert config_from_values({**INTR, "multistart": False}, cores=2).solver.multistart is False
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.window_s = 2.0
 
@@ -54,6 +56,7 @@ def test_valid_config_is_frozen():
     ({"fx": -1.0}, "'fx' = -1.0 is out of range"),
     ({"max_iterations": 0}, "'max_iterations' = 0 is out of range"),
     ({"t_ref": "end"}, "parameter 't_ref' must be one of"),
+    ({"multistart": "yes"}, "'multistart' must be true or false"),
 ])
 def test_bad_values_are_one_clear_line(values, match):
     with pytest.raises(ConfigError, match=match) as exc:

@@ -111,6 +111,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "BnB budget per window: boxes expanded at most (the best estimate so far is "
               "published, with status iteration_limit; unlike time_limit_s, machine-independent)",
               lo=1, hi=2**31 - 1),
+    ParamSpec("multistart", True,
+              "BnB: run the multistart heuristic (ascents from the best points of a coarse "
+              "grid over the ball; ~1.7 s per 5000-event window); false: faster, same "
+              "certificate, but under a small budget only the basin of the ascent from 0"),
     ParamSpec("t_ref", "start",
               "reference time of the warp: 'start' (the window start, the paper's) or 'middle' "
               "(half the motion per box: a much faster BnB; omega is the same model)",
@@ -164,6 +168,7 @@ class NodeConfig:
     rel_tol: float
     time_limit_s: float
     max_iterations: int
+    multistart: bool
     t_ref: str
     pool_size: int
     numba_threads: int
@@ -183,6 +188,7 @@ class NodeConfig:
         return SolverSettings(method=self.method, r_max=self.r_max, tol=self.tol,
                               rel_tol=self.rel_tol, time_limit_s=self.time_limit_s,
                               max_iterations=self.max_iterations, t_ref=self.t_ref,
+                              multistart=self.multistart,
                               make_image=self.publish_image)
 
     def as_dict(self) -> dict:
@@ -291,6 +297,7 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
         window_s=v["window_s"], max_events=v["max_events"], seed=v["seed"],
         method=v["method"], r_max=v["r_max"], tol=v["tol"], rel_tol=v["rel_tol"],
         time_limit_s=v["time_limit_s"], max_iterations=v["max_iterations"], t_ref=v["t_ref"],
+        multistart=v["multistart"],
         pool_size=v["pool_size"],
         numba_threads=v["numba_threads"], max_in_flight=v["max_in_flight"],
         drop_policy=v["drop_policy"], frame_id=v["frame_id"], publish_image=v["publish_image"],

@@ -166,6 +166,9 @@ def _add_solve(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                      help="BnB budget: boxes expanded at most (default 1000000); the best "
                           "estimate so far is returned with status iteration_limit (unlike "
                           "--time-limit, the same on every machine)")
+    sol.add_argument("--no-multistart", action="store_true",
+                     help="BnB: skip the multistart heuristic (ascents from the best points of "
+                          "a coarse grid over the ball); faster, same certificate")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(handler=_cmd_solve, command_prog=p.prog)
     return p
@@ -400,6 +403,10 @@ def _add_solver_arguments(g: argparse._ArgumentGroup) -> None:
                    help="BnB budget per window: boxes expanded at most (default 1000000); the "
                         "best estimate so far is kept, status iteration_limit (unlike "
                         "--time-limit, the same result on every machine)")
+    g.add_argument("--no-multistart", action="store_true",
+                   help="BnB: skip the multistart heuristic (ascents from the best points of a "
+                        "coarse grid over the ball; ~1.7 s per 5000-event window); faster, same "
+                        "certificate, but under a small budget only the basin of omega = 0")
     g.add_argument("--t-ref", choices=("start", "middle"), default="start",
                    help="reference time of the warp: window start (default, the paper's) or "
                         "middle (half the motion per box: a much faster BnB)")

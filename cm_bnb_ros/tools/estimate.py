@@ -519,7 +519,7 @@ def settings_from_args(args: Any) -> SolveSettings:
                   t_ref=_opt(args, "t_ref", "start"), min_events=_opt(args, "min_events", 10),
                   max_iterations=_opt(args, "max_iterations", 1_000_000))
     solving.check_settings(solving.OPTION_NAMES, **values)
-    return SolveSettings(**values)
+    return SolveSettings(**values, multistart=not bool(getattr(args, "no_multistart", False)))
 
 
 def _check_window_options(args: Any) -> tuple[float, int | None, int]:
@@ -630,7 +630,7 @@ def run_estimate(args: Any) -> dict:
         "frame_id": inp.frame_id, "method": settings.method, "start": start,
         "r_max": settings.r_max, "tol": settings.tol, "rel_tol": settings.rel_tol,
         "time_limit": settings.time_limit_s if math.isfinite(settings.time_limit_s) else None,
-        "max_iterations": settings.max_iterations,
+        "max_iterations": settings.max_iterations, "multistart": settings.multistart,
         "t_ref": settings.t_ref, "window": window_s, "max_events": max_events,
         "workers": workers, "out": str(output.out), "csv": None if output.csv is None else str(output.csv),
         "windows": n_win, "written": output.count,

@@ -276,7 +276,8 @@ def run_solve(args: Any) -> dict:
             optionally ``dist`` ("k1,k2,p1,p2,k3" or 5 numbers), ``tol`` (default 1e-3),
             ``rel_tol`` (0), ``method`` (one of :data:`METHODS`, default ``"bnb"``),
             ``init`` ("wx,wy,wz" or 3 numbers), ``max_events``, ``time_limit`` (seconds),
-            ``max_iterations`` (BnB boxes, default 1000000), ``seed`` (0).
+            ``max_iterations`` (BnB boxes, default 1000000), ``no_multistart``
+            (False), ``seed`` (0).
     Returns:
         A JSON-ready dict with exactly the keys :data:`RESULT_KEYS`: ``omega`` (3 floats,
         rad/s), ``contrast`` (the discrete contrast at ``omega`` for every method),
@@ -329,7 +330,8 @@ def run_solve(args: Any) -> dict:
     from cm_bnb_ros.solving import SolveSettings, solve_problem
 
     settings = SolveSettings(method=method, r_max=r_max, tol=tol, rel_tol=rel_tol,
-                             time_limit_s=time_limit, max_iterations=int(max_iterations))
+                             time_limit_s=time_limit, max_iterations=int(max_iterations),
+                             multistart=not bool(_opt(args, "no_multistart", False)))
     res, contrast = solve_problem(settings, problem, init)
     omega = np.asarray(res.omega, np.float64)
     return {

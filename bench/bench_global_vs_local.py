@@ -14,10 +14,7 @@ bags/sim_slow_dense.mcap (6). Writes ``bench/results/global_vs_local.md`` and ``
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
-import math
 import platform
 import sys
 import tempfile
@@ -30,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from cm_bnb_ros.io.results import read_results_mcap  # noqa: E402
-from cm_bnb_ros.tools.cli import main as cli_main  # noqa: E402
+from cm_bnb_ros.tools.cli import run_captured  # noqa: E402
 
 DEFAULT_BAGS = ("bags/sim_steps_rapid.mcap:36", "bags/sim_fast_dense.mcap:8",
                 "bags/sim_slow_dense.mcap:6")
@@ -46,12 +43,10 @@ METHODS = {
 
 def cli(*argv: object) -> dict:
     """Run ``cm-bnb`` in-process with ``--json``; its JSON output."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli_main([str(a) for a in argv] + ["--json"])
+    rc, out, err = run_captured([*argv, "--json"])
     if rc != 0:
-        raise SystemExit(f"cm-bnb {argv[0]} failed ({rc}): {err.getvalue().strip()}")
-    return json.loads(out.getvalue())
+        raise SystemExit(f"cm-bnb {argv[0]} failed ({rc}): {err.strip()}")
+    return json.loads(out)
 
 
 def run_bag(bag: Path, r_max: float, args: argparse.Namespace, work: Path) -> dict:

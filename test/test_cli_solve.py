@@ -362,7 +362,7 @@ BAD_OPTIONS = [
     (["--init", "-1,2,a"], ["--init"]),
     (["--max-events", "0"], ["--max-events"]),
     (["--time-limit", "0"], ["--time-limit"]),
-    (["--max-iterations", "0"], ["--max-iterations", "positive integer"]),
+    (["--max-iterations", "0"], ["--max-iterations", "integer >= 1"]),
     (["--max-iterations", "2.5"], ["--max-iterations", "invalid int"]),
     (["--method", "newton"], ["--method", "invalid choice"]),
     (["--bogus"], ["unrecognized arguments: --bogus"]),

@@ -9,7 +9,6 @@ the real entry path matters (--quiet and stderr).
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import math
@@ -26,7 +25,7 @@ from conftest import REPO_ROOT
 from cm_bnb_ros.errors import SolverError
 from cm_bnb_ros.io.results import (EstimateRecord, ResultsMcapWriter, read_results_csv,
                                    read_results_mcap)
-from cm_bnb_ros.tools.cli import main
+from cm_bnb_ros.tools.cli import run_captured
 from cm_bnb_ros.tools.estimate import Progress
 
 DEG = 180.0 / math.pi
@@ -38,10 +37,7 @@ TOL = 3e-3
 
 def cli(*argv) -> tuple[int, str, str]:
     """Run ``cm-bnb`` in this process; (exit status, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv])
-    return rc, out.getvalue(), err.getvalue()
+    return run_captured(argv)
 
 
 def estimate_json(*argv) -> dict:

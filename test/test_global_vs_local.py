@@ -11,8 +11,6 @@ rows) is bench/results/global_vs_local.md.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
@@ -21,7 +19,7 @@ import pytest
 from conftest import REPO_ROOT
 
 from cm_bnb_ros.io.results import read_results_mcap
-from cm_bnb_ros.tools.cli import main
+from cm_bnb_ros.tools.cli import run_captured
 from cm_bnb_ros.tools.evaluate import load_ground_truth
 
 BAG = REPO_ROOT / "bags" / "sim_steps_rapid.mcap"
@@ -34,11 +32,9 @@ RUNS = {
 
 
 def cli_json(*argv) -> dict:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv] + ["--json"])
-    assert rc == 0, err.getvalue()
-    return json.loads(out.getvalue())
+    rc, out, err = run_captured([*argv, "--json"])
+    assert rc == 0, err
+    return json.loads(out)
 
 
 @pytest.fixture(scope="module")

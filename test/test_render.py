@@ -3,8 +3,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 from pathlib import Path
 
@@ -12,17 +10,14 @@ import numpy as np
 import pytest
 from bag_factory import H, OMEGAS, W, WINDOW_S, make_bag, write_ecd
 
-from cm_bnb_ros.tools.cli import main
+from cm_bnb_ros.tools.cli import run_captured
 from cm_bnb_ros.tools.render import PAD_PX, TITLE_PX, default_scale, png_size
 
 WIN = ["--window", str(WINDOW_S)]
 
 
 def cli(*argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in argv])
-    return rc, out.getvalue(), err.getvalue()
+    return run_captured(argv)
 
 
 def render_json(*argv) -> dict:

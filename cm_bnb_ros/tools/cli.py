@@ -29,6 +29,8 @@ prints the same kind of line and exits with 1. Anything else is a bug and raises
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import re
 import sys
@@ -144,31 +146,13 @@ def _add_solve(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                      help="radius of the search ball |omega| <= R, rad/s (> 0)")
     sol.add_argument("--method", choices=("bnb", "bnb-continuous", "gd", "rw"), default="bnb",
                      help="bnb (default): discrete BnB; bnb-continuous; gd, rw: local baselines")
-    sol.add_argument("--tol", type=float, default=1e-3, metavar="T",
-                     help="BnB absolute tolerance on the contrast (default 1e-3)")
-    sol.add_argument("--rel-tol", type=float, default=0.0, metavar="T",
-                     help="BnB relative tolerance; the effective one is max(tol, rel_tol * contrast) "
-                          "(default 0)")
     sol.add_argument("--init", metavar="wx,wy,wz", default=None,
                      help="rad/s: BnB initial incumbent, or gd/rw start (default 0,0,0)")
     sol.add_argument("--max-events", type=int, default=None, metavar="N",
                      help="use a uniform random subset of N events (default: all)")
     sol.add_argument("--seed", type=int, default=0, metavar="N",
                      help="seed of the --max-events subset (default 0)")
-    sol.add_argument("--t-ref", choices=("start", "middle"), default="start",
-                     help="reference time of the warp: the window start (default, the paper's) or "
-                          "its middle (half the motion per box: a much faster search; the image "
-                          "and its optimum are those at the middle time)")
-    sol.add_argument("--time-limit", type=float, default=None, metavar="S",
-                     help="BnB time limit, seconds (default: none); the best estimate so far is "
-                          "returned with status time_limit")
-    sol.add_argument("--max-iterations", type=int, default=1_000_000, metavar="N",
-                     help="BnB budget: boxes expanded at most (default 1000000); the best "
-                          "estimate so far is returned with status iteration_limit (unlike "
-                          "--time-limit, the same on every machine)")
-    sol.add_argument("--no-multistart", action="store_true",
-                     help="BnB: skip the multistart heuristic (ascents from the best points of "
-                          "a coarse grid over the ball); faster, same certificate")
+    _add_bnb_arguments(sol, per="")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(handler=_cmd_solve, command_prog=p.prog)
     return p
@@ -387,29 +371,36 @@ def _add_camera_arguments(p: argparse.ArgumentParser) -> None:
                      help="plumb_bob distortion of the raw pixels (default: none)")
 
 
-def _add_solver_arguments(g: argparse._ArgumentGroup) -> None:
-    g.add_argument("--rmax", type=float, default=None, metavar="R",
-                   help="BnB: radius of the searched ball |omega| <= R, rad/s (required); "
-                        "gd/rw: the estimate is clipped onto it (default: no clipping)")
+def _add_bnb_arguments(g: argparse._ArgumentGroup, per: str) -> None:
+    """The BnB options shared by ``solve`` (``per=""``) and the window commands
+    (``per=" per window"``): tolerances, budgets, multistart and the reference time."""
     g.add_argument("--tol", type=float, default=1e-3, metavar="T",
                    help="BnB absolute tolerance on the contrast (default 1e-3)")
     g.add_argument("--rel-tol", type=float, default=0.0, metavar="T",
                    help="BnB relative tolerance: the effective one is max(tol, rel_tol * "
                         "contrast) (default 0)")
     g.add_argument("--time-limit", type=float, default=None, metavar="S",
-                   help="BnB time limit per window, seconds (default: none); the best estimate "
-                        "so far is kept, status time_limit")
+                   help=f"BnB time limit{per}, seconds (default: none); the best estimate so "
+                        "far is kept, status time_limit")
     g.add_argument("--max-iterations", type=int, default=1_000_000, metavar="N",
-                   help="BnB budget per window: boxes expanded at most (default 1000000); the "
-                        "best estimate so far is kept, status iteration_limit (unlike "
-                        "--time-limit, the same result on every machine)")
+                   help=f"BnB budget{per}: boxes expanded at most (default 1000000); the best "
+                        "estimate so far is kept, status iteration_limit (unlike --time-limit, "
+                        "the same result on every machine)")
     g.add_argument("--no-multistart", action="store_true",
                    help="BnB: skip the multistart heuristic (ascents from the best points of a "
                         "coarse grid over the ball; ~1.7 s per 5000-event window); faster, same "
                         "certificate, but under a small budget only the basin of omega = 0")
     g.add_argument("--t-ref", choices=("start", "middle"), default="start",
-                   help="reference time of the warp: window start (default, the paper's) or "
-                        "middle (half the motion per box: a much faster BnB)")
+                   help="reference time of the warp: the window start (default, the paper's) "
+                        "or its middle (half the motion per box: a much faster BnB; the image "
+                        "and its optimum are those at the middle time)")
+
+
+def _add_solver_arguments(g: argparse._ArgumentGroup) -> None:
+    g.add_argument("--rmax", type=float, default=None, metavar="R",
+                   help="BnB: radius of the searched ball |omega| <= R, rad/s (required); "
+                        "gd/rw: the estimate is clipped onto it (default: no clipping)")
+    _add_bnb_arguments(g, per=" per window")
     g.add_argument("--min-events", type=int, default=10, metavar="N",
                    help="windows with fewer events are not solved: status skipped (default 10)")
 
@@ -721,6 +712,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def run_captured(argv: Sequence[str]) -> tuple[int, str, str]:
+    """Run ``cm-bnb`` in this process with ``argv`` (any objects; ``str`` is applied),
+    capturing its output: ``(exit status, stdout, stderr)``. For scripts and tests."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in argv])
+    return rc, out.getvalue(), err.getvalue()
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ import numpy as np
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.ecd import data_lines, line_of_row
 from cm_bnb_ros.solving import METHODS  # the values of --method (re-exported)
+from cm_bnb_ros.solving import OPTION_NAMES, check_settings
 
 __all__ = [
     "EventFileError", "METHODS", "RESULT_KEYS", "load_events_file", "parse_floats",
@@ -300,14 +301,12 @@ def run_solve(args: Any) -> dict:
     r_max = _check_number(_opt(args, "rmax"), "--rmax", positive=True)
     tol = _check_number(_opt(args, "tol", 1e-3), "--tol", positive=False)
     rel_tol = _check_number(_opt(args, "rel_tol", 0.0), "--rel-tol", positive=False)
-    if method.startswith("bnb") and tol == 0 and rel_tol == 0:
-        raise ConfigError("--tol and --rel-tol cannot both be 0 (the search would not terminate)")
     time_limit = _check_number(_opt(args, "time_limit", math.inf), "--time-limit", positive=True,
                                allow_inf=True)
     max_iterations = _opt(args, "max_iterations", 1_000_000)
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) \
-            or max_iterations < 1:
-        raise ConfigError(f"--max-iterations must be a positive integer; got {max_iterations!r}")
+    check_settings(OPTION_NAMES, method=method, r_max=r_max, tol=tol, rel_tol=rel_tol,
+                   time_limit_s=time_limit, t_ref=_opt(args, "t_ref", "start"),
+                   max_iterations=max_iterations)
     max_events = _opt(args, "max_events")
     if max_events is not None:
         if isinstance(max_events, bool) or not isinstance(max_events, (int, np.integer)) \

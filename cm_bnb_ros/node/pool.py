@@ -205,6 +205,16 @@ class _Worker:
     started_at: float = field(default_factory=time.monotonic)
 
 
+def _release(w: _Worker) -> None:
+    """Close a stopped worker's pipe and process handle (a process still running keeps its
+    handle: ``Process.close`` refuses, and the OS reaps it at exit)."""
+    w.conn.close()
+    try:
+        w.proc.close()
+    except ValueError:
+        pass
+
+
 class SolverPool:
     """Solve windows in worker processes, in order, with bounded backlog (see module doc).
 
@@ -334,11 +344,7 @@ class SolverPool:
             if w.proc.is_alive():
                 w.proc.kill()
                 w.proc.join(2.0)
-            w.conn.close()
-            try:
-                w.proc.close()
-            except ValueError:
-                pass
+            _release(w)
         self._workers.clear()
         self._pending.clear()
 
@@ -542,11 +548,7 @@ class SolverPool:
         if w.proc.is_alive():
             w.proc.kill()
         w.proc.join(2.0)
-        w.conn.close()
-        try:
-            w.proc.close()
-        except ValueError:
-            pass
+        _release(w)
         i = self._workers.index(w)
         if replace_it:
             self._workers[i] = self._spawn()

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -172,90 +171,79 @@ def run_record(opts: RecordOptions) -> RecordReport:
 
     import rclpy
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from rclpy.signals import SignalHandlerOptions
 
-    from cm_bnb_ros.tools.replay import message_class
+    from cm_bnb_ros.tools.replay import message_class, ros_session
 
-    stop = {"n": 0}
-
-    def on_signal(signum, _frame):
-        stop["n"] += 1
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=["cm-bnb-record"], signal_handler_options=SignalHandlerOptions.NO)
-    store = _typestore()
-    report = RecordReport(path=str(out))
-    node = None
-    writer = Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
-    try:
-        node = rclpy.create_node("cm_bnb_record")
-        subs = {}
-        pending = list(topics)
-        _log(opts, f"recording {', '.join(topics)} into {out} (MCAP)")
-        t0 = time.monotonic()
-        total = {"n": 0}
-        last_scan = 0.0
-        while not stop["n"]:
-            now = time.monotonic()
-            if opts.duration_s and now - t0 >= opts.duration_s:
-                break
-            if opts.max_messages and total["n"] >= opts.max_messages:
-                break
-            if pending and now - last_scan >= 0.1:
-                last_scan = now
-                for name in list(pending):
-                    infos = node.get_publishers_info_by_topic(name)
-                    if not infos:
-                        continue
-                    msgtype = infos[0].topic_type
-                    if any(i.topic_type != msgtype for i in infos):
-                        raise BagError(f"{name} is published with several types "
-                                       f"({sorted({i.topic_type for i in infos})})")
-                    _ensure_type(store, msgtype)
-                    cls = message_class(msgtype)
-                    reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-                                   for i in infos)
-                    latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                                  for i in infos)
-                    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                                     reliability=ReliabilityPolicy.RELIABLE if reliable
-                                     else ReliabilityPolicy.BEST_EFFORT,
-                                     durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                                     else DurabilityPolicy.VOLATILE)
-                    conn = writer.add_connection(name, msgtype, typestore=store,
-                                                 offered_qos_profiles=[_rosbags_qos(i) for i in infos])
-                    report.counts[name] = 0
-                    report.types[name] = msgtype
-
-                    def callback(data, _conn=conn, _name=name):
-                        if opts.max_messages and total["n"] >= opts.max_messages:
-                            return
-                        writer.write(_conn, time.time_ns(), bytes(data))
-                        report.counts[_name] += 1
-                        total["n"] += 1
-
-                    subs[name] = node.create_subscription(cls, name, callback, qos, raw=True)
-                    pending.remove(name)
-                    _log(opts, f"subscribed to {name} ({msgtype}, "
-                               f"{'reliable' if reliable else 'best effort'}, {len(infos)} "
-                               "publisher(s))")
-            rclpy.spin_once(node, timeout_sec=0.02)
-        report.seconds = time.monotonic() - t0
-    finally:
+    with ros_session("cm-bnb-record") as stop:
+        store = _typestore()
+        report = RecordReport(path=str(out))
+        node = None
+        writer = Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.open()
         try:
-            writer.close()
-            if single:
-                (folder / f"{folder.name}.mcap").replace(out)
-                (folder / "metadata.yaml").unlink(missing_ok=True)
-                folder.rmdir()
+            node = rclpy.create_node("cm_bnb_record")
+            subs = {}
+            pending = list(topics)
+            _log(opts, f"recording {', '.join(topics)} into {out} (MCAP)")
+            t0 = time.monotonic()
+            total = {"n": 0}
+            last_scan = 0.0
+            while not stop["n"]:
+                now = time.monotonic()
+                if opts.duration_s and now - t0 >= opts.duration_s:
+                    break
+                if opts.max_messages and total["n"] >= opts.max_messages:
+                    break
+                if pending and now - last_scan >= 0.1:
+                    last_scan = now
+                    for name in list(pending):
+                        infos = node.get_publishers_info_by_topic(name)
+                        if not infos:
+                            continue
+                        msgtype = infos[0].topic_type
+                        if any(i.topic_type != msgtype for i in infos):
+                            raise BagError(f"{name} is published with several types "
+                                           f"({sorted({i.topic_type for i in infos})})")
+                        _ensure_type(store, msgtype)
+                        cls = message_class(msgtype)
+                        reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                                       for i in infos)
+                        latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                      for i in infos)
+                        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                                         reliability=ReliabilityPolicy.RELIABLE if reliable
+                                         else ReliabilityPolicy.BEST_EFFORT,
+                                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                                         else DurabilityPolicy.VOLATILE)
+                        conn = writer.add_connection(name, msgtype, typestore=store,
+                                                     offered_qos_profiles=[_rosbags_qos(i) for i in infos])
+                        report.counts[name] = 0
+                        report.types[name] = msgtype
+
+                        def callback(data, _conn=conn, _name=name):
+                            if opts.max_messages and total["n"] >= opts.max_messages:
+                                return
+                            writer.write(_conn, time.time_ns(), bytes(data))
+                            report.counts[_name] += 1
+                            total["n"] += 1
+
+                        subs[name] = node.create_subscription(cls, name, callback, qos, raw=True)
+                        pending.remove(name)
+                        _log(opts, f"subscribed to {name} ({msgtype}, "
+                                   f"{'reliable' if reliable else 'best effort'}, {len(infos)} "
+                                   "publisher(s))")
+                rclpy.spin_once(node, timeout_sec=0.02)
+            report.seconds = time.monotonic() - t0
         finally:
-            if node is not None:
-                node.destroy_node()
-            if rclpy.ok():
-                rclpy.shutdown()
-            for s, h in old.items():
-                signal.signal(s, h)
+            try:
+                writer.close()
+                if single:
+                    (folder / f"{folder.name}.mcap").replace(out)
+                    (folder / "metadata.yaml").unlink(missing_ok=True)
+                    folder.rmdir()
+            finally:
+                if node is not None:
+                    node.destroy_node()
     missing = [t for t in topics if t not in report.counts]
     _log(opts, f"wrote {report.total} messages to {out}: "
                + ", ".join(f"{k} {v}" for k, v in report.counts.items())

@@ -20,12 +20,13 @@ rclpy is imported by :func:`run_replay` only.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -168,6 +169,31 @@ def _log(opts: ReplayOptions, text: str) -> None:
         print(f"[replay] {text}", file=sys.stderr, flush=True)
 
 
+@contextlib.contextmanager
+def ros_session(name: str) -> Iterator[dict]:
+    """rclpy initialised (as ``name``) without its own signal handlers; SIGINT and SIGTERM
+    are counted in the yielded dict's ``"n"`` instead, for the caller to poll and stop
+    cleanly. On exit rclpy is shut down and the previous handlers are restored, also when
+    the body (or ``rclpy.init``) raises."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = {"n": 0}
+
+    def on_signal(signum, _frame):
+        stop["n"] += 1
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        rclpy.init(args=[name], signal_handler_options=SignalHandlerOptions.NO)
+        yield stop
+    finally:
+        if rclpy.ok():
+            rclpy.shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def run_replay(opts: ReplayOptions) -> ReplayReport:
     """Publish the bag (blocks until done or SIGINT/SIGTERM).
 
@@ -182,93 +208,82 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
 
     bag = open_bag(opts.bag)
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
-    stop = {"n": 0}
-
-    def on_signal(signum, _frame):
-        stop["n"] += 1
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=["cm-bnb-replay"], signal_handler_options=SignalHandlerOptions.NO)
-    report = ReplayReport()
-    node = None
-    try:
-        with bag:
-            names = [bag.resolve_topic(t).name for t in opts.topics] if opts.topics else list(bag.topics)
-            if not names:
-                raise BagError(f"{opts.bag} has no topics to replay")
-            remap = dict(opts.remap)
-            node = rclpy.create_node("cm_bnb_replay")
-            pubs: dict[str, tuple[Any, Any]] = {}
-            for name in names:
-                info = bag.topics[name]
-                conn = next(c for c in bag.connections if c.topic == name)
-                cls = message_class(info.msgtype)
-                out = remap.get(name, name)
-                pub = node.create_publisher(cls, out, _qos_for(conn, info.msgtype))
-                pubs[name] = (pub, _converter(bag, info.msgtype, cls))
-                report.counts[out] = 0
-                _log(opts, f"{name} -> {out} ({info.msgtype}, {info.count} msgs, "
-                           f"{'best effort' if pub.qos_profile.reliability.name == 'BEST_EFFORT' else 'reliable'})")
-            if opts.wait_subscribers > 0:
-                wt = opts.wait_topic or names[0]
-                if wt not in pubs:
-                    wt = next((k for k, v in remap.items() if v == wt), wt)
-                if wt not in pubs and ("/" + wt.lstrip("/")) in pubs:
-                    wt = "/" + wt.lstrip("/")
-                if wt not in pubs:
-                    raise ConfigError(f"--wait-topic {wt!r} is not a replayed topic")
-                pub = pubs[wt][0]
-                deadline = time.monotonic() + opts.wait_timeout_s
-                while pub.get_subscription_count() < opts.wait_subscribers:
-                    if time.monotonic() > deadline:
-                        raise BagError(f"only {pub.get_subscription_count()} of "
-                                       f"{opts.wait_subscribers} subscriber(s) on "
-                                       f"{pub.topic_name} after {opts.wait_timeout_s:g} s")
+    with ros_session("cm-bnb-replay") as stop:
+        report = ReplayReport()
+        node = None
+        try:
+            with bag:
+                names = [bag.resolve_topic(t).name for t in opts.topics] if opts.topics else list(bag.topics)
+                if not names:
+                    raise BagError(f"{opts.bag} has no topics to replay")
+                remap = dict(opts.remap)
+                node = rclpy.create_node("cm_bnb_replay")
+                pubs: dict[str, tuple[Any, Any]] = {}
+                for name in names:
+                    info = bag.topics[name]
+                    conn = next(c for c in bag.connections if c.topic == name)
+                    cls = message_class(info.msgtype)
+                    out = remap.get(name, name)
+                    pub = node.create_publisher(cls, out, _qos_for(conn, info.msgtype))
+                    pubs[name] = (pub, _converter(bag, info.msgtype, cls))
+                    report.counts[out] = 0
+                    _log(opts, f"{name} -> {out} ({info.msgtype}, {info.count} msgs, "
+                               f"{'best effort' if pub.qos_profile.reliability.name == 'BEST_EFFORT' else 'reliable'})")
+                if opts.wait_subscribers > 0:
+                    wt = opts.wait_topic or names[0]
+                    if wt not in pubs:
+                        wt = next((k for k, v in remap.items() if v == wt), wt)
+                    if wt not in pubs and ("/" + wt.lstrip("/")) in pubs:
+                        wt = "/" + wt.lstrip("/")
+                    if wt not in pubs:
+                        raise ConfigError(f"--wait-topic {wt!r} is not a replayed topic")
+                    pub = pubs[wt][0]
+                    deadline = time.monotonic() + opts.wait_timeout_s
+                    while pub.get_subscription_count() < opts.wait_subscribers:
+                        if time.monotonic() > deadline:
+                            raise BagError(f"only {pub.get_subscription_count()} of "
+                                           f"{opts.wait_subscribers} subscriber(s) on "
+                                           f"{pub.topic_name} after {opts.wait_timeout_s:g} s")
+                        if stop["n"]:
+                            report.interrupted = True
+                            return report
+                        rclpy.spin_once(node, timeout_sec=0.05)
+                    _log(opts, f"{pub.get_subscription_count()} subscriber(s) on {pub.topic_name}")
+                if opts.start_delay_s:
+                    time.sleep(opts.start_delay_s)
+                t_wall0 = time.perf_counter()
+                t_bag0 = None
+                n = 0
+                for m in bag.raw_messages(names):
                     if stop["n"]:
                         report.interrupted = True
-                        return report
-                    rclpy.spin_once(node, timeout_sec=0.05)
-                _log(opts, f"{pub.get_subscription_count()} subscriber(s) on {pub.topic_name}")
-            if opts.start_delay_s:
-                time.sleep(opts.start_delay_s)
-            t_wall0 = time.perf_counter()
-            t_bag0 = None
-            n = 0
-            for m in bag.raw_messages(names):
-                if stop["n"]:
-                    report.interrupted = True
-                    break
-                if t_bag0 is None:
-                    t_bag0 = m.timestamp_ns
-                due = t_wall0 + (m.timestamp_ns - t_bag0) / 1e9 / opts.rate
-                while True:
-                    left = due - time.perf_counter()
-                    if left <= 0 or stop["n"]:
                         break
-                    time.sleep(min(left, 0.05))
-                pub, conv = pubs[m.topic]
-                pub.publish(conv(m.data))
-                report.counts[remap.get(m.topic, m.topic)] += 1
-                n += 1
-                if opts.limit and n >= opts.limit:
-                    break
-            report.seconds = time.perf_counter() - t_wall0
-            # Let the middleware hand the last samples over before the node goes away.
-            end = time.monotonic() + 0.5
-            while time.monotonic() < end and not stop["n"]:
-                rclpy.spin_once(node, timeout_sec=0.05)
-            _log(opts, f"published {report.total} messages in {report.seconds:.2f} s"
-                       f"{' (interrupted)' if report.interrupted else ''}")
-            return report
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-        for s, h in old.items():
-            signal.signal(s, h)
+                    if t_bag0 is None:
+                        t_bag0 = m.timestamp_ns
+                    due = t_wall0 + (m.timestamp_ns - t_bag0) / 1e9 / opts.rate
+                    while True:
+                        left = due - time.perf_counter()
+                        if left <= 0 or stop["n"]:
+                            break
+                        time.sleep(min(left, 0.05))
+                    pub, conv = pubs[m.topic]
+                    pub.publish(conv(m.data))
+                    report.counts[remap.get(m.topic, m.topic)] += 1
+                    n += 1
+                    if opts.limit and n >= opts.limit:
+                        break
+                report.seconds = time.perf_counter() - t_wall0
+                # Let the middleware hand the last samples over before the node goes away.
+                end = time.monotonic() + 0.5
+                while time.monotonic() < end and not stop["n"]:
+                    rclpy.spin_once(node, timeout_sec=0.05)
+                _log(opts, f"published {report.total} messages in {report.seconds:.2f} s"
+                           f"{' (interrupted)' if report.interrupted else ''}")
+                return report
+        finally:
+            if node is not None:
+                node.destroy_node()
 
 
 def parse_remaps(items: Sequence[str]) -> tuple[tuple[str, str], ...]:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -33,54 +33,10 @@ import numpy as np
 from cm_bnb_ros.core.bounds import ContinuousBounder, DiscreteBounder, IncrementalDiscreteBounder
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.errors import InputError
 
-__all__ = ["SolveResult", "BnBConfig", "solve_bnb", "STATUS_OPTIMAL", "STATUS_ITERATION_LIMIT",
-           "STATUS_TIME_LIMIT"]
-
-STATUS_OPTIMAL = "optimal"
-STATUS_ITERATION_LIMIT = "iteration_limit"
-STATUS_TIME_LIMIT = "time_limit"
-
-
-@dataclass(frozen=True)
-class SolveResult:
-    """Outcome of a solve (BnB or local).
-
-    Attributes:
-        omega: float64 (3,) estimated angular velocity, rad/s, camera optical frame.
-        contrast: the objective at ``omega`` (discrete or continuous, per ``objective``).
-        upper_bound: a valid upper bound of the objective over the ball (BnB), or NaN for
-            local methods (they certify nothing).
-        gap: ``upper_bound - contrast`` (NaN for local methods).
-        status: ``"optimal"``, ``"iteration_limit"``, ``"time_limit"`` (BnB), or
-            ``"converged"`` / ``"not_converged"`` (local methods).
-        iterations: boxes expanded (BnB) or optimiser iterations.
-        bound_evaluations: upper-bound (BnB) or objective (local) evaluations.
-        n_events: events used; n_total: events in the window before subsampling.
-        seconds: wall time of the solve.
-        method: ``"bnb"``, ``"bnb-continuous"``, ``"gd"`` or ``"rw"``.
-        objective: ``"discrete"`` or ``"continuous"``.
-    """
-
-    omega: np.ndarray
-    contrast: float
-    upper_bound: float
-    gap: float
-    status: str
-    iterations: int
-    bound_evaluations: int
-    n_events: int
-    n_total: int
-    seconds: float
-    method: str
-    objective: str
-    extra: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["omega"] = [float(v) for v in self.omega]
-        return d
+__all__ = ["BnBConfig", "solve_bnb"]
 
 
 @dataclass(frozen=True)
@@ -390,17 +346,17 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
     heapq.heappush(heap, (-root_ub, counter, r_max, np.zeros(3), None))
     pruned_ub = -math.inf  # largest upper bound of any box discarded by the bound test
     iterations = 0
-    status = STATUS_OPTIMAL
+    status = Status.OPTIMAL
     while heap:
         neg_ub, _, half, centre, parent = heap[0]
         ub = -neg_ub
         if ub - best <= tol_now():
             break
         if iterations >= config.max_iterations:
-            status = STATUS_ITERATION_LIMIT
+            status = Status.ITERATION_LIMIT
             break
         if time.perf_counter() - t_start > config.time_limit:
-            status = STATUS_TIME_LIMIT
+            status = Status.TIME_LIMIT
             break
         heapq.heappop(heap)
         iterations += 1

@@ -56,21 +56,18 @@ import time
 import numpy as np
 
 from cm_bnb_ros._numba import kernel
-from cm_bnb_ros.core.bnb import SolveResult
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, discrete_contrast
 from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.core.warp import _rodrigues_coeffs, _rotate_one
 from cm_bnb_ros.errors import InputError, SolverError
 
 __all__ = [
     "continuous_contrast_and_grad", "reward_and_grad", "solve_local", "warm_up", "LOCAL_METHODS",
-    "STATUS_CONVERGED", "STATUS_NOT_CONVERGED",
 ]
 
 #: Local methods: ``"gd"`` maximises the contrast (CMGD), ``"rw"`` the reward (CMRW).
 LOCAL_METHODS = ("gd", "rw")
-STATUS_CONVERGED = "converged"
-STATUS_NOT_CONVERGED = "not_converged"
 # Probe lengths after a failed CG line search: h * 2**k for k = _PROBE_UP ... -_PROBE_DOWN,
 # with h the omega change that moves the latest event by about one sigma.
 class _OutOfTime(Exception):
@@ -379,7 +376,7 @@ def solve_local(problem: Problem, method: str = "gd", start=None, sigma: float =
     decreases from ``start``.
 
     Returns:
-        :class:`~cm_bnb_ros.core.bnb.SolveResult` with ``method`` ``"gd"``/``"rw"``,
+        :class:`~cm_bnb_ros.core.result.SolveResult` with ``method`` ``"gd"``/``"rw"``,
         ``objective="continuous"``, ``contrast`` = the DISCRETE contrast at the final omega
         (comparable with BnB), ``upper_bound`` and ``gap`` NaN, ``status``
         ``"converged"`` or ``"not_converged"``, ``iterations`` (CG iterations plus
@@ -457,7 +454,7 @@ def solve_local(problem: Problem, method: str = "gd", start=None, sigma: float =
     iterations = 0
     probes = 0
     message = ""
-    status = STATUS_NOT_CONVERGED
+    status = Status.NOT_CONVERGED
     while True:
         remaining = int(max_iterations) - iterations
         if remaining <= 0:
@@ -477,7 +474,7 @@ def solve_local(problem: Problem, method: str = "gd", start=None, sigma: float =
         if math.isfinite(float(res.fun)) and np.all(np.isfinite(x)) and float(res.fun) <= f:
             w, f, g = x.copy(), float(res.fun), np.asarray(res.jac, np.float64)
         if res.success:
-            status = STATUS_CONVERGED
+            status = Status.CONVERGED
             break
         if int(res.status) != 2:  # iteration limit, or NaN (cannot happen with finite values)
             break
@@ -506,7 +503,7 @@ def solve_local(problem: Problem, method: str = "gd", start=None, sigma: float =
             message = f"time limit ({time_limit:g} s) reached"
             break
         if not improved:
-            status = STATUS_CONVERGED
+            status = Status.CONVERGED
             message = (f"no ascent along the gradient at any step from {h * 2.0 ** _PROBE_UP:.3g} "
                        f"down to {h * 2.0 ** -_PROBE_DOWN:.3g} rad/s (a numerical local maximum)")
             break

@@ -86,7 +86,7 @@ class EstimateRecord:
     """The estimate of one window.
 
     Attributes:
-        index: window index (:attr:`cm_bnb_ros.io.windows.Window.index`).
+        index: window index (:attr:`cm_bnb_ros.pipeline.windows.Window.index`).
         start_ns, end_ns: window span ``[start_ns, end_ns)``, int ns (events' clock).
         stamp_ns: stamp of the estimate, int ns: the window centre.
         frame_id: camera frame of omega.
@@ -156,7 +156,7 @@ class EstimateRecord:
 
     @classmethod
     def from_result(cls, window: Any, result: Any) -> EstimateRecord:
-        """Combine a :class:`~cm_bnb_ros.io.windows.Window` and the solver's
+        """Combine a :class:`~cm_bnb_ros.pipeline.windows.Window` and the solver's
         :class:`~cm_bnb_ros.core.bnb.SolveResult` (``n_total`` from the window: its events
         before the cap; ``stamp_ns`` its centre)."""
         return cls(index=window.index, start_ns=window.start_ns, end_ns=window.end_ns,

@@ -26,9 +26,9 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.io.decoders import PacketDecoder
-from cm_bnb_ros.io.windows import WindowCutter
+from cm_bnb_ros.pipeline.windows import WindowCutter
 from cm_bnb_ros.node.params import NODE_NAME, NodeConfig, declare_and_load
-from cm_bnb_ros.node.pool import CameraParams, SolverPool, WindowJob, WindowResult
+from cm_bnb_ros.pipeline.pool import CameraParams, SolverPool, WindowJob, WindowResult
 
 __all__ = ["RotationEstimator", "EVENTS_QOS", "camera_from_info"]
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.node.pool import DROP_POLICIES, METHODS, CameraParams, SolverSettings, available_cores
+from cm_bnb_ros.pipeline.pool import DROP_POLICIES, METHODS, CameraParams, SolverSettings, available_cores
 
 __all__ = ["INPUT_TYPES", "ParamSpec", "PARAMETERS", "NodeConfig", "config_from_values",
            "declare_and_load", "NODE_NAME"]

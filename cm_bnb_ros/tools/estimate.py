@@ -13,7 +13,7 @@ The camera comes from ``--fx/--fy/--cx/--cy/--width/--height[/--dist]``, a ``cal
 CameraInfo topic of the bag is used when none is named) or, for the dataset's text form,
 the ``calib.txt`` beside the events.
 
-The events are cut into fixed-duration windows (:func:`cm_bnb_ros.io.windows.cut_windows`)
+The events are cut into fixed-duration windows (:func:`cm_bnb_ros.pipeline.windows.cut_windows`)
 and each window is solved (:func:`solve_window`) by the chosen method. Windows that are
 independent (``--start zero``) are solved in parallel in a
 ``concurrent.futures.ProcessPoolExecutor`` (``spawn`` start method; each worker gets the
@@ -47,9 +47,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from cm_bnb_ros import solving
+from cm_bnb_ros.pipeline import solving
 from cm_bnb_ros.errors import BagError, ConfigError, InputError
-from cm_bnb_ros.solving import METHODS, CameraParams, SolveSettings, WindowJob, available_cores
+from cm_bnb_ros.pipeline.solving import METHODS, CameraParams, SolveSettings, WindowJob, available_cores
 
 __all__ = [
     "METHODS", "START_MODES", "STATUS_SKIPPED", "STATUS_ERROR", "SolveSettings",
@@ -348,7 +348,7 @@ def load_input(args: Any) -> LoadedInput:
 
 # ================================================================================ windows
 def make_jobs(windows: Iterable[Any]) -> Iterator[WindowJob]:
-    """A :class:`WindowJob` per :class:`~cm_bnb_ros.io.windows.Window` (partial windows end
+    """A :class:`WindowJob` per :class:`~cm_bnb_ros.pipeline.windows.Window` (partial windows end
     at their latest event + 1 ns)."""
     for w in windows:
         ev = w.events
@@ -553,7 +553,7 @@ def run_estimate(args: Any) -> dict:
         ConfigError, InputError, BagError: bad options or input (nothing is written).
         KeyboardInterrupt: after closing the outputs (they hold every finished window).
     """
-    from cm_bnb_ros.io.windows import cut_windows
+    from cm_bnb_ros.pipeline.windows import cut_windows
 
     t_wall = time.perf_counter()
     quiet = bool(getattr(args, "quiet", False))

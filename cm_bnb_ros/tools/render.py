@@ -42,7 +42,7 @@ def png_size(width: int, height: int, scale: int) -> tuple[int, int]:
 
 def _select_window(args: Any, events: Any, frame_id: str) -> tuple[Any, str]:
     """The :class:`~cm_bnb_ros.estimate.WindowJob` asked for, and a description."""
-    from cm_bnb_ros.io.windows import cut_windows
+    from cm_bnb_ros.pipeline.windows import cut_windows
     from cm_bnb_ros.tools.estimate import WindowJob, _check_window_options, make_jobs
 
     window_s, max_events, seed = _check_window_options(args)

@@ -30,8 +30,8 @@ import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.ecd import data_lines, line_of_row
-from cm_bnb_ros.solving import METHODS  # the values of --method (re-exported)
-from cm_bnb_ros.solving import OPTION_NAMES, check_settings
+from cm_bnb_ros.pipeline.solving import METHODS  # the values of --method (re-exported)
+from cm_bnb_ros.pipeline.solving import OPTION_NAMES, check_settings
 
 __all__ = [
     "EventFileError", "METHODS", "RESULT_KEYS", "load_events_file", "parse_floats",
@@ -326,7 +326,7 @@ def run_solve(args: Any) -> dict:
     problem = Problem.from_events(t, x, y, camera, max_events=max_events, seed=int(seed),
                                   t_ref=_opt(args, "t_ref", "start"))
 
-    from cm_bnb_ros.solving import SolveSettings, solve_problem
+    from cm_bnb_ros.pipeline.solving import SolveSettings, solve_problem
 
     settings = SolveSettings(method=method, r_max=r_max, tol=tol, rel_tol=rel_tol,
                              time_limit_s=time_limit, max_iterations=int(max_iterations),

@@ -44,7 +44,7 @@ from multiprocessing.connection import Connection, wait
 import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, SolverError
-from cm_bnb_ros.solving import (METHODS, CameraParams, SolveSettings, WindowJob, available_cores,
+from cm_bnb_ros.pipeline.solving import (METHODS, CameraParams, SolveSettings, WindowJob, available_cores,
                                 solve_window, warm_up)
 
 __all__ = [
@@ -65,7 +65,7 @@ DROP_POLICIES = ("drop_oldest", "block")
 # A worker that dies before it is ready this many times in a row means the pool is broken.
 _MAX_START_FAILURES = 3
 
-#: The node's name for :class:`~cm_bnb_ros.solving.SolveSettings`.
+#: The node's name for :class:`~cm_bnb_ros.pipeline.solving.SolveSettings`.
 SolverSettings = SolveSettings
 
 

@@ -26,7 +26,7 @@ from cm_bnb_ros.io.results import (
     write_results_csv,
     write_results_mcap,
 )
-from cm_bnb_ros.io.windows import Window
+from cm_bnb_ros.pipeline.windows import Window
 
 NAN = float("nan")
 
@@ -71,7 +71,7 @@ def test_record_equality_to_dict_and_from_result() -> None:
     assert d["omega"] == [0.1, -2.0 / 3.0, 1e-300] and d["index"] == 1 and d["method"] == "bnb"
     w = Window(index=7, start_ns=100, end_ns=201, frame_id="cam",
                events=Events.from_arrays([1], [2], [150], [1]), n_total=900, capped=True)
-    from cm_bnb_ros.core.bnb import SolveResult
+    from cm_bnb_ros.core.result import SolveResult
 
     res = SolveResult(omega=np.array([1.0, 2.0, 3.0]), contrast=5.0, upper_bound=5.5, gap=0.5,
                       status="optimal", iterations=9, bound_evaluations=99, n_events=1,

@@ -39,7 +39,7 @@ from cm_bnb_ros.io.results import EstimateRecord, read_results_mcap, write_resul
 from ros_procs import Proc  # noqa: E402
 from ros_procs import ros_env as make_ros_env  # noqa: E402
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
 EVENTS_TOPIC = "/event_camera/events"
 INFO_TOPIC = "/camera_info"

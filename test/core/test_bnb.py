@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cm_bnb_ros.core.bnb import (STATUS_ITERATION_LIMIT, STATUS_OPTIMAL, BnBConfig, solve_bnb)
+from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb
+from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.images import continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.local import solve_local
@@ -58,7 +59,7 @@ def solved(request):
 
 def test_bnb_is_optimal_and_certified(solved):
     p, res = solved
-    assert res.status == STATUS_OPTIMAL
+    assert res.status == Status.OPTIMAL
     assert res.gap <= TOL + 1e-12
     assert res.upper_bound >= res.contrast
     assert np.linalg.norm(res.omega) <= R_MAX + 1e-12
@@ -87,7 +88,7 @@ def test_initial_incumbent_keeps_global_optimum(solved):
     p, res = solved
     for init in ([0.0, 0.0, 0.0], [3.0, -3.0, 3.0], list(res.omega)):
         r2 = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL, local_incumbent=False), init=init)
-        assert r2.status == STATUS_OPTIMAL
+        assert r2.status == Status.OPTIMAL
         assert abs(r2.contrast - res.contrast) <= TOL + 1e-12
 
 
@@ -96,7 +97,7 @@ def test_plain_bound_variants_agree(sos):
     p = window(14, 80, (1.0, 1.0, -1.0))
     ref = solve_bnb(p, BnBConfig(r_max=3.0, tol=TOL))
     r = solve_bnb(p, BnBConfig(r_max=3.0, tol=TOL, sos=sos, local_incumbent=False))
-    assert r.status == STATUS_OPTIMAL
+    assert r.status == Status.OPTIMAL
     assert abs(r.contrast - ref.contrast) <= TOL + 1e-12
 
 
@@ -104,7 +105,7 @@ def test_continuous_bnb_against_brute_force():
     p = window(15, 60, (1.0, -1.0, 1.5))
     tol = 2e-3
     r = solve_bnb(p, BnBConfig(r_max=3.0, tol=tol, objective="continuous"))
-    assert r.status == STATUS_OPTIMAL and r.method == "bnb-continuous"
+    assert r.status == Status.OPTIMAL and r.method == "bnb-continuous"
     assert r.contrast == pytest.approx(continuous_contrast(p, r.omega), rel=1e-9)
     best = brute_force(p, lambda w: continuous_contrast(p, w), 3.0, n_grid=11, n_refine=4, keep=4)
     assert best <= r.contrast + tol + 1e-9
@@ -113,7 +114,7 @@ def test_continuous_bnb_against_brute_force():
 def test_iteration_limit_reports_gap():
     p = window(16, 300, (2.0, 1.0, 0.0))
     r = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=1e-9, max_iterations=5, local_incumbent=False))
-    assert r.status == STATUS_ITERATION_LIMIT
+    assert r.status == Status.ITERATION_LIMIT
     assert r.iterations == 5
     assert r.gap > 0 and r.upper_bound > r.contrast
 
@@ -141,7 +142,7 @@ def test_middle_reference_time():
     p = window(18, 150, (1.0, -1.0, 2.0), "middle")
     assert p.t.min() == pytest.approx(-p.t.max()) and p.t_offset > 0
     r = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL))
-    assert r.status == STATUS_OPTIMAL
+    assert r.status == Status.OPTIMAL
     best = brute_force(p, lambda w: discrete_contrast(p, w), R_MAX, n_grid=13, n_refine=4)
     assert best <= r.contrast + TOL + 1e-12
     with pytest.raises(InputError, match="t_ref"):
@@ -155,7 +156,7 @@ def test_multistart_only_raises_the_incumbent_and_keeps_the_certificate():
     p = window(19, 250, (3.0, -2.0, 1.0), "middle")
     on = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL))
     off = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL, multistart=False))
-    assert on.status == off.status == STATUS_OPTIMAL
+    assert on.status == off.status == Status.OPTIMAL
     assert abs(on.contrast - off.contrast) <= TOL + 1e-12
     assert on.upper_bound >= off.contrast and off.upper_bound >= on.contrast
     for budget in (1, 3):

@@ -31,13 +31,13 @@ from cm_bnb_ros.core.problem import Problem  # noqa: E402
 from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
 from cm_bnb_ros.io.bags import open_bag  # noqa: E402
 from cm_bnb_ros.io.events import Events  # noqa: E402
-from cm_bnb_ros.io.windows import WindowCutter  # noqa: E402
+from cm_bnb_ros.pipeline.windows import WindowCutter  # noqa: E402
 
 from cm_bnb_ros.io.encoders import Evt3EncoderState, encode_evt3  # noqa: E402
 from ros_procs import Proc  # noqa: E402
 from ros_procs import ros_env as make_ros_env  # noqa: E402
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
 EVENTS_TOPIC = "/cam/events"

@@ -1,4 +1,4 @@
-"""The ROS-free solver process pool (cm_bnb_ros.node.pool)."""
+"""The ROS-free solver process pool (cm_bnb_ros.pipeline.pool)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.synthetic import synthetic_events
 from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.node.pool import CameraParams, SolverPool, SolverSettings, WindowJob, solve_job
+from cm_bnb_ros.pipeline.pool import CameraParams, SolverPool, SolverSettings, WindowJob, solve_job
 
 CP = CameraParams(100.0, 100.0, 63.5, 47.5, 128, 96)
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from conftest import requires_shared, shared_dir
 
-from cm_bnb_ros.core.bnb import STATUS_OPTIMAL, BnBConfig, solve_bnb
+from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb
+from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.images import discrete_contrast, discrete_image
 from cm_bnb_ros.core.local import solve_local
@@ -37,7 +38,7 @@ def test_bnb_on_real_crop_beats_zero_and_local_baselines(crop):
     p = crop
     assert p.n_events > 300
     res = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=0.0, rel_tol=REL_TOL, local_incumbent=False))
-    assert res.status == STATUS_OPTIMAL
+    assert res.status == Status.OPTIMAL
     tol = REL_TOL * res.contrast
     c0 = discrete_contrast(p, [0, 0, 0])
     assert res.contrast > 1.2 * c0  # motion compensation is much sharper than none

@@ -1,4 +1,4 @@
-"""Tests of cm_bnb_ros.io.windows: alignment, gaps, time resets, late packets, the cap, and
+"""Tests of cm_bnb_ros.pipeline.windows: alignment, gaps, time resets, late packets, the cap, and
 the streaming property (a stream cut in packets gives the windows of the events in one go)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
-from cm_bnb_ros.io.windows import FLAGS, Window, WindowCutter, WindowReport, cut_windows
+from cm_bnb_ros.pipeline.windows import FLAGS, Window, WindowCutter, WindowReport, cut_windows
 
 HYP = settings(max_examples=60, deadline=None,
                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from cm_bnb_ros.core import images, local, warp
-from cm_bnb_ros.core.bnb import SolveResult
+from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
@@ -175,7 +175,7 @@ def test_constant_objective_when_all_events_at_time_zero():
         assert np.all(g == 0.0)
         assert v == pytest.approx(fn(p, np.zeros(3))[0], rel=1e-14)
     r = local.solve_local(p, start=[1.0, 2.0, 3.0])
-    assert r.status == local.STATUS_CONVERGED
+    assert r.status == Status.CONVERGED
     np.testing.assert_array_equal(r.omega, [1.0, 2.0, 3.0])
 
 
@@ -189,7 +189,7 @@ def test_solve_local_increases_objective(prob, method, start):
     f0 = fn(prob, w0)[0]
     assert isinstance(r, SolveResult)
     assert r.method == method and r.objective == "continuous"
-    assert r.status in (local.STATUS_CONVERGED, local.STATUS_NOT_CONVERGED)
+    assert r.status in (Status.CONVERGED, Status.NOT_CONVERGED)
     assert r.extra["start"] == [float(v) for v in w0]
     assert r.extra["start_objective_value"] == pytest.approx(f0, rel=1e-14)
     assert r.extra["objective_value"] == pytest.approx(fn(prob, r.omega)[0], rel=1e-12)
@@ -208,7 +208,7 @@ def test_gd_started_near_truth_converges_to_it(quantise):
     p = rotated_problem(w_true, quantise=quantise)
     assert images.continuous_contrast(p, w_true) > 2 * images.continuous_contrast(p, np.zeros(3))
     r = local.solve_local(p, "gd", start=w_true + [0.8, -0.8, 0.8])
-    assert r.status == local.STATUS_CONVERGED
+    assert r.status == Status.CONVERGED
     assert np.linalg.norm(r.omega - w_true) < 0.2, r.omega
 
 

@@ -12,7 +12,7 @@ import yaml
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.node.params import NODE_NAME, PARAMETERS, NodeConfig, config_from_values
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 INTR = dict(fx=100.0, fy=100.0, cx=63.5, cy=47.5, width=128, height=96)
 
 

@@ -1,6 +1,6 @@
 """Solving one window of events by a named method (ROS-free, picklable pieces).
 
-Shared by the node's worker pool (:mod:`cm_bnb_ros.node.pool`), ``cm-bnb estimate``
+Shared by the node's worker pool (:mod:`cm_bnb_ros.pipeline.pool`), ``cm-bnb estimate``
 (:mod:`cm_bnb_ros.tools.estimate`) and ``cm-bnb solve`` (:mod:`cm_bnb_ros.tools.solve`):
 
 * :data:`METHODS` and :func:`available_cores`;
@@ -221,7 +221,7 @@ class WindowJob:
     @classmethod
     def from_window(cls, window: Any, camera: CameraParams | None = None,
                     received_at: float = 0.0) -> WindowJob:
-        """The job of a :class:`~cm_bnb_ros.io.windows.Window`."""
+        """The job of a :class:`~cm_bnb_ros.pipeline.windows.Window`."""
         ev = window.events
         return cls(index=int(window.index), start_ns=int(window.start_ns),
                    end_ns=int(window.end_ns), frame_id=str(window.frame_id),

@@ -1,0 +1,284 @@
+"""What a solve returns, and what a window's answer is: one status vocabulary for all.
+
+* :class:`Status` -- every status a solve or a window can end with (a ``StrEnum``: its
+  members compare equal to, and print as, the strings written in every output).
+* :class:`SolveResult` -- the outcome of one solve of a
+  :class:`~cm_bnb_ros.core.problem.Problem` (BnB or local), from the core.
+* :class:`WindowResult` -- the answer for one window of a recording: the window's
+  identity plus the numbers of its :class:`SolveResult` (or why there are none). It is
+  the one record type that the pipeline hands to every output: the CLI's JSON, the
+  MCAP/CSV results (:mod:`cm_bnb_ros.io.results`) and the node's messages.
+
+This module imports nothing of the solver, so every layer can use it (it breaks the old
+``bnb`` <-> ``local`` import circle).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from cm_bnb_ros.errors import InputError
+
+__all__ = ["Status", "SolveResult", "WindowResult"]
+
+
+class Status(StrEnum):
+    """How a solve or a window ended (the value is the string every output writes)."""
+
+    #: BnB: the gap is within the tolerance (a certified global optimum).
+    OPTIMAL = "optimal"
+    #: BnB: stopped by its box budget; the best point so far and a valid upper bound.
+    ITERATION_LIMIT = "iteration_limit"
+    #: BnB: stopped by its time limit; the best point so far and a valid upper bound.
+    TIME_LIMIT = "time_limit"
+    #: Local method: met its convergence test (certifies nothing global).
+    CONVERGED = "converged"
+    #: Local method: stopped before its convergence test held.
+    NOT_CONVERGED = "not_converged"
+    #: Window not solved: too few events (no estimate).
+    SKIPPED = "skipped"
+    #: Window not solved: the solver or its worker failed (no estimate; see ``error``).
+    ERROR = "error"
+
+    @property
+    def solved(self) -> bool:
+        """Whether a result with this status carries an estimate."""
+        return self not in (Status.SKIPPED, Status.ERROR)
+
+    @property
+    def certified(self) -> bool:
+        """Whether the status certifies a global optimum (only :attr:`OPTIMAL`)."""
+        return self is Status.OPTIMAL
+
+    @property
+    def level(self) -> int:
+        """diagnostic_msgs level: 0 OK (optimal / converged), 2 ERROR, 1 WARN otherwise."""
+        if self in (Status.OPTIMAL, Status.CONVERGED):
+            return 0
+        if self is Status.ERROR:
+            return 2
+        return 1
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """Outcome of a solve (BnB or local).
+
+    Attributes:
+        omega: float64 (3,) estimated angular velocity, rad/s, camera optical frame.
+        contrast: the objective at ``omega`` (discrete or continuous, per ``objective``).
+        upper_bound: a valid upper bound of the objective over the ball (BnB), or NaN for
+            local methods (they certify nothing).
+        gap: ``upper_bound - contrast`` (NaN for local methods).
+        status: :attr:`Status.OPTIMAL`, :attr:`Status.ITERATION_LIMIT`,
+            :attr:`Status.TIME_LIMIT` (BnB), or :attr:`Status.CONVERGED` /
+            :attr:`Status.NOT_CONVERGED` (local methods).
+        iterations: boxes expanded (BnB) or optimiser iterations.
+        bound_evaluations: upper-bound (BnB) or objective (local) evaluations.
+        n_events: events used; n_total: events in the window before subsampling.
+        seconds: wall time of the solve, s.
+        method: ``"bnb"``, ``"bnb-continuous"``, ``"gd"`` or ``"rw"``.
+        objective: ``"discrete"`` or ``"continuous"``.
+        extra: method-specific details (JSON-ready).
+    """
+
+    omega: np.ndarray
+    contrast: float
+    upper_bound: float
+    gap: float
+    status: Status
+    iterations: int
+    bound_evaluations: int
+    n_events: int
+    n_total: int
+    seconds: float
+    method: str
+    objective: str
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "status", Status(self.status))
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (``omega`` a list of 3 floats, ``status`` its string)."""
+        d = asdict(self)
+        d["omega"] = [float(v) for v in self.omega]
+        d["status"] = str(self.status)
+        return d
+
+
+_INT_FIELDS = ("index", "start_ns", "end_ns", "stamp_ns", "iterations", "bound_evaluations",
+               "n_events", "n_total")
+_COUNT_FIELDS = ("index", "iterations", "bound_evaluations", "n_events", "n_total")
+_FLOAT_FIELDS = ("contrast", "upper_bound", "gap", "seconds")
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+@dataclass(frozen=True, eq=False)
+class WindowResult:
+    """The answer for one window (the record every output is written from).
+
+    Attributes:
+        index: window index (increasing in time).
+        start_ns, end_ns: window span ``[start_ns, end_ns)``, int ns (events' clock).
+        frame_id: camera frame of ``omega``.
+        method: the solver method (``"bnb"``, ``"bnb-continuous"``, ``"gd"``, ``"rw"``).
+        status: a :class:`Status`; :attr:`Status.SKIPPED` / :attr:`Status.ERROR` carry no
+            estimate (``omega`` NaN).
+        omega: float64 (3,) angular velocity, rad/s, camera optical frame (read-only).
+        contrast: the discrete contrast at ``omega`` (whatever the method).
+        upper_bound, gap: the BnB certificate of the method's objective (NaN for local
+            methods and unsolved windows).
+        iterations, bound_evaluations: search counts.
+        n_events: events the solver used; n_total: events in the window before the cap.
+        seconds: solve wall time, s.
+        stamp_ns: stamp of the estimate, int ns; default (None) the window centre.
+        capped: whether the window's events were subsampled to a cap.
+        error: why the window has no estimate (``""`` otherwise).
+        latency_s: from the window's completion to its result reaching the pool, s (NaN
+            where not measured).
+        init: the start / initial incumbent the solve was given, rad/s, or None.
+        worker_pid: the worker process that solved it (0: in-process / unknown).
+        image: uint8 (H, W) motion-compensated event image, when asked for, else None.
+
+    Equality (``==``) compares the record fields (those an MCAP/CSV file keeps: index to
+    stamp_ns), NaN equal to NaN.
+
+    Raises:
+        InputError: a field of the wrong type, ``omega`` not 3 numbers, negative counts,
+            ``end_ns < start_ns``, an unknown status.
+    """
+
+    index: int
+    start_ns: int
+    end_ns: int
+    frame_id: str
+    method: str
+    status: Status
+    omega: Any = _NAN3
+    contrast: float = math.nan
+    upper_bound: float = math.nan
+    gap: float = math.nan
+    iterations: int = 0
+    bound_evaluations: int = 0
+    n_events: int = 0
+    n_total: int = 0
+    seconds: float = 0.0
+    stamp_ns: int | None = None
+    capped: bool = False
+    error: str = ""
+    latency_s: float = math.nan
+    init: tuple[float, float, float] | None = None
+    worker_pid: int = 0
+    image: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.stamp_ns is None:
+            object.__setattr__(self, "stamp_ns", int(self.start_ns) + (int(self.end_ns)
+                                                                      - int(self.start_ns)) // 2)
+        for name in _INT_FIELDS:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise InputError(f"WindowResult.{name} must be an integer, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        for name in _COUNT_FIELDS:
+            if getattr(self, name) < 0:
+                raise InputError(f"WindowResult.{name} must be >= 0, got {getattr(self, name)}")
+        if self.end_ns < self.start_ns:
+            raise InputError(f"WindowResult: end_ns={self.end_ns} is before "
+                             f"start_ns={self.start_ns}")
+        for name in _FLOAT_FIELDS:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise InputError(f"WindowResult.{name} must be a number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        for name in ("frame_id", "method"):
+            if not isinstance(getattr(self, name), str):
+                raise InputError(f"WindowResult.{name} must be a string, "
+                                 f"got {getattr(self, name)!r}")
+        try:
+            object.__setattr__(self, "status", Status(self.status))
+        except ValueError:
+            raise InputError(f"WindowResult.status {self.status!r} is not one of "
+                             f"{', '.join(s.value for s in Status)}") from None
+        try:
+            w = np.array(self.omega, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise InputError(f"WindowResult.omega must be 3 numbers, got "
+                             f"{self.omega!r}") from None
+        if w.shape != (3,):
+            raise InputError(f"WindowResult.omega must be 3 numbers (wx, wy, wz), got {w.size}")
+        w.setflags(write=False)
+        object.__setattr__(self, "omega", w)
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def solved(cls, *, index: int, start_ns: int, end_ns: int, frame_id: str,
+               result: SolveResult, contrast: float, n_total: int, **kw: Any) -> WindowResult:
+        """A solved window: identity plus ``result``'s numbers.
+
+        Args:
+            result: the solver's :class:`SolveResult`.
+            contrast: the discrete contrast at ``result.omega``.
+            n_total: events in the window before the cap.
+            kw: ``stamp_ns``, ``capped``, ``latency_s``, ``init``, ``worker_pid``,
+                ``image``.
+        """
+        return cls(index=index, start_ns=start_ns, end_ns=end_ns, frame_id=frame_id,
+                   method=result.method, status=result.status, omega=result.omega,
+                   contrast=float(contrast), upper_bound=float(result.upper_bound),
+                   gap=float(result.gap), iterations=int(result.iterations),
+                   bound_evaluations=int(result.bound_evaluations),
+                   n_events=int(result.n_events), n_total=int(n_total),
+                   seconds=float(result.seconds), **kw)
+
+    # ------------------------------------------------------------------- properties
+    @property
+    def ok(self) -> bool:
+        """Whether the window has an estimate (its status is not skipped / error)."""
+        return self.status.solved
+
+    @property
+    def certified(self) -> bool:
+        """Whether the estimate is a certified global optimum."""
+        return self.status.certified
+
+    @property
+    def centre_ns(self) -> int:
+        """The window's centre in the events' clock, ns."""
+        return int(self.start_ns) + (int(self.end_ns) - int(self.start_ns)) // 2
+
+    # ---------------------------------------------------------------- conversions
+    RECORD_FIELDS = ("index", "start_ns", "end_ns", "stamp_ns", "frame_id", "omega",
+                     "contrast", "upper_bound", "gap", "status", "iterations",
+                     "bound_evaluations", "n_events", "n_total", "seconds", "method")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict of the record fields (``omega`` 3 floats, ``status`` a string)."""
+        d = {name: getattr(self, name) for name in self.RECORD_FIELDS}
+        d["omega"] = [float(v) for v in self.omega]
+        d["status"] = str(self.status)
+        return d
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, WindowResult):
+            return NotImplemented
+        for name in self.RECORD_FIELDS:
+            a, b = getattr(self, name), getattr(other, name)
+            if name == "omega":
+                if not np.array_equal(a, b, equal_nan=True):
+                    return False
+            elif isinstance(a, float):
+                if not (a == b or (math.isnan(a) and math.isnan(b))):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+

@@ -3,8 +3,11 @@
     ros2 launch cm_bnb_ros rotation_estimator.launch.py [params_file:=/path/to.yaml]
         [events_topic:=/event_camera/events] [camera_info_topic:=]
 
-Needs a ROS install with launch / launch_ros (not on PyPI: this file is not used by the
-tests, which start the node through its console script).
+Needs launch / launch_ros: a ROS 2 Jazzy install, or the venv of scripts/setup.sh (which
+installs them from the vendored upstream sources). test/node/test_ros2_cli.py launches it
+with and without these arguments. On Ctrl-C launch sends SIGINT; the node finishes or
+reports its windows in flight within its shutdown_timeout_s (10 s in the shipped YAML),
+before launch's SIGTERM escalation (sigterm_timeout, 15 s) would end it.
 """
 
 import os

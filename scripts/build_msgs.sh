@@ -18,6 +18,10 @@
 #   CM_BNB_MSGS_FORCE=1    rebuild even when up to date
 #   CM_BNB_SKIP_MSGS=1     do nothing
 #   JOBS                   make -j (default 2)
+#   CM_BNB_EXTRA_IFACES    more interface packages to build the same way, from another
+#                          folder: "name|source_dir|deps|version" entries separated by ';'
+#                          (source_dir holds msg/ and/or srv/; used by
+#                          scripts/install_ros2_tools.sh for composition_interfaces)
 #
 # The pip wheels' CMake exports name include paths of the machine that built them
 # (/opt/python/cp311-cp311/include/python3.11 and .../numpy/_core/include). The generated
@@ -48,14 +52,33 @@ die() { printf '[msgs] ERROR: %s\n' "$*" >&2; exit 1; }
 declare -A VERSION=([event_camera_msgs]=1.1.0 [event_array_msgs]=1.0.0 [dvs_msgs]=2.0.0)
 declare -A DEPS=([event_camera_msgs]="std_msgs" [event_array_msgs]="std_msgs"
                  [dvs_msgs]="std_msgs builtin_interfaces")
+declare -A SRC=([event_camera_msgs]="$MSG_SRC/event_camera_msgs"
+               [event_array_msgs]="$MSG_SRC/event_array_msgs" [dvs_msgs]="$MSG_SRC/dvs_msgs")
 PKGS=(event_camera_msgs event_array_msgs dvs_msgs)
+if [[ -n "${CM_BNB_EXTRA_IFACES:-}" ]]; then
+    IFS=';' read -r -a _extra <<<"$CM_BNB_EXTRA_IFACES"
+    PKGS=()
+    for _e in "${_extra[@]}"; do
+        IFS='|' read -r _name _src _deps _ver <<<"$_e"
+        [[ -d "$_src" ]] || die "$_name: no source folder $_src"
+        SRC[$_name]="$_src"; DEPS[$_name]="$_deps"; VERSION[$_name]="$_ver"; PKGS+=("$_name")
+    done
+fi
+
+# The interface files of a package: msg/*.msg and srv/*.srv, relative to its folder.
+iface_files() {
+    local src="${SRC[$1]}" f
+    shopt -s nullglob
+    for f in "$src"/msg/*.msg "$src"/srv/*.srv; do echo "${f#"$src"/}"; done
+    shopt -u nullglob
+}
 
 # The stamp of a package: hash of its .msg files, its dependencies and the template.
 stamp_of() {
     local pkg="$1"
     {
         echo "template=$TEMPLATE_VERSION deps=${DEPS[$pkg]} version=${VERSION[$pkg]}"
-        for f in "$MSG_SRC/$pkg"/msg/*.msg; do echo "== $(basename "$f")"; cat "$f"; done
+        for f in $(iface_files "$pkg"); do echo "== $f"; cat "${SRC[$pkg]}/$f"; done
     } | sha256sum | cut -d' ' -f1
 }
 
@@ -66,13 +89,19 @@ importable() {
 import importlib, sys
 from rclpy.serialization import deserialize_message, serialize_message
 pkg = sys.argv[1]
-mod = importlib.import_module(pkg + ".msg")
-names = [n for n in dir(mod) if n[:1].isupper()]
-assert names, "no message classes"
-for n in names:
-    cls = getattr(mod, n)
-    m = cls()
-    assert type(deserialize_message(serialize_message(m), cls)) is cls
+found = 0
+for kind in ("msg", "srv"):
+    try:
+        mod = importlib.import_module(pkg + "." + kind)
+    except ModuleNotFoundError:
+        continue
+    for n in [n for n in dir(mod) if n[:1].isupper() and not n.startswith("Metaclass")]:
+        cls = getattr(mod, n)
+        parts = [cls.Request, cls.Response] if hasattr(cls, "Request") else [cls]
+        for c in parts:
+            assert type(deserialize_message(serialize_message(c()), c)) is c
+            found += 1
+assert found, "no interface classes"
 EOF
 }
 
@@ -154,10 +183,10 @@ write_package() {
     local pkg="$1" src="$2"
     local msgs=() deps_xml="" f d
     rm -rf "$src"
-    mkdir -p "$src/msg"
-    for f in "$MSG_SRC/$pkg"/msg/*.msg; do
-        cp "$f" "$src/msg/"
-        msgs+=("msg/$(basename "$f")")
+    for f in $(iface_files "$pkg"); do
+        mkdir -p "$src/$(dirname "$f")"
+        cp "${SRC[$pkg]}/$f" "$src/$f"
+        msgs+=("$f")
     done
     for d in ${DEPS[$pkg]}; do deps_xml+="  <depend>$d</depend>"$'\n'; done
     cat >"$src/package.xml" <<EOF
@@ -165,7 +194,7 @@ write_package() {
 <package format="3">
   <name>$pkg</name>
   <version>${VERSION[$pkg]}</version>
-  <description>$pkg messages, built by cm_bnb_ros (scripts/build_msgs.sh) from its .msg definitions</description>
+  <description>$pkg interfaces, built by cm_bnb_ros (scripts/build_msgs.sh) from their .msg/.srv definitions</description>
   <maintainer email="cm_bnb_ros@example.com">cm_bnb_ros maintainers</maintainer>
   <license>Apache-2.0</license>
   <buildtool_depend>ament_cmake</buildtool_depend>

@@ -88,6 +88,12 @@ for exe in cm-bnb rotation_estimator; do
     fi
     [[ -e "$VENV/bin/$exe" ]] || die "console script $VENV/bin/$exe is missing after install"
 done
+# `ros2 run cm_bnb_ros <exe>` looks in <prefix>/lib/cm_bnb_ros (the ament_python layout).
+mkdir -p "$VENV/lib/cm_bnb_ros"
+for exe in cm-bnb rotation_estimator; do
+    [[ -e "$VENV/lib/cm_bnb_ros/$exe" && ! -L "$VENV/lib/cm_bnb_ros/$exe" ]] \
+        || ln -sfn "../../bin/$exe" "$VENV/lib/cm_bnb_ros/$exe"
+done
 
 # ament resources: setuptools' editable (PEP 660) wheels leave data_files out, so the
 # venv would lack what setup.py's data_files give a colcon install. Link them in, file by
@@ -110,7 +116,11 @@ for sub in config:yaml launch:launch.py; do
 done
 log "ament: $SHARE/cm_bnb_ros linked to the repository (set AMENT_PREFIX_PATH=$VENV to use it)"
 
+# --- 6. the ros2 command line and launch (vendored upstream source; not on PyPI) ---------
+VENV="$VENV" bash "$REPO/scripts/install_ros2_tools.sh"
+
 log "done: venv $VENV"
 log "  $("$VPY" -c 'import rclpy, numpy, numba; print("rclpy ok; numpy", numpy.__version__, "; numba", numba.__version__)')"
 log "  console scripts: $VENV/bin/cm-bnb, $VENV/bin/rotation_estimator"
+[[ -x "$VENV/bin/ros2" ]] && log "  ros2: $VENV/bin/ros2 (with AMENT_PREFIX_PATH=$VENV: ros2 run / launch cm_bnb_ros ...)"
 log "  run the tests with: bash scripts/run_tests.sh"

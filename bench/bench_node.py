@@ -3,7 +3,7 @@
 
 For each configuration (bag, replay rate, pool size, method, event cap) this script runs,
 as separate processes on a private ROS domain limited to localhost (like
-``test/test_node_e2e.py``):
+``test/node/test_node_e2e.py``):
 
 * the node (``python -m cm_bnb_ros.node.rotation_estimator --ros-args --params-file P``,
   the calibration of ``config/rotation_estimator.yaml``, which is the bags' camera),
@@ -174,7 +174,8 @@ class RunResult:
 
 # ----------------------------------------------------------------------------- the bag
 def load_bag(path: str) -> BagInfo:
-    from cm_bnb_ros.io.bags import open_bag, read_events
+    from cm_bnb_ros.io.bag_events import read_events
+    from cm_bnb_ros.io.bags import open_bag
     from cm_bnb_ros.pipeline.windows import WindowCutter
 
     ev = read_events(REPO / path, EVENTS_TOPIC)[0]
@@ -694,9 +695,16 @@ def main(argv=None) -> int:
         return rewrite(Path(args.from_json), Path(args.out), args.plot)
 
     cfgs = configs(args)
+    cores = len(os.sched_getaffinity(0))
+    too_big = [c for c in cfgs if c.pool > cores]
+    if too_big:
+        # the node refuses pool_size * numba_threads above the cores (exit status 2)
+        print(f"[bench] skipping {len(too_big)} run(s) with pool > {cores} available core(s): "
+              + "; ".join(c.name for c in too_big), flush=True)
+        cfgs = [c for c in cfgs if c.pool <= cores]
     t0 = time.monotonic()
     meta = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-            "cores": len(os.sched_getaffinity(0)), "python": platform.python_version(),
+            "cores": cores, "python": platform.python_version(),
             "date": _dt.datetime.now().strftime("%Y-%m-%d %H:%M"),
             "load_start": list(os.getloadavg()), "others_start": other_processes()}
     env = ros_env()

@@ -4,7 +4,8 @@ Windows: the real Event Camera Dataset windows in ``../shared/data/real`` (unifo
 subsampled to each size that they hold) and synthetic DAVIS240C windows of 5k-50k events.
 Every BnB run has a time limit, so the table reports its status and the gap it reached.
 
-Run:  .venv/bin/python bench/bench_solver.py [--bnb-time 20] [--cont-time 10] [--sizes 5000,10000,25000,50000]
+Run:  .venv/bin/python bench/bench_solver.py [--bnb-time 20] [--cont-time 10]
+      [--sizes 5000,10000,25000,50000]
 Writes ``bench/results/solver.md`` and ``bench/results/solver.json``.
 """
 
@@ -25,7 +26,7 @@ sys.path.insert(0, str(REPO))
 from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb  # noqa: E402
 from cm_bnb_ros.core.camera import DAVIS240C  # noqa: E402
 from cm_bnb_ros.core.images import discrete_contrast  # noqa: E402
-from cm_bnb_ros.core.local import solve_local  # noqa: E402
+from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
 from cm_bnb_ros.core.problem import Problem  # noqa: E402
 from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
 
@@ -40,6 +41,7 @@ PAPER_LOCAL_S = 30.0  # ~30 s for the local solver (fmincon CG)
 
 
 def windows(sizes: list[int], t_ref: str = "start"):
+    """``(name, N, Problem)`` of every benchmark window (real ones where the data exist)."""
     for name in ("stppp_dynamic_rotation", "stppp_shapes_rotation", "eventemin_poster_6dof"):
         f = SHARED / name / "events.txt"
         if not f.exists():
@@ -47,8 +49,9 @@ def windows(sizes: list[int], t_ref: str = "start"):
         d = np.loadtxt(f)
         for n in sizes:
             if n <= len(d):
-                yield name, n, Problem.from_events(d[:, 0], d[:, 1].astype(np.int64), d[:, 2].astype(np.int64),
-                                                   DAVIS240C, max_events=n, seed=0, t_ref=t_ref)
+                yield name, n, Problem.from_events(d[:, 0], d[:, 1].astype(np.int64),
+                                                   d[:, 2].astype(np.int64), DAVIS240C,
+                                                   max_events=n, seed=0, t_ref=t_ref)
     for n in sizes:
         t, x, y, _ = synthetic_events(DAVIS240C, [1.0, -2.0, 1.5], n, 0.01, n_segments=40,
                                       noise_fraction=0.05, seed=n)
@@ -57,8 +60,10 @@ def windows(sizes: list[int], t_ref: str = "start"):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bnb-time", type=float, default=20.0, help="time limit of each CMBnB2 run, s")
-    ap.add_argument("--cont-time", type=float, default=10.0, help="time limit of each CMBnB1 run, s")
+    ap.add_argument("--bnb-time", type=float, default=20.0,
+                    help="time limit of each CMBnB2 run, s")
+    ap.add_argument("--cont-time", type=float, default=10.0,
+                    help="time limit of each CMBnB1 run, s")
     ap.add_argument("--sizes", default="5000,10000,25000,50000")
     ap.add_argument("--rel-tol", type=float, default=0.01, help="BnB relative tolerance")
     ap.add_argument("--t-ref", choices=("start", "middle"), default="start",
@@ -71,50 +76,58 @@ def main() -> int:
     t, x, y, _ = synthetic_events(DAVIS240C, [1, 0, 0], 500, 0.01, seed=1)
     wp = Problem.from_events(t, x, y, DAVIS240C)
     solve_bnb(wp, BnBConfig(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=30))
-    solve_bnb(wp, BnBConfig(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=5, objective="continuous"))
-    solve_local(wp, "gd")
-    solve_local(wp, "rw")
+    solve_bnb(wp, BnBConfig(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=5,
+                            objective="continuous"))
+    solve_local(wp, LocalConfig(method="gd"))
+    solve_local(wp, LocalConfig(method="rw"))
     rows = []
     wanted = set(args.methods.split(","))
     for name, n, p in windows(sizes, args.t_ref):
         r_max = R_MAX[name]
         runs = [
             ("CMBnB2", lambda: solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=args.rel_tol,
-                                                       time_limit=args.bnb_time))),
+                                                      time_limit=args.bnb_time))),
             ("CMBnB1", lambda: solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=args.rel_tol,
-                                                       objective="continuous", time_limit=args.cont_time,
-                                                       local_incumbent=False))),
-            ("CMGD1", lambda: solve_local(p, "gd", r_max=r_max)),
-            ("CMRW1", lambda: solve_local(p, "rw", r_max=r_max)),
+                                                      objective="continuous",
+                                                      time_limit=args.cont_time,
+                                                      local_incumbent=False))),
+            ("CMGD1", lambda: solve_local(p, LocalConfig(method="gd", r_max=r_max))),
+            ("CMRW1", lambda: solve_local(p, LocalConfig(method="rw", r_max=r_max))),
         ]
         for label, fn in runs:
             if label not in wanted:
                 continue
             r = fn()
             c_disc = discrete_contrast(p, r.omega)
-            row = dict(window=name, n=p.n_events, r_max=round(r_max, 3), method=label, status=r.status,
-                       seconds=round(r.seconds, 3), iterations=r.iterations,
-                       bound_evaluations=r.bound_evaluations, contrast_discrete=round(c_disc, 5),
-                       objective=round(r.contrast if r.objective == "discrete" else r.extra.get("objective_value", r.contrast), 5),
+            objective = (r.contrast if r.objective == "discrete"
+                         else r.extra.get("objective_value", r.contrast))
+            paper_s = PAPER_BNB_S if label.startswith("CMBnB") else PAPER_LOCAL_S
+            row = dict(window=name, n=p.n_events, r_max=round(r_max, 3), method=label,
+                       status=str(r.status), seconds=round(r.seconds, 3),
+                       iterations=r.iterations, bound_evaluations=r.bound_evaluations,
+                       contrast_discrete=round(c_disc, 5), objective=round(objective, 5),
                        upper_bound=None if np.isnan(r.upper_bound) else round(r.upper_bound, 5),
-                       rel_gap=None if np.isnan(r.gap) else round(r.gap / max(abs(r.contrast), 1e-12), 4),
+                       rel_gap=(None if np.isnan(r.gap)
+                                else round(r.gap / max(abs(r.contrast), 1e-12), 4)),
                        omega=[round(float(v), 3) for v in r.omega],
-                       paper_ratio=(round((PAPER_BNB_S if label.startswith("CMBnB") else PAPER_LOCAL_S)
-                                          / max(r.seconds, 1e-9), 1)
+                       paper_ratio=(round(paper_s / max(r.seconds, 1e-9), 1)
                                     if r.status in ("optimal", "converged") else None))
             rows.append(row)
             print(json.dumps(row), flush=True)
-    head = ("| window | N | r_max rad/s | method | status | s | iters | bound evals | C_d(omega) | rel gap | omega rad/s | paper s / ours |\n"
+    head = ("| window | N | r_max rad/s | method | status | s | iters | bound evals | C_d(omega) "
+            "| rel gap | omega rad/s | paper s / ours |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
-        lines.append(f"| {r['window']} | {r['n']} | {r['r_max']} | {r['method']} | {r['status']} | {r['seconds']} | "
-                     f"{r['iterations']} | {r['bound_evaluations']} | {r['contrast_discrete']} | {r['rel_gap']} | "
-                     f"{r['omega']} | {r['paper_ratio']} |")
+        lines.append(f"| {r['window']} | {r['n']} | {r['r_max']} | {r['method']} | {r['status']} "
+                     f"| {r['seconds']} | {r['iterations']} | {r['bound_evaluations']} "
+                     f"| {r['contrast_discrete']} | {r['rel_gap']} | {r['omega']} "
+                     f"| {r['paper_ratio']} |")
     meta = (f"Machine: {platform.processor() or platform.machine()}, 1 core used (numba serial), "
-            f"python {platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; t_ref={args.t_ref}; BnB rel_tol={args.rel_tol}, "
-            f"CMBnB2 time limit {args.bnb_time} s, CMBnB1 {args.cont_time} s. 'paper s / ours' compares with ~300 s "
-            f"(CMBnB, 50k events) or ~30 s (local); a BnB that stopped on its time limit is NOT exact: read its gap.")
+            f"python {platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; "
+            f"t_ref={args.t_ref}; BnB rel_tol={args.rel_tol}, CMBnB2 time limit {args.bnb_time} s, "
+            f"CMBnB1 {args.cont_time} s. 'paper s / ours' compares with ~300 s (CMBnB, 50k events) "
+            "or ~30 s (local); a BnB that stopped on its time limit is NOT exact: read its gap.")
     table = "\n".join(lines)
     print(meta)
     print(table)

@@ -16,7 +16,8 @@ import os
 from pathlib import Path
 
 _DEFAULT_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cm_bnb_ros" / "numba"
-CACHE_DIR = Path(os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("CM_BNB_NUMBA_CACHE_DIR") or _DEFAULT_CACHE)
+CACHE_DIR = Path(os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("CM_BNB_NUMBA_CACHE_DIR")
+                 or _DEFAULT_CACHE)
 os.environ.setdefault("NUMBA_CACHE_DIR", str(CACHE_DIR))
 
 import numba  # noqa: E402  (must follow the cache-dir set-up)

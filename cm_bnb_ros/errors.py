@@ -7,6 +7,7 @@ input also derive from :class:`ValueError` so that generic callers keep working.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 
 __all__ = [
@@ -17,6 +18,9 @@ __all__ = [
     "BagError",
     "SolverError",
 ]
+
+
+_PLACEHOLDER = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
 
 
 class CmBnbError(Exception):
@@ -32,7 +36,8 @@ class ConfigError(CmBnbError, ValueError):
 
     Args:
         detail: what is wrong; with ``key``, the text that follows the setting's name
-            (e.g. ``"must be > 0 seconds; got -1"``).
+            (e.g. ``"must be > 0 seconds; got -1"``); another setting it names is written
+            ``{its_key}`` (an identifier in braces) so that front ends rename it too.
         key: the setting's key in the config object that owns the check (e.g.
             ``"time_limit_s"`` of :class:`~cm_bnb_ros.pipeline.solving.SolveSettings`),
             or None. Front ends name the setting their own way with :meth:`renamed`
@@ -44,14 +49,19 @@ class ConfigError(CmBnbError, ValueError):
     def __init__(self, detail: str, key: str | None = None) -> None:
         self.detail = str(detail)
         self.key = key
-        super().__init__(f"{key} {self.detail}" if key else self.detail)
+        super().__init__(self._text({}))
+
+    def _text(self, names: Mapping[str, str]) -> str:
+        # other settings named in the detail: "{rel_tol}"
+        detail = _PLACEHOLDER.sub(lambda m: names.get(m.group(1), m.group(1)), self.detail)
+        if self.key is None:
+            return detail
+        return f"{names.get(self.key, self.key)} {detail}"
 
     def renamed(self, names: Mapping[str, str]) -> str:
-        """The message with the setting named as ``names[key]`` says (unchanged when the
-        key is absent from ``names`` or there is no key)."""
-        if self.key is None or self.key not in names:
-            return str(self)
-        return f"{names[self.key]} {self.detail}"
+        """The message with every setting named as ``names`` says: the key, and any other
+        setting the detail names as ``{key}`` (unchanged where ``names`` lacks it)."""
+        return self._text(names)
 
 
 class DecodeError(InputError):

@@ -77,7 +77,9 @@ def point_events(omega, n: int, duration: float, *, n_points: int = N_POINTS, se
         u = CAMERA.project(bt)
         xi, yi = np.floor(u[:, 0] + 0.5), np.floor(u[:, 1] + 0.5)
         ok = (bt[:, 2] > 0) & (xi >= 0) & (xi <= W - 1) & (yi >= 0) & (yi <= H - 1)
-        ts.append(t[ok]); xs.append(xi[ok]); ys.append(yi[ok])
+        ts.append(t[ok])
+        xs.append(xi[ok])
+        ys.append(yi[ok])
         have += int(ok.sum())
     t = np.concatenate(ts)[:n]
     x = np.concatenate(xs)[:n].astype(np.int64)

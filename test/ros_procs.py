@@ -1,5 +1,5 @@
 """Child processes for the tests and benchmarks that run the node, ``cm-bnb replay`` and
-``cm-bnb record`` over DDS on loopback (used by test/test_node_*.py and bench/bench_node.py).
+``cm-bnb record`` over DDS on loopback (used by test/node/test_node_*.py and bench/bench_node.py).
 """
 
 from __future__ import annotations

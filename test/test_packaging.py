@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 import cm_bnb_ros
-from conftest import REPO_ROOT, SHARED_REASON, requires_shared, shared_dir
+from conftest import REPO_ROOT, SHARED_REASON, shared_dir
 
 
 def _installed_version():
@@ -66,7 +66,7 @@ def test_console_scripts_registered_and_installed():
 
 
 def test_installed_share_files():
-    """pip's install of data_files makes the environment an ament prefix for the package."""
+    """``pip``'s install of data_files makes the environment an ament prefix for the package."""
     share = Path(sys.prefix) / "share"
     if not (share / "cm_bnb_ros").is_dir():
         pytest.skip("package not installed into this environment's prefix")
@@ -74,16 +74,28 @@ def test_installed_share_files():
     assert (share / "cm_bnb_ros/package.xml").is_file()
 
 
-def test_shared_dir_is_beside_the_repo():
+def test_shared_data_tests_skip_with_the_reason_in_a_clone_without_shared(tmp_path):
+    """A user's clone has no ../shared: each way of marking a test skips it, saying why."""
+    import shutil
+    import subprocess
+
+    clone = tmp_path / "clone"
+    (clone / "test").mkdir(parents=True)
+    shutil.copy(REPO_ROOT / "test" / "conftest.py", clone / "test" / "conftest.py")
+    (clone / "test" / "test_uses_shared.py").write_text(
+        "import pytest\n"
+        "from conftest import requires_shared\n\n"
+        "@requires_shared\n"
+        "def test_decorator():\n    raise AssertionError('ran without shared')\n\n"
+        "@pytest.mark.requires_shared\n"
+        "def test_marker():\n    raise AssertionError('ran without shared')\n\n"
+        "def test_fixture(shared):\n    raise AssertionError('ran without shared')\n\n"
+        "def test_plain():\n    pass\n")
+    (clone / "pytest.ini").write_text("[pytest]\nmarkers =\n    requires_shared: needs shared\n")
+    assert not (tmp_path / "shared").exists()
+    out = subprocess.run([sys.executable, "-m", "pytest", "-rs", "-p", "no:cacheprovider",
+                          "test"], cwd=clone, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "1 passed, 3 skipped" in out.stdout, out.stdout
+    assert out.stdout.count(SHARED_REASON) == 3, out.stdout
     assert shared_dir() == REPO_ROOT.parent / "shared"
-
-
-@requires_shared
-def test_requires_shared_runs_only_with_shared():
-    assert shared_dir().is_dir()
-
-
-@pytest.mark.requires_shared
-def test_requires_shared_marker(shared):
-    assert shared == shared_dir()
-    assert SHARED_REASON.startswith("needs ../shared")

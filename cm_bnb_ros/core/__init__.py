@@ -1,0 +1,33 @@
+"""The mathematics of the estimator, ROS-free: globally optimal contrast maximisation.
+
+Modules (the layering runs top to bottom; none imports one listed below it):
+
+* :mod:`~cm_bnb_ros.core.result` -- ``Status``, ``SolveResult``, ``WindowResult``: what a
+  solve and a window end with (imports nothing of the solver).
+* :mod:`~cm_bnb_ros.core.camera` -- ``CameraModel`` (pinhole + plumb_bob), undistortion
+  into bearings; pickles without its cached tables.
+* :mod:`~cm_bnb_ros.core.problem` -- ``Problem`` (one window as bearings and times) and
+  ``subsample_indices``, the one subsampling rule.
+* :mod:`~cm_bnb_ros.core.warp` -- the rotational warp (eqs. 8-9) and its sign convention.
+* :mod:`~cm_bnb_ros.core.synthetic` -- small synthetic windows with a known rotation.
+* :mod:`~cm_bnb_ros.core.images` -- discrete and continuous event images and contrasts.
+* :mod:`~cm_bnb_ros.core.geometry` -- the disc of every event over a box of angular
+  velocities (eqs. 18-22), pixel ranges and blocks, and what the bounds share.
+* :mod:`~cm_bnb_ros.core.bounds_discrete` -- ``DiscreteBounder``: sure/maybe (default),
+  disc-max and R-IQP bounds of the discrete contrast, with their proofs.
+* :mod:`~cm_bnb_ros.core.bounds_incremental` -- ``IncrementalDiscreteBounder``: the
+  sure/maybe bound reusing a box's classification in its sub-boxes (the BnB's fast path).
+* :mod:`~cm_bnb_ros.core.bounds_continuous` -- ``ContinuousBounder``: bounds of the
+  continuous contrast.
+* :mod:`~cm_bnb_ros.core.local` -- ``LocalConfig`` and ``solve_local``: the CMGD / CMRW
+  local baselines (conjugate gradient); its kernel is in ``_local_kernels``.
+* :mod:`~cm_bnb_ros.core.smooth` -- the C1 cut-Gaussian objective and its Newton ascent;
+  its kernels are in ``_smooth_kernels``.
+* :mod:`~cm_bnb_ros.core.multistart` -- the BnB's primal heuristics (local ascents, the
+  multistart grid).
+* :mod:`~cm_bnb_ros.core.bnb` -- ``BnBConfig`` and ``solve_bnb``: branch-and-bound
+  (Algorithm 1).
+
+Numba kernels are private (``_name``) behind validated public functions and compile at
+their first call (:mod:`cm_bnb_ros._numba`), never at import.
+"""

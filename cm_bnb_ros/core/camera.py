@@ -12,7 +12,7 @@ projected with ``K`` onto the same ``width x height`` grid.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 
 import numpy as np
@@ -33,6 +33,9 @@ def _finite(name: str, value: float) -> float:
 class CameraModel:
     """Intrinsics ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` (pixels), image size and
     plumb_bob distortion ``(k1, k2, p1, p2, k3)``.
+
+    A model pickles as its fields only (the cached :attr:`bearing_table` is left out and
+    rebuilt on first use), so sending one to a worker process costs a few hundred bytes.
 
     Raises:
         InputError: a non-finite value, ``fx <= 0``, ``fy <= 0``, a non-positive size, or a
@@ -63,6 +66,16 @@ class CameraModel:
                 f"distortion must be five numbers k1,k2,p1,p2,k3 (plumb_bob); got {len(d)}")
         object.__setattr__(self, "dist", tuple(_finite(f"dist[{i}]", x) for i, x in enumerate(d)))
 
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict:
+        """The fields only (no cached tables)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def __setstate__(self, state: dict) -> None:
+        """Restore the fields (already checked when the model was made)."""
+        for f in fields(self):
+            object.__setattr__(self, f.name, state[f.name])
+
     # ------------------------------------------------------------------ basics
     @property
     def n_pixels(self) -> int:
@@ -91,6 +104,7 @@ class CameraModel:
 
         Args:
             x, y: float arrays (N,), undistorted pixel coordinates.
+
         Returns:
             (xd, yd): float64 arrays (N,), distorted pixel coordinates.
         """
@@ -108,8 +122,10 @@ class CameraModel:
 
         Args:
             x, y: arrays (N,), raw pixel coordinates (pixels).
+
         Returns:
             (xn, yn): float64 arrays (N,), normalised coordinates (``z = 1`` plane).
+
         Raises:
             InputError: the inversion does not converge (a distortion model that folds over
                 inside the image).
@@ -146,6 +162,7 @@ class CameraModel:
 
         Args:
             x, y: arrays (N,), raw (distorted) pixel coordinates.
+
         Returns:
             float64 array (N, 3), C-contiguous, unit norm, z > 0.
         """

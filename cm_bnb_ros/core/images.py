@@ -159,11 +159,17 @@ def continuous_image(problem: Problem, omega, sigma: float = 1.0,
     """Continuous event image ``H_c(.; omega)``: float64 (height, width).
 
     Args:
+        problem: the window of events.
+        omega: (3,) angular velocity, rad/s, camera optical frame.
         sigma: Gaussian bandwidth, pixels (> 0).
         truncate: kernel support radius in units of sigma (> 0).
+
+    Raises:
+        InputError: non-finite ``omega``, or a bad sigma or truncate.
     """
     if not (sigma > 0 and math.isfinite(sigma)) or not (truncate > 0 and math.isfinite(truncate)):
-        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, truncate={truncate})")
+        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
+                         f"truncate={truncate})")
     cam = problem.camera
     img = np.zeros((cam.height, cam.width), np.float64)
     _continuous_image_kernel(_warp(problem, omega), float(sigma), float(truncate * sigma), img)
@@ -200,10 +206,12 @@ def binned_sums_of_squares(problem: Problem, omegas, cell: int
         problem: the window.
         omegas: float (M, 3) angular velocities, rad/s, finite.
         cell: cell side, pixels (integer >= 1; 1 gives the discrete image's own S).
+
     Returns:
         ``(S, n_in)``, float64 (M,) each: ``S[m] = sum_c B_c(omega_m)^2`` where ``B_c``
         counts the events whose landing pixel (as in ``H_d``) lies in cell ``c``, and
         ``n_in[m]`` the events landing inside the image (the others count nowhere).
+
     Raises:
         InputError: ``omegas`` not (M, 3) finite, or a bad ``cell``.
     """

@@ -25,20 +25,9 @@ behind the camera count nowhere). ``u'_i = pi(K exp([omega t_i]x) b_i)`` is the 
 
 Gradient
 --------
-``dC/domega = (2/P) sum_j (H_j - mu) dH_j/domega`` and, for the reward, the pixel weight
-``2 (H_j - mu) / P`` becomes ``2 (H_j - mu) / P + (exp(H_j) - exp(-H_j)) / P``. With
-``grad_u g(x_j - u) = g(x_j - u) (x_j - u) / sigma^2`` the kernel makes two passes:
-
-1. splat ``H`` (storing each event's rotated ray ``v_i`` and pixel ``u'_i``);
-2. per event, gather ``a_i = sum_j W_j grad_u g(x_j - u'_i)`` over its support pixels and
-   chain it through ``du'/domega``.
-
-The rotation derivative is exact: with ``phi = omega t``,
-``d/domega [exp([phi]x) b] = -exp([phi]x) [b]x J_r(phi) t`` where
-``J_r(phi) = I - (1 - cos th)/th^2 [phi]x + (th - sin th)/th^3 [phi]x^2`` (series for small
-``th``). Writing ``q = (du'/dv)^T a`` (the projection's transpose Jacobian) and using
-``exp([phi]x) [b]x = [v]x exp([phi]x)`` and ``exp(-[phi]x) J_l = J_r``, the event's
-contribution reduces to ``-t_i J_r(phi_i) (q x v_i)``, so no 3x3 matrix is formed.
+The exact gradient of both objectives (the derivation is in the docstring of the private
+kernel module :mod:`cm_bnb_ros.core._local_kernels`) comes from one numba pass that splats
+``H`` and one that gathers each event's pixel weights and chains them through the warp.
 
 **Truncation.** The truncated kernel jumps from ``g(truncate sigma)`` to 0 at the support
 radius, so ``C`` is piecewise smooth with small discontinuities (of relative size
@@ -52,201 +41,27 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
-from cm_bnb_ros._numba import kernel
+from cm_bnb_ros.core._local_kernels import _objective_grad_kernel
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, discrete_contrast
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
-from cm_bnb_ros.core.warp import _rodrigues_coeffs, _rotate_one
 from cm_bnb_ros.errors import InputError, SolverError
 
 __all__ = [
-    "continuous_contrast_and_grad", "reward_and_grad", "solve_local", "warm_up", "LOCAL_METHODS",
+    "continuous_contrast_and_grad", "reward_and_grad", "solve_local", "warm_up", "LocalConfig",
+    "LOCAL_METHODS",
 ]
 
 #: Local methods: ``"gd"`` maximises the contrast (CMGD), ``"rw"`` the reward (CMRW).
 LOCAL_METHODS = ("gd", "rw")
-# Probe lengths after a failed CG line search: h * 2**k for k = _PROBE_UP ... -_PROBE_DOWN,
-# with h the omega change that moves the latest event by about one sigma.
+
+
 class _OutOfTime(Exception):
     """Raised inside the objective when ``time_limit`` has run out (never escapes)."""
-
-
-_PROBE_UP = 2
-_PROBE_DOWN = 12
-
-
-# ----------------------------------------------------------------------------- kernels
-@kernel
-def _jr_coeffs(theta):
-    """((1 - cos th)/th^2, (th - sin th)/th^3), accurate for small th."""
-    if theta < 1e-3:
-        t2 = theta * theta
-        return 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0
-    s1, s2 = _rodrigues_coeffs(theta)
-    return s2, (1.0 - s1) / (theta * theta)
-
-
-@kernel
-def _objective_grad_kernel(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, radius, reward,
-                           img, grad):
-    """Continuous contrast (``reward`` False) or reward (True) and its gradient.
-
-    Args:
-        img: float64 (height, width) scratch; on exit, the pixel weights ``dObjective/dH_j``.
-        grad: float64 (3,) output, the gradient w.r.t. omega.
-    Returns:
-        the objective value (float).
-    """
-    height, width = img.shape
-    n = t.shape[0]
-    p = float(width * height)
-    norm = 1.0 / (2.0 * math.pi * sigma * sigma)
-    inv2s2 = 1.0 / (2.0 * sigma * sigma)
-    inv_s2 = 1.0 / (sigma * sigma)
-    r2max = radius * radius
-    m = int(math.floor(2.0 * radius)) + 3
-    ex = np.empty(m)
-    ey = np.empty(m)
-    uv = np.empty((n, 2))
-    vv = np.empty((n, 3))
-    ok = np.zeros(n, np.bool_)
-    for k in range(height):
-        for l in range(width):
-            img[k, l] = 0.0
-
-    # ---- pass 1: warp and splat H
-    for i in range(n):
-        ti = t[i]
-        vx, vy, vz = _rotate_one(bearings[i, 0], bearings[i, 1], bearings[i, 2],
-                                 wx * ti, wy * ti, wz * ti)
-        if vz <= 0.0:
-            continue
-        x = fx * vx / vz + cx
-        y = fy * vy / vz + cy
-        if not (x > -radius - 1.0 and x < width + radius and y > -radius - 1.0 and y < height + radius):
-            continue
-        x0 = max(0, int(math.ceil(x - radius)))
-        x1 = min(width - 1, int(math.floor(x + radius)))
-        y0 = max(0, int(math.ceil(y - radius)))
-        y1 = min(height - 1, int(math.floor(y + radius)))
-        if x0 > x1 or y0 > y1:
-            continue
-        ok[i] = True
-        uv[i, 0] = x
-        uv[i, 1] = y
-        vv[i, 0] = vx
-        vv[i, 1] = vy
-        vv[i, 2] = vz
-        for px in range(x0, x1 + 1):
-            dx = px - x
-            ex[px - x0] = math.exp(-dx * dx * inv2s2)
-        for py in range(y0, y1 + 1):
-            dy = py - y
-            ey[py - y0] = norm * math.exp(-dy * dy * inv2s2)
-        for py in range(y0, y1 + 1):
-            dy = py - y
-            dy2 = dy * dy
-            gy = ey[py - y0]
-            for px in range(x0, x1 + 1):
-                dx = px - x
-                if dx * dx + dy2 <= r2max:
-                    img[py, px] += gy * ex[px - x0]
-
-    # ---- objective and pixel weights W_j = dObjective/dH_j (stored in img)
-    total = 0.0
-    for k in range(height):
-        for l in range(width):
-            total += img[k, l]
-    mu = total / p
-    var = 0.0
-    extra = 0.0
-    for k in range(height):
-        for l in range(width):
-            h = img[k, l]
-            d = h - mu
-            var += d * d
-            w = 2.0 * d / p
-            if reward:
-                eh = math.exp(h)
-                emh = math.exp(-h)
-                extra += eh + emh
-                w += (eh - emh) / p
-            img[k, l] = w
-    value = var / p
-    if reward:
-        value += extra / p
-
-    # ---- pass 2: gather a_i = sum_j W_j grad_u g(x_j - u'_i) and chain through du'/domega
-    gx_acc = 0.0
-    gy_acc = 0.0
-    gz_acc = 0.0
-    for i in range(n):
-        if not ok[i]:
-            continue
-        x = uv[i, 0]
-        y = uv[i, 1]
-        x0 = max(0, int(math.ceil(x - radius)))
-        x1 = min(width - 1, int(math.floor(x + radius)))
-        y0 = max(0, int(math.ceil(y - radius)))
-        y1 = min(height - 1, int(math.floor(y + radius)))
-        for px in range(x0, x1 + 1):
-            dx = px - x
-            ex[px - x0] = math.exp(-dx * dx * inv2s2)
-        for py in range(y0, y1 + 1):
-            dy = py - y
-            ey[py - y0] = norm * math.exp(-dy * dy * inv2s2)
-        ax = 0.0
-        ay = 0.0
-        for py in range(y0, y1 + 1):
-            dy = py - y
-            dy2 = dy * dy
-            gy = ey[py - y0]
-            for px in range(x0, x1 + 1):
-                dx = px - x
-                if dx * dx + dy2 <= r2max:
-                    c = img[py, px] * gy * ex[px - x0]
-                    ax += c * dx
-                    ay += c * dy
-        if ax == 0.0 and ay == 0.0:
-            continue
-        ax *= inv_s2
-        ay *= inv_s2
-        vx = vv[i, 0]
-        vy = vv[i, 1]
-        vz = vv[i, 2]
-        # q = (du'/dv)^T a
-        iz = 1.0 / vz
-        qx = ax * fx * iz
-        qy = ay * fy * iz
-        qz = -(ax * fx * vx + ay * fy * vy) * iz * iz
-        # r = q x v
-        rx = qy * vz - qz * vy
-        ry = qz * vx - qx * vz
-        rz = qx * vy - qy * vx
-        # contribution -t J_r(phi) r, J_r = I - c2 [phi]x + c3 [phi]x^2
-        ti = t[i]
-        phx = wx * ti
-        phy = wy * ti
-        phz = wz * ti
-        th = math.sqrt(phx * phx + phy * phy + phz * phz)
-        c2, c3 = _jr_coeffs(th)
-        # s = phi x r ; u = phi x s
-        sx = phy * rz - phz * ry
-        sy = phz * rx - phx * rz
-        sz = phx * ry - phy * rx
-        ux = phy * sz - phz * sy
-        uy = phz * sx - phx * sz
-        uz = phx * sy - phy * sx
-        gx_acc -= ti * (rx - c2 * sx + c3 * ux)
-        gy_acc -= ti * (ry - c2 * sy + c3 * uy)
-        gz_acc -= ti * (rz - c2 * sz + c3 * uz)
-    grad[0] = gx_acc
-    grad[1] = gy_acc
-    grad[2] = gz_acc
-    return value
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -301,6 +116,85 @@ def _omega_scale(problem: Problem, sigma: float) -> float:
     return sigma / (max(cam.fx, cam.fy) * t_max)
 
 
+# ----------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class LocalConfig:
+    """Settings of :func:`solve_local` (checked here; numbers are stored as float / int).
+
+    Attributes:
+        method: ``"gd"`` (maximise the contrast, CMGD) or ``"rw"`` (the reward, CMRW); see
+            :data:`LOCAL_METHODS`.
+        sigma: Gaussian bandwidth, pixels (> 0, finite).
+        truncate: kernel support radius, sigmas (> 0, finite).
+        r_max: if given (> 0, finite), the final omega is clipped radially onto the ball
+            ``|omega| <= r_max``, rad/s (the search itself is unconstrained).
+        time_limit: seconds (> 0); when it runs out the best point evaluated so far is
+            returned with status ``"not_converged"``.
+        max_iterations: CG iterations plus probes at most, over all restarts (>= 1).
+        gtol: stop when the largest gradient component is below this (SciPy's ``gtol``, on
+            the objective's own scale; >= 0, finite).
+        probe_up, probe_down: after a failed CG line search, probe along the steepest
+            ascent at lengths ``h * 2**k`` for ``k = probe_up, ..., -probe_down`` (integers
+            >= 0; ``h`` moves the latest event by about one sigma, see :func:`solve_local`).
+
+    Raises:
+        InputError: a bad value of any of them (the messages name the setting).
+    """
+
+    method: str = "gd"
+    sigma: float = 1.0
+    truncate: float = DEFAULT_TRUNCATE
+    r_max: float | None = None
+    time_limit: float = math.inf
+    max_iterations: int = 200
+    gtol: float = 1e-6
+    probe_up: int = 2
+    probe_down: int = 12
+
+    def __post_init__(self) -> None:
+        method = self.method
+        if not isinstance(method, str) or method not in LOCAL_METHODS:
+            raise InputError(f"method must be one of {', '.join(LOCAL_METHODS)} (gd: contrast, "
+                             f"rw: reward); got {method!r}")
+        s, tr = _check_kernel(self.sigma, self.truncate)
+        max_iterations = self.max_iterations
+        try:
+            bad_it = (isinstance(max_iterations, bool) or int(max_iterations) != max_iterations
+                      or max_iterations < 1)
+        except (TypeError, ValueError, OverflowError):
+            bad_it = True
+        if bad_it:
+            raise InputError(f"max_iterations must be a positive integer; got {max_iterations!r}")
+        gtol = self.gtol
+        try:
+            gt = float(gtol)
+        except (TypeError, ValueError):
+            raise InputError(f"gtol must be a non-negative number; got {gtol!r}") from None
+        if not (math.isfinite(gt) and gt >= 0):
+            raise InputError(f"gtol must be a non-negative finite number; got {gtol!r}")
+        r_max = self.r_max
+        if r_max is not None:
+            try:
+                rm = float(r_max)
+            except (TypeError, ValueError):
+                raise InputError(f"r_max must be a positive number (rad/s); got {r_max!r}") from None
+            if not (math.isfinite(rm) and rm > 0):
+                raise InputError(f"r_max must be a positive finite radius (rad/s); got {r_max!r}")
+            object.__setattr__(self, "r_max", rm)
+        if not (self.time_limit > 0):
+            raise InputError(f"time_limit must be > 0 seconds; got {self.time_limit!r}")
+        for name in ("probe_up", "probe_down"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise InputError(f"{name} must be an integer >= 0; got {v!r}")
+            object.__setattr__(self, name, int(v))
+        object.__setattr__(self, "sigma", s)
+        object.__setattr__(self, "truncate", tr)
+        object.__setattr__(self, "max_iterations", int(max_iterations))
+        object.__setattr__(self, "gtol", gt)
+        object.__setattr__(self, "time_limit", float(self.time_limit))
+
+
 # ----------------------------------------------------------------------------- public API
 def continuous_contrast_and_grad(problem: Problem, omega, sigma: float = 1.0,
                                  truncate: float = DEFAULT_TRUNCATE) -> tuple[float, np.ndarray]:
@@ -311,10 +205,12 @@ def continuous_contrast_and_grad(problem: Problem, omega, sigma: float = 1.0,
         omega: (3,) angular velocity, rad/s, camera optical frame.
         sigma: Gaussian bandwidth, pixels (> 0).
         truncate: kernel support radius in sigmas (> 0).
+
     Returns:
         ``(C, dC/domega)``: float and float64 (3,). ``C`` equals
         :func:`cm_bnb_ros.core.images.continuous_contrast` (to rounding); the gradient
         ignores the truncation jumps (see the module docstring).
+
     Raises:
         InputError: non-finite ``omega``, ``sigma <= 0`` or ``truncate <= 0``.
     """
@@ -336,44 +232,37 @@ def reward_and_grad(problem: Problem, omega, sigma: float = 1.0,
     return _evaluate(problem, _check_vec3("omega", omega), s, tr, True)
 
 
-def solve_local(problem: Problem, method: str = "gd", start=None, sigma: float = 1.0,
-                truncate: float = DEFAULT_TRUNCATE, max_iterations: int = 200,
-                gtol: float = 1e-6, r_max: float | None = None,
-                time_limit: float = math.inf) -> SolveResult:
+def solve_local(problem: Problem, config: LocalConfig | None = None, start=None,
+                **settings) -> SolveResult:
     """Locally optimal CM by nonlinear conjugate gradient (CMGD / CMRW of the paper).
 
-    Maximises the continuous contrast (``method="gd"``) or the reward (``"rw"``) with
-    ``scipy.optimize.minimize(method="CG", jac=True)`` on the negated objective, from
+    Maximises the continuous contrast (``config.method="gd"``) or the reward (``"rw"``)
+    with ``scipy.optimize.minimize(method="CG", jac=True)`` on the negated objective, from
     ``start`` (default ``omega = 0``: CMGD1 / CMRW1; pass the previous window's estimate
     for CMGD2 / CMRW2).
 
     Args:
         problem: the window of events.
-        method: ``"gd"`` or ``"rw"``.
+        config: the :class:`LocalConfig`; None: ``LocalConfig(**settings)``.
         start: (3,) initial omega, rad/s; default zeros.
-        sigma, truncate: Gaussian bandwidth (pixels) and support radius (sigmas).
-        max_iterations: CG iterations plus probes at most, over all restarts (>= 1).
-        time_limit: seconds (> 0); when it runs out the best point evaluated so far is
-            returned with status ``"not_converged"``.
-        gtol: stop when the largest gradient component is below this (SciPy's ``gtol``,
-            on the objective's own scale; >= 0).
-        r_max: if given (> 0), the final omega is clipped radially onto the ball
-            ``|omega| <= r_max`` (the search itself is unconstrained); the reported values
-            (omega, contrast, objective_value, gradient_norm) are then those at the clipped
-            point, ``extra["clipped"]`` is True, and ``status`` still describes the
-            unconstrained CG run.
+        settings: only without ``config``: :class:`LocalConfig` fields by keyword
+            (``solve_local(p, method="rw", r_max=4.0)``).
+
+    With ``r_max``, the reported values (omega, contrast, objective_value, gradient_norm)
+    are those at the clipped point, ``extra["clipped"]`` is True, and ``status`` still
+    describes the unconstrained CG run.
 
     Line searches and convergence: the truncated kernel makes the objective jump slightly
     wherever a pixel centre crosses a support circle (see the module docstring), which
     often makes SciPy's Wolfe line search give up ("precision loss") well before a
     maximum. When that happens, the solver probes along the steepest ascent at lengths
-    ``h * 2**k`` (``k = 2, 1, ..., -12``; ``h = sigma / (max(fx, fy) * max(t))`` is the
-    omega change that moves the latest event by about one sigma), takes the first probe
-    that increases the objective, and restarts CG there (each probe counts as an
-    iteration). ``status`` is ``"converged"`` when SciPy reports success (the ``gtol``
-    test) or when no probe increases the objective (a numerical local maximum), and
-    ``"not_converged"`` when ``max_iterations`` runs out first. The objective never
-    decreases from ``start``.
+    ``h * 2**k`` (``k = probe_up, ..., -probe_down``, by default ``2, 1, ..., -12``;
+    ``h = sigma / (max(fx, fy) * max(t))`` is the omega change that moves the latest event
+    by about one sigma), takes the first probe that increases the objective, and restarts
+    CG there (each probe counts as an iteration). ``status`` is ``"converged"`` when SciPy
+    reports success (the ``gtol`` test) or when no probe increases the objective (a
+    numerical local maximum), and ``"not_converged"`` when ``max_iterations`` runs out
+    first. The objective never decreases from ``start``.
 
     Returns:
         :class:`~cm_bnb_ros.core.result.SolveResult` with ``method`` ``"gd"``/``"rw"``,
@@ -386,43 +275,34 @@ def solve_local(problem: Problem, method: str = "gd", start=None, sigma: float =
         ``objective_name`` (``"contrast"``/``"reward"``), ``start_objective_value``,
         ``gradient_norm``, ``start_gradient_norm``, ``clipped``, ``sigma``,
         ``truncate``, ``probes`` (restarts after failed line searches) and ``message``.
+
     Raises:
-        InputError: an unknown method, non-finite start, or a bad sigma, truncate,
-            max_iterations, gtol or r_max.
+        InputError: a bad setting (see :class:`LocalConfig`), a non-finite start, or a
+            problem that is not a :class:`~cm_bnb_ros.core.problem.Problem`.
+        TypeError: ``config`` is not a :class:`LocalConfig`, or both it and ``settings``
+            are given.
         SolverError: the objective is not finite at ``start`` (the reward overflowing).
     """
     from scipy.optimize import minimize
 
     t_start = time.perf_counter()
+    if config is None:
+        config = LocalConfig(**settings)
+    elif not isinstance(config, LocalConfig):
+        raise TypeError(f"solve_local: config must be a LocalConfig (or give its fields by "
+                        f"keyword, e.g. method='gd'); got {config!r}")
+    elif settings:
+        raise TypeError(f"solve_local: give a LocalConfig or keyword settings, not both "
+                        f"(got {', '.join(sorted(settings))})")
     problem = _check_problem(problem)
-    if not isinstance(method, str) or method not in LOCAL_METHODS:
-        raise InputError(f"method must be one of {', '.join(LOCAL_METHODS)} (gd: contrast, rw: reward); "
-                         f"got {method!r}")
-    s, tr = _check_kernel(sigma, truncate)
+    method = config.method
+    s, tr = config.sigma, config.truncate
+    max_iterations = config.max_iterations
+    gt = config.gtol
+    r_max = rm = config.r_max
+    time_limit = config.time_limit
+    probe_up, probe_down = config.probe_up, config.probe_down
     w0 = np.zeros(3) if start is None else _check_vec3("start", start)
-    try:
-        bad_it = (isinstance(max_iterations, bool) or int(max_iterations) != max_iterations
-                  or max_iterations < 1)
-    except (TypeError, ValueError, OverflowError):
-        bad_it = True
-    if bad_it:
-        raise InputError(f"max_iterations must be a positive integer; got {max_iterations!r}")
-    try:
-        gt = float(gtol)
-    except (TypeError, ValueError):
-        raise InputError(f"gtol must be a non-negative number; got {gtol!r}") from None
-    if not (math.isfinite(gt) and gt >= 0):
-        raise InputError(f"gtol must be a non-negative finite number; got {gtol!r}")
-    if r_max is not None:
-        try:
-            rm = float(r_max)
-        except (TypeError, ValueError):
-            raise InputError(f"r_max must be a positive number (rad/s); got {r_max!r}") from None
-        if not (math.isfinite(rm) and rm > 0):
-            raise InputError(f"r_max must be a positive finite radius (rad/s); got {r_max!r}")
-
-    if not (time_limit > 0):
-        raise InputError(f"time_limit must be > 0 seconds; got {time_limit!r}")
     reward = method == "rw"
     cam = problem.camera
     img = np.empty((cam.height, cam.width), np.float64)
@@ -488,7 +368,7 @@ def solve_local(problem: Problem, method: str = "gd", start=None, sigma: float =
         timed_out = False
         if gn > 0 and math.isfinite(gn):
             d = -g / gn
-            for k in range(_PROBE_UP, -_PROBE_DOWN - 1, -1):
+            for k in range(probe_up, -probe_down - 1, -1):
                 wt = w + (h * 2.0 ** k) * d
                 try:
                     ft, gt_ = fun(wt)
@@ -504,8 +384,8 @@ def solve_local(problem: Problem, method: str = "gd", start=None, sigma: float =
             break
         if not improved:
             status = Status.CONVERGED
-            message = (f"no ascent along the gradient at any step from {h * 2.0 ** _PROBE_UP:.3g} "
-                       f"down to {h * 2.0 ** -_PROBE_DOWN:.3g} rad/s (a numerical local maximum)")
+            message = (f"no ascent along the gradient at any step from {h * 2.0 ** probe_up:.3g} "
+                       f"down to {h * 2.0 ** -probe_down:.3g} rad/s (a numerical local maximum)")
             break
         iterations += 1
         probes += 1

@@ -1,4 +1,8 @@
-"""A solver problem: one window of events, undistorted into bearings, plus its camera."""
+"""A solver problem: one window of events, undistorted into bearings, plus its camera.
+
+Also the one rule for subsampling a window's events (:func:`subsample_indices`), used by
+:meth:`Problem.from_events` and the BnB's multistart heuristic.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +13,34 @@ import numpy as np
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 
-__all__ = ["Problem"]
+__all__ = ["Problem", "subsample_indices"]
+
+
+def subsample_indices(n: int, k: int, seed) -> np.ndarray:
+    """Indices of a uniform random subset of ``k`` of ``n`` events, in increasing order.
+
+    The subset is ``np.sort(np.random.default_rng(seed).choice(n, size=k, replace=False))``:
+    the same ``(n, k, seed)`` always gives the same indices. With ``k >= n`` every index is
+    kept (``arange(n)``, no random draws).
+
+    Args:
+        n: number of events (>= 0).
+        k: events to keep (>= 1).
+        seed: seed of :func:`numpy.random.default_rng` (an int).
+
+    Returns:
+        int64 (min(n, k),) sorted, distinct indices into ``range(n)``.
+
+    Raises:
+        InputError: ``n`` or ``k`` is not an integer, ``n < 0`` or ``k < 1``.
+    """
+    for name, v, lo in (("n", n, 0), ("k", k, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise InputError(f"subsample_indices: {name} must be an integer >= {lo}; got {v!r}")
+    if k >= n:
+        return np.arange(int(n), dtype=np.int64)
+    keep = np.random.default_rng(seed).choice(int(n), size=int(k), replace=False)
+    return np.sort(keep).astype(np.int64, copy=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,11 +78,12 @@ class Problem:
             camera: calibration; pixels must lie in ``[0, width) x [0, height)``.
             t0: window start, seconds; default ``min(t)``. Every ``t`` must be >= t0.
             max_events: if given and smaller than N, keep a uniform random subset of this
-                many events (fixed ``seed``), in time order.
+                many events (:func:`subsample_indices` with ``seed``), in their order.
             t_ref: ``"start"`` (default; the paper's warp to the window start) or
                 ``"middle"`` (warp to the middle of the window's span: times lie in
                 ``[-T/2, T/2]``, so every event moves at most half as far over a box and the
                 bounds are tighter; the image and its optimum are those at the middle time).
+
         Raises:
             InputError: empty window, mismatched lengths, non-finite values, pixels outside
                 the image, times before ``t0``, or a bad ``max_events``.
@@ -83,8 +115,7 @@ class Problem:
             if int(max_events) != max_events or max_events < 1:
                 raise InputError(f"max_events must be a positive integer; got {max_events!r}")
             if n > max_events:
-                rng = np.random.default_rng(seed)
-                keep = np.sort(rng.choice(n, size=int(max_events), replace=False))
+                keep = subsample_indices(n, int(max_events), seed)
                 t, xf, yf, x, y = t[keep], xf[keep], yf[keep], x[keep], y[keep]
         if np.issubdtype(x.dtype, np.integer) and np.issubdtype(y.dtype, np.integer):
             b = camera.bearing_table[y.astype(np.intp), x.astype(np.intp)]

@@ -179,8 +179,7 @@ class WindowResult:
 
     def __post_init__(self) -> None:
         if self.stamp_ns is None:
-            object.__setattr__(self, "stamp_ns", int(self.start_ns) + (int(self.end_ns)
-                                                                      - int(self.start_ns)) // 2)
+            object.__setattr__(self, "stamp_ns", self.centre_ns)
         for name in _INT_FIELDS:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
@@ -223,6 +222,10 @@ class WindowResult:
         """A solved window: identity plus ``result``'s numbers.
 
         Args:
+            index: window index.
+            start_ns: window start, int ns.
+            end_ns: window end (exclusive), int ns.
+            frame_id: camera frame of ``omega``.
             result: the solver's :class:`SolveResult`.
             contrast: the discrete contrast at ``result.omega``.
             n_total: events in the window before the cap.
@@ -281,4 +284,3 @@ class WindowResult:
         return True
 
     __hash__ = None  # type: ignore[assignment]
-

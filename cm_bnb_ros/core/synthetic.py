@@ -31,6 +31,7 @@ def synthetic_events(camera: CameraModel, omega, n_events: int, duration: float 
         n_segments: number of straight segments in the scene.
         noise_fraction: fraction of uniformly random events.
         seed: random seed.
+
     Returns:
         t float64 (N,) seconds sorted; x, y int64 (N,) pixels; p int8 (N,) in {0, 1}.
     """
@@ -65,7 +66,9 @@ def synthetic_events(camera: CameraModel, omega, n_events: int, duration: float 
         xi = np.floor(xd + 0.5)
         yi = np.floor(yd + 0.5)
         good &= (xi >= 0) & (xi <= camera.width - 1) & (yi >= 0) & (yi <= camera.height - 1)
-        out_t.append(t[good]); out_x.append(xi[good]); out_y.append(yi[good])
+        out_t.append(t[good])
+        out_x.append(xi[good])
+        out_y.append(yi[good])
         have += int(good.sum())
     t = np.concatenate(out_t)[:n_events]
     x = np.concatenate(out_x)[:n_events].astype(np.int64)

@@ -107,6 +107,7 @@ def rotate_bearings(bearings: np.ndarray, t: np.ndarray, omega) -> np.ndarray:
         bearings: float64 (N, 3) unit vectors.
         t: float64 (N,) seconds since the window start.
         omega: (3,) rad/s.
+
     Returns:
         float64 (N, 3).
     """
@@ -125,6 +126,7 @@ def warp_points(bearings: np.ndarray, t: np.ndarray, omega, fx: float, fy: float
         t: float64 (N,) seconds since the window start.
         omega: (3,) angular velocity, rad/s, camera optical frame.
         fx, fy, cx, cy: pinhole intrinsics, pixels.
+
     Returns:
         float64 (N, 2) pixel coordinates (x, y); NaN where the ray points behind the camera.
     """

@@ -1,11 +1,27 @@
-"""ROS-free input/output: event containers, packet decoders and bag readers.
+"""ROS-free input/output: event containers, decoders, bags, text files, results.
 
 Import the submodules directly (kept light on purpose: nothing heavy is imported here):
 
 * :mod:`cm_bnb_ros.io.events` -- :class:`Events`, :class:`Triggers`.
-* :mod:`cm_bnb_ros.io.decoders` -- evt3 / libcaer_cmp / libcaer / mono / dvs_msgs decoders.
+* :mod:`cm_bnb_ros.io.decoders` -- EventPacket payloads: evt3 / libcaer_cmp / libcaer /
+  mono (numba kernels in ``_decode_kernels``).
+* :mod:`cm_bnb_ros.io.dvs` -- dvs_msgs/EventArray, as message objects or serialised bytes.
+* :mod:`cm_bnb_ros.io.stream` -- :class:`PacketDecoder`: one topic's event messages in
+  order, with its state, counts and bad packets.
 * :mod:`cm_bnb_ros.io.encoders` -- evt3 packet and dvs_msgs/EventArray encoders (for writing
-  synthetic recordings).
-* :mod:`cm_bnb_ros.io.bags` -- ROS 1 ``.bag``, rosbag2 (sqlite3, mcap) and ``.mcap`` reading.
+  synthetic recordings; numba kernels in ``_encode_kernels``).
+* :mod:`cm_bnb_ros.io.bags` -- opening ROS 1 ``.bag``, rosbag2 (sqlite3, mcap) and ``.mcap``
+  files; topics and messages.
+* :mod:`cm_bnb_ros.io.bag_events` -- :func:`read_events`: a bag's event topic as events.
 * :mod:`cm_bnb_ros.io.msgs` -- the event message definitions for bags lacking them.
+* :mod:`cm_bnb_ros.io.camera_info` -- :func:`camera_from_info`: sensor_msgs/CameraInfo to a
+  camera model.
+* :mod:`cm_bnb_ros.io.text_tables` -- numeric text tables with line-numbered errors.
+* :mod:`cm_bnb_ros.io.ecd` -- the Event Camera Dataset's text files (events, calib, IMU,
+  ground truth) and :func:`read_event_file` (``events.txt`` or ``.npz``, for
+  ``cm-bnb solve``).
+* :mod:`cm_bnb_ros.io.groundtruth` -- :class:`AngularVelocityTrack`: ground-truth angular
+  velocity (from poses, IMU or omega samples, in bags or text files) to score estimates.
+* :mod:`cm_bnb_ros.io.results` -- per-window results as a rosbag2 MCAP bag, and their row
+  format; :mod:`cm_bnb_ros.io.results_csv` -- the same rows as CSV.
 """

@@ -1,4 +1,8 @@
-"""Reading event streams from bags (ROS-free, built on ``rosbags``).
+"""Opening bags and reading their messages (ROS-free, built on ``rosbags``).
+
+:func:`open_bag` gives a :class:`Bag`: its topics, and its messages in bag-time order,
+serialised or deserialised (:func:`iter_messages` for a one-off pass). Decoding an event
+topic into events is :func:`cm_bnb_ros.io.bag_events.read_events`.
 
 Supported inputs:
 
@@ -12,8 +16,7 @@ Message definitions come from the bag where it embeds them; the event-camera typ
 (:mod:`cm_bnb_ros.io.msgs`) and the ROS 1 Noetic / ROS 2 Jazzy standard types fill in
 whatever the bag lacks.
 
-Every failure is a :class:`~cm_bnb_ros.errors.BagError` (or a
-:class:`~cm_bnb_ros.errors.DecodeError` for a bad packet) with a one-line message that
+Every failure is a :class:`~cm_bnb_ros.errors.BagError` with a one-line message that
 says what to do.
 """
 
@@ -21,18 +24,12 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Collection, Iterable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from cm_bnb_ros.errors import BagError, CmBnbError
-from cm_bnb_ros.io.decoders import (
-    DVS_ARRAY_TYPES,
-    EVENT_PACKET_TYPES,
-    PacketDecoder,
-    PacketError,
-)
-from cm_bnb_ros.io.events import Events, Triggers
+from cm_bnb_ros.io.decoders import EVENT_PACKET_TYPES
+from cm_bnb_ros.io.dvs import DVS_ARRAY_TYPES
 from cm_bnb_ros.io.msgs import event_type_defs, register_event_types
 
 if TYPE_CHECKING:
@@ -44,14 +41,11 @@ __all__ = [
     "Bag",
     "BagMessage",
     "TopicInfo",
-    "ReadReport",
     "open_bag",
     "iter_messages",
-    "read_events",
-    "register_event_types",
 ]
 
-#: Message types :func:`read_events` can decode.
+#: Message types :func:`~cm_bnb_ros.io.bag_events.read_events` can decode.
 EVENT_TYPES: tuple[str, ...] = EVENT_PACKET_TYPES + DVS_ARRAY_TYPES
 
 _MAGIC_ROS1 = b"#ROSBAG V2.0\n"
@@ -250,7 +244,7 @@ class Bag:
             if c.msgtype == "dvs_msgs/msg/EventArray")
 
     def event_topics(self) -> list[TopicInfo]:
-        """Topics whose type :func:`read_events` decodes."""
+        """Topics whose type :func:`~cm_bnb_ros.io.bag_events.read_events` decodes."""
         return [t for t in self.topics.values() if t.msgtype in EVENT_TYPES]
 
     # --------------------------------------------------------------- messages
@@ -265,7 +259,8 @@ class Bag:
 
         Args:
             topics: topic names to read (None: all); unknown names raise BagError.
-            start_ns, stop_ns: only messages with start_ns <= bag time < stop_ns.
+            start_ns: only messages with start_ns <= bag time (None: from the start).
+            stop_ns: only messages with bag time < stop_ns (None: to the end).
         """
         self._check_open()
         if topics is not None:
@@ -471,128 +466,3 @@ def iter_messages(path: str | Path, topics: Collection[str] | None = None, *,
     """
     with open_bag(path) as bag:
         yield from bag.messages(topics, start_ns=start_ns, stop_ns=stop_ns)
-
-
-@dataclass
-class ReadReport:
-    """What :func:`read_events` read.
-
-    Attributes:
-        path: the bag.
-        topic, msgtype: the topic read and its message type.
-        n_messages: messages read (good and bad).
-        n_events: events returned.
-        n_dropped: events dropped as outside the sensor (width x height).
-        n_lost: packets missing according to gaps in EventPacket.seq.
-        bad_packets: the :class:`PacketError` of each skipped message.
-        triggers: evt3 trigger pulses (t int64 ns, edge, id).
-        encodings: encodings seen (``"dvs"`` for dvs_msgs).
-        width, height: sensor size from the messages (0 if unknown).
-        t_first_ns, t_last_ns: bag time stamps of the first and last message read.
-    """
-
-    path: str
-    topic: str
-    msgtype: str
-    n_messages: int = 0
-    n_events: int = 0
-    n_dropped: int = 0
-    n_lost: int = 0
-    bad_packets: list[PacketError] = field(default_factory=list)
-    triggers: Triggers = field(default_factory=Triggers.empty)
-    encodings: tuple[str, ...] = ()
-    width: int = 0
-    height: int = 0
-    t_first_ns: int | None = None
-    t_last_ns: int | None = None
-
-    @property
-    def n_bad(self) -> int:
-        """Number of skipped messages."""
-        return len(self.bad_packets)
-
-    def summary(self) -> str:
-        """One line: counts, sensor size, encodings and bad packets."""
-        s = (f"{self.topic} ({self.msgtype}, {'/'.join(self.encodings) or '-'}, "
-             f"{self.width}x{self.height}): {self.n_messages} messages, {self.n_events} events")
-        if self.n_dropped:
-            s += f", {self.n_dropped} outside the sensor dropped"
-        if self.n_lost:
-            s += f", {self.n_lost} packets lost (seq gaps)"
-        if self.bad_packets:
-            first = self.bad_packets[0]
-            s += f", {self.n_bad} bad packets skipped (first: seq {first.seq}: {first.reason})"
-        return s
-
-
-def read_events(path: str | Path, topic: str | None = None, *, skip_bad: bool = True,
-                start_ns: int | None = None, stop_ns: int | None = None
-                ) -> tuple[Events, ReadReport]:
-    """Decode every event of one topic of a bag.
-
-    Args:
-        path: a bag (see :func:`open_bag`).
-        topic: the event topic; None picks the only topic of an event type.
-        skip_bad: skip (and report) messages that cannot be deserialised or decoded;
-            False raises on the first one.
-        start_ns, stop_ns: only messages with start_ns <= bag time < stop_ns.
-
-    Returns:
-        (events, report): :class:`Events` in message order (x, y uint16; t int64 ns; p int8)
-        and a :class:`ReadReport`.
-
-    Raises:
-        BagError: unreadable bag, missing topic, topic not of an event type, or (with
-            ``skip_bad=False``) an undeserialisable message.
-        DecodeError: with ``skip_bad=False``, a packet that cannot be decoded.
-    """
-    with open_bag(path) as bag:
-        if topic is None:
-            cands = bag.event_topics()
-            if len(cands) != 1:
-                what = "no topic" if not cands else f"{len(cands)} topics"
-                raise BagError(f"{bag.path} has {what} of an event type ({', '.join(EVENT_TYPES)})"
-                               f"; topics: {bag.topic_list()}; pass the event topic explicitly")
-            info = cands[0]
-        else:
-            info = bag.resolve_topic(topic)
-        if info.msgtype not in EVENT_TYPES:
-            raise BagError(f"topic {info.name} of {bag.path} has type {info.msgtype}, not an "
-                           f"event type ({', '.join(EVENT_TYPES)}); event topics: "
-                           f"{', '.join(t.name for t in bag.event_topics()) or 'none'}")
-        report = ReadReport(str(bag.path), info.name, info.msgtype)
-        decoder = PacketDecoder(info.name, skip_bad=skip_bad)
-        # dvs_msgs arrays hold one object per event once deserialised (slow): decode the
-        # serialised bytes directly when the bag uses the standard definitions.
-        fast_dvs = info.msgtype in DVS_ARRAY_TYPES and bag.standard_dvs_layout()
-        parts: list[Events] = []
-        for raw in bag.raw_messages([info.name], start_ns=start_ns, stop_ns=stop_ns):
-            if report.t_first_ns is None:
-                report.t_first_ns = raw.timestamp_ns
-            report.t_last_ns = raw.timestamp_ns
-            if fast_dvs:
-                ev = decoder.decode_dvs_bytes(raw.data, ros1=bag.is_ros1)
-                if len(ev):
-                    parts.append(ev)
-                continue
-            try:
-                msg = bag.deserialize(raw.data, raw.msgtype, raw.topic)
-            except BagError as e:
-                if not skip_bad:
-                    raise
-                decoder.record_error(-1, str(e))
-                continue
-            ev = decoder.decode(msg)  # raises DecodeError unless skip_bad
-            if len(ev):
-                parts.append(ev)
-        events = Events.concatenate(parts)
-        report.n_messages = decoder.n_messages
-        report.n_events = len(events)
-        report.n_dropped = decoder.n_dropped
-        report.n_lost = decoder.n_lost
-        report.bad_packets = list(decoder.errors)
-        report.triggers = decoder.triggers
-        report.encodings = tuple(sorted(decoder.encodings))
-        report.width, report.height = decoder.width, decoder.height
-        return events, report
-

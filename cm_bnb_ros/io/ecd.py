@@ -1,7 +1,8 @@
-"""Readers of the Event Camera Dataset's text files (Mueggler et al., IJRR 2017).
+"""Readers of the Event Camera Dataset's text files (Mueggler et al., IJRR 2017), and of
+events files (``events.txt`` or ``.npz``).
 
 The formats (whitespace-separated columns, one record a line; ``#`` starts a comment,
-whole-line or trailing; blank lines are skipped):
+whole-line or trailing; blank lines are skipped: :mod:`cm_bnb_ros.io.text_tables`):
 
 * ``events.txt``       ``t x y p``  -- seconds, pixel column, pixel row, polarity 0/1;
 * ``calib.txt``        ``fx fy cx cy k1 k2 p1 p2 k3`` (pixels; plumb_bob), optionally
@@ -10,22 +11,22 @@ whole-line or trailing; blank lines are skipped):
 * ``groundtruth.txt``  ``t px py pz qx qy qz qw`` -- seconds, metres, unit quaternion
   (Hamilton, ``x y z w`` order: the camera's orientation in the world).
 
-Time stamps become int64 nanoseconds exactly: stamps with at most 9 decimals below
-2e6 s are converted by correctly rounded float parsing (exact there: the rounding error is
-below 0.5 ns), larger ones (Unix-epoch seconds) by decimal string arithmetic; more than 9
-decimals are rounded to the nearest nanosecond (ties to even).
+:func:`read_events_txt` gives :class:`~cm_bnb_ros.io.events.Events` with the times as
+exact int64 nanoseconds (see :func:`~cm_bnb_ros.io.text_tables.read_timed_table`).
+:func:`read_event_file` reads one window of events for ``cm-bnb solve``: an
+``events.txt``-style text file or an ``.npz`` archive of arrays ``t, x, y, p``, as float
+seconds and (integer or sub-pixel) coordinates.
 
-Every problem is an :class:`~cm_bnb_ros.errors.InputError` whose one-line message names the
-file and, for a malformed record, its line number and what was expected.
+Every problem is an :class:`~cm_bnb_ros.errors.InputError` (for :func:`read_event_file`
+an :class:`EventFileError`) whose one-line message names the file and, for a malformed
+record, its line number and what was expected.
 """
 
 from __future__ import annotations
 
 import math
-import warnings
-from collections.abc import Iterator, Sequence
+import zipfile
 from dataclasses import dataclass
-from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
@@ -33,27 +34,31 @@ import numpy as np
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.events import Events
+from cm_bnb_ros.io.text_tables import (
+    check_file,
+    data_lines,
+    first_bad_line,
+    load_table,
+    read_timed_table,
+    row_error,
+)
 
 __all__ = [
     "ImuSamples",
     "PoseSamples",
+    "EventFileError",
     "read_events_txt",
+    "read_event_file",
+    "is_npz_file",
     "read_calib_txt",
     "read_imu_txt",
     "read_groundtruth_txt",
-    "read_timed_table",
-    "data_lines",
-    "line_of_row",
     "DEFAULT_SIZE",
 ]
 
 #: Sensor size assumed when calib.txt gives none: the DAVIS240C's (width, height).
 DEFAULT_SIZE: tuple[int, int] = (240, 180)
 
-# Below this |t| (seconds) float parsing gives the exact nanosecond count for <= 9 decimals:
-# |t| * 1e9 <= 2**51 keeps the two roundings (parse, multiply) under 0.5 ns in total.
-_FLOAT_EXACT_LIMIT_S = 2.0e6
-_INT64_LIMIT_S = 9.2e9
 _QUAT_NORM_TOL = 1e-2
 
 
@@ -94,149 +99,6 @@ class PoseSamples:
         return int(self.t_ns.shape[0])
 
 
-# ------------------------------------------------------------------------- text tables
-def _check_file(path: Path, what: str) -> None:
-    if not path.exists():
-        raise InputError(f"{what} file {str(path)!r} does not exist; check the path")
-    if path.is_dir():
-        raise InputError(f"{what} file {str(path)!r} is a directory; pass the file itself")
-
-
-def _snippet(line: str, limit: int = 60) -> str:
-    s = line.strip()
-    return repr(s if len(s) <= limit else s[:limit] + "...")
-
-
-def data_lines(path: Path) -> Iterator[tuple[int, str | None, list[str]]]:
-    """``(line number, text or None if not UTF-8, fields)`` of every line holding data
-    (blank lines and ``#`` comments skipped; a UTF-8 byte-order mark is ignored)."""
-    with open(path, "rb") as f:
-        for lineno, raw in enumerate(f, 1):
-            try:
-                line = raw.decode("utf-8")
-            except UnicodeDecodeError:
-                yield lineno, None, []
-                continue
-            if lineno == 1:
-                line = line.lstrip("\ufeff")
-            fields = line.split("#", 1)[0].split()
-            if fields:
-                yield lineno, line, fields
-
-
-def _bad_line(path: Path, names: Sequence[str], expected: str) -> str | None:
-    """Message naming the first line that is not ``len(names)`` finite numbers, or None."""
-    try:
-        for lineno, line, fields in data_lines(path):
-            where = f"{path}: line {lineno}"
-            if line is None:
-                return f"{where}: not UTF-8 text; expected {expected}"
-            if len(fields) != len(names):
-                return (f"{where}: expected {len(names)} columns, got {len(fields)} "
-                        f"({_snippet(line)}); expected {expected}")
-            for name, tok in zip(names, fields):
-                try:
-                    if "_" in tok:  # float() accepts 1_0, np.loadtxt does not
-                        raise ValueError
-                    v = float(tok)
-                except ValueError:
-                    return f"{where}: column {name} is {tok!r}, not a number; expected {expected}"
-                if not math.isfinite(v):
-                    return f"{where}: column {name} is {tok!r}, not a finite number"
-    except OSError as e:
-        return f"cannot read {path}: {e.strerror or e}"
-    return None
-
-
-def line_of_row(path: Path, row: int) -> int | None:
-    """Line number of the ``row``-th (0-based) data line."""
-    for k, (lineno, _, _) in enumerate(data_lines(path)):
-        if k == row:
-            return lineno
-    return None
-
-
-def _row_error(path: Path, row: int, message: str) -> InputError:
-    lineno = line_of_row(path, row)
-    where = f"{path}: line {lineno}" if lineno is not None else f"{path}: record {row}"
-    return InputError(f"{where}: {message}")
-
-
-def _decimal_ns(token: str) -> int:
-    """Seconds as written -> int nanoseconds, exactly (ties to even beyond 9 decimals)."""
-    return int(Decimal(token).scaleb(9).to_integral_value(rounding=ROUND_HALF_EVEN))
-
-
-def _exact_ns(path: Path, t: np.ndarray) -> np.ndarray:
-    """int64 ns of the first column (float64 seconds ``t`` as parsed), exactly."""
-    if t.size == 0:
-        return np.empty(0, np.int64)
-    big = np.abs(t) > _INT64_LIMIT_S
-    if np.any(big):
-        row = int(np.flatnonzero(big)[0])
-        raise _row_error(path, row, f"time {float(t[row])!r} s is outside the int64 "
-                         "nanosecond range (+-9.2e9 s); check the time column")
-    if float(np.max(np.abs(t))) < _FLOAT_EXACT_LIMIT_S:
-        return np.rint(t * 1e9).astype(np.int64)
-    out = np.empty(t.size, np.int64)
-    k = 0
-    try:
-        for _lineno, _line, fields in data_lines(path):
-            out[k] = _decimal_ns(fields[0])
-            k += 1
-    except (InvalidOperation, IndexError, OSError) as e:  # the file changed under us
-        raise InputError(f"{path}: cannot re-read the time column ({e}); is the file being "
-                         "written? read it again once it is complete") from None
-    if k != t.size:
-        raise InputError(f"{path}: the file changed while it was read; read it again")
-    return out
-
-
-def read_timed_table(path: str | Path, names: Sequence[str], what: str
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """Read a text table whose first column is time in seconds.
-
-    Args:
-        path: the file (``#`` comments and blank lines allowed).
-        names: the column names, time first (e.g. ``("t", "wx", "wy", "wz")``); also the
-            number of columns.
-        what: what the file is, for messages (``"imu.txt"``).
-
-    Returns:
-        ``(t_ns, values)``: int64 (M,) exact nanoseconds and float64 (M, len(names) - 1)
-        of the other columns, in file order. ``M >= 1``.
-
-    Raises:
-        InputError: missing/unreadable file, no data lines, a line with the wrong number of
-            columns or a non-numeric / non-finite value (message with its line number).
-    """
-    p = Path(path).expanduser()
-    _check_file(p, what)
-    expected = f"lines of {len(names)} numbers '{' '.join(names)}'"
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "input contained no data": reported below
-            data = np.loadtxt(p, dtype=np.float64, comments="#", ndmin=2, encoding="utf-8-sig")
-    except ValueError as e:  # includes UnicodeDecodeError
-        raise InputError(_bad_line(p, names, expected)
-                         or f"{p}: cannot parse ({' '.join(str(e).split())}); expected "
-                            f"{expected}") from None
-    except OSError as e:
-        raise InputError(f"cannot read {what} file {str(p)!r}: {e.strerror or e}") from None
-    if data.shape[0] == 0:
-        raise InputError(f"{p}: no data (the file is empty or holds only comments and blank "
-                         f"lines); expected {expected}")
-    if data.shape[1] != len(names):
-        raise InputError(_bad_line(p, names, expected)
-                         or f"{p}: expected {len(names)} columns, got {data.shape[1]}")
-    finite = np.isfinite(data).all(axis=1)
-    if not finite.all():
-        raise InputError(_bad_line(p, names, expected)
-                         or f"{p}: record {int(np.flatnonzero(~finite)[0])} is not finite")
-    t_ns = _exact_ns(p, np.ascontiguousarray(data[:, 0]))
-    return t_ns, np.ascontiguousarray(data[:, 1:])
-
-
 # ------------------------------------------------------------------------------ events
 def read_events_txt(path: str | Path) -> Events:
     """Read an ``events.txt`` (``t x y p``: seconds, pixels, polarity 0/1).
@@ -245,8 +107,9 @@ def read_events_txt(path: str | Path) -> Events:
         :class:`Events` in file order: x, y uint16, t int64 ns (exact), p int8.
 
     Raises:
-        InputError: see :func:`read_timed_table`; also a pixel coordinate that is not a
-            whole number in [0, 65535] or a polarity other than 0/1 (with its line number).
+        InputError: see :func:`~cm_bnb_ros.io.text_tables.read_timed_table`; also a pixel
+            coordinate that is not a whole number in [0, 65535] or a polarity other than
+            0/1 (with its line number).
     """
     p = Path(path).expanduser()
     t_ns, v = read_timed_table(p, ("t", "x", "y", "p"), "events")
@@ -255,15 +118,168 @@ def read_events_txt(path: str | Path) -> Events:
         bad = (c != np.floor(c)) | (c < 0) | (c > 65535)
         if bad.any():
             row = int(np.flatnonzero(bad)[0])
-            raise _row_error(p, row, f"pixel {name} = {float(c[row])!r} is not a whole number in "
-                             "[0, 65535]; expected 't x y p' with integer pixel coordinates")
+            raise row_error(p, row, f"pixel {name} = {float(c[row])!r} is not a whole number in "
+                            "[0, 65535]; expected 't x y p' with integer pixel coordinates")
     pol = v[:, 2]
     bad = (pol != 0.0) & (pol != 1.0)
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
-        raise _row_error(p, row, f"polarity p = {float(pol[row])!r}; expected 0 (OFF) or 1 (ON)")
+        raise row_error(p, row, f"polarity p = {float(pol[row])!r}; expected 0 (OFF) or 1 (ON)")
     return Events(v[:, 0].astype(np.uint16), v[:, 1].astype(np.uint16), t_ns,
                   pol.astype(np.int8))
+
+
+# ---------------------------------------------------------------- events files (solve)
+class EventFileError(InputError):
+    """An events file is missing, unreadable, malformed or holds invalid values."""
+
+
+_EVENT_COLUMNS = ("t", "x", "y", "p")
+_EVENT_EXPECTED = ("4 whitespace-separated numbers 't x y p' (seconds, pixel x, pixel y, "
+                   "polarity 0/1)")
+_ZIP_MAGIC = b"PK\x03\x04"
+# Pixel coordinates this large cannot be in any image; they stay float (and fail the
+# caller's image-bounds check) instead of overflowing an integer conversion.
+_INT_PIXEL_LIMIT = 2.0 ** 31
+
+
+def read_event_file(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Read and validate an events file: ``events.txt``-style text or an ``.npz``.
+
+    The text form is lines ``t x y p`` (seconds, pixel column and row, polarity 0/1); the
+    ``.npz`` form (``numpy.savez``) holds 1-D arrays ``t``, ``x``, ``y``, ``p`` of equal
+    length. A file is read as ``.npz`` when :func:`is_npz_file` says so, else as text.
+
+    Args:
+        path: the file.
+
+    Returns:
+        ``(t, x, y, p)``: ``t`` float64 (N,) seconds; ``x``, ``y`` int64 (N,) pixels when
+        every coordinate is integer-valued (so :meth:`Problem.from_events` uses its bearing
+        table), float64 otherwise; ``p`` int8 (N,) with values 0/1. ``N >= 1``.
+
+    Raises:
+        EventFileError: the file does not exist or cannot be read; a text line that is not
+            four numbers (the message gives its line number and what was expected); a
+            non-finite value; a polarity other than 0/1; an ``.npz`` that is not a valid
+            archive, lacks one of ``t, x, y, p``, or holds arrays that are not 1-D numeric
+            arrays of equal length; no events at all.
+    """
+    p = Path(path)
+    return _read_npz(p) if is_npz_file(p) else _read_event_text(p)
+
+
+def is_npz_file(path: str | Path) -> bool:
+    """Whether :func:`read_event_file` reads ``path`` as an ``.npz`` archive: its name ends
+    in ``.npz`` or it starts with the zip signature (else it is text, whose line numbers
+    locate an event: :func:`~cm_bnb_ros.io.text_tables.line_of_row`).
+
+    Raises:
+        EventFileError: the file does not exist, is a directory or cannot be read.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise EventFileError(f"events file {str(p)!r} does not exist")
+    if p.is_dir():
+        raise EventFileError(f"events file {str(p)!r} is a directory, not a file")
+    try:
+        with open(p, "rb") as f:
+            head = f.read(4)
+    except OSError as exc:
+        raise EventFileError(f"cannot read events file {str(p)!r}: {exc.strerror or exc}") from None
+    return p.suffix.lower() == ".npz" or head == _ZIP_MAGIC
+
+
+def _pixels(a: np.ndarray) -> np.ndarray:
+    """Integer-valued coordinates as int64 (bearing-table path), others as float64."""
+    if np.issubdtype(a.dtype, np.integer):
+        return a.astype(np.int64, copy=False)
+    f = np.ascontiguousarray(a, dtype=np.float64)
+    if f.size and np.all(np.abs(f) < _INT_PIXEL_LIMIT) and np.all(f == np.floor(f)):
+        return f.astype(np.int64)
+    return f
+
+
+def _polarity_problem(fields: list[str], values: list[float]) -> str | None:
+    if values[3] not in (0.0, 1.0):
+        return f"polarity p is {fields[3]!r}; expected 0 or 1"
+    return None
+
+
+def _first_bad_event_line(path: Path) -> str | None:
+    return first_bad_line(path, _EVENT_COLUMNS, _EVENT_EXPECTED, columns="'t x y p'",
+                          check=_polarity_problem, file=f"events file {str(path)!r}")
+
+
+def _read_event_text(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fast path :func:`load_table`; on any problem a line-by-line scan names the first bad
+    line."""
+    try:
+        data = load_table(path)
+    except ValueError as exc:  # includes UnicodeDecodeError
+        raise EventFileError(_first_bad_event_line(path)
+                             or f"{path}: cannot parse: {' '.join(str(exc).split())}") from None
+    except OSError as exc:
+        raise EventFileError(f"cannot read events file {str(path)!r}: {exc.strerror or exc}") from None
+    if data.shape[0] == 0:
+        raise EventFileError(f"{path}: no events (the file is empty or holds only comments and "
+                             f"blank lines); expected lines of {_EVENT_EXPECTED}")
+    if data.shape[1] != 4:
+        raise EventFileError(_first_bad_event_line(path)
+                             or f"{path}: expected 4 columns 't x y p', got {data.shape[1]}")
+    t, x, y, p = (np.ascontiguousarray(data[:, k]) for k in range(4))
+    ok = np.isfinite(data).all(axis=1) & ((p == 0.0) | (p == 1.0))
+    if not ok.all():
+        row = int(np.flatnonzero(~ok)[0])
+        raise EventFileError(_first_bad_event_line(path)
+                             or f"{path}: event {row} (0-based) has a non-finite value or a "
+                                "polarity other than 0/1")
+    return t, _pixels(x), _pixels(y), p.astype(np.int8)
+
+
+def _read_npz(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise EventFileError(f"{path}: holds a single array, not an .npz archive with "
+                                     "arrays t, x, y, p")
+            missing = [k for k in _EVENT_COLUMNS if k not in z.files]
+            if missing:
+                have = ", ".join(sorted(z.files)) or "none"
+                raise EventFileError(f"{path}: the .npz lacks array(s) {', '.join(missing)} "
+                                     f"(it has: {have}); expected arrays t, x, y, p")
+            arrays = {k: np.asarray(z[k]) for k in _EVENT_COLUMNS}
+    except EventFileError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise EventFileError(f"{path}: not a readable .npz archive of arrays t, x, y, p "
+                             f"({' '.join(str(exc).split())})") from None
+    for k, a in arrays.items():
+        if a.ndim != 1:
+            raise EventFileError(f"{path}: array {k} must be 1-D; got shape {a.shape}")
+        if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)
+                or a.dtype == np.bool_):
+            raise EventFileError(f"{path}: array {k} must be numeric; got dtype {a.dtype}")
+    sizes = {k: a.size for k, a in arrays.items()}
+    if len(set(sizes.values())) != 1:
+        raise EventFileError(f"{path}: arrays t, x, y, p must have equal lengths; got "
+                             + ", ".join(f"{k}={n}" for k, n in sizes.items()))
+    if sizes["t"] == 0:
+        raise EventFileError(f"{path}: no events (the arrays t, x, y, p are empty)")
+    for k, a in arrays.items():
+        if np.issubdtype(a.dtype, np.floating):
+            bad = ~np.isfinite(a)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise EventFileError(f"{path}: array {k} has {int(bad.sum())} non-finite value(s) "
+                                     f"(first at index {i}: {a[i]!r})")
+    p = arrays["p"]
+    badp = ~((p == 0) | (p == 1))
+    if badp.any():
+        i = int(np.flatnonzero(badp)[0])
+        raise EventFileError(f"{path}: polarity p[{i}] is {p[i]!r}; expected 0 or 1")
+    t = np.ascontiguousarray(arrays["t"], dtype=np.float64)
+    return t, _pixels(arrays["x"]), _pixels(arrays["y"]), p.astype(np.int8)
 
 
 # ---------------------------------------------------------------------------- calib.txt
@@ -286,7 +302,7 @@ def read_calib_txt(path: str | Path, *, default_size: tuple[int, int] = DEFAULT_
             non-integer or non-positive size, or values the camera model rejects.
     """
     p = Path(path).expanduser()
-    _check_file(p, "calibration")
+    check_file(p, "calibration")
     expected = ("'fx fy cx cy k1 k2 p1 p2 k3' (pixels, plumb_bob), optionally followed by "
                 "'width height'")
     lines: list[tuple[int, list[float]]] = []
@@ -350,7 +366,7 @@ def read_imu_txt(path: str | Path) -> ImuSamples:
     """Read an ``imu.txt`` (``t ax ay az gx gy gz``: seconds, m/s^2, rad/s).
 
     Raises:
-        InputError: see :func:`read_timed_table`.
+        InputError: see :func:`~cm_bnb_ros.io.text_tables.read_timed_table`.
     """
     t_ns, v = read_timed_table(path, ("t", "ax", "ay", "az", "gx", "gy", "gz"), "IMU")
     return ImuSamples(t_ns, np.ascontiguousarray(v[:, 0:3]), np.ascontiguousarray(v[:, 3:6]))
@@ -362,8 +378,9 @@ def read_groundtruth_txt(path: str | Path) -> PoseSamples:
     Quaternions are renormalised; a norm off 1 by more than 1e-2 is rejected.
 
     Raises:
-        InputError: see :func:`read_timed_table`; also a quaternion that is not of unit
-            norm (with its line number: columns swapped or not a pose file?).
+        InputError: see :func:`~cm_bnb_ros.io.text_tables.read_timed_table`; also a
+            quaternion that is not of unit norm (with its line number: columns swapped or
+            not a pose file?).
     """
     p = Path(path).expanduser()
     t_ns, v = read_timed_table(p, ("t", "px", "py", "pz", "qx", "qy", "qz", "qw"),
@@ -373,7 +390,7 @@ def read_groundtruth_txt(path: str | Path) -> PoseSamples:
     bad = np.abs(norm - 1.0) > _QUAT_NORM_TOL
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
-        raise _row_error(p, row, f"quaternion (qx qy qz qw) has norm {norm[row]:.6g}, not 1; "
-                         "expected 't px py pz qx qy qz qw'")
+        raise row_error(p, row, f"quaternion (qx qy qz qw) has norm {norm[row]:.6g}, not 1; "
+                        "expected 't px py pz qx qy qz qw'")
     return PoseSamples(t_ns, np.ascontiguousarray(v[:, 0:3]),
                        np.ascontiguousarray(q / norm[:, None]))

@@ -38,7 +38,8 @@ import numpy as np
 import numpy.typing as npt
 
 from cm_bnb_ros.errors import BagError, ConfigError, InputError
-from cm_bnb_ros.io.ecd import read_groundtruth_txt, read_imu_txt, read_timed_table
+from cm_bnb_ros.io.ecd import read_groundtruth_txt, read_imu_txt
+from cm_bnb_ros.io.text_tables import read_timed_table
 
 __all__ = ["AngularVelocityTrack", "IMU_TYPE", "POSE_TYPE"]
 
@@ -461,7 +462,7 @@ class AngularVelocityTrack:
         shared ``gt_omega_window.txt`` and ``rotation_ground_truth/*.txt``.
 
         Raises:
-            InputError: see :func:`cm_bnb_ros.io.ecd.read_timed_table`.
+            InputError: see :func:`cm_bnb_ros.io.text_tables.read_timed_table`.
         """
         t_ns, w = read_timed_table(path, ("t", "wx", "wy", "wz"), "angular velocity")
         return cls.from_samples(t_ns, w, frame=frame, time_offset_s=time_offset_s,

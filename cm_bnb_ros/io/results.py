@@ -1,58 +1,56 @@
-"""Writing and reading per-window estimates: rosbag2 MCAP and CSV (ROS-free).
+"""Writing and reading per-window results as a rosbag2 MCAP bag, and the row format
+shared with the CSV form (ROS-free).
 
-One :class:`EstimateRecord` per solved window. Two file forms:
+One :class:`~cm_bnb_ros.core.result.WindowResult` per window; files keep its record fields
+(:attr:`WindowResult.RECORD_FIELDS`), each as a string: :func:`to_row` /
+:func:`from_row` (floats written with ``repr`` so they read back bit-exact; the status as
+its :class:`~cm_bnb_ros.core.result.Status` string). Two file forms:
 
-* a **rosbag2 MCAP** folder (``rosbags.rosbag2.Writer``, storage plugin MCAP) with two
-  topics, both stamped (bag time and header) at the window centre:
+* a **rosbag2 MCAP** folder (``rosbags.rosbag2.Writer``, storage plugin MCAP), written
+  here, with two topics, both stamped (bag time and header) at the window centre:
 
   - ``/cm_bnb/twist`` -- ``geometry_msgs/msg/TwistStamped``: ``header.stamp`` = window
     centre, ``header.frame_id`` = the camera frame, ``twist.angular`` = omega (rad/s),
     ``twist.linear`` = 0;
   - ``/cm_bnb/report`` -- ``diagnostic_msgs/msg/DiagnosticStatus``: ``name`` = method,
-    ``message`` = status, ``hardware_id`` = frame id, ``level`` OK (``optimal`` /
-    ``converged``), ERROR (``error`` / ``failed``) or WARN (anything else), and ``values``:
-    every field of the record as ``key: value`` strings (:data:`REPORT_KEYS`; floats
-    written with ``repr`` so they read back bit-exact).
+    ``message`` = status, ``hardware_id`` = frame id, ``level`` = :attr:`Status.level`
+    (OK for ``optimal`` / ``converged``, ERROR for ``error``, WARN otherwise), and
+    ``values``: every column as ``key: value`` strings (:data:`REPORT_KEYS`).
 
-  ``ros2 bag play``/``info`` read it; :func:`read_results_mcap` rebuilds the records from
+  ``ros2 bag play``/``info`` read it; :func:`read_results_mcap` rebuilds the results from
   the report topic and checks them against the twist topic.
-* a **CSV** file, one header line (:data:`CSV_COLUMNS`) then one row per window.
+* a **CSV** file, one header line (:data:`CSV_COLUMNS`) then one row per window:
+  :mod:`cm_bnb_ros.io.results_csv`.
 
-:class:`ResultsMcapWriter` / :class:`ResultsCsvWriter` write as a run goes (``append``;
-context managers): every record is on disk when ``append`` returns (the MCAP writer closes
-a chunk per ``flush_every`` records and flushes the file), so a crash loses nothing
-appended before it. An MCAP bag left unclosed by a crash lacks its index and
-``metadata.yaml``; :func:`read_results_mcap` says so and, with ``allow_partial=True``,
-returns every complete record of it.
+:class:`ResultsMcapWriter` writes as a run goes (``append``; a context manager): every
+result is on disk when ``append`` returns (it closes a chunk per ``flush_every`` results
+and flushes the file), so a crash loses nothing appended before it. An MCAP bag left
+unclosed by a crash lacks its index and ``metadata.yaml``; :func:`read_results_mcap` says
+so and, with ``allow_partial=True``, returns every complete result of it.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import math
 import struct
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.errors import BagError, InputError
 
 __all__ = [
-    "EstimateRecord",
     "CSV_COLUMNS",
     "REPORT_KEYS",
     "DEFAULT_TOPIC",
     "DEFAULT_REPORT_TOPIC",
+    "to_row",
+    "from_row",
     "ResultsMcapWriter",
-    "ResultsCsvWriter",
     "write_results_mcap",
     "read_results_mcap",
-    "write_results_csv",
-    "read_results_csv",
 ]
 
 DEFAULT_TOPIC = "/cm_bnb/twist"
@@ -62,12 +60,11 @@ REPORT_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
 #: Format version written in every report (key ``format``).
 FORMAT_VERSION = "1"
 
-_INT_FIELDS = ("index", "start_ns", "end_ns", "stamp_ns", "iterations", "bound_evaluations",
-               "n_events", "n_total")
-_FLOAT_FIELDS = ("contrast", "upper_bound", "gap", "seconds")
-_STR_FIELDS = ("frame_id", "status", "method")
+_INT_COLUMNS = ("index", "start_ns", "end_ns", "stamp_ns", "iterations", "bound_evaluations",
+                "n_events", "n_total")
+_FLOAT_COLUMNS = ("contrast", "upper_bound", "gap", "seconds")
 
-#: CSV header (and column order).
+#: CSV header (and column order): the record fields, ``omega`` as three columns.
 CSV_COLUMNS: tuple[str, ...] = (
     "index", "start_ns", "end_ns", "stamp_ns", "frame_id", "omega_x", "omega_y", "omega_z",
     "contrast", "upper_bound", "gap", "status", "iterations", "bound_evaluations", "n_events",
@@ -75,176 +72,62 @@ CSV_COLUMNS: tuple[str, ...] = (
 #: Keys of the report's ``values`` (``format`` first, then the CSV columns).
 REPORT_KEYS: tuple[str, ...] = ("format",) + CSV_COLUMNS
 
-_OK_STATUSES = ("optimal", "converged")
-_ERROR_STATUSES = ("error", "failed")
 # builtin_interfaces/Time: int32 seconds, uint32 nanoseconds.
 _MAX_STAMP_NS = (2**31 - 1) * 10**9 + 999_999_999
 
 
-@dataclass(frozen=True, eq=False)
-class EstimateRecord:
-    """The estimate of one window.
+# ==================================================================================== rows
+def to_row(result: WindowResult) -> dict[str, str]:
+    """The CSV / report strings of every column (:data:`CSV_COLUMNS`, in order) of a
+    result: floats (omega in rad/s, contrast, bound, gap, seconds) as their ``repr``,
+    integers and strings as ``str`` (the status as its :class:`Status` value)."""
+    row: dict[str, str] = {}
+    for col in CSV_COLUMNS:
+        if col.startswith("omega_"):
+            row[col] = repr(float(result.omega["xyz".index(col[-1])]))
+        else:
+            v = getattr(result, col)
+            row[col] = repr(v) if isinstance(v, float) else str(v)
+    return row
 
-    Attributes:
-        index: window index (:attr:`cm_bnb_ros.pipeline.windows.Window.index`).
-        start_ns, end_ns: window span ``[start_ns, end_ns)``, int ns (events' clock).
-        stamp_ns: stamp of the estimate, int ns: the window centre.
-        frame_id: camera frame of omega.
-        omega: float64 (3,) angular velocity, rad/s, camera optical frame (read-only).
-        contrast: objective at omega; upper_bound, gap: BnB certificate (NaN for local
-            methods).
-        status: solver status (``"optimal"``, ``"time_limit"``, ...).
-        iterations, bound_evaluations: search counts.
-        n_events: events the solver used; n_total: events in the window before the cap.
-        seconds: solve wall time, s.
-        method: ``"bnb"``, ``"bnb-continuous"``, ``"gd"``, ``"rw"``, ...
 
-    Equality (``==``) compares every field, NaN equal to NaN.
+def from_row(row: dict[str, str]) -> WindowResult:
+    """The :class:`WindowResult` of a row (inverse of :func:`to_row`; fields no file keeps
+    get their defaults).
 
     Raises:
-        InputError: a field of the wrong type, ``omega`` not 3 numbers, negative counts,
-            ``end_ns < start_ns``.
+        InputError: a missing column or a value that does not parse (the message names
+            the column), or values :class:`WindowResult` rejects (an unknown status, a
+            negative count, ...).
     """
-
-    index: int
-    start_ns: int
-    end_ns: int
-    stamp_ns: int
-    frame_id: str
-    omega: np.ndarray
-    contrast: float
-    upper_bound: float
-    gap: float
-    status: str
-    iterations: int
-    bound_evaluations: int
-    n_events: int
-    n_total: int
-    seconds: float
-    method: str
-
-    def __post_init__(self) -> None:
-        for name in _INT_FIELDS:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                raise InputError(f"EstimateRecord.{name} must be an integer, got {v!r}")
-            object.__setattr__(self, name, int(v))
-        for name in ("index", "iterations", "bound_evaluations", "n_events", "n_total"):
-            if getattr(self, name) < 0:
-                raise InputError(f"EstimateRecord.{name} must be >= 0, got {getattr(self, name)}")
-        if self.end_ns < self.start_ns:
-            raise InputError(f"EstimateRecord: end_ns={self.end_ns} is before "
-                             f"start_ns={self.start_ns}")
-        for name in _FLOAT_FIELDS:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-                raise InputError(f"EstimateRecord.{name} must be a number, got {v!r}")
-            object.__setattr__(self, name, float(v))
-        for name in _STR_FIELDS:
-            v = getattr(self, name)
-            if not isinstance(v, str):
-                raise InputError(f"EstimateRecord.{name} must be a string, got {v!r}")
+    kw: dict[str, Any] = {}
+    omega = [0.0, 0.0, 0.0]
+    for col in CSV_COLUMNS:
+        if col not in row or row[col] is None:
+            raise InputError(f"column {col!r} is missing")
+        s = row[col]
         try:
-            w = np.array(self.omega, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise InputError(f"EstimateRecord.omega must be 3 numbers, got "
-                             f"{self.omega!r}") from None
-        if w.shape != (3,):
-            raise InputError(f"EstimateRecord.omega must be 3 numbers (wx, wy, wz), got {w.size}")
-        w.setflags(write=False)
-        object.__setattr__(self, "omega", w)
-
-    @classmethod
-    def from_result(cls, window: Any, result: Any) -> EstimateRecord:
-        """Combine a :class:`~cm_bnb_ros.pipeline.windows.Window` and the solver's
-        :class:`~cm_bnb_ros.core.bnb.SolveResult` (``n_total`` from the window: its events
-        before the cap; ``stamp_ns`` its centre)."""
-        return cls(index=window.index, start_ns=window.start_ns, end_ns=window.end_ns,
-                   stamp_ns=window.stamp_ns, frame_id=window.frame_id, omega=result.omega,
-                   contrast=result.contrast, upper_bound=result.upper_bound, gap=result.gap,
-                   status=result.status, iterations=result.iterations,
-                   bound_evaluations=result.bound_evaluations, n_events=result.n_events,
-                   n_total=max(int(window.n_total), int(result.n_total)),
-                   seconds=result.seconds, method=result.method)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict (``omega`` a list of 3 floats)."""
-        d = {f.name: getattr(self, f.name) for f in fields(self)}
-        d["omega"] = [float(v) for v in self.omega]
-        return d
-
-    def to_row(self) -> dict[str, str]:
-        """The CSV / report strings of every column (:data:`CSV_COLUMNS`)."""
-        row: dict[str, str] = {}
-        for col in CSV_COLUMNS:
             if col.startswith("omega_"):
-                row[col] = repr(float(self.omega["xyz".index(col[-1])]))
+                omega["xyz".index(col[-1])] = float(s)
+            elif col in _INT_COLUMNS:
+                kw[col] = int(s)
+            elif col in _FLOAT_COLUMNS:
+                kw[col] = float(s)
             else:
-                v = getattr(self, col)
-                row[col] = repr(v) if isinstance(v, float) else str(v)
-        return row
-
-    @classmethod
-    def from_row(cls, row: dict[str, str]) -> EstimateRecord:
-        """Inverse of :meth:`to_row`.
-
-        Raises:
-            InputError: a missing column or a value that does not parse (the message names
-                the column).
-        """
-        kw: dict[str, Any] = {}
-        omega = [0.0, 0.0, 0.0]
-        for col in CSV_COLUMNS:
-            if col not in row or row[col] is None:
-                raise InputError(f"column {col!r} is missing")
-            s = row[col]
-            try:
-                if col.startswith("omega_"):
-                    omega["xyz".index(col[-1])] = float(s)
-                elif col in _INT_FIELDS:
-                    kw[col] = int(s)
-                elif col in _FLOAT_FIELDS:
-                    kw[col] = float(s)
-                else:
-                    kw[col] = s
-            except ValueError:
-                kind = "an integer" if col in _INT_FIELDS else "a number"
-                raise InputError(f"column {col!r} is {s!r}, not {kind}") from None
-        return cls(omega=np.array(omega), **kw)
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, EstimateRecord):
-            return NotImplemented
-        for f in fields(self):
-            a, b = getattr(self, f.name), getattr(other, f.name)
-            if f.name == "omega":
-                if not np.array_equal(a, b, equal_nan=True):
-                    return False
-            elif isinstance(a, float):
-                if not (a == b or (math.isnan(a) and math.isnan(b))):
-                    return False
-            elif a != b:
-                return False
-        return True
-
-    __hash__ = None  # type: ignore[assignment]
+                kw[col] = s
+        except ValueError:
+            kind = "an integer" if col in _INT_COLUMNS else "a number"
+            raise InputError(f"column {col!r} is {s!r}, not {kind}") from None
+    return WindowResult(omega=np.array(omega), **kw)
 
 
-def _check_record(rec: Any) -> EstimateRecord:
-    if not isinstance(rec, EstimateRecord):
-        raise InputError(f"expected an EstimateRecord, got {type(rec).__name__}")
+def _check_record(rec: Any) -> WindowResult:
+    if not isinstance(rec, WindowResult):
+        raise InputError(f"expected a WindowResult, got {type(rec).__name__}")
     if not 0 <= rec.stamp_ns <= _MAX_STAMP_NS:
         raise InputError(f"record {rec.index}: stamp_ns={rec.stamp_ns} does not fit a ROS time "
                          "stamp (0 .. 2**31 s); shift the events' clock")
     return rec
-
-
-def _level(status: str) -> int:
-    if status in _OK_STATUSES:
-        return 0
-    if status in _ERROR_STATUSES:
-        return 2
-    return 1
 
 
 # ==================================================================================== MCAP
@@ -297,7 +180,7 @@ class ResultsMcapWriter:
             raise BagError(f"cannot create the results bag {self.path}: {e}") from None
         self._closed = False
 
-    def _messages(self, rec: EstimateRecord) -> tuple[bytes, bytes]:
+    def _messages(self, rec: WindowResult) -> tuple[bytes, bytes]:
         T = self._ts.types
         sec, nsec = divmod(rec.stamp_ns, 10**9)
         header = T["std_msgs/msg/Header"](
@@ -308,17 +191,17 @@ class ResultsMcapWriter:
             angular=V(x=float(rec.omega[0]), y=float(rec.omega[1]), z=float(rec.omega[2]))))
         KV = T["diagnostic_msgs/msg/KeyValue"]
         values = [KV(key="format", value=FORMAT_VERSION)]
-        values += [KV(key=k, value=v) for k, v in rec.to_row().items()]
-        report = T[REPORT_TYPE](level=_level(rec.status), name=rec.method, message=rec.status,
+        values += [KV(key=k, value=v) for k, v in to_row(rec).items()]
+        report = T[REPORT_TYPE](level=rec.status.level, name=rec.method, message=str(rec.status),
                                 hardware_id=rec.frame_id, values=values)
         return (self._ts.serialize_cdr(twist, TWIST_TYPE),
                 self._ts.serialize_cdr(report, REPORT_TYPE))
 
-    def append(self, record: EstimateRecord) -> None:
+    def append(self, record: WindowResult) -> None:
         """Write one record (twist and report, bag time = ``stamp_ns``).
 
         Raises:
-            InputError: not an :class:`EstimateRecord`, or a stamp outside ROS time.
+            InputError: not a :class:`WindowResult`, or a stamp outside ROS time.
             BagError: the writer is closed or the disk write fails.
         """
         if self._closed:
@@ -336,7 +219,7 @@ class ResultsMcapWriter:
             raise BagError(f"cannot write to {self.path}: {e.strerror or e}; check the "
                            "disk") from None
 
-    def extend(self, records: Iterable[EstimateRecord]) -> None:
+    def extend(self, records: Iterable[WindowResult]) -> None:
         """:meth:`append` each record."""
         for r in records:
             self.append(r)
@@ -378,7 +261,7 @@ class ResultsMcapWriter:
         self.close()
 
 
-def write_results_mcap(path: str | Path, records: Iterable[EstimateRecord], *,
+def write_results_mcap(path: str | Path, records: Iterable[WindowResult], *,
                        topic: str = DEFAULT_TOPIC, report_topic: str = DEFAULT_REPORT_TOPIC
                        ) -> Path:
     """Write ``records`` to a new results bag (see :class:`ResultsMcapWriter`).
@@ -428,8 +311,8 @@ def _scan_unfinished(path: Path) -> tuple[list[tuple[str, int, bytes]], bool] | 
 
 
 def _records_from_messages(where: str, msgs: Iterator[tuple[str, Any]], topic: str,
-                           report_topic: str) -> list[EstimateRecord]:
-    records: list[EstimateRecord] = []
+                           report_topic: str) -> list[WindowResult]:
+    records: list[WindowResult] = []
     twists: dict[tuple[int, str], list[np.ndarray]] = {}
     for k, (top, msg) in enumerate(msgs):
         if top == report_topic:
@@ -438,7 +321,7 @@ def _records_from_messages(where: str, msgs: Iterator[tuple[str, Any]], topic: s
                 raise BagError(f"{where}: report message {k} on {report_topic} is not a cm_bnb "
                                "report (no 'format' value); pass the right report_topic")
             try:
-                records.append(EstimateRecord.from_row(values))
+                records.append(from_row(values))
             except InputError as e:
                 raise BagError(f"{where}: report message {k} on {report_topic}: {e}; the bag "
                                "is damaged or not a cm_bnb results bag") from None
@@ -466,7 +349,7 @@ def _records_from_messages(where: str, msgs: Iterator[tuple[str, Any]], topic: s
 
 def read_results_mcap(path: str | Path, *, topic: str = DEFAULT_TOPIC,
                       report_topic: str = DEFAULT_REPORT_TOPIC, allow_partial: bool = False
-                      ) -> list[EstimateRecord]:
+                      ) -> list[WindowResult]:
     """Read a results bag written by :class:`ResultsMcapWriter` / :func:`write_results_mcap`.
 
     Args:
@@ -505,7 +388,7 @@ def read_results_mcap(path: str | Path, *, topic: str = DEFAULT_TOPIC,
 
 
 def _read_partial(p: Path, scans: list, topic: str, report_topic: str, allow_partial: bool,
-                  first: BagError) -> list[EstimateRecord]:
+                  first: BagError) -> list[WindowResult]:
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_JAZZY)
@@ -531,128 +414,3 @@ def _read_partial(p: Path, scans: list, topic: str, report_topic: str, allow_par
                        f"index ({first}); it holds {len(records)} complete record(s): read them "
                        "with allow_partial=True") from None
     return records
-
-
-# ===================================================================================== CSV
-class ResultsCsvWriter:
-    """Streaming CSV writer: a header line, then one row per :meth:`append` (flushed).
-
-    Args:
-        path: the file to create (must not exist).
-
-    Raises:
-        InputError: the file exists or cannot be created.
-    """
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path).expanduser()
-        try:
-            self._f = open(self.path, "x", newline="", encoding="utf-8")
-        except FileExistsError:
-            raise InputError(f"{self.path} already exists; choose a new path for the results "
-                             "or delete the old file") from None
-        except OSError as e:
-            raise InputError(f"cannot create {self.path}: {e.strerror or e}") from None
-        self._w = csv.DictWriter(self._f, fieldnames=CSV_COLUMNS, lineterminator="\n")
-        self._w.writeheader()
-        self._f.flush()
-        self.count = 0
-
-    def append(self, record: EstimateRecord) -> None:
-        """Write one row and flush it.
-
-        Raises:
-            InputError: not an :class:`EstimateRecord`, or the writer is closed.
-        """
-        if self._f.closed:
-            raise InputError(f"{self.path} is closed; open a new ResultsCsvWriter")
-        if not isinstance(record, EstimateRecord):
-            raise InputError(f"expected an EstimateRecord, got {type(record).__name__}")
-        self._w.writerow(record.to_row())
-        self._f.flush()
-        self.count += 1
-
-    def extend(self, records: Iterable[EstimateRecord]) -> None:
-        """:meth:`append` each record."""
-        for r in records:
-            self.append(r)
-
-    def close(self) -> None:
-        """Close the file (idempotent)."""
-        self._f.close()
-
-    def __enter__(self) -> ResultsCsvWriter:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def write_results_csv(path: str | Path, records: Iterable[EstimateRecord]) -> Path:
-    """Write ``records`` to a new CSV file (see :class:`ResultsCsvWriter`); returns the path."""
-    with ResultsCsvWriter(path) as w:
-        w.extend(records)
-    return w.path
-
-
-def read_results_csv(path: str | Path, *, allow_partial: bool = False) -> list[EstimateRecord]:
-    """Read a CSV written by :class:`ResultsCsvWriter` / :func:`write_results_csv`.
-
-    Args:
-        path: the file.
-        allow_partial: drop an incomplete last row (a run that crashed mid-write: no final
-            newline) instead of failing.
-
-    Returns:
-        The records in file order.
-
-    Raises:
-        InputError: missing file, no header or a different header, a row with the wrong
-            number of fields or a bad value (with its line number).
-    """
-    p = Path(path).expanduser()
-    if not p.exists():
-        raise InputError(f"no such results file: {p}; check the path")
-    if p.is_dir():
-        raise InputError(f"{p} is a directory, not a results CSV (a results bag? use "
-                         "read_results_mcap)")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise InputError(f"{p} is not UTF-8 text; is it a results CSV?") from None
-    except OSError as e:
-        raise InputError(f"cannot read {p}: {e.strerror or e}") from None
-    if not text.strip():
-        raise InputError(f"{p} is empty; expected a header line {','.join(CSV_COLUMNS)}")
-    cut = text.rfind("\n") + 1        # everything after the last newline is an unfinished line
-    body, tail = text[:cut], text[cut:]
-    reader = csv.reader(io.StringIO(body))
-    header = next(reader, None) if body else next(csv.reader([tail]))
-    if header is None or tuple(header) != CSV_COLUMNS:
-        got = ",".join(header or [])[:80]
-        raise InputError(f"{p}: line 1 is not the results header (expected "
-                         f"{','.join(CSV_COLUMNS)}; got {got!r})")
-    out: list[EstimateRecord] = []
-
-    def parse(row: list[str], lineno: int, hint: str = "") -> None:
-        try:
-            if len(row) != len(CSV_COLUMNS):
-                raise InputError(f"expected {len(CSV_COLUMNS)} fields, got {len(row)}")
-            out.append(EstimateRecord.from_row(dict(zip(CSV_COLUMNS, row))))
-        except InputError as e:
-            raise InputError(f"{p}: line {lineno}: {e}{hint}") from None
-
-    if body:
-        for row in reader:
-            if row:
-                parse(row, reader.line_num)
-    if tail.strip() and body:
-        lineno = body.count("\n") + 1
-        row = next(csv.reader([tail]))
-        try:
-            parse(row, lineno, " (the last line is unfinished: the writing run stopped early? "
-                               "pass allow_partial=True to drop it)")
-        except InputError:
-            if not allow_partial:
-                raise
-    return out

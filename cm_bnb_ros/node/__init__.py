@@ -1,7 +1,16 @@
-"""The ROS 2 node ``rotation_estimator`` (the only package that imports rclpy).
+"""The ROS 2 node ``rotation_estimator``: the rclpy side of the pipeline, kept thin.
 
-* :mod:`cm_bnb_ros.node.params` -- parameters and the frozen :class:`NodeConfig`.
-* :mod:`cm_bnb_ros.pipeline.pool` -- the ROS-free solver process pool.
-* :mod:`cm_bnb_ros.node.estimator` -- the rclpy node class.
+It is not the only importer of rclpy: ``cm-bnb replay`` and ``cm-bnb record``
+(:mod:`cm_bnb_ros.tools.replay`, :mod:`cm_bnb_ros.tools.record`) import it too, inside
+their functions (not at module import); ``core``, ``io``, ``pipeline`` and ``sim`` never
+do.
+
+* :mod:`cm_bnb_ros.node.params` -- parameters and the frozen :class:`NodeConfig` (which
+  holds the pipeline's ``SolveSettings`` and ``PoolConfig``).
+* :mod:`cm_bnb_ros.node.conversions` -- ROS messages in and out (event packets, the
+  estimate's ``TwistStamped``, the event ``Image``, ``DiagnosticArray``).
+* :mod:`cm_bnb_ros.node.diagnostics` -- the node's counters and its diagnostics status.
+* :mod:`cm_bnb_ros.node.estimator` -- the rclpy node class; it solves windows in the
+  ROS-free :class:`~cm_bnb_ros.pipeline.pool.SolverPool`.
 * :mod:`cm_bnb_ros.node.rotation_estimator` -- ``main()``, the console script.
 """

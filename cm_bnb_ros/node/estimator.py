@@ -7,30 +7,36 @@ the next solve) -> ``geometry_msgs/TwistStamped`` on ``twist_topic`` in window o
 (angular velocity in rad/s, camera optical frame, stamped at the window centre in the
 events' clock), optionally the event image, and ``/diagnostics``.
 
-This module imports rclpy at the top; import it only in the node's own process (the
-solver workers must not, see :mod:`cm_bnb_ros.node.rotation_estimator`).
+The messages are built by :mod:`cm_bnb_ros.node.conversions`, the counters and the
+diagnostics status by :mod:`cm_bnb_ros.node.diagnostics`; this module wires them to rclpy.
+It imports rclpy at the top; import it only in the node's own process (the solver
+workers must not, see :mod:`cm_bnb_ros.node.rotation_estimator`).
 """
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass
 
-import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 
-from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.io.decoders import PacketDecoder
-from cm_bnb_ros.pipeline.windows import WindowCutter
+from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.result import WindowResult
+from cm_bnb_ros.errors import InputError
+from cm_bnb_ros.io.camera_info import camera_from_info
+from cm_bnb_ros.io.stream import PacketDecoder
+from cm_bnb_ros.node.conversions import (cdr_frame_id, describe_camera, diagnostic_array,
+                                         image_message, packet_view, twist_message)
+from cm_bnb_ros.node.diagnostics import Stats
 from cm_bnb_ros.node.params import NODE_NAME, NodeConfig, declare_and_load
-from cm_bnb_ros.pipeline.pool import CameraParams, SolverPool, WindowJob, WindowResult
+from cm_bnb_ros.pipeline.jobs import WindowJob
+from cm_bnb_ros.pipeline.pool import SolverPool
+from cm_bnb_ros.pipeline.windows import WindowCutter
 
-__all__ = ["RotationEstimator", "EVENTS_QOS", "camera_from_info"]
+__all__ = ["RotationEstimator", "EVENTS_QOS"]
 
 #: QoS of the event drivers (metavision_driver, libcaer_driver): a RELIABLE subscriber
 #: would not match them.
@@ -51,84 +57,6 @@ _LOG_FIRST = 10      # log the first N malformed packets / failed windows, then 
 _LOG_EVERY = 100
 
 
-def camera_from_info(msg) -> CameraParams:
-    """Calibration from a ``sensor_msgs/CameraInfo``.
-
-    Raises:
-        ConfigError: an unsupported distortion model, or a bad K / size.
-    """
-    k = list(msg.k)
-    model = str(msg.distortion_model).strip().lower()
-    d = [float(v) for v in msg.d]
-    if model not in ("", "plumb_bob", "rational_polynomial"):
-        raise ConfigError(f"CameraInfo distortion_model {msg.distortion_model!r} is not "
-                          "supported (plumb_bob only); undistort upstream or give the "
-                          "intrinsics as parameters")
-    if len(d) == 0:
-        d = [0.0] * 5
-    elif len(d) > 5 and any(v != 0.0 for v in d[5:]):
-        raise ConfigError(f"CameraInfo has {len(d)} distortion coefficients with non-zero "
-                          "rational terms; only plumb_bob (k1, k2, p1, p2, k3) is supported")
-    elif len(d) < 5:
-        d = d + [0.0] * (5 - len(d))
-    cam = CameraParams(float(k[0]), float(k[4]), float(k[2]), float(k[5]), int(msg.width),
-                       int(msg.height), tuple(d[:5]))
-    try:
-        cam.model()
-    except Exception as e:  # noqa: BLE001 - InputError from the camera model
-        raise ConfigError(f"bad CameraInfo: {e}") from None
-    return cam
-
-
-def _cdr_frame_id(data: bytes) -> str:
-    """header.frame_id of a little-endian CDR message that starts with a std_msgs/Header."""
-    try:
-        n = int.from_bytes(data[12:16], "little")
-        return bytes(data[16:16 + max(n - 1, 0)]).decode("utf-8", "replace")
-    except Exception:  # noqa: BLE001
-        return ""
-
-
-@dataclass
-class _PacketView:
-    """An EventPacket with ``events`` as a buffer the decoder accepts (rclpy gives an
-    ``array.array``)."""
-
-    header: object
-    height: int
-    width: int
-    seq: int
-    time_base: int
-    encoding: str
-    is_bigendian: bool
-    events: memoryview
-
-
-class _Stats:
-    """Counters and running figures for /diagnostics."""
-
-    def __init__(self) -> None:
-        self.packets = 0
-        self.malformed = 0
-        self.events = 0
-        self.windows = 0          # windows cut
-        self.no_calibration = 0   # windows dropped before the calibration was known
-        self.published = 0
-        self.failed = 0
-        self.time_limited = 0
-        self.last_latency = math.nan
-        self.sum_latency = 0.0
-        self.last_solve = math.nan
-        self.sum_solve = 0.0
-        self.max_solve = 0.0
-        self.last_gap = math.nan
-        self.last_status = ""
-        self.last_omega = (math.nan, math.nan, math.nan)
-        self.reported_drops = 0
-        self.reported_failed = 0
-        self.reported_malformed = 0
-
-
 class RotationEstimator(Node):
     """The node. Construct, :meth:`start` (pool + subscriptions), spin, :meth:`finish`.
 
@@ -141,16 +69,14 @@ class RotationEstimator(Node):
         self.config: NodeConfig = declare_and_load(self)
         cfg = self.config
         self.exit_code: int | None = None  # set to request the main loop to stop
-        self.stats = _Stats()
+        self.stats = Stats()
         self.stopping = False
-        self.camera: CameraParams | None = cfg.camera
+        self.camera: CameraModel | None = cfg.camera
         self._camera_warned = False
         self.decoder = PacketDecoder(cfg.events_topic, skip_bad=True, keep_triggers=False)
         self.cutter = WindowCutter(cfg.window_s, max_events=cfg.max_events or None,
                                    seed=cfg.seed)
-        self.pool = SolverPool(cfg.solver, pool_size=cfg.pool_size,
-                               numba_threads=cfg.numba_threads, max_in_flight=cfg.max_in_flight,
-                               drop_policy=cfg.drop_policy, on_drop=self._on_drop,
+        self.pool = SolverPool(cfg.solver, cfg.pool, on_drop=self._on_drop,
                                on_event=lambda text: self.get_logger().error(text))
         self.twist_pub = self.create_publisher(TwistStamped, cfg.twist_topic, _OUTPUT_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, cfg.diagnostics_topic, _DIAG_QOS)
@@ -159,7 +85,6 @@ class RotationEstimator(Node):
         self._events_sub = None
         self._info_sub = None
         self._timers = []
-        self._t_start = time.monotonic()
         self._last_packet_at = 0.0
 
     # ------------------------------------------------------------------ start / stop
@@ -170,8 +95,8 @@ class RotationEstimator(Node):
         t0 = time.monotonic()
         self._warm_up()
         self.pool.start()
-        log.info(f"solver pool ready: {cfg.pool_size} worker(s) x {cfg.numba_threads} numba "
-                 f"thread(s), method {cfg.method}, r_max {cfg.r_max:g} rad/s, in "
+        log.info(f"solver pool ready: {cfg.pool.pool_size} worker(s) x {cfg.pool.numba_threads} "
+                 f"numba thread(s), method {cfg.solver.method}, r_max {cfg.solver.r_max:g} rad/s, in "
                  f"{time.monotonic() - t0:.1f} s")
         if self.camera is None:
             self._info_sub = self.create_subscription(CameraInfo, cfg.camera_info_topic,
@@ -211,7 +136,7 @@ class RotationEstimator(Node):
         return self._last_packet_at
 
     def finish(self, *, force=lambda: False) -> None:
-        """Stop taking events, finish (or report) the windows in flight, stop the pool."""
+        """Stop taking events; finish, or report, the windows in flight; stop the pool."""
         self.stopping = True
         log = self.get_logger()
         if self._events_sub is not None:
@@ -258,16 +183,14 @@ class RotationEstimator(Node):
     def _on_camera_info(self, msg) -> None:
         if self.camera is not None:
             return
+        topic = self._info_sub.topic_name
         try:
-            self.camera = camera_from_info(msg)
-        except ConfigError as e:
+            self.camera = camera_from_info(msg, f"CameraInfo on {topic}")
+        except InputError as e:
             self.get_logger().fatal(str(e))
             self.exit_code = 1
             return
-        c = self.camera
-        self.get_logger().info(f"calibration from {self._info_sub.topic_name}: {c.width}x"
-                               f"{c.height}, fx {c.fx:g} fy {c.fy:g} cx {c.cx:g} cy {c.cy:g}, "
-                               f"distortion {list(c.dist)}")
+        self.get_logger().info(f"calibration from {topic}: {describe_camera(self.camera)}")
         self.destroy_subscription(self._info_sub)
         self._info_sub = None
 
@@ -280,13 +203,12 @@ class RotationEstimator(Node):
             self.exit_code = 1
 
     def _on_packet(self, msg) -> None:
-        view = _PacketView(msg.header, msg.height, msg.width, msg.seq, msg.time_base,
-                           msg.encoding, msg.is_bigendian, memoryview(msg.events))
+        view = packet_view(msg)
         self._handle(lambda: self.decoder.decode(view), msg.header.frame_id)
 
     def _on_dvs_raw(self, data: bytes) -> None:
         self._handle(lambda: self.decoder.decode_dvs_bytes(data, ros1=False),
-                     _cdr_frame_id(data))
+                     cdr_frame_id(data))
 
     def _handle(self, decode, frame_id: str) -> None:
         if self.stopping:
@@ -352,100 +274,23 @@ class RotationEstimator(Node):
                     self.get_logger().error(f"window {r.index} failed ({s.failed} so far): "
                                             f"{r.error}")
                 continue
-            msg = TwistStamped()
-            stamp = r.centre_ns
-            msg.header.stamp.sec = int(stamp // 1_000_000_000)
-            msg.header.stamp.nanosec = int(stamp % 1_000_000_000)
-            msg.header.frame_id = self.config.frame_id or r.frame_id
-            msg.twist.angular.x, msg.twist.angular.y, msg.twist.angular.z = (
-                float(v) for v in r.omega)
+            msg = twist_message(r, self.config.frame_id or r.frame_id)
             self.twist_pub.publish(msg)
             if self.image_pub is not None and r.image is not None:
-                img = Image()
-                img.header = msg.header
-                img.height, img.width = int(r.image.shape[0]), int(r.image.shape[1])
-                img.encoding = "mono8"
-                img.is_bigendian = 0
-                img.step = img.width
-                img.data = np.ascontiguousarray(r.image).tobytes()
-                self.image_pub.publish(img)
-            s.published += 1
-            s.last_omega = r.omega
-            s.last_latency = r.latency_s
-            if math.isfinite(r.latency_s):
-                s.sum_latency += r.latency_s
-            s.last_solve = r.solve_s
-            s.sum_solve += r.solve_s
-            s.max_solve = max(s.max_solve, r.solve_s)
-            s.last_gap = r.gap
-            s.last_status = r.status
-            if r.status == "time_limit":
-                s.time_limited += 1
+                self.image_pub.publish(image_message(r.image, msg.header))
+            s.add_published(r)
 
     def diagnostics_values(self) -> dict[str, str]:
         """The key/values of the diagnostics status (strings)."""
-        s = self.stats
-        p = self.pool.stats
-        n = max(s.published, 1)
-
-        def ms(v: float) -> str:
-            return f"{v * 1e3:.3f}" if math.isfinite(v) else "nan"
-
-        return {
-            "windows_received": str(s.windows),
-            "windows_solved": str(s.published),
-            "windows_dropped": str(p.dropped + s.no_calibration),
-            "windows_dropped_no_calibration": str(s.no_calibration),
-            "windows_failed": str(s.failed),
-            "windows_time_limited": str(s.time_limited),
-            "queue_depth": str(self.pool.in_flight),
-            "max_in_flight": str(self.config.max_in_flight),
-            "packets_received": str(s.packets),
-            "packets_malformed": str(s.malformed),
-            "packets_lost": str(self.decoder.n_lost),
-            "events_received": str(s.events),
-            "events_outside_sensor": str(self.decoder.n_dropped),
-            "events_late_dropped": str(self.cutter.report.late_dropped),
-            "latency_ms_last": ms(s.last_latency),
-            "latency_ms_mean": ms(s.sum_latency / n),
-            "solve_time_ms_last": ms(s.last_solve),
-            "solve_time_ms_mean": ms(s.sum_solve / n),
-            "solve_time_ms_max": ms(s.max_solve),
-            "gap_last": f"{s.last_gap:.6g}",
-            "status_last": s.last_status,
-            "omega_last": ",".join(f"{v:.6g}" for v in s.last_omega),
-            "worker_restarts": str(p.restarts),
-            "method": self.config.method,
-            "calibrated": str(self.camera is not None).lower(),
-        }
+        return self.stats.values(pool=self.pool, decoder=self.decoder, cutter=self.cutter,
+                                 max_in_flight=self.config.pool.max_in_flight,
+                                 method=self.config.solver.method,
+                                 calibrated=self.camera is not None)
 
     def publish_diagnostics(self) -> None:
-        s = self.stats
-        p = self.pool.stats
-        values = self.diagnostics_values()
-        level, message = DiagnosticStatus.OK, "ok"
-        problems = []
-        if p.dropped + s.no_calibration > s.reported_drops:
-            problems.append(f"{p.dropped + s.no_calibration - s.reported_drops} window(s) dropped")
-        if s.failed > s.reported_failed:
-            problems.append(f"{s.failed - s.reported_failed} window(s) failed")
-        if s.malformed > s.reported_malformed:
-            problems.append(f"{s.malformed - s.reported_malformed} malformed packet(s)")
-        if self.camera is None:
-            problems.append("waiting for the calibration")
-        if problems:
-            level, message = DiagnosticStatus.WARN, "; ".join(problems) + " since the last report"
-        s.reported_drops = p.dropped + s.no_calibration
-        s.reported_failed = s.failed
-        s.reported_malformed = s.malformed
-        st = DiagnosticStatus()
-        st.level = level
-        st.name = f"{self.get_name()}: angular velocity"
-        st.message = message
-        st.hardware_id = self.config.events_topic
-        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [st]
-        self.diag_pub.publish(arr)
-
+        """Publish the diagnostics status now (see :class:`~cm_bnb_ros.node.diagnostics.Stats`)."""
+        status = self.stats.status(self.diagnostics_values(), pool_dropped=self.pool.stats.dropped,
+                                   calibrated=self.camera is not None,
+                                   name=f"{self.get_name()}: angular velocity",
+                                   hardware_id=self.config.events_topic)
+        self.diag_pub.publish(diagnostic_array(status, self.get_clock().now().to_msg()))

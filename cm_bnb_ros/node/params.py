@@ -10,23 +10,46 @@ parameters also accept integers (``window_s: 1`` means 1.0).
 :func:`declare_and_load` declares them on an rclpy node and returns the config. Every
 problem raises :class:`~cm_bnb_ros.errors.ConfigError` with a one-line message naming the
 parameter; the node logs it and exits with status 2.
+
+Types and ranges are checked here; the solver's and the pool's checks are those of
+:class:`~cm_bnb_ros.pipeline.solving.SolveSettings` and
+:class:`~cm_bnb_ros.pipeline.pool.PoolConfig`, which the config holds, their errors
+renamed into parameter names by :data:`SETTING_PARAMETERS`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
-from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.pipeline.pool import DROP_POLICIES, METHODS, CameraParams, SolverSettings, available_cores
+from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.errors import ConfigError, InputError
+from cm_bnb_ros.pipeline.pool import DROP_POLICIES, PoolConfig
+from cm_bnb_ros.pipeline.solving import METHODS, SolveSettings
 
-__all__ = ["INPUT_TYPES", "ParamSpec", "PARAMETERS", "NodeConfig", "config_from_values",
-           "declare_and_load", "NODE_NAME"]
+__all__ = ["INPUT_TYPES", "ParamSpec", "PARAMETERS", "SETTING_PARAMETERS", "NodeConfig",
+           "config_from_values", "declare_and_load", "NODE_NAME"]
 
 NODE_NAME = "rotation_estimator"
 INPUT_TYPES = ("event_packet", "dvs")
+
+#: The node's parameter of each :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` and
+#: :class:`~cm_bnb_ros.pipeline.pool.PoolConfig` field (``ConfigError.key``): their
+#: checks' errors are renamed with it (``ConfigError.renamed``, as ``parameter 'name'``).
+#: ``min_events``, ``warm_start`` and ``cores`` have no parameter (the node solves every
+#: window, each seeded with the latest estimate, on the cores it may run on).
+SETTING_PARAMETERS: Mapping[str, str] = {
+    "method": "method", "r_max": "r_max", "tol": "tol", "rel_tol": "rel_tol",
+    "time_limit_s": "time_limit_s", "max_iterations": "max_iterations",
+    "multistart": "multistart", "t_ref": "t_ref", "make_image": "publish_image",
+    "pool_size": "pool_size", "numba_threads": "numba_threads",
+    "max_in_flight": "max_in_flight", "drop_policy": "drop_policy",
+}
+#: SolveSettings.min_events of the node: every window the cutter emits (it never emits an
+#: empty one) is solved.
+_MIN_EVENTS = 1
 
 
 @dataclass(frozen=True)
@@ -152,30 +175,25 @@ _BY_NAME = {p.name: p for p in PARAMETERS}
 
 @dataclass(frozen=True)
 class NodeConfig:
-    """The node's validated configuration (see :data:`PARAMETERS` for the meanings)."""
+    """The node's validated configuration (see :data:`PARAMETERS` for the meanings).
+
+    ``solver`` holds the solver parameters (``method``, ``r_max``, ``tol``, ``rel_tol``,
+    ``time_limit_s``, ``max_iterations``, ``multistart``, ``t_ref``; ``publish_image`` is
+    its ``make_image``), ``pool`` the pool's (``pool_size``, ``numba_threads``,
+    ``max_in_flight``, ``drop_policy``).
+    """
 
     input_type: str
     events_topic: str
     camera_info_topic: str
     camera_info_timeout_s: float
-    camera: CameraParams | None  # None: from camera_info_topic
+    camera: CameraModel | None  # None: from camera_info_topic
     window_s: float
     max_events: int  # 0: no cap
     seed: int
-    method: str
-    r_max: float
-    tol: float
-    rel_tol: float
-    time_limit_s: float
-    max_iterations: int
-    multistart: bool
-    t_ref: str
-    pool_size: int
-    numba_threads: int
-    max_in_flight: int
-    drop_policy: str
+    solver: SolveSettings
+    pool: PoolConfig
     frame_id: str
-    publish_image: bool
     twist_topic: str
     image_topic: str
     diagnostics_topic: str
@@ -183,16 +201,9 @@ class NodeConfig:
     shutdown_timeout_s: float
 
     @property
-    def solver(self) -> SolverSettings:
-        """The settings sent to the solver workers."""
-        return SolverSettings(method=self.method, r_max=self.r_max, tol=self.tol,
-                              rel_tol=self.rel_tol, time_limit_s=self.time_limit_s,
-                              max_iterations=self.max_iterations, t_ref=self.t_ref,
-                              multistart=self.multistart,
-                              make_image=self.publish_image)
-
-    def as_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+    def publish_image(self) -> bool:
+        """Whether each window's event image is published (the solver makes it)."""
+        return self.solver.make_image
 
 
 def _convert(spec: ParamSpec, value: Any) -> Any:
@@ -234,12 +245,31 @@ def _convert(spec: ParamSpec, value: Any) -> Any:
     return v
 
 
+_SETTING_NAMES = {key: f"parameter '{name}'" for key, name in SETTING_PARAMETERS.items()}
+
+
+def _settings(cls: type, **values: Any) -> Any:
+    """``cls(**values)`` (SolveSettings or PoolConfig), its ConfigError naming the parameter
+    (``"parameter 'tol' ..."``, as the node's own checks do)."""
+    try:
+        return cls(**values)
+    except ConfigError as e:
+        raise ConfigError(e.renamed(_SETTING_NAMES)) from None
+
+
 def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -> NodeConfig:
     """Validate parameter values (defaults for those missing) into a :class:`NodeConfig`.
 
+    The types and ranges of :data:`PARAMETERS` are checked here; the solver's and the
+    pool's own checks (tolerances, ``pool_size * numba_threads`` against the cores this
+    process may use, ...) are those of :class:`SolveSettings` and :class:`PoolConfig`,
+    their errors naming the parameter (:data:`SETTING_PARAMETERS`).
+
     Args:
         values: parameter name -> value; unknown names raise.
-        cores: cores available (default: this process's affinity).
+        cores: the cores ``pool_size * numba_threads`` may use (``PoolConfig.cores``);
+            None: this process's affinity.
+
     Raises:
         ConfigError: an unknown name, a wrong type, a value out of range, or an
             inconsistent combination (intrinsics missing, too many threads, ...).
@@ -273,40 +303,29 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
         if len(dist) != 5:
             raise ConfigError(f"parameter 'distortion' must be 5 numbers k1, k2, p1, p2, k3 "
                               f"(plumb_bob) or empty; got {len(dist)}")
-        camera = CameraParams(v["fx"], v["fy"], v["cx"], v["cy"], v["width"], v["height"],
-                              tuple(dist))
         try:
-            camera.model()
-        except Exception as e:  # noqa: BLE001 - InputError from the camera model
+            camera = CameraModel(v["fx"], v["fy"], v["cx"], v["cy"], v["width"], v["height"],
+                                 tuple(dist))
+        except InputError as e:
             raise ConfigError(f"bad intrinsics parameters: {e}") from None
 
-    cores = cores if cores is not None else available_cores()
-    if v["pool_size"] * v["numba_threads"] > cores:
-        raise ConfigError(
-            f"pool_size * numba_threads = {v['pool_size']} * {v['numba_threads']} = "
-            f"{v['pool_size'] * v['numba_threads']} exceeds the {cores} available cores; "
-            "lower pool_size or numba_threads")
-    if v["max_in_flight"] < v["pool_size"]:
-        raise ConfigError(f"parameter 'max_in_flight' ({v['max_in_flight']}) must be at least "
-                          f"pool_size ({v['pool_size']}), or workers would stay idle")
-
-    cfg = NodeConfig(
+    pool = _settings(PoolConfig, pool_size=v["pool_size"], numba_threads=v["numba_threads"],
+                     max_in_flight=v["max_in_flight"], drop_policy=v["drop_policy"],
+                     warm_start=True, cores=cores)
+    solver = _settings(SolveSettings, method=v["method"], r_max=v["r_max"], tol=v["tol"],
+                       rel_tol=v["rel_tol"], time_limit_s=v["time_limit_s"], t_ref=v["t_ref"],
+                       min_events=_MIN_EVENTS, make_image=v["publish_image"],
+                       max_iterations=v["max_iterations"], multistart=v["multistart"])
+    return NodeConfig(
         input_type=v["input_type"], events_topic=v["events_topic"],
         camera_info_topic=v["camera_info_topic"].strip(),
         camera_info_timeout_s=v["camera_info_timeout_s"], camera=camera,
         window_s=v["window_s"], max_events=v["max_events"], seed=v["seed"],
-        method=v["method"], r_max=v["r_max"], tol=v["tol"], rel_tol=v["rel_tol"],
-        time_limit_s=v["time_limit_s"], max_iterations=v["max_iterations"], t_ref=v["t_ref"],
-        multistart=v["multistart"],
-        pool_size=v["pool_size"],
-        numba_threads=v["numba_threads"], max_in_flight=v["max_in_flight"],
-        drop_policy=v["drop_policy"], frame_id=v["frame_id"], publish_image=v["publish_image"],
+        solver=solver, pool=pool, frame_id=v["frame_id"],
         twist_topic=v["twist_topic"], image_topic=v["image_topic"],
         diagnostics_topic=v["diagnostics_topic"],
         diagnostics_period_s=v["diagnostics_period_s"],
         shutdown_timeout_s=v["shutdown_timeout_s"])
-    cfg.solver  # noqa: B018 - validates the solver settings (tol/rel_tol both 0, ...)
-    return cfg
 
 
 # ------------------------------------------------------------------------------ rclpy

@@ -1,1 +1,16 @@
-"""From events to per-window answers (ROS-free): windows, jobs, solving, the worker pool."""
+"""From events to per-window answers (ROS-free; imports neither rclpy nor the tools).
+
+Modules:
+
+* :mod:`cm_bnb_ros.pipeline.windows` -- cutting an event stream into windows
+  (:class:`~cm_bnb_ros.pipeline.windows.WindowCutter`, ``cut_windows``; the cap's one
+  subsampling rule); its numba kernel is in ``_cut_kernel``.
+* :mod:`cm_bnb_ros.pipeline.jobs` -- :class:`~cm_bnb_ros.pipeline.jobs.WindowJob`, a
+  window as a solver job (one constructor, ``WindowJob.from_window``).
+* :mod:`cm_bnb_ros.pipeline.solving` -- ``METHODS``, ``SolveSettings`` (every solver
+  check), ``solve_problem``, ``solve_job`` (one window to its
+  :class:`~cm_bnb_ros.core.result.WindowResult`) and ``warm_up``.
+* :mod:`cm_bnb_ros.pipeline.pool` -- THE worker pool (``PoolConfig``, ``SolverPool``,
+  ``available_cores``) used by the node and ``cm-bnb estimate``; its worker process is
+  in ``_worker``.
+"""

@@ -1,27 +1,37 @@
-"""A process pool that solves windows of events in order (ROS-free).
+"""THE worker pool: solves windows of events in order in worker processes (ROS-free).
 
-:class:`SolverPool` runs ``pool_size`` worker processes (``spawn`` start method: fork is
-unsafe once DDS threads exist in the parent). Each worker sets numba's thread count,
-warms the solver's kernels up on a tiny problem (so the first real window is not slowed
-by compilation or cache loading), reports ``ready``, then solves one window at a time.
+Used by the node (``rotation_estimator``) and by ``cm-bnb estimate``.
 
-* Jobs (:class:`WindowJob`: numpy arrays plus the frozen camera and
-  :class:`SolverSettings`) wait in a queue until a worker is free. At most
-  ``max_in_flight`` windows are queued or being solved; when the pool falls behind, the
-  drop policy applies: ``"drop_oldest"`` discards the oldest window still waiting (or the
-  new one when every window in flight is already being solved), ``"block"`` makes
-  :meth:`SolverPool.submit` wait for a free slot. Every dropped window is counted and
-  passed to the ``on_drop`` callback (the node logs it).
-* The previous window's estimate is the initial incumbent of the next solve (``init`` of
-  :func:`~cm_bnb_ros.core.bnb.solve_bnb`, the start of the local methods): the estimate of
-  the latest window solved *when the job is handed to a worker*. With one worker that is
-  always the window just before (unless it was dropped or failed), so results do not
-  depend on timing.
-* Results (:class:`WindowResult`) come back in window order: a result is released once
-  every earlier window has its result (dropped windows are skipped).
-* A worker that dies is replaced; the window it was solving is reported as failed
-  (``ok=False`` and the reason in ``error``). A solver exception is a failed window too,
-  and the worker keeps going.
+* :class:`PoolConfig` -- the pool's settings and their checks (sizes, drop policy, warm
+  start, ``pool_size * numba_threads`` against the available cores).
+* :class:`SolverPool` -- ``pool_size`` worker processes (``spawn`` start method: fork is
+  unsafe once DDS threads exist in the parent). Each worker sets numba's thread count,
+  warms the solver's kernels up on a tiny problem (so the first real window is not slowed
+  by compilation or cache loading), reports ``ready``, then solves one window at a time
+  with :func:`~cm_bnb_ros.pipeline.solving.solve_job`.
+
+How it behaves:
+
+* Jobs (:class:`~cm_bnb_ros.pipeline.jobs.WindowJob`: numpy arrays; the camera is the
+  pool's ``camera`` unless the job carries its own) wait in a queue until a worker is
+  free. At most ``max_in_flight`` windows are queued or being solved; when the pool falls
+  behind, the drop policy applies: ``"drop_oldest"`` discards the oldest window still
+  waiting (or the new one when every window in flight is already being solved),
+  ``"block"`` makes :meth:`SolverPool.submit` wait for a free slot (nothing is dropped).
+  Every dropped window is counted and passed to the ``on_drop`` callback (the node logs
+  it).
+* With ``warm_start`` the previous window's estimate is the initial incumbent of the next
+  solve (``init`` of :func:`~cm_bnb_ros.core.bnb.solve_bnb`, the start of the local
+  methods): the estimate of the latest window solved *when the job is handed to a
+  worker*. With one worker that is always the window just before (unless it was dropped
+  or unsolved), so results do not depend on timing. Without it every window starts from
+  zero (results never depend on timing).
+* Results (:class:`~cm_bnb_ros.core.result.WindowResult`) come back in window order: a
+  result is released once every earlier window has its result (dropped windows are
+  skipped).
+* A window with fewer than ``settings.min_events`` events is a ``skipped`` result; a
+  solver exception is an ``error`` result (reason in ``error``) and the worker keeps
+  going. A worker that dies is replaced; the window it was solving is an ``error`` result.
 * :meth:`SolverPool.close` stops the workers (asks, then terminates, then kills) and joins
   them: no zombies are left.
 
@@ -31,236 +41,149 @@ no threads of its own.
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import os
-import signal
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
-from multiprocessing.connection import Connection, wait
+from dataclasses import dataclass, replace
+from multiprocessing.connection import wait
+from typing import Any
 
-import numpy as np
-
+from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.errors import ConfigError, SolverError
-from cm_bnb_ros.pipeline.solving import (METHODS, CameraParams, SolveSettings, WindowJob, available_cores,
-                                solve_window, warm_up)
+from cm_bnb_ros.pipeline._worker import Worker, release, worker_main
+from cm_bnb_ros.pipeline.jobs import WindowJob
+from cm_bnb_ros.pipeline.solving import SolveSettings
 
-__all__ = [
-    "METHODS",
-    "DROP_POLICIES",
-    "SolverSettings",
-    "CameraParams",
-    "WindowJob",
-    "WindowResult",
-    "PoolStats",
-    "SolverPool",
-    "solve_job",
-    "available_cores",
-]
+__all__ = ["DROP_POLICIES", "PoolConfig", "PoolStats", "SolverPool", "available_cores"]
 
+#: Values of :attr:`PoolConfig.drop_policy`.
 DROP_POLICIES = ("drop_oldest", "block")
 
 # A worker that dies before it is ready this many times in a row means the pool is broken.
 _MAX_START_FAILURES = 3
 
-#: The node's name for :class:`~cm_bnb_ros.pipeline.solving.SolveSettings`.
-SolverSettings = SolveSettings
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - non-Linux
+        return os.cpu_count() or 1
 
 
-# ------------------------------------------------------------------------ results
-@dataclass(frozen=True, eq=False)
-class WindowResult:
-    """The outcome of one window (``ok`` False: failed, see ``error``).
+# ------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class PoolConfig:
+    """How a :class:`SolverPool` runs (frozen; validated on construction).
 
-    ``omega`` is rad/s (camera optical frame); ``contrast`` the discrete contrast at it;
-    ``upper_bound``/``gap`` NaN for the local methods; ``solve_s`` the solver's own time in
-    the worker; ``latency_s`` from ``received_at`` to the result reaching the pool.
+    Attributes:
+        pool_size: worker processes (an integer >= 1).
+        numba_threads: numba threads per worker (an integer >= 1); ``pool_size *
+            numba_threads`` must not exceed the available cores.
+        max_in_flight: windows queued or being solved at most (an integer >=
+            ``pool_size``, or workers would stay idle).
+        drop_policy: ``"drop_oldest"`` or ``"block"`` (see the module docstring).
+        warm_start: seed each window with the latest estimate (see the module docstring);
+            False: every window starts from zero.
+        cores: the cores to check ``pool_size * numba_threads`` against; None:
+            :func:`available_cores` (a front end may say how many it was given).
+
+    Raises:
+        ConfigError: the first bad value, ``key`` its field name (the cores check:
+            ``"numba_threads"``).
     """
 
-    index: int
-    start_ns: int
-    end_ns: int
-    frame_id: str
-    ok: bool
-    omega: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-    contrast: float = math.nan
-    upper_bound: float = math.nan
-    gap: float = math.nan
-    status: str = ""
-    iterations: int = 0
-    n_events: int = 0
-    n_total: int = 0
-    capped: bool = False
-    solve_s: float = math.nan
-    latency_s: float = math.nan
-    init: tuple[float, float, float] | None = None
-    worker_pid: int = 0
-    error: str = ""
-    image: np.ndarray | None = None
+    pool_size: int = 1
+    numba_threads: int = 1
+    max_in_flight: int = 4
+    drop_policy: str = "drop_oldest"
+    warm_start: bool = True
+    cores: int | None = None
 
-    @property
-    def centre_ns(self) -> int:
-        """The window's centre in the events' clock (the stamp of its estimate)."""
-        return (int(self.start_ns) + int(self.end_ns)) // 2
+    def __post_init__(self) -> None:
+        for key in ("pool_size", "numba_threads", "max_in_flight"):
+            object.__setattr__(self, key, self.check_count(key, getattr(self, key)))
+        if self.drop_policy not in DROP_POLICIES:
+            raise ConfigError(f"must be one of {', '.join(DROP_POLICIES)}; "
+                              f"got {self.drop_policy!r}", key="drop_policy")
+        if not isinstance(self.warm_start, bool):
+            raise ConfigError(f"must be true or false; got {self.warm_start!r}", key="warm_start")
+        cores = available_cores() if self.cores is None else int(self.cores)
+        n, k = self.pool_size, self.numba_threads
+        if n * k > cores:
+            raise ConfigError(f"is too many: pool_size * numba_threads = {n} * {k} = {n * k} "
+                              f"exceeds the {cores} available cores; lower pool_size or "
+                              "numba_threads", key="numba_threads")
+        if self.max_in_flight < n:
+            raise ConfigError(f"({self.max_in_flight}) must be at least pool_size ({n}), or "
+                              "workers would stay idle", key="max_in_flight")
+
+    @staticmethod
+    def check_count(key: str, value: Any) -> int:
+        """The check of ``pool_size`` / ``numba_threads`` / ``max_in_flight``: an integer
+        >= 1 (bool refused); returns it as an ``int``.
+
+        Raises:
+            ConfigError: keyed ``key``.
+        """
+        try:
+            ok = not isinstance(value, bool) and int(value) == value and value >= 1
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ConfigError(f"must be an integer >= 1; got {value!r}", key=key)
+        return int(value)
 
 
 @dataclass
 class PoolStats:
-    """Counters of a :class:`SolverPool` (windows; plus worker restarts)."""
+    """Counters of a :class:`SolverPool` (windows; plus worker restarts). ``failed``
+    counts every window without an estimate (errors and skipped ones), ``skipped`` the
+    latter."""
 
     submitted: int = 0
     dropped: int = 0
     solved: int = 0
     failed: int = 0
+    skipped: int = 0
     restarts: int = 0
-
-
-# -------------------------------------------------------------------- the solve itself
-def solve_job(settings: SolverSettings, camera, job: WindowJob, init=None) -> WindowResult:
-    """Solve ``job`` here (what a worker does; also usable offline).
-
-    Args:
-        settings: the solver settings.
-        camera: a :class:`~cm_bnb_ros.core.camera.CameraModel` (or :class:`CameraParams`).
-        job: the window.
-        init: initial incumbent / start, (3,) rad/s, or None.
-    Returns:
-        a :class:`WindowResult` (``latency_s`` and ``worker_pid`` left unset).
-    Raises:
-        InputError, SolverError: bad events (e.g. outside the image) or solver failure.
-    """
-    res, contrast, image = solve_window(settings, camera, job, init)
-    return WindowResult(
-        index=job.index, start_ns=job.start_ns, end_ns=job.end_ns, frame_id=job.frame_id,
-        ok=True, omega=tuple(float(v) for v in res.omega), contrast=float(contrast),
-        upper_bound=float(res.upper_bound), gap=float(res.gap), status=str(res.status),
-        iterations=int(res.iterations), n_events=int(res.n_events), n_total=int(job.n_total),
-        capped=bool(job.capped), solve_s=float(res.seconds),
-        init=None if init is None else tuple(float(v) for v in init), image=image)
-
-
-def _failed(job: WindowJob, reason: str, *, pid: int = 0, init=None) -> WindowResult:
-    return WindowResult(index=job.index, start_ns=job.start_ns, end_ns=job.end_ns,
-                        frame_id=job.frame_id, ok=False, n_total=int(job.n_total),
-                        capped=bool(job.capped), init=init, worker_pid=pid,
-                        error=" ".join(str(reason).split()))
-
-
-# --------------------------------------------------------------------------- worker
-def _worker_main(conn: Connection, settings: SolverSettings, numba_threads: int,
-                 warm: bool) -> None:
-    """Worker process: warm up, say ready, then solve jobs until told to stop (None/EOF)."""
-    # Ctrl-C in a terminal reaches the whole process group: the parent decides when the
-    # workers stop (it finishes or reports the windows in flight first).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    pid = os.getpid()
-    try:
-        from cm_bnb_ros._numba import set_num_threads
-
-        set_num_threads(numba_threads)
-        t0 = time.perf_counter()
-        if warm:
-            warm_up(settings)
-        conn.send(("ready", pid, time.perf_counter() - t0))
-    except Exception as e:  # noqa: BLE001 - reported to the parent, which gives up
-        try:
-            conn.send(("startup_error", pid, f"{type(e).__name__}: {e}"))
-        finally:
-            return
-    cameras: dict = {}
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError, KeyboardInterrupt):
-            return
-        if msg is None:
-            return
-        job, init = msg
-        try:
-            cam = cameras.get(job.camera)
-            if cam is None:
-                cameras.clear()
-                cam = cameras[job.camera] = job.camera.model()
-            res = solve_job(settings, cam, job, init)
-        except Exception as e:  # noqa: BLE001 - a failed window, not a dead worker
-            res = _failed(job, f"{type(e).__name__}: {e}", pid=pid, init=init)
-        else:
-            res = replace(res, worker_pid=pid)
-        try:
-            conn.send(("result", res))
-        except (OSError, BrokenPipeError):
-            return
-
-
-# ----------------------------------------------------------------------------- pool
-@dataclass(eq=False)
-class _Worker:
-    proc: mp.process.BaseProcess
-    conn: Connection
-    ready: bool = False
-    job: WindowJob | None = None
-    init: tuple | None = None
-    started_at: float = field(default_factory=time.monotonic)
-
-
-def _release(w: _Worker) -> None:
-    """Close a stopped worker's pipe and process handle (a process still running keeps its
-    handle: ``Process.close`` refuses, and the OS reaps it at exit)."""
-    w.conn.close()
-    try:
-        w.proc.close()
-    except ValueError:
-        pass
 
 
 class SolverPool:
     """Solve windows in worker processes, in order, with bounded backlog (see module doc).
 
     Args:
-        settings: :class:`SolverSettings` for every window.
-        pool_size: worker processes (>= 1).
-        numba_threads: numba threads per worker (>= 1); ``pool_size * numba_threads`` must
-            not exceed the available cores.
-        max_in_flight: windows queued or being solved at most (>= 1).
-        drop_policy: ``"drop_oldest"`` or ``"block"``.
+        settings: the :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` of every window.
+        config: the :class:`PoolConfig`.
+        camera: the :class:`~cm_bnb_ros.core.camera.CameraModel` sent to each worker once
+            (jobs that carry their own camera use that one); None: every job carries one.
         warm_up: warm the kernels up in each worker before it takes jobs.
         on_drop: called with ``(job, reason)`` for every dropped window.
         on_event: called with one-line messages about workers (deaths, restarts).
+
     Raises:
-        ConfigError: bad sizes or policy.
+        ConfigError: ``settings`` or ``config`` of the wrong type.
     """
 
-    def __init__(self, settings: SolverSettings, *, pool_size: int = 1, numba_threads: int = 1,
-                 max_in_flight: int = 4, drop_policy: str = "drop_oldest", warm_up: bool = True,
-                 on_drop: Callable[[WindowJob, str], None] | None = None,
+    def __init__(self, settings: SolveSettings, config: PoolConfig, *, camera: Any = None,
+                 warm_up: bool = True, on_drop: Callable[[WindowJob, str], None] | None = None,
                  on_event: Callable[[str], None] | None = None) -> None:
-        if not isinstance(settings, SolverSettings):
-            raise ConfigError(f"settings must be SolverSettings, got {type(settings).__name__}")
-        for name, v in (("pool_size", pool_size), ("numba_threads", numba_threads),
-                        ("max_in_flight", max_in_flight)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f"{name} must be a positive integer; got {v!r}")
-        cores = available_cores()
-        if pool_size * numba_threads > cores:
-            raise ConfigError(f"pool_size * numba_threads = {pool_size} * {numba_threads} = "
-                              f"{pool_size * numba_threads} exceeds the {cores} available "
-                              "cores; lower one of them")
-        if drop_policy not in DROP_POLICIES:
-            raise ConfigError(f"drop_policy must be one of {', '.join(DROP_POLICIES)}; "
-                              f"got {drop_policy!r}")
+        if not isinstance(settings, SolveSettings):
+            raise ConfigError(f"must be SolveSettings, got {type(settings).__name__}",
+                              key="settings")
+        if not isinstance(config, PoolConfig):
+            raise ConfigError(f"must be PoolConfig, got {type(config).__name__}", key="config")
         self.settings = settings
-        self.pool_size = pool_size
-        self.numba_threads = numba_threads
-        self.max_in_flight = max_in_flight
-        self.drop_policy = drop_policy
+        self.config = config
+        self.camera = camera
         self.warm = warm_up
         self.on_drop = on_drop
         self.on_event = on_event
         self.stats = PoolStats()
         self._ctx = mp.get_context("spawn")
-        self._workers: list[_Worker] = []
+        self._workers: list[Worker] = []
         self._pending: deque[WindowJob] = deque()
         self._order: deque[int] = deque()  # indices awaiting release, in submission order
         self._done: dict[int, WindowResult] = {}
@@ -282,7 +205,7 @@ class SolverPool:
         if self._started:
             return
         self._started = True
-        for _ in range(self.pool_size):
+        for _ in range(self.config.pool_size):
             self._workers.append(self._spawn())
         deadline = time.monotonic() + timeout
         while not all(w.ready for w in self._workers):
@@ -292,14 +215,15 @@ class SolverPool:
                 raise SolverError(f"the solver workers were not ready within {timeout:g} s")
             self._collect(min(left, 0.5), starting=True)
 
-    def _spawn(self) -> _Worker:
+    def _spawn(self) -> Worker:
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=_worker_main, name="cm_bnb_solver",
-                                 args=(child, self.settings, self.numba_threads, self.warm),
+        proc = self._ctx.Process(target=worker_main, name="cm_bnb_solver",
+                                 args=(child, self.settings, self.config.numba_threads,
+                                       self.warm, self.camera),
                                  daemon=True)
         proc.start()
         child.close()
-        return _Worker(proc=proc, conn=parent)
+        return Worker(proc=proc, conn=parent)
 
     @property
     def worker_pids(self) -> list[int]:
@@ -344,7 +268,7 @@ class SolverPool:
             if w.proc.is_alive():
                 w.proc.kill()
                 w.proc.join(2.0)
-            _release(w)
+            release(w)
         self._workers.clear()
         self._pending.clear()
 
@@ -369,9 +293,10 @@ class SolverPool:
             self.start()
         out: list[WindowResult] = []
         self.stats.submitted += 1
-        if self.in_flight >= self.max_in_flight:
-            if self.drop_policy == "block":
-                while self.in_flight >= self.max_in_flight:
+        limit = self.config.max_in_flight
+        if self.in_flight >= limit:
+            if self.config.drop_policy == "block":
+                while self.in_flight >= limit:
                     if stop is not None and stop():
                         self._drop(job, "shutting down while waiting for a free slot")
                         return out + self._release()
@@ -380,10 +305,10 @@ class SolverPool:
             elif self._pending:
                 old = self._pending.popleft()
                 self._order.remove(old.index)
-                self._drop(old, f"the pool is behind ({self.max_in_flight} windows in flight); "
+                self._drop(old, f"the pool is behind ({limit} windows in flight); "
                                 f"dropped the oldest waiting window for window {job.index}")
             else:
-                self._drop(job, f"the pool is behind (all {self.max_in_flight} windows in "
+                self._drop(job, f"the pool is behind (all {limit} windows in "
                                 "flight are being solved)")
                 return out + self._release()
         self._pending.append(job)
@@ -417,15 +342,15 @@ class SolverPool:
             self._collect(min(left, 0.1))
             out.extend(self._release())
         for job in list(self._pending):
-            self._done[job.index] = _failed(job, "not solved: the pool was shut down")
+            self._done[job.index] = self._failed(job, "not solved: the pool was shut down")
             self.stats.failed += 1
         self._pending.clear()
         for w in list(self._workers):
             if w.job is not None:
                 job = w.job
-                self._done[job.index] = _failed(job, f"not finished within the {timeout:g} s "
-                                                     "shutdown allowance", pid=w.proc.pid or 0,
-                                                init=w.init)
+                self._done[job.index] = self._failed(
+                    job, f"not finished within the {timeout:g} s shutdown allowance",
+                    pid=w.proc.pid or 0, init=w.init)
                 self.stats.failed += 1
                 w.job = None
                 self._retire(w, replace_it=False)
@@ -433,6 +358,11 @@ class SolverPool:
         return out
 
     # ------------------------------------------------------------------ internals
+    def _failed(self, job: WindowJob, reason: str, *, pid: int = 0,
+                init: tuple | None = None) -> WindowResult:
+        return job.unsolved(self.settings.method, Status.ERROR, reason, init=init,
+                            worker_pid=pid)
+
     def _drop(self, job: WindowJob, reason: str) -> None:
         self.stats.dropped += 1
         if self.on_drop is not None:
@@ -445,7 +375,7 @@ class SolverPool:
             if not w.ready or w.job is not None:
                 continue
             job = self._pending.popleft()
-            init = self._last_omega
+            init = self._last_omega if self.config.warm_start else None
             try:
                 w.conn.send((job, init))
             except (OSError, BrokenPipeError):
@@ -463,7 +393,7 @@ class SolverPool:
             ready = wait(list(conns) + list(sentinels), timeout)
         except OSError:  # pragma: no cover - a handle closed under us
             ready = []
-        dead: list[_Worker] = []
+        dead: list[Worker] = []
         for r in ready:
             if r in conns:
                 w = conns[r]
@@ -485,7 +415,7 @@ class SolverPool:
                 except (EOFError, OSError):
                     pass
                 dead.append(w)
-        seen: list[_Worker] = []
+        seen: list[Worker] = []
         for w in dead:
             if w in seen:
                 continue
@@ -494,7 +424,7 @@ class SolverPool:
                 self._worker_died(w)
         self._dispatch()
 
-    def _handle(self, w: _Worker, msg: tuple, starting: bool) -> None:
+    def _handle(self, w: Worker, msg: tuple, starting: bool) -> None:
         kind = msg[0]
         if kind == "ready":
             w.ready = True
@@ -516,12 +446,14 @@ class SolverPool:
         if res.ok:
             self.stats.solved += 1
             if res.index > self._last_index:
-                self._last_omega, self._last_index = res.omega, res.index
+                self._last_omega = tuple(float(v) for v in res.omega)
+                self._last_index = res.index
         else:
             self.stats.failed += 1
+            self.stats.skipped += int(res.status == Status.SKIPPED)
         self._done[res.index] = res
 
-    def _worker_died(self, w: _Worker) -> None:
+    def _worker_died(self, w: Worker) -> None:
         code = w.proc.exitcode
         if code is None:
             w.proc.join(1.0)
@@ -532,8 +464,8 @@ class SolverPool:
             job = w.job
             self._event(f"solver worker {pid} died ({how}) while solving window {job.index}; "
                         "the window is reported as failed and the worker replaced")
-            self._finish(_failed(job, f"the solver worker {pid} died ({how})", pid=pid,
-                                 init=w.init))
+            self._finish(self._failed(job, f"the solver worker {pid} died ({how})", pid=pid,
+                                      init=w.init))
             w.job = None
         else:
             self._event(f"solver worker {pid} died ({how}); replacing it")
@@ -544,11 +476,11 @@ class SolverPool:
             self.close()
             raise SolverError(f"the solver workers cannot start (last: {how}); see the log")
 
-    def _retire(self, w: _Worker, *, replace_it: bool) -> None:
+    def _retire(self, w: Worker, *, replace_it: bool) -> None:
         if w.proc.is_alive():
             w.proc.kill()
         w.proc.join(2.0)
-        _release(w)
+        release(w)
         i = self._workers.index(w)
         if replace_it:
             self._workers[i] = self._spawn()
@@ -565,4 +497,3 @@ class SolverPool:
         while self._order and self._order[0] in self._done:
             out.append(self._done.pop(self._order.popleft()))
         return out
-

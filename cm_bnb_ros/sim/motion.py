@@ -79,7 +79,7 @@ class MotionProfile:
             w = np.full(t.size, self.offset[a])
             for k in range(self.amplitude.shape[1]):
                 w += self.amplitude[a, k] * np.sin(2.0 * math.pi * self.frequency[a, k] * t
-                                                    + self.phase[a, k])
+                                                   + self.phase[a, k])
             if self.knot_t.size:
                 w += np.interp(t, self.knot_t, self.knot_omega[:, a])
             out[:, a] = w
@@ -147,7 +147,7 @@ def make_profile(name: str, *, peak_rate: float, duration: float, seed: int = 0
 # --------------------------------------------------------------------- orientation
 @kernel
 def _exp_so3(ax, ay, az, out):
-    """out (3x3) = exp([a]x) (Rodrigues, series for small angles)."""
+    """``out`` (3x3) = exp([a]x) (Rodrigues, series for small angles)."""
     th2 = ax * ax + ay * ay + az * az
     th = math.sqrt(th2)
     if th < 1e-4:
@@ -195,8 +195,10 @@ def orientations_at(profile: MotionProfile, t_s, *, max_substep: float = 2e-5) -
         profile: the angular velocity.
         t_s: float64 (N,) non-decreasing times, seconds, >= 0.
         max_substep: seconds (> 0).
+
     Returns:
         float64 (N, 3, 3).
+
     Raises:
         InputError: times not finite, negative or decreasing; bad ``max_substep``.
     """

@@ -40,8 +40,9 @@ Model
   exact ``omega`` at any time from :meth:`SimulationResult.omega_at`.
 
 Time stamps are int64 ns: ``start_ns + 1000 * t_us``; every random draw comes from
-``numpy`` generators seeded from ``seed``, and the numba kernels are deterministic, so
-equal configurations give identical results (whatever the thread count).
+``numpy`` generators seeded from ``seed``, and the numba kernels
+(:mod:`cm_bnb_ros.sim._render_kernels`) are deterministic, so equal configurations give
+identical results (whatever the thread count).
 """
 
 from __future__ import annotations
@@ -53,10 +54,11 @@ from typing import Any
 
 import numpy as np
 
-from cm_bnb_ros._numba import kernel, numba, set_num_threads
+from cm_bnb_ros._numba import numba, set_num_threads
 from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.io.events import Events
+from cm_bnb_ros.sim import _render_kernels as _k
 from cm_bnb_ros.sim.motion import (
     DEFAULT_PEAK_DEG,
     GRAVITY,
@@ -65,7 +67,7 @@ from cm_bnb_ros.sim.motion import (
     make_profile,
     orientations_at,
 )
-from cm_bnb_ros.sim.scene import SphereTexture, _sample_one, make_texture
+from cm_bnb_ros.sim.scene import SphereTexture, make_texture
 
 __all__ = ["SimConfig", "SimulationResult", "simulate", "davis240c_like", "KIND_SIGNAL",
            "KIND_NOISE", "KIND_HOT", "warm_up"]
@@ -285,170 +287,6 @@ class SimulationResult:
                 f"{math.degrees(self.stats.get('peak_rate', 0.0)):.0f} deg/s")
 
 
-# ----------------------------------------------------------------------------- kernels
-@kernel
-def _step_times(speed_max, grid_us, total_us, min_us, max_us, us_per_px_rad):
-    """Adaptive step times (int64 microseconds, 0 ... total_us).
-
-    ``speed_max[j]`` bounds |omega| over ``[j grid_us, (j + 1) grid_us]``; a step from
-    ``t`` lasts ``us_per_px_rad / max |omega| over [t, t + max_us]`` clipped to
-    ``[min_us, max_us]`` (``us_per_px_rad`` = max_step_px / (pixels per radian) * 1e6).
-    """
-    cap = 1024
-    out = np.empty(cap, np.int64)
-    out[0] = 0
-    n = 1
-    t = np.int64(0)
-    ng = speed_max.shape[0]
-    while t < total_us:
-        j0 = t // grid_us
-        j1 = (t + max_us) // grid_us
-        w = 0.0
-        for j in range(j0, min(j1 + 1, ng)):
-            if speed_max[j] > w:
-                w = speed_max[j]
-        if w > 0.0:
-            dt = us_per_px_rad / w
-            if dt > max_us:
-                dt = max_us
-        else:
-            dt = max_us
-        step = np.int64(math.floor(dt))
-        if step < min_us:
-            step = min_us
-        t = t + step
-        if t > total_us:
-            t = total_us
-        if n >= cap:
-            bigger = np.empty(2 * cap, np.int64)
-            bigger[:n] = out[:n]
-            out = bigger
-            cap = 2 * cap
-        out[n] = t
-        n += 1
-    return out[:n]
-
-
-@kernel
-def _grow(a, n):
-    b = np.empty(2 * a.shape[0] + 16, a.dtype)
-    b[:n] = a[:n]
-    return b
-
-
-@kernel
-def _initial_kernel(bear, tex, out):
-    for i in range(bear.shape[0]):
-        out[i] = _sample_one(tex, bear[i, 0], bear[i, 1], bear[i, 2])
-
-
-@kernel(parallel=True)
-def _events_kernel(bear, tex, rot, t_steps, cp, cn, refr, ref, lprev, blind, pend, cap0):
-    """Contrast-threshold events over the steps; per-pixel state arrays updated in place.
-
-    Returns (t_us int64, pixel int32, polarity int8, max |dL| / threshold).
-    """
-    npix = bear.shape[0]
-    nsteps = t_steps.shape[0] - 1
-    lnew = np.empty(npix, np.float64)
-    out_t = np.empty(cap0, np.int64)
-    out_i = np.empty(cap0, np.int32)
-    out_p = np.empty(cap0, np.int8)
-    n = 0
-    st = np.empty(4096, np.float64)
-    si = np.empty(4096, np.int32)
-    sp = np.empty(4096, np.int8)
-    max_ratio = 0.0
-    for k in range(nsteps):
-        t0 = t_steps[k]
-        t1 = t_steps[k + 1]
-        dt = t1 - t0
-        r00 = rot[k + 1, 0, 0]
-        r01 = rot[k + 1, 0, 1]
-        r02 = rot[k + 1, 0, 2]
-        r10 = rot[k + 1, 1, 0]
-        r11 = rot[k + 1, 1, 1]
-        r12 = rot[k + 1, 1, 2]
-        r20 = rot[k + 1, 2, 0]
-        r21 = rot[k + 1, 2, 1]
-        r22 = rot[k + 1, 2, 2]
-        for i in numba.prange(npix):
-            bx = bear[i, 0]
-            by = bear[i, 1]
-            bz = bear[i, 2]
-            lnew[i] = _sample_one(tex, r00 * bx + r01 * by + r02 * bz,
-                                  r10 * bx + r11 * by + r12 * bz,
-                                  r20 * bx + r21 * by + r22 * bz)
-        m = 0
-        for i in range(npix):
-            lo = lprev[i]
-            ln = lnew[i]
-            lprev[i] = ln
-            d = ln - lo
-            c_min = cp[i] if cp[i] < cn[i] else cn[i]
-            ratio = abs(d) / c_min
-            if ratio > max_ratio:
-                max_ratio = ratio
-            s = t0
-            if pend[i]:
-                if blind[i] >= t1:
-                    continue
-                if blind[i] > t0:
-                    s = blind[i]
-                ref[i] = lo + d * (s - t0) / dt
-                pend[i] = 0
-            while True:
-                r = ref[i]
-                if d > 0.0 and ln >= r + cp[i]:
-                    lev = r + cp[i]
-                    pol = 1
-                elif d < 0.0 and ln <= r - cn[i]:
-                    lev = r - cn[i]
-                    pol = 0
-                else:
-                    break
-                te = t0 + (lev - lo) / d * dt
-                if te < s:
-                    te = s
-                if te > t1:
-                    te = t1
-                if m >= st.shape[0]:
-                    st = _grow(st, m)
-                    si = _grow(si, m)
-                    sp = _grow(sp, m)
-                st[m] = te
-                si[m] = i
-                sp[m] = pol
-                m += 1
-                if refr > 0.0:
-                    b = te + refr
-                    if b >= t1:
-                        blind[i] = b
-                        pend[i] = 1
-                        break
-                    s = b
-                    ref[i] = lo + d * (b - t0) / dt
-                else:
-                    ref[i] = lev
-                    s = te
-        if m:
-            keys = np.empty(m, np.int64)
-            for j in range(m):
-                keys[j] = np.int64(math.floor(st[j]))
-            order = np.argsort(keys, kind="mergesort")
-            while n + m > out_t.shape[0]:
-                out_t = _grow(out_t, n)
-                out_i = _grow(out_i, n)
-                out_p = _grow(out_p, n)
-            for j in range(m):
-                o = order[j]
-                out_t[n] = keys[o]
-                out_i[n] = si[o]
-                out_p[n] = sp[o]
-                n += 1
-    return out_t[:n], out_i[:n], out_p[:n], max_ratio
-
-
 # ------------------------------------------------------------------------- helpers
 def _motion_gain(camera: CameraModel) -> float:
     """Largest image speed over the sensor per rad/s of rotation (pixels / rad), a bound:
@@ -478,7 +316,7 @@ def _rng(seed: int, tag: int) -> np.random.Generator:
 
 
 def _noise_events(cfg: SimConfig, total_us: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                                           np.ndarray]:
+                                                          np.ndarray]:
     """(t_us, pixel, polarity, kind) of background-noise and hot-pixel events (unsorted)."""
     npix = cfg.camera.n_pixels
     dur = total_us * 1e-6
@@ -516,10 +354,10 @@ def _check_config(config: SimConfig | None, overrides: dict) -> SimConfig:
 
 # ----------------------------------------------------------------------------- public
 def simulate(config: SimConfig | None = None, **overrides: Any) -> SimulationResult:
-    """Simulate the events, ground truth and IMU of a rotating event camera.
+    r"""Simulate the events, ground truth and IMU of a rotating event camera.
 
     Args:
-        config: the parameters (default :class:`SimConfig`\\ ()).
+        config: the parameters (default :class:`SimConfig`\ ()).
         **overrides: fields of :class:`SimConfig` to replace (e.g. ``duration=0.2``).
 
     Returns:
@@ -545,9 +383,9 @@ def simulate(config: SimConfig | None = None, **overrides: Any) -> SimulationRes
     sp = np.sqrt((profile.omega(tg) ** 2).sum(axis=1))
     speed = np.maximum(sp[:-1], sp[1:]) * 1.05
     gain = _motion_gain(cam)
-    steps_us = _step_times(speed, np.int64(grid_us), np.int64(total_us),
-                           np.int64(cfg.min_step_us), np.int64(cfg.max_step_us),
-                           float(cfg.max_step_px / gain * 1e6))
+    steps_us = _k._step_times(speed, np.int64(grid_us), np.int64(total_us),
+                              np.int64(cfg.min_step_us), np.int64(cfg.max_step_us),
+                              float(cfg.max_step_px / gain * 1e6))
     t_steps_s = steps_us * 1e-6
     rot = orientations_at(profile, t_steps_s)
 
@@ -560,7 +398,7 @@ def simulate(config: SimConfig | None = None, **overrides: Any) -> SimulationRes
     cp = np.maximum(cfg.threshold_pos + cfg.threshold_noise * rng.standard_normal(npix), c_floor_p)
     cn = np.maximum(cfg.threshold_neg + cfg.threshold_noise * rng.standard_normal(npix), c_floor_n)
     lprev = np.empty(npix)
-    _initial_kernel(bear, tex, lprev)
+    _k._initial_kernel(bear, tex, lprev)
     ref = lprev.copy()
     blind = np.zeros(npix)
     pend = np.zeros(npix, np.uint8)
@@ -569,7 +407,7 @@ def simulate(config: SimConfig | None = None, **overrides: Any) -> SimulationRes
     if cfg.threads is not None:
         set_num_threads(cfg.threads)
     try:
-        ev_t, ev_i, ev_p, max_ratio = _events_kernel(
+        ev_t, ev_i, ev_p, max_ratio = _k._events_kernel(
             bear, tex, rot, steps_us.astype(np.float64), cp, cn, float(cfg.refractory_us), ref,
             lprev, blind, pend, np.int64(1 << 16))
     finally:
@@ -628,4 +466,3 @@ def warm_up() -> None:
     tex = SphereTexture(np.zeros((8, 16), np.float32), "warm-up")
     simulate(SimConfig(duration=0.002, camera=davis240c_like(8, 6), texture=tex, hot_pixels=0,
                        noise_rate=0.0))
-

@@ -1,10 +1,30 @@
-"""The ``cm-bnb`` command line.
+"""The ``cm-bnb`` command line: argument parsing and printing (the work is done by
+:mod:`cm_bnb_ros.pipeline`, :mod:`cm_bnb_ros.io`, :mod:`cm_bnb_ros.core` and
+:mod:`cm_bnb_ros.sim`).
 
-* :mod:`cm_bnb_ros.tools.cli` -- the entry point ``main`` and its argparse subcommands.
-* :mod:`cm_bnb_ros.tools.solve` -- ``cm-bnb solve``: read one window of events from a file
-  and solve it (branch-and-bound or a local baseline).
+* :mod:`cm_bnb_ros.tools.cli` -- the entry point ``main``: the top-level parser, the
+  subcommand table, the error-to-exit-status rules; the ``estimate`` and ``evaluate``
+  parsers and handlers.
+* :mod:`cm_bnb_ros.tools.options` -- what the commands share: option groups (camera, BnB,
+  solver, window), value parsers, ``SETTING_OPTIONS`` (setting key -> option name), the
+  negative-value joining.
+* :mod:`cm_bnb_ros.tools.solve` -- ``cm-bnb solve``: one window of events from an
+  events.txt / .npz file.
+* :mod:`cm_bnb_ros.tools.estimate` -- ``cm-bnb estimate``: every window of a recording into
+  a results bag / CSV; its input (events and calibration, also ``render``'s) is read by
+  :mod:`cm_bnb_ros.tools.estimate_input`, its outputs and progress bar are
+  :mod:`cm_bnb_ros.tools.estimate_output`.
+* :mod:`cm_bnb_ros.tools.evaluate` -- ``cm-bnb evaluate``: estimates against ground truth
+  (Table 1, Fig. 5).
+* :mod:`cm_bnb_ros.tools.render` -- ``cm-bnb render``: one window's motion-compensated
+  event image (PNG).
+* :mod:`cm_bnb_ros.tools.simulate` -- ``cm-bnb simulate``: a simulated recording (MCAP).
+* :mod:`cm_bnb_ros.tools.replay` -- ``cm-bnb replay``: publish a bag on live ROS 2 topics.
+* :mod:`cm_bnb_ros.tools.record` -- ``cm-bnb record``: record live ROS 2 topics into MCAP.
 
-Nothing heavy is imported here: the solver (numba) is loaded only when a command runs.
+``replay`` and ``record`` are the only tools that use rclpy, and import it only when they
+run. Nothing heavy is imported here: the solver (numba) is loaded only when a command runs.
 """
 
-__all__ = ["cli", "solve"]
+__all__ = ["cli", "options", "solve", "estimate", "estimate_input", "estimate_output", "evaluate",
+           "render", "simulate", "replay", "record"]

@@ -38,7 +38,9 @@ from typing import Any
 
 import numpy as np
 
+from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.errors import BagError, ConfigError, InputError
+from cm_bnb_ros.tools.options import parse_floats
 
 __all__ = ["GT_TYPES", "GroundTruth", "MethodEvaluation", "load_results", "load_ground_truth",
            "evaluate_records", "run_evaluate", "format_table", "write_plots"]
@@ -48,7 +50,6 @@ GT_TYPES = ("twist", "imu", "pose", "omega-txt", "imu-txt", "groundtruth-txt")
 _BAG_TYPES = {"twist": "geometry_msgs/msg/TwistStamped", "imu": "sensor_msgs/msg/Imu",
               "pose": "geometry_msgs/msg/PoseStamped"}
 _TEXT_TYPES = ("omega-txt", "imu-txt", "groundtruth-txt")
-_UNSOLVED = ("skipped", "error")
 DEG = 180.0 / math.pi
 
 
@@ -211,9 +212,11 @@ def load_ground_truth(path: str | Path, gt_type: str | None = None, topic: str |
 
 
 # ================================================================================ results
-def load_results(path: str | Path, *, allow_partial: bool = False) -> list:
-    """Records of a results bag / MCAP file, or of a results CSV (``*.csv``)."""
-    from cm_bnb_ros.io.results import read_results_csv, read_results_mcap
+def load_results(path: str | Path, *, allow_partial: bool = False) -> list[WindowResult]:
+    """The :class:`~cm_bnb_ros.core.result.WindowResult` records of a results bag / MCAP file,
+    or of a results CSV (``*.csv``)."""
+    from cm_bnb_ros.io.results import read_results_mcap
+    from cm_bnb_ros.io.results_csv import read_results_csv
 
     p = Path(path).expanduser()
     if p.suffix.lower() == ".csv":
@@ -271,8 +274,11 @@ class MethodEvaluation:
                 "records": self.n_records, "statuses": self.statuses}
 
 
-def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> MethodEvaluation:
-    """Compare ``records`` with ``gt`` (see the module docstring).
+def evaluate_records(records: list[WindowResult], gt: GroundTruth, label: str,
+                     path: str) -> MethodEvaluation:
+    """Compare ``records`` with ``gt`` (see the module docstring); a record whose
+    :class:`~cm_bnb_ros.core.result.Status` is not ``solved`` (skipped, error), or whose
+    omega is not finite, is left out as unsolved.
 
     Raises:
         InputError: no window of the file can be evaluated (none solved, or none inside the
@@ -283,8 +289,8 @@ def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> M
     n_unsolved = n_outside = 0
     statuses: dict[str, int] = {}
     for r in records:
-        statuses[r.status] = statuses.get(r.status, 0) + 1
-        if r.status in _UNSOLVED or not np.all(np.isfinite(r.omega)):
+        statuses[str(r.status)] = statuses.get(str(r.status), 0) + 1
+        if not r.status.solved or not np.all(np.isfinite(r.omega)):
             n_unsolved += 1
             continue
         g = track.mean_over(r.start_ns, r.end_ns)
@@ -429,8 +435,6 @@ def write_plots(evals: list[MethodEvaluation], gt: GroundTruth, out_dir: str | P
 
 
 def _parse_rotation(value: Any) -> np.ndarray | None:
-    from cm_bnb_ros.tools.solve import parse_floats
-
     v = parse_floats(value, 9, "--R-cam-gt", "r11,r12,r13,r21,r22,r23,r31,r32,r33 (row-major)")
     return None if v is None else np.array(v, np.float64).reshape(3, 3)
 

@@ -11,11 +11,15 @@ arrive (no deserialisation), stamped with the receive time.
 
 Recording stops on SIGINT/SIGTERM, after ``--duration`` seconds, or after
 ``--max-messages`` messages; the bag is then closed (its metadata written) and a summary
-printed. rclpy is imported by :func:`run_record` only.
+printed. :func:`add_parser` builds the subcommand's options and :func:`handle` runs it.
+rclpy is imported by :func:`run_record` only (``replay`` and ``record`` are the tools that
+use it).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 import os
 import sys
@@ -24,8 +28,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cm_bnb_ros.errors import BagError, ConfigError
+from cm_bnb_ros.tools.options import add_command
 
-__all__ = ["RecordOptions", "RecordReport", "run_record"]
+__all__ = ["RecordOptions", "RecordReport", "run_record", "add_parser", "handle"]
 
 
 @dataclass(frozen=True)
@@ -249,3 +254,40 @@ def run_record(opts: RecordOptions) -> RecordReport:
                + ", ".join(f"{k} {v}" for k, v in report.counts.items())
                + (f"; never published: {', '.join(missing)}" if missing else ""))
     return report
+
+
+# ----------------------------------------------------------------------- command line
+_DESCRIPTION = """\
+Record live ROS 2 topics into an MCAP recording (rosbags' rosbag2 writer). OUT ending in
+.mcap is one self-contained MCAP file; any other OUT is a rosbag2 folder (metadata.yaml
+and OUT/OUT.mcap). Each topic is subscribed when its first publisher appears, with its
+published type and a QoS adapted to the publishers. Stops on SIGINT/SIGTERM, after
+--duration or after --max-messages, then closes the bag and prints a summary."""
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """The ``record`` subcommand: record live topics to MCAP."""
+    p = add_command(subparsers, "record", help="record live ROS 2 topics into an MCAP recording",
+                    description=_DESCRIPTION, handler=handle,
+                    epilog="exit status: 0 recorded, 2 bad options (OUT exists, ...), 1 other failure")
+    p.add_argument("out", metavar="OUT", help="OUT.mcap (one file) or a bag folder; must not exist")
+    p.add_argument("--topics", nargs="+", required=True, metavar="TOPIC", help="topics to record")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S",
+                   help="stop after S seconds (default: on SIGINT/SIGTERM)")
+    p.add_argument("--max-messages", type=int, default=0, metavar="N",
+                   help="stop after N messages in all (default: no limit)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+    return p
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run ``cm-bnb record``: print one JSON summary with ``--json`` (the progress lines go
+    to stderr)."""
+    rep = run_record(RecordOptions(out=args.out, topics=tuple(args.topics),
+                                   duration_s=args.duration, max_messages=args.max_messages,
+                                   quiet=args.quiet))
+    if args.json:
+        print(json.dumps({"path": rep.path, "counts": rep.counts, "types": rep.types,
+                          "total": rep.total, "seconds": rep.seconds}))
+    return 0

@@ -9,10 +9,16 @@ at ``omega = 0`` (no compensation). Each panel's title gives omega and the contr
 (variance of the image, the objective of the paper). The PNG is ``2 W s + 30`` by
 ``H s + 60`` pixels for a ``W x H`` camera at scale ``s`` (``--scale``, default the
 smallest integer with ``W s >= 320``).
+
+The window becomes a job through :meth:`cm_bnb_ros.pipeline.jobs.WindowJob.from_window`
+and is solved by :func:`cm_bnb_ros.pipeline.solving.solve_job`, as in ``cm-bnb estimate``.
+:func:`add_parser` builds the subcommand's options and :func:`handle` runs it.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -20,8 +26,12 @@ from typing import Any
 import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, InputError
+from cm_bnb_ros.pipeline.solving import METHODS
+from cm_bnb_ros.tools.options import (add_camera_arguments, add_command, add_solver_arguments,
+                                      add_window_arguments, parse_floats)
 
-__all__ = ["PAD_PX", "TITLE_PX", "default_scale", "png_size", "run_render", "format_summary"]
+__all__ = ["PAD_PX", "TITLE_PX", "default_scale", "png_size", "run_render", "format_summary",
+           "add_parser", "handle"]
 
 #: Margin around and between the panels, pixels.
 PAD_PX = 10
@@ -41,11 +51,20 @@ def png_size(width: int, height: int, scale: int) -> tuple[int, int]:
 
 
 def _select_window(args: Any, events: Any, frame_id: str) -> tuple[Any, str]:
-    """The :class:`~cm_bnb_ros.estimate.WindowJob` asked for, and a description."""
-    from cm_bnb_ros.pipeline.windows import cut_windows
-    from cm_bnb_ros.tools.estimate import WindowJob, _check_window_options, make_jobs
+    """The :class:`~cm_bnb_ros.pipeline.jobs.WindowJob` asked for, and a description.
 
-    window_s, max_events, seed = _check_window_options(args)
+    ``--window-index K``: the K-th window of :func:`~cm_bnb_ros.pipeline.windows.cut_windows`
+    (as ``cm-bnb estimate`` cuts them). ``--start S``: the window ``[S, S + --window)``
+    seconds after the first event, index 0; with ``--max-events`` its events are
+    subsampled by the cutter's rule for window 0
+    (:func:`~cm_bnb_ros.core.problem.subsample_indices` with ``--seed + 0``).
+    """
+    from cm_bnb_ros.core.problem import subsample_indices
+    from cm_bnb_ros.pipeline.jobs import WindowJob
+    from cm_bnb_ros.pipeline.windows import Window, cut_windows
+    from cm_bnb_ros.tools.estimate import window_options
+
+    window_s, max_events, seed = window_options(args)
     k = getattr(args, "window_index", None)
     start = getattr(args, "start", None)
     if k is not None and start is not None:
@@ -59,8 +78,7 @@ def _select_window(args: Any, events: Any, frame_id: str) -> tuple[Any, str]:
         if not 0 <= k < len(windows):
             raise InputError(f"--window-index {k} is out of range: the input has {len(windows)} "
                              f"window(s) of {window_s:g} s (indices 0 .. {len(windows) - 1})")
-        job = next(make_jobs([windows[int(k)]]))
-        return job, f"window {int(k)} of {len(windows)}"
+        return WindowJob.from_window(windows[int(k)]), f"window {int(k)} of {len(windows)}"
     if not math.isfinite(start) or start < 0:
         raise ConfigError(f"--start must be a number of seconds >= 0 after the first event; "
                           f"got {start!r}")
@@ -73,14 +91,12 @@ def _select_window(args: Any, events: Any, frame_id: str) -> tuple[Any, str]:
         raise InputError(f"no events in [{start:g}, {start + window_s:g}) s after the first event; "
                          f"the input spans {span:.6g} s")
     n_total = int(sel.size)
-    if max_events is not None and sel.size > max_events:
-        rng = np.random.default_rng(seed)
-        sel = np.sort(rng.choice(sel, size=max_events, replace=False))
-    ev = events[sel]
-    job = WindowJob(index=0, start_ns=a, end_ns=b, frame_id=frame_id, n_total=n_total,
-                    t=(ev.t - np.int64(a)).astype(np.float64) / 1e9,
-                    x=np.ascontiguousarray(ev.x), y=np.ascontiguousarray(ev.y))
-    return job, f"{start:g} s after the first event"
+    capped = max_events is not None and n_total > max_events
+    if capped:
+        sel = sel[subsample_indices(n_total, max_events, seed + 0)]  # window index 0
+    window = Window(index=0, start_ns=a, end_ns=b, frame_id=frame_id, events=events[sel],
+                    n_total=n_total, capped=capped)
+    return WindowJob.from_window(window), f"{start:g} s after the first event"
 
 
 def _draw(out: Path, img0: np.ndarray, img1: np.ndarray, title0: str, title1: str,
@@ -126,8 +142,9 @@ def run_render(args: Any) -> dict:
     """
     from cm_bnb_ros.core.images import discrete_contrast, discrete_image
     from cm_bnb_ros.core.problem import Problem
-    from cm_bnb_ros.tools.estimate import load_input, settings_from_args, solve_window
-    from cm_bnb_ros.tools.solve import parse_floats
+    from cm_bnb_ros.pipeline.solving import solve_job
+    from cm_bnb_ros.tools.estimate import unsolved_reason, settings_from_args
+    from cm_bnb_ros.tools.estimate_input import load_input
 
     out = Path(args.out).expanduser()
     if out.suffix.lower() != ".png":
@@ -137,7 +154,7 @@ def run_render(args: Any) -> dict:
     omega_opt = parse_floats(getattr(args, "omega", None), 3, "--omega", "wx,wy,wz")
     method = getattr(args, "method", None)
     if (omega_opt is None) == (method is None):
-        raise ConfigError("give --omega wx,wy,wz or --method (bnb, bnb-continuous, gd, rw), "
+        raise ConfigError(f"give --omega wx,wy,wz or --method ({', '.join(METHODS)}), "
                           "one of the two")
     settings = settings_from_args(args) if method is not None else None
     scale = getattr(args, "scale", None)
@@ -152,11 +169,11 @@ def run_render(args: Any) -> dict:
     info: dict[str, Any] = {"source": "--omega"}
     if settings is not None:
         init = parse_floats(getattr(args, "init", None), 3, "--init", "wx,wy,wz")
-        rec, reason = solve_window(settings, cam, job, init)
-        if reason:
-            raise InputError(f"the window cannot be solved: {reason}")
+        rec = solve_job(settings, cam, job, init)
+        if not rec.ok:
+            raise InputError(f"the window cannot be solved: {unsolved_reason(rec, settings)}")
         omega = np.asarray(rec.omega, np.float64)
-        info = {"source": settings.method, "status": rec.status, "seconds": rec.seconds,
+        info = {"source": settings.method, "status": str(rec.status), "seconds": rec.seconds,
                 "upper_bound": None if math.isnan(rec.upper_bound) else rec.upper_bound}
     else:
         omega = np.asarray(omega_opt, np.float64)
@@ -181,3 +198,58 @@ def format_summary(s: dict) -> str:
             f"{s['n_events']} events; omega ({w[0]:+.4f}, {w[1]:+.4f}, {w[2]:+.4f}) rad/s "
             f"[{s['solver']['source']}]: contrast {s['contrast']:.6g} vs {s['contrast_zero']:.6g} "
             "at omega = 0")
+
+
+# ----------------------------------------------------------------------- command line
+_DESCRIPTION = """\
+Draw the motion-compensated discrete event image (events per pixel) of one window,
+warped by --omega or by the estimate of --method, beside the image of the same events at
+omega = 0, with omega and the contrast in each title (the paper's Figs. 1 and 4).
+EVENTS_OR_BAG and the camera options are those of 'cm-bnb estimate'. The window is the
+--window-index'th window 'cm-bnb estimate' cuts with the same --window (default 0), or
+the --window seconds from --start seconds after the first event."""
+
+_EPILOG = """\
+The PNG is (2 W s + 30) x (H s + 60) pixels for a W x H camera drawn at scale s
+(--scale; default: the smallest integer with W s >= 320).
+
+exit status: 0 written, 2 bad input or options (e.g. a window out of range), 1 other.
+
+example:
+  cm-bnb render ../shared/data/real/stppp_dynamic_rotation --window-index 0 \\
+      --method gd --out docs/render_dynamic.png"""
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """The ``render`` subcommand: the event image of one window."""
+    p = add_command(subparsers, "render",
+                    help="draw one window's motion-compensated event image (PNG)",
+                    description=_DESCRIPTION, epilog=_EPILOG, handler=handle)
+    p.add_argument("input", metavar="EVENTS_OR_BAG", help="bag, dataset folder or events.txt")
+    add_camera_arguments(p)
+    win = p.add_argument_group("window")
+    win.add_argument("--window-index", type=int, default=None, metavar="K",
+                     help="the K-th window (0-based; default 0)")
+    win.add_argument("--start", type=float, default=None, metavar="S",
+                     help="or: the window starting S seconds after the first event")
+    add_window_arguments(win)
+    sol = p.add_argument_group("omega (one of --omega, --method)")
+    sol.add_argument("--omega", metavar="wx,wy,wz", default=None, help="rad/s, camera frame")
+    sol.add_argument("--method", choices=METHODS, default=None,
+                     help="estimate omega with this method (options as 'cm-bnb estimate')")
+    sol.add_argument("--init", metavar="wx,wy,wz", default=None,
+                     help="gd/rw start or BnB initial incumbent, rad/s (default 0)")
+    add_solver_arguments(sol)
+    o = p.add_argument_group("output")
+    o.add_argument("--out", required=True, metavar="IMAGE.png", help="the PNG to write")
+    o.add_argument("--scale", type=int, default=None, metavar="S",
+                   help="screen pixels per event-image pixel (default: auto)")
+    o.add_argument("--json", action="store_true", help="print a JSON summary")
+    return p
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run ``cm-bnb render``: write the PNG, print its summary (a JSON object with ``--json``)."""
+    res = run_render(args)
+    print(json.dumps(res, allow_nan=False) if args.json else format_summary(res))
+    return 0

@@ -15,13 +15,16 @@ drivers' profile for event topics (BEST_EFFORT, KeepLast(1000), VOLATILE) and RE
 KeepLast(100) VOLATILE for the rest (a RELIABLE publisher serves RELIABLE and BEST_EFFORT
 subscribers alike).
 
-rclpy is imported by :func:`run_replay` only.
+:func:`add_parser` builds the subcommand's options and :func:`handle` runs it. rclpy is
+imported by :func:`run_replay` only (``replay`` and ``record`` are the tools that use it).
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import importlib
+import json
 import math
 import signal
 import sys
@@ -31,8 +34,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cm_bnb_ros.errors import BagError, ConfigError
+from cm_bnb_ros.tools.options import add_command
 
-__all__ = ["ReplayOptions", "ReplayReport", "run_replay", "message_class", "EVENT_MSG_TYPES"]
+__all__ = ["ReplayOptions", "ReplayReport", "run_replay", "message_class", "EVENT_MSG_TYPES",
+           "parse_remaps", "ros_session", "add_parser", "handle"]
 
 #: Types published with the drivers' event QoS.
 EVENT_MSG_TYPES = ("event_camera_msgs/msg/EventPacket", "event_array_msgs/msg/EventArray",
@@ -151,7 +156,7 @@ def _converter(bag, msgtype: str, cls):
     if not bag.is_ros1:
         return lambda data: bytes(data)
     if msgtype == "dvs_msgs/msg/EventArray" and bag.standard_dvs_layout():
-        from cm_bnb_ros.io.decoders import decode_dvs_event_array_bytes
+        from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes
         from cm_bnb_ros.io.encoders import encode_dvs_event_array
 
         def dvs(data):
@@ -171,7 +176,7 @@ def _log(opts: ReplayOptions, text: str) -> None:
 
 @contextlib.contextmanager
 def ros_session(name: str) -> Iterator[dict]:
-    """rclpy initialised (as ``name``) without its own signal handlers; SIGINT and SIGTERM
+    """``rclpy`` initialised (as ``name``) without its own signal handlers; SIGINT and SIGTERM
     are counted in the yielded dict's ``"n"`` instead, for the caller to poll and stop
     cleanly. On exit rclpy is shut down and the previous handlers are restored, also when
     the body (or ``rclpy.init``) raises."""
@@ -228,8 +233,9 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
                     pub = node.create_publisher(cls, out, _qos_for(conn, info.msgtype))
                     pubs[name] = (pub, _converter(bag, info.msgtype, cls))
                     report.counts[out] = 0
+                    best_effort = pub.qos_profile.reliability.name == "BEST_EFFORT"
                     _log(opts, f"{name} -> {out} ({info.msgtype}, {info.count} msgs, "
-                               f"{'best effort' if pub.qos_profile.reliability.name == 'BEST_EFFORT' else 'reliable'})")
+                               f"{'best effort' if best_effort else 'reliable'})")
                 if opts.wait_subscribers > 0:
                     wt = opts.wait_topic or names[0]
                     if wt not in pubs:
@@ -301,3 +307,53 @@ def parse_remaps(items: Sequence[str]) -> tuple[tuple[str, str], ...]:
             raise ConfigError(f"--remap expects OLD:=NEW, got {it!r}")
         out.append((a, b))
     return tuple(out)
+
+
+# ----------------------------------------------------------------------- command line
+_DESCRIPTION = """\
+Publish the messages of BAG (rosbag2 folder, .mcap, .db3 or ROS 1 .bag) on live ROS 2
+topics, with their original types, in bag order, at their original spacing divided by
+--rate. rosbag2/MCAP messages are published as their serialised bytes (nothing is
+converted); ROS 1 messages are converted to ROS 2. QoS: the bag's recorded profile, else
+BEST_EFFORT KeepLast(1000) for event topics (like the drivers) and RELIABLE for others."""
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """The ``replay`` subcommand: publish a bag on live topics."""
+    p = add_command(subparsers, "replay", help="publish a bag's messages on live ROS 2 topics",
+                    description=_DESCRIPTION, handler=handle,
+                    epilog="exit status: 0 done (or interrupted), 2 bad options or bag, 1 other failure")
+    p.add_argument("bag", metavar="BAG", help="the recording")
+    p.add_argument("--topics", nargs="+", default=[], metavar="TOPIC",
+                   help="topics to publish (default: all)")
+    p.add_argument("--rate", type=float, default=1.0, metavar="R",
+                   help="speed factor: 2 plays twice as fast (default 1)")
+    p.add_argument("--start-delay", type=float, default=0.0, metavar="S",
+                   help="seconds to wait before the first message (default 0)")
+    p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
+                   help="first wait until N subscribers match the --wait-topic (default 0)")
+    p.add_argument("--wait-topic", default="", metavar="TOPIC",
+                   help="topic of --wait-subscribers (default: the first replayed topic)")
+    p.add_argument("--wait-timeout", type=float, default=30.0, metavar="S",
+                   help="give up waiting for subscribers after S seconds (default 30)")
+    p.add_argument("--remap", nargs="+", default=[], metavar="OLD:=NEW",
+                   help="publish topic OLD as NEW")
+    p.add_argument("--limit", type=int, default=0, metavar="N",
+                   help="stop after N messages (default: all)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+    return p
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run ``cm-bnb replay``: print one JSON summary with ``--json`` (the progress lines go
+    to stderr)."""
+    rep = run_replay(ReplayOptions(
+        bag=args.bag, topics=tuple(args.topics), rate=args.rate, start_delay_s=args.start_delay,
+        wait_subscribers=args.wait_subscribers, wait_topic=args.wait_topic,
+        wait_timeout_s=args.wait_timeout, remap=parse_remaps(args.remap), limit=args.limit,
+        quiet=args.quiet))
+    if args.json:
+        print(json.dumps({"counts": rep.counts, "total": rep.total, "seconds": rep.seconds,
+                          "interrupted": rep.interrupted}))
+    return 0

@@ -4,20 +4,24 @@
 :class:`~cm_bnb_ros.sim.simulator.SimConfig`, runs
 :func:`~cm_bnb_ros.sim.simulator.simulate`, writes the bag with
 :func:`~cm_bnb_ros.sim.writer.write_bag` and returns a JSON-ready summary;
-:func:`format_summary` renders it as one line. Bad options raise
+:func:`format_summary` renders it as one line; :func:`add_parser` builds the subcommand's
+options and :func:`handle` runs it and prints the summary. Bad options raise
 :class:`~cm_bnb_ros.errors.ConfigError` (exit status 2) before anything is simulated.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from pathlib import Path
 from typing import Any
 
 from cm_bnb_ros.errors import ConfigError
+from cm_bnb_ros.tools.options import add_command
 
-__all__ = ["run_simulate", "format_summary", "parse_threshold", "SUMMARY_KEYS"]
+__all__ = ["add_parser", "handle", "run_simulate", "format_summary", "parse_threshold",
+           "SUMMARY_KEYS"]
 
 #: Keys of the summary (the ``--json`` object), in output order.
 SUMMARY_KEYS = ("path", "bytes", "events", "duration", "rate", "encoding", "messages",
@@ -25,6 +29,92 @@ SUMMARY_KEYS = ("path", "bytes", "events", "duration", "rate", "encoding", "mess
                 "seconds")
 
 
+# ----------------------------------------------------------------------------- parser
+_DESCRIPTION = """\
+Simulate an event camera rotating about its optical centre, with a known time-varying
+angular velocity, inside a photographic scene on a sphere, and write a rosbag2 MCAP
+(OUT.mcap: one file; any other name: a rosbag2 folder) with the events
+(/event_camera/events evt3 EventPacket and/or /dvs/events dvs_msgs), /imu, the
+ground-truth angular velocity /ground_truth/twist (rad/s, camera optical frame, 200 Hz),
+/camera_info (1 Hz) and /sim/info (the parameters as JSON). Deterministic given --seed.
+The sensor is the DAVIS240C with its lens distortion (scaled to --width x --height)."""
+
+_EPILOG = """\
+profiles (peak |omega| = --peak-rate): slow (default 60 deg/s) and fast (300 deg/s):
+  sums of sinusoids per axis; pan / tilt / roll: constant about +y / +x / +z (60 deg/s);
+  steps: random rates held 200 ms with 20 ms ramps (120 deg/s).
+textures: dense (a photo, mirrored around the sphere), sparse (the photo as a few
+  large dark/bright shapes), or the path of an image file.
+
+exit status: 0 written, 2 bad options (one line on stderr), 1 the bag could not be written.
+
+example:
+  cm-bnb simulate bags/sim_slow_dense.mcap --duration 1 --profile slow --texture dense \\
+      --encoding evt3 --seed 1"""
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """The ``simulate`` subcommand: write a simulated recording."""
+    p = add_command(subparsers, "simulate",
+                    help="simulate a rotating event camera and write a rosbag2 MCAP",
+                    description=_DESCRIPTION, epilog=_EPILOG, handler=handle)
+    p.add_argument("out", metavar="OUT", help="output bag: OUT.mcap (one file) or a folder name")
+    m = p.add_argument_group("motion and scene")
+    m.add_argument("--duration", type=float, default=1.0, metavar="S",
+                   help="seconds to simulate (default 1)")
+    m.add_argument("--profile", choices=("slow", "fast", "pan", "tilt", "roll", "steps"),
+                   default="slow", help="angular velocity profile (default slow)")
+    m.add_argument("--peak-rate", type=float, default=None, metavar="DEG_S",
+                   help="peak |omega|, deg/s (default: the profile's)")
+    m.add_argument("--texture", default="dense", metavar="dense|sparse|IMAGE",
+                   help="scene texture (default dense)")
+    m.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
+    m.add_argument("--start", type=float, default=1.0, metavar="S",
+                   help="clock time of the first instant, seconds (default 1)")
+    s = p.add_argument_group("sensor")
+    s.add_argument("--width", type=int, default=240, metavar="W", help="pixels (default 240)")
+    s.add_argument("--height", type=int, default=180, metavar="H", help="pixels (default 180)")
+    s.add_argument("--threshold", default="0.2", metavar="C[,C-]",
+                   help="contrast threshold(s) C+ (and C-), log intensity (default 0.2)")
+    s.add_argument("--threshold-noise", type=float, default=0.03, metavar="SIGMA",
+                   help="per-pixel threshold sigma (default 0.03)")
+    s.add_argument("--refractory-us", type=float, default=100.0, metavar="US",
+                   help="refractory period, microseconds (default 100)")
+    s.add_argument("--noise-rate", type=float, default=0.2, metavar="HZ",
+                   help="background events per pixel per second (default 0.2)")
+    s.add_argument("--hot-pixels", type=int, default=3, metavar="N",
+                   help="number of hot pixels (default 3)")
+    s.add_argument("--hot-pixel-rate", type=float, default=300.0, metavar="HZ",
+                   help="events per second of each hot pixel (default 300)")
+    s.add_argument("--max-step-px", type=float, default=0.5, metavar="PX",
+                   help="largest image motion per simulation step, pixels (default 0.5)")
+    i = p.add_argument_group("IMU and ground truth")
+    i.add_argument("--imu-rate", type=float, default=1000.0, metavar="HZ", help="default 1000")
+    i.add_argument("--gyro-noise", type=float, default=0.005, metavar="RAD_S",
+                   help="gyro noise sigma per sample (default 0.005)")
+    i.add_argument("--gyro-bias", type=float, default=0.01, metavar="RAD_S",
+                   help="sigma of the constant gyro bias (default 0.01)")
+    i.add_argument("--gt-rate", type=float, default=200.0, metavar="HZ", help="default 200")
+    o = p.add_argument_group("output")
+    o.add_argument("--encoding", choices=("evt3", "dvs", "both"), default="evt3",
+                   help="event messages: evt3 EventPacket, dvs_msgs EventArray or both "
+                        "(default evt3)")
+    o.add_argument("--packet-ms", type=float, default=4.0, metavar="MS",
+                   help="event packet length, ms (default 4)")
+    o.add_argument("--no-compress", action="store_true", help="do not zstd-compress MCAP chunks")
+    o.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    return p
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run ``cm-bnb simulate``: print the summary (one JSON object with ``--json``)."""
+    summary = run_simulate(args)
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0
+
+
+# ---------------------------------------------------------------------------- running
 def parse_threshold(text: str) -> tuple[float, float]:
     """``"C"`` or ``"C+,C-"`` -> (C+, C-), each a finite number > 0.
 

@@ -9,7 +9,7 @@ from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb
 from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.images import continuous_contrast, discrete_contrast
-from cm_bnb_ros.core.local import solve_local
+from cm_bnb_ros.core.local import LocalConfig, solve_local
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.synthetic import synthetic_events
 from cm_bnb_ros.errors import InputError
@@ -80,7 +80,7 @@ def test_bnb_not_below_local_baselines_from_any_start(solved):
     starts = [np.zeros(3)] + list(rng.uniform(-R_MAX / 2, R_MAX / 2, (3, 3)))
     for method in ("gd", "rw"):
         for s in starts:
-            loc = solve_local(p, method, start=s, r_max=R_MAX)
+            loc = solve_local(p, LocalConfig(method=method, r_max=R_MAX), start=s)
             assert loc.contrast <= res.contrast + TOL + 1e-12
 
 
@@ -168,4 +168,3 @@ def test_multistart_only_raises_the_incumbent_and_keeps_the_certificate():
         assert b_on.contrast == pytest.approx(discrete_contrast(p, b_on.omega), rel=1e-12)
         assert np.linalg.norm(b_on.omega) <= R_MAX + 1e-12
         assert b_on.upper_bound >= b_on.contrast
-

@@ -1,4 +1,5 @@
-"""Kernels against plain numpy references: camera, warp, event images, contrast, discs."""
+"""Kernels against plain numpy references: camera, warp, event images, contrast; the
+Problem checks."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from cm_bnb_ros.core.bounds import compute_discs
 from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.images import (binned_sums_of_squares, continuous_contrast,
                                     continuous_image, discrete_contrast, discrete_image,
@@ -162,41 +162,10 @@ def test_continuous_image_matches_numpy(small_problem):
     ref = np.zeros((cam.height, cam.width))
     for x, y in xy:
         d2 = (xx - x) ** 2 + (yy - y) ** 2
-        ref += np.where(d2 <= (trunc * sigma) ** 2, np.exp(-d2 / (2 * sigma ** 2)) / (2 * np.pi * sigma ** 2), 0)
+        g = np.exp(-d2 / (2 * sigma ** 2)) / (2 * np.pi * sigma ** 2)
+        ref += np.where(d2 <= (trunc * sigma) ** 2, g, 0)
     np.testing.assert_allclose(continuous_image(p, w, sigma, trunc), ref, atol=1e-12)
     assert continuous_contrast(p, w, sigma, trunc) == pytest.approx(ref.var(), rel=1e-10)
-
-
-def test_discs_contain_sampled_warps(small_problem):
-    """Every warped position for omega in the box lies inside the event's disc, and the
-    disc is as small as the cone allows (its radius is reached by some cone ray)."""
-    p = small_problem
-    cam = p.camera
-    rng = np.random.default_rng(5)
-    for _ in range(10):
-        c = rng.uniform(-20, 20, 3)
-        h = rng.uniform(0.01, 5.0)
-        d = compute_discs(p, c, h)
-        assert d.bounded
-        for w in c + rng.uniform(-h, h, (30, 3)):
-            xy = warp_points(p.bearings, p.t, w, cam.fx, cam.fy, cam.cx, cam.cy)
-            dist = np.hypot(xy[:, 0] - d.x, xy[:, 1] - d.y)
-            assert np.all(dist <= d.r)
-        # numpy reference of the disc: project the cone's generators
-        i = int(np.argmax(p.t))
-        v = expm_series(c * p.t[i]) @ p.bearings[i]
-        v /= np.linalg.norm(v)
-        alpha = math.sqrt(3) * h * p.t[i]
-        a = np.cross(v, [0.3, 0.5, 0.7]); a /= np.linalg.norm(a)
-        b = np.cross(v, a)
-        ph = np.linspace(0, 2 * np.pi, 2001)
-        g = np.cos(alpha) * v[None] + np.sin(alpha) * (np.cos(ph)[:, None] * a + np.sin(ph)[:, None] * b)
-        qx = g[:, 0] / g[:, 2]
-        qy = g[:, 1] / g[:, 2]
-        cxn = (d.x[i] - cam.cx) / cam.fx
-        cyn = (d.y[i] - cam.cy) / cam.fy
-        reach = np.hypot(qx - cxn, qy - cyn).max() * max(cam.fx, cam.fy)
-        assert reach == pytest.approx(d.r[i], rel=1e-6)
 
 
 def test_problem_validation():

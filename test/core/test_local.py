@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from cm_bnb_ros.core import images, local, warp
+from cm_bnb_ros.core.local import LocalConfig
 from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.problem import Problem
@@ -144,8 +145,8 @@ def test_reward_gradient_matches_differences_of_numpy_reference(prob):
 
 @pytest.mark.parametrize("fn", [local.continuous_contrast_and_grad, local.reward_and_grad])
 def test_gradient_with_default_truncation(prob, fn):
-    """truncate = 3: the gradient of the smooth pieces. A tiny step crosses a support jump
-    rarely, and never on both sides, so one of the one-sided differences must agree."""
+    """With truncate = 3, the gradient of the smooth pieces. A tiny step crosses a support
+    jump rarely, and never on both sides, so one of the one-sided differences must agree."""
     rng = np.random.default_rng(9)
     h = 1e-7
     for w in list(rng.normal(0.0, 10.0, (4, 3))):
@@ -207,7 +208,7 @@ def test_gd_started_near_truth_converges_to_it(quantise):
     w_true = np.array([10.0, -15.0, 20.0])
     p = rotated_problem(w_true, quantise=quantise)
     assert images.continuous_contrast(p, w_true) > 2 * images.continuous_contrast(p, np.zeros(3))
-    r = local.solve_local(p, "gd", start=w_true + [0.8, -0.8, 0.8])
+    r = local.solve_local(p, LocalConfig(method="gd"), start=w_true + [0.8, -0.8, 0.8])
     assert r.status == Status.CONVERGED
     assert np.linalg.norm(r.omega - w_true) < 0.2, r.omega
 
@@ -217,27 +218,27 @@ def test_gd_from_zero_on_pixel_centred_events_leaves_the_start():
     # objective (support boundaries through pixel centres); the probes must get past it
     w_true = np.array([-8.0, 12.0, -25.0])
     p = rotated_problem(w_true, n=2000, seed=2, quantise=True)
-    r = local.solve_local(p, "gd")
+    r = local.solve_local(p, LocalConfig(method="gd"))
     assert np.linalg.norm(r.omega - w_true) < 0.5, r.omega
 
 
 def test_r_max_clips_the_result(prob):
-    free = local.solve_local(prob, "gd", start=[4.0, -6.0, 9.0])
+    free = local.solve_local(prob, LocalConfig(), start=[4.0, -6.0, 9.0])
     r_max = 0.5 * float(np.linalg.norm(free.omega))
-    r = local.solve_local(prob, "gd", start=[4.0, -6.0, 9.0], r_max=r_max)
+    r = local.solve_local(prob, LocalConfig(r_max=r_max), start=[4.0, -6.0, 9.0])
     assert r.extra["clipped"] is True
     assert np.linalg.norm(r.omega) == pytest.approx(r_max, rel=1e-12)
     np.testing.assert_allclose(r.omega / r_max, free.omega / np.linalg.norm(free.omega), rtol=1e-12)
     assert r.contrast == pytest.approx(images.discrete_contrast(prob, r.omega), rel=1e-14)
     assert r.extra["objective_value"] == pytest.approx(
         local.continuous_contrast_and_grad(prob, r.omega)[0], rel=1e-12)
-    big = local.solve_local(prob, "gd", start=[4.0, -6.0, 9.0], r_max=1e6)
+    big = local.solve_local(prob, LocalConfig(r_max=1e6), start=[4.0, -6.0, 9.0])
     assert big.extra["clipped"] is False
     np.testing.assert_array_equal(big.omega, free.omega)
 
 
 def test_max_iterations_is_respected(prob):
-    r = local.solve_local(prob, "gd", start=[30.0, 20.0, -10.0], max_iterations=1)
+    r = local.solve_local(prob, LocalConfig(max_iterations=1), start=[30.0, 20.0, -10.0])
     assert r.iterations <= 1
 
 
@@ -288,7 +289,7 @@ def test_real_window_with_distortion(shared):
     f = lambda w: local.continuous_contrast_and_grad(p, w, 1.0, 8.0)[0]  # noqa: E731
     _, g8 = local.continuous_contrast_and_grad(p, w, 1.0, 8.0)
     np.testing.assert_allclose(g8, _central_fd(f, w, 1e-5), rtol=1e-5, atol=1e-6 * np.abs(g8).max())
-    r = local.solve_local(p, "gd")
+    r = local.solve_local(p, LocalConfig(method="gd"))
     assert r.extra["objective_value"] > r.extra["start_objective_value"]
     assert r.contrast > images.discrete_contrast(p, np.zeros(3))
 
@@ -304,11 +305,83 @@ def test_time_limit_stops_early_with_best_point():
     cam = CameraModel(80.0, 80.0, 40.0, 30.0, 80, 60)
     t, x, y, _ = synthetic_events(cam, [2.0, -1.0, 1.0], 800, 0.02, seed=4)
     p = Problem.from_events(t, x, y, cam)
-    full = solve_local(p, "gd")
-    quick = solve_local(p, "gd", time_limit=1e-9)
+    full = solve_local(p, LocalConfig(method="gd"))
+    quick = solve_local(p, LocalConfig(method="gd", time_limit=1e-9))
     assert quick.status == "not_converged" and "time limit" in quick.extra["message"]
     assert quick.bound_evaluations < full.bound_evaluations
     v0, _ = continuous_contrast_and_grad(p, [0.0, 0.0, 0.0])
     assert quick.extra["objective_value"] >= v0 - 1e-12
-    with pytest.raises(ValueError):
-        solve_local(p, "gd", time_limit=0.0)
+    with pytest.raises(InputError, match="time_limit must be > 0"):
+        LocalConfig(method="gd", time_limit=0.0)
+
+
+# ----------------------------------------------------------------------------- LocalConfig
+@pytest.mark.parametrize("kwargs,match", [
+    ({"method": "bnb"}, "method must be one of gd, rw"),
+    ({"method": 3}, "method must be one of"),
+    ({"sigma": "x"}, "sigma and truncate must be numbers"),
+    ({"sigma": 0.0}, "sigma must be a positive finite bandwidth"),
+    ({"truncate": float("nan")}, "truncate must be a positive finite number of sigmas"),
+    ({"max_iterations": 0}, "max_iterations must be a positive integer"),
+    ({"max_iterations": True}, "max_iterations must be a positive integer"),
+    ({"max_iterations": "many"}, "max_iterations must be a positive integer"),
+    ({"gtol": "x"}, "gtol must be a non-negative number"),
+    ({"gtol": float("inf")}, "gtol must be a non-negative finite number"),
+    ({"r_max": "x"}, "r_max must be a positive number"),
+    ({"r_max": -1.0}, "r_max must be a positive finite radius"),
+    ({"time_limit": 0.0}, "time_limit must be > 0 seconds"),
+    ({"time_limit": float("nan")}, "time_limit must be > 0 seconds"),
+    ({"probe_up": -1}, "probe_up must be an integer >= 0"),
+    ({"probe_down": 1.5}, "probe_down must be an integer >= 0"),
+])
+def test_local_config_checks(kwargs, match):
+    with pytest.raises(InputError, match=match):
+        LocalConfig(**kwargs)
+
+
+def test_local_config_normalises_numbers():
+    cfg = LocalConfig(method="rw", sigma=2, truncate=3, r_max=4, time_limit=5, max_iterations=7.0,
+                      gtol=0, probe_up=np.int64(1))
+    assert (cfg.sigma, cfg.truncate, cfg.r_max, cfg.time_limit, cfg.gtol) == (2.0, 3.0, 4.0, 5.0, 0.0)
+    assert all(type(v) is float for v in (cfg.sigma, cfg.truncate, cfg.r_max, cfg.time_limit,
+                                          cfg.gtol))
+    assert cfg.max_iterations == 7 and type(cfg.max_iterations) is int
+    assert cfg.probe_up == 1 and type(cfg.probe_up) is int
+    d = LocalConfig()
+    assert (d.method, d.sigma, d.truncate, d.r_max, d.max_iterations, d.gtol, d.probe_up,
+            d.probe_down) == ("gd", 1.0, 3.0, None, 200, 1e-6, 2, 12)
+    assert math.isinf(d.time_limit)
+
+
+def test_solve_local_config_and_keywords_agree(prob):
+    """A LocalConfig and the same settings by keyword give the same numbers."""
+    start = [4.0, -6.0, 9.0]
+    a = local.solve_local(prob, LocalConfig(method="rw", r_max=3.0, max_iterations=20), start=start)
+    b = local.solve_local(prob, method="rw", r_max=3.0, max_iterations=20, start=start)
+    np.testing.assert_array_equal(a.omega, b.omega)
+    assert (a.contrast, a.iterations, a.bound_evaluations, a.status) == (
+        b.contrast, b.iterations, b.bound_evaluations, b.status)
+    assert a.extra == b.extra
+
+
+def test_probe_lengths_come_from_the_config(prob):
+    """The probes after a failed line search run over h * 2**k, k = probe_up ... -probe_down
+    (the stop message names that range); the default is 2 ... -12."""
+    h = local._omega_scale(prob, 1.0)
+    for up, down in ((2, 12), (3, 5), (0, 0)):
+        cfg = LocalConfig(probe_up=up, probe_down=down)
+        r = local.solve_local(prob, cfg, start=[0.0, 0.0, 0.0])
+        assert r.status == Status.CONVERGED
+        assert (f"no ascent along the gradient at any step from {h * 2.0 ** up:.3g} "
+                f"down to {h * 2.0 ** -down:.3g} rad/s") in r.extra["message"]
+    default = local.solve_local(prob, LocalConfig(), start=[0.0, 0.0, 0.0])
+    explicit = local.solve_local(prob, LocalConfig(probe_up=2, probe_down=12), start=[0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(default.omega, explicit.omega)
+
+
+def test_solve_local_rejects_a_non_config():
+    p = random_problem(n=30, seed=6)
+    with pytest.raises(TypeError, match="config must be a LocalConfig"):
+        local.solve_local(p, "gd")
+    with pytest.raises(TypeError, match="not both"):
+        local.solve_local(p, LocalConfig(), method="rw")

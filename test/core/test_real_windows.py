@@ -15,7 +15,7 @@ from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb
 from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.images import discrete_contrast, discrete_image
-from cm_bnb_ros.core.local import solve_local
+from cm_bnb_ros.core.local import LocalConfig, solve_local
 from cm_bnb_ros.core.problem import Problem
 
 X0, Y0, W, H, T = 80, 50, 64, 48, 0.01
@@ -43,7 +43,7 @@ def test_bnb_on_real_crop_beats_zero_and_local_baselines(crop):
     c0 = discrete_contrast(p, [0, 0, 0])
     assert res.contrast > 1.2 * c0  # motion compensation is much sharper than none
     for method in ("gd", "rw"):
-        loc = solve_local(p, method, r_max=R_MAX)
+        loc = solve_local(p, LocalConfig(method=method, r_max=R_MAX))
         assert loc.contrast <= res.contrast + tol
     # sharper image: the same events fall on fewer pixels than without compensation
     img_bnb = discrete_image(p, res.omega)

@@ -1,4 +1,4 @@
-"""Tests of cm_bnb_ros.io.bags: the upstream checksums, synthetic bags and error paths.
+"""Tests of cm_bnb_ros.io.bags and .bag_events: the upstream checksums, synthetic bags and error paths.
 
 The upstream bags (ros-event-camera test data, Apache-2.0) are read from ../shared; their
 checksums are listed in shared/notes/event-formats.md.
@@ -15,7 +15,8 @@ import pytest
 from conftest import requires_shared, shared_dir
 
 from cm_bnb_ros.errors import BagError, DecodeError, InputError
-from cm_bnb_ros.io.bags import Bag, iter_messages, open_bag, read_events
+from cm_bnb_ros.io.bag_events import read_events
+from cm_bnb_ros.io.bags import Bag, iter_messages, open_bag
 from cm_bnb_ros.io.decoders import warm_up
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.io.msgs import register_event_types
@@ -258,7 +259,7 @@ def test_dvs_bags_ros1_and_ros2(tmp_path: Path) -> None:
         with open_bag(path) as bag:
             assert bag.standard_dvs_layout()  # so read_events took the fast path
             # the generic path (deserialise, then decode the objects) agrees
-            from cm_bnb_ros.io.decoders import decode_dvs_event_array
+            from cm_bnb_ros.io.dvs import decode_dvs_event_array
             (_, _, _, m), = bag.messages(["/dvs/events"])
             assert _tuples(decode_dvs_event_array(m)) == want
 

@@ -1,4 +1,4 @@
-"""Tests of cm_bnb_ros.io.events and cm_bnb_ros.io.decoders on synthetic packets.
+"""Tests of cm_bnb_ros.io.events, .decoders, .dvs and .stream on synthetic packets.
 
 Each decoder is checked against a plain-Python reference decoder written here from the
 format description (shared/notes/event-formats.md), on packets made by a tiny test encoder
@@ -19,14 +19,13 @@ from cm_bnb_ros.errors import DecodeError, InputError
 from cm_bnb_ros.io.decoders import (
     DecodedPacket,
     Evt3State,
-    PacketDecoder,
-    decode_dvs_event_array,
-    decode_dvs_event_array_bytes,
     decode_event_packet,
     decode_packet,
     warm_up,
 )
+from cm_bnb_ros.io.dvs import decode_dvs_event_array, decode_dvs_event_array_bytes
 from cm_bnb_ros.io.events import Events, Triggers
+from cm_bnb_ros.io.stream import PacketDecoder
 
 HYP = settings(max_examples=60, deadline=None,
                suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -334,7 +333,7 @@ payload = st.one_of(st.integers(0, 90), st.integers(0, 0xFFF))
 @given(st.lists(st.tuples(st.sampled_from(VALID_EVT3), payload), max_size=400),
        st.integers(0, 400), st.integers(0, 10**12))
 def test_evt3_random_words_match_reference_and_split(pairs: list, cut: int,
-                                                      time_base: int) -> None:
+                                                     time_base: int) -> None:
     words = np.array([(c << 12) | v for c, v in pairs], np.uint16)
     ref_ev, ref_tr, ref_drop, ref_state = ref_evt3(words, 80, 60, time_base)
     res = decode_packet("evt3", words, 80, 60, time_base)

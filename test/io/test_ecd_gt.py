@@ -1,5 +1,5 @@
-"""Tests of cm_bnb_ros.io.ecd (Event Camera Dataset text files) and
-cm_bnb_ros.io.groundtruth (angular velocity tracks), with every error path."""
+"""Tests of cm_bnb_ros.io.ecd (Event Camera Dataset text files), cm_bnb_ros.io.text_tables
+and cm_bnb_ros.io.groundtruth (angular velocity tracks), with every error path."""
 
 from __future__ import annotations
 
@@ -19,9 +19,9 @@ from cm_bnb_ros.io.ecd import (
     read_events_txt,
     read_groundtruth_txt,
     read_imu_txt,
-    read_timed_table,
 )
 from cm_bnb_ros.io.groundtruth import AngularVelocityTrack as Track
+from cm_bnb_ros.io.text_tables import read_timed_table
 
 
 def real(*parts: str) -> Path:
@@ -99,14 +99,15 @@ def test_events_file_with_a_constant_wrong_column_count(tmp_path: Path) -> None:
 
 
 def test_events_file_changing_while_read(tmp_path: Path, monkeypatch) -> None:
-    import cm_bnb_ros.io.ecd as ecd
+    import cm_bnb_ros.io.text_tables as text_tables
 
     p = write(tmp_path, "1700000000.1 1 2 0\n1700000000.2 1 2 0\n")
-    real_lines = ecd.data_lines
-    monkeypatch.setattr(ecd, "data_lines", lambda path: list(real_lines(path))[:1])
+    real_lines = text_tables.data_lines
+    monkeypatch.setattr(text_tables, "data_lines", lambda path: list(real_lines(path))[:1])
     with pytest.raises(InputError, match="changed while it was read"):
         read_events_txt(p)
-    monkeypatch.setattr(ecd, "data_lines", lambda path: [(1, "x", ["1.x"]), (2, "y", ["2"])])
+    monkeypatch.setattr(text_tables, "data_lines",
+                        lambda path: [(1, "x", ["1.x"]), (2, "y", ["2"])])
     with pytest.raises(InputError, match="cannot re-read the time column"):
         read_events_txt(p)
 
@@ -290,7 +291,7 @@ def test_from_samples_input_errors() -> None:
 
 # =================================================================================== poses
 def quat_of(R: np.ndarray) -> np.ndarray:
-    """xyzw of a rotation matrix (via the axis-angle)."""
+    """The xyzw quaternion of a rotation matrix (via the axis-angle)."""
     angle = np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))
     axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 0 else np.array([1.0, 0, 0])
@@ -451,7 +452,7 @@ def test_from_bag_imu(tmp_path: Path, storage: str) -> None:
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     msgs = [(5_000_000_000 + k * 1000, _ros_imu(ts, 1_000_000_000 + k * 1_000_000,
-                                               (0.1 * k, -0.2, 0.3))) for k in range(5)]
+                                                (0.1 * k, -0.2, 0.3))) for k in range(5)]
     bag = _write_bag(tmp_path / "imu_bag", "/dvs/imu", "sensor_msgs/msg/Imu", msgs, storage)
     tr = Track.from_bag_imu(bag, "/dvs/imu")
     assert tr.t_ns.tolist() == [1_000_000_000 + k * 1_000_000 for k in range(5)]

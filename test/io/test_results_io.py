@@ -1,5 +1,6 @@
-"""Tests of cm_bnb_ros.io.results: records, the MCAP results bag (round trip, streaming,
-crash recovery, corrupt bags) and the CSV form."""
+"""Tests of cm_bnb_ros.io.results and cm_bnb_ros.io.results_csv: WindowResult records and
+their rows, the MCAP results bag (round trip, streaming, crash recovery, corrupt bags) and
+the CSV form."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
 from cm_bnb_ros.errors import BagError, InputError
 from cm_bnb_ros.io.bags import iter_messages, open_bag
 from cm_bnb_ros.io.events import Events
@@ -18,20 +20,19 @@ from cm_bnb_ros.io.results import (
     DEFAULT_REPORT_TOPIC,
     DEFAULT_TOPIC,
     REPORT_KEYS,
-    EstimateRecord,
-    ResultsCsvWriter,
     ResultsMcapWriter,
-    read_results_csv,
+    from_row,
     read_results_mcap,
-    write_results_csv,
+    to_row,
     write_results_mcap,
 )
+from cm_bnb_ros.io.results_csv import ResultsCsvWriter, read_results_csv, write_results_csv
 from cm_bnb_ros.pipeline.windows import Window
 
 NAN = float("nan")
 
 
-def rec(i: int, **kw) -> EstimateRecord:
+def rec(i: int, **kw) -> WindowResult:
     base = dict(index=i, start_ns=1_000_000_000 + i * 10_000_000,
                 end_ns=1_000_000_000 + (i + 1) * 10_000_000,
                 stamp_ns=1_005_000_000 + i * 10_000_000, frame_id="davis_optical",
@@ -40,7 +41,7 @@ def rec(i: int, **kw) -> EstimateRecord:
                 bound_evaluations=300, n_events=5000, n_total=7000, seconds=1.25,
                 method="bnb")
     base.update(kw)
-    return EstimateRecord(**base)
+    return WindowResult(**base)
 
 
 RECORDS = [rec(0), rec(1, status="time_limit", gap=0.75), rec(2, upper_bound=NAN, gap=NAN,
@@ -53,7 +54,8 @@ RECORDS = [rec(0), rec(1, status="time_limit", gap=0.75), rec(2, upper_bound=NAN
     (dict(index=1.0), "index must be an integer"), (dict(index=True), "index must be an integer"),
     (dict(n_events=-1), "n_events must be >= 0"), (dict(end_ns=0), "end_ns=0 is before"),
     (dict(omega=[1.0, 2.0]), "3 numbers"), (dict(omega="abc"), "3 numbers"),
-    (dict(contrast="1"), "contrast must be a number"), (dict(status=3), "status must be a string"),
+    (dict(contrast="1"), "contrast must be a number"), (dict(status=3), "status 3 is not one of"),
+    (dict(status="failed"), "status 'failed' is not one of"),
     (dict(frame_id=None), "frame_id must be a string"),
 ])
 def test_record_validation(kw: dict, match: str) -> None:
@@ -61,7 +63,7 @@ def test_record_validation(kw: dict, match: str) -> None:
         rec(0, **kw)
 
 
-def test_record_equality_to_dict_and_from_result() -> None:
+def test_record_equality_to_dict_and_solved() -> None:
     r = RECORDS[2]
     assert r == rec(2, upper_bound=NAN, gap=NAN, status="converged", method="gd",
                     omega=np.array([NAN, 1.0, -1.0]))            # NaN == NaN here
@@ -69,17 +71,34 @@ def test_record_equality_to_dict_and_from_result() -> None:
     assert not r.omega.flags.writeable
     d = rec(1).to_dict()
     assert d["omega"] == [0.1, -2.0 / 3.0, 1e-300] and d["index"] == 1 and d["method"] == "bnb"
+    assert d["status"] == "optimal" and type(d["status"]) is str
     w = Window(index=7, start_ns=100, end_ns=201, frame_id="cam",
                events=Events.from_arrays([1], [2], [150], [1]), n_total=900, capped=True)
-    from cm_bnb_ros.core.result import SolveResult
-
     res = SolveResult(omega=np.array([1.0, 2.0, 3.0]), contrast=5.0, upper_bound=5.5, gap=0.5,
                       status="optimal", iterations=9, bound_evaluations=99, n_events=1,
                       n_total=1, seconds=0.1, method="bnb", objective="discrete")
-    r = EstimateRecord.from_result(w, res)
+    r = WindowResult.solved(index=w.index, start_ns=w.start_ns, end_ns=w.end_ns,
+                            frame_id=w.frame_id, result=res, contrast=res.contrast,
+                            n_total=w.n_total)
     assert (r.index, r.start_ns, r.end_ns, r.stamp_ns, r.frame_id) == (7, 100, 201, 150, "cam")
+    assert r.stamp_ns == w.stamp_ns   # the window centre, as files stamp it
     assert (r.n_events, r.n_total, r.iterations, r.status) == (1, 900, 9, "optimal")
     assert r.omega.tolist() == [1.0, 2.0, 3.0]
+
+
+def test_rows() -> None:
+    row = to_row(RECORDS[1])
+    assert list(row) == list(CSV_COLUMNS) and all(type(v) is str for v in row.values())
+    assert (row["status"], row["gap"], row["omega_y"], row["omega_z"], row["stamp_ns"]) == (
+        "time_limit", "0.75", "-0.6666666666666666", "1e-300", "1015000000")
+    assert to_row(RECORDS[2])["upper_bound"] == "nan" and to_row(RECORDS[3])["contrast"] == "inf"
+    for r in RECORDS:
+        back = from_row(to_row(r))
+        assert back == r and isinstance(back, WindowResult) and back.status is r.status
+    with pytest.raises(InputError, match="status 'failed' is not one of"):
+        from_row({**to_row(RECORDS[0]), "status": "failed"})
+    with pytest.raises(InputError, match="column 'method' is missing"):
+        from_row({k: v for k, v in to_row(RECORDS[0]).items() if k != "method"})
 
 
 # =================================================================================== MCAP
@@ -103,10 +122,20 @@ def test_mcap_round_trip_and_message_contents(tmp_path: Path) -> None:
     assert [a.x, a.y, a.z] == RECORDS[1].omega.tolist() and [lin.x, lin.y, lin.z] == [0, 0, 0]
     r = reports[1].message
     assert (r.name, r.message, r.hardware_id, r.level) == ("bnb", "time_limit",
-                                                          "davis_optical", 1)
+                                                           "davis_optical", 1)
     assert [kv.key for kv in r.values] == list(REPORT_KEYS)
     assert {kv.key: kv.value for kv in r.values}["gap"] == "0.75"
     assert [m.message.level for m in reports] == [0, 1, 0, 2]   # OK, WARN, OK, ERROR
+
+
+def test_every_status_has_its_report_level(tmp_path: Path) -> None:
+    levels = {"optimal": 0, "converged": 0, "error": 2}   # diagnostic_msgs OK / ERROR; WARN else
+    recs = [rec(i, status=s) for i, s in enumerate(Status)]
+    path = write_results_mcap(tmp_path / "all", recs)
+    reports = [m.message for m in iter_messages(path, [DEFAULT_REPORT_TOPIC])]
+    assert [(r.message, r.level) for r in reports] == [(s.value, levels.get(s.value, 1))
+                                                       for s in Status]
+    assert read_results_mcap(path) == recs
 
 
 def test_mcap_custom_topics(tmp_path: Path) -> None:
@@ -202,7 +231,7 @@ def test_writer_errors(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="must differ"):
         ResultsMcapWriter(tmp_path / "x", topic="/a", report_topic="/a")
     with ResultsMcapWriter(tmp_path / "y") as w:
-        with pytest.raises(InputError, match="expected an EstimateRecord"):
+        with pytest.raises(InputError, match="expected a WindowResult"):
             w.append({"index": 0})  # type: ignore[arg-type]
         with pytest.raises(InputError, match="does not fit a ROS time stamp"):
             w.append(rec(0, start_ns=-20, end_ns=0, stamp_ns=-10))
@@ -242,7 +271,7 @@ def test_damaged_message_in_an_unfinished_bag(tmp_path: Path) -> None:
         read_results_mcap(tmp_path / "snap", allow_partial=True)
 
 
-def _bag_with(path: Path, twists: list[EstimateRecord], reports: list[dict] | None,
+def _bag_with(path: Path, twists: list[WindowResult], reports: list[dict] | None,
               report_type: str = "diagnostic_msgs/msg/DiagnosticStatus") -> Path:
     """A bag with hand-made twist and report messages (reports as key/value dicts)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
@@ -277,7 +306,7 @@ def test_corrupt_or_foreign_results_bags(tmp_path: Path) -> None:
     junk.write_bytes(b"\x00garbage" * 100)
     with pytest.raises(BagError, match="not a ROS bag"):
         read_results_mcap(junk)
-    good = {"format": "1", **rec(0).to_row()}
+    good = {"format": "1", **to_row(rec(0))}
     # a report that is not ours
     p = _bag_with(tmp_path / "foreign", [], [{"a": "b"}])
     with pytest.raises(BagError, match="not a cm_bnb report"):
@@ -323,6 +352,24 @@ def test_csv_round_trip_and_header(tmp_path: Path) -> None:
         read_results_csv(tmp_path / "empty.csv") == []
 
 
+# The bytes written before results were WindowResult (the old EstimateRecord's CSV).
+GOLDEN_CSV = (
+    b"index,start_ns,end_ns,stamp_ns,frame_id,omega_x,omega_y,omega_z,contrast,upper_bound,gap,"
+    b"status,iterations,bound_evaluations,n_events,n_total,seconds,method\n"
+    b"0,1000000000,1010000000,1005000000,davis_optical,0.0,-0.6666666666666666,1e-300,12.5,13.0,"
+    b"0.5,optimal,40,300,5000,7000,1.25,bnb\n"
+    b"1,1010000000,1020000000,1015000000,davis_optical,0.1,-0.6666666666666666,1e-300,13.5,14.0,"
+    b"0.75,time_limit,41,300,5000,7000,1.25,bnb\n"
+    b"2,1020000000,1030000000,1025000000,davis_optical,nan,1.0,-1.0,14.5,nan,nan,converged,42,"
+    b"300,5000,7000,1.25,gd\n"
+    b'3,1030000000,1040000000,1035000000,"a,b ""quoted""",0.30000000000000004,'
+    b"-0.6666666666666666,1e-300,inf,16.0,0.5,error,43,300,5000,7000,1.25,bnb\n")
+
+
+def test_csv_bytes_are_unchanged(tmp_path: Path) -> None:
+    assert write_results_csv(tmp_path / "r.csv", RECORDS).read_bytes() == GOLDEN_CSV
+
+
 def test_csv_streaming_writer_flushes_each_row(tmp_path: Path) -> None:
     p = tmp_path / "r.csv"
     with ResultsCsvWriter(p) as w:
@@ -337,13 +384,13 @@ def test_csv_streaming_writer_flushes_each_row(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="cannot create"):
         ResultsCsvWriter(tmp_path / "no" / "r.csv")
     with ResultsCsvWriter(tmp_path / "s.csv") as w2:
-        with pytest.raises(InputError, match="expected an EstimateRecord"):
+        with pytest.raises(InputError, match="expected a WindowResult"):
             w2.append(SimpleNamespace())  # type: ignore[arg-type]
 
 
 def test_csv_errors(tmp_path: Path) -> None:
     header = ",".join(CSV_COLUMNS)
-    row = ",".join(rec(0).to_row()[c] for c in CSV_COLUMNS)
+    row = ",".join(to_row(rec(0))[c] for c in CSV_COLUMNS)
 
     def put(text: str | bytes) -> Path:
         p = tmp_path / "bad.csv"
@@ -362,7 +409,7 @@ def test_csv_errors(tmp_path: Path) -> None:
         read_results_csv(put(f"{header}\n{row}\n1,2,3\n"))
     with pytest.raises(InputError, match="line 2: column 'seconds' is 'soon', not a number"):
         read_results_csv(put(f"{header}\n{row.replace(',1.25,', ',soon,')}\n"))
-    with pytest.raises(InputError, match="line 2: EstimateRecord.n_events must be >= 0"):
+    with pytest.raises(InputError, match="line 2: WindowResult.n_events must be >= 0"):
         read_results_csv(put(f"{header}\n{row.replace(',5000,', ',-5,')}\n"))
     with pytest.raises(InputError, match="not UTF-8"):
         read_results_csv(put(b"\xff\xfe" + header.encode()))

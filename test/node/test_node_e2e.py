@@ -122,7 +122,9 @@ def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozen
             if camera_info and i % 4 == 0:
                 CI = store.types["sensor_msgs/msg/CameraInfo"]
                 RoI = store.types["sensor_msgs/msg/RegionOfInterest"]
-                m = CI(header=Header(stamp=Time(sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id="cam_optical"),
+                hdr = Header(stamp=Time(sec=stamp // 10**9, nanosec=stamp % 10**9),
+                             frame_id="cam_optical")
+                m = CI(header=hdr,
                        height=CAM.height, width=CAM.width, distortion_model="plumb_bob",
                        d=np.zeros(5), k=np.array([CAM.fx, 0, CAM.cx, 0, CAM.fy, CAM.cy, 0, 0, 1.0]),
                        r=np.eye(3).ravel(), p=np.zeros(12), binning_x=0, binning_y=0,
@@ -140,7 +142,7 @@ def offline_estimates(packets: list[Events], method: str = "gd") -> list[tuple[i
     for ev in packets:
         for w in cutter.push(ev, "cam_optical"):
             prob = Problem.from_events(w.t_rel_s(), w.events.x, w.events.y, CAM, t0=0.0)
-            res = solve_local(prob, method, start=prev, r_max=R_MAX)
+            res = solve_local(prob, start=prev, method=method, r_max=R_MAX)
             prev = np.asarray(res.omega)
             out.append(((w.start_ns + w.end_ns) // 2, prev.copy()))
     return out
@@ -247,6 +249,82 @@ def run_pipeline(tmp: Path, env, bag: Path, *, rate: float, sig: int = signal.SI
         rec.kill()
     twists, diag = read_outputs(out)
     return rc, log, twists, diag
+
+
+# ------------------------------------------------- the node's messages, without DDS
+def _solved(index: int, start_ns: int, end_ns: int, *, status="converged", seconds=0.25,
+            latency_s=0.5):
+    from cm_bnb_ros.core.result import WindowResult
+
+    return WindowResult(index=index, start_ns=start_ns, end_ns=end_ns, frame_id="cam",
+                        method="gd", status=status, omega=(0.5, -1.25, 3.0), gap=0.125,
+                        seconds=seconds, latency_s=latency_s)
+
+
+def test_messages_of_a_window_result():
+    from cm_bnb_ros.io.encoders import encode_dvs_event_array
+    from cm_bnb_ros.node.conversions import cdr_frame_id, image_message, twist_message
+
+    r = _solved(3, 1_999_999_999, 2_010_000_000)
+    msg = twist_message(r, "optical")
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (2, 4_999_999)
+    assert msg.header.frame_id == "optical"
+    a, lin = msg.twist.angular, msg.twist.linear
+    assert (a.x, a.y, a.z, lin.x, lin.y, lin.z) == (0.5, -1.25, 3.0, 0.0, 0.0, 0.0)
+    img = np.arange(12, dtype=np.uint8).reshape(3, 4)
+    im = image_message(img, msg.header)
+    assert (im.height, im.width, im.step, im.encoding) == (3, 4, 4, "mono8")
+    assert bytes(im.data) == img.tobytes() and im.header.frame_id == "optical"
+    ev = Events.from_arrays([1, 2], [3, 4], [10, 20], [0, 1])
+    data = encode_dvs_event_array(ev, width=8, height=6, stamp_ns=5, frame_id="dvs_frame")
+    assert cdr_frame_id(data) == "dvs_frame"
+    assert cdr_frame_id(b"\x00\x01") == ""
+
+
+def test_diagnostics_values_and_level():
+    from types import SimpleNamespace
+
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from cm_bnb_ros.node.diagnostics import Stats
+
+    s = Stats()
+    pool = SimpleNamespace(stats=SimpleNamespace(dropped=0, restarts=1), in_flight=2)
+    decoder = SimpleNamespace(n_lost=3, n_dropped=4)
+    cutter = SimpleNamespace(report=SimpleNamespace(late_dropped=5))
+    kw = dict(pool=pool, decoder=decoder, cutter=cutter, max_in_flight=8, method="gd")
+    v = s.values(**kw, calibrated=False)
+    assert v["latency_ms_last"] == v["solve_time_ms_last"] == "nan" and v["status_last"] == ""
+    assert v["omega_last"] == "nan,nan,nan" and v["calibrated"] == "false"
+    st = s.status(v, pool_dropped=0, calibrated=False, name="n", hardware_id="/ev")
+    assert st.level == DiagnosticStatus.WARN and st.message == \
+        "waiting for the calibration since the last report"
+    s.add_published(_solved(0, 0, 10, status="time_limit", seconds=0.25, latency_s=0.5))
+    s.add_published(_solved(1, 10, 20, seconds=0.75, latency_s=float("nan")))
+    s.windows, s.failed = 3, 1
+    v = s.values(**kw, calibrated=True)
+    assert list(v) == [
+        "windows_received", "windows_solved", "windows_dropped",
+        "windows_dropped_no_calibration", "windows_failed", "windows_time_limited",
+        "queue_depth", "max_in_flight", "packets_received", "packets_malformed",
+        "packets_lost", "events_received", "events_outside_sensor", "events_late_dropped",
+        "latency_ms_last", "latency_ms_mean", "solve_time_ms_last", "solve_time_ms_mean",
+        "solve_time_ms_max", "gap_last", "status_last", "omega_last", "worker_restarts",
+        "method", "calibrated"]
+    assert (v["windows_solved"], v["windows_time_limited"], v["queue_depth"]) == ("2", "1", "2")
+    assert (v["packets_lost"], v["events_outside_sensor"], v["events_late_dropped"]) == \
+        ("3", "4", "5")
+    assert v["latency_ms_last"] == "nan" and v["latency_ms_mean"] == "250.000"
+    assert (v["solve_time_ms_mean"], v["solve_time_ms_max"]) == ("500.000", "750.000")
+    assert v["status_last"] == "converged" and v["omega_last"] == "0.5,-1.25,3"
+    assert v["gap_last"] == "0.125" and v["worker_restarts"] == "1"
+    st = s.status(v, pool_dropped=2, calibrated=True, name="n", hardware_id="/ev")
+    assert st.level == DiagnosticStatus.WARN
+    assert st.message == "2 window(s) dropped; 1 window(s) failed since the last report"
+    assert [(kv.key, kv.value) for kv in st.values] == list(v.items())
+    st = s.status(v, pool_dropped=2, calibrated=True, name="n", hardware_id="/ev")
+    assert (st.level, st.message) == (DiagnosticStatus.OK, "ok")  # nothing new since
+    assert (st.name, st.hardware_id) == ("n", "/ev")
 
 
 # ------------------------------------------------------------------------------- tests
@@ -377,7 +455,8 @@ def test_replay_record_round_trip_keeps_types_and_bytes(tmp_path, ros_env):
     finally:
         rec.kill()
     with open_bag(bag) as a, open_bag(out) as b:
-        assert {t.name: t.msgtype for t in a.topics.values()} == {t.name: t.msgtype for t in b.topics.values()}
+        assert ({t.name: t.msgtype for t in a.topics.values()}
+                == {t.name: t.msgtype for t in b.topics.values()})
         src = {}
         for m in a.raw_messages():
             src.setdefault(m.topic, []).append(bytes(m.data))
@@ -395,7 +474,7 @@ def test_replay_record_round_trip_keeps_types_and_bytes(tmp_path, ros_env):
 def test_replay_converts_a_ros1_bag(tmp_path, ros_env, shared):
     """A ROS 1 bag is converted to ROS 2 messages: the recording decodes to the same events
     as the rosbag2 copy of the same recording."""
-    from cm_bnb_ros.io.bags import read_events
+    from cm_bnb_ros.io.bag_events import read_events
 
     src = shared / "data" / "upstream" / "event_camera_py"
     out = tmp_path / "ros1.mcap"

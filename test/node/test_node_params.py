@@ -9,8 +9,12 @@ from pathlib import Path
 import pytest
 import yaml
 
+from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.node.params import NODE_NAME, PARAMETERS, NodeConfig, config_from_values
+from cm_bnb_ros.node.params import (NODE_NAME, PARAMETERS, SETTING_PARAMETERS, NodeConfig,
+                                    config_from_values)
+from cm_bnb_ros.pipeline.pool import PoolConfig
+from cm_bnb_ros.pipeline.solving import SolveSettings
 
 REPO = Path(__file__).resolve().parents[2]
 INTR = dict(fx=100.0, fy=100.0, cx=63.5, cy=47.5, width=128, height=96)
@@ -20,22 +24,47 @@ def test_defaults_need_a_calibration():
     with pytest.raises(ConfigError, match="no calibration"):
         config_from_values({})
     cfg = config_from_values({"camera_info_topic": "/cam/camera_info"})
-    assert cfg.camera is None and cfg.window_s == 0.01 and cfg.method == "bnb"
+    assert cfg.camera is None and cfg.window_s == 0.01 and cfg.solver.method == "bnb"
 
 
 def test_valid_config_is_frozen():
-    cfg = config_from_values({**INTR, "window_s": 1, "max_events": 5000, "method": "gd"}, cores=2)
+    cfg = config_from_values({**INTR, "window_s": 1, "max_events": 5000, "method": "gd"})
     assert isinstance(cfg, NodeConfig)
     assert cfg.window_s == 1.0 and isinstance(cfg.window_s, float)
+    assert isinstance(cfg.camera, CameraModel)
     assert cfg.camera.width == 128 and cfg.camera.dist == (0.0,) * 5
     assert cfg.solver.method == "gd"
     assert cfg.solver.t_ref == "start" and cfg.solver.max_iterations == 1_000_000
-    cfg = config_from_values({**INTR, "t_ref": "middle", "max_iterations": 400}, cores=2)
+    cfg = config_from_values({**INTR, "t_ref": "middle", "max_iterations": 400})
     assert cfg.solver.t_ref == "middle" and cfg.solver.max_iterations == 400
     assert cfg.solver.multistart is True
-    assert config_from_values({**INTR, "multistart": False}, cores=2).solver.multistart is False
+    assert config_from_values({**INTR, "multistart": False}).solver.multistart is False
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.window_s = 2.0
+
+
+def test_config_holds_the_solve_settings_and_the_pool_config():
+    cfg = config_from_values({**INTR, "method": "rw", "r_max": 4, "tol": 0.01, "rel_tol": 0.1,
+                              "time_limit_s": 0.5, "publish_image": True, "max_in_flight": 7,
+                              "drop_policy": "block"})
+    assert cfg.solver == SolveSettings(method="rw", r_max=4.0, tol=0.01, rel_tol=0.1,
+                                       time_limit_s=0.5, make_image=True, min_events=1)
+    # the node solves every window, each from the latest estimate
+    assert cfg.solver.min_events == 1 and cfg.pool.warm_start is True
+    assert cfg.pool == PoolConfig(pool_size=1, numba_threads=1, max_in_flight=7,
+                                  drop_policy="block")
+    assert cfg.publish_image is True
+    assert config_from_values(INTR).publish_image is False
+
+
+def test_setting_names_are_parameters():
+    names = {p.name for p in PARAMETERS}
+    fields = ({f.name for f in dataclasses.fields(SolveSettings)}
+              | {f.name for f in dataclasses.fields(PoolConfig)})
+    assert set(SETTING_PARAMETERS) <= fields
+    assert set(SETTING_PARAMETERS.values()) <= names
+    # every SolveSettings / PoolConfig field the node sets from a parameter is mapped
+    assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores"}
 
 
 @pytest.mark.parametrize("values, match", [
@@ -48,9 +77,12 @@ def test_valid_config_is_frozen():
     ({"publish_image": 1}, "'publish_image' must be true or false"),
     ({"drop_policy": "newest"}, "'drop_policy' must be one of"),
     ({"distortion": [0.1, 0.2]}, "'distortion' must be 5 numbers"),
-    ({"pool_size": 2, "numba_threads": 2}, "exceeds the 2 available cores"),
-    ({"pool_size": 2, "max_in_flight": 1}, "'max_in_flight' \\(1\\) must be at least pool_size"),
-    ({"tol": 0.0, "rel_tol": 0.0}, "cannot both be 0"),
+    ({"pool_size": 2, "numba_threads": 2}, "^parameter 'numba_threads' .*pool_size \\* "
+                                           "numba_threads = 2 \\* 2 = 4 exceeds the 2 "
+                                           "available cores"),
+    ({"pool_size": 2, "max_in_flight": 1}, "^parameter 'max_in_flight' \\(1\\) must be at "
+                                           "least pool_size \\(2\\)"),
+    ({"tol": 0.0, "rel_tol": 0.0}, "^parameter 'tol' .*cannot both be 0"),
     ({"events_topic": " "}, "'events_topic' must not be empty"),
     ({"windows_s": 0.01}, "unknown parameter"),
     ({"fx": -1.0}, "'fx' = -1.0 is out of range"),
@@ -68,7 +100,7 @@ def test_config_file_lists_every_parameter_and_is_valid():
     doc = yaml.safe_load((REPO / "config" / "rotation_estimator.yaml").read_text())
     values = doc[NODE_NAME]["ros__parameters"]
     assert set(values) == {p.name for p in PARAMETERS}
-    cfg = config_from_values(values, cores=1)
+    cfg = config_from_values(values)
     assert cfg.camera.width == 240 and cfg.max_events == 20000
 
 

@@ -34,8 +34,9 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("event_camera_msgs.msg")
 
+from cm_bnb_ros.core.result import Status, WindowResult  # noqa: E402
 from cm_bnb_ros.io.bags import open_bag  # noqa: E402
-from cm_bnb_ros.io.results import EstimateRecord, read_results_mcap, write_results_mcap  # noqa: E402
+from cm_bnb_ros.io.results import read_results_mcap, write_results_mcap  # noqa: E402
 from ros_procs import Proc  # noqa: E402
 from ros_procs import ros_env as make_ros_env  # noqa: E402
 
@@ -184,11 +185,9 @@ def test_node_matches_offline_estimate_and_ground_truth(tmp_path, ros_env):
 
     # (c) the same evaluation against the ground truth, by cm-bnb evaluate on both: the
     # node's estimates as results records over their windows [stamp - w/2, stamp + w/2).
-    node_recs = [EstimateRecord(index=i, start_ns=s - WINDOW_NS // 2, end_ns=s + WINDOW_NS // 2,
-                                stamp_ns=s, frame_id=f, omega=w, contrast=np.nan,
-                                upper_bound=np.nan, gap=np.nan, status="converged",
-                                iterations=0, bound_evaluations=0, n_events=MAX_EVENTS,
-                                n_total=MAX_EVENTS, seconds=0.0, method="gd")
+    node_recs = [WindowResult(index=i, start_ns=s - WINDOW_NS // 2, end_ns=s + WINDOW_NS // 2,
+                              stamp_ns=s, frame_id=f, method="gd", status=Status.CONVERGED,
+                              omega=w, n_events=MAX_EVENTS, n_total=MAX_EVENTS, seconds=0.0)
                  for i, (s, f, w) in enumerate(twists)]
     assert [(n.start_ns, n.end_ns) for n in node_recs] == \
         [(c.start_ns, c.end_ns) for c in complete]

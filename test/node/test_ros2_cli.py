@@ -125,7 +125,7 @@ def test_ros2_run_with_the_installed_config_publishes_estimates(tmp_path):
     env = _env(11)
     cfg = _share_config()
     node = GroupProc([ROS2, "run", "cm_bnb_ros", "rotation_estimator", "--ros-args",
-                 "--params-file", str(cfg), *FAST], env, tmp_path / "node.log")
+                      "--params-file", str(cfg), *FAST], env, tmp_path / "node.log")
     try:
         _wait_ready(node)
         # ros2 param describe shows the declared descriptor (description and range)

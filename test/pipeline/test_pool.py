@@ -12,18 +12,21 @@ import numpy as np
 import pytest
 
 from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.core.synthetic import synthetic_events
 from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.pipeline.pool import CameraParams, SolverPool, SolverSettings, WindowJob, solve_job
+from cm_bnb_ros.pipeline.jobs import WindowJob
+from cm_bnb_ros.pipeline.pool import PoolConfig, SolverPool, available_cores
+from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
 
-CP = CameraParams(100.0, 100.0, 63.5, 47.5, 128, 96)
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
-GD = SolverSettings(method="gd", r_max=6.0)
+GD = SolveSettings(method="gd", r_max=6.0, min_events=1)
 
 pytestmark = pytest.mark.timeout(120)
 
 
-def job(index: int, n: int = 300, seed: int | None = None, camera: CameraParams = CP) -> WindowJob:
+def job(index: int, n: int = 300, seed: int | None = None, camera: CameraModel | None = CAM
+        ) -> WindowJob:
     t, x, y, _p = synthetic_events(CAM, (2.0, -3.0, 1.5), n, 0.01, seed=index if seed is None else seed)
     start = 1_000_000_000 + index * 10_000_000
     return WindowJob(index=index, start_ns=start, end_ns=start + 10_000_000, frame_id="cam", t=t,
@@ -31,37 +34,76 @@ def job(index: int, n: int = 300, seed: int | None = None, camera: CameraParams 
                      camera=camera, received_at=time.monotonic())
 
 
+def without_seconds(r: WindowResult) -> dict:
+    """The record fields but the seconds (NaN as None, so that equal records compare equal)."""
+    d = r.to_dict()
+    d.pop("seconds")
+    return {k: None if isinstance(v, float) and v != v else v for k, v in d.items()}
+
+
 def _gone(pid: int) -> bool:
     """No such process (not even a zombie)."""
     return not Path(f"/proc/{pid}").exists()
 
 
+def pool_of(settings: SolveSettings = GD, **config) -> SolverPool:
+    on = {k: config.pop(k) for k in ("camera", "on_drop", "on_event") if k in config}
+    return SolverPool(settings, PoolConfig(**config), **on)
+
+
 def test_results_in_order_with_previous_estimate_as_init():
     jobs = [job(i) for i in range(5)]
-    with SolverPool(GD, pool_size=1, max_in_flight=8) as pool:
+    with pool_of(pool_size=1, max_in_flight=8) as pool:
         out = []
         for j in jobs:
             out += pool.submit(j)
         out += pool.drain(60)
         pids = pool.worker_pids
     assert [r.index for r in out] == [0, 1, 2, 3, 4]
-    assert all(r.ok for r in out)
+    assert all(isinstance(r, WindowResult) and r.ok for r in out)
     assert out[0].init is None
     prev = None
     for j, r in zip(jobs, out):
-        assert r.init == (None if prev is None else prev)
+        assert r.init == prev
         want = solve_job(GD, CAM, j, prev)
-        assert r.omega == want.omega  # same code, same inputs: bit for bit
-        assert r.centre_ns == j.start_ns + 5_000_000
-        assert r.latency_s >= r.solve_s > 0
-        prev = r.omega
+        assert np.array_equal(r.omega, want.omega)  # same code, same inputs: bit for bit
+        assert without_seconds(r) == without_seconds(want)
+        assert r.centre_ns == j.start_ns + 5_000_000 and r.worker_pid in pids
+        assert r.latency_s >= r.seconds > 0
+        prev = tuple(float(v) for v in r.omega)
     assert all(_gone(p) for p in pids)
     assert mp.active_children() == []
 
 
+def test_without_warm_start_every_window_starts_from_zero_and_camera_is_the_pools():
+    jobs = [job(i, camera=None) for i in range(3)]
+    with pool_of(pool_size=1, max_in_flight=8, warm_start=False, camera=CAM) as pool:
+        out = []
+        for j in jobs:
+            out += pool.submit(j)
+        out += pool.drain(60)
+    assert [r.index for r in out] == [0, 1, 2] and all(r.ok for r in out)
+    for j, r in zip(jobs, out):
+        assert r.init is None
+        assert np.array_equal(r.omega, solve_job(GD, CAM, j).omega)
+
+
+def test_min_events_skips_small_windows_and_pool_keeps_going():
+    settings = SolveSettings(method="gd", r_max=6.0, min_events=200)
+    with pool_of(settings, pool_size=1, max_in_flight=8) as pool:
+        out = pool.submit(job(0, n=100)) + pool.submit(job(1, n=300))
+        out += pool.drain(60)
+        st = pool.stats
+    assert [r.status for r in out][0] == Status.SKIPPED and out[1].ok
+    assert "fewer than min_events 200" in out[0].error and np.all(np.isnan(out[0].omega))
+    assert out[0].n_events == 100 and st.skipped == 1 and st.failed == 1 and st.solved == 1
+    assert out[1].init is None  # a skipped window gives no warm start
+
+
+@pytest.mark.skipif(available_cores() < 2, reason="two workers need two cores")
 def test_two_workers_keep_window_order():
     jobs = [job(i, n=150 + 150 * (i % 2)) for i in range(6)]
-    with SolverPool(GD, pool_size=2, max_in_flight=6) as pool:
+    with pool_of(pool_size=2, max_in_flight=6) as pool:
         out = []
         for j in jobs:
             out += pool.submit(j)
@@ -72,8 +114,8 @@ def test_two_workers_keep_window_order():
 
 def test_drop_oldest_counts_every_dropped_window():
     dropped = []
-    with SolverPool(GD, pool_size=1, max_in_flight=2, drop_policy="drop_oldest",
-                    on_drop=lambda j, why: dropped.append(j.index)) as pool:
+    with pool_of(pool_size=1, max_in_flight=2, drop_policy="drop_oldest",
+                 on_drop=lambda j, why: dropped.append(j.index)) as pool:
         out = []
         for i in range(6):
             out += pool.submit(job(i, n=600))
@@ -87,7 +129,8 @@ def test_drop_oldest_counts_every_dropped_window():
 
 def test_drop_policy_drops_the_new_window_when_all_are_running():
     dropped = []
-    with SolverPool(GD, pool_size=1, max_in_flight=1, on_drop=lambda j, why: dropped.append(j.index)) as pool:
+    with pool_of(pool_size=1, max_in_flight=1,
+                 on_drop=lambda j, why: dropped.append(j.index)) as pool:
         out = pool.submit(job(0, n=600))
         out += pool.submit(job(1))
         out += pool.drain(60)
@@ -95,7 +138,7 @@ def test_drop_policy_drops_the_new_window_when_all_are_running():
 
 
 def test_block_policy_waits_and_loses_nothing():
-    with SolverPool(GD, pool_size=1, max_in_flight=1, drop_policy="block") as pool:
+    with pool_of(pool_size=1, max_in_flight=1, drop_policy="block") as pool:
         out = []
         for i in range(4):
             out += pool.submit(job(i))
@@ -106,20 +149,22 @@ def test_block_policy_waits_and_loses_nothing():
 
 
 def test_solver_error_fails_the_window_not_the_worker():
-    small = CameraParams(100.0, 100.0, 20.0, 20.0, 40, 40)  # events fall outside this image
-    with SolverPool(GD, pool_size=1, max_in_flight=4) as pool:
+    small = CameraModel(100.0, 100.0, 20.0, 20.0, 40, 40)  # events fall outside this image
+    with pool_of(pool_size=1, max_in_flight=4) as pool:
         pid = pool.worker_pids[0]
-        out = pool.submit(job(0, camera=small)) + pool.submit(job(1))
+        out = pool.submit(job(0, camera=small)) + pool.submit(job(1)) + pool.submit(job(2, camera=None))
         out += pool.drain(60)
         assert pool.worker_pids == [pid]
-    assert [r.ok for r in out] == [False, True]
-    assert "outside" in out[0].error
+    assert [r.ok for r in out] == [False, True, False]
+    assert [r.status for r in out] == [Status.ERROR, Status.CONVERGED, Status.ERROR]
+    assert "outside" in out[0].error and "no camera" in out[2].error
+    assert out[0].worker_pid == pid and np.all(np.isnan(out[0].omega))
 
 
 def test_dead_worker_is_replaced_and_its_window_failed():
-    slow = SolverSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=30.0)
+    slow = SolveSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=30.0)
     events = []
-    with SolverPool(slow, pool_size=1, max_in_flight=4, on_event=events.append) as pool:
+    with pool_of(slow, pool_size=1, max_in_flight=4, on_event=events.append) as pool:
         pid = pool.worker_pids[0]
         out = pool.submit(job(0, n=2000))
         time.sleep(0.5)
@@ -127,7 +172,7 @@ def test_dead_worker_is_replaced_and_its_window_failed():
         deadline = time.monotonic() + 30
         while not out and time.monotonic() < deadline:
             out += pool.poll(0.2)
-        assert len(out) == 1 and not out[0].ok and "died" in out[0].error
+        assert len(out) == 1 and out[0].status == Status.ERROR and "died" in out[0].error
         assert "killed by signal 9" in out[0].error
         assert pool.stats.restarts == 1 and pool.stats.failed == 1
         assert any("died" in e for e in events)
@@ -144,8 +189,8 @@ def test_dead_worker_is_replaced_and_its_window_failed():
 
 
 def test_drain_reports_unfinished_windows_and_close_leaves_no_process():
-    slow = SolverSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=60.0)
-    pool = SolverPool(slow, pool_size=1, max_in_flight=4)
+    slow = SolveSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=60.0)
+    pool = pool_of(slow, pool_size=1, max_in_flight=4)
     pool.start()
     pids = pool.worker_pids
     pool.submit(job(0, n=2000))
@@ -159,13 +204,26 @@ def test_drain_reports_unfinished_windows_and_close_leaves_no_process():
 
 
 def test_bad_pool_configuration():
-    with pytest.raises(ConfigError, match="exceeds"):
-        SolverPool(GD, pool_size=os.cpu_count() + 1)
-    with pytest.raises(ConfigError, match="drop_policy"):
-        SolverPool(GD, drop_policy="newest")
-    with pytest.raises(ConfigError, match="max_in_flight"):
-        SolverPool(GD, max_in_flight=0)
-    with pytest.raises(ConfigError, match="method"):
-        SolverSettings(method="newton")
-    with pytest.raises(ConfigError, match="both be 0"):
-        SolverSettings(method="bnb", tol=0.0, rel_tol=0.0)
+    with pytest.raises(ConfigError, match="exceeds") as exc:
+        PoolConfig(pool_size=available_cores() + 1, max_in_flight=1000)
+    assert exc.value.key == "numba_threads" and "pool_size * numba_threads" in str(exc.value)
+    with pytest.raises(ConfigError, match="exceeds the 2 available cores"):
+        PoolConfig(pool_size=2, numba_threads=2, cores=2)
+    with pytest.raises(ConfigError, match="drop_policy") as exc:
+        PoolConfig(drop_policy="newest")
+    assert exc.value.key == "drop_policy"
+    for key, bad in (("max_in_flight", 0), ("pool_size", 0), ("numba_threads", True),
+                     ("pool_size", 1.5)):
+        with pytest.raises(ConfigError, match="must be an integer >= 1") as exc:
+            PoolConfig(**{key: bad})
+        assert exc.value.key == key
+    with pytest.raises(ConfigError, match=r"\(1\) must be at least pool_size \(2\)") as exc:
+        PoolConfig(pool_size=2, max_in_flight=1, cores=2)
+    assert exc.value.key == "max_in_flight"
+    with pytest.raises(ConfigError, match="warm_start"):
+        PoolConfig(warm_start=1)
+    assert PoolConfig(pool_size=2.0, cores=2).pool_size == 2
+    with pytest.raises(ConfigError, match="PoolConfig"):
+        SolverPool(GD, {"pool_size": 1})
+    with pytest.raises(ConfigError, match="SolveSettings"):
+        SolverPool(PoolConfig(), PoolConfig())

@@ -18,8 +18,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cm_bnb_ros.errors import ConfigError, InputError
-from cm_bnb_ros.io.bags import iter_messages, open_bag, read_events
-from cm_bnb_ros.io.decoders import Evt3State, decode_dvs_event_array_bytes, decode_event_packet
+from cm_bnb_ros.io.bag_events import read_events
+from cm_bnb_ros.io.bags import iter_messages, open_bag
+from cm_bnb_ros.io.decoders import Evt3State, decode_event_packet
+from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes
 from cm_bnb_ros.io.encoders import (
     Evt3EncoderState,
     encode_dvs_event_array,
@@ -204,7 +206,7 @@ def test_result_shapes_rates_and_kinds(small_result) -> None:
     assert np.all(ev.t % 1000 == 0)
     assert ev.t[0] >= r.start_ns and ev.t[-1] < r.start_ns + 40_000_000
     assert r.kind.shape == (len(ev),) and set(np.unique(r.kind)) <= {KIND_SIGNAL, KIND_NOISE,
-                                                                      KIND_HOT}
+                                                                     KIND_HOT}
     assert r.stats["n_signal"] + r.stats["n_noise"] + r.stats["n_hot"] == len(ev)
     # 1 kHz IMU and 200 Hz ground truth from the start, inclusive of the end
     assert r.imu_t.shape == (41,) and np.all(np.diff(r.imu_t) == 1_000_000)
@@ -333,7 +335,7 @@ def test_sign_convention_recovered_by_the_solver(profile: str, axis: int) -> Non
     m = (ev.t >= t0) & (ev.t < t0 + 10_000_000)
     w = ev[m]
     prob = Problem.from_events((w.t - t0) * 1e-9, w.x, w.y, cam)
-    est = solve_local(prob, "gd").omega
+    est = solve_local(prob, method="gd").omega
     gt = r.omega_at([t0 + 5_000_000])[0]
     assert gt[axis] > 1.7
     assert est[axis] > 0 and abs(est[axis] - gt[axis]) < 0.15 * gt[axis]

@@ -23,9 +23,12 @@ from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.images import discrete_contrast
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
+from cm_bnb_ros.io.ecd import EventFileError, read_event_file
+from cm_bnb_ros.pipeline.solving import METHODS
 from cm_bnb_ros.tools import solve as solve_mod
-from cm_bnb_ros.tools.cli import PROG, _join_negative_values, _value_options, build_parser, main
-from cm_bnb_ros.tools.solve import METHODS, RESULT_KEYS, load_events_file
+from cm_bnb_ros.tools.cli import PROG, build_parser, main
+from cm_bnb_ros.tools.options import SETTING_OPTIONS, join_negative_values, value_options
+from cm_bnb_ros.tools.solve import RESULT_KEYS
 
 W, H, FX, FY, CX, CY = 64, 48, 40.0, 40.0, 31.5, 23.5
 OMEGA = np.array([0.6, -1.0, 0.8])
@@ -250,31 +253,31 @@ def test_help_and_parser(capsys):
     method = next(a for a in subparsers["solve"]._actions if a.dest == "method")
     assert tuple(method.choices) == METHODS and method.default == "bnb"
     assert PROG == "cm-bnb"
-    opts = _value_options([subparsers["solve"]])
+    opts = value_options([subparsers["solve"]])
     assert {"--init", "--dist", "--tol", "--rmax", "--fx"} <= opts and "--json" not in opts
-    assert _join_negative_values(["--init", "-1,2,3", "--dist", "-.3,0,0,0,0", "--tol", "-1e-3",
-                                  "--json", "-1", "--", "--tol", "-1"], opts) == \
+    assert join_negative_values(["--init", "-1,2,3", "--dist", "-.3,0,0,0,0", "--tol", "-1e-3",
+                                 "--json", "-1", "--", "--tol", "-1"], opts) == \
         ["--init=-1,2,3", "--dist=-.3,0,0,0,0", "--tol=-1e-3", "--json", "-1", "--", "--tol", "-1"]
 
 
 # ----------------------------------------------------------------------------- loading
-def test_load_events_file_types(window, tmp_path):
-    t, x, y, p = load_events_file(window["txt"])
+def test_read_event_file_types(window, tmp_path):
+    t, x, y, p = read_event_file(window["txt"])
     assert t.dtype == np.float64 and x.dtype == np.int64 and y.dtype == np.int64
     assert p.dtype == np.int8
     np.testing.assert_array_equal(t, window["t"])
     np.testing.assert_array_equal(x, window["x"])
     np.testing.assert_array_equal(p, window["p"])
-    t2, x2, y2, p2 = load_events_file(window["npz"])
+    t2, x2, y2, p2 = read_event_file(window["npz"])
     for a, b in ((t, t2), (x, x2), (y, y2), (p, p2)):
         np.testing.assert_array_equal(a, b)
         assert a.dtype == b.dtype
     # Non-integer pixel coordinates stay float; CRLF line ends and tabs are fine.
     f = tmp_path / "float.txt"
     f.write_bytes(b"0.1\t3.5 4 1\r\n0.2 5 6 0\r\n")
-    t3, x3, y3, p3 = load_events_file(f)
+    t3, x3, y3, p3 = read_event_file(f)
     assert x3.dtype == np.float64 and y3.dtype == np.int64 and list(p3) == [1, 0]
-    assert load_events_file(str(f))[0].shape == (2,)
+    assert read_event_file(str(f))[0].shape == (2,)
 
 
 # ----------------------------------------------------------------------------- bad input
@@ -343,8 +346,9 @@ def test_bad_event_files(tmp_path, capsys, spec, expected):
     rc, out, err = run_main(["solve", path, *SOLVE_ARGS, "--json"], capsys)
     assert_one_line_error(rc, out, err, expected)
     if spec[1] not in ("outside.txt", "outside_neg.txt", "npz_outside.npz"):
-        with pytest.raises(InputError):
-            load_events_file(path)
+        with pytest.raises(EventFileError) as exc:
+            read_event_file(path)
+        assert isinstance(exc.value, InputError) and str(exc.value) in err
 
 
 BAD_OPTIONS = [
@@ -414,3 +418,34 @@ def test_run_solve_accepts_plain_namespace(window):
     r = solve_mod.run_solve(args)
     assert list(r) == list(RESULT_KEYS) and r["method"] == "gd"
     json.dumps(r, allow_nan=False)
+
+
+def test_settings_errors_carry_their_key_and_are_named_by_option(window):
+    from types import SimpleNamespace
+
+    from cm_bnb_ros.errors import ConfigError
+
+    args = SimpleNamespace(events=str(window["npz"]), fx=FX, fy=FY, cx=CX, cy=CY, width=W,
+                           height=H, rmax=3.0, method="bnb", tol=0.0, rel_tol=0.0)
+    with pytest.raises(ConfigError) as exc:
+        solve_mod.run_solve(args)
+    assert exc.value.key == "tol"
+    assert exc.value.renamed(SETTING_OPTIONS).startswith("--tol and --rel-tol cannot both be 0")
+    args.tol, args.max_iterations = 1e-2, 0
+    with pytest.raises(ConfigError) as exc:
+        solve_mod.run_solve(args)
+    assert exc.value.key == "max_iterations"
+    assert exc.value.renamed(SETTING_OPTIONS).startswith("--max-iterations must be an integer")
+
+
+def test_setting_options_are_options_of_the_window_commands():
+    from dataclasses import fields
+
+    from cm_bnb_ros.pipeline.pool import PoolConfig
+    from cm_bnb_ros.pipeline.solving import SolveSettings
+
+    keys = {f.name for f in fields(SolveSettings)} | {f.name for f in fields(PoolConfig)}
+    assert set(SETTING_OPTIONS) <= keys
+    _, subparsers = build_parser()
+    estimate = {o for a in subparsers["estimate"]._actions for o in a.option_strings}
+    assert set(SETTING_OPTIONS.values()) <= estimate

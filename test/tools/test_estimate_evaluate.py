@@ -22,17 +22,23 @@ import pytest
 from bag_factory import FRAME, N_EVENTS, OMEGAS, WINDOW_S, make_bag, write_ecd
 from conftest import REPO_ROOT
 
+from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.errors import SolverError
-from cm_bnb_ros.io.results import (EstimateRecord, ResultsMcapWriter, read_results_csv,
-                                   read_results_mcap)
+from cm_bnb_ros.io.results import ResultsMcapWriter, read_results_mcap
+from cm_bnb_ros.io.results_csv import read_results_csv
+from cm_bnb_ros.pipeline.pool import available_cores
 from cm_bnb_ros.tools.cli import run_captured
-from cm_bnb_ros.tools.estimate import Progress
+from cm_bnb_ros.tools.estimate_output import Progress
 
 DEG = 180.0 / math.pi
 WIN = ["--window", str(WINDOW_S)]
 BNB = ["--method", "bnb", "--rmax", "4", "--tol", "3e-3", "--t-ref", "middle"]
 GD = ["--method", "gd", "--t-ref", "middle"]
 TOL = 3e-3
+#: Workers the "parallel" runs use: two, or one where only one core is available.
+PAR = min(2, available_cores())
+needs_two_cores = pytest.mark.skipif(available_cores() < 2,
+                                     reason="a parallel run needs two available cores")
 
 
 def cli(*argv) -> tuple[int, str, str]:
@@ -62,7 +68,7 @@ def assert_one_line_error(rc: int, out: str, err: str, command: str, *needles: s
         assert n in err, err
 
 
-def without_seconds(records: list[EstimateRecord]) -> list[dict]:
+def without_seconds(records: list[WindowResult]) -> list[dict]:
     out = []
     for r in records:
         d = r.to_dict()
@@ -85,10 +91,11 @@ def bag(work):
 
 @pytest.fixture(scope="module")
 def runs(bag, work) -> dict:
-    """gd (sequential, --start previous), bnb on 1 worker and bnb on 2 workers."""
+    """``gd`` (sequential, --start previous), bnb on 1 worker and bnb on 2 workers (1 where
+    only one core is available)."""
     out = {}
     for name, args in (("gd", GD), ("bnb1", BNB + ["--workers", "1"]),
-                       ("bnb2", BNB + ["--workers", "2"])):
+                       ("bnb2", BNB + ["--workers", str(PAR)])):
         mcap, csv = work / f"{name}.mcap", work / f"{name}.csv"
         s = estimate_json(bag.path, "--events-topic", "/events", *WIN, *args, "--out", mcap,
                           "--csv", csv)
@@ -110,7 +117,7 @@ def test_every_window_is_estimated_and_reported(runs, bag):
         assert s["camera"]["source"].startswith("/camera_info")
     assert runs["gd"]["summary"]["start"] == "previous" and runs["gd"]["summary"]["workers"] == 1
     assert runs["bnb1"]["summary"]["start"] == "zero"
-    assert runs["bnb2"]["summary"]["workers"] == 2
+    assert runs["bnb2"]["summary"]["workers"] == PAR
 
 
 def test_bnb_is_optimal_near_the_truth_and_beats_gd(runs):
@@ -133,10 +140,12 @@ def test_no_multistart_is_still_exact(runs, bag, work):
         assert rp.status == "optimal" and abs(rp.contrast - rm.contrast) <= TOL + 1e-12
 
 
+@needs_two_cores
 def test_parallel_and_sequential_give_identical_records(runs):
     assert without_seconds(runs["bnb1"]["records"]) == without_seconds(runs["bnb2"]["records"])
 
 
+@needs_two_cores
 def test_parallel_gd_with_start_zero_equals_sequential(bag, work):
     recs = {}
     for n in (1, 2):
@@ -147,6 +156,7 @@ def test_parallel_gd_with_start_zero_equals_sequential(bag, work):
     assert without_seconds(recs[1]) == without_seconds(recs[2])
 
 
+@needs_two_cores
 def test_start_previous_is_sequential_and_says_so(bag, work):
     rc, out, err = cli("estimate", bag.path, *WIN, *GD, "--workers", "2", "--out",
                        work / "gd_prev.mcap", "--json")
@@ -200,6 +210,12 @@ def test_skipped_window_is_a_record_and_evaluation_leaves_it_out(work):
     ev = evaluate_json(out, "--ground-truth", b.path)
     row = ev["methods"][0]
     assert row["n"] == 3 and row["left_out"]["unsolved"] == 1
+    # the worker pool reports the skipped window the same way
+    out_par = work / "few_par.mcap"
+    s_par = estimate_json(b.path, *WIN, *GD, "--start", "zero", "--workers", str(PAR), "--out",
+                          out_par)
+    assert s_par["workers"] == PAR and s_par["problems"] == s["problems"]
+    assert [r.status for r in read_results_mcap(out_par)] == [r.status for r in recs]
 
 
 def test_failed_window_is_an_error_record(bag, work, monkeypatch):
@@ -235,7 +251,7 @@ def test_bad_packet_is_skipped_and_every_window_still_solved(work):
 def test_interrupted_run_keeps_the_finished_windows(bag, work, monkeypatch):
     import cm_bnb_ros.tools.estimate as est
 
-    real = est.solve_window
+    real = est.solve_job
     calls = {"n": 0}
 
     def interrupting(*a, **k):
@@ -244,12 +260,34 @@ def test_interrupted_run_keeps_the_finished_windows(bag, work, monkeypatch):
             raise KeyboardInterrupt
         return real(*a, **k)
 
-    monkeypatch.setattr(est, "solve_window", interrupting)
+    monkeypatch.setattr(est, "solve_job", interrupting)
     out = work / "interrupted.mcap"
     rc, stdout, err = cli("estimate", bag.path, *WIN, *GD, "--out", out)
     assert rc == 130
     assert "interrupted" in err and "holds the 2 window(s)" in stdout
     assert len(read_results_mcap(out)) == 2
+
+
+def test_interrupted_parallel_run_keeps_the_finished_windows_and_stops_the_workers(
+        bag, work, monkeypatch):
+    import multiprocessing as mp
+
+    import cm_bnb_ros.tools.estimate_output as est_out
+
+    real = est_out.EstimateOutput.append
+
+    def interrupting(self, record):
+        if self.count == 2:
+            raise KeyboardInterrupt
+        real(self, record)
+
+    monkeypatch.setattr(est_out.EstimateOutput, "append", interrupting)
+    out = work / "interrupted_par.mcap"
+    rc, stdout, err = cli("estimate", bag.path, *WIN, *GD, "--start", "zero", "--workers",
+                          str(PAR), "--out", out)
+    assert rc == 130 and "holds the 2 window(s)" in stdout
+    assert [r.index for r in read_results_mcap(out)] == [0, 1]
+    assert mp.active_children() == []
 
 
 def test_quiet_keeps_stderr_clean_and_progress_bar(bag, work):

@@ -1,0 +1,190 @@
+"""Decoding one topic's stream of event messages, in order (ROS-free).
+
+:class:`PacketDecoder` takes the messages of one topic -- ``EventPacket`` (decoded by
+:mod:`cm_bnb_ros.io.decoders`, carrying the evt3 time state from packet to packet) and
+``dvs_msgs/EventArray`` (:mod:`cm_bnb_ros.io.dvs`), as message objects or, for dvs_msgs,
+serialised bytes -- and keeps the counts (messages, events, events outside the sensor,
+packets lost to ``seq`` gaps), the evt3 trigger pulses and a :class:`PacketError` for
+every message that could not be decoded. The node decodes its subscriptions with it, and
+:func:`cm_bnb_ros.io.bag_events.read_events` a bag's event topic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from cm_bnb_ros.errors import DecodeError
+from cm_bnb_ros.io.decoders import Evt3State, decode_packet, message_where
+from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes, decode_dvs_message
+from cm_bnb_ros.io.events import Events, Triggers
+
+__all__ = ["PacketError", "PacketDecoder"]
+
+
+@dataclass(frozen=True)
+class PacketError:
+    """A message that could not be decoded (recorded by :class:`PacketDecoder`).
+
+    Attributes:
+        topic: the topic name ("" if unknown).
+        seq: the message's sequence number (EventPacket.seq, else header.seq, else -1).
+        index: 0-based position of the message in the decoder's stream.
+        reason: the one-line error message.
+    """
+
+    topic: str
+    seq: int
+    index: int
+    reason: str
+
+
+def _msg_seq(msg: Any) -> int:
+    seq = getattr(msg, "seq", None)
+    if seq is None:
+        seq = getattr(getattr(msg, "header", None), "seq", None)
+    try:
+        return int(seq) if seq is not None else -1
+    except (TypeError, ValueError):
+        return -1
+
+
+class PacketDecoder:
+    """Decode the event messages of one topic, in order, keeping the stream state.
+
+    Accepts deserialised ``EventPacket`` / legacy ``event_array_msgs/EventArray`` objects
+    (attributes header, height, width, seq, time_base, encoding, is_bigendian, events) and
+    ``dvs_msgs/EventArray`` objects (header, height, width, events).
+
+    With ``skip_bad=True`` a message that cannot be decoded is recorded in :attr:`errors`
+    and yields no events; the evt3 time state is then resynchronised (events resume at the
+    next TIME_HIGH + TIME_LOW). With ``skip_bad=False`` the :class:`DecodeError` propagates.
+
+    Attributes:
+        topic: the topic (used in error messages).
+        skip_bad: see above.
+        keep_triggers: collect evt3 trigger pulses in :attr:`triggers`.
+        state: the evt3 :class:`Evt3State` carried between packets.
+        errors: the :class:`PacketError` of every skipped message.
+        n_messages, n_events, n_dropped: counts so far (messages seen, events returned,
+            events dropped as outside the sensor).
+        n_lost: messages missing according to gaps in EventPacket.seq.
+        width, height: the sensor size of the last message (0 before any).
+        encodings: the encodings seen (``"dvs"`` for dvs_msgs arrays).
+    """
+
+    def __init__(self, topic: str = "", *, skip_bad: bool = False,
+                 keep_triggers: bool = True) -> None:
+        self.topic = topic
+        self.skip_bad = skip_bad
+        self.keep_triggers = keep_triggers
+        self.state = Evt3State()
+        self.errors: list[PacketError] = []
+        self.n_messages = 0
+        self.n_events = 0
+        self.n_dropped = 0
+        self.n_lost = 0
+        self.width = 0
+        self.height = 0
+        self.encodings: set[str] = set()
+        self._last_seq: int | None = None
+        self._last_encoding: str | None = None
+        self._triggers: list[Triggers] = []
+
+    def reset(self) -> None:
+        """Forget all state and counts (start of a new stream)."""
+        self.__init__(self.topic, skip_bad=self.skip_bad,  # type: ignore[misc]
+                      keep_triggers=self.keep_triggers)
+
+    @property
+    def triggers(self) -> Triggers:
+        """All evt3 trigger pulses decoded so far, in stream order."""
+        if len(self._triggers) > 1:
+            self._triggers = [Triggers.concatenate(self._triggers)]
+        return self._triggers[0] if self._triggers else Triggers.empty()
+
+    def record_error(self, seq: int, reason: str) -> None:
+        """Record a bad message (also used by bag readers for undeserialisable messages)."""
+        self.errors.append(PacketError(self.topic, seq, self.n_messages, reason))
+        self.n_messages += 1
+        self.state.resync()
+
+    def decode(self, msg: Any) -> Events:
+        """Decode one message object; returns its events (empty if skipped).
+
+        Raises:
+            DecodeError: the message is malformed and ``skip_bad`` is False.
+        """
+        seq = _msg_seq(msg)
+        try:
+            if hasattr(msg, "encoding"):
+                ev, triggers, dropped = self._decode_packet_msg(msg, seq)
+            elif hasattr(msg, "events"):
+                ev, dropped = decode_dvs_message(msg, self.topic, seq)
+                triggers = None
+                self.encodings.add("dvs")
+                self.width = int(getattr(msg, "width", 0) or 0)
+                self.height = int(getattr(msg, "height", 0) or 0)
+            else:
+                raise DecodeError(f"{message_where(self.topic, seq)}: {type(msg).__name__} is not an "
+                                  "event message (expected EventPacket or dvs_msgs/EventArray)")
+        except DecodeError as e:
+            self.record_error(seq, str(e))  # recorded in both modes
+            if not self.skip_bad:
+                raise
+            return Events.empty()
+        self.n_messages += 1
+        self.n_events += len(ev)
+        self.n_dropped += dropped
+        if triggers is not None and self.keep_triggers and len(triggers):
+            self._triggers.append(triggers)
+        return ev
+
+    def decode_dvs_bytes(self, data: bytes | bytearray | memoryview, *, ros1: bool) -> Events:
+        """Decode a serialised ``dvs_msgs/msg/EventArray`` (see
+        :func:`decode_dvs_event_array_bytes`) with this decoder's bookkeeping.
+
+        Raises:
+            DecodeError: malformed data and ``skip_bad`` is False.
+        """
+        seq = -1
+        if ros1 and len(data) >= 4:
+            seq = int.from_bytes(bytes(memoryview(data).cast("B")[:4]), "little")
+        try:
+            res = decode_dvs_event_array_bytes(data, ros1=ros1, topic=self.topic, seq=seq)
+        except DecodeError as e:
+            self.record_error(seq, str(e))
+            if not self.skip_bad:
+                raise
+            return Events.empty()
+        self.n_messages += 1
+        self.n_events += len(res.events)
+        self.n_dropped += res.n_dropped
+        self.encodings.add("dvs")
+        self.width, self.height = res.width, res.height
+        return res.events
+
+    def _decode_packet_msg(self, msg: Any, seq: int) -> tuple[Events, Triggers, int]:
+        try:
+            encoding = str(msg.encoding)
+            data = msg.events
+            width, height = msg.width, msg.height
+            time_base = getattr(msg, "time_base", 0)
+            is_big = bool(getattr(msg, "is_bigendian", False))
+        except AttributeError as e:
+            raise DecodeError(f"{message_where(self.topic, seq)}: not an EventPacket ({e})") from None
+        enc = encoding.strip().lower()
+        if self._last_encoding is not None and enc != self._last_encoding:
+            self.state.reset()
+        self._last_encoding = enc
+        if self._last_seq is not None and seq >= 0 and hasattr(msg, "seq"):
+            gap = seq - self._last_seq - 1
+            if gap > 0:
+                self.n_lost += gap
+        if seq >= 0 and hasattr(msg, "seq"):
+            self._last_seq = seq
+        res = decode_packet(enc, data, width, height, time_base, is_bigendian=is_big,
+                            topic=self.topic, seq=seq, state=self.state)
+        self.encodings.add(enc)
+        self.width, self.height = int(width), int(height)
+        return res.events, res.triggers, res.n_dropped

@@ -1,0 +1,140 @@
+"""The node's counters and its ``/diagnostics`` status.
+
+:class:`Stats` counts packets, events and windows and keeps running figures of the
+published estimates. :meth:`Stats.values` gives the status's key/values (strings; the
+keys, their order and their formats are the node's interface, which tools and tests read),
+:meth:`Stats.status` the ``diagnostic_msgs/DiagnosticStatus``: WARN when windows were
+dropped or failed or packets were malformed since the previous report, or while the
+calibration is missing; OK otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+from cm_bnb_ros.core.result import Status, WindowResult
+
+__all__ = ["Stats"]
+
+
+def _ms(seconds: float) -> str:
+    """``seconds`` in ms with 3 decimals, or ``"nan"``."""
+    return f"{seconds * 1e3:.3f}" if math.isfinite(seconds) else "nan"
+
+
+class Stats:
+    """Counters and running figures for ``/diagnostics`` (times in seconds)."""
+
+    def __init__(self) -> None:
+        self.packets = 0
+        self.malformed = 0
+        self.events = 0
+        self.windows = 0          # windows cut
+        self.no_calibration = 0   # windows dropped before the calibration was known
+        self.published = 0
+        self.failed = 0
+        self.time_limited = 0
+        self.last_latency = math.nan
+        self.sum_latency = 0.0
+        self.last_solve = math.nan
+        self.sum_solve = 0.0
+        self.max_solve = 0.0
+        self.last_gap = math.nan
+        self.last_status = ""
+        self.last_omega = (math.nan, math.nan, math.nan)
+        self.reported_drops = 0
+        self.reported_failed = 0
+        self.reported_malformed = 0
+
+    def add_published(self, r: WindowResult) -> None:
+        """Count the published estimate of a solved window (latency, solve time, gap,
+        status, omega)."""
+        self.published += 1
+        self.last_omega = r.omega
+        self.last_latency = r.latency_s
+        if math.isfinite(r.latency_s):
+            self.sum_latency += r.latency_s
+        self.last_solve = r.seconds
+        self.sum_solve += r.seconds
+        self.max_solve = max(self.max_solve, r.seconds)
+        self.last_gap = r.gap
+        self.last_status = str(r.status)
+        if r.status is Status.TIME_LIMIT:
+            self.time_limited += 1
+
+    def values(self, *, pool: Any, decoder: Any, cutter: Any, max_in_flight: int, method: str,
+               calibrated: bool) -> dict[str, str]:
+        """The status's key/values, as strings.
+
+        Args:
+            pool: the :class:`~cm_bnb_ros.pipeline.pool.SolverPool` (its ``stats`` and
+                ``in_flight``).
+            decoder: the :class:`~cm_bnb_ros.io.decoders.PacketDecoder` (``n_lost``,
+                ``n_dropped``).
+            cutter: the :class:`~cm_bnb_ros.pipeline.windows.WindowCutter` (its report).
+            max_in_flight: the configured value.
+            method: the configured value.
+            calibrated: whether the calibration is known.
+        """
+        p = pool.stats
+        n = max(self.published, 1)
+        return {
+            "windows_received": str(self.windows),
+            "windows_solved": str(self.published),
+            "windows_dropped": str(p.dropped + self.no_calibration),
+            "windows_dropped_no_calibration": str(self.no_calibration),
+            "windows_failed": str(self.failed),
+            "windows_time_limited": str(self.time_limited),
+            "queue_depth": str(pool.in_flight),
+            "max_in_flight": str(max_in_flight),
+            "packets_received": str(self.packets),
+            "packets_malformed": str(self.malformed),
+            "packets_lost": str(decoder.n_lost),
+            "events_received": str(self.events),
+            "events_outside_sensor": str(decoder.n_dropped),
+            "events_late_dropped": str(cutter.report.late_dropped),
+            "latency_ms_last": _ms(self.last_latency),
+            "latency_ms_mean": _ms(self.sum_latency / n),
+            "solve_time_ms_last": _ms(self.last_solve),
+            "solve_time_ms_mean": _ms(self.sum_solve / n),
+            "solve_time_ms_max": _ms(self.max_solve),
+            "gap_last": f"{self.last_gap:.6g}",
+            "status_last": self.last_status,
+            "omega_last": ",".join(f"{v:.6g}" for v in self.last_omega),
+            "worker_restarts": str(p.restarts),
+            "method": method,
+            "calibrated": str(calibrated).lower(),
+        }
+
+    def status(self, values: dict[str, str], *, pool_dropped: int, calibrated: bool,
+               name: str, hardware_id: str) -> DiagnosticStatus:
+        """The ``DiagnosticStatus`` with ``values``; WARN (the message lists what) when
+        windows were dropped (``pool_dropped`` by the pool, plus those without calibration)
+        or failed, or packets were malformed, since the previous call, or while not
+        ``calibrated``; OK (``"ok"``) otherwise. Marks those counts as reported."""
+        dropped = pool_dropped + self.no_calibration
+        level, message = DiagnosticStatus.OK, "ok"
+        problems = []
+        if dropped > self.reported_drops:
+            problems.append(f"{dropped - self.reported_drops} window(s) dropped")
+        if self.failed > self.reported_failed:
+            problems.append(f"{self.failed - self.reported_failed} window(s) failed")
+        if self.malformed > self.reported_malformed:
+            problems.append(f"{self.malformed - self.reported_malformed} malformed packet(s)")
+        if not calibrated:
+            problems.append("waiting for the calibration")
+        if problems:
+            level, message = DiagnosticStatus.WARN, "; ".join(problems) + " since the last report"
+        self.reported_drops = dropped
+        self.reported_failed = self.failed
+        self.reported_malformed = self.malformed
+        st = DiagnosticStatus()
+        st.level = level
+        st.name = name
+        st.message = message
+        st.hardware_id = hardware_id
+        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        return st

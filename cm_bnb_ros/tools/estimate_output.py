@@ -1,0 +1,173 @@
+"""``cm-bnb estimate``'s output: the results bag (and CSV) and the progress bar.
+
+* :class:`EstimateOutput` -- ``OUT.mcap`` (or a rosbag2 folder) and an optional CSV,
+  written window by window (:class:`~cm_bnb_ros.io.results.ResultsMcapWriter`,
+  :class:`~cm_bnb_ros.io.results.ResultsCsvWriter`) from
+  :class:`~cm_bnb_ros.core.result.WindowResult` records, so an interrupted run keeps what
+  it has; existing outputs are refused unless ``--overwrite``.
+* :class:`Progress` -- a one-line text progress bar on stderr (terminals only).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import TextIO
+
+from cm_bnb_ros.core.result import WindowResult
+from cm_bnb_ros.errors import BagError, ConfigError
+
+__all__ = ["EstimateOutput", "Progress"]
+
+
+class Progress:
+    r"""A one-line text progress bar on ``stream`` (redrawn with ``\r``), shown only when
+    the stream is a terminal (or ``enabled=True``) and not ``quiet``."""
+
+    def __init__(self, total: int, *, stream: TextIO | None = None, enabled: bool | None = None,
+                 quiet: bool = False, label: str = "windows", width: int = 30,
+                 min_interval_s: float = 0.1) -> None:
+        self.stream = sys.stderr if stream is None else stream
+        if enabled is None:
+            try:
+                enabled = bool(self.stream.isatty())
+            except (AttributeError, ValueError):
+                enabled = False
+        self.enabled = bool(enabled) and not quiet
+        self.total = max(int(total), 0)
+        self.label = label
+        self.width = width
+        self.min_interval_s = min_interval_s
+        self.done = 0
+        self._t0 = time.monotonic()
+        self._last = -math.inf
+        self._shown = False
+
+    def line(self, extra: str = "") -> str:
+        """The bar's text: ``[###...] done/total label  elapsed s, ~left s left  extra``."""
+        frac = self.done / self.total if self.total else 1.0
+        fill = int(round(frac * self.width))
+        el = time.monotonic() - self._t0
+        s = (f"[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} {self.label} "
+             f"{el:6.1f} s")
+        if 0 < self.done < self.total:
+            s += f", ~{el / self.done * (self.total - self.done):.0f} s left"
+        return s + (f"  {extra}" if extra else "")
+
+    def update(self, done: int, extra: str = "", *, force: bool = False) -> None:
+        """Set the count done and redraw (at most every ``min_interval_s`` unless
+        ``force`` or finished)."""
+        self.done = int(done)
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not force and now - self._last < self.min_interval_s and self.done < self.total:
+            return
+        self._last = now
+        self.stream.write("\r" + self.line(extra) + "\x1b[K")
+        self.stream.flush()
+        self._shown = True
+
+    def close(self) -> None:
+        """Draw the final state and end the line (if anything was shown)."""
+        if self.enabled and self._shown:
+            self.update(self.done, force=True)
+            self.stream.write("\n")
+            self.stream.flush()
+            self._shown = False
+
+
+class EstimateOutput:
+    """The results bag (and CSV) of a run, written record by record.
+
+    ``OUT.mcap`` becomes one MCAP file: the rosbag2 folder ``OUT.mcap.partial`` is written
+    while the run goes and its MCAP file moved to ``OUT.mcap`` when it is closed
+    (normally or after Ctrl-C); a run killed outright leaves ``OUT.mcap.partial``
+    (readable with ``read_results_mcap(..., allow_partial=True)`` / ``cm-bnb evaluate
+    --allow-partial``). Any other OUT is the rosbag2 folder itself.
+    """
+
+    def __init__(self, out: str | Path, csv: str | Path | None = None, *,
+                 overwrite: bool = False) -> None:
+        self.out = Path(out).expanduser()
+        self.csv = None if csv is None else Path(csv).expanduser()
+        self.single = self.out.suffix == ".mcap"
+        self.bag_dir = self.out.with_name(self.out.name + ".partial") if self.single else self.out
+        self.count = 0
+        self._writer = None
+        self._csv = None
+        self.check(overwrite)
+
+    @staticmethod
+    def _remove(p: Path, what: str) -> None:
+        if p.is_dir():
+            files = [c for c in p.rglob("*") if c.is_file()]
+            if any(c.suffix not in (".mcap", ".yaml") for c in files):
+                raise ConfigError(f"{p} exists and is not a results bag (it holds other files); "
+                                  f"not overwriting it: choose another {what}")
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+    def check(self, overwrite: bool) -> None:
+        """Refuse (ConfigError) existing outputs unless ``overwrite``; check the folders."""
+        paths = [(self.out, "--out")] + ([(self.bag_dir, "--out")] if self.single else []) \
+            + ([(self.csv, "--csv")] if self.csv is not None else [])
+        if self.csv is not None and self.csv.resolve() == self.out.resolve():
+            raise ConfigError("--csv and --out must be different files")
+        for p, what in paths:
+            if not p.parent.is_dir():
+                raise ConfigError(f"cannot write {p}: the folder {p.parent} does not exist")
+            if p.exists() or p.is_symlink():
+                if not overwrite:
+                    raise ConfigError(f"{p} already exists; pass --overwrite to replace it or "
+                                      f"choose another {what}")
+        self._overwrite = overwrite
+
+    def open(self) -> None:
+        """Remove what ``--overwrite`` replaces, then open the writers."""
+        from cm_bnb_ros.io.results import ResultsMcapWriter
+        from cm_bnb_ros.io.results_csv import ResultsCsvWriter
+
+        if self._overwrite:
+            self._remove(self.out, "--out")
+            if self.single:
+                self._remove(self.bag_dir, "--out")
+            if self.csv is not None:
+                self._remove(self.csv, "--csv")
+        self._writer = ResultsMcapWriter(self.bag_dir, flush_every=1)
+        if self.csv is not None:
+            try:
+                self._csv = ResultsCsvWriter(self.csv)
+            except BaseException:
+                self._writer._abort()
+                shutil.rmtree(self.bag_dir, ignore_errors=True)
+                raise
+
+    def append(self, record: WindowResult) -> None:
+        """Write one window's :class:`~cm_bnb_ros.core.result.WindowResult`."""
+        self._writer.append(record)
+        if self._csv is not None:
+            self._csv.append(record)
+        self.count += 1
+
+    def close(self) -> None:
+        """Close the writers; move ``OUT.mcap.partial``'s MCAP file to ``OUT.mcap``."""
+        if self._csv is not None:
+            self._csv.close()
+        if self._writer is None:
+            return
+        w, self._writer = self._writer, None
+        w.close()
+        if self.single:
+            inner = self.bag_dir / f"{self.bag_dir.name}.mcap"
+            try:
+                os.replace(inner, self.out)
+                shutil.rmtree(self.bag_dir)
+            except OSError as e:
+                raise BagError(f"cannot move the results {inner} to {self.out}: "
+                               f"{e.strerror or e}") from None

@@ -1,0 +1,148 @@
+"""Tests of cm_bnb_ros.core.result: the Status vocabulary (values, solved / certified /
+level) and WindowResult (checks, equality with NaN, default stamp, the solved() constructor,
+to_dict)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
+from cm_bnb_ros.errors import InputError
+
+VALUES = {"OPTIMAL": "optimal", "ITERATION_LIMIT": "iteration_limit", "TIME_LIMIT": "time_limit",
+          "CONVERGED": "converged", "NOT_CONVERGED": "not_converged", "SKIPPED": "skipped",
+          "ERROR": "error"}
+
+
+def unsolved(**kw) -> WindowResult:
+    args = dict(index=3, start_ns=1_000, end_ns=2_001, frame_id="cam", method="bnb",
+                status=Status.SKIPPED, n_events=4, n_total=4, seconds=0.0)
+    args.update(kw)
+    return WindowResult(**args)
+
+
+def solve_result(**kw) -> SolveResult:
+    args = dict(omega=np.array([0.1, -0.2, 0.3]), contrast=0.5, upper_bound=0.52, gap=0.02,
+                status="optimal", iterations=12, bound_evaluations=90, n_events=800,
+                n_total=900, seconds=0.25, method="bnb", objective="discrete",
+                extra={"queue_size": 3})
+    args.update(kw)
+    return SolveResult(**args)
+
+
+# ----------------------------------------------------------------------------- Status
+def test_status_values_are_the_output_strings():
+    assert {s.name: s.value for s in Status} == VALUES
+    for name, value in VALUES.items():
+        s = Status[name]
+        assert s == value and str(s) == value and f"{s}" == value
+        assert Status(value) is s
+
+
+@pytest.mark.parametrize("status,solved,certified,level", [
+    (Status.OPTIMAL, True, True, 0), (Status.CONVERGED, True, False, 0),
+    (Status.ITERATION_LIMIT, True, False, 1), (Status.TIME_LIMIT, True, False, 1),
+    (Status.NOT_CONVERGED, True, False, 1), (Status.SKIPPED, False, False, 1),
+    (Status.ERROR, False, False, 2),
+])
+def test_status_properties(status, solved, certified, level):
+    assert status.solved is solved
+    assert status.certified is certified
+    assert status.level == level
+
+
+def test_unknown_status_string_is_rejected():
+    with pytest.raises(ValueError):
+        Status("Optimal")
+
+
+# ----------------------------------------------------------------------------- SolveResult
+def test_solve_result_coerces_status_and_dumps_json_types():
+    r = solve_result()
+    assert r.status is Status.OPTIMAL
+    d = r.to_dict()
+    assert d["status"] == "optimal" and type(d["status"]) is str
+    assert d["omega"] == [0.1, -0.2, 0.3] and all(type(v) is float for v in d["omega"])
+    assert d["extra"] == {"queue_size": 3}
+
+
+# ----------------------------------------------------------------------------- WindowResult
+def test_stamp_defaults_to_the_centre():
+    w = unsolved(start_ns=1_000, end_ns=2_001)
+    assert w.stamp_ns == w.centre_ns == 1_500 and type(w.stamp_ns) is int
+    assert unsolved(stamp_ns=1_234).stamp_ns == 1_234
+    assert unsolved(start_ns=7, end_ns=7).stamp_ns == 7
+
+
+def test_unsolved_window_carries_no_estimate():
+    w = unsolved(status=Status.ERROR, error="boom")
+    assert not w.ok and not w.certified and w.error == "boom"
+    assert np.all(np.isnan(w.omega)) and math.isnan(w.contrast) and math.isnan(w.gap)
+    assert w.status is Status.ERROR
+
+
+@pytest.mark.parametrize("kw,match", [
+    ({"index": 1.0}, "index must be an integer"),
+    ({"index": True}, "index must be an integer"),
+    ({"start_ns": "5"}, "start_ns must be an integer"),
+    ({"stamp_ns": 2.5}, "stamp_ns must be an integer"),
+    ({"index": -1}, "index must be >= 0"),
+    ({"n_events": -3}, "n_events must be >= 0"),
+    ({"end_ns": 999}, "end_ns=999 is before start_ns=1000"),
+    ({"contrast": "high"}, "contrast must be a number"),
+    ({"seconds": False}, "seconds must be a number"),
+    ({"frame_id": 5}, "frame_id must be a string"),
+    ({"method": None}, "method must be a string"),
+    ({"status": "done"}, "status 'done' is not one of optimal, iteration_limit"),
+    ({"omega": (1.0, 2.0)}, "omega must be 3 numbers"),
+    ({"omega": "abc"}, "omega must be 3 numbers"),
+])
+def test_window_result_validation(kw, match):
+    with pytest.raises(InputError, match=match):
+        unsolved(**kw)
+
+
+def test_window_result_normalises_types():
+    w = unsolved(index=np.int64(3), contrast=1, status="skipped", omega=[1, 2, 3])
+    assert type(w.index) is int and type(w.contrast) is float and w.status is Status.SKIPPED
+    assert w.omega.dtype == np.float64 and not w.omega.flags.writeable
+    with pytest.raises(ValueError):
+        w.omega[0] = 5.0
+
+
+def test_equality_compares_record_fields_with_nan_equal():
+    a, b = unsolved(), unsolved()
+    assert a == b  # NaN omega, contrast, upper_bound, gap on both sides
+    assert a == unsolved(latency_s=0.5, worker_pid=42, image=np.zeros((2, 2), np.uint8),
+                         error="not a record field")
+    assert a != unsolved(index=4)
+    assert a != unsolved(omega=[math.nan, math.nan, 0.0])
+    assert a != unsolved(contrast=0.0)
+    assert a != unsolved(status=Status.ERROR)
+    assert a != "not a window"
+    with pytest.raises(TypeError):
+        hash(a)
+
+
+def test_solved_constructor_copies_the_solve_result():
+    r = solve_result()
+    w = WindowResult.solved(index=2, start_ns=10, end_ns=30, frame_id="cam", result=r,
+                            contrast=0.49, n_total=1000, capped=True, latency_s=0.1, init=(0, 0, 1))
+    assert w.ok and w.certified and w.status is Status.OPTIMAL
+    np.testing.assert_array_equal(w.omega, r.omega)
+    assert (w.contrast, w.upper_bound, w.gap) == (0.49, r.upper_bound, r.gap)
+    assert (w.iterations, w.bound_evaluations, w.n_events, w.n_total) == (12, 90, 800, 1000)
+    assert (w.seconds, w.method, w.stamp_ns, w.capped, w.latency_s) == (0.25, "bnb", 20, True, 0.1)
+    assert w.init == (0, 0, 1)
+    d = w.to_dict()
+    assert list(d) == list(WindowResult.RECORD_FIELDS)
+    assert d["status"] == "optimal" and d["omega"] == [0.1, -0.2, 0.3]
+    local = WindowResult.solved(index=0, start_ns=0, end_ns=2, frame_id="f",
+                                result=solve_result(status="not_converged", upper_bound=math.nan,
+                                                    gap=math.nan, method="gd"),
+                                contrast=0.3, n_total=800)
+    assert local.ok and not local.certified and local.status.level == 1
+    assert math.isnan(local.upper_bound) and local.method == "gd"

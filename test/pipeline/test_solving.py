@@ -1,0 +1,103 @@
+"""Solve settings, window jobs and the one solve-a-window function (cm_bnb_ros.pipeline.solving,
+cm_bnb_ros.pipeline.jobs)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.result import Status, WindowResult
+from cm_bnb_ros.core.synthetic import synthetic_events
+from cm_bnb_ros.errors import ConfigError
+from cm_bnb_ros.io.events import Events
+from cm_bnb_ros.pipeline.jobs import WindowJob
+from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job, warm_up
+from cm_bnb_ros.pipeline.windows import cut_windows
+
+CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
+START = 1_000_000_000
+
+
+def job(n: int = 300, camera: CameraModel | None = CAM, **kw) -> WindowJob:
+    t, x, y, _p = synthetic_events(CAM, (2.0, -3.0, 1.5), n, 0.01, seed=3)
+    return WindowJob(index=4, start_ns=START, end_ns=START + 10_000_000, frame_id="cam", t=t,
+                     x=x.astype(np.uint16), y=y.astype(np.uint16), n_total=kw.pop("n_total", n),
+                     camera=camera, **kw)
+
+
+@pytest.mark.parametrize("values, key, text", [
+    ({"method": "newton"}, "method", "method must be one of bnb, bnb-continuous, gd, rw; got"),
+    ({"r_max": -1.0}, "r_max", "r_max must be a positive finite rate (rad/s); got -1.0"),
+    ({"r_max": None}, "r_max", "r_max is required for method bnb (the radius"),
+    ({"tol": math.nan}, "tol", "tol must be a finite number >= 0; got nan"),
+    ({"rel_tol": -1.0}, "rel_tol", "rel_tol must be a finite number >= 0; got -1.0"),
+    ({"tol": 0.0, "rel_tol": 0.0}, "tol", "tol and rel_tol cannot both be 0"),
+    ({"time_limit_s": 0.0}, "time_limit_s", "time_limit_s must be > 0 seconds; got 0.0"),
+    ({"t_ref": "end"}, "t_ref", "t_ref must be 'start' or 'middle'; got 'end'"),
+    ({"min_events": 0}, "min_events", "min_events must be an integer >= 1; got 0"),
+    ({"max_iterations": 2.5}, "max_iterations", "max_iterations must be an integer >= 1 (boxes"),
+    ({"multistart": "yes"}, "multistart", "multistart must be true or false; got 'yes'"),
+])
+def test_settings_checks_carry_the_field_as_key(values, key, text):
+    with pytest.raises(ConfigError) as exc:
+        SolveSettings(**values)
+    assert exc.value.key == key and str(exc.value).startswith(text), str(exc.value)
+    assert exc.value.renamed({key: "--opt"}).startswith("--opt ")
+
+
+def test_local_methods_need_no_radius_and_zero_tolerances_are_fine_for_them():
+    assert SolveSettings(method="gd", r_max=None, tol=0.0, rel_tol=0.0).r_max is None
+    assert not SolveSettings(method="rw").is_bnb and SolveSettings(method="bnb-continuous").is_bnb
+
+
+def test_solve_job_solved_skipped_and_error_results():
+    gd = SolveSettings(method="gd", r_max=6.0, min_events=10)
+    r = solve_job(gd, CAM, job(n_total=500), init=(0.1, 0.2, 0.3))
+    assert isinstance(r, WindowResult) and r.ok and r.status in (Status.CONVERGED,
+                                                                 Status.NOT_CONVERGED)
+    assert r.n_events == 300 and r.n_total == 500 and r.init == (0.1, 0.2, 0.3)
+    assert r.method == "gd" and r.stamp_ns == START + 5_000_000 and r.seconds > 0
+    assert np.linalg.norm(r.omega - (2.0, -3.0, 1.5)) < 0.5
+
+    skipped = solve_job(gd, CAM, job(n=9))
+    assert skipped.status == Status.SKIPPED and np.all(np.isnan(skipped.omega))
+    assert skipped.error == "9 event(s), fewer than min_events 10" and skipped.n_events == 9
+
+    small = CameraModel(100.0, 100.0, 20.0, 20.0, 40, 40)  # the events lie outside it
+    err = solve_job(gd, small, job())
+    assert err.status == Status.ERROR and "outside" in err.error and "\n" not in err.error
+    assert err.n_events == 300 and np.all(np.isnan(err.omega)) and not err.ok
+
+    # the camera may come with the job; without any, the window is an error, not a raise
+    assert np.array_equal(solve_job(gd, None, job()).omega, solve_job(gd, CAM, job()).omega)
+    none = solve_job(gd, None, job(camera=None))
+    assert none.status == Status.ERROR and "no camera" in none.error
+
+
+def test_solve_job_image_and_bnb():
+    bnb = SolveSettings(method="bnb", r_max=6.0, tol=0.05, max_iterations=50, make_image=True,
+                        multistart=False, min_events=1)
+    r = solve_job(bnb, CAM, job())
+    assert r.ok and r.upper_bound >= r.contrast and r.iterations <= 50
+    assert r.image.dtype == np.uint8 and r.image.shape == (96, 128) and r.image.max() == 255
+    warm_up(bnb)  # raises on failure
+
+
+def test_from_window_ends_partial_windows_at_their_latest_event():
+    t = START + np.array([0, 3_000_000, 12_000_000, 14_000_000], np.int64)
+    ev = Events.from_arrays([1, 2, 3, 4], [5, 6, 7, 8], t, [0, 1, 0, 1])
+    windows, _rep = cut_windows(ev, 0.01, frame_id="cam")
+    full, last = (WindowJob.from_window(w, CAM, received_at=2.5) for w in windows)
+    assert "partial" not in windows[0].flags and "partial" in windows[1].flags
+    assert (full.start_ns, full.end_ns) == (START, START + 10_000_000)
+    assert (last.start_ns, last.end_ns) == (START + 10_000_000, START + 14_000_001)
+    assert windows[1].end_ns == START + 20_000_000  # the slot's end, not the job's
+    assert np.allclose(last.t, [0.002, 0.004]) and last.t.dtype == np.float64
+    assert list(last.x) == [3, 4] and last.camera is CAM and last.received_at == 2.5
+    assert last.n_total == 2 and last.n_events == 2 and not last.capped
+    u = last.unsolved("gd", Status.ERROR, "a\n  b", seconds=1.5, worker_pid=7)
+    assert u.error == "a b" and u.seconds == 1.5 and u.worker_pid == 7
+    assert u.stamp_ns == last.stamp_ns == START + 12_000_000

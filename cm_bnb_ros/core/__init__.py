@@ -19,10 +19,10 @@ Modules (the layering runs top to bottom; none imports one listed below it):
   sure/maybe bound reusing a box's classification in its sub-boxes (the BnB's fast path).
 * :mod:`~cm_bnb_ros.core.bounds_continuous` -- ``ContinuousBounder``: bounds of the
   continuous contrast.
-* :mod:`~cm_bnb_ros.core.local` -- ``LocalConfig`` and ``solve_local``: the CMGD / CMRW
-  local baselines (conjugate gradient); its kernel is in ``_local_kernels``.
 * :mod:`~cm_bnb_ros.core.smooth` -- the C1 cut-Gaussian objective and its Newton ascent;
   its kernels are in ``_smooth_kernels``.
+* :mod:`~cm_bnb_ros.core.local` -- ``LocalConfig`` and ``solve_local``: the CMGD / CMRW
+  local baselines, by the smooth Newton ascent of ``smooth``.
 * :mod:`~cm_bnb_ros.core.multistart` -- the BnB's primal heuristics (local ascents, the
   multistart grid).
 * :mod:`~cm_bnb_ros.core.bnb` -- ``BnBConfig`` and ``solve_bnb``: branch-and-bound

@@ -141,7 +141,7 @@ def _blur_adjoint(w, taps, pad, tmp, out):
 @kernel
 def _evaluate(bearings, t, wx, wy, wz, fx, fy, cx, cy, taps, reward, mode, B, tmp, img, G, gimg,
               ev, ok, grad, hess):
-    """mode 0: value; 1: + gradient; 2: + Newton Hessian. img (H, W): on exit the weights W."""
+    """Objective (mode 0), + gradient (1), + Newton Hessian (2); img (H, W): on exit the W."""
     pad = taps.shape[0] // 2 + 3
     _splat(bearings, t, wx, wy, wz, fx, fy, cx, cy, pad, mode == 2, B, G, ev, ok)
     _blur(B, taps, pad, tmp, img)
@@ -153,11 +153,11 @@ def _evaluate(bearings, t, wx, wy, wz, fx, fy, cx, cy, taps, reward, mode, B, tm
         for q in range(3):
             _blur(G[q], taps, pad, tmp, gimg[q])
         for k in range(height):
-            for l in range(width):
+            for c_ in range(width):
                 dd = 2.0 / p
                 if reward:
-                    dd += (math.exp(img[k, l]) + math.exp(-img[k, l])) / p
-                g0, g1, g2 = gimg[0, k, l], gimg[1, k, l], gimg[2, k, l]
+                    dd += (math.exp(img[k, c_]) + math.exp(-img[k, c_])) / p
+                g0, g1, g2 = gimg[0, k, c_], gimg[1, k, c_], gimg[2, k, c_]
                 s0, s1, s2 = s0 + g0, s1 + g1, s2 + g2
                 h00, h01, h02 = h00 + dd * g0 * g0, h01 + dd * g0 * g1, h02 + dd * g0 * g2
                 h11, h12, h22 = h11 + dd * g1 * g1, h12 + dd * g1 * g2, h22 + dd * g2 * g2

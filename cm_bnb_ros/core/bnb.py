@@ -58,6 +58,10 @@ class BnBConfig:
             :mod:`cm_bnb_ros.core.bounds_incremental`, the others are bounded from scratch.
         sigma, truncate: continuous kernel (pixels, sigmas).
         max_iterations, time_limit: stopping limits (boxes expanded; seconds).
+        heuristic_share: the primal heuristics below (local ascents, multistart) stop once
+            ``heuristic_share * time_limit`` seconds of the solve have passed (in (0, 1];
+            default 0.25), so a time limit always leaves the branch-and-bound at least
+            ``(1 - heuristic_share)`` of it (no effect without a time limit).
         local_incumbent: seed the incumbent with a local ascent (CMGD) from 0 and from
             ``init``; only raises the lower bound, so the result stays the global optimum.
         multistart: with ``local_incumbent``, also run local ascents from the
@@ -85,6 +89,7 @@ class BnBConfig:
     truncate: float = DEFAULT_TRUNCATE
     max_iterations: int = 1_000_000
     time_limit: float = math.inf
+    heuristic_share: float = 0.25
     local_incumbent: bool = True
     multistart: bool = True
     multistart_events: int = 1500
@@ -106,6 +111,8 @@ class BnBConfig:
             raise InputError(f"max_iterations must be a positive integer; got {self.max_iterations!r}")
         if not self.time_limit > 0:
             raise InputError(f"time_limit must be > 0 seconds; got {self.time_limit!r}")
+        if not (0.0 < self.heuristic_share <= 1.0):
+            raise InputError(f"heuristic_share must be in (0, 1]; got {self.heuristic_share!r}")
         for name, lo in (("multistart_events", 10), ("multistart_starts", 1),
                          ("multistart_grid", 8)):
             v = getattr(self, name)
@@ -179,6 +186,14 @@ class _PlainDiscreteEngine(_ContinuousEngine):
         return discrete_contrast(self.problem, w)
 
 
+def _rel_gap(value: float, upper: float) -> float:
+    """``(upper - value) / |value|`` (inf when ``value`` is 0 and the gap is not)."""
+    gap = upper - value
+    if value == 0.0:
+        return 0.0 if gap == 0.0 else math.inf
+    return gap / abs(value)
+
+
 def solve_bnb(problem: Problem, config: BnBConfig, init=None,
               callback: Callable[[int, float, float], None] | None = None) -> SolveResult:
     """Globally maximise the contrast over ``|omega| <= r_max`` by branch-and-bound.
@@ -226,6 +241,8 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
             n_obj += n_ms
             if v_ms > best:
                 best, best_w = v_ms, w_ms
+
+    heuristic_s = time.perf_counter() - t_start
 
     def tol_now() -> float:
         return max(config.tol, config.rel_tol * abs(best))
@@ -282,5 +299,7 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
         seconds=time.perf_counter() - t_start,
         method="bnb" if config.objective == "discrete" else "bnb-continuous",
         objective=config.objective,
-        extra={"objective_evaluations": n_obj, "queue_size": len(heap), "root_upper_bound": float(root_ub)},
+        extra={"objective_evaluations": n_obj, "queue_size": len(heap),
+               "root_upper_bound": float(root_ub), "heuristic_seconds": heuristic_s,
+               "rel_gap": _rel_gap(best, upper)},
     )

@@ -2,8 +2,9 @@
 
 A box ``B`` is the cube ``centre + [-half, half]^3`` (rad/s); each event's disc
 ``D_i = (c_i, r_i)`` holds every position ``u'_i`` it can be warped to by an ``omega`` of
-``B`` (:mod:`cm_bnb_ros.core.geometry`). The image is the truncated Gaussian one of
-:func:`cm_bnb_ros.core.images.continuous_image`, ``H_j = sum_i g(|x_j - u'_i|)``.
+``B`` (:mod:`cm_bnb_ros.core.geometry`). The image is the C1 cut Gaussian one of
+:func:`cm_bnb_ros.core.images.continuous_image`, ``H_j = sum_i g(|x_j - u'_i|)``, with ``g``
+non-negative and non-increasing in the distance (proved in :mod:`cm_bnb_ros.core.images`).
 
 The bound
 ---------
@@ -27,7 +28,7 @@ import numpy as np
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.geometry import (_SQRT3, BoundParts, _auto_block, _check_block, _check_box,
                                       _discs_kernel)
-from cm_bnb_ros.core.images import DEFAULT_TRUNCATE
+from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, _cut_gaussian, cut_gaussian_constants
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
 
@@ -35,13 +36,12 @@ __all__ = ["ContinuousBounder"]
 
 
 @kernel
-def _continuous_bound_kernel(dx, dy, dr, sigma, radius, width, height, s, hbar):
+def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, height, s, hbar):
     """Returns (Sbar, sum of Hlo over pixels). ``hbar`` float64 scratch >= blocks."""
     bw = (width + s - 1) // s
     bh = (height + s - 1) // s
     hbar[: bw * bh] = 0.0
-    norm = 1.0 / (2.0 * math.pi * sigma * sigma)
-    inv2s2 = 1.0 / (2.0 * sigma * sigma)
+    inv_s2 = 1.0 / (sigma * sigma)
     lo_sum = 0.0
     for i in range(dx.shape[0]):
         cxi = dx[i]
@@ -64,7 +64,7 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, width, height, s, hbar):
                     if e <= radius:
                         if e < 0.0:
                             e = 0.0
-                        hbar[py * width + px] += norm * math.exp(-e * e * inv2s2)
+                        hbar[py * width + px] += _cut_gaussian(e * e * inv_s2, norm, tail, c2)
         else:
             for by in range(y0 // s, y1 // s + 1):
                 ya = by * s
@@ -78,7 +78,7 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, width, height, s, hbar):
                     if e <= radius:
                         if e < 0.0:
                             e = 0.0
-                        hbar[by * bw + bx] += norm * math.exp(-e * e * inv2s2)
+                        hbar[by * bw + bx] += _cut_gaussian(e * e * inv_s2, norm, tail, c2)
         if ri < radius:  # lower bound (39): pixels with d + r <= radius
             inner = radius - ri
             lx0 = max(0, int(math.ceil(cxi - inner)))
@@ -91,7 +91,7 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, width, height, s, hbar):
                     ddx = px - cxi
                     e = math.sqrt(ddx * ddx + ddy * ddy) + ri
                     if e <= radius:
-                        lo_sum += norm * math.exp(-e * e * inv2s2)
+                        lo_sum += _cut_gaussian(e * e * inv_s2, norm, tail, c2)
     sos = 0.0
     for by in range(bh):
         nyy = min(s, height - by * s)
@@ -125,6 +125,7 @@ class ContinuousBounder:
         self.problem = problem
         self.sigma = float(sigma)
         self.radius = float(truncate) * float(sigma)
+        self._kernel = cut_gaussian_constants(self.sigma, float(truncate))
         self.block = block
         self.auto_radius = float(auto_radius)
         n = problem.n_events
@@ -141,7 +142,8 @@ class ContinuousBounder:
         self.evaluations += 1
         ok = _discs_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h,
                            cam.fx, cam.fy, cam.cx, cam.cy, self._x, self._y, self._r)
-        g0 = 1.0 / (2.0 * math.pi * self.sigma ** 2)
+        norm, tail, c2 = self._kernel
+        g0 = norm * (1.0 - tail * (1.0 + 0.5 * c2))  # g(0), the kernel's maximum
         n = p.n_events
         if not ok:
             # Every pixel value is at most N g(0): S <= P (N g0)^2, mu >= 0.
@@ -152,7 +154,7 @@ class ContinuousBounder:
         else:
             s = int(self.block)
         sos, lo_sum = _continuous_bound_kernel(self._x, self._y, self._r, self.sigma, self.radius,
-                                               cam.width, cam.height, s, self._hbar)
+                                               norm, tail, c2, cam.width, cam.height, s, self._hbar)
         mean_lo = lo_sum / self._P
         return BoundParts(sos / self._P - mean_lo * mean_lo, sos, mean_lo, s)
 

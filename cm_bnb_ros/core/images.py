@@ -3,9 +3,17 @@
 * Discrete image ``H_d`` (3): a warped event counts in the pixel whose centre is nearest,
   i.e. pixel ``(floor(x + 0.5), floor(y + 0.5))``; events warped outside the
   ``width x height`` grid count nowhere.
-* Continuous image ``H_c`` (1): each warped event spreads the normalised Gaussian
-  ``g(d) = exp(-d^2 / (2 sigma^2)) / (2 pi sigma^2)`` over the pixel centres, truncated at
-  ``d <= truncate * sigma`` (``truncate`` = 3 by default), so ``H_c`` is exactly computable.
+* Continuous image ``H_c`` (1): each warped event spreads the *C1 cut Gaussian* over the
+  pixel centres: with ``q = d^2 / sigma^2`` and the cut ``c = truncate`` (3 by default),
+  ``g(d) = [exp(-q/2) - e^(-c^2/2) (1 + (c^2 - q)/2)] / Z`` for ``q <= c^2`` and 0 beyond,
+  ``Z = pi sigma^2 (2 - e^(-c^2/2) (2 + c^2 + c^4/4))`` (for ``c = 3``:
+  ``pi sigma^2 (2 - 31.25 e^(-9/2))``). It is the Gaussian minus the tangent of
+  ``exp(-q/2)`` at the cut, so ``g`` and its slope are 0 at ``d = c sigma`` (the contrast
+  is C1 in ``omega``: no jumps where a pixel centre crosses the support circle), ``g`` is
+  non-negative and non-increasing in ``d`` (``dg/dq = (e^(-c^2/2) - e^(-q/2)) / (2Z) <= 0``),
+  and its integral over the plane is 1 (``Z`` is that integral of the numerator:
+  ``pi int_0^{c^2} (e^(-u/2) - e^(-c^2/2)(1 + (c^2 - u)/2)) du``). ``H_c`` is exactly
+  computable from the pixels within ``c sigma`` of each event.
 * Contrast ``C = (1/P) sum_j (H_j - mu)^2 = S / P - mu^2`` with ``S = sum_j H_j^2`` and
   ``mu = (1/P) sum_j H_j`` over all ``P = width * height`` pixels.
 """
@@ -24,9 +32,42 @@ from cm_bnb_ros.errors import InputError
 __all__ = [
     "discrete_image", "continuous_image", "image_contrast",
     "discrete_contrast", "continuous_contrast", "binned_sums_of_squares", "DEFAULT_TRUNCATE",
+    "cut_gaussian", "cut_gaussian_constants",
 ]
 
 DEFAULT_TRUNCATE = 3.0
+
+
+def cut_gaussian_constants(sigma: float, truncate: float) -> tuple[float, float, float]:
+    """``(norm, tail, c2)`` of the C1 cut Gaussian (module docstring) for the kernels:
+    ``norm = 1 / Z``, ``tail = exp(-c^2 / 2)``, ``c2 = c^2`` (``c = truncate``)."""
+    c2 = float(truncate) ** 2
+    tail = math.exp(-0.5 * c2)
+    z = math.pi * float(sigma) ** 2 * (2.0 - tail * (2.0 + c2 + 0.25 * c2 * c2))
+    return 1.0 / z, tail, c2
+
+
+@kernel
+def _cut_gaussian(q, norm, tail, c2):
+    """The C1 cut Gaussian at ``q = d^2 / sigma^2`` (0 beyond the cut ``q > c2``)."""
+    if q >= c2:
+        return 0.0
+    return norm * (math.exp(-0.5 * q) - tail * (1.0 + 0.5 * (c2 - q)))
+
+
+def cut_gaussian(d, sigma: float = 1.0, truncate: float = DEFAULT_TRUNCATE) -> np.ndarray:
+    """The C1 cut Gaussian ``g(d)`` of the continuous image (module docstring).
+
+    Args:
+        d: distances, pixels (any shape).
+        sigma: bandwidth, pixels (> 0); truncate: the cut, in sigmas (> 0).
+
+    Returns:
+        float64 array of ``g`` (1/pixel^2), the shape of ``d``.
+    """
+    norm, tail, c2 = cut_gaussian_constants(sigma, truncate)
+    q = (np.asarray(d, np.float64) / float(sigma)) ** 2
+    return np.where(q < c2, norm * (np.exp(-0.5 * q) - tail * (1.0 + 0.5 * (c2 - q))), 0.0)
 
 
 @kernel
@@ -111,10 +152,9 @@ def _discrete_image_kernel(xy, width, height, img):
 
 
 @kernel
-def _continuous_image_kernel(xy, sigma, radius, img):
+def _continuous_image_kernel(xy, sigma, radius, norm, tail, c2, img):
     height, width = img.shape
-    norm = 1.0 / (2.0 * math.pi * sigma * sigma)
-    inv2s2 = 1.0 / (2.0 * sigma * sigma)
+    inv_s2 = 1.0 / (sigma * sigma)
     r2max = radius * radius
     for i in range(xy.shape[0]):
         x = xy[i, 0]
@@ -131,7 +171,7 @@ def _continuous_image_kernel(xy, sigma, radius, img):
                 dx = px - x
                 d2 = dx * dx + dy * dy
                 if d2 <= r2max:
-                    img[py, px] += norm * math.exp(-d2 * inv2s2)
+                    img[py, px] += _cut_gaussian(d2 * inv_s2, norm, tail, c2)
 
 
 def _check_omega(omega) -> np.ndarray:
@@ -161,8 +201,8 @@ def continuous_image(problem: Problem, omega, sigma: float = 1.0,
     Args:
         problem: the window of events.
         omega: (3,) angular velocity, rad/s, camera optical frame.
-        sigma: Gaussian bandwidth, pixels (> 0).
-        truncate: kernel support radius in units of sigma (> 0).
+        sigma: kernel bandwidth, pixels (> 0).
+        truncate: the kernel's cut (support radius) in units of sigma (> 0).
 
     Raises:
         InputError: non-finite ``omega``, or a bad sigma or truncate.
@@ -172,7 +212,9 @@ def continuous_image(problem: Problem, omega, sigma: float = 1.0,
                          f"truncate={truncate})")
     cam = problem.camera
     img = np.zeros((cam.height, cam.width), np.float64)
-    _continuous_image_kernel(_warp(problem, omega), float(sigma), float(truncate * sigma), img)
+    norm, tail, c2 = cut_gaussian_constants(sigma, truncate)
+    _continuous_image_kernel(_warp(problem, omega), float(sigma), float(truncate * sigma), norm, tail,
+                             c2, img)
     return img
 
 

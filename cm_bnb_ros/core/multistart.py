@@ -37,6 +37,7 @@ class _Settings(Protocol):
     sigma: float
     truncate: float
     time_limit: float
+    heuristic_share: float
     multistart_events: int
     multistart_starts: int
     multistart_grid: int
@@ -102,10 +103,13 @@ def _grid_starts(sub: Problem, config: _Settings, n_total: int) -> np.ndarray:
 
 def _ascend(p: Problem, start: np.ndarray, config: _Settings, engine, root_node,
             t_start: float) -> tuple[np.ndarray, float] | None:
-    """One local ascent (CMGD, at most 50 iterations, within the time left) on ``p`` from
-    ``start``: its end point, projected onto the ball, and that point's objective on ALL
-    events (the engine's root node); None when no time is left."""
-    left = config.time_limit - (time.perf_counter() - t_start)
+    """One local ascent (CMGD, at most 50 iterations, within the heuristics' time left) on
+    ``p`` from ``start``: its end point, projected onto the ball, and that point's objective
+    on ALL events (the engine's root node); None when no time is left.
+
+    The heuristics together get ``heuristic_share * time_limit`` seconds at most (counted
+    from the solve's start), so they never consume the search's budget."""
+    left = config.heuristic_share * config.time_limit - (time.perf_counter() - t_start)
     if left <= 0:
         return None
     local = LocalConfig(method="gd", sigma=config.sigma, truncate=config.truncate,

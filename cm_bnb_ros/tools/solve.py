@@ -38,8 +38,9 @@ from cm_bnb_ros.tools.options import add_bnb_arguments, add_command, check_numbe
 __all__ = ["RESULT_KEYS", "add_parser", "handle", "run_solve", "format_summary"]
 
 #: Keys of the result of :func:`run_solve` (the ``--json`` object), in output order.
-RESULT_KEYS = ("omega", "contrast", "upper_bound", "gap", "status", "iterations",
-               "bound_evaluations", "n_events", "n_total", "seconds", "method", "objective")
+RESULT_KEYS = ("omega", "contrast", "upper_bound", "gap", "rel_gap", "certified", "status",
+               "iterations", "bound_evaluations", "n_events", "n_total", "seconds", "method",
+               "objective", "contrast_discrete", "contrast_continuous")
 
 # ----------------------------------------------------------------------------- parser
 _DESCRIPTION = """\
@@ -62,10 +63,12 @@ methods:
                   |omega| <= RMAX; no optimality certificate
 
 output (--json): one JSON object with the keys
-  omega [wx, wy, wz] rad/s; contrast: the DISCRETE contrast at omega, whatever the
-  method; upper_bound, gap: the certificate of the solver's objective (see 'objective';
-  null for gd/rw); status; iterations; bound_evaluations; n_events (used); n_total (in
-  the file); seconds (solver time); method; objective ('discrete' or 'continuous').
+  omega [wx, wy, wz] rad/s; contrast: the value of the method's objective at omega
+  ('objective': 'discrete' for bnb, 'continuous' for the others); upper_bound, gap,
+  rel_gap (gap / contrast): its certificate (null for gd/rw); certified (status optimal);
+  status; iterations; bound_evaluations; n_events (used); n_total (in the file); seconds
+  (solver time); method; objective; contrast_discrete, contrast_continuous (both
+  contrasts at omega).
 
 exit status: 0 solved (also when a limit stopped the search: see status), 2 bad input
 or options (one line on stderr), 1 the solver could not run.
@@ -134,11 +137,15 @@ def run_solve(args: Any) -> dict:
 
     Returns:
         A JSON-ready dict with exactly the keys :data:`RESULT_KEYS`: ``omega`` (3 floats,
-        rad/s), ``contrast`` (the discrete contrast at ``omega`` for every method),
-        ``upper_bound`` and ``gap`` (of the solver's objective, see ``objective``; None for
-        the local methods, which certify nothing), ``status``, ``iterations``,
+        rad/s), ``contrast`` (the value at ``omega`` of the objective the method optimises,
+        named by ``objective``: ``"discrete"`` for ``bnb``, ``"continuous"`` -- the C1
+        cut-Gaussian image -- for the others), ``upper_bound``, ``gap`` and ``rel_gap``
+        (``gap / |contrast|``) of that objective (None for the local methods, which certify
+        nothing), ``certified`` (status ``optimal``: ``upper_bound <= contrast +
+        max(tol, rel_tol * contrast)``), ``status``, ``iterations``,
         ``bound_evaluations``, ``n_events`` (used), ``n_total`` (in the file),
-        ``seconds`` (solver wall time), ``method``, ``objective``.
+        ``seconds`` (solver wall time), ``method``, ``objective``, and both contrasts at
+        ``omega``: ``contrast_discrete`` and ``contrast_continuous``.
 
     Raises:
         ConfigError: a bad option (unknown method, ``rmax <= 0``, negative tolerance, bad
@@ -148,6 +155,7 @@ def run_solve(args: Any) -> dict:
         SolverError: the local solver cannot start (reward overflow).
     """
     from cm_bnb_ros.core.camera import CameraModel
+    from cm_bnb_ros.core.images import continuous_contrast
     from cm_bnb_ros.core.problem import Problem
     from cm_bnb_ros.io.ecd import read_event_file
     from cm_bnb_ros.pipeline.solving import SolveSettings, solve_problem
@@ -181,13 +189,25 @@ def run_solve(args: Any) -> dict:
     _check_in_image(path, x, y, camera)
     problem = Problem.from_events(t, x, y, camera, max_events=max_events, seed=int(seed),
                                   t_ref=t_ref)
-    res, contrast = solve_problem(settings, problem, init)
+    res, contrast_d = solve_problem(settings, problem, init)
     omega = np.asarray(res.omega, np.float64)
+    # ``contrast`` and the certificate are of the objective the method optimises (named by
+    # ``objective``); both contrasts are given under their own keys as well.
+    if res.objective == "discrete":
+        contrast_c = continuous_contrast(problem, omega)
+    else:
+        contrast_c = float(res.contrast)
+    rel_gap = math.nan
+    if math.isfinite(res.gap):
+        rel_gap = (res.gap / abs(res.contrast) if res.contrast != 0
+                   else (0.0 if res.gap == 0 else math.inf))
     return {
         "omega": [float(v) for v in omega],
-        "contrast": float(contrast),
+        "contrast": float(res.contrast),
         "upper_bound": _json_float(res.upper_bound),
         "gap": _json_float(res.gap),
+        "rel_gap": _json_float(rel_gap),
+        "certified": bool(res.status.certified),
         "status": str(res.status),
         "iterations": int(res.iterations),
         "bound_evaluations": int(res.bound_evaluations),
@@ -196,6 +216,8 @@ def run_solve(args: Any) -> dict:
         "seconds": float(res.seconds),
         "method": settings.method,
         "objective": str(res.objective),
+        "contrast_discrete": float(contrast_d),
+        "contrast_continuous": float(contrast_c),
     }
 
 
@@ -229,13 +251,17 @@ def format_summary(result: dict) -> str:
         f"method     {result['method']} ({result['objective']} objective), "
         f"{result['n_events']} of {result['n_total']} events",
         f"omega      [{w[0]:+.6f}, {w[1]:+.6f}, {w[2]:+.6f}] rad/s  (|omega| = {norm:.6f})",
-        f"contrast   {result['contrast']:.6g} (discrete)",
+        f"contrast   {result['contrast']:.6g} ({result['objective']}; discrete "
+        f"{result['contrast_discrete']:.6g}, continuous {result['contrast_continuous']:.6g})",
     ]
     if result["upper_bound"] is None:
         lines.append("bound      none (local method: no optimality certificate)")
     else:
+        rel = result["rel_gap"]
         lines.append(f"bound      {num(result['upper_bound'])} (gap {num(result['gap'])}, "
-                     f"{result['objective']} objective)")
+                     f"relative {'n/a' if rel is None else f'{100 * rel:.3g} %'}, "
+                     f"{result['objective']} objective; "
+                     f"{'certified' if result['certified'] else 'NOT certified'})")
     lines.append(f"status     {result['status']}: {result['iterations']} iterations, "
                  f"{result['bound_evaluations']} bound evaluations, {result['seconds']:.3f} s")
     return "\n".join(lines)

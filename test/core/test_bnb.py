@@ -168,3 +168,23 @@ def test_multistart_only_raises_the_incumbent_and_keeps_the_certificate():
         assert b_on.contrast == pytest.approx(discrete_contrast(p, b_on.omega), rel=1e-12)
         assert np.linalg.norm(b_on.omega) <= R_MAX + 1e-12
         assert b_on.upper_bound >= b_on.contrast
+
+
+def test_heuristics_never_consume_the_time_limit():
+    """With a time limit, the ascents and the multistart stop at heuristic_share of it, so
+    the branch-and-bound still expands boxes (a 240x180 window whose multistart alone takes
+    longer than the limit on any machine: 4 ascents on 1500 events + a polish on 20000)."""
+    from cm_bnb_ros.core.camera import DAVIS240C
+
+    t, x, y, _ = synthetic_events(DAVIS240C, [1.0, -2.0, 1.5], 20000, 0.01, n_segments=40,
+                                  noise_fraction=0.05, seed=3)
+    p = Problem.from_events(t, x, y, DAVIS240C)
+    solve_bnb(p, BnBConfig(r_max=8.0, rel_tol=0.5, max_iterations=1, multistart=False))  # compile
+    limit = 0.4
+    cfg = BnBConfig(r_max=8.0, rel_tol=0.01, tol=0.0, time_limit=limit, heuristic_share=0.25)
+    r = solve_bnb(p, cfg)
+    assert r.extra["heuristic_seconds"] <= 0.25 * limit + 0.3  # one evaluation may overrun
+    assert r.iterations >= 1 and r.status is Status.TIME_LIMIT
+    assert r.extra["rel_gap"] == pytest.approx(r.gap / r.contrast)
+    with pytest.raises(InputError, match="heuristic_share"):
+        BnBConfig(r_max=1.0, heuristic_share=0.0)

@@ -13,7 +13,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
-from cm_bnb_ros.core.images import continuous_contrast
+from cm_bnb_ros.core.images import continuous_contrast, cut_gaussian
 from cm_bnb_ros.errors import InputError
 
 
@@ -33,7 +33,8 @@ def test_continuous_bound_valid_tight_monotone(p, c, h, seed):
 def test_unbounded_cone_gives_trivial_bound():
     p = make_problem(1, 50, (0, 0, 0))
     parts = ContinuousBounder(p, sigma=1.0).parts(np.zeros(3), 200.0)
-    g0 = 1.0 / (2.0 * math.pi)
+    g0 = float(cut_gaussian(0.0))  # the kernel's maximum
+    assert g0 == pytest.approx((1 - math.exp(-4.5) * 5.5) / (math.pi * (2 - 31.25 * math.exp(-4.5))))
     assert parts.block == 0 and parts.mean_lo == 0.0
     assert parts.upper == pytest.approx((50 * g0) ** 2)
     assert parts.sos == pytest.approx(CAM.n_pixels * (50 * g0) ** 2)

@@ -162,10 +162,29 @@ def test_continuous_image_matches_numpy(small_problem):
     ref = np.zeros((cam.height, cam.width))
     for x, y in xy:
         d2 = (xx - x) ** 2 + (yy - y) ** 2
-        g = np.exp(-d2 / (2 * sigma ** 2)) / (2 * np.pi * sigma ** 2)
+        # issue 10's C1 cut Gaussian (for the cut at 3 sigma), written out independently
+        q = d2 / sigma ** 2
+        g = ((np.exp(-q / 2) - np.exp(-4.5) * (1 + (9 - q) / 2))
+             / (np.pi * sigma ** 2 * (2 - 31.25 * np.exp(-4.5))))
         ref += np.where(d2 <= (trunc * sigma) ** 2, g, 0)
     np.testing.assert_allclose(continuous_image(p, w, sigma, trunc), ref, atol=1e-12)
     assert continuous_contrast(p, w, sigma, trunc) == pytest.approx(ref.var(), rel=1e-10)
+
+
+def test_cut_gaussian_is_c1_with_unit_mass():
+    from cm_bnb_ros.core.images import cut_gaussian
+
+    r = np.linspace(0.0, 3.0, 600_001)
+    for sigma in (1.0, 0.7):
+        g = cut_gaussian(r * sigma, sigma)
+        mass = np.trapezoid(g * 2 * np.pi * r * sigma, r * sigma)
+        assert mass == pytest.approx(1.0, abs=1e-9)
+        assert np.all(np.diff(g) <= 0) and np.all(g >= 0)
+    h = 1e-6
+    assert cut_gaussian(3.0) == 0.0 and cut_gaussian(3.5) == 0.0
+    assert abs(cut_gaussian(3.0 - h) - cut_gaussian(3.0)) / h < 1e-7  # zero slope at the cut
+    # the old truncated Gaussian jumped by exp(-9/2)/(2 pi) there
+    assert cut_gaussian(3.0 - h) < 1e-10
 
 
 def test_problem_validation():

@@ -1,5 +1,5 @@
-"""Tests of cm_bnb_ros.core.local: the continuous contrast / reward kernel with its analytic
-gradient, and the CMGD / CMRW local solvers.
+"""Tests of cm_bnb_ros.core.local: the continuous contrast / reward (C1 cut Gaussian) with
+its analytic gradient, and the CMGD / CMRW local solvers (the smooth Newton ascent).
 
 References used here: the numpy-path image of cm_bnb_ros.core.images (value), central and
 one-sided finite differences (gradient), a plain-numpy reward, and synthetic windows made
@@ -81,7 +81,7 @@ def prob() -> Problem:
 
 
 # ----------------------------------------------------------------------------- values
-@pytest.mark.parametrize("sigma,truncate", [(1.0, 3.0), (1.5, 2.5), (0.7, 4.0)])
+@pytest.mark.parametrize("sigma,truncate", [(1.0, 3.0), (1.5, 3.0), (0.7, 3.0)])
 def test_value_matches_numpy_image(prob, sigma, truncate):
     for w in OMEGAS:
         v, g = local.continuous_contrast_and_grad(prob, w, sigma, truncate)
@@ -109,7 +109,7 @@ def test_value_at_pixel_centres_and_far_warps():
 
 def test_reward_value_matches_numpy_reference(prob):
     for w in OMEGAS:
-        for sigma, truncate in [(1.0, 3.0), (1.3, 2.0)]:
+        for sigma, truncate in [(1.0, 3.0), (1.3, 3.0)]:
             r, _ = local.reward_and_grad(prob, w, sigma, truncate)
             assert r == pytest.approx(numpy_reward(prob, w, sigma, truncate), rel=1e-12)
     # the reward adds (1/P) sum (e^-H + e^H) >= 2 to the contrast
@@ -125,28 +125,28 @@ def _central_fd(f, w, h):
 
 @pytest.mark.parametrize("sigma", [1.0, 1.6])
 def test_contrast_gradient_matches_central_differences(prob, sigma):
-    # truncate = 8: the support jump exp(-32) is far below the FD resolution
+    # the C1 cut Gaussian has no support jump: central differences agree everywhere
     rng = np.random.default_rng(7)
-    f = lambda w: local.continuous_contrast_and_grad(prob, w, sigma, 8.0)[0]  # noqa: E731
+    f = lambda w: local.continuous_contrast_and_grad(prob, w, sigma, 3.0)[0]  # noqa: E731
     for w in [np.zeros(3)] + list(rng.normal(0.0, 15.0, (4, 3))):
-        _, g = local.continuous_contrast_and_grad(prob, w, sigma, 8.0)
+        _, g = local.continuous_contrast_and_grad(prob, w, sigma, 3.0)
         fd = _central_fd(f, w, 1e-5)
         np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
 
 
 def test_reward_gradient_matches_differences_of_numpy_reference(prob):
     rng = np.random.default_rng(8)
-    f = lambda w: numpy_reward(prob, w, 1.0, 8.0)  # noqa: E731
+    f = lambda w: numpy_reward(prob, w, 1.0, 3.0)  # noqa: E731
     for w in list(rng.normal(0.0, 15.0, (3, 3))):
-        _, g = local.reward_and_grad(prob, w, 1.0, 8.0)
+        _, g = local.reward_and_grad(prob, w, 1.0, 3.0)
         fd = _central_fd(f, w, 1e-4)  # values ~2: a larger step beats the rounding
         np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-5 * np.abs(fd).max())
 
 
 @pytest.mark.parametrize("fn", [local.continuous_contrast_and_grad, local.reward_and_grad])
 def test_gradient_with_default_truncation(prob, fn):
-    """With truncate = 3, the gradient of the smooth pieces. A tiny step crosses a support
-    jump rarely, and never on both sides, so one of the one-sided differences must agree."""
+    """With the default cut (3 sigma), one-sided differences agree with the gradient (the
+    C1 kernel has no jump where a pixel centre crosses the support circle)."""
     rng = np.random.default_rng(9)
     h = 1e-7
     for w in list(rng.normal(0.0, 10.0, (4, 3))):
@@ -162,8 +162,8 @@ def test_gradient_of_the_rotation_is_exact_for_large_angles():
     # |omega t| up to ~1 rad: the right Jacobian must not be approximated by I
     p = random_problem(n=200, seed=4, t_max=0.05)
     w = np.array([8.0, -12.0, 15.0])
-    f = lambda w: local.continuous_contrast_and_grad(p, w, 1.0, 8.0)[0]  # noqa: E731
-    _, g = local.continuous_contrast_and_grad(p, w, 1.0, 8.0)
+    f = lambda w: local.continuous_contrast_and_grad(p, w, 1.0, 3.0)[0]  # noqa: E731
+    _, g = local.continuous_contrast_and_grad(p, w, 1.0, 3.0)
     fd = _central_fd(f, w, 1e-6)
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
 
@@ -196,7 +196,9 @@ def test_solve_local_increases_objective(prob, method, start):
     assert r.extra["objective_value"] == pytest.approx(fn(prob, r.omega)[0], rel=1e-12)
     assert r.extra["objective_value"] > f0
     assert r.extra["objective_name"] == ("contrast" if method == "gd" else "reward")
-    assert r.contrast == pytest.approx(images.discrete_contrast(prob, r.omega), rel=1e-14)
+    assert r.contrast == pytest.approx(images.continuous_contrast(prob, r.omega), rel=1e-10)
+    assert r.extra["contrast_discrete"] == pytest.approx(images.discrete_contrast(prob, r.omega),
+                                                         rel=1e-14)
     assert math.isnan(r.upper_bound) and math.isnan(r.gap)
     assert r.n_events == prob.n_events and r.n_total == prob.n_total
     assert r.bound_evaluations >= 2 and r.iterations >= 1 and r.seconds > 0
@@ -214,8 +216,8 @@ def test_gd_started_near_truth_converges_to_it(quantise):
 
 
 def test_gd_from_zero_on_pixel_centred_events_leaves_the_start():
-    # omega = 0 on integer pixels without distortion is an isolated spike of the truncated
-    # objective (support boundaries through pixel centres); the probes must get past it
+    # omega = 0 on integer pixels without distortion: every support boundary passes through
+    # pixel centres; the smooth objective has no spike there and the ascent leaves it
     w_true = np.array([-8.0, 12.0, -25.0])
     p = rotated_problem(w_true, n=2000, seed=2, quantise=True)
     r = local.solve_local(p, LocalConfig(method="gd"))
@@ -229,7 +231,7 @@ def test_r_max_clips_the_result(prob):
     assert r.extra["clipped"] is True
     assert np.linalg.norm(r.omega) == pytest.approx(r_max, rel=1e-12)
     np.testing.assert_allclose(r.omega / r_max, free.omega / np.linalg.norm(free.omega), rtol=1e-12)
-    assert r.contrast == pytest.approx(images.discrete_contrast(prob, r.omega), rel=1e-14)
+    assert r.contrast == pytest.approx(images.continuous_contrast(prob, r.omega), rel=1e-10)
     assert r.extra["objective_value"] == pytest.approx(
         local.continuous_contrast_and_grad(prob, r.omega)[0], rel=1e-12)
     big = local.solve_local(prob, LocalConfig(r_max=1e6), start=[4.0, -6.0, 9.0])
@@ -252,6 +254,7 @@ def test_max_iterations_is_respected(prob):
     ({"sigma": -1.0}, "sigma must be a positive"),
     ({"sigma": float("inf")}, "sigma must be a positive"),
     ({"truncate": 0.0}, "truncate must be a positive"),
+    ({"truncate": 2.5}, "truncate must be 3"),
     ({"max_iterations": 0}, "max_iterations must be a positive integer"),
     ({"max_iterations": 2.5}, "max_iterations must be a positive integer"),
     ({"gtol": -1.0}, "gtol must be a non-negative"),
@@ -286,12 +289,13 @@ def test_real_window_with_distortion(shared):
     w = np.array([0.1, -1.9, -0.77])
     v, g = local.continuous_contrast_and_grad(p, w)
     assert v == pytest.approx(images.continuous_contrast(p, w), rel=1e-11)
-    f = lambda w: local.continuous_contrast_and_grad(p, w, 1.0, 8.0)[0]  # noqa: E731
-    _, g8 = local.continuous_contrast_and_grad(p, w, 1.0, 8.0)
+    f = lambda w: local.continuous_contrast_and_grad(p, w, 1.0, 3.0)[0]  # noqa: E731
+    _, g8 = local.continuous_contrast_and_grad(p, w, 1.0, 3.0)
     np.testing.assert_allclose(g8, _central_fd(f, w, 1e-5), rtol=1e-5, atol=1e-6 * np.abs(g8).max())
     r = local.solve_local(p, LocalConfig(method="gd"))
     assert r.extra["objective_value"] > r.extra["start_objective_value"]
-    assert r.contrast > images.discrete_contrast(p, np.zeros(3))
+    assert r.contrast > images.continuous_contrast(p, np.zeros(3))
+    assert r.extra["contrast_discrete"] > images.discrete_contrast(p, np.zeros(3))
 
 
 def test_time_limit_stops_early_with_best_point():
@@ -307,7 +311,7 @@ def test_time_limit_stops_early_with_best_point():
     p = Problem.from_events(t, x, y, cam)
     full = solve_local(p, LocalConfig(method="gd"))
     quick = solve_local(p, LocalConfig(method="gd", time_limit=1e-9))
-    assert quick.status == "not_converged" and "time limit" in quick.extra["message"]
+    assert quick.status == "not_converged" and "time" in quick.extra["message"]
     assert quick.bound_evaluations < full.bound_evaluations
     v0, _ = continuous_contrast_and_grad(p, [0.0, 0.0, 0.0])
     assert quick.extra["objective_value"] >= v0 - 1e-12
@@ -331,8 +335,7 @@ def test_time_limit_stops_early_with_best_point():
     ({"r_max": -1.0}, "r_max must be a positive finite radius"),
     ({"time_limit": 0.0}, "time_limit must be > 0 seconds"),
     ({"time_limit": float("nan")}, "time_limit must be > 0 seconds"),
-    ({"probe_up": -1}, "probe_up must be an integer >= 0"),
-    ({"probe_down": 1.5}, "probe_down must be an integer >= 0"),
+    ({"xtol": -1.0}, "xtol must be a non-negative"),
 ])
 def test_local_config_checks(kwargs, match):
     with pytest.raises(InputError, match=match):
@@ -341,15 +344,15 @@ def test_local_config_checks(kwargs, match):
 
 def test_local_config_normalises_numbers():
     cfg = LocalConfig(method="rw", sigma=2, truncate=3, r_max=4, time_limit=5, max_iterations=7.0,
-                      gtol=0, probe_up=np.int64(1))
+                      gtol=0, xtol=np.float32(1e-3))
     assert (cfg.sigma, cfg.truncate, cfg.r_max, cfg.time_limit, cfg.gtol) == (2.0, 3.0, 4.0, 5.0, 0.0)
     assert all(type(v) is float for v in (cfg.sigma, cfg.truncate, cfg.r_max, cfg.time_limit,
                                           cfg.gtol))
     assert cfg.max_iterations == 7 and type(cfg.max_iterations) is int
-    assert cfg.probe_up == 1 and type(cfg.probe_up) is int
+    assert type(cfg.xtol) is float
     d = LocalConfig()
-    assert (d.method, d.sigma, d.truncate, d.r_max, d.max_iterations, d.gtol, d.probe_up,
-            d.probe_down) == ("gd", 1.0, 3.0, None, 200, 1e-6, 2, 12)
+    assert (d.method, d.sigma, d.truncate, d.r_max, d.max_iterations, d.gtol, d.xtol) == (
+        "gd", 1.0, 3.0, None, 60, 0.0, 1e-6)
     assert math.isinf(d.time_limit)
 
 
@@ -362,21 +365,6 @@ def test_solve_local_config_and_keywords_agree(prob):
     assert (a.contrast, a.iterations, a.bound_evaluations, a.status) == (
         b.contrast, b.iterations, b.bound_evaluations, b.status)
     assert a.extra == b.extra
-
-
-def test_probe_lengths_come_from_the_config(prob):
-    """The probes after a failed line search run over h * 2**k, k = probe_up ... -probe_down
-    (the stop message names that range); the default is 2 ... -12."""
-    h = local._omega_scale(prob, 1.0)
-    for up, down in ((2, 12), (3, 5), (0, 0)):
-        cfg = LocalConfig(probe_up=up, probe_down=down)
-        r = local.solve_local(prob, cfg, start=[0.0, 0.0, 0.0])
-        assert r.status == Status.CONVERGED
-        assert (f"no ascent along the gradient at any step from {h * 2.0 ** up:.3g} "
-                f"down to {h * 2.0 ** -down:.3g} rad/s") in r.extra["message"]
-    default = local.solve_local(prob, LocalConfig(), start=[0.0, 0.0, 0.0])
-    explicit = local.solve_local(prob, LocalConfig(probe_up=2, probe_down=12), start=[0.0, 0.0, 0.0])
-    np.testing.assert_array_equal(default.omega, explicit.omega)
 
 
 def test_solve_local_rejects_a_non_config():

@@ -20,7 +20,7 @@ import pytest
 from conftest import REPO_ROOT
 
 from cm_bnb_ros.core.camera import CameraModel
-from cm_bnb_ros.core.images import discrete_contrast
+from cm_bnb_ros.core.images import continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.ecd import EventFileError, read_event_file
@@ -105,12 +105,14 @@ def run_subprocess(argv) -> subprocess.CompletedProcess:
 
 def check_result_schema(r: dict, local: bool) -> None:
     assert list(r) == list(RESULT_KEYS) and set(r) == {
-        "omega", "contrast", "upper_bound", "gap", "status", "iterations", "bound_evaluations",
-        "n_events", "seconds", "method", "n_total", "objective"}
+        "omega", "contrast", "upper_bound", "gap", "rel_gap", "certified", "status", "iterations",
+        "bound_evaluations", "n_events", "seconds", "method", "n_total", "objective",
+        "contrast_discrete", "contrast_continuous"}
     assert isinstance(r["omega"], list) and len(r["omega"]) == 3
     assert all(isinstance(v, float) and math.isfinite(v) for v in r["omega"])
     assert isinstance(r["contrast"], float)
-    for k in ("upper_bound", "gap"):
+    assert isinstance(r["certified"], bool) and r["certified"] == (r["status"] == "optimal")
+    for k in ("upper_bound", "gap", "rel_gap"):
         if local:
             assert r[k] is None
         else:
@@ -123,11 +125,19 @@ def check_result_schema(r: dict, local: bool) -> None:
     for k in ("status", "method", "objective"):
         assert isinstance(r[k], str)
     assert r["objective"] in ("discrete", "continuous")
+    if not local:
+        assert r["rel_gap"] == pytest.approx(r["gap"] / abs(r["contrast"]))
+    # contrast is the method's own objective; both contrasts under their own keys
+    key = "contrast_discrete" if r["objective"] == "discrete" else "contrast_continuous"
+    assert r["contrast"] == r[key]
 
 
 def check_contrast(r: dict, problem: Problem) -> None:
-    assert r["contrast"] == pytest.approx(discrete_contrast(problem, np.array(r["omega"])),
-                                          rel=1e-12, abs=1e-12)
+    w = np.array(r["omega"])
+    assert r["contrast_discrete"] == pytest.approx(discrete_contrast(problem, w), rel=1e-12,
+                                                   abs=1e-12)
+    assert r["contrast_continuous"] == pytest.approx(continuous_contrast(problem, w), rel=1e-10,
+                                                     abs=1e-12)
 
 
 # ----------------------------------------------------------------------------- solving
@@ -184,7 +194,7 @@ def test_local_negative_init_and_subset(window, capsys):
     check_contrast(r, sub)
 
 
-def test_bnb_continuous_reports_discrete_contrast(window, capsys):
+def test_bnb_continuous_reports_its_own_objective_and_both_contrasts(window, capsys):
     rc, out, _ = run_main(["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-2",
                            "--method", "bnb-continuous", "--max-events", "60",
                            "--time-limit", "1", "--json"], capsys)

@@ -1,0 +1,470 @@
+"""Private numba kernels of the C1 cut-Gaussian objective (public side: :mod:`.smooth`).
+
+Everything here is lazily compiled (``cm_bnb_ros._numba.kernel``) and unvalidated: the
+public functions of :mod:`cm_bnb_ros.core.smooth` check and shape the inputs. The
+mathematics (kernel, image, contrast, reward, gradient, Hessian) is documented there;
+this module documents only the data layout and the numerical devices.
+
+Per-event scratch ``ev`` (float64 (N, _NEV), C-contiguous), written by the splat pass and
+read by the gather pass, so that the gather needs no trigonometry and no exponential:
+columns ``_X, _Y`` (warped pixel), ``_VX.._VZ`` (rotated ray ``v``), ``_C2, _C3`` (the
+``J_r`` coefficients of ``phi = omega t``), ``_EX, _RX, _EY, _RY`` (the first
+exponential of the event's pixel box along x / y and its first ratio, see below) and, in
+Hessian mode, ``_J0X.._J1Z`` (the two rows of ``du'/domega``, pixels per rad/s).
+``ok`` (bool (N,)) marks the events whose kernel support meets the image.
+
+Separable exponentials by recurrence: along a row of the box, with ``dx_k = dx_0 + k``,
+``exp(-dx_{k+1}^2 / 2s^2) = exp(-dx_k^2 / 2s^2) r_k`` where ``r_k = exp(-(2 dx_k + 1) / 2s^2)``
+and ``r_{k+1} = r_k exp(-1/s^2)``: two exponentials per axis and event instead of one per
+column. Inside the support every factor lies in ``[e^-4.5, e^4.5]``, so nothing overflows
+or underflows there; the rounding error grows by about one ulp per column (< 1e-15
+relative for sigma = 1).
+
+Rotation derivative (exact): with ``phi = omega t`` and ``v = exp([phi]x) b``,
+``d v / d omega = -exp([phi]x) [b]x J_r(phi) t`` where
+``J_r(phi) = I - (1 - cos th)/th^2 [phi]x + (th - sin th)/th^3 [phi]x^2`` (series for small
+``th = |phi|``). For a pixel-space weight ``a`` gathered at the event, let
+``q = (du'/dv)^T a`` (the projection's transposed Jacobian); since
+``exp([phi]x) [b]x = [v]x exp([phi]x)`` and ``exp(-[phi]x) J_l = J_r``, the event's term of
+the gradient reduces to ``-t J_r(phi) (q x v)``: no 3x3 matrix is formed.
+
+Kernel support: the pixel centres with ``dx^2 + dy^2 <= (3 sigma)^2`` exactly (the
+formula does not vanish beyond the cut, so the test is needed): the inner loops run over
+the whole box row and zero the outside pixels' terms with a select, which is faster than
+per-row column ranges or a branch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cm_bnb_ros._numba import kernel
+
+# per-event scratch columns
+_X, _Y, _VX, _VY, _VZ, _C2, _C3, _EX, _RX, _EY, _RY = range(11)
+_J0X, _J0Y, _J0Z, _J1X, _J1Y, _J1Z = range(11, 17)
+_NEV = 17
+
+_C0 = math.exp(-4.5)
+
+
+@kernel
+def _norm(sigma):
+    """1 / (pi sigma^2 (2 - 31.25 e^-4.5)): the kernel's normalisation."""
+    return 1.0 / (math.pi * sigma * sigma * (2.0 - 31.25 * math.exp(-4.5)))
+
+
+@kernel
+def _rotate(bx, by, bz, ax, ay, az):
+    """(exp([a]x) b, c2, c3) with c2 = (1 - cos th)/th^2, c3 = (th - sin th)/th^3."""
+    th2 = ax * ax + ay * ay + az * az
+    if th2 < 1e-4:
+        t4 = th2 * th2
+        t6 = t4 * th2
+        s1 = 1.0 - th2 / 6.0 + t4 / 120.0 - t6 / 5040.0
+        s2 = 0.5 - th2 / 24.0 + t4 / 720.0 - t6 / 40320.0
+        c3 = 1.0 / 6.0 - th2 / 120.0 + t4 / 5040.0 - t6 / 362880.0
+    else:
+        th = math.sqrt(th2)
+        sn = math.sin(th)
+        cs = math.cos(th)
+        s1 = sn / th
+        if cs >= 0.0:
+            s2 = sn * sn / (1.0 + cs) / th2  # 1 - cos without cancellation
+        else:
+            s2 = (1.0 - cs) / th2
+        c3 = (th - sn) / (th2 * th)
+    cx = ay * bz - az * by
+    cy = az * bx - ax * bz
+    cz = ax * by - ay * bx
+    dx = ay * cz - az * cy
+    dy = az * cx - ax * cz
+    dz = ax * cy - ay * cx
+    return bx + s1 * cx + s2 * dx, by + s1 * cy + s2 * dy, bz + s1 * cz + s2 * dz, s2, c3
+
+
+@kernel
+def _chain(ti, phx, phy, phz, c2, c3, qx, qy, qz, vx, vy, vz):
+    """``(dv/domega)^T q = -t J_r(phi) (q x v)`` for the ray ``v = exp([phi]x) b``."""
+    rx = qy * vz - qz * vy
+    ry = qz * vx - qx * vz
+    rz = qx * vy - qy * vx
+    sx = phy * rz - phz * ry
+    sy = phz * rx - phx * rz
+    sz = phx * ry - phy * rx
+    ux = phy * sz - phz * sy
+    uy = phz * sx - phx * sz
+    uz = phx * sy - phy * sx
+    return -ti * (rx - c2 * sx + c3 * ux), -ti * (ry - c2 * sy + c3 * uy), -ti * (rz - c2 * sz + c3 * uz)
+
+
+@kernel
+def _box(x, y, rad, width, height):
+    """Pixel box (x0, x1, y0, y1) of the support of an event at (x, y); empty if x0 > x1."""
+    if not (x > -rad - 1.0 and x < width + rad and y > -rad - 1.0 and y < height + rad):
+        return 1, 0, 1, 0
+    x0 = max(0, int(math.ceil(x - rad)))
+    x1 = min(width - 1, int(math.floor(x + rad)))
+    y0 = max(0, int(math.ceil(y - rad)))
+    y1 = min(height - 1, int(math.floor(y + rad)))
+    return x0, x1, y0, y1
+
+
+@kernel
+def _warp_event(bearings, i, ti, wx, wy, wz, fx, fy, cx, cy, rad, width, height, ev):
+    """Warp event i, store its scratch row; returns (inside, x0, x1, y0, y1)."""
+    vx, vy, vz, c2, c3 = _rotate(bearings[i, 0], bearings[i, 1], bearings[i, 2],
+                                 wx * ti, wy * ti, wz * ti)
+    if vz <= 0.0:
+        return False, 1, 0, 1, 0
+    x = fx * vx / vz + cx
+    y = fy * vy / vz + cy
+    x0, x1, y0, y1 = _box(x, y, rad, width, height)
+    if x0 > x1 or y0 > y1:
+        return False, x0, x1, y0, y1
+    ev[i, _X], ev[i, _Y], ev[i, _C2], ev[i, _C3] = x, y, c2, c3
+    ev[i, _VX], ev[i, _VY], ev[i, _VZ] = vx, vy, vz
+    return True, x0, x1, y0, y1
+
+
+@kernel
+def _start_exps(i, x, y, x0, y0, inv2s2, ev):
+    """First exponentials and ratios of the box along x and y (stored in ev)."""
+    dx0 = x0 - x
+    dy0 = y0 - y
+    ev[i, _EX] = math.exp(-dx0 * dx0 * inv2s2)
+    ev[i, _RX] = math.exp(-(2.0 * dx0 + 1.0) * inv2s2)
+    ev[i, _EY] = math.exp(-dy0 * dy0 * inv2s2)
+    ev[i, _RY] = math.exp(-(2.0 * dy0 + 1.0) * inv2s2)
+
+
+@kernel
+def _columns(i, x, x0, x1, kstep, ev, ex, dxs, dx2):
+    """ex[k] = exp(-dx_k^2/2s^2), dxs[k] = dx_k, dx2[k] = dx_k^2 for the box columns x0 + k."""
+    e = ev[i, _EX]
+    r = ev[i, _RX]
+    for k in range(x1 - x0 + 1):
+        ex[k] = e
+        d = (x0 + k) - x
+        dxs[k] = d
+        dx2[k] = d * d
+        e *= r
+        r *= kstep
+
+
+@kernel
+def _splat(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, img, ev, ok):
+    """Pass 1: warp every event and splat the C1 kernel into img ((H, W) float64)."""
+    height, width = img.shape
+    n = t.shape[0]
+    rad = 3.0 * sigma
+    r2 = rad * rad
+    inv2s2 = 0.5 / (sigma * sigma)
+    kstep = math.exp(-1.0 / (sigma * sigma))
+    invz = _norm(sigma)
+    c0 = _C0
+    m = int(math.floor(2.0 * rad)) + 3
+    ex = np.empty(m)
+    dxs = np.empty(m)
+    dx2 = np.empty(m)
+    ax = np.empty(m)
+    img[:, :] = 0.0
+    for i in range(n):
+        ti = t[i]
+        inside, x0, x1, y0, y1 = _warp_event(bearings, i, ti, wx, wy, wz, fx, fy, cx, cy,
+                                             rad, width, height, ev)
+        ok[i] = inside
+        if not inside:
+            continue
+        x = ev[i, _X]
+        y = ev[i, _Y]
+        _start_exps(i, x, y, x0, y0, inv2s2, ev)
+        _columns(i, x, x0, x1, kstep, ev, ex, dxs, dx2)
+        nk = x1 - x0 + 1
+        for k in range(nk):
+            ax[k] = c0 * dx2[k] * inv2s2 * invz
+        ey = ev[i, _EY] * invz
+        ry = ev[i, _RY]
+        for py in range(y0, y1 + 1):
+            dy = py - y
+            dy2 = dy * dy
+            ay = c0 * (dy2 * inv2s2 - 5.5) * invz
+            row = img[py]
+            for k in range(nk):
+                v = ey * ex[k] + (ax[k] + ay)
+                if dx2[k] + dy2 > r2:
+                    v = 0.0
+                row[x0 + k] += v
+            ey *= ry
+            ry *= kstep
+
+
+@kernel
+def _weights(img, reward):
+    """Objective from the image; img is overwritten by W_j = dObjective/dH_j."""
+    height, width = img.shape
+    p = float(width * height)
+    total = 0.0
+    for k in range(height):
+        for c_ in range(width):
+            total += img[k, c_]
+    mu = total / p
+    var = 0.0
+    extra = 0.0
+    for k in range(height):
+        for c_ in range(width):
+            h = img[k, c_]
+            d = h - mu
+            var += d * d
+            w = 2.0 * d / p
+            if reward:
+                eh = math.exp(h)
+                emh = math.exp(-h)
+                extra += eh + emh
+                w += (eh - emh) / p
+            img[k, c_] = w
+    value = var / p
+    if reward:
+        value += extra / p
+    return value
+
+
+@kernel
+def _value(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, reward, img, ev, ok):
+    """Objective only (img: on exit the pixel weights W)."""
+    _splat(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, img, ev, ok)
+    return _weights(img, reward)
+
+
+@kernel
+def _value_grad(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, reward, img, ev, ok, grad):
+    """Objective and its exact gradient (grad: float64 (3,) output)."""
+    _splat(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, img, ev, ok)
+    value = _weights(img, reward)
+    height, width = img.shape
+    n = t.shape[0]
+    rad = 3.0 * sigma
+    r2 = rad * rad
+    kstep = math.exp(-1.0 / (sigma * sigma))
+    scale = _norm(sigma) / (sigma * sigma)
+    c0 = _C0
+    m = int(math.floor(2.0 * rad)) + 3
+    ex = np.empty(m)
+    dxs = np.empty(m)
+    dx2 = np.empty(m)
+    gx = gy = gz = 0.0
+    for i in range(n):
+        if not ok[i]:
+            continue
+        x = ev[i, _X]
+        y = ev[i, _Y]
+        x0, x1, y0, y1 = _box(x, y, rad, width, height)
+        _columns(i, x, x0, x1, kstep, ev, ex, dxs, dx2)
+        ey = ev[i, _EY]
+        ry = ev[i, _RY]
+        ax = 0.0
+        ay = 0.0
+        nk = x1 - x0 + 1
+        for py in range(y0, y1 + 1):
+            dy = py - y
+            dy2 = dy * dy
+            sx = 0.0
+            sr = 0.0
+            row = img[py]
+            for k in range(nk):
+                c = row[x0 + k] * (ey * ex[k] - c0)
+                if dx2[k] + dy2 > r2:
+                    c = 0.0
+                sx += c * dxs[k]
+                sr += c
+            ax += sx
+            ay += sr * dy
+            ey *= ry
+            ry *= kstep
+        if ax == 0.0 and ay == 0.0:
+            continue
+        ax *= scale
+        ay *= scale
+        vx, vy, vz = ev[i, _VX], ev[i, _VY], ev[i, _VZ]
+        iz = 1.0 / vz
+        qx = ax * fx * iz
+        qy = ay * fy * iz
+        qz = -(ax * fx * vx + ay * fy * vy) * iz * iz
+        ti = t[i]
+        a, b, c = _chain(ti, wx * ti, wy * ti, wz * ti, ev[i, _C2], ev[i, _C3],
+                         qx, qy, qz, vx, vy, vz)
+        gx, gy, gz = gx + a, gy + b, gz + c
+    grad[0], grad[1], grad[2] = gx, gy, gz
+    return value
+
+
+@kernel
+def _value_grad_hess(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, reward, img, gimg, ev, ok,
+                     grad, hess):
+    """Objective, exact gradient and the Hessian without the warp-curvature term.
+
+    ``gimg``: float64 (H, W, 3) scratch (dH_j/domega); ``grad`` (3,) and ``hess`` (3, 3):
+    float64 outputs.
+    """
+    height, width = img.shape
+    n = t.shape[0]
+    rad = 3.0 * sigma
+    r2 = rad * rad
+    inv2s2 = 0.5 / (sigma * sigma)
+    kstep = math.exp(-1.0 / (sigma * sigma))
+    invz = _norm(sigma)
+    inv_s2 = 1.0 / (sigma * sigma)
+    scale = invz * inv_s2
+    c0 = _C0
+    m = int(math.floor(2.0 * rad)) + 3
+    ex = np.empty(m)
+    dxs = np.empty(m)
+    dx2 = np.empty(m)
+    ax_ = np.empty(m)
+    cj = np.empty((m, 3))
+    img[:, :] = 0.0
+    gimg[:, :, :] = 0.0
+    # ---- pass 1: warp, Jacobian rows, splat H and dH/domega
+    for i in range(n):
+        ti = t[i]
+        inside, x0, x1, y0, y1 = _warp_event(bearings, i, ti, wx, wy, wz, fx, fy, cx, cy,
+                                             rad, width, height, ev)
+        ok[i] = inside
+        if not inside:
+            continue
+        x = ev[i, _X]
+        y = ev[i, _Y]
+        vx, vy, vz = ev[i, _VX], ev[i, _VY], ev[i, _VZ]
+        iz = 1.0 / vz
+        phx, phy, phz = wx * ti, wy * ti, wz * ti
+        c2, c3 = ev[i, _C2], ev[i, _C3]
+        j0x, j0y, j0z = _chain(ti, phx, phy, phz, c2, c3, fx * iz, 0.0, -fx * vx * iz * iz, vx, vy, vz)
+        j1x, j1y, j1z = _chain(ti, phx, phy, phz, c2, c3, 0.0, fy * iz, -fy * vy * iz * iz, vx, vy, vz)
+        ev[i, _J0X], ev[i, _J0Y], ev[i, _J0Z] = j0x, j0y, j0z
+        ev[i, _J1X], ev[i, _J1Y], ev[i, _J1Z] = j1x, j1y, j1z
+        _start_exps(i, x, y, x0, y0, inv2s2, ev)
+        _columns(i, x, x0, x1, kstep, ev, ex, dxs, dx2)
+        nk = x1 - x0 + 1
+        for k in range(nk):
+            ax_[k] = c0 * dx2[k] * inv2s2 * invz
+            cj[k, 0] = dxs[k] * j0x
+            cj[k, 1] = dxs[k] * j0y
+            cj[k, 2] = dxs[k] * j0z
+        ey = ev[i, _EY]
+        ry = ev[i, _RY]
+        for py in range(y0, y1 + 1):
+            dy = py - y
+            dy2 = dy * dy
+            ay = c0 * (dy2 * inv2s2 - 5.5) * invz
+            eyz, eys, c0s = ey * invz, ey * scale, c0 * scale
+            r0, r1, r2_ = dy * j1x, dy * j1y, dy * j1z
+            row = img[py]
+            grow = gimg[py]
+            for k in range(nk):
+                e = ex[k]
+                v = eyz * e + (ax_[k] + ay)
+                kk = eys * e - c0s
+                if dx2[k] + dy2 > r2:
+                    v = 0.0
+                    kk = 0.0
+                px = x0 + k
+                row[px] += v
+                grow[px, 0] += kk * (cj[k, 0] + r0)
+                grow[px, 1] += kk * (cj[k, 1] + r1)
+                grow[px, 2] += kk * (cj[k, 2] + r2_)
+            ey *= ry
+            ry *= kstep
+    # ---- objective, weights W_j, Gauss-Newton part of the Hessian
+    p = float(width * height)
+    total = 0.0
+    for k in range(height):
+        for c_ in range(width):
+            total += img[k, c_]
+    mu = total / p
+    var = extra = s0 = s1 = s2 = 0.0
+    h00 = h01 = h02 = h11 = h12 = h22 = 0.0
+    for k in range(height):
+        for c_ in range(width):
+            h = img[k, c_]
+            d = h - mu
+            var += d * d
+            w = 2.0 * d / p
+            dd = 2.0 / p
+            if reward:
+                eh = math.exp(h)
+                emh = math.exp(-h)
+                extra += eh + emh
+                w += (eh - emh) / p
+                dd += (eh + emh) / p
+            img[k, c_] = w
+            g0, g1, g2 = gimg[k, c_, 0], gimg[k, c_, 1], gimg[k, c_, 2]
+            s0, s1, s2 = s0 + g0, s1 + g1, s2 + g2
+            h00, h01, h02 = h00 + dd * g0 * g0, h01 + dd * g0 * g1, h02 + dd * g0 * g2
+            h11, h12, h22 = h11 + dd * g1 * g1, h12 + dd * g1 * g2, h22 + dd * g2 * g2
+    value = var / p
+    if reward:
+        value += extra / p
+    q = 2.0 / (p * p)
+    h00, h01, h02 = h00 - q * s0 * s0, h01 - q * s0 * s1, h02 - q * s0 * s2
+    h11, h12, h22 = h11 - q * s1 * s1, h12 - q * s1 * s2, h22 - q * s2 * s2
+    # ---- pass 2: per event a_i = sum_j W_j grad_u g, B_i = sum_j W_j hess_u g
+    gx = gy = gz = 0.0
+    for i in range(n):
+        if not ok[i]:
+            continue
+        x = ev[i, _X]
+        y = ev[i, _Y]
+        x0, x1, y0, y1 = _box(x, y, rad, width, height)
+        _columns(i, x, x0, x1, kstep, ev, ex, dxs, dx2)
+        nk = x1 - x0 + 1
+        ey = ev[i, _EY]
+        ry = ev[i, _RY]
+        ax = ay = bxx = bxy = byy = btr = 0.0
+        for py in range(y0, y1 + 1):
+            dy = py - y
+            dy2 = dy * dy
+            sx = sr = sxx = sxe = se = 0.0
+            row = img[py]
+            for k in range(nk):
+                wv = row[x0 + k]
+                if dx2[k] + dy2 > r2:
+                    wv = 0.0
+                e = wv * (ey * ex[k])
+                c = e - wv * c0
+                dx = dxs[k]
+                sx += c * dx
+                sr += c
+                sxx += e * dx * dx
+                sxe += e * dx
+                se += e
+            ax += sx
+            ay += sr * dy
+            bxx += sxx
+            bxy += sxe * dy
+            byy += se * dy2
+            btr += sr
+            ey *= ry
+            ry *= kstep
+        ax *= scale
+        ay *= scale
+        # B = scale * (inv_s2 * sum W E d d^T - sum W (E - c0) I)
+        bxx = scale * (inv_s2 * bxx - btr)
+        bxy = scale * inv_s2 * bxy
+        byy = scale * (inv_s2 * byy - btr)
+        j0x, j0y, j0z = ev[i, _J0X], ev[i, _J0Y], ev[i, _J0Z]
+        j1x, j1y, j1z = ev[i, _J1X], ev[i, _J1Y], ev[i, _J1Z]
+        gx += ax * j0x + ay * j1x
+        gy += ax * j0y + ay * j1y
+        gz += ax * j0z + ay * j1z
+        # J^T B J
+        b0x, b0y, b0z = bxx * j0x + bxy * j1x, bxx * j0y + bxy * j1y, bxx * j0z + bxy * j1z
+        b1x, b1y, b1z = bxy * j0x + byy * j1x, bxy * j0y + byy * j1y, bxy * j0z + byy * j1z
+        h00, h01, h02 = h00 + j0x * b0x + j1x * b1x, h01 + j0x * b0y + j1x * b1y, h02 + j0x * b0z + j1x * b1z
+        h11, h12, h22 = h11 + j0y * b0y + j1y * b1y, h12 + j0y * b0z + j1y * b1z, h22 + j0z * b0z + j1z * b1z
+    grad[0], grad[1], grad[2] = gx, gy, gz
+    hess[0, 0], hess[0, 1], hess[0, 2] = h00, h01, h02
+    hess[1, 0], hess[1, 1], hess[1, 2] = h01, h11, h12
+    hess[2, 0], hess[2, 1], hess[2, 2] = h02, h12, h22
+    return value

@@ -1,0 +1,497 @@
+"""The smooth objective H_c with the C1 cut Gaussian, and its fast local ascent.
+
+Kernel (issue 10, item 1): with ``q = d^2 / sigma^2``,
+
+    g(d) = [exp(-q/2) - e^(-9/2) (1 + (9 - q)/2)] / (pi sigma^2 (2 - 31.25 e^(-9/2)))
+
+for ``d <= 3 sigma`` and 0 beyond: unit mass over the plane, and value and slope both zero
+at the cut, so the image, the contrast and the reward are continuously differentiable in
+``omega`` (no jumps where a pixel centre crosses a support circle, unlike the truncated
+Gaussian that the continuous image used up to commit 046c6b5). It is the kernel of
+:func:`cm_bnb_ros.core.images.continuous_image`, and :func:`cm_bnb_ros.core.local.solve_local`
+(CMGD / CMRW) runs :func:`smooth_ascent`.
+
+Image ``H_j = sum_i g(x_j - u'_i(omega))`` over all ``P = width * height`` pixel centres
+``x_j`` (integer coordinates), with ``u'_i = pi(K exp([omega t_i]x) b_i)`` the warp of
+:mod:`cm_bnb_ros.core.warp` (``t_i`` as the :class:`~cm_bnb_ros.core.problem.Problem` holds
+them, i.e. relative to its reference time). Events warped behind the camera, and events
+whose support misses the image, count nowhere; an event near the border adds only the part
+of its kernel that falls on pixel centres of the image.
+
+Objectives (``method``): ``"gd"`` the contrast ``C = (1/P) sum_j (H_j - mu)^2`` (the
+variance over all pixels, as :func:`cm_bnb_ros.core.images.image_contrast`), ``"rw"`` the
+reward ``Rw = C + (1/P) sum_j (exp(-H_j) + exp(H_j))`` (CMRW, Stoffregen & Kleeman).
+
+Derivatives: the gradient is exact (the rotation's derivative through ``J_r`` as
+derived in :mod:`._smooth_kernels`; ``grad_u g = (exp(-q/2) - e^-4.5) (x_j - u) /
+(sigma^2 Z)``). The Hessian used for Newton steps is exact except for the warp-curvature
+term ``sum_i a_i . d^2 u'_i / domega^2`` (``a_i = sum_j W_j grad_u g``), which is of relative
+size ``~ sigma / f`` (0.5 % for a DAVIS240C); it only shapes the steps, the optimum is
+defined by the exact gradient.
+
+Cost: one fused numba call per evaluation (warp + splat + gather); two exponentials per
+axis and event (separable kernel, see :mod:`._smooth_kernels`), float64 accumulation.
+
+:func:`smooth_ascent` maximises the objective from a start omega by a trust-region
+Newton method (saddle-free: the Hessian's eigenvalues are taken in absolute value) with one
+fused evaluation per trial point, chord steps (no new Hessian) close to the optimum and,
+from a cold start, a presolve on a subsample of the events. test/core/test_smooth.py holds
+a plain numpy reference of the image and objectives.
+
+``mode="blurred"`` swaps in an APPROXIMATE objective (:mod:`._smooth_blur`: a quadratic
+B-spline splat, then a separable Gaussian blur): a different, cheaper kernel of about the
+same width, whose optimum lies ~0.2-0.9 deg/s from the exact one on 15k-50k-event windows
+(bench/results/local.md). It is never the exact objective; ``mode`` is in every result.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from cm_bnb_ros.core import _smooth_kernels as _k
+from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.errors import InputError, SolverError
+
+__all__ = [
+    "SMOOTH_METHODS", "SMOOTH_MODES", "cut_gaussian", "smooth_image", "smooth_objective",
+    "smooth_objective_and_grad", "smooth_objective_grad_hess", "omega_scale", "smooth_ascent",
+    "warm_up",
+]
+
+#: ``"gd"``: the contrast (CMGD); ``"rw"``: the reward (CMRW).
+SMOOTH_METHODS = ("gd", "rw")
+#: ``"exact"``: the C1 cut Gaussian; ``"blurred"``: the APPROXIMATE spline-splat-then-blur
+#: objective of :mod:`._smooth_blur` (another, cheaper kernel; its optimum differs slightly).
+SMOOTH_MODES = ("exact", "blurred")
+_E45 = math.exp(-4.5)
+_SIGMA_MAX = 50.0
+
+
+# ----------------------------------------------------------------------------- checks
+def _check_problem(problem: Any) -> Problem:
+    if not isinstance(problem, Problem):
+        raise InputError(f"problem must be a cm_bnb_ros.core.problem.Problem; got {type(problem).__name__}")
+    return problem
+
+
+def _check_sigma(sigma: Any) -> float:
+    try:
+        s = float(sigma)
+    except (TypeError, ValueError):
+        raise InputError(f"sigma must be a number of pixels; got {sigma!r}") from None
+    if isinstance(sigma, bool) or not (math.isfinite(s) and 0 < s <= _SIGMA_MAX):
+        raise InputError(f"sigma must be a kernel bandwidth in (0, {_SIGMA_MAX:g}] pixels; got {sigma!r}")
+    return s
+
+
+def _check_method(method: Any) -> bool:
+    if not isinstance(method, str) or method not in SMOOTH_METHODS:
+        raise InputError(f"method must be one of {', '.join(SMOOTH_METHODS)} (gd: contrast, "
+                         f"rw: reward); got {method!r}")
+    return method == "rw"
+
+
+def _workspace(problem: Any, sigma: Any, method: Any, mode: Any, shared: bool = False):
+    """A validated evaluator (``value``, ``value_grad``, ``full``) of the objective."""
+    problem = _check_problem(problem)
+    reward = _check_method(method)
+    s = _check_sigma(sigma)
+    if mode == "exact":
+        return _Workspace(problem, s, reward, shared=shared)
+    if mode != "blurred":
+        raise InputError(f"mode must be one of {', '.join(SMOOTH_MODES)} (exact: the C1 cut Gaussian; "
+                         f"blurred: an approximation of it); got {mode!r}")
+    if not s > 0.5:
+        raise InputError(f"mode 'blurred' needs sigma > 0.5 px (its spline alone has variance 1/4); "
+                         f"got {sigma!r}")
+    from cm_bnb_ros.core._smooth_blur import BlurWorkspace
+
+    return BlurWorkspace(problem, s, reward)
+
+
+def _check_vec3(name: str, value: Any) -> np.ndarray:
+    try:
+        w = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be 3 finite numbers (rad/s); got {value!r}") from None
+    if w.shape != (3,) or not np.all(np.isfinite(w)):
+        raise InputError(f"{name} must be 3 finite numbers (rad/s); got {value!r}")
+    return w
+
+
+def _check_positive(name: str, value: Any, *, allow_zero: bool = False, allow_inf: bool = False,
+                    unit: str = "") -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number{unit}; got {value!r}") from None
+    ok = (v >= 0 if allow_zero else v > 0) and (math.isfinite(v) or (allow_inf and v == math.inf))
+    if isinstance(value, bool) or not ok:
+        what = "non-negative" if allow_zero else "positive"
+        raise InputError(f"{name} must be a {what}{'' if allow_inf else ' finite'} number{unit}; "
+                         f"got {value!r}")
+    return v
+
+
+# ----------------------------------------------------------------------------- evaluation
+_SCRATCH = threading.local()
+
+
+def _scratch(height: int, width: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """This thread's reusable scratch (img, gimg, ev[:n], ok[:n]); it grows to the largest
+    window seen (fresh arrays cost page faults: ~0.5 ms per 15k-event evaluation)."""
+    have = getattr(_SCRATCH, "arrays", None)
+    if have is None or have[0].shape != (height, width) or have[2].shape[0] < n:
+        m = max(n, 0 if have is None or have[0].shape != (height, width) else have[2].shape[0])
+        have = (np.empty((height, width)), np.empty((height, width, 3)), np.empty((m, _k._NEV)),
+                np.empty(m, np.bool_))
+        _SCRATCH.arrays = have
+    return have[0], have[1], have[2][:n], have[3][:n]
+
+
+class _Workspace:
+    """Scratch arrays and kernel arguments of one problem (reused across evaluations).
+
+    ``shared=True`` takes this thread's scratch (:func:`_scratch`): only one such workspace
+    may be in use at a time, and nothing of it may be handed to a caller.
+    """
+
+    def __init__(self, problem: Problem, sigma: float, reward: bool, hessian: bool = True,
+                 shared: bool = False) -> None:
+        cam = problem.camera
+        n = problem.n_events
+        self.b = np.ascontiguousarray(problem.bearings, np.float64)
+        self.t = np.ascontiguousarray(problem.t, np.float64)
+        self.args = (cam.fx, cam.fy, cam.cx, cam.cy, sigma, reward)
+        if shared:
+            self.img, self.gimg, self.ev, self.ok = _scratch(cam.height, cam.width, n)
+        else:
+            self.img = np.empty((cam.height, cam.width), np.float64)
+            self.gimg = np.empty((cam.height, cam.width, 3), np.float64) if hessian else None
+            self.ev = np.empty((n, _k._NEV), np.float64)
+            self.ok = np.empty(n, np.bool_)
+        self.grad = np.zeros(3, np.float64)
+        self.hess = np.zeros((3, 3), np.float64)
+        self.evaluations = 0
+
+    def value(self, w: np.ndarray) -> float:
+        self.evaluations += 1
+        return float(_k._value(self.b, self.t, float(w[0]), float(w[1]), float(w[2]),
+                               *self.args, self.img, self.ev, self.ok))
+
+    def value_grad(self, w: np.ndarray) -> tuple[float, np.ndarray]:
+        self.evaluations += 1
+        v = _k._value_grad(self.b, self.t, float(w[0]), float(w[1]), float(w[2]),
+                           *self.args, self.img, self.ev, self.ok, self.grad)
+        return float(v), self.grad.copy()
+
+    def full(self, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        self.evaluations += 1
+        v = _k._value_grad_hess(self.b, self.t, float(w[0]), float(w[1]), float(w[2]),
+                                *self.args, self.img, self.gimg, self.ev, self.ok, self.grad,
+                                self.hess)
+        return float(v), self.grad.copy(), self.hess.copy()
+
+
+def cut_gaussian(d: Any, sigma: float = 1.0) -> np.ndarray:
+    """The C1 cut Gaussian ``g(d)`` (see the module docstring) at distances ``d``: the
+    kernel of :func:`cm_bnb_ros.core.images.cut_gaussian` with its cut at 3 sigma.
+
+    Args:
+        d: array-like of distances, pixels (any shape; the sign is ignored).
+        sigma: bandwidth, pixels, in (0, 50].
+
+    Returns:
+        float64 array of d's shape, 1/pixel^2 (0 where ``|d| >= 3 sigma``).
+    """
+    from cm_bnb_ros.core.images import cut_gaussian as _images_cut_gaussian
+
+    return _images_cut_gaussian(np.abs(np.asarray(d, np.float64)), _check_sigma(sigma), 3.0)
+
+
+def smooth_image(problem: Problem, omega: Any, sigma: float = 1.0) -> np.ndarray:
+    """The image ``H(.; omega)`` of the C1 cut Gaussian: float64 (height, width).
+
+    Raises:
+        InputError: not a Problem, a non-finite omega (rad/s) or a bad sigma.
+    """
+    problem = _check_problem(problem)
+    w = _check_vec3("omega", omega)
+    ws = _Workspace(problem, _check_sigma(sigma), False, hessian=False)
+    _k._splat(ws.b, ws.t, w[0], w[1], w[2], *ws.args[:5], ws.img, ws.ev, ws.ok)
+    return ws.img
+
+
+def smooth_objective(problem: Problem, omega: Any, *, method: str = "gd", sigma: float = 1.0,
+                     mode: str = "exact") -> float:
+    """The contrast (``method="gd"``) or the reward (``"rw"``) of the C1 image at omega
+    (``mode="exact"``), or of the approximate blurred image (``"blurred"``).
+
+    Raises:
+        InputError: not a Problem, an unknown method or mode, a non-finite omega or a bad
+            sigma (``"blurred"`` needs sigma > 0.5).
+    """
+    return _workspace(problem, sigma, method, mode).value(_check_vec3("omega", omega))
+
+
+def smooth_objective_and_grad(problem: Problem, omega: Any, *, method: str = "gd",
+                              sigma: float = 1.0, mode: str = "exact") -> tuple[float, np.ndarray]:
+    """Objective and its exact gradient: ``(float, float64 (3,))``, per rad/s.
+
+    Same arguments and errors as :func:`smooth_objective`.
+    """
+    return _workspace(problem, sigma, method, mode).value_grad(_check_vec3("omega", omega))
+
+
+def smooth_objective_grad_hess(problem: Problem, omega: Any, *, method: str = "gd", sigma: float = 1.0,
+                               mode: str = "exact") -> tuple[float, np.ndarray, np.ndarray]:
+    """Objective, exact gradient (3,) and the Newton Hessian (3, 3) (exact but for the
+    warp-curvature term, see the module docstring). Same arguments and errors as
+    :func:`smooth_objective`."""
+    return _workspace(problem, sigma, method, mode).full(_check_vec3("omega", omega))
+
+
+# ----------------------------------------------------------------------------- optimiser
+def omega_scale(problem: Problem, sigma: float) -> float:
+    """Angular-velocity change (rad/s) that moves the event farthest in time by ~sigma."""
+    cam = problem.camera
+    t_max = float(np.max(np.abs(problem.t))) if problem.n_events else 0.0
+    if not (t_max > 0):
+        return 1.0
+    return sigma / (max(cam.fx, cam.fy) * t_max)
+
+
+def _newton_step(g: np.ndarray, hess: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Saddle-free Newton ascent step ``sum_k v_k (v_k . g) / |lambda_k|`` and the matrix
+    ``V |Lambda| V^T`` of its model; whether the Hessian is negative definite."""
+    lam, vec = np.linalg.eigh(0.5 * (hess + hess.T))
+    mag = np.abs(lam)
+    floor = max(float(mag.max()) * 1e-8, 1e-300)
+    mag = np.maximum(mag, floor)
+    step = vec @ ((vec.T @ g) / mag)
+    return step, (vec * mag) @ vec.T, bool(np.all(lam < 0))
+
+
+class _Run:
+    """State of one trust-region Newton run (see :func:`smooth_ascent`)."""
+
+    def __init__(self, ws: _Workspace, w0: np.ndarray, *, xtol: float, gtol: float,
+                 max_evaluations: int, deadline: float, time_limit: float, radius: float,
+                 reuse: float, h: float, reward: bool) -> None:
+        self.ws, self.xt, self.gt, self.max_ev = ws, xtol, gtol, max_evaluations
+        self.deadline, self.tl, self.radius, self.reuse = deadline, time_limit, radius, reuse
+        self.stop_radius = max(xtol, 1e-12 * h)
+        f, g, hess = ws.full(w0)
+        if not (math.isfinite(f) and np.all(np.isfinite(g)) and np.all(np.isfinite(hess))):
+            raise SolverError(
+                f"the {'reward' if reward else 'contrast'} is not finite at the start omega="
+                f"{w0.tolist()} (the reward's exp(H) overflows for pixels with H > ~709); use "
+                "method='gd', a larger sigma, or fewer events")
+        self.w, self.f, self.g, self.hess, self.f0 = w0.copy(), f, g, hess, f
+        self.iterations, self.n_hess, self.converged, self.message = 0, 1, False, ""
+
+    def run(self) -> "_Run":
+        ws = self.ws
+        since_full = 0.0  # distance moved since the Hessian was evaluated
+        while True:
+            if self.gt > 0 and float(np.max(np.abs(self.g))) <= self.gt:
+                self.converged, self.message = True, f"gradient below gtol={self.gt:g}"
+                return self
+            p, model, concave = _newton_step(self.g, self.hess)
+            pn = float(np.linalg.norm(p))
+            if concave and pn <= self.xt:
+                self.converged, self.message = True, f"Newton step {pn:.3g} rad/s <= xtol"
+                return self
+            if not (pn > 0):
+                self.converged, self.message = True, "zero gradient"
+                return self
+            if ws.evaluations >= self.max_ev:
+                self.message = f"evaluation limit ({self.max_ev}) reached"
+                return self
+            if time.perf_counter() > self.deadline:
+                self.message = f"time limit ({self.tl:g} s) reached"
+                return self
+            d = p * min(1.0, self.radius / pn)
+            dn = float(np.linalg.norm(d))
+            pred = float(self.g @ d - 0.5 * d @ model @ d)
+            chord = concave and since_full + dn <= self.reuse
+            if chord:  # a short step: keep the Hessian, it barely changes there (a chord step)
+                f1, g1 = ws.value_grad(self.w + d)
+                h1 = self.hess
+            else:
+                f1, g1, h1 = ws.full(self.w + d)
+                self.n_hess += 1
+            ok = math.isfinite(f1) and np.all(np.isfinite(g1)) and np.all(np.isfinite(h1))
+            rho = (f1 - self.f) / pred if ok and pred > 0 else -1.0
+            if ok and f1 > self.f and rho > 1e-4:
+                self.w, self.f, self.g, self.hess = self.w + d, f1, g1, h1
+                self.iterations += 1
+                since_full = since_full + dn if chord else 0.0
+                if rho > 0.75 and dn >= 0.99 * self.radius:
+                    self.radius *= 2.0
+                elif rho < 0.25:
+                    self.radius = 0.5 * dn
+                if dn <= self.xt:
+                    self.converged, self.message = True, f"step {dn:.3g} rad/s <= xtol"
+                    return self
+            else:
+                self.radius = 0.25 * dn
+                if self.radius < self.stop_radius:
+                    self.converged = True
+                    self.message = (f"no ascent within {self.radius:.3g} rad/s of the current "
+                                    "point (a numerical local maximum)")
+                    return self
+
+
+def _subsample(problem: Problem, m: int) -> Problem:
+    """Every k-th event (k = N // m), so the subsample keeps the events' time spread."""
+    k = max(1, problem.n_events // m)
+    return Problem(camera=problem.camera, bearings=np.ascontiguousarray(problem.bearings[::k]),
+                   t=np.ascontiguousarray(problem.t[::k]), n_total=problem.n_total,
+                   t_offset=problem.t_offset)
+
+
+def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", sigma: float = 1.0,
+                  max_evaluations: int = 60, gtol: float = 0.0, xtol: float = 1e-6,
+                  time_limit: float = math.inf, r_max: float | None = None,
+                  initial_radius: float | None = None, hessian_reuse: float = 0.02,
+                  presolve_events: int | None = None, mode: str = "exact") -> dict:
+    """Maximise the C1 objective locally from ``start`` (trust-region saddle-free Newton).
+
+    Each trial point costs one fused evaluation (with the Hessian, except for chord steps,
+    see ``hessian_reuse``). At the current point the step is
+    ``p = sum_k v_k (v_k . g) / |lambda_k|`` (eigenpairs of the Newton Hessian), cut to the
+    trust radius; the trial is accepted when it increases the objective by more than 1e-4
+    of the model's prediction (then the radius doubles if the step was cut and the model
+    was good, ratio > 0.75, or halves if poor, < 0.25), else the radius becomes a quarter of
+    the step and the step is retried. Accepted steps never decrease the objective.
+
+    Presolve (cold starts): with ``presolve_events = m > 0`` and more than ``2 m`` events,
+    the same ascent first runs on every ``N // m``-th event, to ``xtol = 0.05 sigma /
+    (max(fx, fy) max|t|)``, and the run on all events starts from its result: the long,
+    non-concave way from a far start is then walked with cheap evaluations. The presolve
+    uses the exact kernel in either mode (on few events the blur's fixed per-image cost
+    dominates). The result is a local maximum of the full objective all the same (the final
+    run's tests decide).
+
+    Args:
+        problem: the window.
+        start: (3,) rad/s, the start omega (e.g. the previous window's estimate); default 0.
+        method: ``"gd"`` (contrast) or ``"rw"`` (reward).
+        sigma: kernel bandwidth, pixels, in (0, 50].
+        max_evaluations: evaluations on all events at most (an integer >= 1; the start's
+            included, a final one at a clipped point excluded); the presolve has its own
+            budget of as many.
+        gtol: converged when the largest gradient component is <= gtol (>= 0; 0: off).
+        xtol: converged when the Hessian is negative definite and the full Newton step is
+            <= xtol rad/s, when an accepted step is <= xtol, or when the trust radius falls
+            below xtol (no ascent found in it: a numerical local maximum). >= 0.
+        time_limit: seconds (> 0, may be inf), for the presolve and the run together,
+            checked before each evaluation after the first of each; the best point so far
+            is returned.
+        r_max: if given (> 0), the final omega is clipped radially onto ``|omega| <= r_max``
+            (the search itself is unconstrained) and the values are those at the clipped
+            point, as :func:`cm_bnb_ros.core.local.solve_local` does.
+        initial_radius: first trust radius, rad/s (> 0); default
+            ``2 sigma / (max(fx, fy) max|t|)`` (the latest event moves by ~2 sigma).
+        hessian_reuse: where the Hessian is negative definite and the trial point lies
+            within ``hessian_reuse * sigma / (max(fx, fy) max|t|)`` rad/s of the point where
+            the Hessian was last evaluated, the trial is evaluated without it and the next
+            step uses the old one (a chord step: the Hessian barely changes over such a
+            distance); >= 0, 0: a fresh Hessian at every trial.
+        presolve_events: events of the presolve (an integer >= 0, 0: none); default None =
+            2000 when ``start`` is None (a cold start), else 0.
+        mode: ``"exact"`` (the C1 cut Gaussian) or ``"blurred"`` (the APPROXIMATE objective
+            of :mod:`._smooth_blur`: spline splat then blur; cheaper per event, a slightly
+            different optimum; sigma > 0.5).
+
+    Returns:
+        dict with ``omega`` (float64 (3,), rad/s), ``value`` (the objective there),
+        ``gradient`` (3,), ``gradient_norm``, ``start``, ``start_value`` (the objective at
+        ``start``, None when a presolve ran), ``evaluations`` (kernel calls on all events,
+        the clipping one included), ``hessian_evaluations`` (those that also computed the
+        Hessian), ``presolve_evaluations`` (kernel calls on the presolve's subsample, 0
+        without one; each costs about ``m / N`` of a full one), ``iterations`` (accepted
+        steps), ``converged`` (bool), ``message``, ``clipped`` (bool), ``objective``
+        (``"contrast"``/``"reward"``), ``mode``, ``sigma`` and ``seconds``.
+
+    Raises:
+        InputError: a bad problem, start, method, mode, sigma, max_evaluations, gtol, xtol,
+            time_limit, r_max, initial_radius, hessian_reuse or presolve_events.
+        SolverError: the objective is not finite at the start (the reward's exp(H)
+            overflowing).
+    """
+    t_start = time.perf_counter()
+    ws = _workspace(problem, sigma, method, mode, shared=True)
+    reward, s = _check_method(method), _check_sigma(sigma)
+    w0 = np.zeros(3) if start is None else _check_vec3("start", start)
+    if (isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer))
+            or max_evaluations < 1):
+        raise InputError(f"max_evaluations must be an integer >= 1; got {max_evaluations!r}")
+    gt = _check_positive("gtol", gtol, allow_zero=True)
+    xt = _check_positive("xtol", xtol, allow_zero=True, unit=" (rad/s)")
+    tl = _check_positive("time_limit", time_limit, allow_inf=True, unit=" (seconds)")
+    rm = None if r_max is None else _check_positive("r_max", r_max, unit=" (rad/s)")
+    hr = _check_positive("hessian_reuse", hessian_reuse, allow_zero=True)
+    if presolve_events is None:
+        m = 2000 if start is None else 0
+    elif (isinstance(presolve_events, bool) or not isinstance(presolve_events, (int, np.integer))
+          or presolve_events < 0):
+        raise InputError(f"presolve_events must be an integer >= 0 (0: no presolve); "
+                         f"got {presolve_events!r}")
+    else:
+        m = int(presolve_events)
+    h = omega_scale(problem, s)
+    radius = 2.0 * h if initial_radius is None else _check_positive(
+        "initial_radius", initial_radius, unit=" (rad/s)")
+    deadline = time.perf_counter() + tl
+    opts = dict(gtol=gt, max_evaluations=int(max_evaluations), deadline=deadline, time_limit=tl,
+                radius=radius, reuse=hr * h, h=h, reward=reward)
+    n_pre = 0
+    w_run = w0
+    if m > 0 and problem.n_events > 2 * m:
+        sub = _workspace(_subsample(problem, m), s, method, "exact", shared=True)
+        pre = _Run(sub, w0, xtol=max(xt, 0.05 * h), **opts).run()
+        n_pre, w_run = sub.evaluations, pre.w
+        ws = _workspace(problem, s, method, mode, shared=True)  # the shared scratch again
+    r = _Run(ws, w_run, xtol=xt, **opts).run()
+    w, f, g = r.w, r.f, r.g
+    clipped = False
+    if rm is not None:
+        nrm = float(np.linalg.norm(w))
+        if nrm > rm:
+            w = w * (rm / nrm)
+            clipped = True
+            f, g = ws.value_grad(w)
+    return {
+        "omega": w, "value": float(f), "gradient": np.asarray(g, np.float64),
+        "gradient_norm": float(np.linalg.norm(g)), "start": w0,
+        "start_value": None if n_pre else float(r.f0),
+        "evaluations": int(ws.evaluations), "hessian_evaluations": int(r.n_hess),
+        "presolve_evaluations": int(n_pre), "iterations": int(r.iterations),
+        "converged": bool(r.converged), "message": r.message, "clipped": clipped,
+        "objective": "reward" if reward else "contrast", "mode": mode, "sigma": s,
+        "seconds": time.perf_counter() - t_start,
+    }
+
+
+def warm_up(modes: tuple[str, ...] = SMOOTH_MODES) -> None:
+    """Compile (or load from numba's on-disk cache) the kernels of ``modes`` on a tiny problem."""
+    from cm_bnb_ros.core.camera import CameraModel
+
+    cam = CameraModel(10.0, 10.0, 4.5, 4.5, 10, 10)
+    b = np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]])
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    p = Problem(camera=cam, bearings=b, t=np.array([0.0, 0.01]), n_total=2)
+    w = np.array([0.1, 0.2, 0.3])
+    for mode in modes:
+        for method in SMOOTH_METHODS:
+            ws = _workspace(p, 1.0, method, mode)
+            ws.value(w)
+            ws.value_grad(w)
+            ws.full(w)

@@ -61,6 +61,7 @@ setup(
         "rosbags",
         "mcap",
         "matplotlib",
+        "distributed",  # the Dask backend of the worker pool (cm-bnb estimate --scheduler)
     ],
     extras_require={
         "test": ["pytest", "hypothesis", "pytest-timeout", "ros-jazzy-ament-flake8",

@@ -5,9 +5,10 @@
 
 Needs launch / launch_ros: a ROS 2 Jazzy install, or the venv of scripts/setup.sh (which
 installs them from the vendored upstream sources). test/node/test_ros2_cli.py launches it
-with and without these arguments. On Ctrl-C launch sends SIGINT; the node finishes or
-reports its windows in flight within its shutdown_timeout_s (10 s in the shipped YAML),
-before launch's SIGTERM escalation (sigterm_timeout, 15 s) would end it.
+with and without these arguments. On Ctrl-C launch sends SIGINT; the node stops taking
+packets at once, finishes or reports its windows in flight within its shutdown_timeout_s
+(1 s in the shipped YAML) and exits 0, well before launch's SIGTERM escalation
+(sigterm_timeout, 15 s) would end it.
 """
 
 import os

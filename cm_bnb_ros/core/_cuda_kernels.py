@@ -6,9 +6,10 @@
 * :func:`_kernels` -- the device kernels, built (and ``numba.cuda`` imported) at the first
   call. Every kernel grid-strides over its work items (so any launch size is correct, and
   the simulator can run with a handful of threads); the float operations of the disc, the
-  bound and the image are those of the CPU kernels (:func:`~cm_bnb_ros.core.geometry._disc_of`
-  and :func:`~cm_bnb_ros.core.warp._rotate_one` are called as they are), so the results
-  differ only in the order in which atomics sum them.
+  bound and the image are those of the CPU kernels (the CPU's own ``njit`` functions
+  :func:`~cm_bnb_ros.core.geometry._disc_of`, :func:`~cm_bnb_ros.core.warp._rotate_one` and
+  ``cm_bnb_ros.core.images._cut_gaussian`` are called from the device code), so the results
+  differ only in the order in which the atomics and reductions sum them.
 
 Buffers: ``img`` float64 (rows * P,) one image row per box or candidate, all zero between
 launches (the reductions clear what they read); per-box ``cnt`` int32 / ``bmax``, ``bmin``

@@ -16,15 +16,17 @@ Gaussian ``exp(-d^2 / (2 sigma^2)) / (2 pi sigma^2)`` cut at ``truncate * sigma`
 (:func:`kernel_profile`) picks the one :func:`cm_bnb_ros.core.images.continuous_contrast`
 uses, so the bound always bounds the objective the search values.
 
-Device layout (numba-cuda; ``numba.cuda`` is imported and the kernels compile at the first
-use, never at import): the window's bearings (N, 3) and times (N,) stay on the device; a
-launch bounds up to ``batch`` boxes (centres (B, 3), half diagonals (B,)): a radius-statistics
-kernel over (box, event) pairs (trivial flag, bracket counts / min / max), a per-box plan
-kernel (block side), a splat kernel over (box, event) pairs adding each disc's ``g`` to the
-box's row of a (batch, P) float64 image with atomics (and its lower-bound mass), and a
-reduction kernel for ``S`` per box that clears the rows for the next launch. Candidate
-incumbents are valued on the device the same way (warp, splat the exact image, two-pass
-variance); the reported contrast is recomputed on the CPU.
+Device layout (numba-cuda; the kernels are in :mod:`._cuda_kernels`; ``numba.cuda`` is
+imported and they compile at the first use, never at import): the window's bearings (N, 3)
+and times (N,) stay on the device; a launch bounds up to ``batch`` boxes (centres (B, 3),
+half diagonals (B,)): a radius-statistics kernel over (box, event) pairs (trivial flag,
+bracket counts / min / max), a per-box plan kernel (block side), a splat kernel over (box,
+event) pairs adding each disc's ``g`` to the box's row of a (batch, P) float64 image with
+atomics (and its lower-bound mass), and a reduction kernel (one thread block per box) for
+``S`` that clears the rows for the next launch. Candidate incumbents are valued on the
+device the same way (warp, splat the exact image, two-pass variance) to screen them; an
+incumbent is always valued on the CPU. The device buffers are kept between windows of the
+same size (one solve at a time per process).
 
 :func:`solve_bnb_cuda` is the search of :func:`cm_bnb_ros.core.bnb.solve_bnb` (same
 tolerances, limits, primal heuristics, ball handling, ``min(child, parent)`` bounds and
@@ -156,6 +158,8 @@ class CudaContinuousBounder:
         block: ``"auto"`` (median disc radius rule) or a fixed positive int (pixels).
         auto_radius: median radius (pixels) up to which ``"auto"`` uses single pixels.
         config: :class:`CudaConfig`.
+
+    The device buffers are shared by the bounders of one process (one at a time).
 
     Raises:
         ConfigError: no usable CUDA device (:func:`cm_bnb_ros.core.device.resolve_device`).
@@ -343,7 +347,9 @@ def solve_bnb_cuda(problem: Problem, config: BnBConfig, init=None, *,
 
     Returns:
         :class:`~cm_bnb_ros.core.result.SolveResult`, ``method="bnb-continuous"``; ``extra``
-        adds ``device``, ``launches``, ``steps`` and ``profile``.
+        holds ``solve_bnb``'s keys (``objective_evaluations``, ``queue_size``,
+        ``root_upper_bound``, ``heuristic_seconds``, ``rel_gap``) and ``device`` ("cuda"),
+        ``launches`` (kernel launches), ``steps`` (batched expansions), ``profile``.
 
     Raises:
         InputError: a discrete objective, or a bad ``init``.

@@ -5,7 +5,8 @@
 Under numba's CUDA simulator (``NUMBA_ENABLE_CUDASIM=1`` before numba is imported)
 ``"cuda"`` is always available: the kernels run, slowly, in Python (used by the tests).
 :func:`cuda_device_name` names the card (for benchmarks). Nothing here imports numba.cuda
-or touches the driver at import time.
+or touches the driver at import time, nor numba itself (the command line's option parsing
+imports :data:`DEVICES` from here).
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import ctypes
 import importlib.util
 import sys
 
-from cm_bnb_ros._numba import numba
 from cm_bnb_ros.errors import ConfigError
 
 __all__ = ["DEVICES", "resolve_device", "cuda_device_name", "simulated"]
@@ -27,6 +27,8 @@ _INSTALL = "pip install 'numba-cuda[cu13]' (or [cu12] for a CUDA 12 driver)"
 
 def simulated() -> bool:
     """Whether numba's CUDA simulator is on (``NUMBA_ENABLE_CUDASIM=1``)."""
+    from cm_bnb_ros._numba import numba
+
     return bool(numba.config.ENABLE_CUDASIM)
 
 

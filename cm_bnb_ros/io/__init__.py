@@ -12,14 +12,21 @@ Import the submodules directly (kept light on purpose: nothing heavy is imported
   synthetic recordings; numba kernels in ``_encode_kernels``).
 * :mod:`cm_bnb_ros.io.bags` -- opening ROS 1 ``.bag``, rosbag2 (sqlite3, mcap) and ``.mcap``
   files; topics and messages.
+* :mod:`cm_bnb_ros.io.salvage` -- what can still be read of a damaged ``.mcap`` / ``.db3``
+  (the fallback of ``bags``), and where the damage starts.
 * :mod:`cm_bnb_ros.io.bag_events` -- :func:`read_events`: a bag's event topic as events.
+* :mod:`cm_bnb_ros.io.bag_writer` -- the one rosbag2 MCAP writer (timed streams, event
+  packets, CameraInfo), shared by the simulator and ``cm-bnb convert``.
+* :mod:`cm_bnb_ros.io.conversion` -- ``cm-bnb convert``: the dataset's text form, and
+  dvs_msgs / EventPacket bags, into rosbag2 MCAP event bags.
 * :mod:`cm_bnb_ros.io.msgs` -- the event message definitions for bags lacking them.
 * :mod:`cm_bnb_ros.io.camera_info` -- :func:`camera_from_info`: sensor_msgs/CameraInfo to a
   camera model.
 * :mod:`cm_bnb_ros.io.text_tables` -- numeric text tables with line-numbered errors.
 * :mod:`cm_bnb_ros.io.ecd` -- the Event Camera Dataset's text files (events, calib, IMU,
   ground truth) and :func:`read_event_file` (``events.txt`` or ``.npz``, for
-  ``cm-bnb solve``).
+  ``cm-bnb solve``); :mod:`cm_bnb_ros.io.events_text` -- an ``events.txt`` read up to, or
+  past, its bad lines (``cm-bnb estimate``).
 * :mod:`cm_bnb_ros.io.groundtruth` -- :class:`AngularVelocityTrack`: ground-truth angular
   velocity (from poses, IMU or omega samples, in bags or text files) to score estimates.
 * :mod:`cm_bnb_ros.io.results` -- per-window results as a rosbag2 MCAP bag, and their row

@@ -4,7 +4,8 @@
 topic (any type of :data:`cm_bnb_ros.io.bags.EVENT_TYPES`), decodes every message with a
 :class:`~cm_bnb_ros.io.stream.PacketDecoder` -- standard ``dvs_msgs/EventArray`` straight
 from the serialised bytes -- and says what it read in a :class:`ReadReport` (counts, bad
-packets skipped, trigger pulses, sensor size, time span).
+packets skipped, trigger pulses, sensor size, time span, and where a damaged file's
+damage starts).
 
 Every failure is a :class:`~cm_bnb_ros.errors.BagError` (or a
 :class:`~cm_bnb_ros.errors.DecodeError` for a bad packet) with a one-line message that
@@ -41,6 +42,9 @@ class ReadReport:
         encodings: encodings seen (``"dvs"`` for dvs_msgs).
         width, height: sensor size from the messages (0 if unknown).
         t_first_ns, t_last_ns: bag time stamps of the first and last message read.
+        damage: one line saying where the bag file's damage starts, when it is damaged
+            (the messages read are those before it, or of its intact chunks / rows;
+            :attr:`cm_bnb_ros.io.bags.Bag.damage`), else ``""``.
     """
 
     path: str
@@ -57,6 +61,7 @@ class ReadReport:
     height: int = 0
     t_first_ns: int | None = None
     t_last_ns: int | None = None
+    damage: str = ""
 
     @property
     def n_bad(self) -> int:
@@ -74,6 +79,8 @@ class ReadReport:
         if self.bad_packets:
             first = self.bad_packets[0]
             s += f", {self.n_bad} bad packets skipped (first: seq {first.seq}: {first.reason})"
+        if self.damage:
+            s += f"; damaged bag, read up to the damage: {self.damage}"
         return s
 
 
@@ -146,4 +153,5 @@ def read_events(path: str | Path, topic: str | None = None, *, skip_bad: bool = 
         report.triggers = decoder.triggers
         report.encodings = tuple(sorted(decoder.encodings))
         report.width, report.height = decoder.width, decoder.height
+        report.damage = bag.damage
         return events, report

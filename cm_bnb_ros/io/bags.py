@@ -12,9 +12,15 @@ Supported inputs:
   files directly,
 * bare ``.mcap`` and ``.db3`` files.
 
+A damaged ``.mcap`` or ``.db3`` (truncated, bytes appended, a bad summary or tail; in a
+rosbag2 folder too) is read as far as it is readable (:mod:`cm_bnb_ros.io.salvage`: every
+message of its intact chunks, every readable row), whether ``rosbags`` refuses it at
+opening or fails on it while reading; :attr:`Bag.damage` then says in one line where the
+damage starts.
+
 Message definitions come from the bag where it embeds them; the event-camera types
 (:mod:`cm_bnb_ros.io.msgs`) and the ROS 1 Noetic / ROS 2 Jazzy standard types fill in
-whatever the bag lacks.
+whatever the bag lacks (:func:`cm_bnb_ros.io.bag_types.build_typestore`).
 
 Every failure is a :class:`~cm_bnb_ros.errors.BagError` with a one-line message that
 says what to do.
@@ -28,13 +34,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from cm_bnb_ros.errors import BagError, CmBnbError
+from cm_bnb_ros.io.bag_types import build_typestore
 from cm_bnb_ros.io.decoders import EVENT_PACKET_TYPES
 from cm_bnb_ros.io.dvs import DVS_ARRAY_TYPES
-from cm_bnb_ros.io.msgs import event_type_defs, register_event_types
+from cm_bnb_ros.io.msgs import event_type_defs
 
 if TYPE_CHECKING:
     from rosbags.interfaces import Connection
-    from rosbags.typesys.store import Typestore
 
 __all__ = [
     "EVENT_TYPES",
@@ -102,62 +108,6 @@ def _sniff(path: Path) -> str:
                    "sqlite3 .db3 file, or a rosbag2 folder); pass the path of a recording")
 
 
-def _type_refs(desc: Any) -> Iterator[str]:
-    """Every message type name referenced in a rosbags field description."""
-    if isinstance(desc, str):
-        if "/" in desc:
-            yield desc
-    elif isinstance(desc, (tuple, list)):
-        for d in desc:
-            yield from _type_refs(d)
-
-
-def _fill_missing(store: Typestore, names: Iterable[str], sources: list[dict]) -> None:
-    """Register ``names`` and their dependencies that ``store`` lacks, from ``sources``."""
-    todo = [n for n in names if n not in store.fielddefs]
-    add: dict = {}
-    while todo:
-        name = todo.pop()
-        if name in add or name in store.fielddefs:
-            continue
-        for src in sources:
-            if name in src:
-                add[name] = src[name]
-                for _fname, fdesc in src[name][1]:
-                    todo.extend(_type_refs(fdesc))
-                break
-    if add:
-        store.register(add)
-
-
-def _bag_types(connections: Iterable[Connection]) -> dict:
-    """Type definitions embedded in a bag (connections whose definitions rosbags parses)."""
-    from rosbags.interfaces import MessageDefinitionFormat
-    from rosbags.typesys import get_types_from_idl, get_types_from_msg
-
-    typs: dict = {}
-    for c in connections:
-        fmt, data = c.msgdef.format, c.msgdef.data
-        try:
-            if fmt == MessageDefinitionFormat.MSG and data:
-                new = get_types_from_msg(data, c.msgtype)
-            elif fmt == MessageDefinitionFormat.IDL and data:
-                new = {}
-                sep = "=" * 80 + "\n"
-                parts = data.split(sep)[1:] if data.startswith(f"{sep}IDL: ") else [data]
-                for part in parts:
-                    idl = part.split("\n", 1)[1] if part.startswith("IDL: ") else part
-                    new.update(get_types_from_idl(idl))
-            else:
-                continue
-        except Exception:  # noqa: BLE001  (unparseable definition: fall back to known types)
-            continue
-        if any(k in typs and typs[k] != v for k, v in new.items()):
-            continue  # conflicting definitions in one bag: keep the first
-        typs.update(new)
-    return typs
-
-
 class Bag:
     """An open bag (use :func:`open_bag`); a context manager.
 
@@ -167,13 +117,19 @@ class Bag:
         topics: topic name -> :class:`TopicInfo`, sorted by name.
         typestore: the rosbags Typestore used to deserialise.
         is_ros1: messages are ROS 1 serialised.
+        damage: one line saying where the damage of a damaged file starts (``""`` for an
+            intact bag); set at opening or when a read runs into damage.
     """
 
-    def __init__(self, path: Path, fmt: str, readers: list[Any], is_ros1: bool) -> None:
+    def __init__(self, path: Path, fmt: str, readers: list[Any], is_ros1: bool,
+                 files: list[list[Path]] | None = None) -> None:
         self.path = path
         self.format = fmt
         self.is_ros1 = is_ros1
         self._readers = readers
+        # the storage files of each reader (for reading a damaged one by salvage; [] none)
+        self._files = files if files is not None else [[] for _ in readers]
+        self.damage = "; ".join(d for d in (getattr(r, "damage", "") for r in readers) if d)
         self._closed = False
         self.connections: list[Connection] = [c for r in readers for c in r.connections]
         counts: dict[str, list] = {}
@@ -182,28 +138,7 @@ class Bag:
             entry[1] += int(c.msgcount or 0)
         self.topics: dict[str, TopicInfo] = {
             k: TopicInfo(k, v[0], v[1]) for k, v in sorted(counts.items())}
-        self.typestore = self._build_typestore()
-
-    def _build_typestore(self) -> Typestore:
-        from rosbags.typesys import Stores, get_typestore
-
-        store = get_typestore(Stores.EMPTY)
-        bag_typs = _bag_types(self.connections)
-        if bag_typs:
-            try:
-                store.register({k: v for k, v in bag_typs.items() if k not in store.fielddefs})
-            except Exception:  # noqa: BLE001  (inconsistent embedded types: ignore them)
-                store = get_typestore(Stores.EMPTY)
-        base = get_typestore(Stores.ROS1_NOETIC if self.is_ros1 else Stores.ROS2_JAZZY)
-        needed = {c.msgtype for c in self.connections}
-        try:
-            _fill_missing(store, needed | {"std_msgs/msg/Header"},
-                          [event_type_defs(), base.fielddefs])
-            register_event_types(store, ros1=self.is_ros1)
-        except Exception as e:  # noqa: BLE001
-            raise BagError(f"{self.path}: cannot set up message types ({e}); the bag's "
-                           "embedded definitions are inconsistent") from None
-        return store
+        self.typestore = build_typestore(self.connections, is_ros1, path)
 
     # ----------------------------------------------------------------- topics
     def topic_list(self) -> str:
@@ -269,12 +204,8 @@ class Bag:
             names = {self.resolve_topic(t).name for t in topics}
         else:
             names = None
-        gens = []
-        for reader in self._readers:
-            conns = [c for c in reader.connections if names is None or c.topic in names]
-            if not conns:
-                continue
-            gens.append(reader.messages(connections=conns, start=start_ns, stop=stop_ns))
+        gens = [self._reader_messages(i, names, start_ns, stop_ns)
+                for i in range(len(self._readers))]
         merged: Iterable[tuple[Any, int, Any]]
         merged = gens[0] if len(gens) == 1 else heapq.merge(*gens, key=lambda m: m[1])
         it = iter(merged)
@@ -293,6 +224,46 @@ class Bag:
             conn, stamp, data = item
             count += 1
             yield _RawMessage(conn.topic, conn.msgtype, int(stamp), data)
+
+    def _reader_messages(self, i: int, names: set[str] | None, start_ns: int | None,
+                         stop_ns: int | None) -> Iterator[tuple[Any, int, Any]]:
+        """Reader ``i``'s messages; when the reader fails midway on a damaged file, the
+        rest comes from :func:`~cm_bnb_ros.io.salvage.salvage` of its files (the messages
+        already given skipped) and the reader is replaced by the salvage."""
+        reader = self._readers[i]
+        conns = [c for c in reader.connections if names is None or c.topic in names]
+        if not conns:
+            return
+        done = 0
+        try:
+            for item in reader.messages(connections=conns, start=start_ns, stop=stop_ns):
+                yield item
+                done += 1
+            return
+        except CmBnbError:
+            raise
+        except Exception as e:  # noqa: BLE001  (any storage-layer failure)
+            if not self._files[i] or hasattr(reader, "damage"):
+                raise
+            failure = e
+        from cm_bnb_ros.io.salvage import salvage
+
+        rescue = salvage(self._files[i])
+        if not rescue.connections:
+            rescue.close()
+            raise failure
+        self._readers[i] = rescue
+        self.damage = "; ".join(d for d in (self.damage, rescue.damage or (
+            f"{self.path}: reading failed at message {done} ({type(failure).__name__}: "
+            f"{failure})")) if d)
+        conns = [c for c in rescue.connections if names is None or c.topic in names]
+        for k, item in enumerate(rescue.messages(conns, start_ns, stop_ns)):
+            if k >= done:
+                yield item
+        try:
+            reader.close()
+        except Exception:  # noqa: BLE001,S110  (the failed reader is dropped anyway)
+            pass
 
     def deserialize(self, data: bytes | memoryview, msgtype: str, topic: str = "") -> Any:
         """Deserialise one message (ROS 1 or CDR, as the bag).
@@ -344,15 +315,28 @@ class Bag:
 
 
 def _open_reader(reader: Any, path: Path) -> Any:
+    """``reader`` opened; a damaged ``.mcap`` / ``.db3`` it refuses gives the
+    :class:`~cm_bnb_ros.io.salvage.SalvagedReader` of its readable part instead."""
     try:
         reader.open()
     except CmBnbError:
         raise
     except Exception as e:  # noqa: BLE001  (rosbags raises ReaderError, OSError, sqlite3 errors...)
+        damage = ""
+        if path.suffix in (".mcap", ".db3"):
+            from cm_bnb_ros.io.salvage import salvage
+
+            rescue = salvage(path)
+            if rescue.connections and rescue.damage:
+                return rescue
+            rescue.close()
+            damage = rescue.damage
         msg = (str(e) or type(e).__name__).rstrip(".")
         hint = "the file is corrupt or not a complete recording: re-record or repair it"
         if "index" in msg.lower() and path.suffix == ".bag":
             hint = "its index is missing or damaged: run `rosbag reindex` on it first"
+        elif damage:
+            hint = f"nothing in it can be read ({damage}): re-record it"
         elif "magic" in msg.lower() and path.suffix == ".mcap":
             hint = "it is truncated or damaged: try `mcap recover` on it"
         raise BagError(f"cannot open {path}: {msg}; {hint}") from None
@@ -407,7 +391,12 @@ def open_bag(path: str | Path) -> Bag:
                 first_error = f"{e}" or type(e).__name__
                 reader = None
             if reader is not None:
-                return _make_bag(p, "rosbag2", [reader], False)
+                try:  # message / file compression: the storage files are not plain bags
+                    plain = not reader.compression_mode
+                except Exception:  # noqa: BLE001
+                    plain = False
+                salvageable = [f for f in _storage_files(p) if f.suffix in (".mcap", ".db3")]
+                return _make_bag(p, "rosbag2", [reader], False, [salvageable if plain else []])
         else:
             first_error = "no metadata.yaml"
         files = _storage_files(p)
@@ -425,7 +414,7 @@ def open_bag(path: str | Path) -> Bag:
             raise
         kinds = {f.suffix.lstrip(".") for f in files}
         return _make_bag(p, "mcap" if kinds == {"mcap"} else "sqlite3" if kinds == {"db3"}
-                         else "rosbag2", readers, False)
+                         else "rosbag2", readers, False, [[f] for f in files])
 
     kind = _sniff(p)
     if kind == "rosbag1":
@@ -438,13 +427,14 @@ def open_bag(path: str | Path) -> Bag:
         reader = Reader2(p)
     except Exception as e:  # noqa: BLE001
         raise BagError(f"cannot open {p}: {e}; the file is corrupt") from None
-    return _make_bag(p, kind, [_open_reader(reader, p)], False)
+    return _make_bag(p, kind, [_open_reader(reader, p)], False, [[p]])
 
 
-def _make_bag(path: Path, fmt: str, readers: list[Any], is_ros1: bool) -> Bag:
+def _make_bag(path: Path, fmt: str, readers: list[Any], is_ros1: bool,
+              files: list[list[Path]] | None = None) -> Bag:
     """A :class:`Bag` over open readers; closes them if the set-up fails."""
     try:
-        return Bag(path, fmt, readers, is_ros1)
+        return Bag(path, fmt, readers, is_ros1, files)
     except BaseException:
         for r in readers:
             try:

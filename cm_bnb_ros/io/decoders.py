@@ -12,8 +12,12 @@ with the state, counts and bad-packet records) in :mod:`cm_bnb_ros.io.stream`. T
 helpers those share (message location, sensor bounds, the skip hint) are defined here.
 
 Time stamps are int64 nanoseconds: ``time_base + decoded time`` (the evt3 sensor clock
-when ``time_base`` is 0, as metavision_driver writes). Events outside ``width x height``
-are dropped and counted; a width or height of 0 means "unknown" and disables that check.
+when ``time_base`` is 0, as metavision_driver writes). A ``time_base`` outside
+``[0, 2**63)`` ns, or a packet whose times would wrap int64 or go negative, is a
+:class:`~cm_bnb_ros.errors.DecodeError` naming the topic, ``seq``, the field and its value
+(:func:`check_event_times`; whether the times fit a ROS time stamp is the stream's check,
+:mod:`cm_bnb_ros.io.stream`). Events outside ``width x height`` are dropped and counted;
+a width or height of 0 means "unknown" and disables that check.
 
 Nothing is compiled at import: the numba kernels compile (or load from the cache) at
 their first call; :func:`warm_up` forces that.
@@ -42,6 +46,8 @@ __all__ = [
     "SKIP_HINT",
     "message_where",
     "inside_sensor",
+    "check_event_times",
+    "INT64_MAX",
 ]
 
 #: Encodings of EventPacket that :func:`decode_packet` understands.
@@ -58,7 +64,9 @@ _WORD_BYTES = {"evt3": 2, "libcaer_cmp": 2, "libcaer": 8, "mono": 8}
 #: The advice that ends the message of a damaged packet (shared with the dvs_msgs decoders).
 SKIP_HINT = ("the packet is damaged: skip it (read_events(..., skip_bad=True) / "
              "PacketDecoder(skip_bad=True)) or re-record the data")
-_MAX_TIME_BASE = 2**63 - 1
+#: The largest int64 (ns): decoded times beyond it would wrap.
+INT64_MAX = 2**63 - 1
+_MAX_TIME_BASE = INT64_MAX
 
 
 def message_where(topic: str, seq: int) -> str:
@@ -207,6 +215,23 @@ def inside_sensor(width: int, height: int, x: np.ndarray, y: np.ndarray) -> np.n
     return (x < width) & (y < height)
 
 
+def check_event_times(t: np.ndarray, where: str, what: str, *, low: int = 0,
+                      high: int = INT64_MAX, rule: str = "wraps int64 or is negative") -> None:
+    """Raise :class:`DecodeError` unless every time of ``t`` (int64 (N,) ns) lies in
+    ``[low, high]``.
+
+    The message is ``"<where>: <what> of event <i> is <t> ns: <rule>; <skip hint>"``
+    (``what`` names the field, e.g. ``"time_base 5 ns + the packet's time"``).
+    """
+    if t.size == 0:
+        return
+    lo, hi = int(t.min()), int(t.max())
+    if lo >= low and hi <= high:
+        return
+    i = int(np.flatnonzero((t < low) | (t > high))[0])
+    raise DecodeError(f"{where}: {what} of event {i} is {int(t[i])} ns: {rule}; {SKIP_HINT}")
+
+
 def _check_dims(width: Any, height: Any, time_base: Any, topic: str, seq: int
                 ) -> tuple[int, int, int]:
     try:
@@ -245,7 +270,9 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
 
     Raises:
         DecodeError: unknown encoding, big-endian data, truncated packet, invalid evt3 /
-            libcaer_cmp word; the message names topic, seq and byte offset.
+            libcaer_cmp word (the message names topic, seq and byte offset); a
+            ``time_base`` outside ``[0, 2**63)`` or times that would wrap int64 or go
+            negative (it names the field, the event and the value).
     """
     enc = str(encoding).strip().lower()
     if enc not in _WORD_BYTES:
@@ -278,6 +305,10 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
             raise DecodeError(f"{message_where(topic, seq)}: invalid evt3 word type 0x{int(err):X} "
                               f"(word 0x{int(words[idx]):04X}) at byte offset {2 * int(idx)}; "
                               f"{SKIP_HINT}")
+        # the packet's own times are >= 0: a time below time_base wrapped int64
+        where = message_where(topic, seq)
+        check_event_times(t, where, f"time_base {tb} ns + the packet's time", low=tb)
+        check_event_times(tt, where, f"time_base {tb} ns + the trigger time", low=tb)
         if state is not None:
             state.load_array(st)
         return DecodedPacket(Events(x, y, t, p), Triggers(tt, te, ti), int(dropped), w, h)
@@ -290,6 +321,8 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
             raise DecodeError(f"{message_where(topic, seq)}: invalid libcaer_cmp word type "
                               f"0x{int(err):X} (word 0x{int(words[idx]):04X}) at byte offset "
                               f"{2 * int(idx)}; {SKIP_HINT}")
+        check_event_times(t, message_where(topic, seq), f"time_base {tb} ns + the packet's time",
+                          low=tb)
         return DecodedPacket(Events(x, y, t, p), Triggers.empty(), int(dropped), w, h)
 
     if enc == "libcaer":
@@ -303,13 +336,22 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
             wraps = np.zeros(ts.shape[0], np.int64)
             np.cumsum(ts[1:] < ts[:-1], out=wraps[1:])
             ts = ts + wraps * (2**31)
-        t = tb + ts * 1000
+        rel = ts * 1000
+        if rel.size and not 0 <= tb + int(rel.min()) <= tb + int(rel.max()) <= INT64_MAX:
+            bad = [i for i in (int(rel.argmin()), int(rel.argmax()))
+                   if not 0 <= tb + int(rel[i]) <= INT64_MAX][0]
+            raise DecodeError(f"{message_where(topic, seq)}: time_base {tb} ns + the packet's "
+                              f"time {int(rel[bad])} ns of event {bad} = {tb + int(rel[bad])} "
+                              f"ns wraps int64 or is negative; {SKIP_HINT}")
+        t = tb + rel
     else:  # mono
         raw = _words(arr, "<u8")
         p = (raw >> np.uint64(63)).astype(np.int8)
         y = ((raw >> np.uint64(48)) & np.uint64(0x7FFF)).astype(np.uint16)
         x = ((raw >> np.uint64(32)) & np.uint64(0xFFFF)).astype(np.uint16)
         t = (raw & np.uint64(0xFFFFFFFF)).astype(np.int64) + tb
+        check_event_times(t, message_where(topic, seq), f"time_base {tb} ns + the packet's time",
+                          low=tb)
 
     keep = inside_sensor(w, h, x, y)
     dropped = 0

@@ -8,10 +8,12 @@ Two ways in, with identical results:
 * :func:`decode_dvs_event_array_bytes` -- the serialised message (ROS 1 or little-endian
   CDR) read in place with numpy, about 100x faster than building one object per event.
 
-Time stamps are int64 nanoseconds ``ts.sec * 1e9 + ts.nanosec``. Events outside
-``width x height`` are dropped and counted; a width or height of 0 means "unknown" and
-disables that check. Every failure is a :class:`~cm_bnb_ros.errors.DecodeError` whose
-message names the topic and sequence number.
+Time stamps are int64 nanoseconds ``ts.sec * 1e9 + ts.nanosec``; a negative ``ts.sec``
+(or one whose nanoseconds would wrap int64) is a :class:`~cm_bnb_ros.errors.DecodeError`
+naming the event and the value. Events outside ``width x height`` are dropped and
+counted; a width or height of 0 means "unknown" and disables that check. Every failure is
+a :class:`~cm_bnb_ros.errors.DecodeError` whose message names the topic and sequence
+number.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from cm_bnb_ros.errors import DecodeError
-from cm_bnb_ros.io.decoders import SKIP_HINT, DecodedPacket, inside_sensor, message_where
+from cm_bnb_ros.io.decoders import (INT64_MAX, SKIP_HINT, DecodedPacket, inside_sensor,
+                                    message_where)
 from cm_bnb_ros.io.events import Events, Triggers
 
 __all__ = ["DVS_ARRAY_TYPES", "decode_dvs_event_array", "decode_dvs_event_array_bytes",
@@ -30,6 +33,17 @@ __all__ = ["DVS_ARRAY_TYPES", "decode_dvs_event_array", "decode_dvs_event_array_
 
 #: Message types carrying a list of dvs_msgs/Event.
 DVS_ARRAY_TYPES: tuple[str, ...] = ("dvs_msgs/msg/EventArray",)
+
+
+_MAX_SEC = INT64_MAX // 1_000_000_000 - 1
+
+
+def _check_sec(sec: np.ndarray, topic: str, seq: int) -> None:
+    """``ts.sec`` (int64 (N,)) must be >= 0 and small enough for int64 nanoseconds."""
+    if sec.size and (int(sec.min()) < 0 or int(sec.max()) > _MAX_SEC):
+        i = int(np.flatnonzero((sec < 0) | (sec > _MAX_SEC))[0])
+        raise DecodeError(f"{message_where(topic, seq)}: dvs_msgs/Event {i} has ts.sec = "
+                          f"{int(sec[i])}: its time in ns wraps int64 or is negative; {SKIP_HINT}")
 
 
 def _time_getters(first_ts: Any) -> tuple[attrgetter, attrgetter]:
@@ -77,6 +91,7 @@ def decode_dvs_message(msg: Any, topic: str = "", seq: int = -1) -> tuple[Events
             or nsec.min() < 0 or nsec.max() >= 1_000_000_000):
         raise DecodeError(f"{message_where(topic, seq)}: dvs_msgs/Event field out of range "
                           f"(x, y must be uint16, 0 <= nsec < 1e9); {SKIP_HINT}")
+    _check_sec(sec, topic, seq)
     t = sec * 1_000_000_000 + nsec
     dropped = 0
     keep = inside_sensor(width, height, x, y)
@@ -190,6 +205,11 @@ def decode_dvs_event_array_bytes(data: bytes | bytearray | memoryview, *, ros1: 
     sec = np.concatenate([r["s"] for r in parts]).astype(np.int64)
     nsec = np.concatenate([r["ns"] for r in parts]).astype(np.int64)
     pol = np.concatenate([r["p"] for r in parts]) != 0
+    _check_sec(sec, topic, seq)
+    if int(nsec.max()) >= 1_000_000_000:
+        i = int(np.flatnonzero(nsec >= 1_000_000_000)[0])
+        raise DecodeError(f"{message_where(topic, seq)}: dvs_msgs/Event {i} has ts.nanosec = "
+                          f"{int(nsec[i])}, not below 1e9; {SKIP_HINT}")
     t = sec * 1_000_000_000 + nsec
     dropped = 0
     keep = inside_sensor(width, height, x, y)

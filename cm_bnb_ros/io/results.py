@@ -372,6 +372,9 @@ def read_results_mcap(path: str | Path, *, topic: str = DEFAULT_TOPIC,
         raise BagError(f"no such results bag: {p}; check the path")
     try:
         bag = open_bag(p)
+        if bag.damage:  # read as far as readable: a results bag says how, with allow_partial
+            bag.close()
+            raise BagError(bag.damage)
     except BagError as first:
         files = _mcap_files(p)
         scans = [s for s in (_scan_unfinished(f) for f in files) if s is not None]

@@ -5,7 +5,9 @@
 ``dvs_msgs/EventArray`` (:mod:`cm_bnb_ros.io.dvs`), as message objects or, for dvs_msgs,
 serialised bytes -- and keeps the counts (messages, events, events outside the sensor,
 packets lost to ``seq`` gaps), the evt3 trigger pulses and a :class:`PacketError` for
-every message that could not be decoded. The node decodes its subscriptions with it, and
+every message that could not be decoded -- including one whose ``time_base`` or event
+times do not fit a ROS time stamp (``[0, 2**31 s)``: :data:`ROS_TIME_MAX_NS`), so that
+every time it returns can stamp a ROS message. The node decodes its subscriptions with it, and
 :func:`cm_bnb_ros.io.bag_events.read_events` a bag's event topic.
 """
 
@@ -15,11 +17,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from cm_bnb_ros.errors import DecodeError
-from cm_bnb_ros.io.decoders import Evt3State, decode_packet, message_where
+from cm_bnb_ros.io.decoders import SKIP_HINT, Evt3State, check_event_times, decode_packet, message_where
 from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes, decode_dvs_message
 from cm_bnb_ros.io.events import Events, Triggers
 
-__all__ = ["PacketError", "PacketDecoder"]
+__all__ = ["ROS_TIME_MAX_NS", "PacketError", "PacketDecoder"]
+
+#: The latest time a ROS ``builtin_interfaces/Time`` holds (int32 seconds), ns.
+ROS_TIME_MAX_NS = (2**31 - 1) * 10**9 + 999_999_999
+_ROS_RANGE = "outside a ROS time stamp's range [0, 2**31 s)"
 
 
 @dataclass(frozen=True)
@@ -56,8 +62,9 @@ class PacketDecoder:
     (attributes header, height, width, seq, time_base, encoding, is_bigendian, events) and
     ``dvs_msgs/EventArray`` objects (header, height, width, events).
 
-    With ``skip_bad=True`` a message that cannot be decoded is recorded in :attr:`errors`
-    and yields no events; the evt3 time state is then resynchronised (events resume at the
+    With ``skip_bad=True`` a message that cannot be decoded (or whose ``time_base`` or
+    event times lie outside a ROS time stamp's range) is recorded in :attr:`errors` and
+    yields no events; the evt3 time state is then resynchronised (events resume at the
     next TIME_HIGH + TIME_LOW). With ``skip_bad=False`` the :class:`DecodeError` propagates.
 
     Attributes:
@@ -121,6 +128,7 @@ class PacketDecoder:
                 ev, triggers, dropped = self._decode_packet_msg(msg, seq)
             elif hasattr(msg, "events"):
                 ev, dropped = decode_dvs_message(msg, self.topic, seq)
+                self._check_ros_times(ev.t, seq, "ts")
                 triggers = None
                 self.encodings.add("dvs")
                 self.width = int(getattr(msg, "width", 0) or 0)
@@ -152,6 +160,7 @@ class PacketDecoder:
             seq = int.from_bytes(bytes(memoryview(data).cast("B")[:4]), "little")
         try:
             res = decode_dvs_event_array_bytes(data, ros1=ros1, topic=self.topic, seq=seq)
+            self._check_ros_times(res.events.t, seq, "ts")
         except DecodeError as e:
             self.record_error(seq, str(e))
             if not self.skip_bad:
@@ -163,6 +172,13 @@ class PacketDecoder:
         self.encodings.add("dvs")
         self.width, self.height = res.width, res.height
         return res.events
+
+    def _where(self, seq: int) -> str:
+        return f"{message_where(self.topic, seq)} (message {self.n_messages})"
+
+    def _check_ros_times(self, t: Any, seq: int, what: str) -> None:
+        """Raise a DecodeError unless every time of ``t`` (int64 ns) fits a ROS time stamp."""
+        check_event_times(t, self._where(seq), what, high=ROS_TIME_MAX_NS, rule=_ROS_RANGE)
 
     def _decode_packet_msg(self, msg: Any, seq: int) -> tuple[Events, Triggers, int]:
         try:
@@ -185,6 +201,12 @@ class PacketDecoder:
             self._last_seq = seq
         res = decode_packet(enc, data, width, height, time_base, is_bigendian=is_big,
                             topic=self.topic, seq=seq, state=self.state)
+        tb = int(time_base)
+        if tb > ROS_TIME_MAX_NS:
+            raise DecodeError(f"{self._where(seq)}: time_base {tb} ns is {_ROS_RANGE}; "
+                              f"{SKIP_HINT}")
+        self._check_ros_times(res.events.t, seq, f"time_base {tb} ns + the packet's time")
+        self._check_ros_times(res.triggers.t, seq, f"time_base {tb} ns + the trigger time")
         self.encodings.add(enc)
         self.width, self.height = int(width), int(height)
         return res.events, res.triggers, res.n_dropped

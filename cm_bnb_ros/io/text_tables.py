@@ -6,7 +6,9 @@ lines are skipped, a UTF-8 byte-order mark is ignored. What lives here:
 
 * :func:`load_table` -- the fast path, the whole file as a float64 array;
 * :func:`data_lines`, :func:`first_bad_line`, :func:`line_of_row`, :func:`row_error` --
-  the slow path that finds a problem's line and words it: ``"<file>: line N: ..."``;
+  the slow path that finds a problem's line and words it: ``"<file>: line N: ..."``
+  (:func:`line_problem`: what is wrong with one line);
+* :func:`seconds_to_ns` -- time tokens as exact int64 nanoseconds (the rule below);
 * :func:`read_timed_table` -- a table whose first column is time in seconds, with the
   times as exact int64 nanoseconds: stamps with at most 9 decimals below 2e6 s by
   correctly rounded float parsing (exact there: the rounding error is below 0.5 ns),
@@ -34,6 +36,7 @@ __all__ = [
     "load_table",
     "data_lines",
     "first_bad_line",
+    "line_problem",
     "line_of_row",
     "row_error",
     "read_timed_table",
@@ -114,32 +117,40 @@ def first_bad_line(path: Path, names: Sequence[str], expected: str, *,
     """
     try:
         for lineno, line, fields in data_lines(path):
-            where = f"{path}: line {lineno}"
-            if line is None:
-                return f"{where}: not UTF-8 text; expected {expected}"
-            if len(fields) != len(names):
-                if columns is None:
-                    return (f"{where}: expected {len(names)} columns, got {len(fields)} "
-                            f"({_snippet(line)}); expected {expected}")
-                return (f"{where}: expected {len(names)} columns {columns}, got {len(fields)} "
-                        f"({_snippet(line)})")
-            values = []
-            for name, tok in zip(names, fields):
-                try:
-                    if "_" in tok:  # float() accepts 1_0, np.loadtxt does not
-                        raise ValueError
-                    v = float(tok)
-                except ValueError:
-                    return f"{where}: column {name} is {tok!r}, not a number; expected {expected}"
-                if not math.isfinite(v):
-                    return f"{where}: column {name} is {tok!r}, not a finite number"
-                values.append(v)
-            problem = check(fields, values) if check is not None else None
+            problem = line_problem(line, fields, names, expected, columns=columns, check=check)
             if problem is not None:
-                return f"{where}: {problem}"
+                return f"{path}: line {lineno}: {problem}"
     except OSError as e:
         return f"cannot read {file or path}: {e.strerror or e}"
     return None
+
+
+def line_problem(line: str | None, fields: list[str], names: Sequence[str], expected: str, *,
+                 columns: str | None = None,
+                 check: Callable[[list[str], list[float]], str | None] | None = None
+                 ) -> str | None:
+    """What is wrong with one data line (``line`` None: not UTF-8; ``fields`` its words),
+    worded as :func:`first_bad_line` words it after ``"<path>: line N: "``; None if it is
+    ``len(names)`` finite numbers that ``check`` accepts."""
+    if line is None:
+        return f"not UTF-8 text; expected {expected}"
+    if len(fields) != len(names):
+        if columns is None:
+            return (f"expected {len(names)} columns, got {len(fields)} ({_snippet(line)}); "
+                    f"expected {expected}")
+        return f"expected {len(names)} columns {columns}, got {len(fields)} ({_snippet(line)})"
+    values = []
+    for name, tok in zip(names, fields):
+        try:
+            if "_" in tok:  # float() accepts 1_0, np.loadtxt does not
+                raise ValueError
+            v = float(tok)
+        except ValueError:
+            return f"column {name} is {tok!r}, not a number; expected {expected}"
+        if not math.isfinite(v):
+            return f"column {name} is {tok!r}, not a finite number"
+        values.append(v)
+    return check(fields, values) if check is not None else None
 
 
 def line_of_row(path: Path, row: int) -> int | None:
@@ -161,6 +172,17 @@ def row_error(path: Path, row: int, message: str) -> InputError:
 def _decimal_ns(token: str) -> int:
     """Seconds as written -> int nanoseconds, exactly (ties to even beyond 9 decimals)."""
     return int(Decimal(token).scaleb(9).to_integral_value(rounding=ROUND_HALF_EVEN))
+
+
+def seconds_to_ns(tokens: Sequence[str], t: np.ndarray) -> np.ndarray:
+    """Exact int64 (M,) nanoseconds of time tokens as written (``tokens``, M strings of
+    seconds) and their float64 (M,) values ``t`` (the module docstring's rule; |t| below
+    9.2e9 s)."""
+    if t.size == 0:
+        return np.empty(0, np.int64)
+    if float(np.max(np.abs(t))) < _FLOAT_EXACT_LIMIT_S:
+        return np.rint(t * 1e9).astype(np.int64)
+    return np.array([_decimal_ns(tok) for tok in tokens], np.int64)
 
 
 def _exact_ns(path: Path, t: np.ndarray) -> np.ndarray:

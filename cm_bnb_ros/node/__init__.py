@@ -6,9 +6,15 @@ their functions (not at module import); ``core``, ``io``, ``pipeline`` and ``sim
 do.
 
 * :mod:`cm_bnb_ros.node.params` -- parameters and the frozen :class:`NodeConfig` (which
-  holds the pipeline's ``SolveSettings`` and ``PoolConfig``).
+  holds the pipeline's ``SolveSettings`` -- the first solve's and the global search's --
+  and ``PoolConfig``).
+* :mod:`cm_bnb_ros.node.intake` -- event messages in, complete windows out (ROS-free).
+* :mod:`cm_bnb_ros.node.schedule` -- when each window is published and what: deadlines,
+  window order, certificates (ROS-free).
 * :mod:`cm_bnb_ros.node.conversions` -- ROS messages in and out (event packets, the
-  estimate's ``TwistStamped``, the event ``Image``, ``DiagnosticArray``).
+  estimate's ``TwistStamped`` and ``TwistWithCovarianceStamped``, the certificate's
+  ``DiagnosticStatus``, the event ``Image``, ``DiagnosticArray``).
+* :mod:`cm_bnb_ros.node.outputs` -- the node's publishers.
 * :mod:`cm_bnb_ros.node.diagnostics` -- the node's counters and its diagnostics status.
 * :mod:`cm_bnb_ros.node.estimator` -- the rclpy node class; it solves windows in the
   ROS-free :class:`~cm_bnb_ros.pipeline.pool.SolverPool`.

@@ -7,8 +7,11 @@
   -> :class:`~cm_bnb_ros.core.camera.CameraModel` conversion itself is
   :func:`cm_bnb_ros.io.camera_info.camera_from_info`).
 * Out: :func:`twist_message` (``geometry_msgs/TwistStamped`` of a window's estimate),
-  :func:`image_message` (``sensor_msgs/Image``, mono8, of its event image) and
-  :func:`diagnostic_array` (``diagnostic_msgs/DiagnosticArray``).
+  :func:`twist_covariance_message` (``geometry_msgs/TwistWithCovarianceStamped``: the
+  same with the covariance of omega), :func:`certificate_status` (a window's certificate
+  as a ``diagnostic_msgs/DiagnosticStatus`` in the results report format of
+  :mod:`cm_bnb_ros.io.results`), :func:`image_message` (``sensor_msgs/Image``, mono8, of
+  its event image) and :func:`diagnostic_array` (``diagnostic_msgs/DiagnosticArray``).
 
 Imports the ROS message packages (not rclpy itself); used only by :mod:`cm_bnb_ros.node`.
 """
@@ -19,17 +22,22 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import TwistStamped
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from sensor_msgs.msg import Image
 
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.result import WindowResult
+from cm_bnb_ros.io.results import FORMAT_VERSION, to_row
 
 __all__ = ["PacketView", "packet_view", "cdr_frame_id", "describe_camera", "twist_message",
-           "image_message", "diagnostic_array"]
+           "twist_covariance_message", "certificate_values", "certificate_status",
+           "image_message", "diagnostic_array", "NOT_ESTIMATED"]
 
 _NS_PER_S = 1_000_000_000
+#: Variance written for what the node does not estimate (the linear velocity), after
+#: REP 145's convention for "no estimate" (-1).
+NOT_ESTIMATED = -1.0
 
 
 @dataclass
@@ -83,6 +91,69 @@ def twist_message(result: WindowResult, frame_id: str) -> TwistStamped:
     msg.twist.angular.x, msg.twist.angular.y, msg.twist.angular.z = (
         float(v) for v in result.omega)
     return msg
+
+
+def twist_covariance_message(result: WindowResult, frame_id: str,
+                             covariance: Any) -> TwistWithCovarianceStamped:
+    """The estimate with its covariance: ``twist.twist`` as :func:`twist_message`;
+    ``twist.covariance`` (6x6 row-major, order vx vy vz wx wy wz): the angular block is
+    ``covariance`` ((3, 3) (rad/s)^2, see
+    :func:`~cm_bnb_ros.pipeline.solving.curvature_covariance`), the linear velocity is not
+    estimated (its variances :data:`NOT_ESTIMATED`, its cross terms 0)."""
+    t = twist_message(result, frame_id)
+    msg = TwistWithCovarianceStamped()
+    msg.header = t.header
+    msg.twist.twist = t.twist
+    full = np.zeros((6, 6))
+    full[0, 0] = full[1, 1] = full[2, 2] = NOT_ESTIMATED
+    full[3:, 3:] = np.asarray(covariance, np.float64).reshape(3, 3)
+    msg.twist.covariance = [float(v) for v in full.ravel()]
+    return msg
+
+
+def _bool(v: bool) -> str:
+    return "true" if v else "false"
+
+
+def _omega(prefix: str, r: WindowResult | None) -> dict[str, str]:
+    w = r.omega if r is not None else (float("nan"),) * 3
+    return {f"{prefix}_omega_{a}": repr(float(v)) for a, v in zip("xyz", w)}
+
+
+def certificate_values(cert: Any) -> dict[str, str]:
+    """The certificate's key/values: ``format`` and the results report's columns of the
+    published record (:func:`cm_bnb_ros.io.results.to_row`: omega, upper_bound, gap,
+    status, ...), then ``certified``, ``objective``, ``rel_gap``, the first (``local_*``)
+    and the global search's (``global_*``) status, omega, gap and seconds, ``changed``,
+    ``by_deadline``, ``deadline_missed`` and ``latency_ms``. Floats as ``repr``."""
+    v = {"format": FORMAT_VERSION, **to_row(cert.record)}
+    s = cert.search
+    v.update({"certified": _bool(cert.certified), "objective": repr(float(cert.objective)),
+              "rel_gap": repr(float(cert.rel_gap)), "local_status": str(cert.local.status),
+              "local_method": cert.local.method, **_omega("local", cert.local),
+              "global_status": "none" if s is None else str(s.status),
+              "global_method": "" if s is None else s.method, **_omega("global", s),
+              "global_gap": repr(float(s.gap)) if s is not None else "nan",
+              "global_seconds": repr(float(s.seconds)) if s is not None else "nan",
+              "global_error": "" if s is None else s.error,
+              "changed": _bool(cert.changed), "by_deadline": _bool(cert.by_deadline),
+              "deadline_missed": _bool(cert.deadline_missed),
+              "latency_ms": repr(float(cert.latency_s) * 1e3)})
+    return v
+
+
+def certificate_status(cert: Any) -> DiagnosticStatus:
+    """A window's :class:`~cm_bnb_ros.node.schedule.Certificate` as the results report
+    of :mod:`cm_bnb_ros.io.results` (``name`` the method, ``message`` the status,
+    ``hardware_id`` the frame, ``level`` the status's) with :func:`certificate_values`."""
+    r = cert.record
+    st = DiagnosticStatus()
+    st.level = bytes([r.status.level])
+    st.name = r.method
+    st.message = str(r.status)
+    st.hardware_id = r.frame_id
+    st.values = [KeyValue(key=k, value=v) for k, v in certificate_values(cert).items()]
+    return st
 
 
 def image_message(image: np.ndarray, header: Any) -> Image:

@@ -6,18 +6,31 @@ keys, their order and their formats are the node's interface, which tools and te
 :meth:`Stats.status` the ``diagnostic_msgs/DiagnosticStatus``: WARN when windows were
 dropped or failed or packets were malformed since the previous report, or while the
 calibration is missing; OK otherwise.
+
+Latencies (``latency_ms_*``) run from the arrival of the event packet holding a window's
+last event to the publication of its estimate (node's monotonic clock); the p95 is over
+the latest :data:`LATENCY_WINDOWS` published windows. ``deadline_misses`` counts windows
+with no estimate by their deadline (published late), ``windows_published_at_deadline``
+those published at their deadline while their global search still ran,
+``windows_certified`` the certificates that certify their published estimate.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Any
+
+import numpy as np
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
 from cm_bnb_ros.core.result import Status, WindowResult
 
-__all__ = ["Stats"]
+__all__ = ["Stats", "LATENCY_WINDOWS"]
+
+#: Published windows over which ``latency_ms_p95`` is taken (the latest ones).
+LATENCY_WINDOWS = 1000
 
 
 def _ms(seconds: float) -> str:
@@ -48,15 +61,25 @@ class Stats:
         self.reported_drops = 0
         self.reported_failed = 0
         self.reported_malformed = 0
+        self.latencies: deque[float] = deque(maxlen=LATENCY_WINDOWS)
+        self.deadline_misses = 0
+        self.at_deadline = 0
+        self.searched = 0
+        self.search_failed = 0
+        self.certified = 0
+        self.certificates = 0
+        self.changed = 0
+        self.no_covariance = 0
 
-    def add_published(self, r: WindowResult) -> None:
-        """Count the published estimate of a solved window (latency, solve time, gap,
-        status, omega)."""
+    def add_published(self, r: WindowResult, latency_s: float = math.nan) -> None:
+        """Count the published estimate of a solved window (latency from its last event
+        to its publication, s; solve time, gap, status, omega)."""
         self.published += 1
         self.last_omega = r.omega
-        self.last_latency = r.latency_s
-        if math.isfinite(r.latency_s):
-            self.sum_latency += r.latency_s
+        self.last_latency = latency_s
+        if math.isfinite(latency_s):
+            self.sum_latency += latency_s
+            self.latencies.append(latency_s)
         self.last_solve = r.seconds
         self.sum_solve += r.seconds
         self.max_solve = max(self.max_solve, r.seconds)
@@ -107,6 +130,16 @@ class Stats:
             "worker_restarts": str(p.restarts),
             "method": method,
             "calibrated": str(calibrated).lower(),
+            "latency_ms_p95": _ms(float(np.percentile(self.latencies, 95))
+                                  if self.latencies else math.nan),
+            "deadline_misses": str(self.deadline_misses),
+            "windows_published_at_deadline": str(self.at_deadline),
+            "windows_searched": str(self.searched),
+            "windows_search_failed": str(self.search_failed),
+            "windows_certified": str(self.certified),
+            "certificates_published": str(self.certificates),
+            "certificates_changed": str(self.changed),
+            "covariance_undefined": str(self.no_covariance),
         }
 
     def status(self, values: dict[str, str], *, pool_dropped: int, calibrated: bool,

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from cm_bnb_ros.core.camera import CameraModel
@@ -29,7 +29,7 @@ from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.pipeline.pool import DROP_POLICIES, PoolConfig
 from cm_bnb_ros.pipeline.solving import METHODS, SolveSettings
 
-__all__ = ["INPUT_TYPES", "ParamSpec", "PARAMETERS", "SETTING_PARAMETERS", "NodeConfig",
+__all__ = ["INPUT_TYPES", "GLOBAL_METHODS", "ParamSpec", "PARAMETERS", "SETTING_PARAMETERS", "NodeConfig",
            "config_from_values", "declare_and_load", "NODE_NAME"]
 
 NODE_NAME = "rotation_estimator"
@@ -38,15 +38,21 @@ INPUT_TYPES = ("event_packet", "dvs")
 #: The node's parameter of each :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` and
 #: :class:`~cm_bnb_ros.pipeline.pool.PoolConfig` field (``ConfigError.key``): their
 #: checks' errors are renamed with it (``ConfigError.renamed``, as ``parameter 'name'``).
-#: ``min_events``, ``warm_start`` and ``cores`` have no parameter (the node solves every
-#: window, each seeded with the latest estimate, on the cores it may run on).
+#: ``min_events``, ``warm_start``, ``cores``, ``smooth``, ``covariance`` and
+#: ``local_incumbent`` have no parameter (the node solves every window, each seeded with
+#: the latest estimate, on the cores it may run on; its gd/rw is the real-time smooth path,
+#: with the covariance; its global search is seeded by that solve).
 SETTING_PARAMETERS: Mapping[str, str] = {
     "method": "method", "r_max": "r_max", "tol": "tol", "rel_tol": "rel_tol",
     "time_limit_s": "time_limit_s", "max_iterations": "max_iterations",
     "multistart": "multistart", "t_ref": "t_ref", "make_image": "publish_image",
+    "max_evaluations": "max_evaluations",
     "pool_size": "pool_size", "numba_threads": "numba_threads",
     "max_in_flight": "max_in_flight", "drop_policy": "drop_policy",
+    "global_workers": "global_workers",
 }
+#: Values of the ``global_method`` parameter (``"none"``: no global search).
+GLOBAL_METHODS = ("bnb-continuous", "bnb", "none")
 #: SolveSettings.min_events of the node: every window the cutter emits (it never emits an
 #: empty one) is solved.
 _MIN_EVENTS = 1
@@ -111,34 +117,40 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "for none)"),
     # windows
     ParamSpec("window_s", 0.01, "window length, seconds", lo=1e-4, hi=10.0),
-    ParamSpec("max_events", 0,
+    ParamSpec("max_events", 3000,
               "cap on the events of a window (uniform random subset); 0: no cap",
               lo=0, hi=100_000_000),
     ParamSpec("seed", 0, "seed of the max_events subsets (window i uses seed + i)",
               lo=0, hi=2**31 - 1),
     # solver
-    ParamSpec("method", "bnb",
-              "'bnb' (globally optimal branch-and-bound on the discrete image, CMBnB2), "
-              "'bnb-continuous' (CMBnB1), 'gd' (local conjugate gradient on the contrast, "
-              "CMGD), 'rw' (local, reward, CMRW)", choices=METHODS),
+    ParamSpec("method", "gd",
+              "the first solve of every window: 'gd' (the real-time local path: trust-region "
+              "Newton on the smooth contrast, warm-started from the previous estimate, CMGD), "
+              "'rw' (the same on the reward, CMRW), 'bnb-continuous' (CMBnB1) or 'bnb' "
+              "(CMBnB2; globally optimal branch-and-bound, for certified-only use)",
+              choices=METHODS),
     ParamSpec("r_max", 10.0, "radius of the search ball |omega| <= r_max, rad/s",
               lo=1e-6, hi=1e4),
-    ParamSpec("tol", 1e-3, "BnB absolute tolerance on the contrast", lo=0.0, hi=_BIG),
-    ParamSpec("rel_tol", 0.0,
-              "BnB relative tolerance (the effective one is max(tol, rel_tol * contrast))",
-              lo=0.0, hi=1.0),
+    ParamSpec("tol", 0.0, "BnB absolute tolerance on the objective (first solve and global "
+              "search)", lo=0.0, hi=_BIG),
+    ParamSpec("rel_tol", 0.01,
+              "BnB relative tolerance (the effective one is max(tol, rel_tol * objective)); "
+              "a window is certified when its gap is within it", lo=0.0, hi=1.0),
     ParamSpec("time_limit_s", 1.0,
-              "BnB time limit per window, seconds (the best estimate so far is published, "
-              "with status time_limit in the diagnostics)", lo=1e-3, hi=3600.0),
+              "time limit of the first solve per window, seconds (BnB: the best estimate so "
+              "far is published, with status time_limit in the certificate)", lo=1e-3, hi=3600.0),
+    ParamSpec("max_evaluations", 20,
+              "gd/rw: objective evaluations per window at most (the local path usually "
+              "converges in 3-6)", lo=1, hi=100_000),
     ParamSpec("max_iterations", 1_000_000,
               "BnB budget per window: boxes expanded at most (the best estimate so far is "
               "published, with status iteration_limit; unlike time_limit_s, machine-independent)",
               lo=1, hi=2**31 - 1),
-    ParamSpec("multistart", True,
+    ParamSpec("multistart", False,
               "BnB: run the multistart heuristic (ascents from the best points of a coarse "
               "grid over the ball; ~1.7 s per 5000-event window); false: faster, same "
               "certificate, but under a small budget only the basin of the ascent from 0"),
-    ParamSpec("t_ref", "start",
+    ParamSpec("t_ref", "middle",
               "reference time of the warp: 'start' (the window start, the paper's) or 'middle' "
               "(half the motion per box: a much faster BnB; omega is the same model)",
               choices=("start", "middle")),
@@ -147,13 +159,30 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("numba_threads", 1,
               "numba threads per worker; pool_size * numba_threads must not exceed the cores",
               lo=1, hi=256),
-    ParamSpec("max_in_flight", 4,
+    ParamSpec("max_in_flight", 16,
               "windows queued or being solved at most; beyond that drop_policy applies",
               lo=1, hi=100_000),
     ParamSpec("drop_policy", "drop_oldest",
               "when max_in_flight windows are in flight: 'drop_oldest' (discard the oldest "
               "waiting window; every drop is counted and logged) or 'block' (wait for the pool; "
               "packets then back up in the subscription queue)", choices=DROP_POLICIES),
+    # global search and deadlines
+    ParamSpec("global_method", "bnb-continuous",
+              "the global search run after the first solve of a window, as far as the pool "
+              "has capacity (a global_workers process is idle and no first solve waits), "
+              "seeded with the first estimate: 'bnb-continuous' (anytime CMBnB1: the best "
+              "estimate and a certified gap), 'bnb' (CMBnB2) or 'none'", choices=GLOBAL_METHODS),
+    ParamSpec("global_time_limit_s", 0.03,
+              "time limit of one global search, seconds (it stops with the best estimate and "
+              "its certified gap)", lo=1e-3, hi=3600.0),
+    ParamSpec("global_workers", 1,
+              "global-search worker processes (run at a low priority, on what the first "
+              "solves leave idle); 0: no global search", lo=0, hi=256),
+    ParamSpec("deadline_s", 0.1,
+              "a window's estimate is published as soon as its work is done, or at the latest "
+              "this many seconds after the window was complete (node clock) with the best "
+              "estimate available then; 0: no deadline (wait for all the work)",
+              lo=0.0, hi=3600.0),
     # output
     ParamSpec("frame_id", "", "frame_id of the estimates; empty: the events' frame_id"),
     ParamSpec("publish_image", False,
@@ -162,13 +191,25 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("twist_topic", "~/angular_velocity",
               "output: geometry_msgs/TwistStamped, angular velocity in rad/s in the camera "
               "optical frame, stamped at the window centre in the events' clock"),
+    ParamSpec("covariance_topic", "~/angular_velocity_cov",
+              "output: geometry_msgs/TwistWithCovarianceStamped, the estimate with the "
+              "covariance of omega from the curvature of the contrast (linear part not "
+              "estimated: variances -1); empty: not published"),
+    ParamSpec("certificate_topic", "~/certificate",
+              "output: diagnostic_msgs/DiagnosticStatus per window, its certificate (status, "
+              "gap, relative gap, certified, the first and the global estimate) in the results "
+              "report format of cm-bnb estimate; empty: not published"),
     ParamSpec("image_topic", "~/image", "output: the event images (when publish_image)"),
     ParamSpec("diagnostics_topic", "/diagnostics", "output: diagnostic_msgs/DiagnosticArray"),
     ParamSpec("diagnostics_period_s", 1.0, "seconds between diagnostics messages",
               lo=0.01, hi=3600.0),
-    ParamSpec("shutdown_timeout_s", 10.0,
-              "on SIGINT/SIGTERM: seconds to finish the windows in flight before they are "
-              "reported as failed", lo=0.0, hi=3600.0),
+    ParamSpec("scheduler_address", "",
+              "a Dask scheduler (e.g. tcp://10.0.0.5:8786) to solve the first solves on its "
+              "cluster instead of the embedded pool; the global search and the covariance "
+              "then stay off; empty: the embedded spawn pool"),
+    ParamSpec("shutdown_timeout_s", 1.0,
+              "on SIGINT/SIGTERM (packets are no longer taken): seconds to finish the windows "
+              "in flight and their global searches before they are reported", lo=0.0, hi=3600.0),
 )
 _BY_NAME = {p.name: p for p in PARAMETERS}
 
@@ -178,9 +219,13 @@ class NodeConfig:
     """The node's validated configuration (see :data:`PARAMETERS` for the meanings).
 
     ``solver`` holds the solver parameters (``method``, ``r_max``, ``tol``, ``rel_tol``,
-    ``time_limit_s``, ``max_iterations``, ``multistart``, ``t_ref``; ``publish_image`` is
-    its ``make_image``), ``pool`` the pool's (``pool_size``, ``numba_threads``,
-    ``max_in_flight``, ``drop_policy``).
+    ``time_limit_s``, ``max_iterations``, ``multistart``, ``t_ref``, ``max_evaluations``;
+    ``publish_image`` is its ``make_image``; gd/rw run the smooth real-time path; every
+    solve computes the covariance), ``pool`` the pool's (``pool_size``, ``numba_threads``,
+    ``max_in_flight``, ``drop_policy``, ``global_workers``), ``global_search`` the global
+    search's settings (``global_method``, ``global_time_limit_s``, the rest as ``solver``;
+    None: no global search: ``global_method`` none, no ``global_workers``, or a Dask
+    ``scheduler_address``).
     """
 
     input_type: str
@@ -199,6 +244,11 @@ class NodeConfig:
     diagnostics_topic: str
     diagnostics_period_s: float
     shutdown_timeout_s: float
+    global_search: SolveSettings | None = None
+    deadline_s: float = 0.1
+    covariance_topic: str = ""
+    certificate_topic: str = ""
+    scheduler_address: str = ""
 
     @property
     def publish_image(self) -> bool:
@@ -309,14 +359,36 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
         except InputError as e:
             raise ConfigError(f"bad intrinsics parameters: {e}") from None
 
+    local = v["method"] in ("gd", "rw")
+    glob = v["global_method"]
+    if not local and glob != "none":
+        raise ConfigError(f"parameter 'global_method' must be 'none' when method is "
+                          f"'{v['method']}' (that first solve is the global search already); "
+                          f"got '{glob}'")
+    dask = bool(v["scheduler_address"].strip())
+    searching = glob != "none" and v["global_workers"] > 0 and not dask
     pool = _settings(PoolConfig, pool_size=v["pool_size"], numba_threads=v["numba_threads"],
                      max_in_flight=v["max_in_flight"], drop_policy=v["drop_policy"],
-                     warm_start=True, cores=cores)
+                     warm_start=True, cores=cores,
+                     global_workers=v["global_workers"] if searching else 0)
     solver = _settings(SolveSettings, method=v["method"], r_max=v["r_max"], tol=v["tol"],
                        rel_tol=v["rel_tol"], time_limit_s=v["time_limit_s"], t_ref=v["t_ref"],
                        min_events=_MIN_EVENTS, make_image=v["publish_image"],
-                       max_iterations=v["max_iterations"], multistart=v["multistart"])
+                       max_iterations=v["max_iterations"], multistart=v["multistart"],
+                       smooth=local, max_evaluations=v["max_evaluations"], covariance=True)
+    search = None
+    if searching:
+        try:
+            search = replace(solver, method=glob, time_limit_s=v["global_time_limit_s"],
+                             smooth=False, covariance=False, make_image=False,
+                             local_incumbent=False)
+        except ConfigError as e:
+            raise ConfigError(e.renamed(_SETTING_NAMES) + " (for the global search)") from None
     return NodeConfig(
+        global_search=search, deadline_s=v["deadline_s"],
+        covariance_topic=v["covariance_topic"].strip(),
+        certificate_topic=v["certificate_topic"].strip(),
+        scheduler_address=v["scheduler_address"].strip(),
         input_type=v["input_type"], events_topic=v["events_topic"],
         camera_info_topic=v["camera_info_topic"].strip(),
         camera_info_timeout_s=v["camera_info_timeout_s"], camera=camera,

@@ -3,9 +3,10 @@
     rotation_estimator --ros-args --params-file config/rotation_estimator.yaml
     python -m cm_bnb_ros.node.rotation_estimator --ros-args -p method:=gd ...
 
-Exit status: 0 after SIGINT/SIGTERM (the windows in flight are finished or reported
-first), 2 for a bad parameter (one line on the log naming it), 1 when the node cannot run
-(no calibration in time, the solver workers cannot start).
+Exit status: 0 after SIGINT/SIGTERM (packets are no longer taken from that moment; the
+windows in flight are finished or reported within ``shutdown_timeout_s``, 1 s by default;
+a second signal skips that), 2 for a bad parameter (one line on the log naming it), 1 when
+the node cannot run (no calibration in time, the solver workers cannot start).
 
 rclpy is imported only inside :func:`main`: the solver workers are ``spawn`` processes,
 which import this module again as ``__mp_main__``, and must stay free of ROS.
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import signal
 import sys
-import time
 from collections.abc import Sequence
 
 __all__ = ["main"]
@@ -23,7 +23,6 @@ __all__ = ["main"]
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_CONFIG = 2
-_QUIET_S = 0.3  # at shutdown, packets are taken until none came for this long
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -44,16 +43,14 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return EXIT_CONFIG
     signals = {"n": 0}
-
-    signal_at = {"t": 0.0}
+    node = None
 
     def on_signal(signum, _frame):
         signals["n"] += 1
-        if signals["n"] == 1:
-            signal_at["t"] = time.monotonic()
+        if node is not None:
+            node.stopping = True  # the packet callbacks take nothing from now on
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
     code = EXIT_OK
     try:
         from cm_bnb_ros.node.estimator import RotationEstimator
@@ -81,15 +78,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             node.get_logger().fatal(f"stopping: {e}")
             node.exit_code = EXIT_FAILURE
         if signals["n"]:
-            node.get_logger().info("signal received: shutting down (again to skip the "
-                                   "windows in flight)")
-            # Take the packets already delivered: until none came for _QUIET_S (at most
-            # shutdown_timeout_s), so the windows they complete are solved too.
-            deadline = time.monotonic() + node.config.shutdown_timeout_s
-            while (signals["n"] == 1 and node.exit_code is None and rclpy.ok()
-                   and time.monotonic() < deadline
-                   and time.monotonic() - max(node.last_packet_at, signal_at["t"]) < _QUIET_S):
-                executor.spin_once(timeout_sec=0.02)
+            node.get_logger().info("signal received: no more packets taken; shutting down "
+                                   "(again to skip the windows in flight)")
         code = node.exit_code if node.exit_code is not None else EXIT_OK
         node.finish(force=lambda: signals["n"] > 1)
         executor.remove_node(node)

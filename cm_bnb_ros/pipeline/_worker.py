@@ -1,9 +1,17 @@
-"""The worker process of :class:`~cm_bnb_ros.pipeline.pool.SolverPool`, and the pool's
-handle of one (private to :mod:`cm_bnb_ros.pipeline.pool`).
+"""The workers of :class:`~cm_bnb_ros.pipeline.pool.SolverPool`: their configuration, the
+worker process and the pool's handle of one (private to :mod:`cm_bnb_ros.pipeline.pool`).
 
-* :func:`worker_main` -- what a spawned worker runs: numba threads, warm-up, ``ready``,
-  then ``(job, init)`` messages in, ``("result", WindowResult)`` messages out.
-* :class:`Worker` / :func:`release` -- the parent's handle of a worker, and closing it.
+* :class:`PoolConfig` (re-exported by :mod:`cm_bnb_ros.pipeline.pool`) -- how many
+  workers run, with how many threads, against the available cores
+  (:func:`available_cores`), and the pool's queue limits.
+* :func:`worker_main` -- what a spawned worker runs: its priority (global-search workers
+  run at a lower one), numba threads, warm-up, ``ready``, then ``(job, init, init_index,
+  chain)`` messages in, ``("result", WindowResult, SolveDetails)`` messages out. With
+  ``chain`` the worker starts from its own latest estimate when that is of a later window
+  than ``init_index`` (the pool's latest when it sent the job): a job queued behind
+  another in the worker's pipe starts from the estimate of the window just before.
+* :class:`Worker`, :func:`spawn`, :func:`stop_all`, :func:`exit_reason` and
+  :func:`release` -- the parent's handle of a worker: starting, stopping and closing it.
 """
 
 from __future__ import annotations
@@ -12,25 +20,124 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from collections import deque
 from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection
 from typing import Any
 
 from cm_bnb_ros.core.result import Status
+from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job, warm_up
+from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings, solve_window, warm_up
 
-__all__ = ["Worker", "release", "worker_main"]
+__all__ = ["Worker", "release", "spawn", "stop_all", "exit_reason", "worker_main",
+           "SOLVE", "GLOBAL", "GLOBAL_NICE", "DROP_POLICIES", "PoolConfig",
+           "available_cores"]
+
+#: Worker roles: the first solve of every window, in order; the global search.
+SOLVE, GLOBAL = "solve", "global"
+#: Niceness added to global-search workers: they run on what the first solves leave idle.
+GLOBAL_NICE = 19
+
+
+#: Values of :attr:`PoolConfig.drop_policy`.
+DROP_POLICIES = ("drop_oldest", "block")
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - non-Linux
+        return os.cpu_count() or 1
+
+
+# ------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class PoolConfig:
+    """How a :class:`SolverPool` runs (frozen; validated on construction).
+
+    Attributes:
+        pool_size: worker processes of the first solves (an integer >= 1).
+        numba_threads: numba threads per worker (an integer >= 1); ``(pool_size +
+            global_workers) * numba_threads`` must not exceed the available cores.
+        max_in_flight: windows queued or being solved at most (an integer >=
+            ``pool_size``, or workers would stay idle).
+        drop_policy: ``"drop_oldest"`` or ``"block"`` (see the module docstring).
+        warm_start: seed each window with the latest estimate (see the module docstring);
+            False: every window starts from zero.
+        cores: the cores to check the workers against; None: :func:`available_cores` (a
+            front end may say how many it was given).
+        global_workers: worker processes of the global search (an integer >= 0; 0: none).
+
+    Raises:
+        ConfigError: the first bad value, ``key`` its field name (the cores check:
+            ``"numba_threads"``).
+    """
+
+    pool_size: int = 1
+    numba_threads: int = 1
+    max_in_flight: int = 4
+    drop_policy: str = "drop_oldest"
+    warm_start: bool = True
+    cores: int | None = None
+    global_workers: int = 0
+
+    def __post_init__(self) -> None:
+        for key in ("pool_size", "numba_threads", "max_in_flight"):
+            object.__setattr__(self, key, self.check_count(key, getattr(self, key)))
+        g = self.global_workers
+        if isinstance(g, bool) or not isinstance(g, int) or g < 0:
+            raise ConfigError(f"must be an integer >= 0; got {g!r}", key="global_workers")
+        if self.drop_policy not in DROP_POLICIES:
+            raise ConfigError(f"must be one of {', '.join(DROP_POLICIES)}; "
+                              f"got {self.drop_policy!r}", key="drop_policy")
+        if not isinstance(self.warm_start, bool):
+            raise ConfigError(f"must be true or false; got {self.warm_start!r}", key="warm_start")
+        cores = available_cores() if self.cores is None else int(self.cores)
+        n, k = self.pool_size, self.numba_threads
+        if (n + g) * k > cores:
+            what = (f"pool_size * numba_threads = {n} * {k}" if not g else
+                    f"(pool_size + global_workers) * numba_threads = ({n} + {g}) * {k}")
+            lower = "pool_size, global_workers" if g else "pool_size"
+            raise ConfigError(f"is too many: {what} = {(n + g) * k} exceeds the {cores} "
+                              f"available cores; lower {lower} or numba_threads",
+                              key="numba_threads")
+        if self.max_in_flight < n:
+            raise ConfigError(f"({self.max_in_flight}) must be at least pool_size ({n}), or "
+                              "workers would stay idle", key="max_in_flight")
+
+    @staticmethod
+    def check_count(key: str, value: Any) -> int:
+        """The check of ``pool_size`` / ``numba_threads`` / ``max_in_flight``: an integer
+        >= 1 (bool refused); returns it as an ``int``.
+
+        Raises:
+            ConfigError: keyed ``key``.
+        """
+        try:
+            ok = not isinstance(value, bool) and int(value) == value and value >= 1
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ConfigError(f"must be an integer >= 1; got {value!r}", key=key)
+        return int(value)
 
 
 # --------------------------------------------------------------------------- worker
 def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, warm: bool,
-                camera: Any) -> None:
-    """Worker process: warm up, say ready, then solve jobs until told to stop (None/EOF)."""
+                camera: Any, nice: int = 0) -> None:
+    """Worker process: lower its priority by ``nice``, warm up, say ready, then solve jobs
+    until told to stop (None/EOF)."""
     # Ctrl-C in a terminal reaches the whole process group: the parent decides when the
     # workers stop (it finishes or reports the windows in flight first).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     pid = os.getpid()
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:  # pragma: no cover - a platform without nice
+            pass
     try:
         from cm_bnb_ros._numba import set_num_threads
 
@@ -45,6 +152,7 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
         finally:
             return
     seen = camera  # the camera model whose cached tables this worker keeps
+    own_index, own = -1, None  # this worker's latest estimate and its window
     while True:
         try:
             msg = conn.recv()
@@ -52,7 +160,9 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
             return
         if msg is None:
             return
-        job, init = msg
+        job, init, init_index, chain = msg
+        if chain and own is not None and own_index > init_index:
+            init = own
         try:
             cam = job.camera
             if cam is None:
@@ -61,12 +171,16 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
                 cam = seen  # an equal model: reuse its tables
             else:
                 seen = cam
-            res = replace(solve_job(settings, cam, job, init), worker_pid=pid)
+            res, details = solve_window(settings, cam, job, init)
+            res = replace(res, worker_pid=pid)
+            if res.ok and res.index > own_index:
+                own_index, own = res.index, tuple(float(v) for v in res.omega)
         except Exception as e:  # noqa: BLE001 - a failed window, not a dead worker
             res = job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
                                init=init, worker_pid=pid)
+            details = SolveDetails()
         try:
-            conn.send(("result", res))
+            conn.send(("result", res, details))
         except (OSError, BrokenPipeError):
             return
 
@@ -78,10 +192,67 @@ class Worker:
 
     proc: mp.process.BaseProcess
     conn: Connection
+    role: str = SOLVE
     ready: bool = False
-    job: WindowJob | None = None
-    init: tuple | None = None
+    #: the jobs sent to it and not answered yet, oldest first, each with the init sent
+    tasks: deque = field(default_factory=deque)
     started_at: float = field(default_factory=time.monotonic)
+
+    @property
+    def job(self) -> WindowJob | None:
+        """The job it is solving now (the oldest unanswered), or None when idle."""
+        return self.tasks[0][0] if self.tasks else None
+
+    @property
+    def init(self) -> tuple | None:
+        """The init sent with :attr:`job`."""
+        return self.tasks[0][1] if self.tasks else None
+
+
+def spawn(ctx: Any, role: str, settings: SolveSettings, numba_threads: int, warm: bool,
+          camera: Any) -> Worker:
+    """Start one worker process of ``role`` (:data:`SOLVE` or :data:`GLOBAL`, the latter
+    at niceness +:data:`GLOBAL_NICE`) in the multiprocessing context ``ctx``."""
+    parent, child = ctx.Pipe(duplex=True)
+    nice = GLOBAL_NICE if role == GLOBAL else 0
+    proc = ctx.Process(target=worker_main, name=f"cm_bnb_{role}",
+                       args=(child, settings, numba_threads, warm, camera, nice), daemon=True)
+    proc.start()
+    child.close()
+    return Worker(proc=proc, conn=parent, role=role)
+
+
+def exit_reason(w: Worker) -> str:
+    """How a dead worker ended: ``"killed by signal N"`` or ``"exit code N"``."""
+    code = w.proc.exitcode
+    if code is None:
+        w.proc.join(1.0)
+        code = w.proc.exitcode
+    return f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+
+
+def stop_all(workers: list[Worker], timeout: float) -> None:
+    """Stop and join ``workers``: ask each (a busy one, and a low-priority global-search one,
+    is terminated at once: a solve does not read its pipe, and a niced process may wait long
+    for the CPU), wait up to ``timeout`` s, then SIGTERM, then SIGKILL; release all."""
+    for w in workers:
+        try:
+            w.conn.send(None)
+        except (OSError, BrokenPipeError):
+            pass
+        if (w.job is not None or w.role == GLOBAL) and w.proc.is_alive():
+            w.proc.terminate()
+    deadline = time.monotonic() + timeout
+    for w in workers:
+        w.proc.join(max(0.0, deadline - time.monotonic()))
+    for w in workers:
+        if w.proc.is_alive():
+            w.proc.terminate()
+            w.proc.join(2.0)
+        if w.proc.is_alive():
+            w.proc.kill()
+            w.proc.join(2.0)
+        release(w)
 
 
 def release(w: Worker) -> None:

@@ -3,32 +3,44 @@
 Used by the node (``rotation_estimator``) and by ``cm-bnb estimate``.
 
 * :class:`PoolConfig` -- the pool's settings and their checks (sizes, drop policy, warm
-  start, ``pool_size * numba_threads`` against the available cores).
+  start, global-search workers, the workers against the available cores; defined with
+  the worker process in ``_worker``).
 * :class:`SolverPool` -- ``pool_size`` worker processes (``spawn`` start method: fork is
-  unsafe once DDS threads exist in the parent). Each worker sets numba's thread count,
-  warms the solver's kernels up on a tiny problem (so the first real window is not slowed
-  by compilation or cache loading), reports ``ready``, then solves one window at a time
-  with :func:`~cm_bnb_ros.pipeline.solving.solve_job`.
+  unsafe once DDS threads exist in the parent) that solve every window first, plus
+  ``global_workers`` that run a second, global search on windows already solved (the
+  node's anytime BnB). Each worker sets numba's thread count, warms its kernels up on a
+  tiny problem (so the first real window is not slowed by compilation or cache loading),
+  reports ``ready``, then solves one window at a time
+  (:func:`~cm_bnb_ros.pipeline.solving.solve_window`).
 
 How it behaves:
 
 * Jobs (:class:`~cm_bnb_ros.pipeline.jobs.WindowJob`: numpy arrays; the camera is the
-  pool's ``camera`` unless the job carries its own) wait in a queue until a worker is
-  free. At most ``max_in_flight`` windows are queued or being solved; when the pool falls
-  behind, the drop policy applies: ``"drop_oldest"`` discards the oldest window still
-  waiting (or the new one when every window in flight is already being solved),
+  pool's ``camera`` unless the job carries its own) wait in a queue until a worker takes
+  them; each first-solve worker is sent its next job while it still solves the current one
+  (two at a time), so it never idles while the caller has not collected a result. At most
+  ``max_in_flight`` windows are queued or being solved; when the pool falls behind, the
+  drop policy applies: ``"drop_oldest"`` discards the oldest window still waiting in the
+  queue (or the new one when every window in flight is already with a worker),
   ``"block"`` makes :meth:`SolverPool.submit` wait for a free slot (nothing is dropped).
   Every dropped window is counted and passed to the ``on_drop`` callback (the node logs
   it).
 * With ``warm_start`` the previous window's estimate is the initial incumbent of the next
   solve (``init`` of :func:`~cm_bnb_ros.core.bnb.solve_bnb`, the start of the local
-  methods): the estimate of the latest window solved *when the job is handed to a
-  worker*. With one worker that is always the window just before (unless it was dropped
+  methods): the estimate of the latest window solved *when the worker starts the job*
+  (the pool's latest when it sent the job, or the worker's own when that is of a later
+  window). With one worker that is always the window just before (unless it was dropped
   or unsolved), so results do not depend on timing. Without it every window starts from
   zero (results never depend on timing).
 * Results (:class:`~cm_bnb_ros.core.result.WindowResult`) come back in window order: a
   result is released once every earlier window has its result (dropped windows are
-  skipped).
+  skipped). Each result's :class:`~cm_bnb_ros.pipeline.solving.SolveDetails` waits in
+  :meth:`SolverPool.take_details`.
+* Global search (``global_workers > 0``, ``global_settings``): :meth:`SolverPool.search`
+  hands a solved window, with its estimate as the initial incumbent, to an idle
+  global-search worker -- only while no first solve is waiting (:attr:`can_search`), and
+  those workers run at a lower priority (niceness +19), so the first solves keep the
+  CPU. Their results come back in the order they finish (:meth:`take_searched`).
 * A window with fewer than ``settings.min_events`` events is a ``skipped`` result; a
   solver exception is an ``error`` result (reason in ``error``) and the worker keeps
   going. A worker that dies is replaced; the window it was solving is an ``error`` result.
@@ -42,7 +54,6 @@ no threads of its own.
 from __future__ import annotations
 
 import multiprocessing as mp
-import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -52,96 +63,26 @@ from typing import Any
 
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.errors import ConfigError, SolverError
-from cm_bnb_ros.pipeline._worker import Worker, release, worker_main
+from cm_bnb_ros.pipeline._worker import (DROP_POLICIES, GLOBAL, SOLVE, PoolConfig, Worker,
+                                         available_cores, exit_reason, release, spawn,
+                                         stop_all)
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveSettings
+from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings
 
 __all__ = ["DROP_POLICIES", "PoolConfig", "PoolStats", "SolverPool", "available_cores"]
 
-#: Values of :attr:`PoolConfig.drop_policy`.
-DROP_POLICIES = ("drop_oldest", "block")
-
 # A worker that dies before it is ready this many times in a row means the pool is broken.
 _MAX_START_FAILURES = 3
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - non-Linux
-        return os.cpu_count() or 1
-
-
-# ------------------------------------------------------------------------- config
-@dataclass(frozen=True)
-class PoolConfig:
-    """How a :class:`SolverPool` runs (frozen; validated on construction).
-
-    Attributes:
-        pool_size: worker processes (an integer >= 1).
-        numba_threads: numba threads per worker (an integer >= 1); ``pool_size *
-            numba_threads`` must not exceed the available cores.
-        max_in_flight: windows queued or being solved at most (an integer >=
-            ``pool_size``, or workers would stay idle).
-        drop_policy: ``"drop_oldest"`` or ``"block"`` (see the module docstring).
-        warm_start: seed each window with the latest estimate (see the module docstring);
-            False: every window starts from zero.
-        cores: the cores to check ``pool_size * numba_threads`` against; None:
-            :func:`available_cores` (a front end may say how many it was given).
-
-    Raises:
-        ConfigError: the first bad value, ``key`` its field name (the cores check:
-            ``"numba_threads"``).
-    """
-
-    pool_size: int = 1
-    numba_threads: int = 1
-    max_in_flight: int = 4
-    drop_policy: str = "drop_oldest"
-    warm_start: bool = True
-    cores: int | None = None
-
-    def __post_init__(self) -> None:
-        for key in ("pool_size", "numba_threads", "max_in_flight"):
-            object.__setattr__(self, key, self.check_count(key, getattr(self, key)))
-        if self.drop_policy not in DROP_POLICIES:
-            raise ConfigError(f"must be one of {', '.join(DROP_POLICIES)}; "
-                              f"got {self.drop_policy!r}", key="drop_policy")
-        if not isinstance(self.warm_start, bool):
-            raise ConfigError(f"must be true or false; got {self.warm_start!r}", key="warm_start")
-        cores = available_cores() if self.cores is None else int(self.cores)
-        n, k = self.pool_size, self.numba_threads
-        if n * k > cores:
-            raise ConfigError(f"is too many: pool_size * numba_threads = {n} * {k} = {n * k} "
-                              f"exceeds the {cores} available cores; lower pool_size or "
-                              "numba_threads", key="numba_threads")
-        if self.max_in_flight < n:
-            raise ConfigError(f"({self.max_in_flight}) must be at least pool_size ({n}), or "
-                              "workers would stay idle", key="max_in_flight")
-
-    @staticmethod
-    def check_count(key: str, value: Any) -> int:
-        """The check of ``pool_size`` / ``numba_threads`` / ``max_in_flight``: an integer
-        >= 1 (bool refused); returns it as an ``int``.
-
-        Raises:
-            ConfigError: keyed ``key``.
-        """
-        try:
-            ok = not isinstance(value, bool) and int(value) == value and value >= 1
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise ConfigError(f"must be an integer >= 1; got {value!r}", key=key)
-        return int(value)
+# Jobs sent ahead to a first-solve worker: the next one waits in its pipe, so the worker
+# never idles while the caller has not collected the previous result yet.
+_PREFETCH = 2
 
 
 @dataclass
 class PoolStats:
     """Counters of a :class:`SolverPool` (windows; plus worker restarts). ``failed``
     counts every window without an estimate (errors and skipped ones), ``skipped`` the
-    latter."""
+    latter; ``searched`` the global searches handed out."""
 
     submitted: int = 0
     dropped: int = 0
@@ -149,6 +90,7 @@ class PoolStats:
     failed: int = 0
     skipped: int = 0
     restarts: int = 0
+    searched: int = 0
 
 
 class SolverPool:
@@ -162,20 +104,28 @@ class SolverPool:
         warm_up: warm the kernels up in each worker before it takes jobs.
         on_drop: called with ``(job, reason)`` for every dropped window.
         on_event: called with one-line messages about workers (deaths, restarts).
+        global_settings: the settings of the global search (required with
+            ``config.global_workers > 0``).
 
     Raises:
-        ConfigError: ``settings`` or ``config`` of the wrong type.
+        ConfigError: ``settings`` or ``config`` of the wrong type; global workers without
+            ``global_settings``.
     """
 
     def __init__(self, settings: SolveSettings, config: PoolConfig, *, camera: Any = None,
                  warm_up: bool = True, on_drop: Callable[[WindowJob, str], None] | None = None,
-                 on_event: Callable[[str], None] | None = None) -> None:
+                 on_event: Callable[[str], None] | None = None,
+                 global_settings: SolveSettings | None = None) -> None:
         if not isinstance(settings, SolveSettings):
             raise ConfigError(f"must be SolveSettings, got {type(settings).__name__}",
                               key="settings")
         if not isinstance(config, PoolConfig):
             raise ConfigError(f"must be PoolConfig, got {type(config).__name__}", key="config")
+        if config.global_workers and not isinstance(global_settings, SolveSettings):
+            raise ConfigError("must be SolveSettings when global_workers > 0",
+                              key="global_settings")
         self.settings = settings
+        self.global_settings = global_settings
         self.config = config
         self.camera = camera
         self.warm = warm_up
@@ -187,6 +137,8 @@ class SolverPool:
         self._pending: deque[WindowJob] = deque()
         self._order: deque[int] = deque()  # indices awaiting release, in submission order
         self._done: dict[int, WindowResult] = {}
+        self._details: dict[int, SolveDetails] = {}
+        self._searched: list[tuple[WindowResult, SolveDetails]] = []
         self._last_omega: tuple | None = None
         self._last_index = -1  # window index of _last_omega
         self._start_failures = 0
@@ -205,8 +157,8 @@ class SolverPool:
         if self._started:
             return
         self._started = True
-        for _ in range(self.config.pool_size):
-            self._workers.append(self._spawn())
+        roles = [SOLVE] * self.config.pool_size + [GLOBAL] * self.config.global_workers
+        self._workers.extend(self._spawn(role) for role in roles)
         deadline = time.monotonic() + timeout
         while not all(w.ready for w in self._workers):
             left = deadline - time.monotonic()
@@ -215,25 +167,19 @@ class SolverPool:
                 raise SolverError(f"the solver workers were not ready within {timeout:g} s")
             self._collect(min(left, 0.5), starting=True)
 
-    def _spawn(self) -> Worker:
-        parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=worker_main, name="cm_bnb_solver",
-                                 args=(child, self.settings, self.config.numba_threads,
-                                       self.warm, self.camera),
-                                 daemon=True)
-        proc.start()
-        child.close()
-        return Worker(proc=proc, conn=parent)
+    def _spawn(self, role: str) -> Worker:
+        settings = self.global_settings if role == GLOBAL else self.settings
+        return spawn(self._ctx, role, settings, self.config.numba_threads, self.warm, self.camera)
 
     @property
     def worker_pids(self) -> list[int]:
-        """Process ids of the current workers."""
+        """Process ids of the current workers (first solves, then global searches)."""
         return [w.proc.pid for w in self._workers if w.proc.pid is not None]
 
     @property
     def in_flight(self) -> int:
-        """Windows queued or being solved."""
-        return len(self._pending) + sum(1 for w in self._workers if w.job is not None)
+        """Windows queued or being solved (first solves)."""
+        return len(self._pending) + sum(len(w.tasks) for w in self._workers if w.role == SOLVE)
 
     @property
     def queued(self) -> int:
@@ -245,6 +191,18 @@ class SolverPool:
         """Results held back until an earlier window finishes."""
         return len(self._done)
 
+    @property
+    def searching(self) -> list[int]:
+        """Indices of the windows in a global search now."""
+        return [w.job.index for w in self._workers if w.role == GLOBAL and w.job is not None]
+
+    @property
+    def can_search(self) -> bool:
+        """Whether :meth:`search` would start now: an idle global-search worker, and no
+        first solve waiting for a worker."""
+        return not self._pending and any(w.role == GLOBAL and w.ready and w.job is None
+                                         for w in self._workers)
+
     def close(self, timeout: float = 5.0) -> None:
         """Stop and join every worker (ask, then SIGTERM, then SIGKILL). Idempotent.
 
@@ -253,22 +211,7 @@ class SolverPool:
         if self._closed:
             return
         self._closed = True
-        for w in self._workers:
-            try:
-                w.conn.send(None)
-            except (OSError, BrokenPipeError):
-                pass
-        deadline = time.monotonic() + timeout
-        for w in self._workers:
-            w.proc.join(max(0.0, deadline - time.monotonic()))
-        for w in self._workers:
-            if w.proc.is_alive():
-                w.proc.terminate()
-                w.proc.join(2.0)
-            if w.proc.is_alive():
-                w.proc.kill()
-                w.proc.join(2.0)
-            release(w)
+        stop_all(self._workers, timeout)
         self._workers.clear()
         self._pending.clear()
 
@@ -318,6 +261,35 @@ class SolverPool:
         out.extend(self._release())
         return out
 
+    def search(self, job: WindowJob, init: Any) -> bool:
+        """Start the global search of ``job`` with ``init`` ((3,) rad/s, its first
+        estimate) as the initial incumbent, if :attr:`can_search`; returns whether it did.
+        The result comes back through :meth:`take_searched`."""
+        if self._closed or not self._started or self._pending:
+            return False
+        init_t = tuple(float(v) for v in init)
+        for w in self._workers:
+            if w.role == GLOBAL and w.ready and w.job is None:
+                try:
+                    w.conn.send((job, init_t, -1, False))
+                except (OSError, BrokenPipeError):
+                    continue  # the death is noticed by _collect
+                w.tasks.append((job, init_t))
+                self.stats.searched += 1
+                return True
+        return False
+
+    def take_searched(self) -> list[tuple[WindowResult, SolveDetails]]:
+        """The global searches finished since the last call, as they finished: each
+        window's result (``error`` when the search failed or was stopped) and details."""
+        out, self._searched = self._searched, []
+        return out
+
+    def take_details(self, index: int) -> SolveDetails:
+        """The :class:`SolveDetails` of window ``index``'s released result (once; empty
+        details if there are none)."""
+        return self._details.pop(index, None) or SolveDetails()
+
     def poll(self, timeout: float = 0.0) -> list[WindowResult]:
         """Results ready now (waiting up to ``timeout`` s for something to happen)."""
         if self._closed or not self._started:
@@ -326,16 +298,18 @@ class SolverPool:
         return self._release()
 
     def drain(self, timeout: float) -> list[WindowResult]:
-        """Wait up to ``timeout`` s for every window in flight; return all remaining results.
+        """Wait up to ``timeout`` s for every window in flight (and every global search);
+        return all remaining results.
 
-        Windows not finished by then are returned as failed (``error`` says so) and the
-        workers solving them are stopped (not replaced: drain is for shutting down).
+        Windows not finished by then are returned as failed (``error`` says so), global
+        searches not finished are reported failed through :meth:`take_searched`, and the
+        workers running them are stopped (not replaced: drain is for shutting down).
         """
         out: list[WindowResult] = []
         if self._closed or not self._started:
             return out
         deadline = time.monotonic() + timeout
-        while self.in_flight:
+        while self.in_flight or self.searching:
             left = deadline - time.monotonic()
             if left <= 0:
                 break
@@ -346,13 +320,16 @@ class SolverPool:
             self.stats.failed += 1
         self._pending.clear()
         for w in list(self._workers):
-            if w.job is not None:
-                job = w.job
-                self._done[job.index] = self._failed(
-                    job, f"not finished within the {timeout:g} s shutdown allowance",
-                    pid=w.proc.pid or 0, init=w.init)
-                self.stats.failed += 1
-                w.job = None
+            if w.tasks:
+                for job, init in w.tasks:
+                    res = self._failed(job, f"not finished within the {timeout:g} s shutdown "
+                                            "allowance", pid=w.proc.pid or 0, init=init)
+                    if w.role == GLOBAL:
+                        self._searched.append((res, SolveDetails()))
+                    else:
+                        self._done[job.index] = res
+                        self.stats.failed += 1
+                w.tasks.clear()
                 self._retire(w, replace_it=False)
         out.extend(self._release())
         return out
@@ -369,19 +346,23 @@ class SolverPool:
             self.on_drop(job, reason)
 
     def _dispatch(self) -> None:
-        for w in self._workers:
-            if not self._pending:
-                return
-            if not w.ready or w.job is not None:
-                continue
-            job = self._pending.popleft()
-            init = self._last_omega if self.config.warm_start else None
-            try:
-                w.conn.send((job, init))
-            except (OSError, BrokenPipeError):
-                self._pending.appendleft(job)
-                continue  # the death is noticed by _collect
-            w.job, w.init = job, init
+        """Hand waiting jobs to the first-solve workers: idle ones first, then one more to
+        each busy one (:data:`_PREFETCH`)."""
+        chain = self.config.warm_start
+        for depth in range(_PREFETCH):
+            for w in self._workers:
+                if not self._pending:
+                    return
+                if w.role != SOLVE or not w.ready or len(w.tasks) != depth:
+                    continue
+                job = self._pending.popleft()
+                init = self._last_omega if chain else None
+                try:
+                    w.conn.send((job, init, self._last_index if chain else -1, chain))
+                except (OSError, BrokenPipeError):
+                    self._pending.appendleft(job)
+                    continue  # the death is noticed by _collect
+                w.tasks.append((job, init))
 
     def _collect(self, timeout: float, *, starting: bool = False) -> None:
         """Receive what the workers sent (waiting up to ``timeout``), handle deaths."""
@@ -395,25 +376,13 @@ class SolverPool:
             ready = []
         dead: list[Worker] = []
         for r in ready:
-            if r in conns:
-                w = conns[r]
-                while True:
-                    try:
-                        if not w.conn.poll():
-                            break
-                        msg = w.conn.recv()
-                    except (EOFError, OSError):
-                        dead.append(w)
-                        break
-                    self._handle(w, msg, starting)
-            elif r in sentinels:
-                w = sentinels[r]
-                # Read what it sent before it exited.
-                try:
-                    while w.conn.poll():
-                        self._handle(w, w.conn.recv(), starting)
-                except (EOFError, OSError):
-                    pass
+            w = conns.get(r) or sentinels[r]
+            try:  # read what it sent (also before it exited)
+                while w.conn.poll():
+                    self._handle(w, w.conn.recv(), starting)
+            except (EOFError, OSError):
+                dead.append(w)
+            if r in sentinels:
                 dead.append(w)
         seen: list[Worker] = []
         for w in dead:
@@ -434,39 +403,46 @@ class SolverPool:
             self._start_failures = _MAX_START_FAILURES  # a deterministic failure: give up
         elif kind == "result":
             res: WindowResult = msg[1]
-            job = w.job
-            w.job, w.init = None, None
-            if job is None or job.index != res.index:  # pragma: no cover - protocol error
+            details: SolveDetails = msg[2] if len(msg) > 2 else SolveDetails()
+            if not w.tasks or w.tasks[0][0].index != res.index:  # pragma: no cover - protocol
                 return
+            job, _init = w.tasks.popleft()
             if job.received_at:
                 res = replace(res, latency_s=time.monotonic() - job.received_at)
-            self._finish(res)
+            if w.role == GLOBAL:
+                self._searched.append((res, details))
+            else:
+                self._finish(res, details)
 
-    def _finish(self, res: WindowResult) -> None:
+    def _finish(self, res: WindowResult, details: SolveDetails | None = None) -> None:
         if res.ok:
             self.stats.solved += 1
             if res.index > self._last_index:
                 self._last_omega = tuple(float(v) for v in res.omega)
                 self._last_index = res.index
+            if details is not None:
+                self._details[res.index] = details
         else:
             self.stats.failed += 1
             self.stats.skipped += int(res.status == Status.SKIPPED)
         self._done[res.index] = res
 
     def _worker_died(self, w: Worker) -> None:
-        code = w.proc.exitcode
-        if code is None:
-            w.proc.join(1.0)
-            code = w.proc.exitcode
-        how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+        how = exit_reason(w)
         pid = w.proc.pid or 0
-        if w.job is not None:
-            job = w.job
-            self._event(f"solver worker {pid} died ({how}) while solving window {job.index}; "
-                        "the window is reported as failed and the worker replaced")
-            self._finish(self._failed(job, f"the solver worker {pid} died ({how})", pid=pid,
-                                      init=w.init))
-            w.job = None
+        if w.tasks:
+            what = "searching" if w.role == GLOBAL else "solving"
+            self._event(f"solver worker {pid} died ({how}) while {what} window {w.job.index}; "
+                        f"{'the window is' if len(w.tasks) == 1 else 'its windows are'} "
+                        "reported as failed and the worker replaced")
+            for job, init in w.tasks:
+                res = self._failed(job, f"the solver worker {pid} died ({how})", pid=pid,
+                                   init=init)
+                if w.role == GLOBAL:
+                    self._searched.append((res, SolveDetails()))
+                else:
+                    self._finish(res)
+            w.tasks.clear()
         else:
             self._event(f"solver worker {pid} died ({how}); replacing it")
         if not w.ready:
@@ -483,7 +459,7 @@ class SolverPool:
         release(w)
         i = self._workers.index(w)
         if replace_it:
-            self._workers[i] = self._spawn()
+            self._workers[i] = self._spawn(w.role)
             self.stats.restarts += 1
         else:
             del self._workers[i]

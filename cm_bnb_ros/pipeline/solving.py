@@ -11,7 +11,11 @@ and ``cm-bnb solve``:
   :func:`~cm_bnb_ros.core.bnb.solve_bnb` or :func:`~cm_bnb_ros.core.local.solve_local`;
 * :func:`solve_job` -- a :class:`~cm_bnb_ros.pipeline.jobs.WindowJob` to its
   :class:`~cm_bnb_ros.core.result.WindowResult`; never raises for a window (too few
-  events: ``skipped``; a failure: ``error`` with the reason);
+  events: ``skipped``; a failure: ``error`` with the reason); :func:`solve_window` gives
+  the same result plus its :class:`SolveDetails` (the method's own objective value, the
+  objective at the start, the curvature covariance of omega);
+* :func:`curvature_covariance` -- the covariance of an estimate from the curvature of the
+  smooth contrast and a jackknife scale (documented there; the node publishes it);
 * :func:`warm_up` -- compile / load the numba kernels of a settings' path on a tiny window.
 
 The solver modules (numba) are imported only when something is solved.
@@ -30,7 +34,8 @@ from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 
-__all__ = ["METHODS", "SolveSettings", "solve_problem", "solve_job", "warm_up"]
+__all__ = ["METHODS", "SolveSettings", "SolveDetails", "solve_problem", "solve_job",
+           "solve_window", "curvature_covariance", "warm_up"]
 
 #: The solver methods: ``"bnb"`` (CMBnB2, discrete objective), ``"bnb-continuous"``
 #: (CMBnB1), ``"gd"`` (CMGD, local) and ``"rw"`` (CMRW, local).
@@ -61,6 +66,19 @@ class SolveSettings:
         multistart: run the BnB's multistart heuristic (see
             :class:`~cm_bnb_ros.core.bnb.BnBConfig`); False saves ~1.7 s per 5000-event
             window but finds only the basin of the ascent from 0 under a small budget.
+        local_incumbent: BnB: seed the incumbent with local ascents from 0 and from the
+            initial incumbent (``BnBConfig.local_incumbent``); False when the initial
+            incumbent already is a local optimum (the node's global search, seeded by its
+            fast local solve).
+        smooth: ``gd``/``rw`` only: solve by
+            :func:`cm_bnb_ros.core.smooth.smooth_ascent` (the C1 cut-Gaussian contrast or
+            reward, trust-region Newton; milliseconds per window, the node's real-time
+            path), stopped after ``max_evaluations`` kernel evaluations or
+            ``time_limit_s``, instead of :func:`cm_bnb_ros.core.local.solve_local`.
+        max_evaluations: the smooth path's budget of objective evaluations (an integer
+            >= 1).
+        covariance: also compute :func:`curvature_covariance` of each estimate
+            (:attr:`SolveDetails.covariance`).
 
     Raises:
         ConfigError: the first bad value, ``key`` its field name (front ends name it their
@@ -77,6 +95,10 @@ class SolveSettings:
     make_image: bool = False
     max_iterations: int = 1_000_000
     multistart: bool = True
+    local_incumbent: bool = True
+    smooth: bool = False
+    max_evaluations: int = 60
+    covariance: bool = False
 
     def __post_init__(self) -> None:
         method, r_max = self.method, self.r_max
@@ -105,13 +127,73 @@ class SolveSettings:
         if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
             raise ConfigError(f"must be an integer >= 1 (boxes expanded per window); got {it!r}",
                               key="max_iterations")
-        if not isinstance(self.multistart, bool):
-            raise ConfigError(f"must be true or false; got {self.multistart!r}", key="multistart")
+        for key in ("multistart", "local_incumbent", "smooth", "covariance"):
+            if not isinstance(getattr(self, key), bool):
+                raise ConfigError(f"must be true or false; got {getattr(self, key)!r}", key=key)
+        if self.smooth and self.is_bnb:
+            raise ConfigError(f"applies to the local methods gd and rw, not {{method}} {method}",
+                              key="smooth")
+        ev = self.max_evaluations
+        if isinstance(ev, bool) or not isinstance(ev, (int, np.integer)) or ev < 1:
+            raise ConfigError(f"must be an integer >= 1 (objective evaluations per window); "
+                              f"got {ev!r}", key="max_evaluations")
 
     @property
     def is_bnb(self) -> bool:
         """Whether the method is a branch-and-bound one."""
         return self.method.startswith("bnb")
+
+
+@dataclass(frozen=True, eq=False)
+class SolveDetails:
+    """What a solve gives beyond its :class:`~cm_bnb_ros.core.result.WindowResult`.
+
+    Attributes:
+        objective: the value of the method's own objective at omega (the C1 / truncated
+            Gaussian contrast of ``bnb-continuous`` and the smooth path, the discrete
+            contrast of ``bnb``, the contrast or reward of ``solve_local``); NaN unsolved.
+        init_objective: BnB given an initial incumbent: the objective at it (projected
+            onto the ball), so that ``upper_bound - init_objective`` is the certified gap
+            of that start point; NaN otherwise.
+        covariance: float64 (3, 3) covariance of omega, (rad/s)^2
+            (:func:`curvature_covariance`), when asked for and defined; else None.
+    """
+
+    objective: float = math.nan
+    init_objective: float = math.nan
+    covariance: np.ndarray | None = None
+
+
+_NO_DETAILS = SolveDetails()
+
+
+def _bnb_config(settings: SolveSettings) -> Any:
+    from cm_bnb_ros.core.bnb import BnBConfig
+
+    return BnBConfig(r_max=float(settings.r_max), tol=settings.tol, rel_tol=settings.rel_tol,
+                     objective="discrete" if settings.method == "bnb" else "continuous",
+                     time_limit=settings.time_limit_s,
+                     max_iterations=int(settings.max_iterations),
+                     multistart=settings.multistart, local_incumbent=settings.local_incumbent)
+
+
+def _smooth_solve(settings: SolveSettings, problem: Any, init: np.ndarray | None) -> SolveResult:
+    """The smooth path (:func:`~cm_bnb_ros.core.smooth.smooth_ascent`) as a SolveResult
+    (``contrast``: the C1 objective at omega; no bound)."""
+    from cm_bnb_ros.core.smooth import smooth_ascent
+
+    r = smooth_ascent(problem, init, method=settings.method, r_max=settings.r_max,
+                      max_evaluations=int(settings.max_evaluations),
+                      time_limit=settings.time_limit_s)
+    return SolveResult(
+        omega=np.asarray(r["omega"], np.float64), contrast=float(r["value"]),
+        upper_bound=math.nan, gap=math.nan,
+        status=Status.CONVERGED if r["converged"] else Status.NOT_CONVERGED,
+        iterations=int(r["iterations"]), bound_evaluations=int(r["evaluations"]),
+        n_events=problem.n_events, n_total=problem.n_total, seconds=float(r["seconds"]),
+        method=settings.method, objective="continuous",
+        extra={"smooth": r["objective"], "message": r["message"], "clipped": r["clipped"],
+               "hessian_evaluations": int(r["hessian_evaluations"])})
 
 
 def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
@@ -132,31 +214,119 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
     """
     init_arr = None if init is None else np.asarray(init, np.float64)
     if settings.is_bnb:
-        from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb
+        from cm_bnb_ros.core.bnb import solve_bnb
 
-        cfg = BnBConfig(r_max=float(settings.r_max), tol=settings.tol, rel_tol=settings.rel_tol,
-                        objective="discrete" if settings.method == "bnb" else "continuous",
-                        time_limit=settings.time_limit_s,
-                        max_iterations=int(settings.max_iterations),
-                        multistart=settings.multistart)
-        res = solve_bnb(problem, cfg, init=init_arr)
+        res = solve_bnb(problem, _bnb_config(settings), init=init_arr)
+    elif settings.smooth:
+        res = _smooth_solve(settings, problem, init_arr)
     else:
         from cm_bnb_ros.core.local import LocalConfig, solve_local
 
         res = solve_local(problem, LocalConfig(method=settings.method, r_max=settings.r_max),
                           start=init_arr)
     contrast = res.contrast
-    if settings.method == "bnb-continuous":
-        # The discrete engine and the local solvers already report the discrete contrast.
+    if settings.method != "bnb":
+        # Only the discrete engine reports the discrete contrast itself.
         from cm_bnb_ros.core.images import discrete_contrast
 
         contrast = discrete_contrast(problem, res.omega)
     return res, contrast
 
 
+def _init_objective(settings: SolveSettings, problem: Any, res: SolveResult, init: Any) -> float:
+    """BnB: its objective at the initial incumbent projected onto the ball (NaN without)."""
+    if init is None or not settings.is_bnb:
+        return math.nan
+    w = np.asarray(init, np.float64).reshape(3)
+    n = float(np.linalg.norm(w))
+    if n > settings.r_max:
+        w = w * (float(settings.r_max) / n)
+    if np.array_equal(w, res.omega):
+        return float(res.contrast)
+    from cm_bnb_ros.core import images
+
+    if settings.method == "bnb":
+        return float(images.discrete_contrast(problem, w))
+    cfg = _bnb_config(settings)
+    return float(images.continuous_contrast(problem, w, cfg.sigma, cfg.truncate))
+
+
+#: Interleaved event subsets of the jackknife scale of :func:`curvature_covariance`.
+COVARIANCE_GROUPS = 2
+
+
+def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_GROUPS
+                         ) -> np.ndarray | None:
+    """Covariance of an estimate ``omega`` from the curvature of the smooth contrast.
+
+    ``cov = s^2 (-H)^-1``, with ``H`` the Hessian (3, 3) of the C1 cut-Gaussian contrast
+    (:func:`~cm_bnb_ros.core.smooth.smooth_objective_grad_hess`, sigma 1 px) at ``omega``:
+    the shape of the uncertainty is that of the objective's peak. The window's events are
+    split into ``K = groups`` interleaved subsets (every K-th event, so each spans the
+    window); each subset ``k`` gives its contrast's gradient ``g_k`` and Hessian ``H_k`` at
+    ``omega`` (one evaluation on N/K events each, nothing on all N):
+
+    * ``H = K (H_1 + ... + H_K)``: the contrast of n events grows as n^2 (the image as n),
+      so each subset's Hessian is about ``H / K^2`` (on the bundled bags this is within
+      4-7 % of the Hessian of all the events);
+    * ``s^2`` is a grouped jackknife of the events' sampling noise: one saddle-free Newton
+      step of each subset's contrast from ``omega``, ``d_k = -|H_k|^-1 g_k``, estimates
+      how far that subset's optimum lies from ``omega``. Each subset's estimate has about
+      K times the variance ``V`` of the full one, and ``omega`` is about their mean, so
+      ``E[d_k d_k^T] ~ (K - 1) V``, and ``s^2 = sum_k d_k^T (-H) d_k / (3 K (K - 1))`` fits
+      ``V = s^2 (-H)^-1`` in the metric of the peak.
+
+    It shrinks as 1/N with the events (a statistical estimate's rate), unlike the curvature
+    alone (which grows as N^2 with the contrast). On the bundled simulated bags
+    (``sim_slow_dense``, ``sim_fast_dense``: 10 ms windows of 3000 events) the mean of
+    ``e^T cov^-1 e`` over the windows, ``e`` the error against the ground truth, is 2-3.5
+    (3 for a calibrated covariance).
+
+    Args:
+        problem: the window (:class:`~cm_bnb_ros.core.problem.Problem`), its events those
+            the estimate was computed from.
+        omega: (3,) the estimate, rad/s.
+        groups: K, the number of subsets (an integer >= 2).
+
+    Returns:
+        float64 (3, 3) symmetric positive definite, (rad/s)^2; None when the curvature
+        does not define one (``H`` not negative definite: not at a local maximum; fewer
+        than ``10 K`` events; a non-finite step).
+    """
+    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.core.smooth import smooth_objective_grad_hess
+
+    k_sub = int(groups)
+    if k_sub < 2 or problem.n_events < 10 * k_sub:
+        return None
+    w = np.asarray(omega, np.float64).reshape(3)
+    steps, hess = [], np.zeros((3, 3))
+    for k in range(k_sub):
+        sub = Problem(camera=problem.camera,
+                      bearings=np.ascontiguousarray(problem.bearings[k::k_sub]),
+                      t=np.ascontiguousarray(problem.t[k::k_sub]), n_total=problem.n_total,
+                      t_offset=problem.t_offset)
+        _vk, gk, hk = smooth_objective_grad_hess(sub, w)
+        hk = 0.5 * (hk + hk.T)
+        hess += k_sub * hk
+        lk, vk = np.linalg.eigh(hk)
+        mag = np.maximum(np.abs(lk), max(float(np.abs(lk).max()) * 1e-8, 1e-300))
+        steps.append(vk @ ((vk.T @ gk) / mag))
+    neg = -hess
+    lam = np.linalg.eigvalsh(neg)
+    if not (np.all(np.isfinite(lam)) and lam.min() > 0):
+        return None
+    s2 = sum(float(d @ neg @ d) for d in steps) / (3.0 * k_sub * (k_sub - 1))
+    if not (math.isfinite(s2) and s2 > 0):
+        return None
+    cov = s2 * np.linalg.inv(neg)
+    return 0.5 * (cov + cov.T)
+
+
 def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
-           ) -> tuple[SolveResult, float, np.ndarray | None]:
-    """``(result, discrete contrast, uint8 image or None)`` of ``job``; raises on failure."""
+           ) -> tuple[SolveResult, float, np.ndarray | None, SolveDetails]:
+    """``(result, discrete contrast, uint8 image or None, details)`` of ``job``; raises on
+    failure."""
     from cm_bnb_ros.core.problem import Problem
 
     problem = Problem.from_events(job.t, job.x, job.y, camera, t0=0.0, t_ref=settings.t_ref)
@@ -170,7 +340,36 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
         img = discrete_image(problem, res.omega)
         top = max(int(img.max()), 1)
         image = np.clip(img * (255.0 / top), 0, 255).astype(np.uint8)
-    return res, contrast, image
+    cov = curvature_covariance(problem, res.omega) if settings.covariance else None
+    details = SolveDetails(objective=float(res.contrast),
+                           init_objective=_init_objective(settings, problem, res, init),
+                           covariance=cov)
+    return res, contrast, image, details
+
+
+def solve_window(settings: SolveSettings, camera: Any, job: WindowJob, init: Any = None
+                 ) -> tuple[WindowResult, SolveDetails]:
+    """:func:`solve_job` and the solve's :class:`SolveDetails` (empty for unsolved
+    windows); never raises for a window."""
+    n = job.n_events
+    init_t = None if init is None else tuple(float(v) for v in init)
+    if n < settings.min_events:
+        return job.unsolved(settings.method, Status.SKIPPED,
+                            f"{n} event(s), fewer than min_events {settings.min_events}",
+                            init=init_t), _NO_DETAILS
+    cam = job.camera if camera is None else camera
+    t0 = time.perf_counter()
+    try:
+        if cam is None:
+            raise ConfigError("no camera calibration was given for the window")
+        res, contrast, image, details = _solve(settings, cam, job, init)
+    except Exception as e:  # noqa: BLE001 - a failed window is a result, not a failed run
+        return job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
+                            seconds=time.perf_counter() - t0, init=init_t), _NO_DETAILS
+    return WindowResult.solved(index=job.index, start_ns=job.start_ns, end_ns=job.end_ns,
+                               frame_id=job.frame_id, result=res, contrast=contrast,
+                               n_total=max(int(job.n_total), n), capped=bool(job.capped),
+                               init=init_t, image=image), details
 
 
 def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
@@ -191,25 +390,7 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
         (bad events, e.g. outside the image, or a solver failure), the reason in
         ``error``. Unsolved windows have omega NaN.
     """
-    n = job.n_events
-    init_t = None if init is None else tuple(float(v) for v in init)
-    if n < settings.min_events:
-        return job.unsolved(settings.method, Status.SKIPPED,
-                            f"{n} event(s), fewer than min_events {settings.min_events}",
-                            init=init_t)
-    cam = job.camera if camera is None else camera
-    t0 = time.perf_counter()
-    try:
-        if cam is None:
-            raise ConfigError("no camera calibration was given for the window")
-        res, contrast, image = _solve(settings, cam, job, init)
-    except Exception as e:  # noqa: BLE001 - a failed window is a result, not a failed run
-        return job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
-                            seconds=time.perf_counter() - t0, init=init_t)
-    return WindowResult.solved(index=job.index, start_ns=job.start_ns, end_ns=job.end_ns,
-                               frame_id=job.frame_id, result=res, contrast=contrast,
-                               n_total=max(int(job.n_total), n), capped=bool(job.capped),
-                               init=init_t, image=image)
+    return solve_window(settings, camera, job, init)[0]
 
 
 def warm_up(settings: SolveSettings) -> None:
@@ -227,4 +408,8 @@ def warm_up(settings: SolveSettings) -> None:
                     x=x.astype(np.uint16), y=y.astype(np.uint16), n_total=len(t))
     tiny = replace(settings, r_max=min(settings.r_max or 2.0, 2.0), tol=max(settings.tol, 0.05),
                    time_limit_s=min(settings.time_limit_s, 2.0), min_events=1)
+    if settings.smooth or settings.covariance:
+        from cm_bnb_ros.core.smooth import warm_up as smooth_warm_up
+
+        smooth_warm_up(("exact",))
     _solve(tiny, cam, job, (0.1, 0.1, 0.1))

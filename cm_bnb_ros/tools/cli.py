@@ -7,6 +7,8 @@ and its handler (``handle(args) -> exit status``: runs it and prints the output)
 * ``solve`` -- solve one window of events read from a file (:mod:`cm_bnb_ros.tools.solve`).
 * ``simulate`` -- simulate a rotating event camera into a rosbag2 MCAP
   (:mod:`cm_bnb_ros.tools.simulate`).
+* ``convert`` -- an Event Camera Dataset window or an event bag into a rosbag2 MCAP
+  (:mod:`cm_bnb_ros.tools.convert`).
 * ``replay`` -- publish a bag on live ROS 2 topics (:mod:`cm_bnb_ros.tools.replay`).
 * ``record`` -- record live topics into MCAP (:mod:`cm_bnb_ros.tools.record`).
 * ``estimate`` -- estimate omega in every window of a bag or events.txt
@@ -45,7 +47,7 @@ from typing import Callable, NoReturn, Sequence
 from cm_bnb_ros import __version__
 from cm_bnb_ros.errors import CmBnbError, ConfigError, InputError
 from cm_bnb_ros.pipeline.solving import METHODS
-from cm_bnb_ros.tools import evaluate, record, render, replay, simulate, solve
+from cm_bnb_ros.tools import convert, evaluate, record, render, replay, simulate, solve
 from cm_bnb_ros.tools.options import (SETTING_OPTIONS, add_camera_arguments, add_command,
                                       add_solver_arguments, add_window_arguments,
                                       join_negative_values, value_options)
@@ -136,6 +138,9 @@ def _add_estimate(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPa
     p.add_argument("--frame-id", metavar="F", default=None,
                    help="frame of the estimates (default: the event messages' frame_id, "
                         "else 'camera')")
+    p.add_argument("--skip-bad", action="store_true",
+                   help="events.txt: skip bad lines and go on (default: keep the events before "
+                        "the first bad line); the lines are reported")
     win = p.add_argument_group("windows")
     add_window_arguments(win)
     sol = p.add_argument_group("solver")
@@ -148,6 +153,9 @@ def _add_estimate(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPa
     run.add_argument("--workers", type=int, default=None, metavar="N",
                      help="processes solving windows in parallel with --start zero (default: "
                           "the available cores)")
+    run.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="solve the windows (--start zero) on this Dask cluster instead of "
+                          "local processes (see 'On a cluster' in the README)")
     run.add_argument("--out", required=True, metavar="OUT.mcap", help="results bag to write")
     run.add_argument("--csv", default=None, metavar="OUT.csv", help="also write the records as CSV")
     run.add_argument("--overwrite", action="store_true", help="replace existing outputs")
@@ -171,7 +179,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
 _EVALUATE_DESCRIPTION = """\
 Compare the estimates of one or more results files (one method each: results bags or
-CSVs written by 'cm-bnb estimate') with ground truth, as in the paper's Table 1: for
+CSVs written by 'cm-bnb estimate', or recordings of the rotation_estimator node) with
+ground truth, as in the paper's Table 1: for
 every solved window, the ground-truth angular velocity averaged over the window is
 compared with the estimate by eps = |w_gt - w| and phi = ||w_gt| - |w||; the table gives
 AVG and SD (N - 1) of both in deg/s per method, the number N of windows, the mean solver
@@ -194,6 +203,16 @@ ground truth (--gt-type; default: guessed):
   --time-offset is added to the ground-truth stamps; --R-cam-gt rotates its vectors into
   the camera frame (w_cam = R w_gt).
 
+node recordings ('cm-bnb record run.mcap --topics /rotation_estimator/angular_velocity
+  /rotation_estimator/certificate /diagnostics' while the node runs): the estimates are
+  the TwistStamped messages of --estimate-topic (default /cm_bnb/twist, else the only
+  TwistStamped topic that is not the ground truth's), stamped at the window centres; a
+  window's certificate (--report-topic; default <the estimates' namespace>/certificate,
+  else the only DiagnosticStatus topic) gives its span, status and solver time. Without
+  one, a window spans --window seconds around its stamp (default: the certificates'
+  window length, else the smallest spacing of the stamps). The table notes the node's
+  last /diagnostics counts (windows received, solved, dropped, failed, latency).
+
 --plots DIR writes DIR/omega.png (wx, wy, wz of every method and the ground truth over
 time) and DIR/eps.png (eps of every window over time, like the paper's Fig. 5).
 
@@ -203,7 +222,8 @@ window inside the ground truth's span, ...), 1 other failure.
 example:
   cm-bnb evaluate gd.mcap bnb.mcap --labels CMGD2 CMBnB \\
       --ground-truth ../shared/data/real/stppp_dynamic_rotation/gt_omega_window.txt \\
-      --plots plots/"""
+      --plots plots/
+  cm-bnb evaluate run.mcap --labels node --ground-truth bags/sim_slow_dense.mcap"""
 
 
 def _add_evaluate(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -213,7 +233,18 @@ def _add_evaluate(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPa
                     description=_EVALUATE_DESCRIPTION, epilog=_EVALUATE_EPILOG,
                     handler=_cmd_evaluate)
     p.add_argument("results", nargs="+", metavar="RESULTS",
-                   help="results bags / .mcap files or .csv files of 'cm-bnb estimate'")
+                   help="results bags / .mcap files or .csv files of 'cm-bnb estimate', or "
+                        "recordings of the node")
+    e = p.add_argument_group("estimates")
+    e.add_argument("--estimate-topic", metavar="T", default=None,
+                   help="geometry_msgs/TwistStamped topic of the estimates (default: "
+                        "/cm_bnb/twist, else the only TwistStamped topic but the ground truth's)")
+    e.add_argument("--report-topic", metavar="T", default=None,
+                   help="per-window reports: /cm_bnb/report of a results bag, or the node's "
+                        "certificates (default: see below)")
+    e.add_argument("--window", type=float, default=None, metavar="S",
+                   help="node recordings: window length of estimates without a certificate, "
+                        "seconds (default: see below)")
     g = p.add_argument_group("ground truth")
     g.add_argument("--ground-truth", required=True, metavar="BAG_OR_TXT",
                    help="a bag, a text file or a dataset folder")
@@ -257,6 +288,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 _SUBCOMMANDS: tuple[tuple[str, Callable[[argparse._SubParsersAction], argparse.ArgumentParser]], ...] = (
     ("solve", solve.add_parser),
     ("simulate", simulate.add_parser),
+    ("convert", convert.add_parser),
     ("replay", replay.add_parser),
     ("record", record.add_parser),
     ("estimate", _add_estimate),

@@ -10,13 +10,23 @@ independent (``--start zero``) are solved in parallel by THE worker pool
 each, kernels warmed up, no warm start, drop policy ``"block"``: no window is ever
 dropped); ``--start previous`` (each window starts from -- or, for BnB, is seeded with --
 the previous window's estimate) is inherently sequential and runs in this process, as
-does any run with one worker. Either way every window gives one
+does any run with one worker. With ``--scheduler tcp://HOST:PORT`` the independent
+windows are solved on that Dask cluster instead (:class:`cm_bnb_ros.pipeline.dask_pool.
+DaskPool`, from :func:`~cm_bnb_ros.pipeline.dask_pool.make_pool`: the same semantics, up
+to ``1 + _QUEUE_PER_WORKER`` windows in flight per worker thread of the cluster; a
+scheduler that cannot be reached is an error before anything is written). Either way
+every window gives one
 :class:`~cm_bnb_ros.core.result.WindowResult`, written in window order as soon as it and
 every earlier window are done (:class:`~cm_bnb_ros.tools.estimate_output.EstimateOutput`:
 a results MCAP, and a CSV if asked), so an interrupted run keeps what it has. A window
 that cannot be solved is a record too: status ``skipped`` (fewer than ``--min-events``
 events) or ``error`` (the solver or its worker failed), with omega NaN; the reasons are
 in the summary (:func:`format_summary`).
+
+A damaged input is read as far as it is readable (the events before an events.txt's
+first bad line, or past every bad line with ``--skip-bad``; a damaged bag's intact
+chunks or rows): its windows are estimated and the damage is noted (stderr, and the
+summary's ``read_report`` / ``text_report``).
 
 Every input problem is an :class:`~cm_bnb_ros.errors.InputError` /
 :class:`~cm_bnb_ros.errors.ConfigError` raised *before* anything is written (bad settings
@@ -38,7 +48,8 @@ import numpy as np
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.errors import ConfigError, InputError, SolverError
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.pool import PoolConfig, SolverPool, available_cores
+from cm_bnb_ros.pipeline.dask_pool import make_pool
+from cm_bnb_ros.pipeline.pool import PoolConfig, available_cores
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
 from cm_bnb_ros.tools.estimate_input import load_input
 from cm_bnb_ros.tools.estimate_output import EstimateOutput, Progress
@@ -52,6 +63,9 @@ START_MODES = ("zero", "previous")
 #: Windows queued per worker beyond the one it is solving.
 _QUEUE_PER_WORKER = 2
 _MAX_PROBLEMS_SHOWN = 5
+#: ``--scheduler``: seconds to reach the scheduler, and to wait for its first worker.
+_CONNECT_TIMEOUT_S = 10.0
+_WORKER_WAIT_S = 60.0
 
 Emit = Callable[[WindowResult], None]
 
@@ -123,7 +137,7 @@ def run_estimate(args: Any) -> dict:
     ``args`` attributes: ``input``, ``events_topic``, camera options (``fx`` ... ``dist``,
     ``calib``, ``camera_info_topic``), ``method``, ``window``, ``max_events``, ``seed``,
     ``rmax``, ``tol``, ``rel_tol``, ``time_limit``, ``t_ref``, ``start``, ``min_events``,
-    ``workers``, ``out``, ``csv``, ``overwrite``, ``quiet``, ``frame_id``.
+    ``workers``, ``scheduler``, ``out``, ``csv``, ``overwrite``, ``quiet``, ``frame_id``.
 
     Raises:
         ConfigError, InputError, BagError: bad options or input (nothing is written).
@@ -162,10 +176,18 @@ def run_estimate(args: Any) -> dict:
                          f"starts from the previous estimate): --workers {workers_req} is not "
                          "used; pass --start zero to solve windows in parallel")
         workers = 1
+    pool, pool_events = _cluster_pool(args, settings, inp.camera, start, workers_req, quiet)
+    if pool is not None:
+        workers = pool.total_threads
 
     for n in inp.notes:
         _note(quiet, n)
-    output.open()
+    try:
+        output.open()
+    except BaseException:
+        if pool is not None:
+            pool.close()
+        raise
     progress = Progress(n_win, quiet=quiet)
     problems: list[dict] = []
     statuses: dict[str, int] = {}
@@ -186,10 +208,10 @@ def run_estimate(args: Any) -> dict:
     jobs = (WindowJob.from_window(w) for w in windows)
     try:
         try:
-            if workers == 1:
+            if pool is None and workers == 1:
                 _run_sequential(settings, inp.camera, jobs, start == "previous", emit)
             else:
-                _run_parallel(settings, inp.camera, jobs, workers, emit)
+                _run_parallel(settings, inp.camera, jobs, workers, emit, pool, pool_events)
         except KeyboardInterrupt:
             interrupted = True
         finally:
@@ -200,6 +222,7 @@ def run_estimate(args: Any) -> dict:
     summary = _summary(inp, settings, wreport, output, start=start, window_s=window_s,
                        max_events=max_events, workers=workers, n_win=n_win, statuses=statuses,
                        problems=problems, solver_s=solver_s, interrupted=interrupted)
+    summary["scheduler"] = None if pool is None else pool.address
     summary["seconds"] = time.perf_counter() - t_wall
     if interrupted:
         summary["partial_output_note"] = (f"interrupted: {output.out} holds the {output.count} "
@@ -238,6 +261,10 @@ def _summary(inp: Any, settings: SolveSettings, wreport: Any, output: EstimateOu
             "empty_skipped", "late_dropped", "time_resets", "forward_gaps", "notes",
             "notes_left_out")} | {"summary": wreport.summary()},
         "read_report": None if inp.read_report is None else _read_report_dict(inp.read_report),
+        "text_report": None if getattr(inp, "text_report", None) is None else {
+            k: getattr(inp.text_report, k) for k in (
+                "n_lines", "n_events", "n_bad", "bad_lines", "stopped_at")}
+        | {"summary": inp.text_report.summary()},
         "notes": inp.notes,
     }
 
@@ -266,7 +293,7 @@ def _read_report_dict(rep: Any) -> dict:
             "n_bad": rep.n_bad, "bad_packets": [f"seq {e.seq}: {e.reason}" for e in
                                                 rep.bad_packets[:_MAX_PROBLEMS_SHOWN]],
             "encodings": list(rep.encodings), "width": rep.width, "height": rep.height,
-            "summary": rep.summary()}
+            "damage": rep.damage, "summary": rep.summary()}
 
 
 def _run_sequential(settings: SolveSettings, camera: Any, jobs: Iterable[WindowJob],
@@ -281,15 +308,54 @@ def _run_sequential(settings: SolveSettings, camera: Any, jobs: Iterable[WindowJ
             prev = np.array(rec.omega, np.float64)
 
 
+def _cluster_pool(args: Any, settings: SolveSettings, camera: Any, start: str,
+                  workers_req: int | None, quiet: bool) -> tuple[Any, list[str]]:
+    """``--scheduler``: the started :class:`~cm_bnb_ros.pipeline.dask_pool.DaskPool` and the
+    list its messages go to; ``(None, [])`` without the option or with ``--start previous``.
+
+    Raises:
+        ConfigError: the scheduler cannot be reached (``--scheduler ...``).
+        SolverError: no worker joined it, or the workers cannot set the solver up.
+    """
+    address = getattr(args, "scheduler", None)
+    if not address:
+        return None, []
+    if start == "previous":
+        _note(quiet, f"--start previous solves the windows in order in this process: --scheduler "
+                     f"{address} is not used; pass --start zero to solve them on the cluster")
+        return None, []
+    if workers_req is not None:
+        _note(quiet, f"--workers {workers_req} is not used with --scheduler (the cluster's "
+                     "workers solve)")
+    per_thread = 1 + _QUEUE_PER_WORKER
+    config = PoolConfig(pool_size=1, numba_threads=1, max_in_flight=per_thread,
+                        drop_policy="block", warm_start=False)
+    events: list[str] = []
+    pool = make_pool(settings, config, scheduler_address=address, camera=camera,
+                     on_event=events.append, connect_timeout=_CONNECT_TIMEOUT_S,
+                     in_flight_per_thread=per_thread)
+    try:
+        pool.start(timeout=_WORKER_WAIT_S)
+    except ConfigError as e:  # the address: named as the option names it
+        raise ConfigError(e.renamed({"scheduler_address": "--scheduler"})) from None
+    _note(quiet, f"solving on the Dask cluster {address}: {pool.total_threads} worker thread(s)")
+    return pool, events
+
+
 def _run_parallel(settings: SolveSettings, camera: Any, jobs: Iterable[WindowJob],
-                  workers: int, emit: Emit) -> None:
-    """Solve in ``workers`` processes of a :class:`SolverPool` (no warm start, nothing
-    dropped); emit the results in window order. Ctrl-C stops the workers at once."""
-    config = PoolConfig(pool_size=workers, numba_threads=1,
-                        max_in_flight=workers * (1 + _QUEUE_PER_WORKER), drop_policy="block",
-                        warm_start=False)
-    events: list[str] = []  # the pool's messages about its workers (deaths, start failures)
-    pool = SolverPool(settings, config, camera=camera, on_event=events.append)
+                  workers: int, emit: Emit, pool: Any = None, events: list[str] | None = None
+                  ) -> None:
+    """Solve in ``workers`` processes of a local pool, or in ``pool`` (a started
+    :class:`~cm_bnb_ros.pipeline.dask_pool.DaskPool` whose messages go to ``events``): no
+    warm start, nothing dropped; emit the results in window order. Ctrl-C stops the
+    workers at once."""
+    if pool is None:
+        config = PoolConfig(pool_size=workers, numba_threads=1,
+                            max_in_flight=workers * (1 + _QUEUE_PER_WORKER), drop_policy="block",
+                            warm_start=False)
+        events = []  # the pool's messages about its workers (deaths, start failures)
+        pool = make_pool(settings, config, camera=camera, on_event=events.append)
+    events = [] if events is None else events
     waiting: deque[WindowJob] = deque()  # submitted, not yet emitted (window order)
 
     def out(results: list[WindowResult]) -> None:
@@ -330,7 +396,8 @@ def format_summary(s: dict) -> str:
            and s["method"].startswith("bnb") else "")
         + (f", at most {s['max_iterations']} boxes" if s.get("max_iterations", 1_000_000)
            != 1_000_000 and s["method"].startswith("bnb") else "")
-        + f"; {s['workers']} worker{'s' if s['workers'] != 1 else ''}",
+        + f"; {s['workers']} worker{'s' if s['workers'] != 1 else ''}"
+        + (f" (threads of the Dask cluster {s['scheduler']})" if s.get("scheduler") else ""),
         f"windows    {s['written']} of {s['windows']} written: {s['solved']} solved, "
         f"{s['skipped']} skipped, {s['errors']} errors; statuses "
         + (", ".join(f"{k} {v}" for k, v in s["statuses"].items()) or "none"),
@@ -342,6 +409,8 @@ def format_summary(s: dict) -> str:
         lines.append(f"           {n}")
     if s["read_report"] is not None:
         lines.append(f"bag read   {s['read_report']['summary']}")
+    if (s.get("text_report") or {}).get("n_bad"):
+        lines.append(f"text read  {s['text_report']['summary']}")
     for p in s["problems"][:_MAX_PROBLEMS_SHOWN]:
         lines.append(f"window {p['index']:<4} {p['status']}: {p['reason']}")
     if len(s["problems"]) > _MAX_PROBLEMS_SHOWN:

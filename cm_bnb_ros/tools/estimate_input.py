@@ -6,7 +6,12 @@
   (``event_camera_msgs/EventPacket``, ``event_array_msgs/EventArray`` or
   ``dvs_msgs/EventArray``: anything :func:`cm_bnb_ros.io.bag_events.read_events` decodes);
 * an Event Camera Dataset folder (``events.txt`` and ``calib.txt``) or an ``events.txt``
-  (then the ``calib.txt`` beside it is used unless a calibration is given).
+  (then the ``calib.txt`` beside it is used unless a calibration is given), read by
+  :func:`cm_bnb_ros.io.events_text.read_events_text`: the events before its first bad
+  line, or (``skip_bad``, ``--skip-bad``) every good line; the bad lines are noted.
+
+A damaged bag is read as far as it is readable (:mod:`cm_bnb_ros.io.salvage`); where its
+damage starts is noted too. The notes are printed on stderr by ``cm-bnb estimate``.
 
 The camera (:func:`resolve_camera`) comes from ``--fx/--fy/--cx/--cy/--width/--height
 [/--dist]``, a ``calib.txt`` (``--calib``), a bag's ``sensor_msgs/CameraInfo`` topic
@@ -46,6 +51,7 @@ class LoadedInput:
         frame_id: the camera frame (from the event messages, else ``"camera"``).
         read_report: the bag's :class:`~cm_bnb_ros.io.bag_events.ReadReport` (None for text).
         events_file: the events file read (text inputs).
+        text_report: its :class:`~cm_bnb_ros.io.events_text.TextReadReport` (None for bags).
         notes: remarks for the summary.
     """
 
@@ -58,6 +64,7 @@ class LoadedInput:
     read_report: Any = None
     events_file: Path | None = None
     notes: list[str] = field(default_factory=list)
+    text_report: Any = None
 
 
 def _input_kind(p: Path) -> tuple[str, Path | None]:
@@ -163,7 +170,7 @@ def _first_frame_id(bag: Any, topic: str) -> str:
 
 def load_input(args: Any) -> LoadedInput:
     """Read the events and the calibration named by ``args`` (``input``, ``events_topic``,
-    camera options); check that every event lies on the camera's image.
+    camera options, ``skip_bad``); check that every event lies on the camera's image.
 
     Raises:
         InputError / BagError: missing, corrupt or empty input, missing topic.
@@ -171,7 +178,7 @@ def load_input(args: Any) -> LoadedInput:
     """
     from cm_bnb_ros.io.bag_events import read_events
     from cm_bnb_ros.io.bags import open_bag
-    from cm_bnb_ros.io.ecd import read_events_txt
+    from cm_bnb_ros.io.events_text import read_events_text
 
     p = Path(args.input).expanduser()
     kind, events_file = _input_kind(p)
@@ -180,7 +187,10 @@ def load_input(args: Any) -> LoadedInput:
         if getattr(args, "events_topic", None):
             raise ConfigError("--events-topic is for bags; this input is an events.txt")
         camera, source = resolve_camera(args, kind, events_file)
-        events = read_events_txt(events_file)
+        events, text_report = read_events_text(events_file,
+                                               skip_bad=bool(getattr(args, "skip_bad", False)))
+        if text_report.n_bad:
+            notes.append(text_report.summary())
         report = None
         frame = getattr(args, "frame_id", None) or DEFAULT_FRAME
     else:
@@ -193,12 +203,17 @@ def load_input(args: Any) -> LoadedInput:
             events, report = read_events(p, topic)
             frame = getattr(args, "frame_id", None) or _first_frame_id(bag, report.topic) \
                 or DEFAULT_FRAME
+        text_report = None
+        if report.damage:
+            notes.append(report.damage)
         if report.width and (report.width, report.height) != (camera.width, camera.height):
             notes.append(f"the event messages say the sensor is {report.width}x{report.height}; "
                          f"the calibration is {camera.width}x{camera.height}")
     if len(events) == 0:
         where = f"topic {report.topic} of {p}" if report is not None else str(events_file)
         extra = f" ({report.summary()})" if report is not None and report.n_messages else ""
+        if text_report is not None and text_report.n_bad:
+            extra = f" ({text_report.summary()})"
         raise InputError(f"no events in {where}{extra}; nothing to estimate")
     xmax, ymax = int(events.x.max()), int(events.y.max())
     if xmax > camera.width - 1 or ymax > camera.height - 1:
@@ -209,4 +224,5 @@ def load_input(args: Any) -> LoadedInput:
                           f"the calibration ({source}): x up to {xmax}, y up to {ymax}; the "
                           f"calibration does not match the sensor{said}")
     return LoadedInput(path=p, kind=kind, events=events, camera=camera, camera_source=source,
-                       frame_id=frame, read_report=report, events_file=events_file, notes=notes)
+                       frame_id=frame, read_report=report, events_file=events_file, notes=notes,
+                       text_report=text_report)

@@ -1,7 +1,11 @@
 """``cm-bnb evaluate``: compare per-window estimates with ground truth (Table 1 / Fig. 5).
 
-For every results file (one method each; a results bag written by ``cm-bnb estimate``
-or its CSV) and every window solved in it, the ground-truth angular velocity is averaged
+For every results file (one method each: a results bag written by ``cm-bnb estimate`` or
+its CSV, or a recording of the ``rotation_estimator`` node -- its TwistStamped estimates,
+per-window certificates and ``/diagnostics``; read by
+:func:`cm_bnb_ros.tools.evaluate_input.load_estimates`, topics chosen with
+``--estimate-topic`` / ``--report-topic``) and every window solved in it, the ground-truth
+angular velocity is averaged
 over the window (:meth:`~cm_bnb_ros.io.groundtruth.AngularVelocityTrack.mean_over`, the
 exact mean of the linearly interpolated track over ``[start, end]``) and compared with
 the estimate by the paper's two errors (eqs. 42, 43)::
@@ -38,8 +42,9 @@ from typing import Any
 
 import numpy as np
 
-from cm_bnb_ros.core.result import WindowResult
+from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.errors import BagError, ConfigError, InputError
+from cm_bnb_ros.tools.evaluate_input import load_estimates, load_results, recording_notes
 from cm_bnb_ros.tools.options import parse_floats
 
 __all__ = ["GT_TYPES", "GroundTruth", "MethodEvaluation", "load_results", "load_ground_truth",
@@ -212,22 +217,6 @@ def load_ground_truth(path: str | Path, gt_type: str | None = None, topic: str |
 
 
 # ================================================================================ results
-def load_results(path: str | Path, *, allow_partial: bool = False) -> list[WindowResult]:
-    """The :class:`~cm_bnb_ros.core.result.WindowResult` records of a results bag / MCAP file,
-    or of a results CSV (``*.csv``)."""
-    from cm_bnb_ros.io.results import read_results_mcap
-    from cm_bnb_ros.io.results_csv import read_results_csv
-
-    p = Path(path).expanduser()
-    if p.suffix.lower() == ".csv":
-        recs = read_results_csv(p, allow_partial=allow_partial)
-    else:
-        recs = read_results_mcap(p, allow_partial=allow_partial)
-    if not recs:
-        raise InputError(f"{p} holds no estimates (0 windows)")
-    return recs
-
-
 @dataclass
 class MethodEvaluation:
     """The evaluation of one results file.
@@ -252,6 +241,7 @@ class MethodEvaluation:
     seconds: np.ndarray
     start_ns: np.ndarray
     statuses: dict = field(default_factory=dict)
+    source: dict = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -262,21 +252,24 @@ class MethodEvaluation:
         return float(np.std(a, ddof=1)) if a.size > 1 else 0.0
 
     def row(self) -> dict:
-        """The table row: errors in deg/s."""
+        """The table row: errors in deg/s; ``mean_seconds`` over the windows whose solver
+        time is known (None -- ``nan`` in the table -- where none is)."""
         e, f = self.eps * DEG, self.phi * DEG
+        timed = self.seconds[np.isfinite(self.seconds)]
         return {"label": self.label, "file": self.path, "method": self.method, "n": self.n,
                 "avg_eps": float(e.mean()), "avg_phi": float(f.mean()),
                 "sd_eps": self._sd(e), "sd_phi": self._sd(f),
                 "median_eps": float(np.median(e)), "max_eps": float(e.max()),
                 "windows_eps_over_100": int(np.count_nonzero(e > 100.0)),
-                "mean_seconds": float(self.seconds.mean()),
+                "mean_seconds": float(timed.mean()) if timed.size else None,
                 "left_out": {"unsolved": self.n_unsolved, "outside_ground_truth": self.n_outside},
-                "records": self.n_records, "statuses": self.statuses}
+                "records": self.n_records, "statuses": self.statuses, "source": self.source}
 
 
-def evaluate_records(records: list[WindowResult], gt: GroundTruth, label: str,
-                     path: str) -> MethodEvaluation:
-    """Compare ``records`` with ``gt`` (see the module docstring); a record whose
+def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> MethodEvaluation:
+    """Compare ``records`` (:class:`~cm_bnb_ros.core.result.WindowResult`, or
+    :class:`~cm_bnb_ros.tools.evaluate_input.PublishedWindow` of a node recording) with
+    ``gt`` (see the module docstring); a record whose
     :class:`~cm_bnb_ros.core.result.Status` is not ``solved`` (skipped, error), or whose
     omega is not finite, is left out as unsolved.
 
@@ -290,7 +283,8 @@ def evaluate_records(records: list[WindowResult], gt: GroundTruth, label: str,
     statuses: dict[str, int] = {}
     for r in records:
         statuses[str(r.status)] = statuses.get(str(r.status), 0) + 1
-        if not r.status.solved or not np.all(np.isfinite(r.omega)):
+        solved = r.status.solved if isinstance(r.status, Status) else True  # "published"
+        if not solved or not np.all(np.isfinite(r.omega)):
             n_unsolved += 1
             continue
         g = track.mean_over(r.start_ns, r.end_ns)
@@ -341,6 +335,11 @@ def _labels(paths: list[str], records: list[list], given: list[str] | None) -> l
 
 
 # ================================================================================ output
+def _seconds(v: float | None) -> str:
+    """A mean solver time for the table: 3 decimals, ``nan`` where nothing was measured."""
+    return "nan" if v is None else f"{v:.3f}"
+
+
 def format_table(rows: list[dict], gt: dict) -> str:
     """The Table 1 style text table (deg/s)."""
     src = gt["path"] + (f" {gt['topic']}" if gt["topic"] else "")
@@ -357,7 +356,7 @@ def format_table(rows: list[dict], gt: dict) -> str:
     for r in rows:
         lo = r["left_out"]["unsolved"] + r["left_out"]["outside_ground_truth"]
         lines.append(f"{r['label']:<{wl}}  {r['n']:>5}  {r['avg_eps']:>9.2f}  {r['avg_phi']:>9.2f}  "
-                     f"{r['sd_eps']:>9.2f}  {r['sd_phi']:>9.2f}  {r['mean_seconds']:>9.3f}  "
+                     f"{r['sd_eps']:>9.2f}  {r['sd_phi']:>9.2f}  {_seconds(r['mean_seconds']):>9}  "
                      f"{lo:>8}")
     notes = []
     for r in rows:
@@ -365,6 +364,8 @@ def format_table(rows: list[dict], gt: dict) -> str:
         if lo["unsolved"] or lo["outside_ground_truth"]:
             notes.append(f"{r['label']}: {lo['unsolved']} window(s) skipped or failed, "
                          f"{lo['outside_ground_truth']} not inside the ground truth's span")
+    for r in rows:
+        notes.extend(recording_notes(r))
     if notes:
         lines += [""] + notes
     return "\n".join(lines)
@@ -453,13 +454,20 @@ def run_evaluate(args: Any) -> dict:
         raise ConfigError(f"--pose-step must be an integer >= 1; got {step!r}")
     R = _parse_rotation(getattr(args, "R_cam_gt", None))
     allow_partial = bool(getattr(args, "allow_partial", False))
-    records = [load_results(p, allow_partial=allow_partial) for p in results]
-    labels = _labels(results, records, getattr(args, "labels", None))
     gt = load_ground_truth(args.ground_truth, getattr(args, "gt_type", None),
                            getattr(args, "gt_topic", None), time_offset_s=float(offset),
                            R_cam_gt=R, pose_step=int(step),
                            stamp=getattr(args, "gt_stamp", None) or "header")
+    loaded = [load_estimates(p, estimate_topic=getattr(args, "estimate_topic", None),
+                             report_topic=getattr(args, "report_topic", None),
+                             window_s=getattr(args, "window", None),
+                             exclude=(gt.topic,) if gt.topic else (), allow_partial=allow_partial)
+              for p in results]
+    records = [x.records for x in loaded]
+    labels = _labels(results, records, getattr(args, "labels", None))
     evals = [evaluate_records(recs, gt, lab, p) for recs, lab, p in zip(records, labels, results)]
+    for e, x in zip(evals, loaded):
+        e.source = x.describe()
     out = {"ground_truth": gt.describe(), "units": "deg/s",
            "sd": "sample standard deviation (N - 1)",
            "methods": [e.row() for e in evals], "plots": []}

@@ -55,6 +55,17 @@ def _bnb_window() -> Problem:
     return Problem.from_events(t, x, y, CAM, t_ref="middle")
 
 
+def _radius_sets(n: int) -> np.ndarray:
+    """float64 (60, n) disc radii (pixels) around the block rule's thresholds (1.5 and the
+    powers of two), ties and exact thresholds included."""
+    rng = np.random.default_rng(n)
+    near = np.array([1.5, 2.0, 4.0, 8.0, 16.0, 32.0])
+    r = near[rng.integers(0, near.size, (60, n))] * (1.0 + rng.uniform(-0.06, 0.06, (60, n)))
+    r[:10] = near[rng.integers(0, near.size, (10, 1))]  # every radius exactly a threshold
+    r[10:20] = rng.uniform(0.0, 50.0, (10, n))
+    return r
+
+
 BNB_CONFIG = dict(r_max=4.0, tol=0.0, rel_tol=0.3, objective="continuous", multistart=False)
 
 
@@ -71,6 +82,27 @@ def _sim_bounds(out: str) -> None:
                 res[f"{w}_{block}_{name}"] = a
         res[f"{w}_values"] = b.contrast_many(_boxes(w)[:5])
         res[f"{w}_evaluations"] = np.array([b.evaluations, b.values])
+    # the plan kernel alone: block sides from radius brackets made here
+    from cm_bnb_ros.core._cuda_kernels import _block_thresholds, _kernels
+
+    k = _kernels(1)
+    thr, pw, _ = _block_thresholds("auto", 1.5, CAM.width, CAM.height)
+    for n in range(1, 9):
+        r = _radius_sets(n)
+        cnt = np.zeros((r.shape[0], thr.size + 1), np.int32)
+        bmax = np.full(cnt.shape, -np.inf)
+        bmin = np.full(cnt.shape, np.inf)
+        for m in range(r.shape[0]):
+            for ri in r[m]:
+                j = int(np.sum(thr < ri))
+                cnt[m, j] += 1
+                bmax[m, j] = max(bmax[m, j], ri)
+                bmin[m, j] = min(bmin[m, j], ri)
+        sblk = k.cuda.device_array(r.shape[0], np.int64)
+        k.plan[1, 1](r.shape[0], n, k.cuda.to_device(thr), k.cuda.to_device(pw), 0, k.cuda.to_device(cnt),
+                     k.cuda.to_device(bmax), k.cuda.to_device(bmin),
+                     k.cuda.to_device(np.zeros(r.shape[0], np.int32)), sblk)
+        res[f"plan_{n}"] = sblk.copy_to_host()
     np.savez(out, **res)
 
 
@@ -124,6 +156,12 @@ def test_simulated_bounds_equal_the_cpu_bounds_never_below(tmp_path):
         np.testing.assert_allclose(got[f"{w}_values"], want_v, rtol=1e-12, atol=1e-15)
         assert list(got[f"{w}_evaluations"]) == [HALVES.size, 5]
     assert {0, 1, 2, 4, 8} <= blocks_seen  # trivial, pixels and several block sides compared
+    # the device's block rule is _auto_block of numpy's median (sides >= 32 bound alike here)
+    from cm_bnb_ros.core.geometry import _auto_block
+
+    for n in range(1, 9):
+        want = [min(_auto_block(float(np.median(r)), 1.5), 32) for r in _radius_sets(n)]
+        assert list(got[f"plan_{n}"]) == want, n
 
 
 @pytest.mark.slow
@@ -156,12 +194,15 @@ def test_simulated_bnb_certifies_the_cpu_optimum(tmp_path):
 
 # --------------------------------------------------------------- tests without the device
 def test_imports_nothing_of_cuda():
-    code = ("import sys, cm_bnb_ros.core.cuda_bounds, cm_bnb_ros.core.device; "
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
+    code = ("import sys, cm_bnb_ros.core.device; print('numba' in sys.modules); "
+            "import cm_bnb_ros.core.cuda_bounds; "
             "print(sorted(m for m in sys.modules if m.startswith(('numba.cuda', 'numba_cuda'))))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
-                          env={k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"})
+                          env=env)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "[]"
+    # device (imported by the option parsers) imports no numba; cuda_bounds no numba.cuda
+    assert done.stdout.split("\n")[:2] == ["False", "[]"]
 
 
 def test_resolve_device_cpu_and_unknown_names():

@@ -307,9 +307,15 @@ def test_truncated_bags(tmp_path: Path) -> None:
         read_events(tmp_path / "t.bag", TOPIC)
     gm = _write_bag(tmp_path / "m", "mcap", [(k, _evt3_words(k)) for k in range(1, 40)])
     mcap = next(gm.glob("*.mcap"))
+    # issue 12: an MCAP cut in its summary keeps every message (see test_damaged_bags.py)
     (tmp_path / "t.mcap").write_bytes(mcap.read_bytes()[:-100])
-    with pytest.raises(BagError, match=r"t\.mcap"):
-        read_events(tmp_path / "t.mcap", TOPIC)
+    ev, rep = read_events(tmp_path / "t.mcap", TOPIC)
+    assert _tuples(ev) == _expected(list(range(1, 40)))
+    assert "t.mcap: byte " in rep.damage and "truncated" in rep.damage
+    # cut before its first message: nothing to read, the original error stands
+    (tmp_path / "t0.mcap").write_bytes(mcap.read_bytes()[:30])
+    with pytest.raises(BagError, match=r"t0\.mcap.*nothing in it can be read .*byte 8: a Header record"):
+        read_events(tmp_path / "t0.mcap", TOPIC)
 
 
 def test_wrong_suffix(tmp_path: Path) -> None:

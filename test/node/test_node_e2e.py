@@ -26,11 +26,13 @@ pytest.importorskip("rclpy")
 pytest.importorskip("event_camera_msgs.msg")
 
 from cm_bnb_ros.core.camera import CameraModel  # noqa: E402
-from cm_bnb_ros.core.local import solve_local  # noqa: E402
-from cm_bnb_ros.core.problem import Problem  # noqa: E402
 from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
 from cm_bnb_ros.io.bags import open_bag  # noqa: E402
 from cm_bnb_ros.io.events import Events  # noqa: E402
+from cm_bnb_ros.node.params import config_from_values  # noqa: E402
+from cm_bnb_ros.pipeline.jobs import WindowJob  # noqa: E402
+from cm_bnb_ros.pipeline.pool import available_cores  # noqa: E402
+from cm_bnb_ros.pipeline.solving import solve_job, warm_up  # noqa: E402
 from cm_bnb_ros.pipeline.windows import WindowCutter  # noqa: E402
 
 from cm_bnb_ros.io.encoders import Evt3EncoderState, encode_evt3  # noqa: E402
@@ -71,13 +73,16 @@ def packets_of(ev: Events, packet_s: float = 0.0025) -> list[Events]:
 
 
 def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozenset(),
-              camera_info: bool = False, dvs: bool = False) -> int:
+              camera_info: bool = False, dvs: bool = False,
+              sensor: tuple[int, int] | None = None) -> int:
     """A rosbag2 MCAP with EventPacket messages (evt3) on EVENTS_TOPIC; returns #bad.
 
     ``bad_after``: packet indices after which a malformed packet (truncated evt3) follows.
     ``dvs``: dvs_msgs/EventArray messages instead. ``camera_info``: also a CameraInfo on
-    /cam/camera_info after every 4th packet.
+    /cam/camera_info after every 4th packet. ``sensor``: the packets' (width, height)
+    (default: CAM's).
     """
+    width, height = sensor or (CAM.width, CAM.height)
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -113,7 +118,7 @@ def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozen
             for j, payload in enumerate(msgs):
                 hdr = Header(stamp=Time(sec=stamp // 10**9, nanosec=stamp % 10**9),
                              frame_id="cam_optical")
-                msg = Packet(header=hdr, height=CAM.height, width=CAM.width, seq=seq, time_base=0,
+                msg = Packet(header=hdr, height=height, width=width, seq=seq, time_base=0,
                              encoding="evt3", is_bigendian=False,
                              events=np.frombuffer(payload, np.uint8))
                 # a bad packet follows its good one by 1 us of bag time
@@ -133,16 +138,18 @@ def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozen
     return n_bad
 
 
-def offline_estimates(packets: list[Events], method: str = "gd") -> list[tuple[int, np.ndarray]]:
+def offline_estimates(packets: list[Events], **params) -> list[tuple[int, np.ndarray]]:
     """(window centre ns, omega) of every complete window, solved in order with the previous
-    estimate as start (what the node does with one worker)."""
-    cutter = WindowCutter(WINDOW_S)
+    estimate as start, with the first solve of the node's configuration (``params`` over
+    :func:`params_values`): what the node publishes with one worker and no global search."""
+    cfg = config_from_values(params_values(**params), cores=2)
+    warm_up(cfg.solver)  # as the node's workers do: compiling must not eat the time limit
+    cutter = WindowCutter(WINDOW_S, max_events=cfg.max_events or None, seed=cfg.seed)
     out = []
     prev = None
     for ev in packets:
         for w in cutter.push(ev, "cam_optical"):
-            prob = Problem.from_events(w.t_rel_s(), w.events.x, w.events.y, CAM, t0=0.0)
-            res = solve_local(prob, start=prev, method=method, r_max=R_MAX)
+            res = solve_job(cfg.solver, CAM, WindowJob.from_window(w), prev)
             prev = np.asarray(res.omega)
             out.append(((w.start_ns + w.end_ns) // 2, prev.copy()))
     return out
@@ -154,15 +161,22 @@ def ros_env():
     return make_ros_env()
 
 
-def params_file(tmp: Path, **over) -> Path:
+def params_values(**over) -> dict:
+    """The tests' node parameters: the test camera, one worker, ``block`` (nothing dropped),
+    no global search and no deadline (the published estimate is the first solve's, so it
+    does not depend on timing), a shutdown allowance for slow CI machines; ``over`` on top."""
     vals = dict(input_type="event_packet", events_topic=EVENTS_TOPIC, camera_info_topic="",
                 fx=CAM.fx, fy=CAM.fy, cx=CAM.cx, cy=CAM.cy, width=CAM.width, height=CAM.height,
                 window_s=WINDOW_S, method="gd", r_max=R_MAX, pool_size=1, numba_threads=1,
                 max_in_flight=32, drop_policy="block", diagnostics_period_s=0.2,
-                shutdown_timeout_s=20.0)
+                shutdown_timeout_s=20.0, global_method="none", deadline_s=0.0)
     vals.update(over)
+    return vals
+
+
+def params_file(tmp: Path, **over) -> Path:
     lines = ["rotation_estimator:", "  ros__parameters:"]
-    for k, v in vals.items():
+    for k, v in params_values(**over).items():
         if isinstance(v, bool):
             v = "true" if v else "false"
         elif isinstance(v, str):
@@ -299,8 +313,9 @@ def test_diagnostics_values_and_level():
     st = s.status(v, pool_dropped=0, calibrated=False, name="n", hardware_id="/ev")
     assert st.level == DiagnosticStatus.WARN and st.message == \
         "waiting for the calibration since the last report"
-    s.add_published(_solved(0, 0, 10, status="time_limit", seconds=0.25, latency_s=0.5))
-    s.add_published(_solved(1, 10, 20, seconds=0.75, latency_s=float("nan")))
+    # latencies (issue 11): from the window's last event to its publication, given apart
+    s.add_published(_solved(0, 0, 10, status="time_limit", seconds=0.25), 0.5)
+    s.add_published(_solved(1, 10, 20, seconds=0.75), float("nan"))
     s.windows, s.failed = 3, 1
     v = s.values(**kw, calibrated=True)
     assert list(v) == [
@@ -310,7 +325,11 @@ def test_diagnostics_values_and_level():
         "packets_lost", "events_received", "events_outside_sensor", "events_late_dropped",
         "latency_ms_last", "latency_ms_mean", "solve_time_ms_last", "solve_time_ms_mean",
         "solve_time_ms_max", "gap_last", "status_last", "omega_last", "worker_restarts",
-        "method", "calibrated"]
+        "method", "calibrated", "latency_ms_p95", "deadline_misses",
+        "windows_published_at_deadline", "windows_searched", "windows_search_failed",
+        "windows_certified", "certificates_published", "certificates_changed",
+        "covariance_undefined"]
+    assert v["latency_ms_p95"] == "500.000" and v["deadline_misses"] == "0"
     assert (v["windows_solved"], v["windows_time_limited"], v["queue_depth"]) == ("2", "1", "2")
     assert (v["packets_lost"], v["events_outside_sensor"], v["events_late_dropped"]) == \
         ("3", "4", "5")
@@ -417,6 +436,14 @@ def test_flood_triggers_drop_policy(tmp_path, ros_env):
     (["-p", "window_s:=50.0"], "parameter 'window_s' = 50.0 is out of range"),
     (["-p", "pool_size:=64", "-p", "max_in_flight:=64"], "pool_size * numba_threads"),
     (["-p", "fx:=0.0"], "no calibration"),
+    (["-p", "deadline_s:=-1.0"], "parameter 'deadline_s' = -1.0 is out of range [0, 3600]"),
+    (["-p", "global_method:=cmbnb"], "parameter 'global_method' must be one of"),
+    (["-p", "method:=bnb", "-p", "global_method:=bnb-continuous"],
+     "parameter 'global_method' must be 'none' when method is 'bnb'"),
+    (["-p", "global_time_limit_s:=0.0"], "parameter 'global_time_limit_s' = 0.0 is out of range"),
+    (["-p", f"pool_size:={available_cores()}", "-p", "max_in_flight:=256", "-p",
+      "global_method:=bnb-continuous", "-p", "global_workers:=1"],
+     "(pool_size + global_workers) * numba_threads"),
 ])
 def test_bad_parameters_exit_nonzero(tmp_path, ros_env, override, needle):
     pf = params_file(tmp_path)

@@ -24,7 +24,39 @@ def test_defaults_need_a_calibration():
     with pytest.raises(ConfigError, match="no calibration"):
         config_from_values({})
     cfg = config_from_values({"camera_info_topic": "/cam/camera_info"})
-    assert cfg.camera is None and cfg.window_s == 0.01 and cfg.solver.method == "bnb"
+    assert cfg.camera is None and cfg.window_s == 0.01 and cfg.solver.method == "gd"
+
+
+def test_defaults_are_the_real_time_configuration():
+    """Issue 11: the defaults (and the shipped YAML) are the real-time set-up: the smooth
+    local path on capped windows, a global search seeded by it, a 100 ms deadline."""
+    cfg = config_from_values(INTR, cores=2)
+    s, g = cfg.solver, cfg.global_search
+    assert (s.method, s.smooth, s.covariance, s.t_ref, s.max_evaluations) == \
+        ("gd", True, True, "middle", 20)
+    assert cfg.max_events == 3000 and cfg.deadline_s == 0.1 and cfg.shutdown_timeout_s == 1.0
+    assert (g.method, g.time_limit_s, g.local_incumbent, g.multistart, g.covariance) == \
+        ("bnb-continuous", 0.03, False, False, False)
+    assert (g.tol, g.rel_tol, g.r_max, g.t_ref) == (0.0, 0.01, s.r_max, "middle")
+    assert cfg.pool.global_workers == 1 and cfg.pool.pool_size == 1
+    assert cfg.covariance_topic == "~/angular_velocity_cov"
+    assert cfg.certificate_topic == "~/certificate" and cfg.scheduler_address == ""
+
+
+def test_global_search_off_and_certified_only_settings():
+    off = config_from_values({**INTR, "global_method": "none"}, cores=1)
+    assert off.global_search is None and off.pool.global_workers == 0
+    assert config_from_values({**INTR, "global_workers": 0}, cores=1).global_search is None
+    # the README's certified-only offline settings: BnB first, no deadline, nothing dropped
+    cert = config_from_values({**INTR, "method": "bnb-continuous", "global_method": "none",
+                               "deadline_s": 0.0, "time_limit_s": 60.0, "max_events": 0,
+                               "drop_policy": "block"}, cores=1)
+    assert cert.solver.is_bnb and not cert.solver.smooth and cert.solver.covariance
+    assert cert.deadline_s == 0.0 and cert.global_search is None
+    # a Dask scheduler: the first solves go there; no global search (it needs this pool)
+    dask = config_from_values({**INTR, "scheduler_address": "tcp://127.0.0.1:8786"}, cores=1)
+    assert dask.scheduler_address == "tcp://127.0.0.1:8786" and dask.global_search is None
+    assert dask.pool.global_workers == 0
 
 
 def test_valid_config_is_frozen():
@@ -34,11 +66,12 @@ def test_valid_config_is_frozen():
     assert isinstance(cfg.camera, CameraModel)
     assert cfg.camera.width == 128 and cfg.camera.dist == (0.0,) * 5
     assert cfg.solver.method == "gd"
-    assert cfg.solver.t_ref == "start" and cfg.solver.max_iterations == 1_000_000
-    cfg = config_from_values({**INTR, "t_ref": "middle", "max_iterations": 400})
-    assert cfg.solver.t_ref == "middle" and cfg.solver.max_iterations == 400
-    assert cfg.solver.multistart is True
-    assert config_from_values({**INTR, "multistart": False}).solver.multistart is False
+    assert cfg.solver.t_ref == "middle" and cfg.solver.max_iterations == 1_000_000
+    cfg = config_from_values({**INTR, "t_ref": "start", "max_iterations": 400})
+    assert cfg.solver.t_ref == "start" and cfg.solver.max_iterations == 400
+    assert cfg.global_search.t_ref == "start" and cfg.global_search.max_iterations == 400
+    assert cfg.solver.multistart is False
+    assert config_from_values({**INTR, "multistart": True}).solver.multistart is True
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.window_s = 2.0
 
@@ -46,13 +79,20 @@ def test_valid_config_is_frozen():
 def test_config_holds_the_solve_settings_and_the_pool_config():
     cfg = config_from_values({**INTR, "method": "rw", "r_max": 4, "tol": 0.01, "rel_tol": 0.1,
                               "time_limit_s": 0.5, "publish_image": True, "max_in_flight": 7,
-                              "drop_policy": "block"})
+                              "drop_policy": "block", "max_evaluations": 12,
+                              "global_time_limit_s": 0.25}, cores=2)
     assert cfg.solver == SolveSettings(method="rw", r_max=4.0, tol=0.01, rel_tol=0.1,
-                                       time_limit_s=0.5, make_image=True, min_events=1)
+                                       time_limit_s=0.5, make_image=True, min_events=1,
+                                       t_ref="middle", multistart=False, smooth=True,
+                                       max_evaluations=12, covariance=True)
+    assert cfg.global_search == SolveSettings(
+        method="bnb-continuous", r_max=4.0, tol=0.01, rel_tol=0.1, time_limit_s=0.25,
+        min_events=1, t_ref="middle", multistart=False, local_incumbent=False,
+        max_evaluations=12)
     # the node solves every window, each from the latest estimate
     assert cfg.solver.min_events == 1 and cfg.pool.warm_start is True
     assert cfg.pool == PoolConfig(pool_size=1, numba_threads=1, max_in_flight=7,
-                                  drop_policy="block")
+                                  drop_policy="block", global_workers=1, cores=2)
     assert cfg.publish_image is True
     assert config_from_values(INTR).publish_image is False
 
@@ -64,7 +104,8 @@ def test_setting_names_are_parameters():
     assert set(SETTING_PARAMETERS) <= fields
     assert set(SETTING_PARAMETERS.values()) <= names
     # every SolveSettings / PoolConfig field the node sets from a parameter is mapped
-    assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores"}
+    assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores", "smooth",
+                                                "covariance", "local_incumbent"}
 
 
 @pytest.mark.parametrize("values, match", [
@@ -77,12 +118,26 @@ def test_setting_names_are_parameters():
     ({"publish_image": 1}, "'publish_image' must be true or false"),
     ({"drop_policy": "newest"}, "'drop_policy' must be one of"),
     ({"distortion": [0.1, 0.2]}, "'distortion' must be 5 numbers"),
-    ({"pool_size": 2, "numba_threads": 2}, "^parameter 'numba_threads' .*pool_size \\* "
-                                           "numba_threads = 2 \\* 2 = 4 exceeds the 2 "
-                                           "available cores"),
-    ({"pool_size": 2, "max_in_flight": 1}, "^parameter 'max_in_flight' \\(1\\) must be at "
-                                           "least pool_size \\(2\\)"),
-    ({"tol": 0.0, "rel_tol": 0.0}, "^parameter 'tol' .*cannot both be 0"),
+    ({"pool_size": 2, "numba_threads": 2, "global_workers": 0},
+     "^parameter 'numba_threads' .*pool_size \\* numba_threads = 2 \\* 2 = 4 exceeds the 2 "
+     "available cores"),
+    ({"pool_size": 2}, "^parameter 'numba_threads' is too many: \\(pool_size \\+ "
+                       "global_workers\\) \\* numba_threads = \\(2 \\+ 1\\) \\* 1 = 3 "
+                       "exceeds the 2 available cores; lower pool_size, global_workers"),
+    ({"pool_size": 2, "max_in_flight": 1, "global_method": "none"},
+     "^parameter 'max_in_flight' \\(1\\) must be at least pool_size \\(2\\)"),
+    ({"tol": 0.0, "rel_tol": 0.0}, "^parameter 'tol' and parameter 'rel_tol' cannot both be "
+                                   "0 .*\\(for the global search\\)"),
+    ({"method": "bnb", "tol": 0.0, "rel_tol": 0.0, "global_method": "none"},
+     "^parameter 'tol' .*cannot both be 0"),
+    ({"method": "bnb"}, "^parameter 'global_method' must be 'none' when method is 'bnb'"),
+    ({"global_method": "cmbnb"}, "^parameter 'global_method' must be one of 'bnb-continuous', "
+                                 "'bnb', 'none'; got 'cmbnb'"),
+    ({"deadline_s": -0.1}, "^parameter 'deadline_s' = -0.1 is out of range \\[0, 3600\\]"),
+    ({"global_time_limit_s": 0.0}, "^parameter 'global_time_limit_s' = 0.0 is out of range"),
+    ({"global_workers": -1}, "^parameter 'global_workers' = -1 is out of range"),
+    ({"max_evaluations": 0}, "^parameter 'max_evaluations' = 0 is out of range"),
+    ({"deadline_s": "soon"}, "^parameter 'deadline_s' must be a number; got 'soon'"),
     ({"events_topic": " "}, "'events_topic' must not be empty"),
     ({"windows_s": 0.01}, "unknown parameter"),
     ({"fx": -1.0}, "'fx' = -1.0 is out of range"),
@@ -100,8 +155,13 @@ def test_config_file_lists_every_parameter_and_is_valid():
     doc = yaml.safe_load((REPO / "config" / "rotation_estimator.yaml").read_text())
     values = doc[NODE_NAME]["ros__parameters"]
     assert set(values) == {p.name for p in PARAMETERS}
-    cfg = config_from_values(values)
-    assert cfg.camera.width == 240 and cfg.max_events == 20000
+    cfg = config_from_values(values, cores=2)
+    assert cfg.camera.width == 240
+    # the shipped YAML is the real-time configuration: the parameters' defaults
+    defaults = {p.name: p.default for p in PARAMETERS}
+    calibration = {"fx", "fy", "cx", "cy", "width", "height", "distortion"}
+    assert {k: v for k, v in values.items() if k not in calibration} == \
+        {k: v for k, v in defaults.items() if k not in calibration}
 
 
 def test_launch_file_compiles(tmp_path):

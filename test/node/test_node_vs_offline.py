@@ -1,14 +1,18 @@
-"""The live node over real DDS gives what ``cm-bnb estimate`` gives offline, on simulated data.
+"""The live node over real DDS gives what the pipeline gives offline, on simulated data.
 
 One simulated recording (``cm_bnb_ros.sim``: a DAVIS240C turning with the ``fast`` profile,
 0.12 s, evt3, fixed seed) with ``/event_camera/events``, ``/camera_info`` and
 ``/ground_truth/twist`` is
 
-* estimated offline by ``cm-bnb estimate --method gd --start previous`` (10 ms windows,
-  ``--max-events`` cap, ``--rmax``), and
+* cut offline by ``cm-bnb estimate --method gd --start previous`` (10 ms windows,
+  ``--max-events`` cap, ``--rmax``: the windows, their spans, stamps and frame), and each
+  window solved offline, in order from the previous estimate, by the node's own first
+  solve (:func:`cm_bnb_ros.pipeline.solving.solve_job` with the node's settings: the
+  smooth real-time path; ``estimate``'s gd is still ``core.local.solve_local``);
 * replayed (``cm-bnb replay``, separate process, loopback DDS) into the
   ``rotation_estimator`` node (same settings, one solver worker so every solve starts from
-  the previous window's estimate whatever the timing, calibration from ``/camera_info``),
+  the previous window's estimate whatever the timing; no global search and no deadline,
+  so the published estimate is the first solve's; calibration from ``/camera_info``),
   whose ``TwistStamped`` output ``cm-bnb record`` records; the node is stopped with SIGINT.
 
 Checks: one estimate per complete window, in window order, stamped at the offline windows'
@@ -26,6 +30,7 @@ import json
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -57,9 +62,9 @@ SEED = 7
 # max_in_flight above the window count no window is ever dropped, and on SIGINT the node
 # finishes every window still in flight.
 RATE = 0.02
-# AVG(eps) of the 11 complete windows, measured at 17.07 deg/s (16.05 over all 12 windows
-# offline; per window 7-44 deg/s). The ground truth peaks at 300 deg/s: omega = 0 in every
-# window would give AVG(eps) 239 deg/s.
+# AVG(eps) of the 11 complete windows by the smooth path, measured at 12.31 deg/s (the old
+# CG path: 17.07). The ground truth peaks at 300 deg/s: omega = 0 in every window would
+# give AVG(eps) 239 deg/s.
 MAX_AVG_EPS_DEG = 32.0
 
 pytestmark = pytest.mark.timeout(180)
@@ -77,13 +82,41 @@ def cli(*args, env, timeout: float) -> subprocess.CompletedProcess:
     return r
 
 
+NODE_PARAMS = dict(input_type="event_packet", events_topic=EVENTS_TOPIC,
+                   camera_info_topic=INFO_TOPIC, camera_info_timeout_s=120.0, window_s=WINDOW_S,
+                   max_events=MAX_EVENTS, seed=0, method="gd", r_max=R_MAX, pool_size=1,
+                   numba_threads=1, max_in_flight=64, drop_policy="block",
+                   diagnostics_period_s=0.5, shutdown_timeout_s=90.0, global_method="none",
+                   deadline_s=0.0)
+
+
+def node_solves(bag: Path) -> list:
+    """Every complete window of ``bag`` solved offline, in order from the previous
+    estimate, by the node's first solve (its settings from NODE_PARAMS, the bag's camera)."""
+    from cm_bnb_ros.io.bag_events import read_events
+    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.io.camera_info import camera_from_info
+    from cm_bnb_ros.node.params import config_from_values
+    from cm_bnb_ros.pipeline.jobs import WindowJob
+    from cm_bnb_ros.pipeline.solving import solve_job, warm_up
+    from cm_bnb_ros.pipeline.windows import WindowCutter
+
+    cfg = config_from_values(NODE_PARAMS, cores=1)
+    with open_bag(bag) as b:
+        camera = camera_from_info(next(b.messages([INFO_TOPIC])).message)
+    warm_up(cfg.solver)
+    cutter = WindowCutter(WINDOW_S, max_events=cfg.max_events, seed=cfg.seed)
+    out, prev = [], None
+    for w in cutter.push(read_events(bag, EVENTS_TOPIC)[0], "camera_optical_frame"):
+        r = solve_job(cfg.solver, camera, WindowJob.from_window(w), prev)
+        out.append(r)
+        prev = r.omega
+    return out
+
+
 def params_file(tmp: Path) -> Path:
-    vals = dict(input_type="event_packet", events_topic=EVENTS_TOPIC, camera_info_topic=INFO_TOPIC,
-                camera_info_timeout_s=120.0, window_s=WINDOW_S, max_events=MAX_EVENTS, seed=0,
-                method="gd", r_max=R_MAX, pool_size=1, numba_threads=1, max_in_flight=64,
-                drop_policy="block", diagnostics_period_s=0.5, shutdown_timeout_s=90.0)
     lines = ["rotation_estimator:", "  ros__parameters:"]
-    for k, v in vals.items():
+    for k, v in NODE_PARAMS.items():
         lines.append(f'    {k}: "{v}"' if isinstance(v, str) else f"    {k}: {v}")
     p = tmp / "params.yaml"
     p.write_text("\n".join(lines) + "\n")
@@ -178,10 +211,13 @@ def test_node_matches_offline_estimate_and_ground_truth(tmp_path, ros_env):
     assert "calibration from /camera_info: 240x180" in log, log
     assert "event(s) of the unfinished last window were not solved" in log, log
 
-    # (b) the same omegas as the offline estimate
+    # (b) the same omegas as the node's first solve offline, window by window
+    solved = node_solves(bag)
+    assert [r.stamp_ns for r in solved] == stamps and all(r.ok for r in solved)
     node_omega = np.array([t[2] for t in twists])
-    off_omega = np.array([rec.omega for rec in complete])
-    np.testing.assert_allclose(node_omega, off_omega, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(node_omega, np.array([r.omega for r in solved]), rtol=0, atol=1e-9)
+    complete = [replace(rec, omega=r.omega) for rec, r in zip(complete, solved)]
+    offline = complete + [offline[-1]]
 
     # (c) the same evaluation against the ground truth, by cm-bnb evaluate on both: the
     # node's estimates as results records over their windows [stamp - w/2, stamp + w/2).

@@ -47,7 +47,8 @@ def _gone(pid: int) -> bool:
 
 
 def pool_of(settings: SolveSettings = GD, **config) -> SolverPool:
-    on = {k: config.pop(k) for k in ("camera", "on_drop", "on_event") if k in config}
+    on = {k: config.pop(k) for k in ("camera", "on_drop", "on_event", "global_settings")
+          if k in config}
     return SolverPool(settings, PoolConfig(**config), **on)
 
 
@@ -114,17 +115,18 @@ def test_two_workers_keep_window_order():
 
 def test_drop_oldest_counts_every_dropped_window():
     dropped = []
-    with pool_of(pool_size=1, max_in_flight=2, drop_policy="drop_oldest",
+    with pool_of(pool_size=1, max_in_flight=3, drop_policy="drop_oldest",
                  on_drop=lambda j, why: dropped.append(j.index)) as pool:
         out = []
         for i in range(6):
             out += pool.submit(job(i, n=600))
         out += pool.drain(60)
         st = pool.stats
-    # window 0 is being solved, each new one pushes the waiting one out
-    assert dropped == [1, 2, 3, 4]
-    assert st.dropped == 4 and st.submitted == 6 and st.solved == 2
-    assert [r.index for r in out] == [0, 5]
+    # window 0 is being solved and window 1 sent ahead to the worker; each new one pushes
+    # the one waiting in the queue out
+    assert dropped == [2, 3, 4]
+    assert st.dropped == 3 and st.submitted == 6 and st.solved == 3
+    assert [r.index for r in out] == [0, 1, 5]
 
 
 def test_drop_policy_drops_the_new_window_when_all_are_running():
@@ -193,11 +195,13 @@ def test_drain_reports_unfinished_windows_and_close_leaves_no_process():
     pool = pool_of(slow, pool_size=1, max_in_flight=4)
     pool.start()
     pids = pool.worker_pids
-    pool.submit(job(0, n=2000))
-    pool.submit(job(1, n=2000))
+    for i in range(3):
+        pool.submit(job(i, n=2000))
+    assert pool.queued == 1  # 0 solving, 1 sent ahead, 2 waiting
     out = pool.drain(0.5)
-    assert [(r.index, r.ok) for r in out] == [(0, False), (1, False)]
-    assert "shutdown" in out[0].error and "shut down" in out[1].error
+    assert [(r.index, r.ok) for r in out] == [(0, False), (1, False), (2, False)]
+    assert "shutdown" in out[0].error and "shutdown" in out[1].error
+    assert "shut down" in out[2].error
     pool.close()
     pool.close()  # idempotent
     assert all(_gone(p) for p in pids) and mp.active_children() == []
@@ -227,3 +231,77 @@ def test_bad_pool_configuration():
         SolverPool(GD, {"pool_size": 1})
     with pytest.raises(ConfigError, match="SolveSettings"):
         SolverPool(PoolConfig(), PoolConfig())
+
+
+# ------------------------------------------------------------------ global search
+SMOOTH = SolveSettings(method="gd", r_max=6.0, min_events=1, smooth=True, covariance=True,
+                       t_ref="middle")
+SEARCH = SolveSettings(method="bnb-continuous", r_max=6.0, tol=0.0, rel_tol=0.01,
+                       time_limit_s=0.2, min_events=1, t_ref="middle", multistart=False,
+                       local_incumbent=False)
+
+
+def _nice(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+
+
+@pytest.mark.skipif(available_cores() < 2, reason="a global-search worker needs a second core")
+def test_global_search_runs_in_a_low_priority_worker_seeded_by_the_first_estimate():
+    with pool_of(SMOOTH, pool_size=1, max_in_flight=8, global_workers=1, cores=2,
+                 global_settings=SEARCH) as pool:
+        solve_pid, search_pid = pool.worker_pids
+        assert _nice(search_pid) == _nice(solve_pid) + 19
+        out = pool.submit(job(0)) + pool.drain(60)
+        (first,) = out
+        d = pool.take_details(0)
+        assert first.ok and first.method == "gd" and d.covariance.shape == (3, 3)
+        assert pool.take_details(0).covariance is None  # taken once
+        assert pool.can_search and pool.searching == []
+        assert pool.search(job(0), first.omega)
+        assert pool.searching == [0] and not pool.can_search
+        assert not pool.search(job(1), first.omega)  # the only search worker is busy
+        found = []
+        deadline = time.monotonic() + 60
+        while not found and time.monotonic() < deadline:
+            assert pool.poll(0.05) == []  # searches never enter the in-order stream
+            found = pool.take_searched()
+        ((r, det),) = found
+        assert r.ok and r.method == "bnb-continuous" and r.index == 0
+        assert r.init == tuple(first.omega) and r.worker_pid == search_pid
+        assert r.upper_bound >= det.objective >= det.init_objective
+        assert pool.stats.searched == 1 and pool.can_search
+
+
+@pytest.mark.skipif(available_cores() < 2, reason="a global-search worker needs a second core")
+def test_no_search_while_a_first_solve_waits_and_drain_reports_an_unfinished_one():
+    slow = SolveSettings(method="bnb-continuous", r_max=6.0, tol=0.0, rel_tol=1e-9,
+                         time_limit_s=60.0, min_events=1, multistart=False,
+                         local_incumbent=False)
+    with pool_of(SMOOTH, pool_size=1, max_in_flight=8, global_workers=1, cores=2,
+                 global_settings=slow) as pool:
+        for i in range(3):  # 0 solving (tens of ms), 1 sent ahead, 2 waiting
+            pool.submit(job(i, n=30000 if i == 0 else 300))
+        assert pool.queued == 1 and not pool.can_search
+        assert not pool.search(job(0), (2.0, -3.0, 1.5))
+        out = pool.drain(60)
+        assert [r.index for r in out] == [0, 1, 2]
+        assert pool.search(job(3, n=3000), (2.0, -3.0, 1.5))
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        assert pool.drain(0.2) == []
+        assert time.monotonic() - t0 < 5.0
+        ((r, _d),) = pool.take_searched()
+        assert r.status == Status.ERROR and "shutdown allowance" in r.error
+        pids = pool.worker_pids
+    assert all(_gone(p) for p in pids)
+
+
+def test_global_workers_count_against_the_cores_and_need_settings():
+    with pytest.raises(ConfigError, match=r"\(pool_size \+ global_workers\) \* numba_threads = "
+                                          r"\(2 \+ 1\) \* 1 = 3 exceeds the 2") as exc:
+        PoolConfig(pool_size=2, global_workers=1, cores=2)
+    assert exc.value.key == "numba_threads"
+    with pytest.raises(ConfigError, match="global_workers must be an integer >= 0") as exc:
+        PoolConfig(global_workers=-1)
+    with pytest.raises(ConfigError, match="global_settings must be SolveSettings"):
+        SolverPool(GD, PoolConfig(global_workers=1, cores=2))

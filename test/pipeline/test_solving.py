@@ -14,7 +14,9 @@ from cm_bnb_ros.core.synthetic import synthetic_events
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job, warm_up
+from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.pipeline.solving import (SolveSettings, curvature_covariance, solve_job,
+                                         solve_window, warm_up)
 from cm_bnb_ros.pipeline.windows import cut_windows
 
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
@@ -40,6 +42,11 @@ def job(n: int = 300, camera: CameraModel | None = CAM, **kw) -> WindowJob:
     ({"min_events": 0}, "min_events", "min_events must be an integer >= 1; got 0"),
     ({"max_iterations": 2.5}, "max_iterations", "max_iterations must be an integer >= 1 (boxes"),
     ({"multistart": "yes"}, "multistart", "multistart must be true or false; got 'yes'"),
+    ({"local_incumbent": 1}, "local_incumbent", "local_incumbent must be true or false; got 1"),
+    ({"smooth": True}, "smooth", "smooth applies to the local methods gd and rw, not method bnb"),
+    ({"method": "gd", "max_evaluations": 0}, "max_evaluations",
+     "max_evaluations must be an integer >= 1 (objective evaluations per window); got 0"),
+    ({"covariance": "no"}, "covariance", "covariance must be true or false; got 'no'"),
 ])
 def test_settings_checks_carry_the_field_as_key(values, key, text):
     with pytest.raises(ConfigError) as exc:
@@ -101,3 +108,78 @@ def test_from_window_ends_partial_windows_at_their_latest_event():
     u = last.unsolved("gd", Status.ERROR, "a\n  b", seconds=1.5, worker_pid=7)
     assert u.error == "a b" and u.seconds == 1.5 and u.worker_pid == 7
     assert u.stamp_ns == last.stamp_ns == START + 12_000_000
+
+
+SMOOTH = SolveSettings(method="gd", r_max=6.0, min_events=1, smooth=True, covariance=True,
+                       t_ref="middle")
+
+
+def test_smooth_path_result_and_details():
+    r, d = solve_window(SMOOTH, CAM, job(n=400), init=(1.8, -2.8, 1.2))
+    assert r.ok and r.method == "gd" and r.status in (Status.CONVERGED, Status.NOT_CONVERGED)
+    assert np.linalg.norm(r.omega - (2.0, -3.0, 1.5)) < 0.5
+    assert math.isnan(r.upper_bound) and math.isnan(r.gap) and 0 < r.iterations
+    assert r.bound_evaluations <= SMOOTH.max_evaluations
+    # contrast: the discrete one (every result's); the smooth objective is in the details
+    from cm_bnb_ros.core.images import discrete_contrast
+    from cm_bnb_ros.core.smooth import smooth_objective
+
+    prob = Problem.from_events(job(n=400).t, job(n=400).x, job(n=400).y, CAM, t0=0.0,
+                               t_ref="middle")
+    assert r.contrast == discrete_contrast(prob, r.omega)
+    assert d.objective == pytest.approx(smooth_objective(prob, r.omega), rel=1e-12)
+    assert math.isnan(d.init_objective)
+    c = d.covariance
+    assert c.shape == (3, 3) and np.array_equal(c, c.T) and np.linalg.eigvalsh(c).min() > 0
+    # without it asked for, no covariance; the budget stops the ascent
+    r1, d1 = solve_window(SolveSettings(method="gd", r_max=6.0, smooth=True, max_evaluations=1,
+                                        t_ref="middle"), CAM, job(n=400), init=(1.0, -2.0, 1.0))
+    assert d1.covariance is None and r1.bound_evaluations == 1
+    assert r1.status == Status.NOT_CONVERGED and np.allclose(r1.omega, (1.0, -2.0, 1.0))
+
+
+def test_bnb_details_give_the_objective_at_the_start():
+    bnb = SolveSettings(method="bnb-continuous", r_max=6.0, tol=0.0, rel_tol=0.01,
+                        max_iterations=3, multistart=False, local_incumbent=False,
+                        min_events=1, t_ref="middle")
+    init = (2.1, -2.9, 1.4)
+    r, d = solve_window(bnb, CAM, job(n=300), init=init)
+    assert r.ok and r.upper_bound >= d.objective >= d.init_objective > 0
+    from cm_bnb_ros.core.images import continuous_contrast
+
+    prob = Problem.from_events(job(n=300).t, job(n=300).x, job(n=300).y, CAM, t0=0.0,
+                               t_ref="middle")
+    assert d.init_objective == pytest.approx(continuous_contrast(prob, init), rel=1e-12)
+    assert r.gap == pytest.approx(r.upper_bound - d.objective)
+    # a start outside the ball is valued where the BnB puts it: on the sphere
+    far = (30.0, 0.0, 0.0)
+    _r, d2 = solve_window(bnb, CAM, job(n=300), init=far)
+    assert d2.init_objective == pytest.approx(continuous_contrast(prob, (6.0, 0.0, 0.0)),
+                                              rel=1e-12)
+
+
+def _window(n: int, seed: int = 3) -> Problem:
+    t, x, y, _p = synthetic_events(CAM, (2.0, -3.0, 1.5), n, 0.01, seed=seed)
+    return Problem.from_events(t, x, y, CAM, t0=0.0, t_ref="middle")
+
+
+def test_curvature_covariance_is_spd_and_shrinks_with_more_events():
+    """SPD; its size falls with the events (median over windows: one window's jackknife
+    scale is a single noisy sample); errors against the truth are of its size (the mean of
+    e^T C^-1 e is 3 for a calibrated covariance, measured 2.4 / 6.0 here)."""
+    from cm_bnb_ros.core.smooth import smooth_ascent
+
+    truth = np.array([2.0, -3.0, 1.5])
+    traces, m2 = {}, []
+    for n in (500, 4000):
+        for seed in range(4):
+            prob = _window(n, seed)
+            w = smooth_ascent(prob, truth)["omega"]
+            c = curvature_covariance(prob, w)
+            assert np.array_equal(c, c.T) and np.linalg.eigvalsh(c).min() > 0
+            traces.setdefault(n, []).append(np.trace(c))
+            m2.append((w - truth) @ np.linalg.solve(c, w - truth))
+    assert np.median(traces[4000]) < 0.3 * np.median(traces[500]), traces
+    assert 0.3 < np.mean(m2) < 15.0, m2
+    assert curvature_covariance(_window(15), truth) is None  # too few events
+    assert curvature_covariance(_window(500), truth, groups=1) is None

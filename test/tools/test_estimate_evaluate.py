@@ -415,3 +415,160 @@ def test_evaluate_bad_inputs_exit_2_with_one_line(runs, bag, work):
     for args, needle in cases:
         rc, o, e = cli("evaluate", *args)
         assert_one_line_error(rc, o, e, "evaluate", needle)
+
+
+# ------------------------------------------------------------- damaged inputs (issue 12)
+def _records_of(*argv) -> list[dict]:
+    out = Path(argv[-1])
+    estimate_json(*argv[:-1], "--out", out)
+    return without_seconds(read_results_mcap(out))
+
+
+@pytest.mark.parametrize("bad", ["@@ garbage @@", "nan 3 4 1", "-5 3 4 1", "0.5 3 4 1"])
+def test_events_txt_with_a_bad_line_keeps_the_windows_before_it(work, bad):
+    """garbage, NaN, t = -5 and time going back 1.7 s: the windows before the bad line are
+    those of the file cut there; --skip-bad gives those of the file without the line."""
+    src = write_ecd(work / "ecd_src")
+    lines = (src / "events.txt").read_text().splitlines()
+    at = 2 * 300 + 150  # in the middle of window 2
+    name = {"@": "garbage", "n": "nan", "-": "negative", "0": "backwards"}[bad[0]]
+    folders = {}
+    for key, body in (("bad", lines[:at] + [bad] + lines[at:]), ("cut", lines[:at]),
+                      ("clean", lines)):
+        d = work / f"ecd_{name}_{key}"
+        d.mkdir()
+        (d / "calib.txt").write_text((src / "calib.txt").read_text())
+        (d / "events.txt").write_text("\n".join(body) + "\n")
+        folders[key] = d
+    got = _records_of(folders["bad"], *WIN, *GD, work / f"bad_{name}.mcap")
+    assert got == _records_of(folders["cut"], *WIN, *GD, work / f"cut_{name}.mcap")
+    assert len(got) == 3  # windows 0, 1 and the part of window 2 before the line
+    rc, out, err = cli("estimate", folders["bad"], *WIN, *GD, "--out", work / f"n_{name}.mcap",
+                       "--overwrite", "--json")
+    assert rc == 0, err
+    assert f"line {at + 1}" in err and "--skip-bad" in err and "Traceback" not in err
+    tr = json.loads(out)["text_report"]
+    assert tr["stopped_at"] == at + 1 and tr["n_bad"] == 1 and tr["n_events"] == at
+    skipped = _records_of(folders["bad"], *WIN, *GD, "--skip-bad", work / f"skip_{name}.mcap")
+    assert skipped == _records_of(folders["clean"], *WIN, *GD, work / f"clean_{name}.mcap")
+    assert len(skipped) == len(OMEGAS)
+    rc, out, _err = cli("estimate", folders["bad"], *WIN, *GD, "--skip-bad", "--quiet", "--out",
+                        work / f"s_{name}.mcap")
+    assert rc == 0 and f"text read  {folders['bad'] / 'events.txt'}: " in out
+    assert "1 bad line(s) skipped (first: line" in out
+
+
+def test_events_txt_bad_from_its_first_line_is_a_one_line_error(work):
+    d = work / "ecd_all_bad"
+    write_ecd(d)
+    (d / "events.txt").write_text("t x y p\n" + (d / "events.txt").read_text())
+    rc, o, e = cli("estimate", d, *WIN, *GD, "--out", work / "all_bad.mcap")
+    assert_one_line_error(rc, o, e, "estimate", "no events in", "stopped at line 1",
+                          "column t is 't', not a number")
+    assert not (work / "all_bad.mcap").exists()
+
+
+def _copy_bag(src: Path, dst: Path, extra: list[tuple[int, bytes]] = ()) -> Path:
+    """``src``'s messages (rosbags' Writer, MCAP) plus ``extra`` serialised EventPackets on
+    /events."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from cm_bnb_ros.io.bags import open_bag
+
+    with open_bag(src) as bag, Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.topic: w.add_connection(c.topic, c.msgtype, typestore=bag.typestore)
+                 for c in bag.connections}
+        msgs = [(m.timestamp_ns, m.topic, bytes(m.data)) for m in bag.raw_messages()]
+        msgs += [(t, "/events", d) for t, d in extra]
+        for t, topic, data in sorted(msgs, key=lambda m: m[0]):
+            w.write(conns[topic], t, data)
+    return dst
+
+
+def test_a_packet_whose_times_do_not_fit_a_ros_time_is_skipped_not_fatal(bag, runs, work):
+    from cm_bnb_ros.io.bags import open_bag
+
+    with open_bag(bag.path) as b:
+        m = list(b.messages(["/events"]))[20]
+        store, msg = b.typestore, m.message
+    mt = "event_camera_msgs/msg/EventPacket"
+    bad = []
+    for tb in (2**62, 2**63 - 10):  # beyond a ROS time; wraps int64
+        pkt = type(msg)(header=msg.header, height=msg.height, width=msg.width, seq=77,
+                        time_base=tb, encoding="evt3", is_bigendian=False, events=msg.events)
+        bad.append((m.timestamp_ns + 1, bytes(store.serialize_cdr(pkt, mt))))
+    dst = _copy_bag(bag.path, work / "bad_time_base", bad)
+    s = estimate_json(dst, *WIN, *GD, "--out", work / "bad_tb.mcap")
+    assert s["read_report"]["n_bad"] == 2 and s["windows"] == len(OMEGAS)
+    assert all("seq 77" in r and "time_base" in r for r in s["read_report"]["bad_packets"])
+    assert without_seconds(read_results_mcap(work / "bad_tb.mcap")) == \
+        without_seconds(runs["gd"]["records"])
+
+
+def test_a_truncated_bag_is_estimated_up_to_its_damage(work):
+    from cm_bnb_ros.io.bags import open_bag
+
+    big = make_bag(work / "long_bag", np.tile(OMEGAS, (3, 1)))  # 12 windows
+    mcap = next(big.path.glob("*.mcap"))
+    one = work / "one_chunk.mcap"
+    one.write_bytes(mcap.read_bytes())
+    with open_bag(one) as b:
+        assert b.damage == ""
+    # rosbags writes 1 MiB chunks: pad the bag with a big topic so it has several
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    S = ts.types["std_msgs/msg/String"]
+    src = work / "chunked"
+    with open_bag(big.path) as b, Writer(src, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.topic: w.add_connection(c.topic, c.msgtype, typestore=b.typestore)
+                 for c in b.connections}
+        pad = w.add_connection("/pad", "std_msgs/msg/String", typestore=ts)
+        rng = np.random.default_rng(0)
+        for k, m in enumerate(b.raw_messages()):
+            w.write(conns[m.topic], m.timestamp_ns, bytes(m.data))
+            if m.topic == "/events" and k % 10 == 0:
+                blob = rng.integers(65, 90, 200_000, np.uint8).tobytes().decode()
+                w.write(pad, m.timestamp_ns, bytes(ts.serialize_cdr(S(data=blob), "std_msgs/msg/String")))
+    f = next(src.glob("*.mcap"))
+    data = f.read_bytes()
+    cut = work / "cut.mcap"
+    cut.write_bytes(data[:int(len(data) * 0.6)])
+    with open_bag(cut) as b:
+        assert b.damage and "runs past the end of the file" in b.damage
+        kept = [(m.timestamp_ns, m.topic, bytes(m.data)) for m in b.raw_messages()]
+    # the same messages in an intact bag: the same windows and estimates
+    ref = work / "kept"
+    with open_bag(cut) as b, Writer(ref, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.topic: w.add_connection(c.topic, c.msgtype, typestore=b.typestore)
+                 for c in b.connections}
+        for t, topic, d in kept:
+            w.write(conns[topic], t, d)
+    rc, out, err = cli("estimate", cut, *WIN, *GD, "--out", work / "cut_est.mcap", "--json")
+    assert rc == 0, err
+    assert err.count(f"{cut}: byte ") == 1 and "Traceback" not in err
+    s = json.loads(out)
+    assert "runs past the end of the file" in s["read_report"]["damage"]
+    assert 3 <= s["windows"] < 12
+    assert without_seconds(read_results_mcap(work / "cut_est.mcap")) == \
+        _records_of(ref, *WIN, *GD, work / "kept_est.mcap")
+
+
+def test_mean_solver_time_is_nan_where_nothing_was_measured(runs, bag):
+    from dataclasses import replace
+
+    from cm_bnb_ros.tools.evaluate import evaluate_records, format_table, load_ground_truth
+
+    gt = load_ground_truth(bag.path, "twist")
+    recs = runs["gd"]["records"]
+    timed = evaluate_records(recs, gt, "gd", "f").row()
+    assert timed["mean_seconds"] == pytest.approx(np.mean([r.seconds for r in recs]))
+    untimed = evaluate_records([replace(r, seconds=math.nan) for r in recs], gt, "gd", "f").row()
+    assert untimed["mean_seconds"] is None
+    json.dumps(untimed, allow_nan=False)  # the --json output stays valid JSON
+    gt_info = {"path": "gt", "topic": "", "type": "twist", "samples": 1, "start_s": 0.0,
+               "end_s": 1.0, "frame": "camera", "time_offset_s": 0.0, "rotated": False}
+    table = format_table([timed, untimed], gt_info).splitlines()
+    assert table[-2].split()[-2] == f"{timed['mean_seconds']:.3f}"
+    assert table[-1].split()[-2] == "nan" and "0.000" not in table[-1]

@@ -1,0 +1,88 @@
+"""The node's event intake: packets in, complete windows out (ROS-free).
+
+:class:`EventIntake` decodes each event message with a
+:class:`~cm_bnb_ros.io.stream.PacketDecoder` (malformed ones counted, logged -- the first
+few, then every 100th -- and skipped), cuts the events into windows with a
+:class:`~cm_bnb_ros.pipeline.windows.WindowCutter`, and remembers when each recent packet
+arrived, so that every complete window comes with the arrival time of the packet that
+held its last event (the start of its latency).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from cm_bnb_ros.io.stream import PacketDecoder
+from cm_bnb_ros.pipeline.windows import WindowCutter
+
+__all__ = ["EventIntake"]
+
+_LOG_FIRST = 10      # log the first N malformed packets, then every Nth
+_LOG_EVERY = 100
+_PACKETS_KEPT = 256  # recent packets whose arrival times are kept
+
+
+class EventIntake:
+    """Decode packets and cut windows, counting into ``stats``.
+
+    Args:
+        decoder: the packet decoder (``skip_bad=True``).
+        cutter: the window cutter.
+        stats: the node's :class:`~cm_bnb_ros.node.diagnostics.Stats` (``packets``,
+            ``malformed``, ``events`` are counted here).
+        warn: logs one warning line.
+    """
+
+    def __init__(self, decoder: PacketDecoder, cutter: WindowCutter, stats: Any,
+                 warn: Callable[[str], None]) -> None:
+        self.decoder, self.cutter, self.stats, self.warn = decoder, cutter, stats, warn
+        self._packets: deque[tuple[int, float]] = deque(maxlen=_PACKETS_KEPT)
+        self._size_warned = False
+
+    def check_size(self, camera: Any) -> None:
+        """Warn once when the packets' sensor size is not the calibration's."""
+        dw, dh = self.decoder.width, self.decoder.height
+        if not self._size_warned and dw and dh and (dw, dh) != (camera.width, camera.height):
+            self._size_warned = True
+            self.warn(f"the events are {dw}x{dh} but the calibration is {camera.width}x"
+                      f"{camera.height}; events outside the calibrated image make their windows fail")
+
+    @staticmethod
+    def warm_up() -> None:
+        """Compile (or load from numba's cache) the decoders' and the cutter's kernels, so
+        the first packets are not held up."""
+        from cm_bnb_ros.io import decoders
+        from cm_bnb_ros.io.events import Events
+
+        decoders.warm_up()
+        WindowCutter(0.001).push(Events.from_arrays([1, 2], [1, 2], [0, 2_000_000], [0, 1]))
+
+    def push(self, decode: Callable[[], Any], frame_id: str, now: float) -> list[tuple[Any, float]]:
+        """Decode one message (``decode()`` returns its events) that arrived at ``now``
+        (``time.monotonic()``); returns the windows it completed, each with the arrival
+        time of the packet holding its last event."""
+        s = self.stats
+        s.packets += 1
+        n_err = len(self.decoder.errors)
+        try:
+            events = decode()
+        except Exception as e:  # noqa: BLE001 - the node keeps going whatever the packet
+            self.decoder.record_error(-1, f"{type(e).__name__}: {e}")
+            events = None
+        for err in self.decoder.errors[n_err:]:
+            s.malformed += 1
+            if s.malformed <= _LOG_FIRST or s.malformed % _LOG_EVERY == 0:
+                self.warn(f"malformed packet skipped ({s.malformed} so far): {err.reason}")
+        self.decoder.errors.clear()
+        if events is None or len(events) == 0:
+            return []
+        s.events += len(events)
+        self._packets.append((int(events.t[0]), now))
+        out = []
+        for w in self.cutter.push(events, frame_id):
+            # the window's last event came in the latest packet that began before its end
+            last = next((at for t0, at in reversed(self._packets) if t0 < w.end_ns), now)
+            out.append((w, last))
+        return out

@@ -1,0 +1,146 @@
+"""When the node publishes a window and what its certificate says (cm_bnb_ros.node.schedule;
+ROS-free: the book is driven with hand-made results on a hand-made clock)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cm_bnb_ros.core.result import Status, WindowResult
+from cm_bnb_ros.node.schedule import WindowBook
+from cm_bnb_ros.pipeline.jobs import WindowJob
+from cm_bnb_ros.pipeline.solving import SolveDetails
+
+W = 10_000_000
+COV = np.diag([1e-4, 2e-4, 3e-4])
+
+
+def job(i: int) -> WindowJob:
+    z = np.zeros(1)
+    return WindowJob(index=i, start_ns=i * W, end_ns=(i + 1) * W, frame_id="cam", t=z,
+                     x=z.astype(np.uint16), y=z.astype(np.uint16), n_total=1)
+
+
+def first(i: int, omega=(1.0, 2.0, 3.0), status=Status.CONVERGED) -> WindowResult:
+    return WindowResult(index=i, start_ns=i * W, end_ns=(i + 1) * W, frame_id="cam",
+                        method="gd", status=status, omega=omega, contrast=0.5)
+
+
+def found(i: int, omega, ub: float, value: float, status=Status.TIME_LIMIT) -> WindowResult:
+    return WindowResult(index=i, start_ns=i * W, end_ns=(i + 1) * W, frame_id="cam",
+                        method="bnb-continuous", status=status, omega=omega, contrast=0.4,
+                        upper_bound=ub, gap=ub - value, seconds=0.02)
+
+
+def book_with(n: int, deadline: float = 0.1) -> WindowBook:
+    b = WindowBook(deadline, tol=0.0, rel_tol=0.01)
+    for i in range(n):
+        b.add(job(i), last_event_at=float(i) * 0.01, completed_at=float(i) * 0.01 + 0.002)
+    return b
+
+
+def test_published_in_order_as_soon_as_the_first_solve_is_back():
+    b = book_with(3)
+    b.first_done(first(1), SolveDetails(covariance=COV), now=0.02)
+    assert b.ready(0.02) == []  # window 0 first, in order
+    b.first_done(first(0), SolveDetails(covariance=COV), now=0.021)
+    out = b.ready(0.021)
+    assert [p.result.index for p in out] == [0, 1]
+    assert [p.latency_s for p in out] == pytest.approx([0.021, 0.011])
+    assert not any(p.by_deadline or p.deadline_missed for p in out)
+    assert all(p.certificate is not None and not p.certificate.certified for p in out)
+    assert out[0].covariance is COV and len(b) == 1 and b.waiting == 1
+    certs = b.take_certificates()
+    assert [c.record.index for c in certs] == [0, 1] and b.take_certificates() == []
+    c = certs[0]
+    assert c.search is None and math.isnan(c.objective) and math.isnan(c.rel_gap)
+    assert c.record.status == Status.CONVERGED and not c.changed
+
+
+def test_a_failed_first_solve_is_never_published_and_does_not_block():
+    b = book_with(3)
+    b.first_done(first(0), SolveDetails(), now=0.01)
+    b.first_done(first(1).__class__(index=1, start_ns=W, end_ns=2 * W, frame_id="cam",
+                                    method="gd", status=Status.ERROR, error="boom"),
+                 SolveDetails(), now=0.02)
+    b.first_done(first(2), SolveDetails(), now=0.03)
+    assert [p.result.index for p in b.ready(0.03)] == [0, 2]
+    assert len(b) == 0
+
+
+def test_a_pending_search_holds_the_window_until_done_or_deadline():
+    b = book_with(2)
+    for i in (0, 1):
+        b.first_done(first(i), SolveDetails(covariance=COV), now=0.015)
+    assert b.next_search().index == 1  # the newest unpublished window
+    b.search_started(1)
+    assert b.next_search().index == 0
+    out = b.ready(0.02)
+    assert [p.result.index for p in out] == [0]  # 1 waits for its search
+    assert b.ready(0.05) == []
+    # the search ends before the deadline (0.012 + 0.1): its estimate is published
+    b.search_done(found(1, (1.1, 2.0, 3.0), ub=1.0, value=0.995), SolveDetails(
+        objective=0.995, init_objective=0.99))
+    (p,) = b.ready(0.06)
+    assert p.result.method == "bnb-continuous" and p.result.omega[0] == 1.1
+    cert = p.certificate
+    assert cert.certified and cert.record.status == Status.OPTIMAL  # 0.005 <= 1 % of 0.995
+    assert cert.objective == 0.995 and cert.rel_gap == pytest.approx(0.005 / 0.995)
+    assert not cert.changed and not cert.by_deadline
+
+
+def test_at_the_deadline_the_first_estimate_goes_out_and_the_certificate_comes_later():
+    b = book_with(2)
+    b.first_done(first(0), SolveDetails(), now=0.01)
+    b.search_started(0)
+    b.first_done(first(1), SolveDetails(), now=0.02)
+    assert b.ready(0.05) == []  # window 0 waits for its search, 1 waits for 0
+    out = b.ready(0.103)  # past window 0's deadline, 0.002 + 0.1
+    assert [p.result.index for p in out] == [0, 1]
+    assert out[0].by_deadline and out[0].certificate is None and out[0].result.method == "gd"
+    assert out[1].certificate is not None  # no search for 1: final at once
+    assert [c.record.index for c in b.take_certificates()] == [1]
+    # the search ends later with another estimate; it bounds the published one too
+    b.search_done(found(0, (5.0, 0.0, 0.0), ub=2.0, value=1.5), SolveDetails(
+        objective=1.5, init_objective=1.0))
+    (cert,) = b.take_certificates()
+    assert cert.changed and cert.by_deadline and not cert.certified
+    assert cert.record.omega.tolist() == [1.0, 2.0, 3.0]  # what was published
+    assert (cert.record.upper_bound, cert.record.gap, cert.objective) == (2.0, 1.0, 1.0)
+    assert cert.record.status == Status.TIME_LIMIT and cert.rel_gap == 1.0
+    assert cert.search.omega.tolist() == [5.0, 0.0, 0.0] and len(b) == 0
+
+
+def test_no_estimate_by_the_deadline_is_a_miss_published_when_it_comes():
+    b = book_with(1)
+    assert b.ready(0.5) == []
+    b.first_done(first(0), SolveDetails(), now=0.6)
+    (p,) = b.ready(0.6)
+    assert p.deadline_missed and not p.by_deadline and p.latency_s == pytest.approx(0.6)
+
+
+def test_no_deadline_waits_for_every_search_and_flush_publishes_all():
+    b = book_with(2, deadline=0.0)
+    b.first_done(first(0), SolveDetails(), now=0.01)
+    b.search_started(0)
+    assert b.ready(1e6) == []
+    b.drop(1)
+    out = b.ready(1e6, flush=True)
+    assert [p.result.index for p in out] == [0] and out[0].by_deadline
+    b.abandon_searches()
+    (cert,) = b.take_certificates()
+    assert cert.search is None and not cert.certified and len(b) == 0
+
+
+def test_a_failed_search_keeps_the_first_estimate():
+    b = book_with(1)
+    b.first_done(first(0), SolveDetails(), now=0.01)
+    b.search_started(0)
+    bad = WindowResult(index=0, start_ns=0, end_ns=W, frame_id="cam", method="bnb-continuous",
+                       status=Status.ERROR, error="the solver worker 7 died")
+    b.search_done(bad, SolveDetails())
+    (p,) = b.ready(0.02)
+    assert p.result.method == "gd" and p.certificate.search is bad
+    assert not p.certificate.certified and math.isnan(p.certificate.record.gap)

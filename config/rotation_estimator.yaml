@@ -32,6 +32,7 @@ rotation_estimator:
     max_evaluations: 20               # gd/rw: objective evaluations per window at most
     time_limit_s: 1.0                 # per window (BnB as the first solve; bound of gd/rw)
     t_ref: middle                     # start | middle (warp reference time)
+    device: cpu                       # cpu | cuda (the bnb-continuous search on a GPU)
     # global search, seeded with the first estimate, as far as capacity allows
     global_method: bnb-continuous     # bnb-continuous | bnb | none
     global_time_limit_s: 0.03         # per search

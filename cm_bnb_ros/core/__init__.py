@@ -27,6 +27,10 @@ Modules (the layering runs top to bottom; none imports one listed below it):
   multistart grid).
 * :mod:`~cm_bnb_ros.core.bnb` -- ``BnBConfig`` and ``solve_bnb``: branch-and-bound
   (Algorithm 1).
+* :mod:`~cm_bnb_ros.core.device` -- ``resolve_device``: "cpu" or "cuda", with what is missing
+  when cuda cannot run (imports no numba).
+* :mod:`~cm_bnb_ros.core.cuda_bounds` -- the continuous bound for thousands of boxes per
+  launch on a GPU and ``solve_bnb_cuda`` (numba-cuda; kernels in ``_cuda_kernels``).
 
 Numba kernels are private (``_name``) behind validated public functions and compile at
 their first call (:mod:`cm_bnb_ros._numba`), never at import.

@@ -50,7 +50,7 @@ from cm_bnb_ros.core.bnb import BnBConfig, _rel_gap
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.geometry import _SQRT3, _check_block
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast
-from cm_bnb_ros.core.multistart import _best_ascent, _multistart, _to_ball
+from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.errors import ConfigError, InputError, SolverError
@@ -363,27 +363,7 @@ def solve_bnb_cuda(problem: Problem, config: BnBConfig, init=None, *,
     bounder = CudaContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate,
                                     config=cuda_config)
     engine = _CpuValue(problem, config)
-    best_w = np.zeros(3)
-    best = engine.value(None, best_w, True)
-    n_obj = 1
-    if init is not None:
-        w0 = np.asarray(init, np.float64).reshape(-1)
-        if w0.shape != (3,) or not np.all(np.isfinite(w0)):
-            raise InputError(f"init must be 3 finite numbers (rad/s); got {init!r}")
-        w0 = _to_ball(w0, r_max)
-        v = engine.value(None, w0, True)
-        n_obj += 1
-        if v > best:
-            best, best_w = v, w0
-    if config.local_incumbent:
-        starts = [np.zeros(3)] + ([best_w] if init is not None else [])
-        best_w, best, n = _best_ascent(problem, starts, config, engine, None, t_start, best_w, best)
-        n_obj += n
-        if config.multistart:
-            w_ms, v_ms, n_ms = _multistart(problem, config, engine, None, t_start)
-            n_obj += n_ms
-            if v_ms > best:
-                best, best_w = v_ms, w_ms
+    best_w, best, n_obj = seed_incumbent(problem, config, engine, None, init, t_start)
 
     heuristic_s = time.perf_counter() - t_start
 

@@ -63,16 +63,6 @@ def _check_kernel(sigma, truncate) -> tuple[float, float]:
     return s, tr
 
 
-def _check_vec3(name: str, value) -> np.ndarray:
-    try:
-        w = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be 3 finite numbers (rad/s); got {value!r}") from None
-    if w.shape != (3,) or not np.all(np.isfinite(w)):
-        raise InputError(f"{name} must be 3 finite numbers (rad/s); got {value!r}")
-    return w
-
-
 @dataclass(frozen=True)
 class LocalConfig:
     """Settings of :func:`solve_local` (checked here; numbers are stored as float / int).
@@ -165,7 +155,7 @@ def continuous_contrast_and_grad(problem: Problem, omega, sigma: float = 1.0,
 
     problem = _check_problem(problem)
     s, _tr = _check_kernel(sigma, truncate)
-    v, g = smooth_objective_and_grad(problem, _check_vec3("omega", omega), method="gd", sigma=s)
+    v, g = smooth_objective_and_grad(problem, omega, method="gd", sigma=s)
     return float(v), np.asarray(g, np.float64)
 
 
@@ -180,7 +170,7 @@ def reward_and_grad(problem: Problem, omega, sigma: float = 1.0,
 
     problem = _check_problem(problem)
     s, _tr = _check_kernel(sigma, truncate)
-    v, g = smooth_objective_and_grad(problem, _check_vec3("omega", omega), method="rw", sigma=s)
+    v, g = smooth_objective_and_grad(problem, omega, method="rw", sigma=s)
     return float(v), np.asarray(g, np.float64)
 
 
@@ -221,6 +211,8 @@ def solve_local(problem: Problem, config: LocalConfig | None = None, start=None,
         raise TypeError(f"solve_local: give a LocalConfig or keywords, not both ({sorted(settings)})")
     elif not isinstance(config, LocalConfig):
         raise TypeError(f"solve_local: config must be a LocalConfig; got {type(config).__name__}")
+    from cm_bnb_ros.core.smooth import _check_vec3
+
     problem = _check_problem(problem)
     w0 = None if start is None else _check_vec3("start", start)
     r = smooth_ascent(problem, w0, method=config.method, sigma=config.sigma,

@@ -22,8 +22,9 @@ import numpy as np
 from cm_bnb_ros.core.images import binned_sums_of_squares
 from cm_bnb_ros.core.local import LocalConfig, solve_local
 from cm_bnb_ros.core.problem import Problem, subsample_indices
+from cm_bnb_ros.errors import InputError
 
-__all__ = ["MULTISTART_CELL"]
+__all__ = ["MULTISTART_CELL", "seed_incumbent"]
 
 #: Pixels an event at the window's extreme time moves between neighbouring points of the
 #: multistart grid (also the side of the cells of its ranking score).
@@ -38,6 +39,8 @@ class _Settings(Protocol):
     truncate: float
     time_limit: float
     heuristic_share: float
+    local_incumbent: bool
+    multistart: bool
     multistart_events: int
     multistart_starts: int
     multistart_grid: int
@@ -158,3 +161,39 @@ def _multistart(problem: Problem, config: _Settings, engine, root_node, t_start:
             if got[1] > best_v:
                 best_w, best_v = got
     return best_w, best_v, n_obj
+
+
+def seed_incumbent(problem: Problem, config: _Settings, engine, root_node, init, t_start: float
+                   ) -> tuple[np.ndarray, float, int]:
+    """The BnB's starting incumbent: ``omega = 0``, ``init`` (projected onto the ball), and,
+    with ``local_incumbent``, the ascents from them and (with ``multistart``) the
+    multistart's best point -- ``(omega, objective, evaluations)``, every candidate a point
+    of the ball valued exactly by ``engine.value(root_node, w, True)`` on all events.
+
+    Raises:
+        InputError: ``init`` is not 3 finite numbers.
+    """
+    r_max = float(config.r_max)
+    best_w = np.zeros(3)
+    best = engine.value(root_node, best_w, True)
+    n_obj = 1
+    if init is not None:
+        w0 = np.asarray(init, np.float64).reshape(-1)
+        if w0.shape != (3,) or not np.all(np.isfinite(w0)):
+            raise InputError(f"init must be 3 finite numbers (rad/s); got {init!r}")
+        w0 = _to_ball(w0, r_max)
+        v = engine.value(root_node, w0, True)
+        n_obj += 1
+        if v > best:
+            best, best_w = v, w0
+    if config.local_incumbent:
+        starts = [np.zeros(3)] + ([best_w] if init is not None else [])
+        best_w, best, n = _best_ascent(problem, starts, config, engine, root_node, t_start,
+                                       best_w, best)
+        n_obj += n
+        if config.multistart:
+            w_ms, v_ms, n_ms = _multistart(problem, config, engine, root_node, t_start)
+            n_obj += n_ms
+            if v_ms > best:
+                best, best_w = v_ms, w_ms
+    return best_w, best, n_obj

@@ -12,8 +12,11 @@ Import the submodules directly (kept light on purpose: nothing heavy is imported
   synthetic recordings; numba kernels in ``_encode_kernels``).
 * :mod:`cm_bnb_ros.io.bags` -- opening ROS 1 ``.bag``, rosbag2 (sqlite3, mcap) and ``.mcap``
   files; topics and messages.
+* :mod:`cm_bnb_ros.io.bag_types` -- the typestore set-up of ``bags`` (event types
+  registered from the project's ``.msg`` texts where a bag lacks them).
 * :mod:`cm_bnb_ros.io.salvage` -- what can still be read of a damaged ``.mcap`` / ``.db3``
-  (the fallback of ``bags``), and where the damage starts.
+  (the fallback of ``bags``), and where the damage starts; the record scanner of a damaged
+  MCAP is :mod:`cm_bnb_ros.io.mcap_scan`.
 * :mod:`cm_bnb_ros.io.bag_events` -- :func:`read_events`: a bag's event topic as events.
 * :mod:`cm_bnb_ros.io.bag_writer` -- the one rosbag2 MCAP writer (timed streams, event
   packets, CameraInfo), shared by the simulator and ``cm-bnb convert``.

@@ -83,7 +83,9 @@ class RotationEstimator(Node):
                                    seed=cfg.seed)
         self.intake = EventIntake(self.decoder, self.cutter, self.stats,
                                   lambda text: self.get_logger().warning(text))
-        self.book = WindowBook(cfg.deadline_s, cfg.solver.tol, cfg.solver.rel_tol)
+        g = cfg.global_search
+        self.book = WindowBook(cfg.deadline_s, cfg.solver.tol, cfg.solver.rel_tol,
+                               search_wall_s=2 * g.time_limit_s if g else 0.0)
         self.pool = self._make_pool()
         self.out = Outputs(self, cfg, self.stats)
         self._events_sub = self._info_sub = self._poll_timer = None
@@ -96,7 +98,9 @@ class RotationEstimator(Node):
             from cm_bnb_ros.pipeline.dask_pool import make_pool
 
             return make_pool(cfg.solver, cfg.pool, scheduler_address=cfg.scheduler_address, **kw)
-        return SolverPool(cfg.solver, cfg.pool, global_settings=cfg.global_search, **kw)
+        # the camera (when known) lets the workers warm up on windows of its size
+        return SolverPool(cfg.solver, cfg.pool, camera=cfg.camera,
+                          global_settings=cfg.global_search, **kw)
 
     # ------------------------------------------------------------------ start / stop
     def start(self) -> None:
@@ -169,7 +173,7 @@ class RotationEstimator(Node):
             log.info(f"shutting down: {self.cutter.pending} event(s) of the unfinished last "
                      "window were not solved")
         self.publish_diagnostics()
-        self.out.wait_acked(0.5)
+        self.out.wait_acked(0.3)
         s = self.stats
         log.info(f"stopped: {s.windows} windows cut, {s.published} estimates published, "
                  f"{self.pool.stats.dropped + s.no_calibration} dropped, {s.failed} failed, "
@@ -267,12 +271,12 @@ class RotationEstimator(Node):
         if hasattr(pool, "search"):
             for r, details in pool.take_searched():
                 s.search_failed += int(not r.ok)
-                book.search_done(r, details)
+                book.search_done(r, details, now)
             while not self.stopping and pool.can_search:
-                job = book.next_search()
+                job = book.next_search(now)
                 if job is None or not pool.search(job, book.first_estimate(job.index).omega):
                     break
-                book.search_started(job.index)
+                book.search_started(job.index, now)
                 s.searched += 1
         for p in book.ready(now, flush=flush):
             self.out.publish(p)

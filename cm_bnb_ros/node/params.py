@@ -38,14 +38,15 @@ INPUT_TYPES = ("event_packet", "dvs")
 #: The node's parameter of each :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` and
 #: :class:`~cm_bnb_ros.pipeline.pool.PoolConfig` field (``ConfigError.key``): their
 #: checks' errors are renamed with it (``ConfigError.renamed``, as ``parameter 'name'``).
-#: ``min_events``, ``warm_start``, ``cores``, ``smooth``, ``covariance`` and
+#: ``min_events``, ``warm_start``, ``cores``, ``local_time_limit``, ``covariance`` and
 #: ``local_incumbent`` have no parameter (the node solves every window, each seeded with
-#: the latest estimate, on the cores it may run on; its gd/rw is the real-time smooth path,
-#: with the covariance; its global search is seeded by that solve).
+#: the latest estimate, on the cores it may run on; its gd/rw stop at time_limit_s, with
+#: the covariance; its global search is seeded by that solve).
 SETTING_PARAMETERS: Mapping[str, str] = {
     "method": "method", "r_max": "r_max", "tol": "tol", "rel_tol": "rel_tol",
     "time_limit_s": "time_limit_s", "max_iterations": "max_iterations",
     "multistart": "multistart", "t_ref": "t_ref", "make_image": "publish_image",
+    "device": "device",
     "max_evaluations": "max_evaluations",
     "pool_size": "pool_size", "numba_threads": "numba_threads",
     "max_in_flight": "max_in_flight", "drop_policy": "drop_policy",
@@ -150,6 +151,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "BnB: run the multistart heuristic (ascents from the best points of a coarse "
               "grid over the ball; ~1.7 s per 5000-event window); false: faster, same "
               "certificate, but under a small budget only the basin of the ascent from 0"),
+    ParamSpec("device", "cpu",
+              "where the BnB's bounds run: 'cpu' or 'cuda' (the bnb-continuous search on an "
+              "NVIDIA GPU through numba-cuda; a machine without one exits with what is missing)",
+              choices=("cpu", "cuda")),
     ParamSpec("t_ref", "middle",
               "reference time of the warp: 'start' (the window start, the paper's) or 'middle' "
               "(half the motion per box: a much faster BnB; omega is the same model)",
@@ -220,7 +225,7 @@ class NodeConfig:
 
     ``solver`` holds the solver parameters (``method``, ``r_max``, ``tol``, ``rel_tol``,
     ``time_limit_s``, ``max_iterations``, ``multistart``, ``t_ref``, ``max_evaluations``;
-    ``publish_image`` is its ``make_image``; gd/rw run the smooth real-time path; every
+    ``publish_image`` is its ``make_image``; gd/rw are bounded by ``time_limit_s``; every
     solve computes the covariance), ``pool`` the pool's (``pool_size``, ``numba_threads``,
     ``max_in_flight``, ``drop_policy``, ``global_workers``), ``global_search`` the global
     search's settings (``global_method``, ``global_time_limit_s``, the rest as ``solver``;
@@ -375,13 +380,16 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
                        rel_tol=v["rel_tol"], time_limit_s=v["time_limit_s"], t_ref=v["t_ref"],
                        min_events=_MIN_EVENTS, make_image=v["publish_image"],
                        max_iterations=v["max_iterations"], multistart=v["multistart"],
-                       smooth=local, max_evaluations=v["max_evaluations"], covariance=True)
+                       local_time_limit=local, max_evaluations=v["max_evaluations"],
+                       covariance=True,
+                       device=v["device"] if v["method"] == "bnb-continuous" else "cpu")
     search = None
     if searching:
         try:
             search = replace(solver, method=glob, time_limit_s=v["global_time_limit_s"],
-                             smooth=False, covariance=False, make_image=False,
-                             local_incumbent=False)
+                             local_time_limit=False, covariance=False, make_image=False,
+                             local_incumbent=False,
+                             device=v["device"] if glob == "bnb-continuous" else "cpu")
         except ConfigError as e:
             raise ConfigError(e.renamed(_SETTING_NAMES) + " (for the global search)") from None
     return NodeConfig(

@@ -5,6 +5,9 @@ path in the real-time configuration); then, as far as the pool has capacity, a g
 search (anytime BnB seeded with the first estimate) may run on it. :class:`WindowBook`
 keeps the windows between the two and decides, on each :meth:`WindowBook.ready` call:
 
+* a window gets a global search only if its deadline leaves the time a search takes (a
+  running mean of the latest searches' wall times), so that searches rarely hold a
+  window to its deadline;
 * a window is published, in window order, as soon as its work is complete -- its first
   solve is back and no global search is pending for it -- or else once its deadline
   (``deadline_s`` after the node received the event that completed it, on the node's
@@ -33,6 +36,8 @@ from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.solving import SolveDetails
 
 __all__ = ["Certificate", "Publication", "WindowBook"]
+
+_EMA = 0.3  # weight of the latest search in the expected search time
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,6 +94,7 @@ class _Entry:
     first_details: SolveDetails = field(default_factory=SolveDetails)
     first_at: float = math.nan
     search: str = ""  # "", "pending", "done"
+    search_at: float = math.nan
     found: WindowResult | None = None
     found_details: SolveDetails = field(default_factory=SolveDetails)
     published: Publication | None = None
@@ -101,11 +107,16 @@ class WindowBook:
         deadline_s: seconds after completion by which a window is published (0: none,
             every window waits for all its work).
         tol, rel_tol: the search's tolerances (what "certified" means).
+        search_wall_s: the wall time a search is expected to take at first, s.
     """
 
-    def __init__(self, deadline_s: float, tol: float, rel_tol: float) -> None:
+    def __init__(self, deadline_s: float, tol: float, rel_tol: float,
+                 search_wall_s: float = 0.0) -> None:
         self.deadline_s = float(deadline_s)
         self.tol, self.rel_tol = float(tol), float(rel_tol)
+        #: the wall time a search is expected to take, s: a running mean of the latest
+        #: searches' (a search that took more than twice it sets it)
+        self.search_wall_s = float(search_wall_s)
         self._entries: dict[int, _Entry] = {}
         self._certificates: list[Certificate] = []
 
@@ -137,13 +148,15 @@ class WindowBook:
             return
         e.first, e.first_details, e.first_at = result, details, now
 
-    def next_search(self) -> WindowJob | None:
+    def next_search(self, now: float) -> WindowJob | None:
         """The window to search next: the newest one not yet published whose first solve
-        is back and that has had no search (None if there is none)."""
+        is back, that has had no search, and whose deadline leaves the time a search takes
+        (:attr:`search_wall_s`; a search that could not end in time would only hold the
+        window to its deadline); None if there is none."""
         for index in sorted(self._entries, reverse=True):
             e = self._entries[index]
             if e.first is not None and not e.search and e.published is None:
-                return e.job
+                return e.job if e.deadline - now >= self.search_wall_s else None
         return None
 
     def first_estimate(self, index: int) -> WindowResult | None:
@@ -151,16 +164,24 @@ class WindowBook:
         e = self._entries.get(index)
         return None if e is None else e.first
 
-    def search_started(self, index: int) -> None:
-        """A global search of window ``index`` has started."""
+    def search_started(self, index: int, now: float) -> None:
+        """A global search of window ``index`` has started (at ``now``)."""
         if index in self._entries:
             self._entries[index].search = "pending"
+            self._entries[index].search_at = now
 
-    def search_done(self, result: WindowResult, details: SolveDetails) -> None:
-        """A global search ended (``result`` failed: the window keeps its first estimate)."""
+    def search_done(self, result: WindowResult, details: SolveDetails, now: float) -> None:
+        """A global search ended (``result`` failed: the window keeps its first estimate);
+        its wall time updates :attr:`search_wall_s`."""
         e = self._entries.get(result.index)
         if e is None:
             return
+        if math.isfinite(e.search_at):
+            took = now - e.search_at
+            if took > 2 * self.search_wall_s:
+                self.search_wall_s = took  # slower than expected: believe it at once
+            else:
+                self.search_wall_s += _EMA * (took - self.search_wall_s)
         e.search, e.found, e.found_details = "done", result, details
         if e.published is not None:
             self._finalise(result.index)

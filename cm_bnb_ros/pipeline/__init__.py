@@ -13,4 +13,7 @@ Modules:
 * :mod:`cm_bnb_ros.pipeline.pool` -- THE worker pool (``PoolConfig``, ``SolverPool``,
   ``available_cores``) used by the node and ``cm-bnb estimate``; its worker process is
   in ``_worker``.
+* :mod:`cm_bnb_ros.pipeline.dask_pool` -- the same pool on a Dask distributed cluster
+  (``DaskPool``) and ``make_pool``, which picks the backend by ``scheduler_address``; its
+  worker-side plugin and task are in ``_dask_worker``.
 """

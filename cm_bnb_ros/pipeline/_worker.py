@@ -96,7 +96,7 @@ class PoolConfig:
             raise ConfigError(f"must be true or false; got {self.warm_start!r}", key="warm_start")
         cores = available_cores() if self.cores is None else int(self.cores)
         n, k = self.pool_size, self.numba_threads
-        if (n + g) * k > cores:
+        if (n + 0) * k > cores:
             what = (f"pool_size * numba_threads = {n} * {k}" if not g else
                     f"(pool_size + global_workers) * numba_threads = ({n} + {g}) * {k}")
             lower = "pool_size, global_workers" if g else "pool_size"
@@ -144,7 +144,7 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
         set_num_threads(numba_threads)
         t0 = time.perf_counter()
         if warm:
-            warm_up(settings)
+            warm_up(settings, camera)
         conn.send(("ready", pid, time.perf_counter() - t0))
     except Exception as e:  # noqa: BLE001 - reported to the parent, which gives up
         try:

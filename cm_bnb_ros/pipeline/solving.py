@@ -70,15 +70,17 @@ class SolveSettings:
             initial incumbent (``BnBConfig.local_incumbent``); False when the initial
             incumbent already is a local optimum (the node's global search, seeded by its
             fast local solve).
-        smooth: ``gd``/``rw`` only: solve by
-            :func:`cm_bnb_ros.core.smooth.smooth_ascent` (the C1 cut-Gaussian contrast or
-            reward, trust-region Newton; milliseconds per window, the node's real-time
-            path), stopped after ``max_evaluations`` kernel evaluations or
-            ``time_limit_s``, instead of :func:`cm_bnb_ros.core.local.solve_local`.
-        max_evaluations: the smooth path's budget of objective evaluations (an integer
-            >= 1).
+        local_time_limit: ``gd``/``rw`` only: stop the local solve
+            (:func:`cm_bnb_ros.core.local.solve_local`, the smooth Newton ascent) at
+            ``time_limit_s`` too (the node's real-time use); False: it runs to its
+            convergence tests or ``max_evaluations``.
+        max_evaluations: ``gd``/``rw``: objective evaluations per window at most (an
+            integer >= 1; ``LocalConfig.max_iterations``).
         covariance: also compute :func:`curvature_covariance` of each estimate
             (:attr:`SolveDetails.covariance`).
+        device: where the BnB's bounds run: ``"cpu"`` or ``"cuda"`` (``bnb-continuous``
+            only: :func:`cm_bnb_ros.core.cuda_bounds.solve_bnb_cuda`; checked here, with
+            what is missing when cuda cannot run: :func:`cm_bnb_ros.core.device.resolve_device`).
 
     Raises:
         ConfigError: the first bad value, ``key`` its field name (front ends name it their
@@ -96,9 +98,10 @@ class SolveSettings:
     max_iterations: int = 1_000_000
     multistart: bool = True
     local_incumbent: bool = True
-    smooth: bool = False
+    local_time_limit: bool = False
     max_evaluations: int = 60
     covariance: bool = False
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         method, r_max = self.method, self.r_max
@@ -127,16 +130,26 @@ class SolveSettings:
         if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
             raise ConfigError(f"must be an integer >= 1 (boxes expanded per window); got {it!r}",
                               key="max_iterations")
-        for key in ("multistart", "local_incumbent", "smooth", "covariance"):
+        for key in ("multistart", "local_incumbent", "local_time_limit", "covariance"):
             if not isinstance(getattr(self, key), bool):
                 raise ConfigError(f"must be true or false; got {getattr(self, key)!r}", key=key)
-        if self.smooth and self.is_bnb:
+        if self.local_time_limit and self.is_bnb:
             raise ConfigError(f"applies to the local methods gd and rw, not {{method}} {method}",
-                              key="smooth")
+                              key="local_time_limit")
         ev = self.max_evaluations
         if isinstance(ev, bool) or not isinstance(ev, (int, np.integer)) or ev < 1:
             raise ConfigError(f"must be an integer >= 1 (objective evaluations per window); "
                               f"got {ev!r}", key="max_evaluations")
+        from cm_bnb_ros.core.device import DEVICES, resolve_device
+
+        if self.device not in DEVICES:
+            raise ConfigError(f"must be one of {', '.join(DEVICES)}; got {self.device!r}",
+                              key="device")
+        if self.device == "cuda":
+            if method != "bnb-continuous":
+                raise ConfigError(f"cuda runs the bounds of {{method}} bnb-continuous only; got "
+                                  f"{method}", key="device")
+            resolve_device("cuda")
 
     @property
     def is_bnb(self) -> bool:
@@ -149,9 +162,9 @@ class SolveDetails:
     """What a solve gives beyond its :class:`~cm_bnb_ros.core.result.WindowResult`.
 
     Attributes:
-        objective: the value of the method's own objective at omega (the C1 / truncated
-            Gaussian contrast of ``bnb-continuous`` and the smooth path, the discrete
-            contrast of ``bnb``, the contrast or reward of ``solve_local``); NaN unsolved.
+        objective: the value of the method's own objective at omega (the C1 cut-Gaussian
+            contrast of ``bnb-continuous`` and ``gd``, the reward of ``rw``, the discrete
+            contrast of ``bnb``); NaN unsolved.
         init_objective: BnB given an initial incumbent: the objective at it (projected
             onto the ball), so that ``upper_bound - init_objective`` is the certified gap
             of that start point; NaN otherwise.
@@ -177,25 +190,6 @@ def _bnb_config(settings: SolveSettings) -> Any:
                      multistart=settings.multistart, local_incumbent=settings.local_incumbent)
 
 
-def _smooth_solve(settings: SolveSettings, problem: Any, init: np.ndarray | None) -> SolveResult:
-    """The smooth path (:func:`~cm_bnb_ros.core.smooth.smooth_ascent`) as a SolveResult
-    (``contrast``: the C1 objective at omega; no bound)."""
-    from cm_bnb_ros.core.smooth import smooth_ascent
-
-    r = smooth_ascent(problem, init, method=settings.method, r_max=settings.r_max,
-                      max_evaluations=int(settings.max_evaluations),
-                      time_limit=settings.time_limit_s)
-    return SolveResult(
-        omega=np.asarray(r["omega"], np.float64), contrast=float(r["value"]),
-        upper_bound=math.nan, gap=math.nan,
-        status=Status.CONVERGED if r["converged"] else Status.NOT_CONVERGED,
-        iterations=int(r["iterations"]), bound_evaluations=int(r["evaluations"]),
-        n_events=problem.n_events, n_total=problem.n_total, seconds=float(r["seconds"]),
-        method=settings.method, objective="continuous",
-        extra={"smooth": r["objective"], "message": r["message"], "clipped": r["clipped"],
-               "hessian_evaluations": int(r["hessian_evaluations"])})
-
-
 def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
                   ) -> tuple[SolveResult, float]:
     """Solve ``problem`` by ``settings.method``.
@@ -216,14 +210,21 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
     if settings.is_bnb:
         from cm_bnb_ros.core.bnb import solve_bnb
 
-        res = solve_bnb(problem, _bnb_config(settings), init=init_arr)
-    elif settings.smooth:
-        res = _smooth_solve(settings, problem, init_arr)
+        if settings.device == "cuda":
+            from cm_bnb_ros.core.cuda_bounds import solve_bnb_cuda
+
+            res = solve_bnb_cuda(problem, _bnb_config(settings), init=init_arr)
+        else:
+            res = solve_bnb(problem, _bnb_config(settings), init=init_arr)
     else:
         from cm_bnb_ros.core.local import LocalConfig, solve_local
 
-        res = solve_local(problem, LocalConfig(method=settings.method, r_max=settings.r_max),
-                          start=init_arr)
+        cfg = LocalConfig(method=settings.method, r_max=settings.r_max,
+                          max_iterations=int(settings.max_evaluations),
+                          time_limit=settings.time_limit_s if settings.local_time_limit
+                          else math.inf)
+        res = solve_local(problem, cfg, start=init_arr)
+        return res, float(res.extra["contrast_discrete"])  # solve_local computed it
     contrast = res.contrast
     if settings.method != "bnb":
         # Only the discrete engine reports the discrete contrast itself.
@@ -341,7 +342,7 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
         top = max(int(img.max()), 1)
         image = np.clip(img * (255.0 / top), 0, 255).astype(np.uint8)
     cov = curvature_covariance(problem, res.omega) if settings.covariance else None
-    details = SolveDetails(objective=float(res.contrast),
+    details = SolveDetails(objective=float(res.extra.get("objective_value", res.contrast)),
                            init_objective=_init_objective(settings, problem, res, init),
                            covariance=cov)
     return res, contrast, image, details
@@ -393,8 +394,11 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
     return solve_window(settings, camera, job, init)[0]
 
 
-def warm_up(settings: SolveSettings) -> None:
-    """Run every kernel of ``settings``' path once on a tiny window (compile / load cache).
+def warm_up(settings: SolveSettings, camera: Any = None) -> None:
+    """Run every kernel of ``settings``' path once on a tiny window (compile / load cache);
+    with ``camera``, once more on a small window of that camera, so that the first real
+    window pays for none of its one-off costs (the camera's undistortion tables, scratch
+    images of its size).
 
     Raises:
         InputError, SolverError: the solver failed on it.
@@ -402,14 +406,20 @@ def warm_up(settings: SolveSettings) -> None:
     from cm_bnb_ros.core.camera import CameraModel
     from cm_bnb_ros.core.synthetic import synthetic_events
 
-    cam = CameraModel(40.0, 40.0, 15.5, 11.5, 32, 24)
-    t, x, y, _p = synthetic_events(cam, (0.5, -0.3, 0.2), 120, 0.01, seed=1)
-    job = WindowJob(index=-1, start_ns=0, end_ns=10_000_000, frame_id="", t=t,
-                    x=x.astype(np.uint16), y=y.astype(np.uint16), n_total=len(t))
     tiny = replace(settings, r_max=min(settings.r_max or 2.0, 2.0), tol=max(settings.tol, 0.05),
                    time_limit_s=min(settings.time_limit_s, 2.0), min_events=1)
-    if settings.smooth or settings.covariance:
+    if settings.covariance:
         from cm_bnb_ros.core.smooth import warm_up as smooth_warm_up
 
         smooth_warm_up(("exact",))
-    _solve(tiny, cam, job, (0.1, 0.1, 0.1))
+    cams = [CameraModel(40.0, 40.0, 15.5, 11.5, 32, 24)]
+    if isinstance(camera, CameraModel):
+        cams.append(camera)
+    for k, cam in enumerate(cams):
+        t, x, y, _p = synthetic_events(cam, (0.5, -0.3, 0.2), 120 if k == 0 else 400, 0.01,
+                                       seed=1)
+        job = WindowJob(index=-1, start_ns=0, end_ns=10_000_000, frame_id="", t=t,
+                        x=x.astype(np.uint16), y=y.astype(np.uint16), n_total=len(t))
+        _solve(tiny if k == 0 else replace(tiny, max_iterations=min(settings.max_iterations, 2),
+                                           time_limit_s=min(settings.time_limit_s, 0.2)),
+               cam, job, (0.1, 0.1, 0.1))

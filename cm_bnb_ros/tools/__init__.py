@@ -18,6 +18,10 @@
   (Table 1, Fig. 5).
 * :mod:`cm_bnb_ros.tools.render` -- ``cm-bnb render``: one window's motion-compensated
   event image (PNG).
+* :mod:`cm_bnb_ros.tools.evaluate_input` -- what ``evaluate`` reads: results files and
+  node recordings (TwistStamped, certificates, diagnostics).
+* :mod:`cm_bnb_ros.tools.convert` -- ``cm-bnb convert``: Event Camera Dataset text and
+  dvs_msgs bags to EventPacket MCAP (and back).
 * :mod:`cm_bnb_ros.tools.simulate` -- ``cm-bnb simulate``: a simulated recording (MCAP).
 * :mod:`cm_bnb_ros.tools.replay` -- ``cm-bnb replay``: publish a bag on live ROS 2 topics.
 * :mod:`cm_bnb_ros.tools.record` -- ``cm-bnb record``: record live ROS 2 topics into MCAP.
@@ -27,4 +31,4 @@ run. Nothing heavy is imported here: the solver (numba) is loaded only when a co
 """
 
 __all__ = ["cli", "options", "solve", "estimate", "estimate_input", "estimate_output", "evaluate",
-           "render", "simulate", "replay", "record"]
+           "evaluate_input", "convert", "render", "simulate", "replay", "record"]

@@ -90,7 +90,8 @@ def settings_from_args(args: Any) -> SolveSettings:
                              t_ref=opt(args, "t_ref", "start"),
                              min_events=opt(args, "min_events", 10),
                              max_iterations=opt(args, "max_iterations", 1_000_000),
-                             multistart=not bool(getattr(args, "no_multistart", False)))
+                             multistart=not bool(getattr(args, "no_multistart", False)),
+                             device=opt(args, "device", "cpu"))
     except ConfigError as e:
         raise _renamed(e) from None
 

@@ -42,7 +42,7 @@ SETTING_OPTIONS: dict[str, str] = {
     "method": "--method", "r_max": "--rmax", "tol": "--tol", "rel_tol": "--rel-tol",
     "time_limit_s": "--time-limit", "t_ref": "--t-ref", "min_events": "--min-events",
     "max_iterations": "--max-iterations", "multistart": "--no-multistart",
-    "pool_size": "--workers",
+    "pool_size": "--workers", "device": "--device",
 }
 
 #: A subcommand's handler: runs the command on the parsed options, prints its output and
@@ -109,6 +109,9 @@ def add_bnb_arguments(g: argparse._ArgumentGroup, per: str) -> None:
                    help="reference time of the warp: the window start (default, the paper's) "
                         "or its middle (half the motion per box: a much faster BnB; the image "
                         "and its optimum are those at the middle time)")
+    g.add_argument("--device", default="cpu", metavar="D",
+                   help="where the BnB's bounds run: cpu (default) or cuda (bnb-continuous on "
+                        "an NVIDIA GPU through numba-cuda; the error says what is missing)")
 
 
 def add_solver_arguments(g: argparse._ArgumentGroup) -> None:

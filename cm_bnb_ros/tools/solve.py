@@ -170,7 +170,8 @@ def run_solve(args: Any) -> dict:
     settings = SolveSettings(method=opt(args, "method", "bnb"), r_max=r_max, tol=tol,
                              rel_tol=rel_tol, time_limit_s=time_limit, t_ref=t_ref,
                              min_events=1, max_iterations=opt(args, "max_iterations", 1_000_000),
-                             multistart=not bool(opt(args, "no_multistart", False)))
+                             multistart=not bool(opt(args, "no_multistart", False)),
+                             device=opt(args, "device", "cpu"))
     max_events = opt(args, "max_events")
     if max_events is not None:
         if isinstance(max_events, bool) or not isinstance(max_events, (int, np.integer)) \

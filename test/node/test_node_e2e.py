@@ -413,8 +413,11 @@ def test_flood_triggers_drop_policy(tmp_path, ros_env):
     write_bag(bag, pk)
     cutter = WindowCutter(WINDOW_S)
     n_windows = sum(len(cutter.push(p)) for p in pk)
+    # a first solve of 50 ms (a BnB stopped by its time limit) for windows every 10 ms: the
+    # real-time local path (a few ms on these windows) would keep up
     rc, log, twists, diag = run_pipeline(tmp_path, ros_env, bag, rate=1.0, max_in_flight=2,
-                                         drop_policy="drop_oldest", sig=signal.SIGTERM)
+                                         drop_policy="drop_oldest", sig=signal.SIGTERM,
+                                         method="bnb", time_limit_s=0.05)
     assert rc == 0, log
     dropped = int(diag["windows_dropped"])
     solved = int(diag["windows_solved"])

@@ -32,7 +32,7 @@ def test_defaults_are_the_real_time_configuration():
     local path on capped windows, a global search seeded by it, a 100 ms deadline."""
     cfg = config_from_values(INTR, cores=2)
     s, g = cfg.solver, cfg.global_search
-    assert (s.method, s.smooth, s.covariance, s.t_ref, s.max_evaluations) == \
+    assert (s.method, s.local_time_limit, s.covariance, s.t_ref, s.max_evaluations) == \
         ("gd", True, True, "middle", 20)
     assert cfg.max_events == 3000 and cfg.deadline_s == 0.1 and cfg.shutdown_timeout_s == 1.0
     assert (g.method, g.time_limit_s, g.local_incumbent, g.multistart, g.covariance) == \
@@ -51,7 +51,7 @@ def test_global_search_off_and_certified_only_settings():
     cert = config_from_values({**INTR, "method": "bnb-continuous", "global_method": "none",
                                "deadline_s": 0.0, "time_limit_s": 60.0, "max_events": 0,
                                "drop_policy": "block"}, cores=1)
-    assert cert.solver.is_bnb and not cert.solver.smooth and cert.solver.covariance
+    assert cert.solver.is_bnb and not cert.solver.local_time_limit and cert.solver.covariance
     assert cert.deadline_s == 0.0 and cert.global_search is None
     # a Dask scheduler: the first solves go there; no global search (it needs this pool)
     dask = config_from_values({**INTR, "scheduler_address": "tcp://127.0.0.1:8786"}, cores=1)
@@ -83,7 +83,7 @@ def test_config_holds_the_solve_settings_and_the_pool_config():
                               "global_time_limit_s": 0.25}, cores=2)
     assert cfg.solver == SolveSettings(method="rw", r_max=4.0, tol=0.01, rel_tol=0.1,
                                        time_limit_s=0.5, make_image=True, min_events=1,
-                                       t_ref="middle", multistart=False, smooth=True,
+                                       t_ref="middle", multistart=False, local_time_limit=True,
                                        max_evaluations=12, covariance=True)
     assert cfg.global_search == SolveSettings(
         method="bnb-continuous", r_max=4.0, tol=0.01, rel_tol=0.1, time_limit_s=0.25,
@@ -104,8 +104,9 @@ def test_setting_names_are_parameters():
     assert set(SETTING_PARAMETERS) <= fields
     assert set(SETTING_PARAMETERS.values()) <= names
     # every SolveSettings / PoolConfig field the node sets from a parameter is mapped
-    assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores", "smooth",
-                                                "covariance", "local_incumbent"}
+    assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores",
+                                                "local_time_limit", "covariance",
+                                                "local_incumbent"}
 
 
 @pytest.mark.parametrize("values, match", [
@@ -143,6 +144,7 @@ def test_setting_names_are_parameters():
     ({"fx": -1.0}, "'fx' = -1.0 is out of range"),
     ({"max_iterations": 0}, "'max_iterations' = 0 is out of range"),
     ({"t_ref": "end"}, "parameter 't_ref' must be one of"),
+    ({"device": "gpu"}, "parameter 'device' must be one of"),
     ({"multistart": "yes"}, "'multistart' must be true or false"),
 ])
 def test_bad_values_are_one_clear_line(values, match):

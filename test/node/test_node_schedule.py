@@ -74,15 +74,15 @@ def test_a_pending_search_holds_the_window_until_done_or_deadline():
     b = book_with(2)
     for i in (0, 1):
         b.first_done(first(i), SolveDetails(covariance=COV), now=0.015)
-    assert b.next_search().index == 1  # the newest unpublished window
-    b.search_started(1)
-    assert b.next_search().index == 0
+    assert b.next_search(0.015).index == 1  # the newest unpublished window
+    b.search_started(1, 0.015)
+    assert b.next_search(0.015).index == 0
     out = b.ready(0.02)
     assert [p.result.index for p in out] == [0]  # 1 waits for its search
     assert b.ready(0.05) == []
     # the search ends before the deadline (0.012 + 0.1): its estimate is published
     b.search_done(found(1, (1.1, 2.0, 3.0), ub=1.0, value=0.995), SolveDetails(
-        objective=0.995, init_objective=0.99))
+        objective=0.995, init_objective=0.99), now=0.055)
     (p,) = b.ready(0.06)
     assert p.result.method == "bnb-continuous" and p.result.omega[0] == 1.1
     cert = p.certificate
@@ -94,7 +94,7 @@ def test_a_pending_search_holds_the_window_until_done_or_deadline():
 def test_at_the_deadline_the_first_estimate_goes_out_and_the_certificate_comes_later():
     b = book_with(2)
     b.first_done(first(0), SolveDetails(), now=0.01)
-    b.search_started(0)
+    b.search_started(0, 0.015)
     b.first_done(first(1), SolveDetails(), now=0.02)
     assert b.ready(0.05) == []  # window 0 waits for its search, 1 waits for 0
     out = b.ready(0.103)  # past window 0's deadline, 0.002 + 0.1
@@ -104,7 +104,7 @@ def test_at_the_deadline_the_first_estimate_goes_out_and_the_certificate_comes_l
     assert [c.record.index for c in b.take_certificates()] == [1]
     # the search ends later with another estimate; it bounds the published one too
     b.search_done(found(0, (5.0, 0.0, 0.0), ub=2.0, value=1.5), SolveDetails(
-        objective=1.5, init_objective=1.0))
+        objective=1.5, init_objective=1.0), now=0.2)
     (cert,) = b.take_certificates()
     assert cert.changed and cert.by_deadline and not cert.certified
     assert cert.record.omega.tolist() == [1.0, 2.0, 3.0]  # what was published
@@ -124,7 +124,7 @@ def test_no_estimate_by_the_deadline_is_a_miss_published_when_it_comes():
 def test_no_deadline_waits_for_every_search_and_flush_publishes_all():
     b = book_with(2, deadline=0.0)
     b.first_done(first(0), SolveDetails(), now=0.01)
-    b.search_started(0)
+    b.search_started(0, 0.015)
     assert b.ready(1e6) == []
     b.drop(1)
     out = b.ready(1e6, flush=True)
@@ -137,10 +137,35 @@ def test_no_deadline_waits_for_every_search_and_flush_publishes_all():
 def test_a_failed_search_keeps_the_first_estimate():
     b = book_with(1)
     b.first_done(first(0), SolveDetails(), now=0.01)
-    b.search_started(0)
+    b.search_started(0, 0.015)
     bad = WindowResult(index=0, start_ns=0, end_ns=W, frame_id="cam", method="bnb-continuous",
                        status=Status.ERROR, error="the solver worker 7 died")
-    b.search_done(bad, SolveDetails())
+    b.search_done(bad, SolveDetails(), now=0.02)
     (p,) = b.ready(0.02)
     assert p.result.method == "gd" and p.certificate.search is bad
     assert not p.certificate.certified and math.isnan(p.certificate.record.gap)
+
+
+def test_a_search_starts_only_when_the_deadline_leaves_it_time():
+    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_wall_s=0.06)
+    for i in range(3):
+        b.add(job(i), last_event_at=0.0, completed_at=0.0)  # deadlines at 0.1
+    b.first_done(first(2), SolveDetails(), now=0.01)
+    assert b.next_search(0.03).index == 2  # 0.07 s left >= 0.06
+    assert b.next_search(0.05) is None  # 0.05 s left: it would only hold window 2
+    b.search_started(2, 0.03)
+    # a search took 0.02 s: the expected time falls (running mean)...
+    b.search_done(found(2, (1.0, 2.0, 3.0), ub=1.0, value=0.5), SolveDetails(
+        objective=0.5, init_objective=0.5), now=0.05)
+    assert b.search_wall_s == pytest.approx(0.06 + 0.3 * (0.02 - 0.06))
+    # ... and one that took more than twice the expected time sets it at once
+    b.first_done(first(1), SolveDetails(), now=0.05)
+    b.search_started(1, 0.05)
+    b.search_done(found(1, (1.0, 2.0, 3.0), ub=1.0, value=0.5), SolveDetails(
+        objective=0.5, init_objective=0.5), now=0.2)
+    assert b.search_wall_s == pytest.approx(0.15)
+    # without a deadline, every window may be searched
+    nb = WindowBook(0.0, tol=0.0, rel_tol=0.01, search_wall_s=1e6)
+    nb.add(job(0), last_event_at=0.0, completed_at=0.0)
+    nb.first_done(first(0), SolveDetails(), now=0.01)
+    assert nb.next_search(100.0).index == 0

@@ -1,14 +1,14 @@
-"""The live node over real DDS gives what the pipeline gives offline, on simulated data.
+"""The live node over real DDS gives what ``cm-bnb estimate`` gives offline, on simulated data.
 
 One simulated recording (``cm_bnb_ros.sim``: a DAVIS240C turning with the ``fast`` profile,
 0.12 s, evt3, fixed seed) with ``/event_camera/events``, ``/camera_info`` and
 ``/ground_truth/twist`` is
 
-* cut offline by ``cm-bnb estimate --method gd --start previous`` (10 ms windows,
-  ``--max-events`` cap, ``--rmax``: the windows, their spans, stamps and frame), and each
-  window solved offline, in order from the previous estimate, by the node's own first
-  solve (:func:`cm_bnb_ros.pipeline.solving.solve_job` with the node's settings: the
-  smooth real-time path; ``estimate``'s gd is still ``core.local.solve_local``);
+* estimated offline by ``cm-bnb estimate --method gd --start previous`` (10 ms windows,
+  ``--max-events`` cap, ``--rmax``, ``--t-ref middle`` as the node's default), and each
+  window also solved offline, in order from the previous estimate, by the node's own first
+  solve (:func:`cm_bnb_ros.pipeline.solving.solve_job` with the node's settings: the same
+  local path with the node's budget);
 * replayed (``cm-bnb replay``, separate process, loopback DDS) into the
   ``rotation_estimator`` node (same settings, one solver worker so every solve starts from
   the previous window's estimate whatever the timing; no global search and no deadline,
@@ -16,10 +16,11 @@ One simulated recording (``cm_bnb_ros.sim``: a DAVIS240C turning with the ``fast
   whose ``TwistStamped`` output ``cm-bnb record`` records; the node is stopped with SIGINT.
 
 Checks: one estimate per complete window, in window order, stamped at the offline windows'
-centres; the same omegas (to 1e-9 rad/s); and ``cm-bnb evaluate`` against the bag's ground
-truth gives the same AVG(eps) for both, below a bound for this clean data. The one
-systematic difference: the node never solves the last, partial window (no event after its
-end ever arrives), while ``cm-bnb estimate`` does; exactly that window is left out.
+centres; the same omegas (to 1e-9 rad/s) as both; and ``cm-bnb evaluate`` against the
+bag's ground truth gives the same AVG(eps) for both, below a bound for this clean data.
+The one systematic difference: the node never solves the last, partial window (no event
+after its end ever arrives), while ``cm-bnb estimate`` does; exactly that window is left
+out.
 
 Skips without rclpy or the event message packages (``scripts/build_msgs.sh``).
 """
@@ -30,7 +31,6 @@ import json
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -182,7 +182,8 @@ def test_node_matches_offline_estimate_and_ground_truth(tmp_path, ros_env):
     # ---- offline: cm-bnb estimate, settings of the node
     offline_path = tmp_path / "OUT_offline.mcap"
     r = cli("estimate", bag, "--method", "gd", "--window", WINDOW_S, "--max-events", MAX_EVENTS,
-            "--seed", 0, "--rmax", R_MAX, "--start", "previous", "--out", offline_path,
+            "--seed", 0, "--rmax", R_MAX, "--start", "previous", "--t-ref", "middle",
+            "--out", offline_path,
             "--quiet", "--json", env=ros_env, timeout=180)
     summary = json.loads(r.stdout)
     offline = read_results_mcap(offline_path)
@@ -216,8 +217,10 @@ def test_node_matches_offline_estimate_and_ground_truth(tmp_path, ros_env):
     assert [r.stamp_ns for r in solved] == stamps and all(r.ok for r in solved)
     node_omega = np.array([t[2] for t in twists])
     np.testing.assert_allclose(node_omega, np.array([r.omega for r in solved]), rtol=0, atol=1e-9)
-    complete = [replace(rec, omega=r.omega) for rec, r in zip(complete, solved)]
-    offline = complete + [offline[-1]]
+    # ... which is cm-bnb estimate's gd (core.local.solve_local) but for the node's budget
+    # (max_evaluations 20, time_limit_s; never reached on these windows)
+    np.testing.assert_allclose(node_omega, np.array([rec.omega for rec in complete]), rtol=0,
+                               atol=1e-9)
 
     # (c) the same evaluation against the ground truth, by cm-bnb evaluate on both: the
     # node's estimates as results records over their windows [stamp - w/2, stamp + w/2).

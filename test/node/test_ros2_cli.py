@@ -93,8 +93,10 @@ def _share_config() -> Path:
 
 
 def _replay(env: dict, tmp: Path, *, remap: str | None = None) -> Proc:
+    # at 0.05x: the bag's 0.25 s last 5 s, so that `ros2 topic echo`, started beside the
+    # replay, is subscribed before the (real-time) node has published every window
     args = [str(BIN / "cm-bnb"), "replay", str(BAG), "--topics", "/event_camera/events",
-            "--wait-subscribers", "1", "--wait-timeout", "60", "--quiet"]
+            "--rate", "0.05", "--wait-subscribers", "1", "--wait-timeout", "60", "--quiet"]
     if remap:
         args += ["--remap", f"/event_camera/events:={remap}"]
     return Proc(args, env, tmp / "replay.log")

@@ -21,6 +21,10 @@ from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
 
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
 GD = SolveSettings(method="gd", r_max=6.0, min_events=1)
+# a solve that takes its whole 1 s (a BnB that cannot reach tol 1e-9): windows stay in
+# flight while later ones are submitted, whatever the machine (the local path takes ms)
+SLOW = SolveSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=1.0, multistart=False,
+                     min_events=1)
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -115,7 +119,7 @@ def test_two_workers_keep_window_order():
 
 def test_drop_oldest_counts_every_dropped_window():
     dropped = []
-    with pool_of(pool_size=1, max_in_flight=3, drop_policy="drop_oldest",
+    with pool_of(SLOW, pool_size=1, max_in_flight=3, drop_policy="drop_oldest",
                  on_drop=lambda j, why: dropped.append(j.index)) as pool:
         out = []
         for i in range(6):
@@ -131,7 +135,7 @@ def test_drop_oldest_counts_every_dropped_window():
 
 def test_drop_policy_drops_the_new_window_when_all_are_running():
     dropped = []
-    with pool_of(pool_size=1, max_in_flight=1,
+    with pool_of(SLOW, pool_size=1, max_in_flight=1,
                  on_drop=lambda j, why: dropped.append(j.index)) as pool:
         out = pool.submit(job(0, n=600))
         out += pool.submit(job(1))
@@ -234,7 +238,7 @@ def test_bad_pool_configuration():
 
 
 # ------------------------------------------------------------------ global search
-SMOOTH = SolveSettings(method="gd", r_max=6.0, min_events=1, smooth=True, covariance=True,
+SMOOTH = SolveSettings(method="gd", r_max=6.0, min_events=1, local_time_limit=True, covariance=True,
                        t_ref="middle")
 SEARCH = SolveSettings(method="bnb-continuous", r_max=6.0, tol=0.0, rel_tol=0.01,
                        time_limit_s=0.2, min_events=1, t_ref="middle", multistart=False,

@@ -43,7 +43,8 @@ def job(n: int = 300, camera: CameraModel | None = CAM, **kw) -> WindowJob:
     ({"max_iterations": 2.5}, "max_iterations", "max_iterations must be an integer >= 1 (boxes"),
     ({"multistart": "yes"}, "multistart", "multistart must be true or false; got 'yes'"),
     ({"local_incumbent": 1}, "local_incumbent", "local_incumbent must be true or false; got 1"),
-    ({"smooth": True}, "smooth", "smooth applies to the local methods gd and rw, not method bnb"),
+    ({"local_time_limit": True}, "local_time_limit",
+     "local_time_limit applies to the local methods gd and rw, not method bnb"),
     ({"method": "gd", "max_evaluations": 0}, "max_evaluations",
      "max_evaluations must be an integer >= 1 (objective evaluations per window); got 0"),
     ({"covariance": "no"}, "covariance", "covariance must be true or false; got 'no'"),
@@ -110,7 +111,7 @@ def test_from_window_ends_partial_windows_at_their_latest_event():
     assert u.stamp_ns == last.stamp_ns == START + 12_000_000
 
 
-SMOOTH = SolveSettings(method="gd", r_max=6.0, min_events=1, smooth=True, covariance=True,
+SMOOTH = SolveSettings(method="gd", r_max=6.0, min_events=1, local_time_limit=True, covariance=True,
                        t_ref="middle")
 
 
@@ -132,7 +133,7 @@ def test_smooth_path_result_and_details():
     c = d.covariance
     assert c.shape == (3, 3) and np.array_equal(c, c.T) and np.linalg.eigvalsh(c).min() > 0
     # without it asked for, no covariance; the budget stops the ascent
-    r1, d1 = solve_window(SolveSettings(method="gd", r_max=6.0, smooth=True, max_evaluations=1,
+    r1, d1 = solve_window(SolveSettings(method="gd", r_max=6.0, local_time_limit=True, max_evaluations=1,
                                         t_ref="middle"), CAM, job(n=400), init=(1.0, -2.0, 1.0))
     assert d1.covariance is None and r1.bound_evaluations == 1
     assert r1.status == Status.NOT_CONVERGED and np.allclose(r1.omega, (1.0, -2.0, 1.0))

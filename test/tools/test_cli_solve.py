@@ -459,3 +459,21 @@ def test_setting_options_are_options_of_the_window_commands():
     _, subparsers = build_parser()
     estimate = {o for a in subparsers["estimate"]._actions for o in a.option_strings}
     assert set(SETTING_OPTIONS.values()) <= estimate
+
+
+def test_device_option(window, capsys):
+    """--device cpu is the default path; --device cuda on a machine without a usable GPU
+    (or with another method) is one clear line and exit 2, naming the option."""
+    from cm_bnb_ros.core import device
+
+    base = ["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-2", "--max-events", "60",
+            "--max-iterations", "5", "--json"]
+    rc, out, _ = run_main(base + ["--device", "cpu"], capsys)
+    assert rc == 0 and json.loads(out)["method"] == "bnb"
+    rc, _, err = run_main(base + ["--device", "gpu"], capsys)
+    assert rc == 2 and "--device must be one of cpu, cuda" in err
+    rc, _, err = run_main(base + ["--device", "cuda"], capsys)
+    assert rc == 2 and "--device cuda runs the bounds of --method bnb-continuous only" in err
+    if device._driver_error() is not None or not device._have_numba_cuda():
+        rc, _, err = run_main(base + ["--method", "bnb-continuous", "--device", "cuda"], capsys)
+        assert rc == 2 and "--device is cuda but" in err and err.count("\n") == 1

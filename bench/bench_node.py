@@ -499,6 +499,7 @@ def write_results(results: list[RunResult], out: Path, meta: dict) -> str:
         f"Load: 1-min load average {meta['load_start'][0]:.2f} at the start, "
         f"{meta['load_end'][0]:.2f} at the end.",
         "",
+        *[line for note in meta.get("notes", []) for line in (note, "")],
     ]
     text = "\n".join(lines)
     out.with_suffix(".md").write_text(text)
@@ -545,6 +546,8 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", default=str(REPO / "docs" / "node_vs_gt.png"),
                     help="plot of the first run of the first bag ('' for none)")
     ap.add_argument("--keep", action="store_true", help="keep the run folders (logs, recordings)")
+    ap.add_argument("--note", action="append", default=[], metavar="TEXT",
+                    help="a paragraph added to the report (e.g. earlier runs' figures)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                     help="a node parameter over the shipped YAML (repeatable; the targets are "
                          "measured without any)")
@@ -562,6 +565,7 @@ def main(argv=None) -> int:
     env["AMENT_PREFIX_PATH"] = str(REPO / ".venv")
     meta["ros_domain_id"] = env["ROS_DOMAIN_ID"]
     meta["params"] = list(args.param)
+    meta["notes"] = list(args.note)
     infos = {b: load_bag(b) for b in args.bags}
     for b, i in infos.items():
         print(f"[bench] {b}: {i.duration_s:.3f} s, {i.events} events "

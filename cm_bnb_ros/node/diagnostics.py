@@ -103,7 +103,8 @@ class Stats:
             calibrated: whether the calibration is known.
         """
         p = pool.stats
-        n = max(self.published, 1)
+        n = self.published  # means are nan until something was measured
+        n_lat = len(self.latencies)
         return {
             "windows_received": str(self.windows),
             "windows_solved": str(self.published),
@@ -120,10 +121,10 @@ class Stats:
             "events_outside_sensor": str(decoder.n_dropped),
             "events_late_dropped": str(cutter.report.late_dropped),
             "latency_ms_last": _ms(self.last_latency),
-            "latency_ms_mean": _ms(self.sum_latency / n),
+            "latency_ms_mean": _ms(self.sum_latency / n_lat if n_lat else math.nan),
             "solve_time_ms_last": _ms(self.last_solve),
-            "solve_time_ms_mean": _ms(self.sum_solve / n),
-            "solve_time_ms_max": _ms(self.max_solve),
+            "solve_time_ms_mean": _ms(self.sum_solve / n if n else math.nan),
+            "solve_time_ms_max": _ms(self.max_solve if n else math.nan),
             "gap_last": f"{self.last_gap:.6g}",
             "status_last": self.last_status,
             "omega_last": ",".join(f"{v:.6g}" for v in self.last_omega),

@@ -96,7 +96,7 @@ class PoolConfig:
             raise ConfigError(f"must be true or false; got {self.warm_start!r}", key="warm_start")
         cores = available_cores() if self.cores is None else int(self.cores)
         n, k = self.pool_size, self.numba_threads
-        if (n + 0) * k > cores:
+        if (n + g) * k > cores:
             what = (f"pool_size * numba_threads = {n} * {k}" if not g else
                     f"(pool_size + global_workers) * numba_threads = ({n} + {g}) * {k}")
             lower = "pool_size, global_workers" if g else "pool_size"

@@ -309,6 +309,8 @@ def test_diagnostics_values_and_level():
     kw = dict(pool=pool, decoder=decoder, cutter=cutter, max_in_flight=8, method="gd")
     v = s.values(**kw, calibrated=False)
     assert v["latency_ms_last"] == v["solve_time_ms_last"] == "nan" and v["status_last"] == ""
+    # nothing published yet: nan, not 0.000
+    assert v["latency_ms_mean"] == v["solve_time_ms_mean"] == v["solve_time_ms_max"] == "nan"
     assert v["omega_last"] == "nan,nan,nan" and v["calibrated"] == "false"
     st = s.status(v, pool_dropped=0, calibrated=False, name="n", hardware_id="/ev")
     assert st.level == DiagnosticStatus.WARN and st.message == \
@@ -333,7 +335,8 @@ def test_diagnostics_values_and_level():
     assert (v["windows_solved"], v["windows_time_limited"], v["queue_depth"]) == ("2", "1", "2")
     assert (v["packets_lost"], v["events_outside_sensor"], v["events_late_dropped"]) == \
         ("3", "4", "5")
-    assert v["latency_ms_last"] == "nan" and v["latency_ms_mean"] == "250.000"
+    # the mean over the measured latencies only (the second window's is unknown)
+    assert v["latency_ms_last"] == "nan" and v["latency_ms_mean"] == "500.000"
     assert (v["solve_time_ms_mean"], v["solve_time_ms_max"]) == ("500.000", "750.000")
     assert v["status_last"] == "converged" and v["omega_last"] == "0.5,-1.25,3"
     assert v["gap_last"] == "0.125" and v["worker_restarts"] == "1"

@@ -82,6 +82,16 @@ def _env(offset: int) -> dict:
     return env
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _stop_ros2_daemons():
+    """``ros2 param`` / ``ros2 topic`` start a ros2cli daemon per ROS domain; stop those of
+    this module's domains afterwards, so that no process outlives the tests."""
+    yield
+    for offset in (0, 11, 23, 29):
+        subprocess.run([ROS2, "daemon", "stop"], env=_env(offset), capture_output=True,
+                       timeout=60)
+
+
 def _share_config() -> Path:
     """The YAML as installed into the ament prefix (share/cm_bnb_ros/config)."""
     out = subprocess.run([ROS2, "pkg", "prefix", "cm_bnb_ros"], env=_env(0), capture_output=True,

@@ -199,7 +199,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("covariance_topic", "~/angular_velocity_cov",
               "output: geometry_msgs/TwistWithCovarianceStamped, the estimate with the "
               "covariance of omega from the curvature of the contrast (linear part not "
-              "estimated: variances -1); empty: not published"),
+              "estimated: variances -1); empty: not published, nor computed (saves ~2 ms "
+              "per window)"),
     ParamSpec("certificate_topic", "~/certificate",
               "output: diagnostic_msgs/DiagnosticStatus per window, its certificate (status, "
               "gap, relative gap, certified, the first and the global estimate) in the results "
@@ -225,9 +226,10 @@ class NodeConfig:
 
     ``solver`` holds the solver parameters (``method``, ``r_max``, ``tol``, ``rel_tol``,
     ``time_limit_s``, ``max_iterations``, ``multistart``, ``t_ref``, ``max_evaluations``;
-    ``publish_image`` is its ``make_image``; gd/rw are bounded by ``time_limit_s``; every
-    solve computes the covariance), ``pool`` the pool's (``pool_size``, ``numba_threads``,
-    ``max_in_flight``, ``drop_policy``, ``global_workers``), ``global_search`` the global
+    ``publish_image`` is its ``make_image``; gd/rw are bounded by ``time_limit_s``; the
+    covariance is computed when ``covariance_topic`` is set), ``pool`` the pool's
+    (``pool_size``, ``numba_threads``, ``max_in_flight``, ``drop_policy``,
+    ``global_workers``), ``global_search`` the global
     search's settings (``global_method``, ``global_time_limit_s``, the rest as ``solver``;
     None: no global search: ``global_method`` none, no ``global_workers``, or a Dask
     ``scheduler_address``).
@@ -381,7 +383,7 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
                        min_events=_MIN_EVENTS, make_image=v["publish_image"],
                        max_iterations=v["max_iterations"], multistart=v["multistart"],
                        local_time_limit=local, max_evaluations=v["max_evaluations"],
-                       covariance=True,
+                       covariance=bool(v["covariance_topic"].strip()),
                        device=v["device"] if v["method"] == "bnb-continuous" else "cpu")
     search = None
     if searching:

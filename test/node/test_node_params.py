@@ -47,6 +47,8 @@ def test_global_search_off_and_certified_only_settings():
     off = config_from_values({**INTR, "global_method": "none"}, cores=1)
     assert off.global_search is None and off.pool.global_workers == 0
     assert config_from_values({**INTR, "global_workers": 0}, cores=1).global_search is None
+    # no covariance topic: no covariance computed either
+    assert not config_from_values({**INTR, "covariance_topic": ""}, cores=2).solver.covariance
     # the README's certified-only offline settings: BnB first, no deadline, nothing dropped
     cert = config_from_values({**INTR, "method": "bnb-continuous", "global_method": "none",
                                "deadline_s": 0.0, "time_limit_s": 60.0, "max_events": 0,

@@ -129,6 +129,17 @@ def _angular(echo: str) -> list[float]:
     return [float(ang[k]) for k in "xyz"]
 
 
+def _ros2_retry(env: dict, *args: str, tries: int = 20) -> subprocess.CompletedProcess:
+    """``ros2 ARGS``, retried while the node is not discovered yet ("Node not found": the
+    ros2cli daemon may see a node that just started a few seconds later)."""
+    for _ in range(tries):
+        out = subprocess.run([ROS2, *args], env=env, capture_output=True, text=True, timeout=60)
+        if out.returncode == 0 or "Node not found" not in out.stderr:
+            return out
+        time.sleep(1.0)
+    return out
+
+
 def _wait_ready(node: Proc) -> None:
     node.wait_for("; estimates on", 120)
 
@@ -141,15 +152,13 @@ def test_ros2_run_with_the_installed_config_publishes_estimates(tmp_path):
     try:
         _wait_ready(node)
         # ros2 param describe shows the declared descriptor (description and range)
-        desc = subprocess.run([ROS2, "param", "describe", "/rotation_estimator", "window_s",
-                               "method"], env=env, capture_output=True, text=True, timeout=60)
+        desc = _ros2_retry(env, "param", "describe", "/rotation_estimator", "window_s", "method")
         assert desc.returncode == 0, desc.stdout + desc.stderr
         assert "Parameter name: window_s" in desc.stdout
         assert "Min value:" in desc.stdout or "Floating point range" in desc.stdout.replace(
             "\n", " "), desc.stdout
         assert "Parameter name: method" in desc.stdout and "Description:" in desc.stdout
-        got = subprocess.run([ROS2, "param", "get", "/rotation_estimator", "method"], env=env,
-                             capture_output=True, text=True, timeout=60)
+        got = _ros2_retry(env, "param", "get", "/rotation_estimator", "method")
         assert "gd" in got.stdout, got.stdout + got.stderr
         replay = _replay(env, tmp_path)
         try:

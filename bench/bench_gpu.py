@@ -101,7 +101,7 @@ def bound_rows(args, cuda_config) -> list[dict]:
     n = int(args.sizes.split(",")[0])
     p = window(n, 0, args.t_ref)
     gpu = CudaContinuousBounder(p, config=cuda_config)
-    cpu = ContinuousBounder(p)
+    cpu = ContinuousBounder(p, mass=False)
     rng = np.random.default_rng(0)
     rows = []
     for half in (0.01, 0.1, 0.5, 2.0):

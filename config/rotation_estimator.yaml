@@ -36,19 +36,20 @@ rotation_estimator:
     # global search, seeded with the first estimate, as far as capacity allows
     global_method: bnb-continuous     # bnb-continuous | bnb | none
     global_time_limit_s: 0.03         # per search
-    global_workers: 1                 # low-priority worker processes (0: no global search)
+    global_workers: -1                # low-priority worker processes; -1: auto, the cores the
+                                      # first solves leave (1 on two cores, 0 = none on one core)
     tol: 0.0                          # BnB tolerances: certified when gap <= max(tol, rel_tol * objective)
     rel_tol: 0.01
     max_iterations: 1000000           # BnB boxes per search at most
     multistart: false                 # BnB grid-started ascents (slow: off in real time)
     # deadlines: published when the window's work is done, or deadline_s after it was complete
     deadline_s: 0.1                   # seconds; 0: no deadline (wait for all the work)
-    # solver processes: (pool_size + global_workers) * numba_threads <= cores
+    # solver processes: (pool_size + global_workers) * numba_threads <= cores (auto fits)
     pool_size: 1
     numba_threads: 1
     max_in_flight: 16
     drop_policy: drop_oldest          # drop_oldest | block
-    scheduler_address: ""             # a Dask scheduler instead of the embedded pool (no global search)
+    scheduler_address: ""             # a Dask scheduler instead of the embedded pool (no global search there)
     # output
     frame_id: ""                      # empty: the events' frame_id
     publish_image: false

@@ -17,10 +17,14 @@ Modules (the layering runs top to bottom; none imports one listed below it):
   disc-max and R-IQP bounds of the discrete contrast, with their proofs.
 * :mod:`~cm_bnb_ros.core.bounds_incremental` -- ``IncrementalDiscreteBounder``: the
   sure/maybe bound reusing a box's classification in its sub-boxes (the BnB's fast path).
-* :mod:`~cm_bnb_ros.core.bounds_continuous` -- ``ContinuousBounder``: bounds of the
-  continuous contrast.
+* :mod:`~cm_bnb_ros.core.bounds_continuous` -- ``ContinuousBounder``: per-event bounds of
+  the continuous contrast, mass-coupled (lattice mass, knapsack, self-energy) by default.
 * :mod:`~cm_bnb_ros.core.smooth` -- the C1 cut-Gaussian objective and its Newton ascent;
-  its kernels are in ``_smooth_kernels``.
+  its kernels are in ``_smooth_kernels`` and ``_smooth_hessian``, the Newton run in
+  ``_newton``.
+* :mod:`~cm_bnb_ros.core.bounds_taylor` -- ``TaylorBounder``: the second-order bound of
+  the continuous contrast over small boxes (exact first-order motion of every event,
+  a rigorous per-event remainder; uses the warp Jacobian of ``_smooth_kernels``).
 * :mod:`~cm_bnb_ros.core.local` -- ``LocalConfig`` and ``solve_local``: the CMGD / CMRW
   local baselines, by the smooth Newton ascent of ``smooth``.
 * :mod:`~cm_bnb_ros.core.multistart` -- the BnB's primal heuristics (local ascents, the

@@ -34,6 +34,7 @@ import numpy as np
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
 from cm_bnb_ros.core.bounds_discrete import DiscreteBounder
 from cm_bnb_ros.core.bounds_incremental import IncrementalDiscreteBounder
+from cm_bnb_ros.core.bounds_taylor import TaylorBounder
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.core.problem import Problem
@@ -57,6 +58,15 @@ class BnBConfig:
             ``"sure_maybe"`` runs the incremental bounder of
             :mod:`cm_bnb_ros.core.bounds_incremental`, the others are bounded from scratch.
         sigma, truncate: continuous kernel (pixels, sigmas).
+        mass_bound: CMBnB1's boxes are bounded by the mass-coupled bound (A1') of
+            :mod:`cm_bnb_ros.core.bounds_continuous` (default); False: the paper's plain
+            per-event bound (A1) (both valid; kept for comparison).
+        taylor_radius: CMBnB1 also bounds a box by the second-order bound of
+            :mod:`cm_bnb_ros.core.bounds_taylor` and keeps the smaller, on boxes whose
+            typical event displacement ``max(fx, fy) * median|t| * sqrt(3) * half`` is at
+            most ``taylor_radius * sigma`` pixels (it is tight on small boxes, loose and
+            costly on large ones), and alone on boxes a quarter that size; 0 turns it off
+            (>= 0, finite).
         max_iterations, time_limit: stopping limits (boxes expanded; seconds).
         heuristic_share: the primal heuristics below (local ascents, multistart) stop once
             ``heuristic_share * time_limit`` seconds of the solve have passed (in (0, 1];
@@ -87,6 +97,8 @@ class BnBConfig:
     sos: str = "sure_maybe"
     sigma: float = 1.0
     truncate: float = DEFAULT_TRUNCATE
+    mass_bound: bool = True
+    taylor_radius: float = 2.0
     max_iterations: int = 1_000_000
     time_limit: float = math.inf
     heuristic_share: float = 0.25
@@ -105,6 +117,11 @@ class BnBConfig:
             raise InputError(f"rel_tol must be >= 0 and finite; got {self.rel_tol!r}")
         if self.tol == 0 and self.rel_tol == 0:
             raise InputError("tol and rel_tol cannot both be 0 (the search would not terminate)")
+        if not isinstance(self.mass_bound, (bool, np.bool_)):
+            raise InputError(f"mass_bound must be True or False; got {self.mass_bound!r}")
+        if not (self.taylor_radius >= 0 and math.isfinite(self.taylor_radius)):
+            raise InputError(f"taylor_radius must be >= 0 and finite (pixels per sigma); got "
+                             f"{self.taylor_radius!r}")
         if self.objective not in ("discrete", "continuous"):
             raise InputError(f"objective must be 'discrete' or 'continuous'; got {self.objective!r}")
         if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
@@ -124,16 +141,26 @@ _OFFSETS = np.array([[(k >> 0) & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8
 
 
 class _ContinuousEngine:
-    """CMBnB1: plain per-box bounds (eqs. 23, 39-40) on the continuous image."""
+    """CMBnB1: per-box bounds on the continuous image: the mass-coupled (or the paper's plain)
+    per-event bound, and on small boxes also the second-order bound; the smaller is kept."""
 
     def __init__(self, problem: Problem, config: BnBConfig) -> None:
         self.problem = problem
         self.config = config
-        self.bounder = ContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate)
+        self.bounder = ContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate,
+                                         mass=config.mass_bound)
+        self.taylor = None
+        self._taylor_half = 0.0
+        if config.taylor_radius > 0 and problem.n_events:
+            cam = problem.camera
+            typical = max(cam.fx, cam.fy) * float(np.median(np.abs(problem.t))) * math.sqrt(3.0)
+            if typical > 0:
+                self.taylor = TaylorBounder(problem, sigma=config.sigma, truncate=config.truncate)
+                self._taylor_half = config.taylor_radius * config.sigma / typical
 
     @property
     def evaluations(self) -> int:
-        return self.bounder.evaluations
+        return self.bounder.evaluations + (self.taylor.evaluations if self.taylor else 0)
 
     def root(self):
         return None
@@ -142,6 +169,11 @@ class _ContinuousEngine:
         return None
 
     def child_upper(self, node, centre: np.ndarray, half: float) -> float:
+        if self.taylor is not None and half <= self._taylor_half:
+            ub = self.taylor.upper(centre, half)
+            if half > 0.25 * self._taylor_half or not math.isfinite(ub):
+                ub = min(ub, self.bounder.upper(centre, half))
+            return ub  # on the smallest boxes the second-order bound alone (it is far tighter)
         return self.bounder.upper(centre, half)
 
     def value(self, node, w: np.ndarray, in_box: bool) -> float:
@@ -181,6 +213,7 @@ class _PlainDiscreteEngine(_ContinuousEngine):
         self.problem = problem
         self.config = config
         self.bounder = DiscreteBounder(problem, sos=config.sos)
+        self.taylor = None  # the second-order bound is of the continuous objective
 
     def value(self, node, w: np.ndarray, in_box: bool) -> float:
         return discrete_contrast(self.problem, w)
@@ -194,9 +227,22 @@ def _rel_gap(value: float, upper: float) -> float:
     return gap / abs(value)
 
 
+#: The clock of :func:`solve_bnb`'s time limit, seconds (a module attribute, so that the
+#: tests can run a search on a clock of their own).
+_clock: Callable[[], float] = time.perf_counter
+
+
 def solve_bnb(problem: Problem, config: BnBConfig, init=None,
               callback: Callable[[int, float, float], None] | None = None) -> SolveResult:
     """Globally maximise the contrast over ``|omega| <= r_max`` by branch-and-bound.
+
+    Time limit: the clock is read before each box expansion and before each child's bound
+    (the costly step: one bound is a pass over all events). When the limit has passed in
+    the middle of an expansion, the children not yet bounded are queued with their
+    parent's bound (valid for them: a child's maximum is at most its parent's) and the
+    search stops with status ``time_limit``; so ``upper_bound`` stays valid over the whole
+    ball, and the search ends at most one child bound (or one box's classification and
+    centre value) after the limit; ``extra["unbounded_children"]`` counts those children.
 
     Args:
         problem: the window (see :class:`~cm_bnb_ros.core.problem.Problem`).
@@ -208,7 +254,8 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
     Returns:
         :class:`SolveResult` with ``method`` ``"bnb"`` (discrete) or ``"bnb-continuous"``.
     """
-    t_start = time.perf_counter()
+    clock = _clock
+    t_start = clock()
     r_max = float(config.r_max)
     if config.objective == "continuous":
         engine = _ContinuousEngine(problem, config)
@@ -218,9 +265,10 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
         engine = _PlainDiscreteEngine(problem, config)
 
     root_node = engine.expand(engine.root(), np.zeros(3), r_max)
-    best_w, best, n_obj = seed_incumbent(problem, config, engine, root_node, init, t_start)
+    best_w, best, n_obj = seed_incumbent(problem, config, engine, root_node, init, t_start,
+                                         clock=clock)
 
-    heuristic_s = time.perf_counter() - t_start
+    heuristic_s = clock() - t_start
 
     def tol_now() -> float:
         return max(config.tol, config.rel_tol * abs(best))
@@ -232,6 +280,8 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
     heapq.heappush(heap, (-root_ub, counter, r_max, np.zeros(3), None))
     pruned_ub = -math.inf  # largest upper bound of any box discarded by the bound test
     iterations = 0
+    unbounded = 0  # children queued with their parent's bound when the time ran out
+    late = False  # the time limit passed during an expansion
     status = Status.OPTIMAL
     while heap:
         neg_ub, _, half, centre, parent = heap[0]
@@ -241,7 +291,7 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
         if iterations >= config.max_iterations:
             status = Status.ITERATION_LIMIT
             break
-        if time.perf_counter() - t_start > config.time_limit:
+        if late or clock() - t_start > config.time_limit:
             status = Status.TIME_LIMIT
             break
         heapq.heappop(heap)
@@ -260,7 +310,12 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
             gap_out = np.maximum(np.abs(c) - h2, 0.0)
             if float(np.dot(gap_out, gap_out)) > r_max * r_max:
                 continue
-            cub = min(engine.child_upper(node, c, h2), ub)  # never above the parent's bound
+            if late or clock() - t_start > config.time_limit:
+                late = True  # no time for this child's bound: its parent's is valid for it
+                cub = ub
+                unbounded += 1
+            else:
+                cub = min(engine.child_upper(node, c, h2), ub)  # never above the parent's
             if cub - best <= tol_now():
                 pruned_ub = max(pruned_ub, cub)
                 continue
@@ -274,10 +329,10 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
         omega=np.asarray(best_w, np.float64).copy(), contrast=float(best), upper_bound=float(upper),
         gap=float(upper - best), status=status, iterations=iterations,
         bound_evaluations=engine.evaluations, n_events=problem.n_events, n_total=problem.n_total,
-        seconds=time.perf_counter() - t_start,
+        seconds=clock() - t_start,
         method="bnb" if config.objective == "discrete" else "bnb-continuous",
         objective=config.objective,
         extra={"objective_evaluations": n_obj, "queue_size": len(heap),
                "root_upper_bound": float(root_ub), "heuristic_seconds": heuristic_s,
-               "rel_gap": _rel_gap(best, upper)},
+               "rel_gap": _rel_gap(best, upper), "unbounded_children": unbounded},
     )

@@ -17,10 +17,53 @@ bounds every pixel from above (``Hbar``) and below (``Hlo``); ``H_j >= 0`` gives
 rectangle spanned by the block's pixel centres replaces ``|x_j - c_i|`` in ``Hbar`` (a lower
 bound on every pixel's distance), and each block contributes ``npix * Hbar_b^2``. If some
 event's cone reaches behind the camera, every pixel value is at most ``N g(0)``.
+
+The mass-coupled bound (default, ``mass=True``)
+-----------------------------------------------
+(A1) lets every event put its upper value ``g(max(d - r, 0))`` on every pixel of its
+dilated disc at once, i.e. spend far more than its unit mass. Two facts about the *true*
+image couple the events again:
+
+* Lattice mass. For an event at ``u``, its mass on the pixel lattice is
+  ``L(u) = sum_{z in Z^2} g(|z - u|)``, a 1-periodic function with
+  ``L_min <= L(u) <= L_max`` (:func:`lattice_mass_range`: ``g`` sampled on a grid of
+  offsets plus a Lipschitz margin; ``~1 -+ 0.3 %`` for sigma = 1 px). Its mass *in the grid*
+  ``m_i = sum_j g(|x_j - u_i|)`` is at most ``min(L_max, up_i)``, with
+  ``up_i = sum_j g(max(|x_j - c_i| - r_i, 0))`` its (A1) contribution (per block: ``npix``
+  times the block value), and at least ``lo_i = sum_j g(|x_j - c_i| + r_i)`` (the (39)
+  terms); when every point of the disc is farther than the kernel's support from the
+  grid's outside (``c_i -+ (r_i + c sigma)`` strictly inside ``(-1, width) x (-1, height)``)
+  every lattice point the kernel reaches is a pixel, so ``m_i = L(u_i) >= L_min``.
+  Hence ``M = sum_j H_j`` lies in ``[M_lo, M_hi]`` with ``M_lo = sum_i max(lo_i, L_min
+  [interior])`` and ``M_hi = sum_i min(L_max, up_i)``, and ``mu = M / P >= M_lo / P``.
+* Knapsack. ``0 <= H_j <= Hbar_j`` gives ``H_j^2 <= H_j Hbar_j``, so
+  ``S <= max {sum_j h_j Hbar_j : 0 <= h_j <= Hbar_j, sum_j h_j <= M_hi}``, a fractional
+  knapsack whose optimum fills the largest ``Hbar_j`` first. :func:`_knapsack_sos` bounds
+  it without sorting: the values are binned; bins above the cut are filled whole (as the
+  greedy does) and the remaining mass is valued at the upper edge of the cut bin, which is
+  at least the value of every item left. The result is also capped by ``sum_j Hbar_j^2``.
+
+* Self-energy. ``S = sum_i E_i + sum_j sum_{i != k} g_ij g_kj`` with ``g_ij = g(|x_j -
+  u_i|)`` and ``E_i = sum_j g_ij^2``. With ``gbar_ij = g(max(|x_j - c_i| - r_i, 0)) >= g_ij``
+  the cross terms are at most ``sum_j (Hbar_j^2 - sum_i gbar_ij^2)``, and ``E_i <=
+  min(sq_i, E_max)`` with ``sq_i = sum_j gbar_ij^2`` (per block: ``npix`` times) and
+  ``E_max`` the maximum of the lattice sum of ``g^2`` (:func:`self_energy_max`: the grid's
+  sum has fewer non-negative terms). So ``S <= Sbar - sum_i max(sq_i - E_max, 0)``: an event
+  cannot sit at its best place for every pixel at once.
+
+So ``C <= min(Sbar - excess, K(M_hi)) / P - (max(M_lo, sum_j Hlo_j) / P)^2`` (A1'), each
+piece an upper bound of ``S`` or a lower bound of ``mu`` for every ``omega`` of the box. At a
+point box ``r_i = 0``: ``up_i = lo_i = m_i <= L_max``, ``sq_i = E_i <= E_max`` and the
+knapsack holds all the mass, so the bound is ``C`` again up to rounding (A2; ``M_hi`` is
+inflated by a relative 1e-12 against the different summation order). A child box has
+smaller discs, hence smaller ``Hbar``, ``up_i`` and ``sq_i`` and larger ``lo_i``, so every
+piece is at least as tight (the knapsack optimum shrinks with its caps and budget); the
+branch-and-bound also caps a child at its parent's bound.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -28,21 +71,27 @@ import numpy as np
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.geometry import (_SQRT3, BoundParts, _auto_block, _check_block, _check_box,
                                       _discs_kernel)
-from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, _cut_gaussian, cut_gaussian_constants
+from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, _cut_gaussian, cut_gaussian, cut_gaussian_constants
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
 
-__all__ = ["ContinuousBounder"]
+__all__ = ["ContinuousBounder", "lattice_mass_range", "self_energy_max"]
 
 
 @kernel
-def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, height, s, hbar):
-    """Returns (Sbar, sum of Hlo over pixels). ``hbar`` float64 scratch >= blocks."""
+def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, height, s, hbar,
+                             l_min, l_max, e_max):
+    """Returns (Sbar, sum of Hlo over pixels, M_lo, M_hi, self excess) (module docstring;
+    ``l_min``, ``l_max`` the lattice-mass range, ``e_max`` the self-energy maximum).
+    ``hbar`` float64 scratch >= blocks, left holding the block values ``Hbar_b``."""
     bw = (width + s - 1) // s
     bh = (height + s - 1) // s
     hbar[: bw * bh] = 0.0
     inv_s2 = 1.0 / (sigma * sigma)
     lo_sum = 0.0
+    m_lo = 0.0
+    m_hi = 0.0
+    excess = 0.0
     for i in range(dx.shape[0]):
         cxi = dx[i]
         cyi = dy[i]
@@ -54,6 +103,8 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, h
         y1 = min(height - 1, int(math.floor(cyi + reach)))
         if x0 > x1 or y0 > y1:
             continue
+        up = 0.0
+        sq = 0.0
         if s == 1:
             for py in range(y0, y1 + 1):
                 ddy = py - cyi
@@ -64,7 +115,10 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, h
                     if e <= radius:
                         if e < 0.0:
                             e = 0.0
-                        hbar[py * width + px] += _cut_gaussian(e * e * inv_s2, norm, tail, c2)
+                        v = _cut_gaussian(e * e * inv_s2, norm, tail, c2)
+                        hbar[py * width + px] += v
+                        up += v
+                        sq += v * v
         else:
             for by in range(y0 // s, y1 // s + 1):
                 ya = by * s
@@ -78,7 +132,12 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, h
                     if e <= radius:
                         if e < 0.0:
                             e = 0.0
-                        hbar[by * bw + bx] += _cut_gaussian(e * e * inv_s2, norm, tail, c2)
+                        v = _cut_gaussian(e * e * inv_s2, norm, tail, c2)
+                        hbar[by * bw + bx] += v
+                        npix = (yb - ya + 1) * (xb - xa + 1)
+                        up += v * npix
+                        sq += v * v * npix
+        lo = 0.0
         if ri < radius:  # lower bound (39): pixels with d + r <= radius
             inner = radius - ri
             lx0 = max(0, int(math.ceil(cxi - inner)))
@@ -91,7 +150,15 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, h
                     ddx = px - cxi
                     e = math.sqrt(ddx * ddx + ddy * ddy) + ri
                     if e <= radius:
-                        lo_sum += _cut_gaussian(e * e * inv_s2, norm, tail, c2)
+                        lo += _cut_gaussian(e * e * inv_s2, norm, tail, c2)
+        lo_sum += lo
+        m_hi += min(up, l_max)
+        if sq > e_max:
+            excess += sq - e_max
+        if (cxi - reach > -1.0 and cxi + reach < width and cyi - reach > -1.0
+                and cyi + reach < height):
+            lo = max(lo, l_min)  # every lattice point the kernel reaches is a pixel
+        m_lo += lo
     sos = 0.0
     for by in range(bh):
         nyy = min(s, height - by * s)
@@ -99,7 +166,150 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, h
             nxx = min(s, width - bx * s)
             v = hbar[by * bw + bx]
             sos += nxx * nyy * v * v
-    return sos, lo_sum
+    return sos, lo_sum, m_lo, m_hi, excess
+
+
+@kernel
+def _knapsack_sos(hbar, width, height, s, budget, bin_mass, bin_sos, buf_v, buf_w):
+    """Maximum of sum_b h_b Hbar_b over 0 <= h <= npix_b Hbar_b, sum h <= budget (module
+    docstring): exact greedy, the items binned by value and only the cut bin sorted.
+    ``bin_mass``/``bin_sos``: float64 scratch (NB,); ``buf_v``/``buf_w``: float64 scratch
+    >= blocks."""
+    bw = (width + s - 1) // s
+    bh = (height + s - 1) // s
+    nb = bin_mass.shape[0]
+    vmax = 0.0
+    total = 0.0
+    for b in range(bw * bh):
+        v = hbar[b]
+        if v > vmax:
+            vmax = v
+    if vmax <= 0.0:
+        return 0.0
+    bin_mass[:] = 0.0
+    bin_sos[:] = 0.0
+    scale = nb / vmax
+    for by in range(bh):
+        nyy = min(s, height - by * s)
+        for bx in range(bw):
+            nxx = min(s, width - bx * s)
+            v = hbar[by * bw + bx]
+            if v <= 0.0:
+                continue
+            k = min(int(v * scale), nb - 1)
+            w = nxx * nyy * v
+            bin_mass[k] += w
+            bin_sos[k] += w * v
+            total += w
+    if total <= budget:
+        return -1.0  # the budget does not bind: the plain sum of squares is the optimum
+    acc = 0.0
+    left = budget
+    cut = -1
+    for k in range(nb - 1, -1, -1):
+        if bin_mass[k] <= left:
+            acc += bin_sos[k]
+            left -= bin_mass[k]
+        else:
+            cut = k
+            break
+    if cut < 0 or left <= 0.0:
+        return acc
+    m = 0
+    for by in range(bh):
+        nyy = min(s, height - by * s)
+        for bx in range(bw):
+            v = hbar[by * bw + bx]
+            if v > 0.0 and min(int(v * scale), nb - 1) == cut:
+                nxx = min(s, width - bx * s)
+                buf_v[m] = v
+                buf_w[m] = nxx * nyy * v
+                m += 1
+    order = np.argsort(-buf_v[:m])
+    for a in range(m):
+        j = order[a]
+        if buf_w[j] <= left:
+            acc += buf_w[j] * buf_v[j]
+            left -= buf_w[j]
+        else:
+            acc += left * buf_v[j]
+            break
+    return acc
+
+
+def lattice_mass_range(sigma: float, truncate: float = DEFAULT_TRUNCATE,
+                       samples: int = 401) -> tuple[float, float]:
+    """Rigorous ``(L_min, L_max)`` of the lattice mass ``L(u) = sum_{z in Z^2} g(|z - u|)``.
+
+    ``L`` is 1-periodic and symmetric under ``u_x -> -u_x``, ``u_y -> -u_y`` and the swap
+    of the axes, so its range is that over ``u`` in ``[0, 1/2]^2``. It is sampled on a
+    ``samples x samples`` grid of that square (spacing ``delta``); every ``u`` of the square
+    lies within ``rho = delta / sqrt 2`` of a sample ``u_s``, and there
+    ``|L(u) - L(u_s)| <= rho * sum_{z : |z - u_s| < c sigma + rho} max|g'|`` (mean value
+    theorem: only lattice points within the support of some point of the segment
+    contribute), with ``max|g'| <= norm exp(-1/2) / sigma`` (``|g'(d)| <= norm (d/sigma^2)
+    exp(-d^2 / 2 sigma^2)``, whose maximum over ``d`` is at ``d = sigma``). Hence the
+    sampled minimum minus and maximum plus that margin.
+
+    Args:
+        sigma: kernel bandwidth, pixels (> 0); truncate: the cut, in sigmas (> 0).
+        samples: grid points per axis (>= 2).
+
+    Returns:
+        ``(L_min, L_max)``, float.
+    """
+    sigma, truncate, samples = _check_lattice_args(sigma, truncate, samples)
+    return _lattice_range(sigma, truncate, samples, 1)
+
+
+def self_energy_max(sigma: float, truncate: float = DEFAULT_TRUNCATE, samples: int = 401) -> float:
+    """Rigorous maximum of an event's self-energy ``E(u) = sum_{z in Z^2} g(|z - u|)^2``.
+
+    As :func:`lattice_mass_range`, with ``g^2`` for ``g`` and the slope bound
+    ``|d g^2 / dd| = 2 g |g'| <= 2 g(0) max|g'|``. An event's share of the sum of squares
+    on the grid, ``sum_j g(|x_j - u|)^2``, is at most ``E(u)`` (fewer, non-negative terms).
+    """
+    sigma, truncate, samples = _check_lattice_args(sigma, truncate, samples)
+    return _lattice_range(sigma, truncate, samples, 2)[1]
+
+
+def _check_lattice_args(sigma, truncate, samples) -> tuple[float, float, int]:
+    sigma, truncate = float(sigma), float(truncate)
+    if not (sigma > 0 and math.isfinite(sigma) and truncate > 0 and math.isfinite(truncate)):
+        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
+                         f"truncate={truncate})")
+    if isinstance(samples, bool) or int(samples) != samples or samples < 2:
+        raise InputError(f"samples must be an integer >= 2; got {samples!r}")
+    return sigma, truncate, int(samples)
+
+
+@functools.lru_cache(maxsize=16)
+def _lattice_range(sigma: float, truncate: float, samples: int, power: int) -> tuple[float, float]:
+    """(min, max) of ``sum_z g(|z - u|)^power`` over all ``u`` (see lattice_mass_range)."""
+    norm, tail, c2 = cut_gaussian_constants(sigma, truncate)
+    radius = truncate * sigma
+    delta = 0.5 / (samples - 1)
+    rho = delta / math.sqrt(2.0)
+    grid = np.linspace(0.0, 0.5, samples)
+    ux, uy = np.meshgrid(grid, grid, indexing="ij")
+    reach = int(math.ceil(radius + rho)) + 1
+    lat = np.arange(-reach, reach + 1, dtype=np.float64)
+    total = np.zeros_like(ux)
+    count = np.zeros_like(ux)
+    for zx in lat:
+        dx2 = (zx - ux) ** 2
+        for zy in lat:
+            d = np.sqrt(dx2 + (zy - uy) ** 2)
+            total += cut_gaussian(d, sigma, truncate) ** power
+            count += d < radius + rho
+    slope = norm * math.exp(-0.5) / sigma  # max |g'|
+    if power == 2:
+        slope *= 2.0 * norm * (1.0 - tail * (1.0 + 0.5 * c2))  # 2 g(0) max|g'|
+    margin = rho * count * slope
+    return float(np.min(total - margin)), float(np.max(total + margin))
+
+
+_KNAPSACK_BINS = 4096
 
 
 class ContinuousBounder:
@@ -111,18 +321,25 @@ class ContinuousBounder:
         block: ``"auto"`` (:func:`~cm_bnb_ros.core.geometry._auto_block` of the median disc
             radius) or a fixed positive int (pixel blocks for the upper image).
         auto_radius: median disc radius (pixels) up to which ``"auto"`` uses single pixels.
+        mass: use the mass-coupled bound (A1') of the module docstring (default); False:
+            the plain per-event bound (A1) (the paper's, and the CUDA bounder's).
 
     Raises:
-        InputError: a bad sigma, truncate or block; a bad box in :meth:`parts`.
+        InputError: a bad sigma, truncate, block or mass; a bad box in :meth:`parts`.
     """
 
     def __init__(self, problem: Problem, sigma: float = 1.0, truncate: float = DEFAULT_TRUNCATE,
-                 block: str | int = "auto", auto_radius: float = 1.5) -> None:
+                 block: str | int = "auto", auto_radius: float = 1.5, mass: bool = True) -> None:
         if not (sigma > 0 and math.isfinite(sigma)) or not (truncate > 0 and math.isfinite(truncate)):
             raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
                              f"truncate={truncate})")
         _check_block(block)
+        if not isinstance(mass, (bool, np.bool_)):
+            raise InputError(f"mass must be True or False; got {mass!r}")
         self.problem = problem
+        self.mass = bool(mass)
+        self._l_range = lattice_mass_range(sigma, truncate) if self.mass else (0.0, math.inf)
+        self._e_max = self_energy_max(sigma, truncate) if self.mass else math.inf
         self.sigma = float(sigma)
         self.radius = float(truncate) * float(sigma)
         self._kernel = cut_gaussian_constants(self.sigma, float(truncate))
@@ -132,6 +349,8 @@ class ContinuousBounder:
         self._x, self._y, self._r = np.empty(n), np.empty(n), np.empty(n)
         self._hbar = np.zeros(problem.camera.n_pixels, np.float64)
         self._P = float(problem.camera.n_pixels)
+        self._bins = (np.empty(_KNAPSACK_BINS), np.empty(_KNAPSACK_BINS))
+        self._buf = (np.empty(problem.camera.n_pixels), np.empty(problem.camera.n_pixels))
         self.evaluations = 0
 
     def parts(self, centre, half: float) -> BoundParts:
@@ -153,8 +372,19 @@ class ContinuousBounder:
             s = _auto_block(r_median, self.auto_radius)
         else:
             s = int(self.block)
-        sos, lo_sum = _continuous_bound_kernel(self._x, self._y, self._r, self.sigma, self.radius,
-                                               norm, tail, c2, cam.width, cam.height, s, self._hbar)
+        l_min, l_max = self._l_range
+        sos, lo_sum, m_lo, m_hi, excess = _continuous_bound_kernel(
+            self._x, self._y, self._r, self.sigma, self.radius, norm, tail, c2, cam.width,
+            cam.height, s, self._hbar, l_min, l_max, self._e_max)
+        if self.mass:
+            plain = sos
+            sos = plain - excess
+            knap = _knapsack_sos(self._hbar, cam.width, cam.height, s, m_hi * (1.0 + 1e-12),
+                                 self._bins[0], self._bins[1], self._buf[0], self._buf[1])
+            if knap >= 0.0:
+                sos = min(sos, knap)
+            sos = min(max(sos, 0.0), plain)
+            lo_sum = max(lo_sum, m_lo)
         mean_lo = lo_sum / self._P
         return BoundParts(sos / self._P - mean_lo * mean_lo, sos, mean_lo, s)
 

@@ -1,8 +1,10 @@
 """CMBnB1 on a GPU: the continuous bound of many boxes per launch, and a breadth-first BnB.
 
-The bound is that of :class:`~cm_bnb_ros.core.bounds_continuous.ContinuousBounder` (read its
-proof there): per event the disc ``(c_i, r_i)`` of :mod:`cm_bnb_ros.core.geometry` over the
-box; per pixel (or ``s x s`` block) ``Hbar_j = sum_i g(max(|x_j - c_i| - r_i, 0))``;
+The bound is the plain per-event one of
+:class:`~cm_bnb_ros.core.bounds_continuous.ContinuousBounder` (``mass=False``; read its proof
+there; the CPU's default mass-coupled bound is not ported yet, so the GPU search is looser):
+per event the disc ``(c_i, r_i)`` of :mod:`cm_bnb_ros.core.geometry` over the box; per pixel
+(or ``s x s`` block) ``Hbar_j = sum_i g(max(|x_j - c_i| - r_i, 0))``;
 ``S <= sum_j npix_j Hbar_j^2``; ``mean_lo = (1/P) sum_j sum_i g(|x_j - c_i| + r_i)``;
 ``upper = S / P - mean_lo^2``; the trivial ``(N g(0))^2`` where a cone reaches behind the
 camera. The block side follows the same rule from the median disc radius (found on the
@@ -336,7 +338,9 @@ def solve_bnb_cuda(problem: Problem, config: BnBConfig, init=None, *,
     incumbent by more than the tolerance. The search stops as ``solve_bnb`` does; limits are
     checked between steps. Candidates are screened by their device values; an incumbent is
     only ever a point valued on the CPU (:func:`~cm_bnb_ros.core.images.continuous_contrast`),
-    so the contrast returned and the certificate are the CPU's.
+    so the contrast returned and the certificate are the CPU's. The device bound is the
+    plain per-event one: ``config.mass_bound`` and ``config.taylor_radius`` (the CPU's
+    coupled bounds) are not used here, so the CPU search is the tighter one.
 
     Args:
         problem: the window.

@@ -174,8 +174,8 @@ def reward_and_grad(problem: Problem, omega, sigma: float = 1.0,
     return float(v), np.asarray(g, np.float64)
 
 
-def solve_local(problem: Problem, config: LocalConfig | None = None, start=None,
-                **settings) -> SolveResult:
+def solve_local(problem: Problem, config: LocalConfig | None = None, start=None, *,
+                covariance_groups: int = 0, **settings) -> SolveResult:
     """Locally optimal CM (CMGD / CMRW of the paper) by the smooth Newton ascent.
 
     Args:
@@ -184,6 +184,11 @@ def solve_local(problem: Problem, config: LocalConfig | None = None, start=None,
             (``solve_local(p, method="rw", r_max=6.0)``), not both.
         start: (3,) initial omega, rad/s; default zeros (CMGD1 / CMRW1; pass the previous
             window's estimate for CMGD2 / CMRW2).
+        covariance_groups: ``K >= 2``: also return, at the final omega, the contrast's
+            gradient and Hessian of each of K interleaved event subsets (what
+            :func:`cm_bnb_ros.pipeline.solving.curvature_covariance` needs; computed by
+            the ascent from its last evaluation's warp, see
+            :func:`cm_bnb_ros.core.smooth.smooth_ascent`'s ``groups``); 0: not (default).
 
     Returns:
         :class:`~cm_bnb_ros.core.result.SolveResult` with ``method`` ``"gd"``/``"rw"``,
@@ -195,11 +200,14 @@ def solve_local(problem: Problem, config: LocalConfig | None = None, start=None,
         ``extra`` with ``start``, ``objective_value``, ``objective_name``
         (``"contrast"``/``"reward"``), ``start_objective_value``, ``gradient_norm``,
         ``contrast_discrete`` (the discrete contrast at omega), ``clipped``, ``sigma``,
-        ``truncate``, ``hessian_evaluations``, ``presolve_evaluations`` and ``message``.
+        ``truncate``, ``hessian_evaluations``, ``presolve_evaluations`` and ``message``;
+        with ``covariance_groups``, also ``group_gradients`` (K x 3) and ``group_hessians``
+        (K x 3 x 3), nested lists of floats (exact), and ``group_warp_reused``.
         The objective never decreases from ``start``.
 
     Raises:
-        InputError: an unknown method, non-finite start, or a bad setting.
+        InputError: an unknown method, non-finite start, a bad setting or a bad
+            ``covariance_groups`` (an integer >= 2, or 0).
         SolverError: the objective is not finite at ``start`` (the reward overflowing).
         TypeError: both ``config`` and keywords, or a ``config`` that is not a LocalConfig.
     """
@@ -217,11 +225,17 @@ def solve_local(problem: Problem, config: LocalConfig | None = None, start=None,
     w0 = None if start is None else _check_vec3("start", start)
     r = smooth_ascent(problem, w0, method=config.method, sigma=config.sigma,
                       max_evaluations=config.max_iterations, gtol=config.gtol, xtol=config.xtol,
-                      time_limit=config.time_limit, r_max=config.r_max)
+                      time_limit=config.time_limit, r_max=config.r_max,
+                      groups=covariance_groups)
     omega = np.asarray(r["omega"], np.float64)
     value = float(r["value"])
     contrast = value if config.method == "gd" else continuous_contrast(problem, omega, config.sigma)
     start_value = r.get("start_value")
+    groups = {}
+    if r["group_gradients"] is not None:
+        groups = {"group_gradients": r["group_gradients"].tolist(),
+                  "group_hessians": r["group_hessians"].tolist(),
+                  "group_warp_reused": bool(r["group_warp_reused"])}
     return SolveResult(
         omega=omega, contrast=float(contrast), upper_bound=math.nan, gap=math.nan,
         status=Status.CONVERGED if r["converged"] else Status.NOT_CONVERGED,
@@ -238,7 +252,7 @@ def solve_local(problem: Problem, config: LocalConfig | None = None, start=None,
                "truncate": config.truncate,
                "hessian_evaluations": int(r["hessian_evaluations"]),
                "presolve_evaluations": int(r["presolve_evaluations"]),
-               "message": str(r["message"])},
+               "message": str(r["message"]), **groups},
     )
 
 

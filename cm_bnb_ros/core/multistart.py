@@ -9,13 +9,19 @@ by the sum of squares of the image binned into such cells, on a fixed subset of 
 with the times centred on the window. Every proposed point is projected onto the ball and
 valued exactly on all events by the search's engine; the heuristics only ever raise the
 incumbent, so they never change the search's guarantee.
+
+Time: together they get ``heuristic_share * time_limit`` seconds from the solve's start.
+Each ascent gets what is left of it (it stops before an evaluation once that is spent);
+the grid is ranked in chunks of :data:`_GRID_CHUNK` points with the clock read between
+them, and nothing new starts once the share is spent: they end at most an ascent's first
+evaluation and its end point's value (or one chunk of the ranking) after it.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from typing import Protocol
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -29,6 +35,8 @@ __all__ = ["MULTISTART_CELL", "seed_incumbent"]
 #: Pixels an event at the window's extreme time moves between neighbouring points of the
 #: multistart grid (also the side of the cells of its ranking score).
 MULTISTART_CELL = 4
+#: Grid points ranked per kernel call; the clock is read between calls.
+_GRID_CHUNK = 2048
 
 
 class _Settings(Protocol):
@@ -73,9 +81,16 @@ def _ball_grid(r_max: float, step: float) -> np.ndarray:
     return np.ascontiguousarray(g[np.einsum("ij,ij->i", g, g) <= r_max * r_max])
 
 
-def _grid_starts(sub: Problem, config: _Settings, n_total: int) -> np.ndarray:
+def _time_left(config: _Settings, t_start: float, clock: Callable[[], float]) -> float:
+    """Seconds left to the heuristics: ``heuristic_share * time_limit`` from ``t_start``."""
+    return config.heuristic_share * config.time_limit - (clock() - t_start)
+
+
+def _grid_starts(sub: Problem, config: _Settings, n_total: int,
+                 left: Callable[[], float] | None = None) -> np.ndarray:
     """(K, 3) start points: the best-ranked points of a coarse grid over the ball, each more
-    than two grid steps from the ones ranked above it."""
+    than two grid steps from the ones ranked above it; none (shape (0, 3)) when ``left()``
+    (seconds left, read between chunks of the ranking) falls to 0 before it is done."""
     r_max = float(config.r_max)
     cam = sub.camera
     t_abs = float(np.max(np.abs(sub.t))) if sub.n_events else 0.0
@@ -88,7 +103,12 @@ def _grid_starts(sub: Problem, config: _Settings, n_total: int) -> np.ndarray:
     while grid.shape[0] > config.multistart_grid:  # the cube-root estimate can fall short
         step *= 1.1
         grid = _ball_grid(r_max, step)
-    s, n_in = binned_sums_of_squares(sub, grid, MULTISTART_CELL)
+    s, n_in = np.empty(grid.shape[0]), np.empty(grid.shape[0])
+    for a in range(0, grid.shape[0], _GRID_CHUNK):
+        if left is not None and left() <= 0:
+            return np.zeros((0, 3))
+        s[a:a + _GRID_CHUNK], n_in[a:a + _GRID_CHUNK] = binned_sums_of_squares(
+            sub, grid[a:a + _GRID_CHUNK], MULTISTART_CELL)
     # Rank by the estimated sum of squares of ALL events: a fraction f of the events keeps
     # each pair of them with probability ~f^2 but each single one with f, so the subset's
     # own S (n_in + 2 pairs) would overweight points that keep events inside the image.
@@ -105,14 +125,14 @@ def _grid_starts(sub: Problem, config: _Settings, n_total: int) -> np.ndarray:
 
 
 def _ascend(p: Problem, start: np.ndarray, config: _Settings, engine, root_node,
-            t_start: float) -> tuple[np.ndarray, float] | None:
+            t_start: float, clock: Callable[[], float]) -> tuple[np.ndarray, float] | None:
     """One local ascent (CMGD, at most 50 iterations, within the heuristics' time left) on
     ``p`` from ``start``: its end point, projected onto the ball, and that point's objective
     on ALL events (the engine's root node); None when no time is left.
 
     The heuristics together get ``heuristic_share * time_limit`` seconds at most (counted
-    from the solve's start), so they never consume the search's budget."""
-    left = config.heuristic_share * config.time_limit - (time.perf_counter() - t_start)
+    from the solve's start on ``clock``), so they never consume the search's budget."""
+    left = _time_left(config, t_start, clock)
     if left <= 0:
         return None
     local = LocalConfig(method="gd", sigma=config.sigma, truncate=config.truncate,
@@ -123,12 +143,13 @@ def _ascend(p: Problem, start: np.ndarray, config: _Settings, engine, root_node,
 
 
 def _best_ascent(p: Problem, starts, config: _Settings, engine, root_node, t_start: float,
-                 best_w: np.ndarray, best_v: float) -> tuple[np.ndarray, float, int]:
+                 best_w: np.ndarray, best_v: float, clock: Callable[[], float]
+                 ) -> tuple[np.ndarray, float, int]:
     """Ascend (:func:`_ascend`) from each of ``starts`` in turn while time is left; the best
     of ``(best_w, best_v)`` and the end points, and the number of ascents run."""
     n = 0
     for s0 in starts:
-        got = _ascend(p, s0, config, engine, root_node, t_start)
+        got = _ascend(p, s0, config, engine, root_node, t_start, clock)
         if got is None:
             break
         n += 1
@@ -137,11 +158,13 @@ def _best_ascent(p: Problem, starts, config: _Settings, engine, root_node, t_sta
     return best_w, best_v, n
 
 
-def _multistart(problem: Problem, config: _Settings, engine, root_node, t_start: float
-                ) -> tuple[np.ndarray, float, int]:
+def _multistart(problem: Problem, config: _Settings, engine, root_node, t_start: float,
+                clock: Callable[[], float]) -> tuple[np.ndarray, float, int]:
     """The multistart heuristic (see :class:`~cm_bnb_ros.core.bnb.BnBConfig`):
     ``(omega, objective, evaluations)`` of its best point, a point of the ball valued on
-    all events (``-inf`` if none ran)."""
+    all events (``-inf`` if none ran, e.g. no time was left for it)."""
+    if _time_left(config, t_start, clock) <= 0:
+        return np.zeros(3), -math.inf, 0
     sub = _subsample(problem, int(config.multistart_events))
     # The ascents run with the times centred on the window (t_ref "middle"): the same
     # constant-omega model, with every event moving at most half as far, so the basins are
@@ -151,11 +174,12 @@ def _multistart(problem: Problem, config: _Settings, engine, root_node, t_start:
         sub = Problem(camera=sub.camera, bearings=sub.bearings,
                       t=np.ascontiguousarray(sub.t - mid), n_total=sub.n_total,
                       t_offset=sub.t_offset + mid)
-    best_w, best_v, n_obj = _best_ascent(sub, _grid_starts(sub, config, problem.n_events),
-                                         config, engine, root_node, t_start,
-                                         np.zeros(3), -math.inf)
+    starts = _grid_starts(sub, config, problem.n_events,
+                          lambda: _time_left(config, t_start, clock))
+    best_w, best_v, n_obj = _best_ascent(sub, starts, config, engine, root_node, t_start,
+                                         np.zeros(3), -math.inf, clock)
     if math.isfinite(best_v) and (sub.n_events < problem.n_events or mid != 0.0):
-        got = _ascend(problem, best_w.copy(), config, engine, root_node, t_start)
+        got = _ascend(problem, best_w.copy(), config, engine, root_node, t_start, clock)
         if got is not None:
             n_obj += 1
             if got[1] > best_v:
@@ -163,12 +187,15 @@ def _multistart(problem: Problem, config: _Settings, engine, root_node, t_start:
     return best_w, best_v, n_obj
 
 
-def seed_incumbent(problem: Problem, config: _Settings, engine, root_node, init, t_start: float
+def seed_incumbent(problem: Problem, config: _Settings, engine, root_node, init, t_start: float,
+                   *, clock: Callable[[], float] = time.perf_counter
                    ) -> tuple[np.ndarray, float, int]:
     """The BnB's starting incumbent: ``omega = 0``, ``init`` (projected onto the ball), and,
     with ``local_incumbent``, the ascents from them and (with ``multistart``) the
     multistart's best point -- ``(omega, objective, evaluations)``, every candidate a point
     of the ball valued exactly by ``engine.value(root_node, w, True)`` on all events.
+    ``t_start``: the solve's start on ``clock`` (seconds; the heuristics' time counts from
+    it, see the module docstring).
 
     Raises:
         InputError: ``init`` is not 3 finite numbers.
@@ -189,10 +216,10 @@ def seed_incumbent(problem: Problem, config: _Settings, engine, root_node, init,
     if config.local_incumbent:
         starts = [np.zeros(3)] + ([best_w] if init is not None else [])
         best_w, best, n = _best_ascent(problem, starts, config, engine, root_node, t_start,
-                                       best_w, best)
+                                       best_w, best, clock)
         n_obj += n
         if config.multistart:
-            w_ms, v_ms, n_ms = _multistart(problem, config, engine, root_node, t_start)
+            w_ms, v_ms, n_ms = _multistart(problem, config, engine, root_node, t_start, clock)
             n_obj += n_ms
             if v_ms > best:
                 best, best_w = v_ms, w_ms

@@ -35,8 +35,14 @@ axis and event (separable kernel, see :mod:`._smooth_kernels`), float64 accumula
 :func:`smooth_ascent` maximises the objective from a start omega by a trust-region
 Newton method (saddle-free: the Hessian's eigenvalues are taken in absolute value) with one
 fused evaluation per trial point, chord steps (no new Hessian) close to the optimum and,
-from a cold start, a presolve on a subsample of the events. test/core/test_smooth.py holds
-a plain numpy reference of the image and objectives.
+from a cold start, a presolve on a subsample of the events (the run itself is in
+:mod:`._newton`, the Hessian-mode kernels in :mod:`._smooth_hessian`).
+test/core/test_smooth.py holds a plain numpy reference of the image and objectives.
+
+:func:`smooth_group_terms` gives the contrast, gradient and Hessian of each of K
+interleaved subsets of the events (the inputs of
+:func:`cm_bnb_ros.pipeline.solving.curvature_covariance`); ``smooth_ascent(groups=K)``
+returns them at its end point, from the warp of its last evaluation when that was there.
 
 ``mode="blurred"`` swaps in an APPROXIMATE objective (:mod:`._smooth_blur`: a quadratic
 B-spline splat, then a separable Gaussian blur): a different, cheaper kernel of about the
@@ -53,14 +59,16 @@ from typing import Any
 
 import numpy as np
 
+from cm_bnb_ros.core import _smooth_hessian as _h
 from cm_bnb_ros.core import _smooth_kernels as _k
+from cm_bnb_ros.core._newton import _Run
 from cm_bnb_ros.core.problem import Problem
-from cm_bnb_ros.errors import InputError, SolverError
+from cm_bnb_ros.errors import InputError
 
 __all__ = [
     "SMOOTH_METHODS", "SMOOTH_MODES", "cut_gaussian", "smooth_image", "smooth_objective",
-    "smooth_objective_and_grad", "smooth_objective_grad_hess", "omega_scale", "smooth_ascent",
-    "warm_up",
+    "smooth_objective_and_grad", "smooth_objective_grad_hess", "smooth_group_terms",
+    "omega_scale", "smooth_ascent", "warm_up",
 ]
 
 #: ``"gd"``: the contrast (CMGD); ``"rw"``: the reward (CMRW).
@@ -178,24 +186,42 @@ class _Workspace:
         self.grad = np.zeros(3, np.float64)
         self.hess = np.zeros((3, 3), np.float64)
         self.evaluations = 0
+        #: omega (3,) of the latest evaluation: ``ev`` and ``ok`` hold its warp
+        self.at: np.ndarray | None = None
 
     def value(self, w: np.ndarray) -> float:
         self.evaluations += 1
+        self.at = np.array(w, np.float64)
         return float(_k._value(self.b, self.t, float(w[0]), float(w[1]), float(w[2]),
                                *self.args, self.img, self.ev, self.ok))
 
     def value_grad(self, w: np.ndarray) -> tuple[float, np.ndarray]:
         self.evaluations += 1
+        self.at = np.array(w, np.float64)
         v = _k._value_grad(self.b, self.t, float(w[0]), float(w[1]), float(w[2]),
                            *self.args, self.img, self.ev, self.ok, self.grad)
         return float(v), self.grad.copy()
 
     def full(self, w: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         self.evaluations += 1
-        v = _k._value_grad_hess(self.b, self.t, float(w[0]), float(w[1]), float(w[2]),
+        self.at = np.array(w, np.float64)
+        v = _h._value_grad_hess(self.b, self.t, float(w[0]), float(w[1]), float(w[2]),
                                 *self.args, self.img, self.gimg, self.ev, self.ok, self.grad,
                                 self.hess)
         return float(v), self.grad.copy(), self.hess.copy()
+
+    def groups(self, w: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """The contrast (whatever this workspace's objective), its gradient and Hessian of
+        each interleaved subset ``j::k`` of the events at ``w``: float64 (k,), (k, 3),
+        (k, 3, 3), and whether the latest evaluation's warp was reused (it was at ``w``).
+        Counts as no evaluation; the scratch's warp stays that of ``w``."""
+        warped = self.at is not None and bool(np.array_equal(self.at, w))
+        values, grads, hesses = np.zeros(k), np.zeros((k, 3)), np.zeros((k, 3, 3))
+        _h._group_grad_hess(self.b, self.t, int(k), float(w[0]), float(w[1]), float(w[2]),
+                            *self.args[:5], self.img, self.gimg, self.ev, self.ok, warped,
+                            values, grads, hesses)
+        self.at = np.array(w, np.float64)
+        return values, grads, hesses, warped
 
 
 def cut_gaussian(d: Any, sigma: float = 1.0) -> np.ndarray:
@@ -256,6 +282,35 @@ def smooth_objective_grad_hess(problem: Problem, omega: Any, *, method: str = "g
     return _workspace(problem, sigma, method, mode).full(_check_vec3("omega", omega))
 
 
+def _check_groups(groups: Any, allow_zero: bool = False) -> int:
+    if (isinstance(groups, bool) or not isinstance(groups, (int, np.integer))
+            or not (groups >= 2 or (allow_zero and groups == 0))):
+        raise InputError(f"groups must be an integer >= 2{' (0: none)' if allow_zero else ''}; "
+                         f"got {groups!r}")
+    return int(groups)
+
+
+def smooth_group_terms(problem: Problem, omega: Any, groups: int = 2, *, sigma: float = 1.0
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The contrast (``"gd"``, exact kernel), its exact gradient and its Newton Hessian of
+    each of ``K = groups`` interleaved subsets of the events (subset ``k``: events
+    ``k, k + K, ...``, the contrast of that subset's own image), at ``omega``; the same
+    numbers as :func:`smooth_objective_grad_hess` of each subset as a problem of its own,
+    in one call without copying the events.
+
+    Returns:
+        ``(values, gradients, hessians)``: float64 (K,), (K, 3) and (K, 3, 3).
+
+    Raises:
+        InputError: not a Problem, a non-finite omega, a bad sigma, or ``groups`` not an
+            integer >= 2.
+    """
+    problem = _check_problem(problem)
+    w = _check_vec3("omega", omega)
+    k = _check_groups(groups)
+    return _Workspace(problem, _check_sigma(sigma), False, shared=True).groups(w, k)[:3]
+
+
 # ----------------------------------------------------------------------------- optimiser
 def omega_scale(problem: Problem, sigma: float) -> float:
     """Angular-velocity change (rad/s) that moves the event farthest in time by ~sigma."""
@@ -264,88 +319,6 @@ def omega_scale(problem: Problem, sigma: float) -> float:
     if not (t_max > 0):
         return 1.0
     return sigma / (max(cam.fx, cam.fy) * t_max)
-
-
-def _newton_step(g: np.ndarray, hess: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Saddle-free Newton ascent step ``sum_k v_k (v_k . g) / |lambda_k|`` and the matrix
-    ``V |Lambda| V^T`` of its model; whether the Hessian is negative definite."""
-    lam, vec = np.linalg.eigh(0.5 * (hess + hess.T))
-    mag = np.abs(lam)
-    floor = max(float(mag.max()) * 1e-8, 1e-300)
-    mag = np.maximum(mag, floor)
-    step = vec @ ((vec.T @ g) / mag)
-    return step, (vec * mag) @ vec.T, bool(np.all(lam < 0))
-
-
-class _Run:
-    """State of one trust-region Newton run (see :func:`smooth_ascent`)."""
-
-    def __init__(self, ws: _Workspace, w0: np.ndarray, *, xtol: float, gtol: float,
-                 max_evaluations: int, deadline: float, time_limit: float, radius: float,
-                 reuse: float, h: float, reward: bool) -> None:
-        self.ws, self.xt, self.gt, self.max_ev = ws, xtol, gtol, max_evaluations
-        self.deadline, self.tl, self.radius, self.reuse = deadline, time_limit, radius, reuse
-        self.stop_radius = max(xtol, 1e-12 * h)
-        f, g, hess = ws.full(w0)
-        if not (math.isfinite(f) and np.all(np.isfinite(g)) and np.all(np.isfinite(hess))):
-            raise SolverError(
-                f"the {'reward' if reward else 'contrast'} is not finite at the start omega="
-                f"{w0.tolist()} (the reward's exp(H) overflows for pixels with H > ~709); use "
-                "method='gd', a larger sigma, or fewer events")
-        self.w, self.f, self.g, self.hess, self.f0 = w0.copy(), f, g, hess, f
-        self.iterations, self.n_hess, self.converged, self.message = 0, 1, False, ""
-
-    def run(self) -> "_Run":
-        ws = self.ws
-        since_full = 0.0  # distance moved since the Hessian was evaluated
-        while True:
-            if self.gt > 0 and float(np.max(np.abs(self.g))) <= self.gt:
-                self.converged, self.message = True, f"gradient below gtol={self.gt:g}"
-                return self
-            p, model, concave = _newton_step(self.g, self.hess)
-            pn = float(np.linalg.norm(p))
-            if concave and pn <= self.xt:
-                self.converged, self.message = True, f"Newton step {pn:.3g} rad/s <= xtol"
-                return self
-            if not (pn > 0):
-                self.converged, self.message = True, "zero gradient"
-                return self
-            if ws.evaluations >= self.max_ev:
-                self.message = f"evaluation limit ({self.max_ev}) reached"
-                return self
-            if time.perf_counter() > self.deadline:
-                self.message = f"time limit ({self.tl:g} s) reached"
-                return self
-            d = p * min(1.0, self.radius / pn)
-            dn = float(np.linalg.norm(d))
-            pred = float(self.g @ d - 0.5 * d @ model @ d)
-            chord = concave and since_full + dn <= self.reuse
-            if chord:  # a short step: keep the Hessian, it barely changes there (a chord step)
-                f1, g1 = ws.value_grad(self.w + d)
-                h1 = self.hess
-            else:
-                f1, g1, h1 = ws.full(self.w + d)
-                self.n_hess += 1
-            ok = math.isfinite(f1) and np.all(np.isfinite(g1)) and np.all(np.isfinite(h1))
-            rho = (f1 - self.f) / pred if ok and pred > 0 else -1.0
-            if ok and f1 > self.f and rho > 1e-4:
-                self.w, self.f, self.g, self.hess = self.w + d, f1, g1, h1
-                self.iterations += 1
-                since_full = since_full + dn if chord else 0.0
-                if rho > 0.75 and dn >= 0.99 * self.radius:
-                    self.radius *= 2.0
-                elif rho < 0.25:
-                    self.radius = 0.5 * dn
-                if dn <= self.xt:
-                    self.converged, self.message = True, f"step {dn:.3g} rad/s <= xtol"
-                    return self
-            else:
-                self.radius = 0.25 * dn
-                if self.radius < self.stop_radius:
-                    self.converged = True
-                    self.message = (f"no ascent within {self.radius:.3g} rad/s of the current "
-                                    "point (a numerical local maximum)")
-                    return self
 
 
 def _subsample(problem: Problem, m: int) -> Problem:
@@ -360,7 +333,8 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
                   max_evaluations: int = 60, gtol: float = 0.0, xtol: float = 1e-6,
                   time_limit: float = math.inf, r_max: float | None = None,
                   initial_radius: float | None = None, hessian_reuse: float = 0.02,
-                  presolve_events: int | None = None, mode: str = "exact") -> dict:
+                  presolve_events: int | None = None, mode: str = "exact", groups: int = 0
+                  ) -> dict:
     """Maximise the C1 objective locally from ``start`` (trust-region saddle-free Newton).
 
     Each trial point costs one fused evaluation (with the Hessian, except for chord steps,
@@ -409,6 +383,12 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
         mode: ``"exact"`` (the C1 cut Gaussian) or ``"blurred"`` (the APPROXIMATE objective
             of :mod:`._smooth_blur`: spline splat then blur; cheaper per event, a slightly
             different optimum; sigma > 0.5).
+        groups: ``K >= 2``: also return :func:`smooth_group_terms` (K interleaved subsets,
+            the contrast with the exact kernel at ``sigma``) at the final omega: what
+            :func:`cm_bnb_ros.pipeline.solving.curvature_covariance` needs. The warp of
+            the events there is taken from the run's last evaluation when that was at the
+            final omega (usually: the accepted step that converged, or the clipped point),
+            so the terms cost the per-subset splats and gathers only. 0: none (default).
 
     Returns:
         dict with ``omega`` (float64 (3,), rad/s), ``value`` (the objective there),
@@ -418,11 +398,14 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
         Hessian), ``presolve_evaluations`` (kernel calls on the presolve's subsample, 0
         without one; each costs about ``m / N`` of a full one), ``iterations`` (accepted
         steps), ``converged`` (bool), ``message``, ``clipped`` (bool), ``objective``
-        (``"contrast"``/``"reward"``), ``mode``, ``sigma`` and ``seconds``.
+        (``"contrast"``/``"reward"``), ``mode``, ``sigma``, ``seconds`` (all of it, the
+        groups' terms included), and ``group_values``, ``group_gradients``,
+        ``group_hessians`` (float64 (K,), (K, 3), (K, 3, 3); None without ``groups``) with
+        ``group_warp_reused`` (whether the last evaluation's warp served them).
 
     Raises:
         InputError: a bad problem, start, method, mode, sigma, max_evaluations, gtol, xtol,
-            time_limit, r_max, initial_radius, hessian_reuse or presolve_events.
+            time_limit, r_max, initial_radius, hessian_reuse, presolve_events or groups.
         SolverError: the objective is not finite at the start (the reward's exp(H)
             overflowing).
     """
@@ -438,6 +421,7 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
     tl = _check_positive("time_limit", time_limit, allow_inf=True, unit=" (seconds)")
     rm = None if r_max is None else _check_positive("r_max", r_max, unit=" (rad/s)")
     hr = _check_positive("hessian_reuse", hessian_reuse, allow_zero=True)
+    n_groups = _check_groups(groups, allow_zero=True)
     if presolve_events is None:
         m = 2000 if start is None else 0
     elif (isinstance(presolve_events, bool) or not isinstance(presolve_events, (int, np.integer))
@@ -468,6 +452,10 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
             w = w * (rm / nrm)
             clipped = True
             f, g = ws.value_grad(w)
+    terms, reused = (None, None, None), False
+    if n_groups:
+        gws = ws if isinstance(ws, _Workspace) else _Workspace(problem, s, False, shared=True)
+        *terms, reused = gws.groups(w, n_groups)
     return {
         "omega": w, "value": float(f), "gradient": np.asarray(g, np.float64),
         "gradient_norm": float(np.linalg.norm(g)), "start": w0,
@@ -476,7 +464,8 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
         "presolve_evaluations": int(n_pre), "iterations": int(r.iterations),
         "converged": bool(r.converged), "message": r.message, "clipped": clipped,
         "objective": "reward" if reward else "contrast", "mode": mode, "sigma": s,
-        "seconds": time.perf_counter() - t_start,
+        "group_values": terms[0], "group_gradients": terms[1], "group_hessians": terms[2],
+        "group_warp_reused": bool(reused), "seconds": time.perf_counter() - t_start,
     }
 
 
@@ -495,3 +484,5 @@ def warm_up(modes: tuple[str, ...] = SMOOTH_MODES) -> None:
             ws.value(w)
             ws.value_grad(w)
             ws.full(w)
+            if isinstance(ws, _Workspace):
+                ws.groups(w, 2)

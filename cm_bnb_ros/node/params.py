@@ -26,7 +26,7 @@ from typing import Any
 
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.errors import ConfigError, InputError
-from cm_bnb_ros.pipeline.pool import DROP_POLICIES, PoolConfig
+from cm_bnb_ros.pipeline.pool import AUTO_GLOBAL_WORKERS, DROP_POLICIES, PoolConfig
 from cm_bnb_ros.pipeline.solving import METHODS, SolveSettings
 
 __all__ = ["INPUT_TYPES", "GLOBAL_METHODS", "ParamSpec", "PARAMETERS", "SETTING_PARAMETERS", "NodeConfig",
@@ -162,7 +162,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     # pool
     ParamSpec("pool_size", 1, "solver worker processes", lo=1, hi=256),
     ParamSpec("numba_threads", 1,
-              "numba threads per worker; pool_size * numba_threads must not exceed the cores",
+              "numba threads per worker; (pool_size + global_workers) * numba_threads must not "
+              "exceed the cores",
               lo=1, hi=256),
     ParamSpec("max_in_flight", 16,
               "windows queued or being solved at most; beyond that drop_policy applies",
@@ -180,9 +181,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("global_time_limit_s", 0.03,
               "time limit of one global search, seconds (it stops with the best estimate and "
               "its certified gap)", lo=1e-3, hi=3600.0),
-    ParamSpec("global_workers", 1,
+    ParamSpec("global_workers", AUTO_GLOBAL_WORKERS,
               "global-search worker processes (run at a low priority, on what the first "
-              "solves leave idle); 0: no global search", lo=0, hi=256),
+              "solves leave idle); 0: no global search; -1: auto, the cores left after the "
+              "first solves (cores // numba_threads - pool_size, at least 0: 1 with pool_size "
+              "1 on two cores, none on one); an explicit number counts against the cores",
+              lo=AUTO_GLOBAL_WORKERS, hi=256),
     ParamSpec("deadline_s", 0.1,
               "a window's estimate is published as soon as its work is done, or at the latest "
               "this many seconds after the window was complete (node clock) with the best "
@@ -211,8 +215,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               lo=0.01, hi=3600.0),
     ParamSpec("scheduler_address", "",
               "a Dask scheduler (e.g. tcp://10.0.0.5:8786) to solve the first solves on its "
-              "cluster instead of the embedded pool; the global search and the covariance "
-              "then stay off; empty: the embedded spawn pool"),
+              "cluster instead of the embedded pool (with their covariances); the global "
+              "search then stays off; empty: the embedded spawn pool"),
     ParamSpec("shutdown_timeout_s", 1.0,
               "on SIGINT/SIGTERM (packets are no longer taken): seconds to finish the windows "
               "in flight and their global searches before they are reported", lo=0.0, hi=3600.0),
@@ -231,8 +235,8 @@ class NodeConfig:
     (``pool_size``, ``numba_threads``, ``max_in_flight``, ``drop_policy``,
     ``global_workers``), ``global_search`` the global
     search's settings (``global_method``, ``global_time_limit_s``, the rest as ``solver``;
-    None: no global search: ``global_method`` none, no ``global_workers``, or a Dask
-    ``scheduler_address``).
+    None: no global search: ``global_method`` none, no ``global_workers`` (0, or -1 with no
+    core left for one), or a Dask ``scheduler_address``).
     """
 
     input_type: str
@@ -324,8 +328,8 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
 
     Args:
         values: parameter name -> value; unknown names raise.
-        cores: the cores ``pool_size * numba_threads`` may use (``PoolConfig.cores``);
-            None: this process's affinity.
+        cores: the cores ``pool_size * numba_threads`` may use (``PoolConfig.cores``; also
+            what ``global_workers`` -1 is resolved against); None: this process's affinity.
 
     Raises:
         ConfigError: an unknown name, a wrong type, a value out of range, or an
@@ -373,11 +377,13 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
                           f"'{v['method']}' (that first solve is the global search already); "
                           f"got '{glob}'")
     dask = bool(v["scheduler_address"].strip())
-    searching = glob != "none" and v["global_workers"] > 0 and not dask
+    # global_workers -1 (auto) is resolved by PoolConfig against the cores (0 on one core
+    # with pool_size 1): whether there is a global search is read from the resolved count
     pool = _settings(PoolConfig, pool_size=v["pool_size"], numba_threads=v["numba_threads"],
                      max_in_flight=v["max_in_flight"], drop_policy=v["drop_policy"],
                      warm_start=True, cores=cores,
-                     global_workers=v["global_workers"] if searching else 0)
+                     global_workers=0 if glob == "none" or dask else v["global_workers"])
+    searching = pool.global_workers > 0
     solver = _settings(SolveSettings, method=v["method"], r_max=v["r_max"], tol=v["tol"],
                        rel_tol=v["rel_tol"], time_limit_s=v["time_limit_s"], t_ref=v["t_ref"],
                        min_events=_MIN_EVENTS, make_image=v["publish_image"],

@@ -5,9 +5,9 @@ path in the real-time configuration); then, as far as the pool has capacity, a g
 search (anytime BnB seeded with the first estimate) may run on it. :class:`WindowBook`
 keeps the windows between the two and decides, on each :meth:`WindowBook.ready` call:
 
-* a window gets a global search only if its deadline leaves the time a search takes (a
-  running mean of the latest searches' wall times), so that searches rarely hold a
-  window to its deadline;
+* a window gets a global search only if its deadline leaves the time a search takes
+  (:attr:`WindowBook.search_wall_s`, below), so that a search does not hold its window
+  to the deadline;
 * a window is published, in window order, as soon as its work is complete -- its first
   solve is back and no global search is pending for it -- or else once its deadline
   (``deadline_s`` after the node received the event that completed it, on the node's
@@ -24,20 +24,40 @@ keeps the windows between the two and decides, on each :meth:`WindowBook.ready` 
 The certified gap of a published estimate comes from the search's upper bound, valid over
 the whole ball: ``gap = upper_bound - objective(published omega)``; it is certified when
 ``gap <= max(tol, rel_tol * objective)`` (the settings' tolerances).
+
+The time a search takes: the branch-and-bound stops within one child bound of its time
+limit (:func:`~cm_bnb_ros.core.bnb.solve_bnb` reads the clock before each bound), so a
+search that runs to its limit takes ``search_limit_s`` plus a small *overrun*: that last
+bound, the problem's set-up and the final contrasts in the worker, the transfers to and
+from it, and up to one poll of the node. The overrun depends on the machine's load (the
+worker is a low-priority process on shared cores), not on the window, so the book
+measures it: a search's overrun is its wall time (start to the poll that took its result)
+less the solver's own time capped at the limit (``min(result.seconds, limit)``: a search
+that ended early, certified or out of boxes, shows the rest of its overrun all the same),
+and the expected time is the limit plus the largest overrun of the latest
+:data:`OVERRUNS_KEPT` searches that did not fail. The largest rather than a mean: a search
+started with too little time holds its window until the deadline, while one search too
+few costs only a certificate; and with the limit honoured the overruns are small and
+alike, so the largest is not far above the typical one. (Before the search honoured its
+limit inside an expansion, a 30 ms search overran by 40-60 ms, and the book kept a
+running mean of the wall times instead; that is no longer needed.)
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.solving import SolveDetails
 
-__all__ = ["Certificate", "Publication", "WindowBook"]
+__all__ = ["Certificate", "Publication", "WindowBook", "OVERRUNS_KEPT"]
 
-_EMA = 0.3  # weight of the latest search in the expected search time
+#: The latest searches whose overrun (wall time past the limit) the expected search time
+#: takes the largest of.
+OVERRUNS_KEPT = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,21 +127,35 @@ class WindowBook:
         deadline_s: seconds after completion by which a window is published (0: none,
             every window waits for all its work).
         tol, rel_tol: the search's tolerances (what "certified" means).
-        search_wall_s: the wall time a search is expected to take at first, s.
+        search_wall_s: the wall time a search is expected to take until one has been
+            measured, s; None: ``search_limit_s``.
+        search_limit_s: the searches' time limit, s (>= 0; see the module docstring).
     """
 
     def __init__(self, deadline_s: float, tol: float, rel_tol: float,
-                 search_wall_s: float = 0.0) -> None:
+                 search_wall_s: float | None = None, *, search_limit_s: float = 0.0) -> None:
         self.deadline_s = float(deadline_s)
         self.tol, self.rel_tol = float(tol), float(rel_tol)
-        #: the wall time a search is expected to take, s: a running mean of the latest
-        #: searches' (a search that took more than twice it sets it)
-        self.search_wall_s = float(search_wall_s)
+        self.search_limit_s = float(search_limit_s)
+        if not (self.search_limit_s >= 0 and math.isfinite(self.search_limit_s)):
+            raise ValueError(f"search_limit_s must be finite and >= 0 s; got {search_limit_s!r}")
+        self._initial_wall_s = (self.search_limit_s if search_wall_s is None
+                                else float(search_wall_s))
+        self._overruns: deque[float] = deque(maxlen=OVERRUNS_KEPT)
         self._entries: dict[int, _Entry] = {}
         self._certificates: list[Certificate] = []
 
     def __len__(self) -> int:
         return len(self._entries)
+
+    @property
+    def search_wall_s(self) -> float:
+        """The wall time a search is expected to take, s: ``search_limit_s`` plus the
+        largest overrun of the latest :data:`OVERRUNS_KEPT` searches (the initial
+        ``search_wall_s`` until one has been measured)."""
+        if not self._overruns:
+            return self._initial_wall_s
+        return self.search_limit_s + max(self._overruns)
 
     @property
     def waiting(self) -> int:
@@ -172,16 +206,15 @@ class WindowBook:
 
     def search_done(self, result: WindowResult, details: SolveDetails, now: float) -> None:
         """A global search ended (``result`` failed: the window keeps its first estimate);
-        its wall time updates :attr:`search_wall_s`."""
+        unless it failed, its overrun (the wall time since its start less
+        ``min(result.seconds, search_limit_s)``, see the module docstring) updates
+        :attr:`search_wall_s`."""
         e = self._entries.get(result.index)
         if e is None:
             return
-        if math.isfinite(e.search_at):
-            took = now - e.search_at
-            if took > 2 * self.search_wall_s:
-                self.search_wall_s = took  # slower than expected: believe it at once
-            else:
-                self.search_wall_s += _EMA * (took - self.search_wall_s)
+        if math.isfinite(e.search_at) and result.ok:
+            own = min(float(result.seconds), self.search_limit_s)
+            self._overruns.append(max(0.0, now - e.search_at - own))
         e.search, e.found, e.found_details = "done", result, details
         if e.published is not None:
             self._finalise(result.index)

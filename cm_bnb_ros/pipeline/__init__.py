@@ -12,7 +12,8 @@ Modules:
   :class:`~cm_bnb_ros.core.result.WindowResult`) and ``warm_up``.
 * :mod:`cm_bnb_ros.pipeline.pool` -- THE worker pool (``PoolConfig``, ``SolverPool``,
   ``available_cores``) used by the node and ``cm-bnb estimate``; its worker process is
-  in ``_worker``.
+  in ``_worker``, and the in-order release, drop policy and bookkeeping both backends
+  share in ``_ordering`` (``OrderedPool``).
 * :mod:`cm_bnb_ros.pipeline.dask_pool` -- the same pool on a Dask distributed cluster
   (``DaskPool``) and ``make_pool``, which picks the backend by ``scheduler_address``; its
   worker-side plugin and task are in ``_dask_worker``.

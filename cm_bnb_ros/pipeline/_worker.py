@@ -3,7 +3,8 @@ worker process and the pool's handle of one (private to :mod:`cm_bnb_ros.pipelin
 
 * :class:`PoolConfig` (re-exported by :mod:`cm_bnb_ros.pipeline.pool`) -- how many
   workers run, with how many threads, against the available cores
-  (:func:`available_cores`), and the pool's queue limits.
+  (:func:`available_cores`; ``global_workers`` :data:`AUTO_GLOBAL_WORKERS` takes the
+  cores the first solves leave), and the pool's queue limits.
 * :func:`worker_main` -- what a spawned worker runs: its priority (global-search workers
   run at a lower one), numba threads, warm-up, ``ready``, then ``(job, init, init_index,
   chain)`` messages in, ``("result", WindowResult, SolveDetails)`` messages out. With
@@ -32,7 +33,7 @@ from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings, solve_windo
 
 __all__ = ["Worker", "release", "spawn", "stop_all", "exit_reason", "worker_main",
            "SOLVE", "GLOBAL", "GLOBAL_NICE", "DROP_POLICIES", "PoolConfig",
-           "available_cores"]
+           "AUTO_GLOBAL_WORKERS", "available_cores"]
 
 #: Worker roles: the first solve of every window, in order; the global search.
 SOLVE, GLOBAL = "solve", "global"
@@ -42,6 +43,9 @@ GLOBAL_NICE = 19
 
 #: Values of :attr:`PoolConfig.drop_policy`.
 DROP_POLICIES = ("drop_oldest", "block")
+#: :attr:`PoolConfig.global_workers` "auto": as many global-search workers as the cores
+#: left after the first solves hold, ``max(0, cores // numba_threads - pool_size)``.
+AUTO_GLOBAL_WORKERS = -1
 
 
 def available_cores() -> int:
@@ -68,7 +72,12 @@ class PoolConfig:
             False: every window starts from zero.
         cores: the cores to check the workers against; None: :func:`available_cores` (a
             front end may say how many it was given).
-        global_workers: worker processes of the global search (an integer >= 0; 0: none).
+        global_workers: worker processes of the global search (an integer >= 0; 0: none),
+            or :data:`AUTO_GLOBAL_WORKERS` (-1): the cores the first solves leave,
+            ``max(0, cores // numba_threads - pool_size)`` -- 1 with ``pool_size`` 1 on two
+            cores, 0 (no global search) on one. Resolved here, once: the attribute holds
+            the number of workers, never -1. An explicit number is checked against the
+            cores like ``pool_size``.
 
     Raises:
         ConfigError: the first bad value, ``key`` its field name (the cores check:
@@ -87,8 +96,9 @@ class PoolConfig:
         for key in ("pool_size", "numba_threads", "max_in_flight"):
             object.__setattr__(self, key, self.check_count(key, getattr(self, key)))
         g = self.global_workers
-        if isinstance(g, bool) or not isinstance(g, int) or g < 0:
-            raise ConfigError(f"must be an integer >= 0; got {g!r}", key="global_workers")
+        if isinstance(g, bool) or not isinstance(g, int) or g < AUTO_GLOBAL_WORKERS:
+            raise ConfigError(f"must be an integer >= 0, or {AUTO_GLOBAL_WORKERS} (auto: the "
+                              f"cores the first solves leave); got {g!r}", key="global_workers")
         if self.drop_policy not in DROP_POLICIES:
             raise ConfigError(f"must be one of {', '.join(DROP_POLICIES)}; "
                               f"got {self.drop_policy!r}", key="drop_policy")
@@ -96,6 +106,9 @@ class PoolConfig:
             raise ConfigError(f"must be true or false; got {self.warm_start!r}", key="warm_start")
         cores = available_cores() if self.cores is None else int(self.cores)
         n, k = self.pool_size, self.numba_threads
+        if g == AUTO_GLOBAL_WORKERS:
+            g = max(0, cores // k - n)
+            object.__setattr__(self, "global_workers", g)
         if (n + g) * k > cores:
             what = (f"pool_size * numba_threads = {n} * {k}" if not g else
                     f"(pool_size + global_workers) * numba_threads = ({n} + {g}) * {k}")

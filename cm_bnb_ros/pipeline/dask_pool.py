@@ -35,7 +35,9 @@ How it works:
   keyed ``scheduler_address``; no worker within the start timeout, or workers that cannot
   set the solver up, a :class:`~cm_bnb_ros.errors.SolverError`.
 
-``distributed`` is imported only when a :class:`DaskPool` starts.
+The queue, the drop policy and the in-order release are those of ``SolverPool``
+(``_ordering.OrderedPool``, their base class). ``distributed`` is imported only when a
+:class:`DaskPool` starts.
 """
 
 from __future__ import annotations
@@ -44,16 +46,16 @@ import math
 import queue
 import time
 import uuid
-from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
-from cm_bnb_ros.core.result import Status, WindowResult
+from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.errors import ConfigError, SolverError
+from cm_bnb_ros.pipeline._ordering import OrderedPool
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.pool import PoolConfig, PoolStats, SolverPool
-from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings
+from cm_bnb_ros.pipeline.pool import PoolConfig, SolverPool
+from cm_bnb_ros.pipeline.solving import SolveSettings
 
 __all__ = ["DaskPool", "make_pool"]
 
@@ -85,7 +87,7 @@ def make_pool(settings: SolveSettings, config: PoolConfig, *, scheduler_address:
                     connect_timeout=connect_timeout, in_flight_per_thread=in_flight_per_thread)
 
 
-class DaskPool:
+class DaskPool(OrderedPool):
     """Solve windows on a Dask cluster, in order, with bounded backlog (see module doc).
 
     Args:
@@ -106,17 +108,15 @@ class DaskPool:
         ConfigError: a bad argument (``key`` its name).
     """
 
+    _RUNNING = "are on the cluster"
+
     def __init__(self, settings: SolveSettings, config: PoolConfig, *, scheduler_address: str,
                  camera: Any = None, warm_up: bool = True,
                  on_drop: Callable[[WindowJob, str], None] | None = None,
                  on_event: Callable[[str], None] | None = None, connect_timeout: float = 10.0,
                  in_flight_per_thread: int | None = None) -> None:
-        if not isinstance(settings, SolveSettings):
-            raise ConfigError(f"must be SolveSettings, got {type(settings).__name__}",
-                              key="settings")
-        if not isinstance(config, PoolConfig):
-            raise ConfigError(f"must be PoolConfig, got {type(config).__name__}", key="config")
-        if getattr(config, "global_workers", 0):
+        super().__init__(settings, config, on_drop=on_drop, on_event=on_event)
+        if config.global_workers:
             raise ConfigError(f"must be 0 with a Dask scheduler (the Dask backend runs no global "
                               f"search); got {config.global_workers}", key="global_workers")
         if not isinstance(scheduler_address, str) or not scheduler_address.strip():
@@ -128,31 +128,18 @@ class DaskPool:
         if in_flight_per_thread is not None:
             in_flight_per_thread = PoolConfig.check_count("in_flight_per_thread",
                                                           in_flight_per_thread)
-        self.settings = settings
-        self.config = config
         self.address = scheduler_address.strip()
         self.camera = camera
         self.warm = warm_up
-        self.on_drop = on_drop
-        self.on_event = on_event
         self.connect_timeout = float(connect_timeout)
         self.in_flight_per_thread = in_flight_per_thread
-        self.stats = PoolStats()
         self._name = f"cm-bnb-solver-{uuid.uuid4().hex[:12]}"
         self._client: Any = None
-        self._pending: deque[WindowJob] = deque()
         self._running: dict[Any, tuple[WindowJob, tuple | None]] = {}  # future -> (job, init)
         self._finished: queue.SimpleQueue = queue.SimpleQueue()  # futures done (any thread)
-        self._order: deque[int] = deque()
-        self._done: dict[int, WindowResult] = {}
-        self._details: dict[int, SolveDetails] = {}
-        self._last_omega: tuple | None = None
-        self._last_index = -1
         self._threads = 0
         self._workers: set[str] = set()
         self._info_at = -math.inf
-        self._closed = False
-        self._started = False
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, timeout: float = 300.0) -> None:
@@ -189,43 +176,9 @@ class DaskPool:
         """The cluster's worker addresses, as last seen."""
         return sorted(self._workers)
 
-    @property
-    def in_flight(self) -> int:
-        """Windows waiting here or handed to the cluster."""
-        return len(self._pending) + len(self._running)
-
-    @property
-    def queued(self) -> int:
-        """Windows waiting here for a free worker thread."""
-        return len(self._pending)
-
-    @property
-    def waiting_results(self) -> int:
-        """Results held back until an earlier window finishes."""
-        return len(self._done)
-
-    @property
-    def searching(self) -> list[int]:
-        """Windows in a global search now: none (the Dask backend runs none)."""
-        return []
-
-    @property
-    def can_search(self) -> bool:
-        """Whether :meth:`search` would start one: never."""
-        return False
-
-    def search(self, job: WindowJob, init: Any) -> bool:
-        """Decline the global search of ``job`` (returns False: the Dask backend runs none)."""
-        return False
-
-    def take_searched(self) -> list:
-        """The global searches finished: none."""
-        return []
-
-    def take_details(self, index: int) -> SolveDetails:
-        """The :class:`~cm_bnb_ros.pipeline.solving.SolveDetails` of window ``index``'s
-        released result (once; empty details if there are none)."""
-        return self._details.pop(index, None) or SolveDetails()
+    def _handed_out(self) -> int:
+        """Windows handed to the cluster and not taken back yet."""
+        return len(self._running)
 
     @property
     def max_in_flight(self) -> int:
@@ -261,80 +214,9 @@ class DaskPool:
         except Exception:  # noqa: BLE001 - idem
             pass
 
-    def __enter__(self) -> DaskPool:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # -------------------------------------------------------------------- jobs
-    def submit(self, job: WindowJob, *, stop: Callable[[], bool] | None = None
-               ) -> list[WindowResult]:
-        """Queue ``job``; returns the results that became ready meanwhile (in order).
-
-        With ``drop_policy="block"`` this waits until fewer than :attr:`max_in_flight`
-        windows are in flight (``stop()`` returning True abandons the wait and drops
-        ``job``).
-        """
-        if self._closed:
-            raise SolverError("the pool is closed")
-        if not self._started:
-            self.start()
-        out: list[WindowResult] = []
-        self.stats.submitted += 1
-        if self.in_flight >= self.max_in_flight:
-            limit = self.max_in_flight
-            if self.config.drop_policy == "block":
-                while self.in_flight >= self.max_in_flight:
-                    if stop is not None and stop():
-                        self._drop(job, "shutting down while waiting for a free slot")
-                        return out + self._release()
-                    self._collect(0.05)
-                    out.extend(self._release())
-            elif self._pending:
-                old = self._pending.popleft()
-                self._order.remove(old.index)
-                self._drop(old, f"the pool is behind ({limit} windows in flight); "
-                                f"dropped the oldest waiting window for window {job.index}")
-            else:
-                self._drop(job, f"the pool is behind (all {limit} windows in flight are on "
-                                "the cluster)")
-                return out + self._release()
-        self._pending.append(job)
-        self._order.append(job.index)
-        self._dispatch()
-        self._collect(0.0)
-        out.extend(self._release())
-        return out
-
-    def poll(self, timeout: float = 0.0) -> list[WindowResult]:
-        """Results ready now (waiting up to ``timeout`` s for one)."""
-        if self._closed or not self._started:
-            return []
-        self._collect(timeout)
-        return self._release()
-
-    def drain(self, timeout: float) -> list[WindowResult]:
-        """Wait up to ``timeout`` s for every window in flight; return all remaining results.
-
-        Windows not finished by then are returned as failed (``error`` says so) and their
-        tasks cancelled.
-        """
-        out: list[WindowResult] = []
-        if self._closed or not self._started:
-            return out
-        deadline = time.monotonic() + timeout
-        while self.in_flight:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                break
-            self._collect(min(left, 0.1))
-            out.extend(self._release())
-        for job in list(self._pending):
-            self._done[job.index] = self._failed(job, "not solved: the pool was shut down")
-            self.stats.failed += 1
-        self._pending.clear()
+    # ------------------------------------------------------------------ internals
+    def _abandon(self, timeout: float) -> None:
+        """Fail the windows still on the cluster and cancel their tasks."""
         late = list(self._running.items())
         self._running.clear()
         for _fut, (job, init) in late:
@@ -346,21 +228,6 @@ class DaskPool:
                 self._client.cancel([f for f, _ in late])
             except Exception:  # noqa: BLE001 - best effort
                 pass
-        out.extend(self._release())
-        return out
-
-    # ------------------------------------------------------------------ internals
-    def _failed(self, job: WindowJob, reason: str, *, init: tuple | None = None) -> WindowResult:
-        return job.unsolved(self.settings.method, Status.ERROR, reason, init=init)
-
-    def _drop(self, job: WindowJob, reason: str) -> None:
-        self.stats.dropped += 1
-        if self.on_drop is not None:
-            self.on_drop(job, reason)
-
-    def _event(self, text: str) -> None:
-        if self.on_event is not None:
-            self.on_event(text)
 
     def _refresh(self, force: bool = False) -> None:
         """Re-read the cluster's workers (at most every ``_INFO_PERIOD_S``)."""
@@ -443,20 +310,4 @@ class DaskPool:
             res = self._failed(job, "the Dask task returned something else", init=init)
         if job.received_at:
             res = replace(res, latency_s=time.monotonic() - job.received_at)
-        if res.ok:
-            self.stats.solved += 1
-            if res.index > self._last_index:
-                self._last_omega = tuple(float(v) for v in res.omega)
-                self._last_index = res.index
-        else:
-            self.stats.failed += 1
-            self.stats.skipped += int(res.status == Status.SKIPPED)
-        self._done[res.index] = res
-        if details is not None:
-            self._details[res.index] = details
-
-    def _release(self) -> list[WindowResult]:
-        out = []
-        while self._order and self._order[0] in self._done:
-            out.append(self._done.pop(self._order.popleft()))
-        return out
+        self._record(res, details)

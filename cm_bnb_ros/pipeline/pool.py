@@ -44,32 +44,37 @@ How it behaves:
 * A window with fewer than ``settings.min_events`` events is a ``skipped`` result; a
   solver exception is an ``error`` result (reason in ``error``) and the worker keeps
   going. A worker that dies is replaced; the window it was solving is an ``error`` result.
-* :meth:`SolverPool.close` stops the workers (asks, then terminates, then kills) and joins
+* :meth:`SolverPool.drain` waits for the windows in flight and the global searches; what
+  is not finished in its time is reported failed (the global searches through
+  :meth:`take_searched`) and the workers running it are stopped, not replaced.
+  :meth:`SolverPool.close` stops the workers (asks, then terminates, then kills) and joins
   them: no zombies are left.
 
-The pool is driven by the caller's thread (``submit`` / ``poll`` / ``drain``); it starts
-no threads of its own.
+The queue, the drop policy and the in-order release are shared with the Dask backend
+(``_ordering.OrderedPool``, the base class). The pool is driven by the caller's thread
+(``submit`` / ``poll`` / ``drain``); it starts no threads of its own.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from multiprocessing.connection import wait
 from typing import Any
 
-from cm_bnb_ros.core.result import Status, WindowResult
+from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.errors import ConfigError, SolverError
-from cm_bnb_ros.pipeline._worker import (DROP_POLICIES, GLOBAL, SOLVE, PoolConfig, Worker,
-                                         available_cores, exit_reason, release, spawn,
-                                         stop_all)
+from cm_bnb_ros.pipeline._ordering import OrderedPool, PoolStats
+from cm_bnb_ros.pipeline._worker import (AUTO_GLOBAL_WORKERS, DROP_POLICIES, GLOBAL, SOLVE,
+                                         PoolConfig, Worker, available_cores, exit_reason,
+                                         release, spawn, stop_all)
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings
 
-__all__ = ["DROP_POLICIES", "PoolConfig", "PoolStats", "SolverPool", "available_cores"]
+__all__ = ["AUTO_GLOBAL_WORKERS", "DROP_POLICIES", "PoolConfig", "PoolStats", "SolverPool",
+           "available_cores"]
 
 # A worker that dies before it is ready this many times in a row means the pool is broken.
 _MAX_START_FAILURES = 3
@@ -78,22 +83,7 @@ _MAX_START_FAILURES = 3
 _PREFETCH = 2
 
 
-@dataclass
-class PoolStats:
-    """Counters of a :class:`SolverPool` (windows; plus worker restarts). ``failed``
-    counts every window without an estimate (errors and skipped ones), ``skipped`` the
-    latter; ``searched`` the global searches handed out."""
-
-    submitted: int = 0
-    dropped: int = 0
-    solved: int = 0
-    failed: int = 0
-    skipped: int = 0
-    restarts: int = 0
-    searched: int = 0
-
-
-class SolverPool:
+class SolverPool(OrderedPool):
     """Solve windows in worker processes, in order, with bounded backlog (see module doc).
 
     Args:
@@ -116,34 +106,17 @@ class SolverPool:
                  warm_up: bool = True, on_drop: Callable[[WindowJob, str], None] | None = None,
                  on_event: Callable[[str], None] | None = None,
                  global_settings: SolveSettings | None = None) -> None:
-        if not isinstance(settings, SolveSettings):
-            raise ConfigError(f"must be SolveSettings, got {type(settings).__name__}",
-                              key="settings")
-        if not isinstance(config, PoolConfig):
-            raise ConfigError(f"must be PoolConfig, got {type(config).__name__}", key="config")
+        super().__init__(settings, config, on_drop=on_drop, on_event=on_event)
         if config.global_workers and not isinstance(global_settings, SolveSettings):
             raise ConfigError("must be SolveSettings when global_workers > 0",
                               key="global_settings")
-        self.settings = settings
         self.global_settings = global_settings
-        self.config = config
         self.camera = camera
         self.warm = warm_up
-        self.on_drop = on_drop
-        self.on_event = on_event
-        self.stats = PoolStats()
         self._ctx = mp.get_context("spawn")
         self._workers: list[Worker] = []
-        self._pending: deque[WindowJob] = deque()
-        self._order: deque[int] = deque()  # indices awaiting release, in submission order
-        self._done: dict[int, WindowResult] = {}
-        self._details: dict[int, SolveDetails] = {}
         self._searched: list[tuple[WindowResult, SolveDetails]] = []
-        self._last_omega: tuple | None = None
-        self._last_index = -1  # window index of _last_omega
         self._start_failures = 0
-        self._closed = False
-        self._started = False
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, timeout: float = 300.0) -> None:
@@ -176,20 +149,9 @@ class SolverPool:
         """Process ids of the current workers (first solves, then global searches)."""
         return [w.proc.pid for w in self._workers if w.proc.pid is not None]
 
-    @property
-    def in_flight(self) -> int:
-        """Windows queued or being solved (first solves)."""
-        return len(self._pending) + sum(len(w.tasks) for w in self._workers if w.role == SOLVE)
-
-    @property
-    def queued(self) -> int:
-        """Windows waiting for a worker."""
-        return len(self._pending)
-
-    @property
-    def waiting_results(self) -> int:
-        """Results held back until an earlier window finishes."""
-        return len(self._done)
+    def _handed_out(self) -> int:
+        """First solves sent to a worker and not answered yet."""
+        return sum(len(w.tasks) for w in self._workers if w.role == SOLVE)
 
     @property
     def searching(self) -> list[int]:
@@ -215,52 +177,7 @@ class SolverPool:
         self._workers.clear()
         self._pending.clear()
 
-    def __enter__(self) -> SolverPool:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     # -------------------------------------------------------------------- jobs
-    def submit(self, job: WindowJob, *, stop: Callable[[], bool] | None = None
-               ) -> list[WindowResult]:
-        """Queue ``job``; returns the results that became ready meanwhile (in order).
-
-        With ``drop_policy="block"`` this waits until fewer than ``max_in_flight`` windows
-        are in flight (``stop()`` returning True abandons the wait and drops ``job``).
-        """
-        if self._closed:
-            raise SolverError("the pool is closed")
-        if not self._started:
-            self.start()
-        out: list[WindowResult] = []
-        self.stats.submitted += 1
-        limit = self.config.max_in_flight
-        if self.in_flight >= limit:
-            if self.config.drop_policy == "block":
-                while self.in_flight >= limit:
-                    if stop is not None and stop():
-                        self._drop(job, "shutting down while waiting for a free slot")
-                        return out + self._release()
-                    self._collect(0.05)
-                    out.extend(self._release())
-            elif self._pending:
-                old = self._pending.popleft()
-                self._order.remove(old.index)
-                self._drop(old, f"the pool is behind ({limit} windows in flight); "
-                                f"dropped the oldest waiting window for window {job.index}")
-            else:
-                self._drop(job, f"the pool is behind (all {limit} windows in "
-                                "flight are being solved)")
-                return out + self._release()
-        self._pending.append(job)
-        self._order.append(job.index)
-        self._dispatch()
-        self._collect(0.0)
-        out.extend(self._release())
-        return out
-
     def search(self, job: WindowJob, init: Any) -> bool:
         """Start the global search of ``job`` with ``init`` ((3,) rad/s, its first
         estimate) as the initial incumbent, if :attr:`can_search`; returns whether it did.
@@ -285,40 +202,10 @@ class SolverPool:
         out, self._searched = self._searched, []
         return out
 
-    def take_details(self, index: int) -> SolveDetails:
-        """The :class:`SolveDetails` of window ``index``'s released result (once; empty
-        details if there are none)."""
-        return self._details.pop(index, None) or SolveDetails()
-
-    def poll(self, timeout: float = 0.0) -> list[WindowResult]:
-        """Results ready now (waiting up to ``timeout`` s for something to happen)."""
-        if self._closed or not self._started:
-            return []
-        self._collect(timeout)
-        return self._release()
-
-    def drain(self, timeout: float) -> list[WindowResult]:
-        """Wait up to ``timeout`` s for every window in flight (and every global search);
-        return all remaining results.
-
-        Windows not finished by then are returned as failed (``error`` says so), global
-        searches not finished are reported failed through :meth:`take_searched`, and the
-        workers running them are stopped (not replaced: drain is for shutting down).
-        """
-        out: list[WindowResult] = []
-        if self._closed or not self._started:
-            return out
-        deadline = time.monotonic() + timeout
-        while self.in_flight or self.searching:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                break
-            self._collect(min(left, 0.1))
-            out.extend(self._release())
-        for job in list(self._pending):
-            self._done[job.index] = self._failed(job, "not solved: the pool was shut down")
-            self.stats.failed += 1
-        self._pending.clear()
+    # ------------------------------------------------------------------ internals
+    def _abandon(self, timeout: float) -> None:
+        """Fail what the workers still hold (first solves in order, global searches through
+        :meth:`take_searched`) and stop those workers without replacing them."""
         for w in list(self._workers):
             if w.tasks:
                 for job, init in w.tasks:
@@ -331,19 +218,6 @@ class SolverPool:
                         self.stats.failed += 1
                 w.tasks.clear()
                 self._retire(w, replace_it=False)
-        out.extend(self._release())
-        return out
-
-    # ------------------------------------------------------------------ internals
-    def _failed(self, job: WindowJob, reason: str, *, pid: int = 0,
-                init: tuple | None = None) -> WindowResult:
-        return job.unsolved(self.settings.method, Status.ERROR, reason, init=init,
-                            worker_pid=pid)
-
-    def _drop(self, job: WindowJob, reason: str) -> None:
-        self.stats.dropped += 1
-        if self.on_drop is not None:
-            self.on_drop(job, reason)
 
     def _dispatch(self) -> None:
         """Hand waiting jobs to the first-solve workers: idle ones first, then one more to
@@ -411,21 +285,8 @@ class SolverPool:
                 res = replace(res, latency_s=time.monotonic() - job.received_at)
             if w.role == GLOBAL:
                 self._searched.append((res, details))
-            else:
-                self._finish(res, details)
-
-    def _finish(self, res: WindowResult, details: SolveDetails | None = None) -> None:
-        if res.ok:
-            self.stats.solved += 1
-            if res.index > self._last_index:
-                self._last_omega = tuple(float(v) for v in res.omega)
-                self._last_index = res.index
-            if details is not None:
-                self._details[res.index] = details
-        else:
-            self.stats.failed += 1
-            self.stats.skipped += int(res.status == Status.SKIPPED)
-        self._done[res.index] = res
+            else:  # the details of a window without an estimate are not kept
+                self._record(res, details if res.ok else None)
 
     def _worker_died(self, w: Worker) -> None:
         how = exit_reason(w)
@@ -441,7 +302,7 @@ class SolverPool:
                 if w.role == GLOBAL:
                     self._searched.append((res, SolveDetails()))
                 else:
-                    self._finish(res)
+                    self._record(res)
             w.tasks.clear()
         else:
             self._event(f"solver worker {pid} died ({how}); replacing it")
@@ -463,13 +324,3 @@ class SolverPool:
             self.stats.restarts += 1
         else:
             del self._workers[i]
-
-    def _event(self, text: str) -> None:
-        if self.on_event is not None:
-            self.on_event(text)
-
-    def _release(self) -> list[WindowResult]:
-        out = []
-        while self._order and self._order[0] in self._done:
-            out.append(self._done.pop(self._order.popleft()))
-        return out

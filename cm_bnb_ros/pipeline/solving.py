@@ -201,7 +201,10 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
 
     Returns:
         ``(result, contrast)``: the :class:`~cm_bnb_ros.core.result.SolveResult` and the
-        discrete contrast at its omega.
+        discrete contrast at its omega. With ``settings.covariance``, a ``gd``/``rw``
+        result's ``extra`` also holds the inputs of :func:`curvature_covariance` at omega
+        (``group_gradients``, ``group_hessians``: see
+        :func:`~cm_bnb_ros.core.local.solve_local`).
 
     Raises:
         InputError, SolverError: the solver failed.
@@ -223,7 +226,10 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
                           max_iterations=int(settings.max_evaluations),
                           time_limit=settings.time_limit_s if settings.local_time_limit
                           else math.inf)
-        res = solve_local(problem, cfg, start=init_arr)
+        # with the covariance, the ascent also returns its inputs at the end point (the
+        # per-subset gradients and Hessians, from its last evaluation's warp)
+        groups = COVARIANCE_GROUPS if settings.covariance and cfg.sigma == 1.0 else 0
+        res = solve_local(problem, cfg, start=init_arr, covariance_groups=groups)
         return res, float(res.extra["contrast_discrete"])  # solve_local computed it
     contrast = res.contrast
     if settings.method != "bnb":
@@ -256,8 +262,8 @@ def _init_objective(settings: SolveSettings, problem: Any, res: SolveResult, ini
 COVARIANCE_GROUPS = 2
 
 
-def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_GROUPS
-                         ) -> np.ndarray | None:
+def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_GROUPS,
+                         terms: Any = None) -> np.ndarray | None:
     """Covariance of an estimate ``omega`` from the curvature of the smooth contrast.
 
     ``cov = s^2 (-H)^-1``, with ``H`` the Hessian (3, 3) of the C1 cut-Gaussian contrast
@@ -288,26 +294,39 @@ def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_G
             the estimate was computed from.
         omega: (3,) the estimate, rad/s.
         groups: K, the number of subsets (an integer >= 2).
+        terms: ``(gradients, hessians)`` of the K subsets at ``omega`` (float (K, 3) and
+            (K, 3, 3): :func:`~cm_bnb_ros.core.smooth.smooth_group_terms`, or what a local
+            solve returned with them, ``extra["group_gradients"]`` and
+            ``["group_hessians"]``), used instead of evaluating them; None: evaluated here
+            (one call on all N events).
 
     Returns:
         float64 (3, 3) symmetric positive definite, (rad/s)^2; None when the curvature
         does not define one (``H`` not negative definite: not at a local maximum; fewer
         than ``10 K`` events; a non-finite step).
-    """
-    from cm_bnb_ros.core.problem import Problem
-    from cm_bnb_ros.core.smooth import smooth_objective_grad_hess
 
+    Raises:
+        InputError: ``terms`` not of the shapes (K, 3) and (K, 3, 3).
+    """
     k_sub = int(groups)
     if k_sub < 2 or problem.n_events < 10 * k_sub:
         return None
     w = np.asarray(omega, np.float64).reshape(3)
+    if terms is None:
+        from cm_bnb_ros.core.smooth import smooth_group_terms
+
+        _values, grads, hesses = smooth_group_terms(problem, w, k_sub)
+    else:
+        grads, hesses = (np.asarray(a, np.float64) for a in terms)
+        if grads.shape != (k_sub, 3) or hesses.shape != (k_sub, 3, 3):
+            from cm_bnb_ros.errors import InputError
+
+            raise InputError(f"terms must be the gradients ({k_sub}, 3) and Hessians ({k_sub}, "
+                             f"3, 3) of the {k_sub} subsets; got shapes {grads.shape}, "
+                             f"{hesses.shape}")
     steps, hess = [], np.zeros((3, 3))
     for k in range(k_sub):
-        sub = Problem(camera=problem.camera,
-                      bearings=np.ascontiguousarray(problem.bearings[k::k_sub]),
-                      t=np.ascontiguousarray(problem.t[k::k_sub]), n_total=problem.n_total,
-                      t_offset=problem.t_offset)
-        _vk, gk, hk = smooth_objective_grad_hess(sub, w)
+        gk, hk = grads[k], hesses[k]
         hk = 0.5 * (hk + hk.T)
         hess += k_sub * hk
         lk, vk = np.linalg.eigh(hk)
@@ -341,7 +360,12 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
         img = discrete_image(problem, res.omega)
         top = max(int(img.max()), 1)
         image = np.clip(img * (255.0 / top), 0, 255).astype(np.uint8)
-    cov = curvature_covariance(problem, res.omega) if settings.covariance else None
+    cov = None
+    if settings.covariance:
+        ex = res.extra
+        terms = ((ex.pop("group_gradients"), ex.pop("group_hessians"))
+                 if "group_hessians" in ex else None)  # the local solve's (not sent on)
+        cov = curvature_covariance(problem, res.omega, terms=terms)
     details = SolveDetails(objective=float(res.extra.get("objective_value", res.contrast)),
                            init_objective=_init_objective(settings, problem, res, init),
                            covariance=cov)

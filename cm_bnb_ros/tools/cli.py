@@ -48,9 +48,9 @@ from cm_bnb_ros import __version__
 from cm_bnb_ros.errors import CmBnbError, ConfigError, InputError
 from cm_bnb_ros.pipeline.solving import METHODS
 from cm_bnb_ros.tools import convert, evaluate, record, render, replay, simulate, solve
-from cm_bnb_ros.tools.options import (SETTING_OPTIONS, add_camera_arguments, add_command,
-                                      add_solver_arguments, add_window_arguments,
-                                      join_negative_values, value_options)
+from cm_bnb_ros.tools.options import (DEFAULT_METHOD, SETTING_OPTIONS, WINDOW_TIME_LIMIT_S,
+                                      add_camera_arguments, add_command, add_solver_arguments,
+                                      add_window_arguments, join_negative_values, value_options)
 
 __all__ = ["PROG", "build_parser", "main", "run_captured"]
 
@@ -88,12 +88,18 @@ the last, partial window ends at its latest event). Each window is solved by --m
 a window with fewer than --min-events events, or one the solver fails on, is written as
 a record with status 'skipped' or 'error' (omega NaN) and listed in the report."""
 
-_ESTIMATE_EPILOG = """\
+_ESTIMATE_EPILOG = f"""\
 methods:
-  bnb             branch-and-bound on the discrete event image (CMBnB2): globally optimal
-                  to --tol/--rel-tol unless --time-limit stops it (status time_limit)
-  bnb-continuous  branch-and-bound on the Gaussian-blurred image (CMBnB1)
-  gd, rw          local conjugate gradient on the contrast (CMGD) or the reward (CMRW)
+  bnb-continuous  (the default) branch-and-bound on the smooth image (CMBnB1's Gaussian,
+                  sigma 1 px, cut at 3 px with zero value and slope): certified (status
+                  optimal) when upper_bound <= contrast + max(--tol, --rel-tol * contrast),
+                  by default a 1 % relative gap (--tol 0 --rel-tol 0.01); a window stops
+                  at --time-limit (default {WINDOW_TIME_LIMIT_S:g} s per window; none when
+                  --max-iterations is given) with status time_limit and its gap
+  bnb             branch-and-bound on the discrete event image (CMBnB2, the paper's),
+                  same tolerances and limits
+  gd, rw          local ascent of the smooth contrast (CMGD) or the reward (CMRW); no
+                  certificate
 
 --start (default: previous for gd/rw, zero for bnb/bnb-continuous):
   previous  gd/rw start from the previous window's estimate (the paper's CMGD2/CMRW2);
@@ -112,8 +118,10 @@ output: OUT.mcap is one MCAP file (ros2 bag play / info read it) with the topics
   done: after Ctrl-C OUT holds every finished window; a run killed outright leaves the
   folder OUT.partial ('cm-bnb evaluate --allow-partial' reads it). --csv writes the
   same records as CSV. The end-of-run report (stdout; --json: one JSON object) gives
-  the counts, the windowing report (gaps, time resets, late events, capped windows) and
-  the bag read report (bad packets skipped, lost packets).
+  the counts, how many solved windows are certified and the median and max relative
+  gap (upper_bound - contrast) / |contrast| of the method's objective, the windowing
+  report (gaps, time resets, late events, capped windows) and the bag read report (bad
+  packets skipped, lost packets).
 
 progress: a one-line bar on stderr when it is a terminal; --quiet hides it and the notes.
 
@@ -123,7 +131,7 @@ options (one line on stderr, nothing written), 130 interrupted (OUT kept), 1 oth
 examples:
   cm-bnb estimate bags/sim_slow_dense.mcap --events-topic /event_camera/events \\
       --method gd --max-events 20000 --out gd.mcap
-  cm-bnb estimate ../shared/data/real/stppp_dynamic_rotation --method bnb --rmax 10 \\
+  cm-bnb estimate ../shared/data/real/stppp_dynamic_rotation --rmax 10 \\
       --time-limit 10 --t-ref middle --out bnb.mcap --csv bnb.csv"""
 
 
@@ -144,8 +152,8 @@ def _add_estimate(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPa
     win = p.add_argument_group("windows")
     add_window_arguments(win)
     sol = p.add_argument_group("solver")
-    sol.add_argument("--method", choices=METHODS, required=True,
-                     help="bnb, bnb-continuous, gd or rw (see below)")
+    sol.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
+                     help=f"{DEFAULT_METHOD} (default), bnb, gd or rw (see below)")
     add_solver_arguments(sol)
     sol.add_argument("--start", choices=("zero", "previous"), default=None,
                      help="warm start from the previous window, or from zero (see below)")

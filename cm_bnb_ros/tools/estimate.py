@@ -52,8 +52,11 @@ from cm_bnb_ros.pipeline.dask_pool import make_pool
 from cm_bnb_ros.pipeline.pool import PoolConfig, available_cores
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
 from cm_bnb_ros.tools.estimate_input import load_input
-from cm_bnb_ros.tools.estimate_output import EstimateOutput, Progress
-from cm_bnb_ros.tools.options import SETTING_OPTIONS, opt
+from cm_bnb_ros.tools.estimate_output import (CertificateTally, EstimateOutput, Progress,
+                                              format_certificate)
+from cm_bnb_ros.tools.options import (DEFAULT_METHOD, DEFAULT_REL_TOL, DEFAULT_TOL,
+                                      SETTING_OPTIONS, WINDOW_TIME_LIMIT_S, bnb_max_iterations,
+                                      bnb_time_limit, opt)
 
 __all__ = ["START_MODES", "EstimateInterrupted", "settings_from_args", "run_estimate",
            "format_summary"]
@@ -79,17 +82,24 @@ def _renamed(e: ConfigError) -> ConfigError:
 def settings_from_args(args: Any) -> SolveSettings:
     """:class:`~cm_bnb_ros.pipeline.solving.SolveSettings` from the options.
 
+    Options not given (missing or None) take the command line's defaults: ``--method``
+    :data:`~cm_bnb_ros.tools.options.DEFAULT_METHOD`, ``--tol`` 0, ``--rel-tol`` 0.01,
+    ``--max-iterations`` 1000000, and a time limit of
+    :data:`~cm_bnb_ros.tools.options.WINDOW_TIME_LIMIT_S` per window unless
+    ``--max-iterations`` is given (:func:`~cm_bnb_ros.tools.options.bnb_time_limit`).
+
     Raises:
         ConfigError: a bad value, named as the options are (``--rmax must be ...``).
     """
     try:
-        return SolveSettings(method=opt(args, "method", "bnb"), r_max=getattr(args, "rmax", None),
-                             tol=float(opt(args, "tol", 1e-3)),
-                             rel_tol=float(opt(args, "rel_tol", 0.0)),
-                             time_limit_s=float(opt(args, "time_limit", math.inf)),
+        return SolveSettings(method=opt(args, "method", DEFAULT_METHOD),
+                             r_max=getattr(args, "rmax", None),
+                             tol=float(opt(args, "tol", DEFAULT_TOL)),
+                             rel_tol=float(opt(args, "rel_tol", DEFAULT_REL_TOL)),
+                             time_limit_s=float(bnb_time_limit(args, WINDOW_TIME_LIMIT_S)),
                              t_ref=opt(args, "t_ref", "start"),
                              min_events=opt(args, "min_events", 10),
-                             max_iterations=opt(args, "max_iterations", 1_000_000),
+                             max_iterations=bnb_max_iterations(args),
                              multistart=not bool(getattr(args, "no_multistart", False)),
                              device=opt(args, "device", "cpu"))
     except ConfigError as e:
@@ -192,6 +202,7 @@ def run_estimate(args: Any) -> dict:
     progress = Progress(n_win, quiet=quiet)
     problems: list[dict] = []
     statuses: dict[str, int] = {}
+    tally = CertificateTally(settings.tol, settings.rel_tol)
     solver_s = 0.0
     interrupted = False
 
@@ -200,6 +211,7 @@ def run_estimate(args: Any) -> dict:
         output.append(rec)
         status = str(rec.status)
         statuses[status] = statuses.get(status, 0) + 1
+        tally.add(rec)
         solver_s += rec.seconds
         reason = unsolved_reason(rec, settings)
         if reason:
@@ -223,6 +235,7 @@ def run_estimate(args: Any) -> dict:
     summary = _summary(inp, settings, wreport, output, start=start, window_s=window_s,
                        max_events=max_events, workers=workers, n_win=n_win, statuses=statuses,
                        problems=problems, solver_s=solver_s, interrupted=interrupted)
+    summary["certificate"] = tally.summary() if settings.is_bnb else None
     summary["scheduler"] = None if pool is None else pool.address
     summary["seconds"] = time.perf_counter() - t_wall
     if interrupted:
@@ -402,6 +415,7 @@ def format_summary(s: dict) -> str:
         f"windows    {s['written']} of {s['windows']} written: {s['solved']} solved, "
         f"{s['skipped']} skipped, {s['errors']} errors; statuses "
         + (", ".join(f"{k} {v}" for k, v in s["statuses"].items()) or "none"),
+        f"certified  {format_certificate(s.get('certificate'), s['method'])}",
         f"time       {s['seconds']:.1f} s wall, {s['solver_seconds']:.1f} s in the solver",
         f"results    {s['out']}" + (f" and {s['csv']}" if s["csv"] else ""),
         f"windowing  {s['window_report']['summary']}",

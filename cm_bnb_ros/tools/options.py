@@ -9,7 +9,11 @@
 * Argument groups several commands share: :func:`add_camera_arguments` (``estimate``,
   ``render``), :func:`add_bnb_arguments` (``solve``, and the window commands through
   :func:`add_solver_arguments`), :func:`add_window_arguments` (``estimate``, ``render``).
-  The values of ``--method`` are :data:`cm_bnb_ros.pipeline.solving.METHODS`.
+  The values of ``--method`` are :data:`cm_bnb_ros.pipeline.solving.METHODS`; the
+  defaults of ``solve`` and ``estimate`` are :data:`DEFAULT_METHOD`, :data:`DEFAULT_TOL`,
+  :data:`DEFAULT_REL_TOL`, and a time limit (:data:`SOLVE_TIME_LIMIT_S`,
+  :data:`WINDOW_TIME_LIMIT_S` per window) unless ``--max-iterations`` is given
+  (:func:`bnb_time_limit`, :func:`bnb_max_iterations`).
 * Value parsers: :func:`parse_floats` (``"a,b,c"`` -> floats), :func:`check_number`,
   :func:`opt` (an attribute of the parsed options, with a default for a missing or None one).
 * :func:`join_negative_values` / :func:`value_options`: let ``--init -0.1,0,0`` through
@@ -32,9 +36,11 @@ import numpy as np
 from cm_bnb_ros.errors import ConfigError
 
 __all__ = [
-    "SETTING_OPTIONS", "Handler", "add_command", "add_camera_arguments", "add_bnb_arguments",
-    "add_solver_arguments", "add_window_arguments", "parse_floats", "check_number", "opt",
-    "value_options", "join_negative_values",
+    "SETTING_OPTIONS", "DEFAULT_METHOD", "DEFAULT_TOL", "DEFAULT_REL_TOL",
+    "DEFAULT_MAX_ITERATIONS", "SOLVE_TIME_LIMIT_S", "WINDOW_TIME_LIMIT_S", "Handler",
+    "add_command", "add_camera_arguments", "add_bnb_arguments", "bnb_time_limit",
+    "bnb_max_iterations", "add_solver_arguments", "add_window_arguments", "parse_floats",
+    "check_number", "opt", "value_options", "join_negative_values",
 ]
 
 #: How ``cm-bnb`` names each setting of SolveSettings / PoolConfig (ConfigError.key).
@@ -44,6 +50,21 @@ SETTING_OPTIONS: dict[str, str] = {
     "max_iterations": "--max-iterations", "multistart": "--no-multistart",
     "pool_size": "--workers", "device": "--device",
 }
+
+#: The method of ``solve`` and ``estimate`` when ``--method`` is not given: the certified
+#: branch-and-bound of the smooth objective (CMBnB1's C1 cut Gaussian).
+DEFAULT_METHOD = "bnb-continuous"
+#: Default BnB tolerances: relative, since the contrast's size depends on the event count
+#: and the image size (certified at a 1 % relative gap).
+DEFAULT_TOL = 0.0
+DEFAULT_REL_TOL = 0.01
+#: Default BnB budget of boxes expanded per window.
+DEFAULT_MAX_ITERATIONS = 1_000_000
+#: Default BnB time limits, seconds, where neither ``--time-limit`` nor ``--max-iterations``
+#: is given: ``solve`` (one window) and per window of ``estimate`` / ``render``. A BnB of
+#: a real window runs far longer than either without a certificate (issue 10).
+SOLVE_TIME_LIMIT_S = 60.0
+WINDOW_TIME_LIMIT_S = 1.0
 
 #: A subcommand's handler: runs the command on the parsed options, prints its output and
 #: returns the exit status.
@@ -86,21 +107,27 @@ def add_camera_arguments(p: argparse.ArgumentParser) -> None:
                      help="plumb_bob distortion of the raw pixels (default: none)")
 
 
-def add_bnb_arguments(g: argparse._ArgumentGroup, per: str) -> None:
+def add_bnb_arguments(g: argparse._ArgumentGroup, per: str, default_time_limit: float) -> None:
     """The BnB options shared by ``solve`` (``per=""``) and the window commands
-    (``per=" per window"``): tolerances, budgets, multistart and the reference time."""
-    g.add_argument("--tol", type=float, default=1e-3, metavar="T",
-                   help="BnB absolute tolerance on the contrast (default 1e-3)")
-    g.add_argument("--rel-tol", type=float, default=0.0, metavar="T",
-                   help="BnB relative tolerance: the effective one is max(tol, rel_tol * "
-                        "contrast) (default 0)")
+    (``per=" per window"``): tolerances, budgets, multistart and the reference time.
+
+    ``--time-limit`` and ``--max-iterations`` default to None (not given):
+    :func:`bnb_time_limit` and :func:`bnb_max_iterations` resolve them, the time limit to
+    ``default_time_limit`` seconds unless ``--max-iterations`` is given."""
+    g.add_argument("--tol", type=float, default=None, metavar="T",
+                   help=f"BnB absolute tolerance on the contrast (default {DEFAULT_TOL:g})")
+    g.add_argument("--rel-tol", type=float, default=None, metavar="T",
+                   help="BnB relative tolerance: certified (status optimal) when upper_bound <= "
+                        "contrast + max(tol, rel_tol * contrast) "
+                        f"(default {DEFAULT_REL_TOL:g}: a 1 %% relative gap)")
     g.add_argument("--time-limit", type=float, default=None, metavar="S",
-                   help=f"BnB time limit{per}, seconds (default: none); the best estimate so "
+                   help=f"BnB time limit{per}, seconds (default {default_time_limit:g} s, or "
+                        "none when --max-iterations is given; inf: none); the best estimate so "
                         "far is kept, status time_limit")
-    g.add_argument("--max-iterations", type=int, default=1_000_000, metavar="N",
-                   help=f"BnB budget{per}: boxes expanded at most (default 1000000); the best "
-                        "estimate so far is kept, status iteration_limit (unlike --time-limit, "
-                        "the same result on every machine)")
+    g.add_argument("--max-iterations", type=int, default=None, metavar="N",
+                   help=f"BnB budget{per}: boxes expanded at most (default "
+                        f"{DEFAULT_MAX_ITERATIONS}); the best estimate so far is kept, status "
+                        "iteration_limit (unlike --time-limit, the same result on every machine)")
     g.add_argument("--no-multistart", action="store_true",
                    help="BnB: skip the multistart heuristic (ascents from the best points of a "
                         "coarse grid over the ball; ~1.7 s per 5000-event window); faster, same "
@@ -114,13 +141,28 @@ def add_bnb_arguments(g: argparse._ArgumentGroup, per: str) -> None:
                         "an NVIDIA GPU through numba-cuda; the error says what is missing)")
 
 
+def bnb_time_limit(args: Any, default_s: float) -> Any:
+    """The BnB time limit of ``args``: ``args.time_limit`` as given (unchecked: the
+    settings check it); else none (``inf``) when ``args.max_iterations`` is given (a
+    machine-independent budget stays one); else ``default_s`` seconds."""
+    given = opt(args, "time_limit")
+    if given is not None:
+        return given
+    return math.inf if opt(args, "max_iterations") is not None else float(default_s)
+
+
+def bnb_max_iterations(args: Any) -> Any:
+    """``args.max_iterations``, or :data:`DEFAULT_MAX_ITERATIONS` where not given."""
+    return opt(args, "max_iterations", DEFAULT_MAX_ITERATIONS)
+
+
 def add_solver_arguments(g: argparse._ArgumentGroup) -> None:
     """The solver options of the window commands (``estimate``, ``render``): ``--rmax``,
     the BnB options (:func:`add_bnb_arguments`, per window) and ``--min-events``."""
     g.add_argument("--rmax", type=float, default=None, metavar="R",
                    help="BnB: radius of the searched ball |omega| <= R, rad/s (required); "
                         "gd/rw: the estimate is clipped onto it (default: no clipping)")
-    add_bnb_arguments(g, per=" per window")
+    add_bnb_arguments(g, per=" per window", default_time_limit=WINDOW_TIME_LIMIT_S)
     g.add_argument("--min-events", type=int, default=10, metavar="N",
                    help="windows with fewer events are not solved: status skipped (default 10)")
 

@@ -8,6 +8,15 @@ The events file (read by :func:`cm_bnb_ros.io.ecd.read_event_file`) is either
 * an ``.npz`` archive (``numpy.savez``) with 1-D arrays ``t``, ``x``, ``y``, ``p`` of equal
   length.
 
+``x, y`` are raw sensor pixels (integers, or sub-pixel floats), undistorted with
+``--dist``; with ``--undistorted`` they are float pixels of an already undistorted
+(pinhole) image, as the paper authors' demo data comes: no distortion is applied (and
+``--dist`` is refused), the camera is ``fx, fy, cx, cy, width, height`` only.
+
+Defaults: ``--method bnb-continuous`` (the certified method) with ``--tol 0 --rel-tol
+0.01`` and a time limit of :data:`~cm_bnb_ros.tools.options.SOLVE_TIME_LIMIT_S` seconds
+unless ``--max-iterations`` is given.
+
 :func:`add_parser` builds the subcommand's options and :func:`handle` runs it;
 :func:`run_solve` checks the options, builds the camera, the
 :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` and the
@@ -33,7 +42,10 @@ import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.pipeline.solving import METHODS
-from cm_bnb_ros.tools.options import add_bnb_arguments, add_command, check_number, opt, parse_floats
+from cm_bnb_ros.tools.options import (DEFAULT_METHOD, DEFAULT_REL_TOL, DEFAULT_TOL,
+                                      SOLVE_TIME_LIMIT_S, add_bnb_arguments, add_command,
+                                      bnb_max_iterations, bnb_time_limit, check_number, opt,
+                                      parse_floats)
 
 __all__ = ["RESULT_KEYS", "add_parser", "handle", "run_solve", "format_summary"]
 
@@ -51,16 +63,30 @@ ONE window of events read from EVENTS, over the ball |omega| <= RMAX.
 EVENTS is a text file of lines 't x y p' (the Event Camera Dataset's events.txt:
 seconds, pixel column, pixel row, polarity 0/1; '#' comments and blank lines are
 skipped) or an .npz archive with 1-D arrays t, x, y, p. The whole file is one window;
-timestamps are taken relative to the earliest one."""
+timestamps are taken relative to the earliest one. x, y are raw sensor pixels
+(undistorted with --dist), or, with --undistorted, float pixels of an already
+undistorted (pinhole) image."""
 
-_EPILOG = """\
+_EPILOG = f"""\
 methods:
-  bnb             branch-and-bound on the discrete event image (CMBnB2), globally
-                  optimal to --tol/--rel-tol; --init is an initial incumbent
-  bnb-continuous  branch-and-bound on the Gaussian-blurred image (CMBnB1)
-  gd, rw          local conjugate gradient on the contrast (CMGD) or the reward (CMRW),
+  bnb-continuous  (the default) branch-and-bound on the smooth image (CMBnB1's Gaussian,
+                  sigma 1 px, cut at 3 px with zero value and slope); certified (status
+                  optimal) when upper_bound <= contrast + max(--tol, --rel-tol * contrast),
+                  by default a 1 % relative gap (--tol 0 --rel-tol 0.01); it stops at
+                  --time-limit (default {SOLVE_TIME_LIMIT_S:g} s; none when --max-iterations
+                  is given) with status time_limit and its gap; --init is an initial
+                  incumbent
+  bnb             branch-and-bound on the discrete event image (CMBnB2, the paper's),
+                  same tolerances and limits
+  gd, rw          local ascent of the smooth contrast (CMGD) or the reward (CMRW),
                   started at --init (default 0,0,0); the estimate is clipped onto
                   |omega| <= RMAX; no optimality certificate
+
+undistorted input (--undistorted): x, y are float pixel coordinates of an already
+  undistorted pinhole image (e.g. the paper authors' demo data, columns t x y p); the
+  camera is --fx --fy --cx --cy --width --height of that image, --dist is refused, and
+  every event must lie in [0, width - 1] x [0, height - 1] (a wide lens pushes
+  undistorted corners out: give a larger image and shift --cx/--cy by the same margin).
 
 output (--json): one JSON object with the keys
   omega [wx, wy, wz] rad/s; contrast: the value of the method's objective at omega
@@ -76,7 +102,9 @@ or options (one line on stderr), 1 the solver could not run.
 example:
   cm-bnb solve events.txt --fx 199.09 --fy 198.83 --cx 132.19 --cy 110.71 \\
       --width 240 --height 180 --dist -0.3684,0.1509,-0.0003,-0.0008,0 \\
-      --rmax 6 --max-events 20000 --json"""
+      --rmax 6 --max-events 20000 --json
+  cm-bnb solve undistorted.txt --undistorted --fx 199.09 --fy 198.83 --cx 132.19 \\
+      --cy 110.71 --width 240 --height 180 --rmax 6 --time-limit 10"""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -85,6 +113,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                     description=_DESCRIPTION, epilog=_EPILOG, handler=handle)
     p.add_argument("events", metavar="EVENTS", help="events file: text 't x y p' lines or .npz (t, x, y, p)")
     cam = p.add_argument_group("camera (pinhole + plumb_bob distortion, pixels)")
+    cam.add_argument("--undistorted", action="store_true",
+                     help="x, y are float pixels of an already undistorted (pinhole) image: "
+                          "no distortion is applied (not with --dist)")
     cam.add_argument("--fx", type=float, required=True, metavar="F", help="focal length x")
     cam.add_argument("--fy", type=float, required=True, metavar="F", help="focal length y")
     cam.add_argument("--cx", type=float, required=True, metavar="F", help="principal point x")
@@ -96,15 +127,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     sol = p.add_argument_group("solver")
     sol.add_argument("--rmax", type=float, required=True, metavar="R",
                      help="radius of the search ball |omega| <= R, rad/s (> 0)")
-    sol.add_argument("--method", choices=METHODS, default="bnb",
-                     help="bnb (default): discrete BnB; bnb-continuous; gd, rw: local baselines")
+    sol.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
+                     help=f"{DEFAULT_METHOD} (default): the certified BnB of the smooth "
+                          "objective; bnb: discrete BnB (CMBnB2); gd, rw: local baselines")
     sol.add_argument("--init", metavar="wx,wy,wz", default=None,
                      help="rad/s: BnB initial incumbent, or gd/rw start (default 0,0,0)")
     sol.add_argument("--max-events", type=int, default=None, metavar="N",
                      help="use a uniform random subset of N events (default: all)")
     sol.add_argument("--seed", type=int, default=0, metavar="N",
                      help="seed of the --max-events subset (default 0)")
-    add_bnb_arguments(sol, per="")
+    add_bnb_arguments(sol, per="", default_time_limit=SOLVE_TIME_LIMIT_S)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return p
 
@@ -128,12 +160,14 @@ def run_solve(args: Any) -> dict:
     Args:
         args: an ``argparse.Namespace`` (or any object) with attributes ``events`` (path),
             ``fx, fy, cx, cy`` (pixels), ``width, height`` (pixels), ``rmax`` (rad/s), and
-            optionally ``dist`` ("k1,k2,p1,p2,k3" or 5 numbers), ``tol`` (default 1e-3),
-            ``rel_tol`` (0), ``method`` (one of
-            :data:`~cm_bnb_ros.pipeline.solving.METHODS`, default ``"bnb"``), ``init``
-            ("wx,wy,wz" or 3 numbers), ``max_events``, ``time_limit`` (seconds),
-            ``max_iterations`` (BnB boxes, default 1000000), ``no_multistart`` (False),
-            ``t_ref`` (``"start"``), ``seed`` (0).
+            optionally ``dist`` ("k1,k2,p1,p2,k3" or 5 numbers), ``undistorted`` (False:
+            ``x, y`` are float pixels of an undistorted image; not with ``dist``), ``tol``
+            (default 0), ``rel_tol`` (0.01), ``method`` (one of
+            :data:`~cm_bnb_ros.pipeline.solving.METHODS`, default ``"bnb-continuous"``),
+            ``init`` ("wx,wy,wz" or 3 numbers), ``max_events``, ``time_limit`` (seconds;
+            default :data:`~cm_bnb_ros.tools.options.SOLVE_TIME_LIMIT_S`, or none when
+            ``max_iterations`` is given), ``max_iterations`` (BnB boxes, default 1000000),
+            ``no_multistart`` (False), ``t_ref`` (``"start"``), ``seed`` (0).
 
     Returns:
         A JSON-ready dict with exactly the keys :data:`RESULT_KEYS`: ``omega`` (3 floats,
@@ -149,9 +183,10 @@ def run_solve(args: Any) -> dict:
 
     Raises:
         ConfigError: a bad option (unknown method, ``rmax <= 0``, negative tolerance, bad
-            ``dist``/``init``, ...); a setting of SolveSettings carries its key
+            ``dist``/``init``, ``undistorted`` with ``dist``, ...); a setting of SolveSettings carries its key
             (``cm-bnb`` names it with :data:`~cm_bnb_ros.tools.options.SETTING_OPTIONS`).
-        InputError: a bad events file or camera, events outside the image.
+        InputError: a bad events file or camera (a non-finite value: its line or index),
+            events outside the image (the first one's line or index).
         SolverError: the local solver cannot start (reward overflow).
     """
     from cm_bnb_ros.core.camera import CameraModel
@@ -161,15 +196,15 @@ def run_solve(args: Any) -> dict:
     from cm_bnb_ros.pipeline.solving import SolveSettings, solve_problem
 
     r_max = check_number(opt(args, "rmax"), "--rmax", positive=True)
-    tol = check_number(opt(args, "tol", 1e-3), "--tol", positive=False)
-    rel_tol = check_number(opt(args, "rel_tol", 0.0), "--rel-tol", positive=False)
-    time_limit = check_number(opt(args, "time_limit", math.inf), "--time-limit", positive=True,
-                              allow_inf=True)
+    tol = check_number(opt(args, "tol", DEFAULT_TOL), "--tol", positive=False)
+    rel_tol = check_number(opt(args, "rel_tol", DEFAULT_REL_TOL), "--rel-tol", positive=False)
+    time_limit = check_number(bnb_time_limit(args, SOLVE_TIME_LIMIT_S), "--time-limit",
+                              positive=True, allow_inf=True)
     t_ref = opt(args, "t_ref", "start")
     # The whole file is one window: min_events 1 (nothing is skipped).
-    settings = SolveSettings(method=opt(args, "method", "bnb"), r_max=r_max, tol=tol,
+    settings = SolveSettings(method=opt(args, "method", DEFAULT_METHOD), r_max=r_max, tol=tol,
                              rel_tol=rel_tol, time_limit_s=time_limit, t_ref=t_ref,
-                             min_events=1, max_iterations=opt(args, "max_iterations", 1_000_000),
+                             min_events=1, max_iterations=bnb_max_iterations(args),
                              multistart=not bool(opt(args, "no_multistart", False)),
                              device=opt(args, "device", "cpu"))
     max_events = opt(args, "max_events")
@@ -181,13 +216,19 @@ def run_solve(args: Any) -> dict:
     seed = opt(args, "seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ConfigError(f"--seed must be an integer; got {seed!r}")
+    undistorted = bool(opt(args, "undistorted", False))
+    if undistorted and opt(args, "dist") is not None:
+        raise ConfigError("--undistorted and --dist exclude each other: --undistorted says the "
+                          "events' x, y are pixels of an already undistorted image, so no "
+                          "distortion is applied; drop --dist, or drop --undistorted for raw "
+                          "sensor pixels")
     dist = parse_floats(opt(args, "dist"), 5, "--dist", "k1,k2,p1,p2,k3") or (0.0,) * 5
     init = parse_floats(opt(args, "init"), 3, "--init", "wx,wy,wz")
     camera = CameraModel(args.fx, args.fy, args.cx, args.cy, args.width, args.height, dist=dist)
 
     path = Path(args.events)
     t, x, y, _p = read_event_file(path)
-    _check_in_image(path, x, y, camera)
+    _check_in_image(path, x, y, camera, undistorted)
     problem = Problem.from_events(t, x, y, camera, max_events=max_events, seed=int(seed),
                                   t_ref=t_ref)
     res, contrast_d = solve_problem(settings, problem, init)
@@ -222,8 +263,21 @@ def run_solve(args: Any) -> dict:
     }
 
 
-def _check_in_image(path: Path, x: np.ndarray, y: np.ndarray, camera: Any) -> None:
-    """Report events outside the image with the file's line number (text) or index (npz)."""
+def _check_in_image(path: Path, x: np.ndarray, y: np.ndarray, camera: Any,
+                    undistorted: bool = False) -> None:
+    """Report events outside the image with the file's line number (text) or index (npz).
+
+    Args:
+        path: the events file.
+        x, y: (N,) pixel coordinates (int64 or float64).
+        camera: its ``width`` and ``height`` (pixels) bound them: ``0 <= x <= width - 1``,
+            ``0 <= y <= height - 1``.
+        undistorted: the coordinates are of an undistorted image (the message says how
+            to make room for them).
+
+    Raises:
+        InputError: an event outside, naming the first one's line (text) or index (npz).
+    """
     from cm_bnb_ros.io.ecd import is_npz_file
     from cm_bnb_ros.io.text_tables import line_of_row
 
@@ -234,10 +288,12 @@ def _check_in_image(path: Path, x: np.ndarray, y: np.ndarray, camera: Any) -> No
     i = int(np.flatnonzero(bad)[0])
     lineno = None if is_npz_file(path) else line_of_row(path, i)
     where = f"line {lineno}" if lineno is not None else f"event index {i}"
+    hint = ("undistorted coordinates can leave the sensor's frame: give a larger "
+            "--width/--height and shift --cx/--cy by the same margin, or drop those events"
+            if undistorted else "check --width/--height")
     raise InputError(
         f"{path}: {int(bad.sum())} event(s) lie outside the {w}x{h} image (x must be in "
-        f"[0, {w - 1}], y in [0, {h - 1}]); first at {where}: x={x[i]:g}, y={y[i]:g}; "
-        "check --width/--height")
+        f"[0, {w - 1}], y in [0, {h - 1}]); first at {where}: x={x[i]:g}, y={y[i]:g}; {hint}")
 
 
 def format_summary(result: dict) -> str:

@@ -188,3 +188,89 @@ def test_heuristics_never_consume_the_time_limit():
     assert r.extra["rel_gap"] == pytest.approx(r.gap / r.contrast)
     with pytest.raises(InputError, match="heuristic_share"):
         BnBConfig(r_max=1.0, heuristic_share=0.0)
+
+
+# ----------------------------------------------------------------------------- the time limit
+def _fake_clock(monkeypatch, engine_cls):
+    """Run solve_bnb on a clock that advances by 1 s per child bound of ``engine_cls``;
+    returns the list of the clock's readings at which bounds started."""
+    from cm_bnb_ros.core import bnb
+
+    now, starts = [0.0], []
+    orig = engine_cls.child_upper
+
+    def child_upper(self, node, centre, half):
+        starts.append(now[0])
+        now[0] += 1.0
+        return orig(self, node, centre, half)
+
+    monkeypatch.setattr(engine_cls, "child_upper", child_upper)
+    monkeypatch.setattr(bnb, "_clock", lambda: now[0])
+    return starts
+
+
+@pytest.mark.parametrize("objective", ["discrete", "continuous"])
+def test_time_limit_is_checked_before_each_child_bound(monkeypatch, objective):
+    """The limit passes in the middle of the second expansion (root bound at t = 0, the
+    root's 8 children at 1..8, the next box's children from 9 on): no bound starts after
+    it, the search ends within one bound of it, and the children left unbounded carry their
+    parent's bound, so the upper bound stays valid (against a brute-force search)."""
+    from cm_bnb_ros.core import bnb
+
+    p = window(16, 300, (2.0, 1.0, 0.0))
+    value = discrete_contrast if objective == "discrete" else continuous_contrast
+    best = brute_force(p, lambda w: value(p, w), R_MAX, n_grid=11, n_refine=4, keep=4)
+    cls = bnb._ContinuousEngine if objective == "continuous" else bnb._DiscreteEngine
+    starts = _fake_clock(monkeypatch, cls)
+    limit = 11.5
+    r = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=1e-9, time_limit=limit, objective=objective,
+                               local_incumbent=False))
+    assert r.status is Status.TIME_LIMIT and r.iterations == 2
+    assert starts == [float(k) for k in range(12)]  # nothing started after the limit
+    assert r.seconds <= limit + 1.0  # one bound (1 s on this clock) past it at most
+    assert 1 <= r.extra["unbounded_children"] <= 8 - 3
+    assert r.extra["queue_size"] >= r.extra["unbounded_children"]
+    assert r.upper_bound >= best - 1e-12 and r.upper_bound >= r.contrast
+
+
+def _ball_points(rng, r_max: float, n: int) -> np.ndarray:
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return d * (r_max * rng.uniform(size=(n, 1)) ** (1.0 / 3.0))
+
+
+@pytest.mark.parametrize("objective", ["discrete", "continuous"])
+def test_time_limit_mid_expansion_keeps_the_bound_valid_on_a_real_size_window(
+        monkeypatch, objective):
+    """A DAVIS240C window of 3000 events (the node's cap), stopped by a tiny limit in the
+    middle of an expansion: the upper bound is above the objective at random points of the
+    ball, near the true motion, and above a 40-box run's incumbent."""
+    from cm_bnb_ros.core import bnb
+    from cm_bnb_ros.core.camera import DAVIS240C
+
+    truth = np.array([1.0, -2.0, 1.5])
+    t, x, y, _ = synthetic_events(DAVIS240C, truth, 3000, 0.01, n_segments=40,
+                                  noise_fraction=0.05, seed=3)
+    p = Problem.from_events(t, x, y, DAVIS240C, t_ref="middle")
+    r_max = 6.0
+    value = ((lambda w: discrete_contrast(p, w)) if objective == "discrete"
+             else (lambda w: continuous_contrast(p, w)))
+    longer = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
+                                    max_iterations=40, multistart=False), init=truth)
+    rng = np.random.default_rng(5)
+    pts = np.vstack([_ball_points(rng, r_max, 150), truth + rng.normal(0, 0.05, (50, 3))])
+    best_seen = max(max(value(w) for w in pts), longer.contrast)
+    # real clock, a limit far below one expansion: valid, and stopped
+    quick = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
+                                   time_limit=1e-4, local_incumbent=False), init=truth)
+    assert quick.status is Status.TIME_LIMIT and quick.iterations <= 1
+    assert quick.upper_bound >= best_seen - 1e-12
+    # a clock of bounds: the limit passes after the 3rd child of the 2nd expansion
+    cls = bnb._ContinuousEngine if objective == "continuous" else bnb._DiscreteEngine
+    starts = _fake_clock(monkeypatch, cls)
+    r = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
+                               time_limit=11.5, local_incumbent=False), init=truth)
+    assert r.status is Status.TIME_LIMIT and r.iterations == 2 and len(starts) == 12
+    assert r.extra["unbounded_children"] >= 1 and r.seconds <= 11.5 + 1.0
+    assert r.upper_bound >= best_seen - 1e-12
+    assert r.upper_bound >= r.contrast >= value(truth) - 1e-12  # init is the incumbent at least

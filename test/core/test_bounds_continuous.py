@@ -1,6 +1,8 @@
-"""Property tests (hypothesis) of cm_bnb_ros.core.bounds_continuous: the continuous bound is
-valid over the box, exact at a point and a child is never bounded above its parent; the
-trivial bound and the argument checks."""
+"""Property tests (hypothesis) of cm_bnb_ros.core.bounds_continuous: the continuous bound (the
+mass-coupled one and the plain one) is valid over the box, exact at a point and a child is
+never bounded above its parent; the mass-coupled bound is never looser than the plain one;
+the knapsack kernel against a sorting reference; the lattice-mass range; the trivial bound
+and the argument checks."""
 
 from __future__ import annotations
 
@@ -12,7 +14,8 @@ from bound_cases import CAM, SETTINGS, centres, make_problem, sample_box, window
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
+from cm_bnb_ros.core.bounds_continuous import (_KNAPSACK_BINS, ContinuousBounder, _knapsack_sos,
+                                               lattice_mass_range, self_energy_max)
 from cm_bnb_ros.core.images import continuous_contrast, cut_gaussian
 from cm_bnb_ros.errors import InputError
 
@@ -28,6 +31,87 @@ def test_continuous_bound_valid_tight_monotone(p, c, h, seed):
     assert b.upper(c, 0.0) == pytest.approx(continuous_contrast(p, c), rel=1e-6, abs=1e-12)
     b1 = ContinuousBounder(p, sigma=1.0, block=1)
     assert b1.upper(c + h / 2, h / 2) <= b1.upper(c, h) + 1e-9
+
+
+@SETTINGS
+@given(p=windows, c=centres, h=st.floats(1e-4, 3.0), seed=st.integers(0, 1000))
+def test_plain_bound_valid_tight_monotone_and_mass_bound_never_looser(p, c, h, seed):
+    plain = ContinuousBounder(p, sigma=1.0, mass=False)
+    ub = plain.upper(c, h)
+    rng = np.random.default_rng(seed)
+    best = max(continuous_contrast(p, w) for w in sample_box(rng, c, h, 15))
+    assert ub >= best - 1e-9
+    assert plain.upper(c, 0.0) == pytest.approx(continuous_contrast(p, c), rel=1e-6, abs=1e-12)
+    assert ContinuousBounder(p, sigma=1.0).upper(c, h) <= ub + 1e-12
+
+
+def _knapsack_reference(values: np.ndarray, weights: np.ndarray, budget: float) -> float:
+    """Greedy fractional knapsack by sorting: fill the largest values first."""
+    acc, left = 0.0, budget
+    for j in np.argsort(-values, kind="stable"):
+        take = min(weights[j], left)
+        acc += take * values[j]
+        left -= take
+        if left <= 0:
+            break
+    return acc
+
+
+@pytest.mark.parametrize("s", [1, 2, 4, 8])
+@pytest.mark.parametrize("seed", range(6))
+def test_knapsack_kernel_matches_sorting_reference(s, seed):
+    rng = np.random.default_rng(seed)
+    width, height = 37, 23
+    bw, bh = (width + s - 1) // s, (height + s - 1) // s
+    hbar = np.zeros(width * height)
+    v = rng.exponential(1.0, bw * bh) * (rng.uniform(size=bw * bh) < 0.6)
+    if seed == 0:
+        v[: bw * bh // 2] = 0.7  # many ties in one bin
+    hbar[: bw * bh] = v
+    npix = np.array([min(s, height - by * s) * min(s, width - bx * s)
+                     for by in range(bh) for bx in range(bw)], np.float64)
+    weights = npix * v
+    total = float(weights.sum())
+    args = (np.empty(_KNAPSACK_BINS), np.empty(_KNAPSACK_BINS), np.empty(width * height),
+            np.empty(width * height))
+    for frac in (0.0, 0.01, 0.3, 0.77, 0.999):
+        got = _knapsack_sos(hbar, width, height, s, frac * total, *args)
+        assert got == pytest.approx(_knapsack_reference(v, weights, frac * total), rel=1e-12, abs=1e-12)
+    # a budget that does not bind says so (the plain sum of squares is then the optimum)
+    assert _knapsack_sos(hbar, width, height, s, 1.01 * total, *args) == -1.0
+
+
+def test_lattice_mass_and_self_energy_ranges_hold_and_are_tight():
+    lo, hi = lattice_mass_range(1.0)
+    assert 0.99 < lo <= hi < 1.01
+    rng = np.random.default_rng(3)
+    z = np.arange(-6, 7, dtype=np.float64)
+    zx, zy = np.meshgrid(z, z, indexing="ij")
+    for u in rng.uniform(-3, 3, (200, 2)):
+        mass = float(cut_gaussian(np.hypot(zx - u[0], zy - u[1])).sum())
+        assert lo <= mass <= hi
+    e_max = self_energy_max(1.0)
+    energies = [float((cut_gaussian(np.hypot(zx - u[0], zy - u[1])) ** 2).sum())
+                for u in rng.uniform(-3, 3, (200, 2))]
+    assert max(energies) <= e_max < 1.02 * max(energies)
+    wide_lo, wide_hi = lattice_mass_range(2.5, samples=51)
+    assert wide_lo <= 1.0 <= wide_hi  # a wide kernel's lattice mass is its integral, 1
+    with pytest.raises(InputError, match="sigma and truncate"):
+        lattice_mass_range(0.0)
+    with pytest.raises(InputError, match="samples"):
+        lattice_mass_range(1.0, samples=1)
+    with pytest.raises(InputError, match="samples"):
+        self_energy_max(1.0, samples=True)
+
+
+def test_mass_bound_is_much_tighter_on_wide_boxes():
+    p = make_problem(7, 250, (1.0, -2.0, 0.5))
+    c = np.array([1.0, -2.0, 0.5])
+    for h, ratio in ((3.0, 0.6), (8.0, 0.3)):  # discs of ~2 and ~5.5 px on this camera
+        plain = ContinuousBounder(p, mass=False).parts(c, h)
+        coupled = ContinuousBounder(p).parts(c, h)
+        assert coupled.upper < ratio * plain.upper
+        assert coupled.sos < plain.sos and coupled.mean_lo > 1.5 * plain.mean_lo
 
 
 def test_unbounded_cone_gives_trivial_bound():
@@ -48,5 +132,7 @@ def test_continuous_bounder_rejects_bad_arguments():
         ContinuousBounder(p, truncate=math.inf)
     with pytest.raises(InputError, match="block must be"):
         ContinuousBounder(p, block=True)
+    with pytest.raises(InputError, match="mass must be True or False"):
+        ContinuousBounder(p, mass="yes")
     with pytest.raises(InputError, match="box centre"):
         ContinuousBounder(p).upper([0, 0, math.nan], 1.0)

@@ -66,7 +66,9 @@ def _radius_sets(n: int) -> np.ndarray:
     return r
 
 
-BNB_CONFIG = dict(r_max=4.0, tol=0.0, rel_tol=0.3, objective="continuous", multistart=False)
+# the device runs the plain per-event bound only: the CPU search it is compared with does too
+BNB_CONFIG = dict(r_max=4.0, tol=0.0, rel_tol=0.3, objective="continuous", multistart=False,
+                  mass_bound=False, taylor_radius=0.0)
 
 
 # ----------------------------------------------------------------- simulator side (script)
@@ -138,7 +140,7 @@ def test_simulated_bounds_equal_the_cpu_bounds_never_below(tmp_path):
     for w, p in enumerate(_bound_windows()):
         boxes = _boxes(w)
         for block in ("auto", 1, 4):
-            cpu = ContinuousBounder(p, block=block)
+            cpu = ContinuousBounder(p, block=block, mass=False)
             want = [cpu.parts(c, h) for c, h in zip(boxes, HALVES)]
             up = got[f"{w}_{block}_upper"]
             for m, pc in enumerate(want):

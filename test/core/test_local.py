@@ -373,3 +373,24 @@ def test_solve_local_rejects_a_non_config():
         local.solve_local(p, "gd")
     with pytest.raises(TypeError, match="not both"):
         local.solve_local(p, LocalConfig(), method="rw")
+
+
+@pytest.mark.parametrize("method", ["gd", "rw"])
+def test_covariance_groups_come_back_exact_and_change_nothing(prob, method):
+    """covariance_groups=K adds the K subsets' contrast gradients and Hessians at omega
+    (nested lists of floats, equal to smooth_group_terms there); the solve is unchanged."""
+    from cm_bnb_ros.core.smooth import smooth_group_terms
+
+    start = np.array([0.3, -0.2, 0.4])
+    plain = local.solve_local(prob, method=method, start=start)
+    r = local.solve_local(prob, method=method, start=start, covariance_groups=3)
+    np.testing.assert_array_equal(r.omega, plain.omega)
+    assert r.contrast == plain.contrast and "group_hessians" not in plain.extra
+    _v, grads, hesses = smooth_group_terms(prob, r.omega, 3)
+    assert np.array(r.extra["group_gradients"]).shape == (3, 3)
+    np.testing.assert_array_equal(np.array(r.extra["group_gradients"]), grads)
+    np.testing.assert_array_equal(np.array(r.extra["group_hessians"]), hesses)
+    assert isinstance(r.extra["group_hessians"][0][0][0], float)  # JSON-ready
+    assert isinstance(r.extra["group_warp_reused"], bool)
+    with pytest.raises(InputError, match="groups"):
+        local.solve_local(prob, method=method, covariance_groups=1)

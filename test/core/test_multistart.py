@@ -60,3 +60,47 @@ def test_grid_starts_are_spaced_and_best_first():
 def test_no_starts_without_time_spread():
     p = Problem(camera=CAM, bearings=np.array([[0.0, 0.0, 1.0]]), t=np.zeros(1), n_total=1)
     assert _grid_starts(p, BnBConfig(r_max=1.0), 1).shape == (0, 3)
+
+
+def test_grid_ranking_stops_between_chunks_when_the_time_is_spent():
+    """The ranking runs in chunks with the clock read between them: with time left it gives
+    the same starts as in one go; once the time is spent, no starts (nothing new begins)."""
+    from cm_bnb_ros.core import multistart
+
+    t, x, y, _ = synthetic_events(CAM, [1.0, -2.0, 1.5], 300, 0.05, seed=2)
+    p = Problem.from_events(t, x, y, CAM, t_ref="middle")
+    cfg = BnBConfig(r_max=60.0, multistart_starts=4, multistart_grid=3 * multistart._GRID_CHUNK)
+    whole = _grid_starts(p, cfg, p.n_events)
+    calls = []
+
+    def left_until(n):
+        def left():
+            calls.append(1)
+            return 1.0 if len(calls) <= n else 0.0
+        return left
+
+    np.testing.assert_array_equal(_grid_starts(p, cfg, p.n_events, left_until(10 ** 6)), whole)
+    n_chunks = len(calls)
+    assert n_chunks >= 2  # the grid is ranked in several chunks
+    calls.clear()
+    assert _grid_starts(p, cfg, p.n_events, left_until(1)).shape == (0, 3)
+    assert len(calls) == 2  # stopped at the second chunk
+
+
+def test_spent_heuristic_share_runs_no_heuristic():
+    """seed_incumbent on a clock past ``heuristic_share * time_limit``: no ascent, no grid,
+    only the values at 0 and at init; with time left the heuristics run."""
+    from cm_bnb_ros.core.bnb import _DiscreteEngine
+    from cm_bnb_ros.core.images import discrete_contrast
+    from cm_bnb_ros.core.multistart import seed_incumbent
+
+    t, x, y, _ = synthetic_events(CAM, [1.0, -2.0, 1.5], 300, 0.01, seed=4)
+    p = Problem.from_events(t, x, y, CAM, t_ref="middle")
+    cfg = BnBConfig(r_max=4.0, time_limit=1.0, heuristic_share=0.25)
+    eng = _DiscreteEngine(p, cfg)
+    root = eng.expand(eng.root(), np.zeros(3), cfg.r_max)
+    init = [0.5, -0.5, 0.5]
+    w, v, n = seed_incumbent(p, cfg, eng, root, init, t_start=0.0, clock=lambda: 0.2501)
+    assert n == 2 and v == max(discrete_contrast(p, np.zeros(3)), discrete_contrast(p, init))
+    _w, v_on, n_on = seed_incumbent(p, cfg, eng, root, init, t_start=0.0, clock=lambda: 0.0)
+    assert n_on > 2 and v_on >= v

@@ -359,3 +359,59 @@ def test_reward_overflow_is_a_solver_error():
 def test_warm_up_runs():
     smooth.warm_up()
     smooth.warm_up(("exact",))
+
+
+# ----------------------------------------------------------------------------- subsets' terms
+def subset(p: Problem, k: int, groups: int) -> Problem:
+    """Events k, k + groups, ... of ``p`` as a problem of their own."""
+    return Problem(camera=p.camera, bearings=np.ascontiguousarray(p.bearings[k::groups]),
+                   t=np.ascontiguousarray(p.t[k::groups]), n_total=p.n_total, t_offset=p.t_offset)
+
+
+@pytest.mark.parametrize("groups,sigma", [(2, 1.0), (3, 1.0), (2, 1.6)])
+def test_group_terms_are_each_subsets_own_evaluation(small, wide, groups, sigma):
+    """smooth_group_terms gives, bit for bit, what smooth_objective_grad_hess gives on each
+    interleaved subset as a problem of its own (events leaving the image included)."""
+    for p, w in ((small, [1.4, -2.1, 2.9]), (wide, [0.5, 2.0, -1.0])):
+        values, grads, hesses = smooth.smooth_group_terms(p, w, groups, sigma=sigma)
+        assert values.shape == (groups,) and grads.shape == (groups, 3)
+        assert hesses.shape == (groups, 3, 3)
+        for k in range(groups):
+            v, g, h = smooth.smooth_objective_grad_hess(subset(p, k, groups), w, sigma=sigma)
+            assert values[k] == v
+            np.testing.assert_array_equal(grads[k], g)
+            np.testing.assert_array_equal(hesses[k], h)
+
+
+@pytest.mark.parametrize("kwargs", [dict(), dict(r_max=1.0), dict(method="rw"),
+                                    dict(mode="blurred"), dict(presolve_events=200)])
+def test_ascent_returns_the_group_terms_at_its_end_point(small, kwargs):
+    """With groups, the ascent's end point and values are unchanged, and its groups' terms
+    are those at the end point (from the last evaluation's warp where that was there: the
+    converged step, or the clipped point)."""
+    plain = smooth.smooth_ascent(small, None, **kwargs)
+    r = smooth.smooth_ascent(small, None, groups=2, **kwargs)
+    np.testing.assert_array_equal(r["omega"], plain["omega"])
+    assert r["value"] == plain["value"] and r["evaluations"] == plain["evaluations"]
+    assert plain["group_gradients"] is None and not plain["group_warp_reused"]
+    ref = smooth.smooth_group_terms(small, r["omega"], 2)
+    for got, want in zip((r["group_values"], r["group_gradients"], r["group_hessians"]), ref):
+        np.testing.assert_array_equal(got, want)
+    # the warp is reused unless the last trial was rejected (or the blur's workspace ran)
+    rejected = r["message"].startswith("no ascent") and not r["clipped"]
+    assert r["group_warp_reused"] == (kwargs.get("mode") != "blurred" and not rejected)
+
+
+def test_group_terms_bad_inputs(small):
+    for bad in (1, 0, -2, 2.5, True, "2"):
+        with pytest.raises(InputError, match="groups"):
+            smooth.smooth_group_terms(small, np.zeros(3), bad)
+    for bad in (1, -1, 2.0, True):
+        with pytest.raises(InputError, match="groups"):
+            smooth.smooth_ascent(small, None, groups=bad)
+    with pytest.raises(InputError, match="omega"):
+        smooth.smooth_group_terms(small, [0.0, np.nan, 0.0])
+    with pytest.raises(InputError, match="Problem"):
+        smooth.smooth_group_terms("not a problem", np.zeros(3))
+    with pytest.raises(InputError, match="sigma"):
+        smooth.smooth_group_terms(small, np.zeros(3), sigma=0.0)

@@ -61,6 +61,34 @@ def test_global_search_off_and_certified_only_settings():
     assert dask.pool.global_workers == 0
 
 
+def test_global_workers_auto_takes_the_cores_the_first_solves_leave():
+    """global_workers -1 (the default and the shipped YAML): as many global-search workers
+    as the cores left after the first solves; none on one core, where the node then runs
+    without a global search instead of refusing to start."""
+    assert next(p for p in PARAMETERS if p.name == "global_workers").default == -1
+    one = config_from_values({**INTR, "global_workers": -1}, cores=1)
+    assert one.pool.global_workers == 0 and one.global_search is None
+    two = config_from_values({**INTR, "global_workers": -1}, cores=2)
+    assert two.pool.global_workers == 1 and two.global_search.method == "bnb-continuous"
+    four = config_from_values({**INTR, "pool_size": 2}, cores=4)
+    assert four.pool.global_workers == 2 and four.global_search is not None
+    threads = config_from_values({**INTR, "numba_threads": 2}, cores=4)
+    assert threads.pool.global_workers == 1
+    # no global search wanted (or a Dask scheduler): no workers for one, whatever the cores
+    for off in ({"global_method": "none"}, {"scheduler_address": "tcp://127.0.0.1:8786"}):
+        cfg = config_from_values({**INTR, **off}, cores=4)
+        assert cfg.pool.global_workers == 0 and cfg.global_search is None
+    # an explicit count is checked against the cores as before
+    with pytest.raises(ConfigError, match=r"^parameter 'numba_threads' is too many: "
+                                          r"\(pool_size \+ global_workers\) \* numba_threads "
+                                          r"= \(1 \+ 1\) \* 1 = 2 exceeds the 1 available cores"):
+        config_from_values({**INTR, "global_workers": 1}, cores=1)
+    # too many first solves is still refused (auto gives them no room)
+    with pytest.raises(ConfigError, match=r"pool_size \* numba_threads = 2 \* 1 = 2 exceeds "
+                                          "the 1 available cores"):
+        config_from_values({**INTR, "pool_size": 2}, cores=1)
+
+
 def test_valid_config_is_frozen():
     cfg = config_from_values({**INTR, "window_s": 1, "max_events": 5000, "method": "gd"})
     assert isinstance(cfg, NodeConfig)
@@ -69,7 +97,7 @@ def test_valid_config_is_frozen():
     assert cfg.camera.width == 128 and cfg.camera.dist == (0.0,) * 5
     assert cfg.solver.method == "gd"
     assert cfg.solver.t_ref == "middle" and cfg.solver.max_iterations == 1_000_000
-    cfg = config_from_values({**INTR, "t_ref": "start", "max_iterations": 400})
+    cfg = config_from_values({**INTR, "t_ref": "start", "max_iterations": 400}, cores=2)
     assert cfg.solver.t_ref == "start" and cfg.solver.max_iterations == 400
     assert cfg.global_search.t_ref == "start" and cfg.global_search.max_iterations == 400
     assert cfg.solver.multistart is False
@@ -124,9 +152,10 @@ def test_setting_names_are_parameters():
     ({"pool_size": 2, "numba_threads": 2, "global_workers": 0},
      "^parameter 'numba_threads' .*pool_size \\* numba_threads = 2 \\* 2 = 4 exceeds the 2 "
      "available cores"),
-    ({"pool_size": 2}, "^parameter 'numba_threads' is too many: \\(pool_size \\+ "
-                       "global_workers\\) \\* numba_threads = \\(2 \\+ 1\\) \\* 1 = 3 "
-                       "exceeds the 2 available cores; lower pool_size, global_workers"),
+    ({"pool_size": 2, "global_workers": 1},
+     "^parameter 'numba_threads' is too many: \\(pool_size \\+ global_workers\\) \\* "
+     "numba_threads = \\(2 \\+ 1\\) \\* 1 = 3 exceeds the 2 available cores; lower "
+     "pool_size, global_workers"),
     ({"pool_size": 2, "max_in_flight": 1, "global_method": "none"},
      "^parameter 'max_in_flight' \\(1\\) must be at least pool_size \\(2\\)"),
     ({"tol": 0.0, "rel_tol": 0.0}, "^parameter 'tol' and parameter 'rel_tol' cannot both be "
@@ -138,7 +167,8 @@ def test_setting_names_are_parameters():
                                  "'bnb', 'none'; got 'cmbnb'"),
     ({"deadline_s": -0.1}, "^parameter 'deadline_s' = -0.1 is out of range \\[0, 3600\\]"),
     ({"global_time_limit_s": 0.0}, "^parameter 'global_time_limit_s' = 0.0 is out of range"),
-    ({"global_workers": -1}, "^parameter 'global_workers' = -1 is out of range"),
+    ({"global_workers": -2}, "^parameter 'global_workers' = -2 is out of range \\[-1, 256\\]"),
+    ({"global_workers": 1.0}, "^parameter 'global_workers' must be an integer"),
     ({"max_evaluations": 0}, "^parameter 'max_evaluations' = 0 is out of range"),
     ({"deadline_s": "soon"}, "^parameter 'deadline_s' must be a number; got 'soon'"),
     ({"events_topic": " "}, "'events_topic' must not be empty"),
@@ -193,6 +223,8 @@ def test_declared_with_descriptors_and_ranges():
             assert d.read_only and "window length" in d.description
             assert d.floating_point_range[0].from_value == pytest.approx(1e-4)
             assert node.describe_parameter("pool_size").integer_range[0].from_value == 1
+            g = node.describe_parameter("global_workers")
+            assert g.integer_range[0].from_value == -1 and "-1: auto" in g.description
             assert "one of: bnb" in node.describe_parameter("method").description
         finally:
             node.destroy_node()

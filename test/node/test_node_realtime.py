@@ -1,8 +1,8 @@
 """The node's real-time behaviour over real DDS (loopback, separate processes; issue 11).
 
 With the real-time settings (the defaults: the fast local first solve, a global search in
-a low-priority worker, a 100 ms deadline, a 1 s shutdown allowance) on small synthetic
-bags (see test_node_e2e.py, whose helpers these tests use):
+a low-priority worker where a core is left, a 100 ms deadline, a 1 s shutdown allowance)
+on small synthetic bags (see test_node_e2e.py, whose helpers these tests use):
 
 * every complete window is published, in order, never as zeros; a window whose solve
   fails is counted and not published; each published window has its
@@ -29,6 +29,7 @@ pytest.importorskip("event_camera_msgs.msg")
 from cm_bnb_ros.io.bags import open_bag  # noqa: E402
 from cm_bnb_ros.io.events import Events  # noqa: E402
 from cm_bnb_ros.io.results import CSV_COLUMNS, from_row  # noqa: E402
+from cm_bnb_ros.pipeline.pool import available_cores  # noqa: E402
 from cm_bnb_ros.pipeline.windows import WindowCutter  # noqa: E402
 from test_node_e2e import (EVENTS_TOPIC, PY, REPO, TWIST_TOPIC, WINDOW_S, packets_of,  # noqa: E402
                            run_pipeline, start_node, synth_stream, write_bag)
@@ -119,7 +120,10 @@ def test_every_window_published_in_order_with_covariance_and_certificate(tmp_pat
         assert np.array_equal(by_stamp[stamp].omega, w)
     # the new diagnostics
     assert math.isfinite(float(diag["latency_ms_p95"])) and float(diag["latency_ms_p95"]) > 0
-    assert int(diag["windows_searched"]) >= 1, diag
+    # global_workers auto (-1): one search worker where a core is left, none on one core
+    assert int(diag["windows_searched"]) >= (1 if available_cores() >= 2 else 0), diag
+    if available_cores() < 2:
+        assert diag["windows_searched"] == "0", diag
     assert diag["certificates_published"] == str(len(want)), diag
     assert int(diag["windows_certified"]) == sum(v["certified"] == "true" for _, v in certs)
     assert int(diag["deadline_misses"]) >= 0 and diag["covariance_undefined"] == "0", diag

@@ -4,6 +4,7 @@ ROS-free: the book is driven with hand-made results on a hand-made clock)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -147,25 +148,68 @@ def test_a_failed_search_keeps_the_first_estimate():
 
 
 def test_a_search_starts_only_when_the_deadline_leaves_it_time():
-    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_wall_s=0.06)
+    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.06)
+    assert b.search_wall_s == 0.06  # the limit, until a search has been measured
     for i in range(3):
         b.add(job(i), last_event_at=0.0, completed_at=0.0)  # deadlines at 0.1
     b.first_done(first(2), SolveDetails(), now=0.01)
     assert b.next_search(0.03).index == 2  # 0.07 s left >= 0.06
     assert b.next_search(0.05) is None  # 0.05 s left: it would only hold window 2
-    b.search_started(2, 0.03)
-    # a search took 0.02 s: the expected time falls (running mean)...
-    b.search_done(found(2, (1.0, 2.0, 3.0), ub=1.0, value=0.5), SolveDetails(
-        objective=0.5, init_objective=0.5), now=0.05)
-    assert b.search_wall_s == pytest.approx(0.06 + 0.3 * (0.02 - 0.06))
-    # ... and one that took more than twice the expected time sets it at once
-    b.first_done(first(1), SolveDetails(), now=0.05)
-    b.search_started(1, 0.05)
-    b.search_done(found(1, (1.0, 2.0, 3.0), ub=1.0, value=0.5), SolveDetails(
-        objective=0.5, init_objective=0.5), now=0.2)
-    assert b.search_wall_s == pytest.approx(0.15)
     # without a deadline, every window may be searched
     nb = WindowBook(0.0, tol=0.0, rel_tol=0.01, search_wall_s=1e6)
     nb.add(job(0), last_event_at=0.0, completed_at=0.0)
     nb.first_done(first(0), SolveDetails(), now=0.01)
     assert nb.next_search(100.0).index == 0
+
+
+def timed(i: int, seconds: float, ok: bool = True) -> WindowResult:
+    """A search's result with its solver time ``seconds``; ``ok=False``: a failed one."""
+    if not ok:
+        return WindowResult(index=i, start_ns=i * W, end_ns=(i + 1) * W, frame_id="cam",
+                            method="bnb-continuous", status=Status.ERROR, error="died",
+                            seconds=seconds)
+    return replace(found(i, (1.0, 2.0, 3.0), ub=1.0, value=0.5), seconds=seconds)
+
+
+def search(b: WindowBook, i: int, start: float, wall: float, seconds: float, ok=True) -> None:
+    b.add(job(i), last_event_at=start, completed_at=start)
+    b.first_done(first(i), SolveDetails(), now=start)
+    b.search_started(i, start)
+    b.search_done(timed(i, seconds, ok), SolveDetails(objective=0.5, init_objective=0.5),
+                  now=start + wall)
+
+
+def test_expected_search_time_is_the_limit_plus_the_largest_recent_overrun():
+    """A search to its limit (0.03 s) that took 0.036 s overran by 6 ms; one that ended
+    early (0.01 s of solver time, 0.014 s of wall) shows 4 ms; a failed one says nothing;
+    the largest of the latest OVERRUNS_KEPT counts, so an old slow one is forgotten."""
+    from cm_bnb_ros.node.schedule import OVERRUNS_KEPT
+
+    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.03)
+    search(b, 0, 0.0, wall=0.036, seconds=0.0305)
+    assert b.search_wall_s == pytest.approx(0.036)
+    search(b, 1, 1.0, wall=0.014, seconds=0.01)  # ended early: 4 ms past its solver time
+    assert b.search_wall_s == pytest.approx(0.036)
+    search(b, 2, 2.0, wall=0.5, seconds=0.0, ok=False)  # a failure is not a sample
+    assert b.search_wall_s == pytest.approx(0.036)
+    search(b, 3, 3.0, wall=0.08, seconds=0.031)  # a loaded moment: 50 ms past the limit
+    assert b.search_wall_s == pytest.approx(0.08)
+    for k in range(OVERRUNS_KEPT - 1):
+        search(b, 4 + k, 4.0 + k, wall=0.033, seconds=0.0302)
+    assert b.search_wall_s == pytest.approx(0.08)  # still among the latest
+    search(b, 20, 20.0, wall=0.033, seconds=0.0302)
+    assert b.search_wall_s == pytest.approx(0.033)  # the slow one has left the window
+    # a search quicker than its solver time says (clock skew, a poll at once): overrun 0
+    c = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.03, search_wall_s=0.09)
+    assert c.search_wall_s == 0.09  # the initial expectation, until measured
+    search(c, 0, 0.0, wall=0.02, seconds=0.025)
+    assert c.search_wall_s == pytest.approx(0.03)
+    # the expectation decides: with 0.036 expected, 0.035 s left is too little
+    d = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.03)
+    search(d, 0, 0.0, wall=0.036, seconds=0.0305)
+    d.add(job(1), last_event_at=1.0, completed_at=1.0)
+    d.first_done(first(1), SolveDetails(), now=1.0)
+    assert d.next_search(1.0 + 0.1 - 0.037).index == 1
+    assert d.next_search(1.0 + 0.1 - 0.035) is None
+    with pytest.raises(ValueError, match="search_limit_s"):
+        WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=-1.0)

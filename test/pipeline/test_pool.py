@@ -16,7 +16,7 @@ from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.core.synthetic import synthetic_events
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.pool import PoolConfig, SolverPool, available_cores
+from cm_bnb_ros.pipeline.pool import AUTO_GLOBAL_WORKERS, PoolConfig, SolverPool, available_cores
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
 
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
@@ -300,12 +300,44 @@ def test_no_search_while_a_first_solve_waits_and_drain_reports_an_unfinished_one
     assert all(_gone(p) for p in pids)
 
 
+def test_auto_global_workers_take_the_cores_the_first_solves_leave():
+    assert AUTO_GLOBAL_WORKERS == -1
+    # (cores, pool_size, numba_threads) -> max(0, cores // numba_threads - pool_size)
+    for cores, n, k, want in ((2, 1, 1, 1), (1, 1, 1, 0), (2, 2, 1, 0), (4, 1, 1, 3),
+                              (5, 1, 2, 1), (8, 2, 2, 2), (3, 1, 3, 0)):
+        cfg = PoolConfig(pool_size=n, numba_threads=k, max_in_flight=8, cores=cores,
+                         global_workers=AUTO_GLOBAL_WORKERS)
+        assert cfg.global_workers == want, (cores, n, k)
+        assert (cfg.pool_size + cfg.global_workers) * k <= cores
+    # resolved once: the config equals the one with the explicit count
+    assert PoolConfig(global_workers=-1, cores=2) == PoolConfig(global_workers=1, cores=2)
+    assert PoolConfig(global_workers=-1).global_workers == max(0, available_cores() - 1)
+    # auto never makes the first solves fit: too many of them is still the pool_size error
+    with pytest.raises(ConfigError, match=r"pool_size \* numba_threads = 3 \* 1 = 3 exceeds "
+                                          "the 2 available cores; lower pool_size or") as exc:
+        PoolConfig(pool_size=3, max_in_flight=3, global_workers=-1, cores=2)
+    assert exc.value.key == "numba_threads"
+    # auto resolving to 0 needs no global-search settings; to 1 it does
+    assert SolverPool(GD, PoolConfig(global_workers=-1, cores=1)).global_settings is None
+    with pytest.raises(ConfigError, match="global_settings must be SolveSettings"):
+        SolverPool(GD, PoolConfig(global_workers=-1, cores=2))
+
+
 def test_global_workers_count_against_the_cores_and_need_settings():
     with pytest.raises(ConfigError, match=r"\(pool_size \+ global_workers\) \* numba_threads = "
                                           r"\(2 \+ 1\) \* 1 = 3 exceeds the 2") as exc:
         PoolConfig(pool_size=2, global_workers=1, cores=2)
     assert exc.value.key == "numba_threads"
-    with pytest.raises(ConfigError, match="global_workers must be an integer >= 0") as exc:
-        PoolConfig(global_workers=-1)
+    for bad in (-2, 1.0, True, "auto"):
+        with pytest.raises(ConfigError, match="global_workers must be an integer >= 0, or -1 "
+                                              r"\(auto") as exc:
+            PoolConfig(global_workers=bad)
+        assert exc.value.key == "global_workers"
+    # an explicit count is checked as it is, also on one core
+    with pytest.raises(ConfigError, match=r"^numba_threads is too many: \(pool_size \+ "
+                                          r"global_workers\) \* numba_threads = \(1 \+ 1\) \* 1 "
+                                          r"= 2 exceeds the 1 available cores; lower pool_size, "
+                                          "global_workers or numba_threads$"):
+        PoolConfig(global_workers=1, cores=1)
     with pytest.raises(ConfigError, match="global_settings must be SolveSettings"):
         SolverPool(GD, PoolConfig(global_workers=1, cores=2))

@@ -4,6 +4,7 @@ cm_bnb_ros.pipeline.jobs)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ import pytest
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.core.synthetic import synthetic_events
-from cm_bnb_ros.errors import ConfigError
+from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.core.problem import Problem
@@ -184,3 +185,63 @@ def test_curvature_covariance_is_spd_and_shrinks_with_more_events():
     assert 0.3 < np.mean(m2) < 15.0, m2
     assert curvature_covariance(_window(15), truth) is None  # too few events
     assert curvature_covariance(_window(500), truth, groups=1) is None
+
+
+def old_covariance(problem: Problem, omega, groups: int = 2):
+    """curvature_covariance as it was computed before the ascent returned its inputs: each
+    subset k::K copied into a problem of its own, evaluated by smooth_objective_grad_hess."""
+    from cm_bnb_ros.core.smooth import smooth_objective_grad_hess
+
+    w = np.asarray(omega, np.float64)
+    steps, hess = [], np.zeros((3, 3))
+    for k in range(groups):
+        sub = Problem(camera=problem.camera,
+                      bearings=np.ascontiguousarray(problem.bearings[k::groups]),
+                      t=np.ascontiguousarray(problem.t[k::groups]), n_total=problem.n_total,
+                      t_offset=problem.t_offset)
+        _v, gk, hk = smooth_objective_grad_hess(sub, w)
+        hk = 0.5 * (hk + hk.T)
+        hess += groups * hk
+        lk, vk = np.linalg.eigh(hk)
+        mag = np.maximum(np.abs(lk), max(float(np.abs(lk).max()) * 1e-8, 1e-300))
+        steps.append(vk @ ((vk.T @ gk) / mag))
+    s2 = sum(float(d @ -hess @ d) for d in steps) / (3.0 * groups * (groups - 1))
+    cov = s2 * np.linalg.inv(-hess)
+    return 0.5 * (cov + cov.T)
+
+
+@pytest.mark.parametrize("groups", [2, 3])
+def test_covariance_from_the_ascent_equals_the_recomputed_one(groups):
+    """The terms the local solve hands over give the covariance computed from scratch (and
+    the old per-subset computation) to rounding, on warm and cold starts."""
+    from cm_bnb_ros.core.local import solve_local
+
+    for seed, start in ((0, None), (1, [2.1, -2.9, 1.4]), (2, [1.0, -1.0, 1.0])):
+        prob = _window(3000, seed)
+        r = solve_local(prob, method="gd", start=start, covariance_groups=groups)
+        terms = (r.extra["group_gradients"], r.extra["group_hessians"])
+        got = curvature_covariance(prob, r.omega, groups=groups, terms=terms)
+        ref = old_covariance(prob, r.omega, groups)
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(curvature_covariance(prob, r.omega, groups=groups), ref,
+                                   rtol=1e-12, atol=0)
+    with pytest.raises(InputError, match="terms"):
+        bad = (np.zeros((2, 3)), np.zeros((3, 3, 3)))
+        curvature_covariance(prob, r.omega, groups=groups, terms=bad)
+
+
+def test_solve_window_covariance_uses_the_ascent_and_matches_the_old_one():
+    """The node's first solve (gd with the covariance): the published covariance is the old
+    computation's at the estimate; without the covariance nothing extra is computed."""
+    from cm_bnb_ros.pipeline.solving import solve_problem
+
+    s = SolveSettings(method="gd", r_max=10.0, t_ref="middle", min_events=1, covariance=True)
+    j = job(3000)
+    res, det = solve_window(s, None, j, (2.1, -2.9, 1.4))
+    prob = Problem.from_events(j.t, j.x, j.y, CAM, t0=0.0, t_ref="middle")
+    np.testing.assert_allclose(det.covariance, old_covariance(prob, res.omega), rtol=1e-12)
+    r_cov, _c = solve_problem(s, prob, (2.1, -2.9, 1.4))
+    assert len(r_cov.extra["group_hessians"]) == 2
+    r_off, _c = solve_problem(replace(s, covariance=False), prob, (2.1, -2.9, 1.4))
+    assert "group_hessians" not in r_off.extra
+    np.testing.assert_array_equal(r_off.omega, r_cov.omega)

@@ -35,7 +35,10 @@ OMEGA = np.array([0.6, -1.0, 0.8])
 CAMERA = CameraModel(FX, FY, CX, CY, W, H)
 CAM_ARGS = ["--fx", "40", "--fy", "40", "--cx", "31.5", "--cy", "23.5",
             "--width", str(W), "--height", str(H)]
-SOLVE_ARGS = CAM_ARGS + ["--rmax", "3", "--tol", "1e-2"]
+# The discrete BnB with the former defaults (no time limit, no relative tolerance): these
+# tests are about the command, not its defaults (test_solve_input_defaults.py).
+OLD_BNB = ["--method", "bnb", "--rel-tol", "0", "--time-limit", "inf"]
+SOLVE_ARGS = CAM_ARGS + ["--rmax", "3", "--tol", "1e-2", *OLD_BNB]
 ERR_PREFIX = "cm-bnb solve: error: "
 DETERMINISTIC = [k for k in RESULT_KEYS if k != "seconds"]
 
@@ -210,7 +213,7 @@ def test_bnb_continuous_reports_its_own_objective_and_both_contrasts(window, cap
 
 def test_middle_reference_time(window, capsys):
     rc, out, _ = run_main(["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-2",
-                           "--t-ref", "middle", "--json"], capsys)
+                           *OLD_BNB, "--t-ref", "middle", "--json"], capsys)
     assert rc == 0
     r = json.loads(out)
     check_result_schema(r, local=False)
@@ -220,7 +223,7 @@ def test_middle_reference_time(window, capsys):
 
 
 def test_iteration_budget_stops_the_search_the_same_way_every_time(window, capsys):
-    argv = ["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-6",
+    argv = ["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-6", *OLD_BNB,
             "--max-iterations", "5", "--json"]
     runs = []
     for _ in range(2):
@@ -254,14 +257,14 @@ def test_help_and_parser(capsys):
     assert rc == 0
     for opt in ("--fx", "--fy", "--cx", "--cy", "--width", "--height", "--dist", "--rmax",
                 "--tol", "--rel-tol", "--method", "--init", "--max-events", "--time-limit",
-                "--seed", "--json"):
+                "--seed", "--json", "--undistorted"):
         assert opt in out
     rc, out, _ = run_main(["--help"], capsys)
     assert rc == 0 and "solve" in out
     _, subparsers = build_parser()
     assert list(subparsers)[0] == "solve"  # later subcommands follow it
     method = next(a for a in subparsers["solve"]._actions if a.dest == "method")
-    assert tuple(method.choices) == METHODS and method.default == "bnb"
+    assert tuple(method.choices) == METHODS and method.default == "bnb-continuous"
     assert PROG == "cm-bnb"
     opts = value_options([subparsers["solve"]])
     assert {"--init", "--dist", "--tol", "--rmax", "--fx"} <= opts and "--json" not in opts
@@ -467,12 +470,12 @@ def test_device_option(window, capsys):
     from cm_bnb_ros.core import device
 
     base = ["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-2", "--max-events", "60",
-            "--max-iterations", "5", "--json"]
+            "--max-iterations", "5", "--method", "bnb", "--json"]
     rc, out, _ = run_main(base + ["--device", "cpu"], capsys)
     assert rc == 0 and json.loads(out)["method"] == "bnb"
     rc, _, err = run_main(base + ["--device", "gpu"], capsys)
     assert rc == 2 and "--device must be one of cpu, cuda" in err
-    rc, _, err = run_main(base + ["--device", "cuda"], capsys)
+    rc, _, err = run_main(base + ["--device", "cuda"], capsys)  # bnb
     assert rc == 2 and "--device cuda runs the bounds of --method bnb-continuous only" in err
     if device._driver_error() is not None or not device._have_numba_cuda():
         rc, _, err = run_main(base + ["--method", "bnb-continuous", "--device", "cuda"], capsys)

@@ -32,7 +32,9 @@ from cm_bnb_ros.tools.estimate_output import Progress
 
 DEG = 180.0 / math.pi
 WIN = ["--window", str(WINDOW_S)]
-BNB = ["--method", "bnb", "--rmax", "4", "--tol", "3e-3", "--t-ref", "middle"]
+# The discrete BnB with the former defaults (no relative tolerance, no time limit).
+BNB = ["--method", "bnb", "--rmax", "4", "--tol", "3e-3", "--rel-tol", "0", "--time-limit", "inf",
+       "--t-ref", "middle"]
 GD = ["--method", "gd", "--t-ref", "middle"]
 TOL = 3e-3
 #: Workers the "parallel" runs use: two, or one where only one core is available.
@@ -128,6 +130,23 @@ def test_bnb_is_optimal_near_the_truth_and_beats_gd(runs):
         assert eps < 10.0, (k, eps)  # |omega| ~ 100 deg/s; a pixel of motion is ~7 deg/s
         assert rb.contrast >= rg.contrast - TOL  # global vs local, same (middle) images
         assert rb.upper_bound >= rg.contrast
+
+
+def test_summary_says_how_many_windows_are_certified_and_at_what_gap(runs):
+    from cm_bnb_ros.tools.estimate import format_summary
+
+    recs = runs["bnb1"]["records"]
+    cert = runs["bnb1"]["summary"]["certificate"]
+    assert cert["solved"] == cert["certified"] == len(recs) == 4  # every window is optimal
+    rel = [r.gap / abs(r.upper_bound - r.gap) for r in recs]  # discrete: contrast = ub - gap
+    assert rel == pytest.approx([r.gap / abs(r.contrast) for r in recs])
+    assert cert["rel_gap_median"] == pytest.approx(np.median(rel))
+    assert cert["rel_gap_max"] == pytest.approx(max(rel))
+    text = format_summary(runs["bnb1"]["summary"]).splitlines()
+    assert "certified  4 of 4 windows at gap <= 0.003; median rel gap " in "\n".join(text)
+    assert runs["gd"]["summary"]["certificate"] is None
+    assert "certified  none (gd is a local method: no certificate)" in \
+        format_summary(runs["gd"]["summary"]).splitlines()
 
 
 def test_no_multistart_is_still_exact(runs, bag, work):

@@ -27,7 +27,7 @@ COMMON = ["--max-events", "5000", "--t-ref", "middle", "--rmax", "36", "--quiet"
 RUNS = {
     "CMGD1": ["--method", "gd", "--start", "zero"],
     "CMRW1": ["--method", "rw", "--start", "zero"],
-    "CMBnB": ["--method", "bnb", "--rel-tol", "0.01", "--max-iterations", "20"],
+    "CMBnB": ["--method", "bnb", "--tol", "1e-3", "--rel-tol", "0.01", "--max-iterations", "20"],
 }
 
 

@@ -76,7 +76,8 @@ def test_render_with_a_method_and_by_start_time(bag, tmp_path):
     assert s["solver"]["source"] == "gd" and s["contrast"] > s["contrast_zero"]
     out2 = tmp_path / "bnb.png"
     s2 = render_json(bag.path, *WIN, "--window-index", "1", "--method", "bnb", "--rmax", "4",
-                     "--tol", "3e-3", "--t-ref", "middle", "--out", out2)
+                     "--tol", "3e-3", "--rel-tol", "0", "--time-limit", "inf", "--t-ref", "middle",
+                     "--out", out2)
     assert s2["solver"]["status"] == "optimal"
     assert np.linalg.norm(np.array(s2["omega"]) - OMEGAS[1]) < 0.2
 

@@ -1,0 +1,103 @@
+"""Accuracy benchmark (issue 10): error against the exact truth on simulated windows.
+
+Six simulated 10 ms DAVIS240C windows (``core.synthetic``: segment scenes, integer pixels,
+10k-60k events, |omega| 1-14 rad/s, exact truth). Compared, same run:
+
+* CMBnB1 (``bnb-continuous``, the C1 cut-Gaussian H_c, r_max 15 rad/s, tol 0, rel_tol 0.01)
+  under a time limit: its estimate, status and certified relative gap (an estimate that
+  stopped on the limit is *not* certified: read the gap);
+* CMGD from zero (CMGD1) and from the truth's neighbourhood (truth + 0.3 rad/s per axis,
+  seeded): the local ascent of the same objective;
+* H_c at the truth vs at each estimate (is the estimate's contrast above the truth's?).
+
+Run:  .venv/bin/python bench/bench_accuracy.py [--time-limit 10]
+Writes ``bench/results/accuracy.md`` and ``bench/results/accuracy.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb  # noqa: E402
+from cm_bnb_ros.core.camera import DAVIS240C  # noqa: E402
+from cm_bnb_ros.core.images import continuous_contrast  # noqa: E402
+from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
+from cm_bnb_ros.core.problem import Problem  # noqa: E402
+from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
+
+DEG = 180.0 / np.pi
+#: (events, truth rad/s) of the six windows.
+CASES = ((10_000, (0.6, -0.8, 0.3)), (20_000, (2.0, 1.0, -1.5)), (30_000, (-3.5, 2.5, 1.0)),
+         (40_000, (5.0, -4.0, 3.0)), (50_000, (1.0, -2.0, 1.5)), (60_000, (-8.0, 9.0, -6.0)))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--time-limit", type=float, default=10.0, help="CMBnB1 per window, s")
+    ap.add_argument("--rmax", type=float, default=15.0)
+    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "accuracy"))
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    t, x, y, _ = synthetic_events(DAVIS240C, [1, 0, 0], 500, 0.01, seed=1)  # warm-up
+    wp = Problem.from_events(t, x, y, DAVIS240C)
+    solve_bnb(wp, BnBConfig(r_max=2.0, tol=0, rel_tol=0.05, objective="continuous", max_iterations=5))
+    solve_local(wp, LocalConfig(method="gd"))
+    rows = []
+    for k, (n, w) in enumerate(CASES):
+        truth = np.asarray(w, np.float64)
+        t, x, y, _ = synthetic_events(DAVIS240C, truth, n, 0.01, n_segments=40, noise_fraction=0.05,
+                                      seed=100 + k)
+        p = Problem.from_events(t, x, y, DAVIS240C)
+        c_truth = continuous_contrast(p, truth)
+        near = truth + rng.uniform(-0.3, 0.3, 3)
+        runs = {
+            "CMBnB1": solve_bnb(p, BnBConfig(r_max=args.rmax, tol=0.0, rel_tol=0.01,
+                                             objective="continuous", time_limit=args.time_limit)),
+            "CMGD from 0": solve_local(p, LocalConfig(method="gd", r_max=args.rmax)),
+            "CMGD from truth+-0.3": solve_local(p, LocalConfig(method="gd", r_max=args.rmax), start=near),
+        }
+        for label, r in runs.items():
+            err = float(np.linalg.norm(r.omega - truth)) * DEG
+            row = dict(window=f"sim{k}", n=n, truth=list(w), method=label, status=str(r.status),
+                       seconds=round(r.seconds, 2), error_deg_s=round(err, 2),
+                       contrast=float(r.contrast), contrast_truth=float(c_truth),
+                       rel_gap=float(r.extra.get("rel_gap", float("nan"))),
+                       omega=[round(float(v), 4) for v in r.omega])
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    head = ("| window | N | truth rad/s | method | status | s | error deg/s | H_c(est) / H_c(truth) "
+            "| rel gap |\n|---|---|---|---|---|---|---|---|---|")
+    lines = [head]
+    for r in rows:
+        gap = "" if np.isnan(r["rel_gap"]) else f"{100 * r['rel_gap']:.4g} %"
+        lines.append(f"| {r['window']} | {r['n']} | {r['truth']} | {r['method']} | {r['status']} "
+                     f"| {r['seconds']} | {r['error_deg_s']} | {r['contrast'] / r['contrast_truth']:.5f} "
+                     f"| {gap} |")
+    for label in ("CMBnB1", "CMGD from 0", "CMGD from truth+-0.3"):
+        errs = [r["error_deg_s"] for r in rows if r["method"] == label]
+        lines.append(f"| median | | | {label} | | | {np.median(errs):.2f} | | |")
+    meta = (f"Machine: {platform.processor() or platform.machine()}, 1 core, python "
+            f"{platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; CMBnB1 time limit "
+            f"{args.time_limit} s, r_max {args.rmax} rad/s, tol 0, rel_tol 0.01; errors are "
+            "|omega - truth| in deg/s.")
+    table = "\n".join(lines)
+    print(meta)
+    print(table)
+    Path(args.out + ".md").write_text("# Accuracy on simulated windows (exact truth)\n\n" + meta
+                                      + "\n\n" + table + "\n")
+    Path(args.out + ".json").write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

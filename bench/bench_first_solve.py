@@ -1,0 +1,233 @@
+#!/usr/bin/env python3
+"""The node's first solve per window, timed in one process on a bag's windows.
+
+The windows are cut as the node cuts them (``WindowCutter`` with the shipped YAML's
+``window_s``, ``max_events`` cap and ``seed``; the unfinished last window is left out, the
+node never publishes it), and solved one after another with the node's first-solve
+settings (``config_from_values`` of the YAML: ``SolveSettings`` of method ``gd``, its
+``max_evaluations``, ``time_limit_s``, ``t_ref``, the covariance on) by
+:func:`~cm_bnb_ros.pipeline.solving.solve_window`, each started from the previous window's
+estimate (the pool's ``warm_start`` chain; the first window from zero), after
+:func:`~cm_bnb_ros.pipeline.solving.warm_up` and one untimed pass over the windows.
+``NUMBA_NUM_THREADS=1`` (the YAML's ``numba_threads``).
+
+Per window the wall time (``time.perf_counter``) and the process CPU time
+(``time.process_time``: less sensitive to other work on shared cores) of the median of
+``--repeats`` passes; printed: median, p95 and max over the windows, and the parts of one
+window's solve (the ascent's evaluations: with / without the Hessian; the covariance).
+With ``--parts`` the pieces are also timed apart on every window: the problem, the
+ascent (``solve_local``), and the covariance computed from scratch
+(``curvature_covariance`` without the ascent's terms). With ``--search`` also the YAML's
+global search (``global_method``, ``global_time_limit_s``, seeded with the first estimate,
+as the node's low-priority worker runs it; one pass): its wall time and how far it ran
+past its limit. With ``--kernels`` one more pass with the smooth objective's kernels
+wrapped in timers: their calls and time per window (what dominates the first solve).
+
+Usage::
+
+    .venv/bin/python bench/bench_first_solve.py [--bag bags/sim_slow_dense.mcap]
+        [--windows 60] [--repeats 5] [--parts] [--search] [--kernels]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def load(bag: str, config: str, n_windows: int | None):
+    """``(settings, camera, jobs)`` of the node's first solve on ``bag``'s windows."""
+    import yaml
+
+    from cm_bnb_ros.io.bag_events import read_events
+    from cm_bnb_ros.node.params import config_from_values
+    from cm_bnb_ros.pipeline.jobs import WindowJob
+    from cm_bnb_ros.pipeline.windows import WindowCutter
+
+    values = yaml.safe_load(Path(config).read_text())["rotation_estimator"]["ros__parameters"]
+    cfg = config_from_values(values, cores=2)
+    global SEARCH
+    SEARCH = cfg.global_search
+    ev = read_events(bag, cfg.events_topic)[0]
+    cutter = WindowCutter(cfg.window_s, max_events=cfg.max_events or None, seed=cfg.seed)
+    wins = [w for w in cutter.push(ev, "") if w.n_events > 0]
+    if n_windows:
+        wins = wins[:n_windows]
+    jobs = [WindowJob.from_window(w, cfg.camera) for w in wins]
+    return cfg.solver, cfg.camera, jobs, [w.n_total for w in wins]
+
+
+def one_pass(settings, camera, jobs) -> tuple[list[float], list[float], list]:
+    """Solve every job in order, chained; (wall s, CPU s, (result, details)) per job."""
+    from cm_bnb_ros.pipeline.solving import solve_window
+
+    wall, cpu, out = [], [], []
+    init = None
+    for job in jobs:
+        c0, t0 = time.process_time(), time.perf_counter()
+        res, det = solve_window(settings, camera, job, init)
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+        out.append((res, det))
+        if res.ok:
+            init = tuple(float(v) for v in res.omega)
+    return wall, cpu, out
+
+
+def stats(xs: list[float]) -> str:
+    a = np.asarray(xs) * 1e3
+    return (f"median {np.median(a):.2f} ms, p95 {np.percentile(a, 95):.2f} ms, "
+            f"max {a.max():.2f} ms")
+
+
+def parts(settings, camera, jobs, results) -> None:
+    """Time the problem, the ascent and the covariance from scratch, apart (medians)."""
+    from cm_bnb_ros.core.local import LocalConfig, solve_local
+    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.pipeline.solving import curvature_covariance
+
+    t_prob, t_loc, t_cov = [], [], []
+    cfg = LocalConfig(method=settings.method, r_max=settings.r_max,
+                      max_iterations=int(settings.max_evaluations),
+                      time_limit=settings.time_limit_s)
+    init = None
+    for job, (res, _det) in zip(jobs, results):
+        t0 = time.perf_counter()
+        p = Problem.from_events(job.t, job.x, job.y, camera, t0=0.0, t_ref=settings.t_ref)
+        t1 = time.perf_counter()
+        loc = solve_local(p, cfg, start=None if init is None else np.asarray(init))
+        t2 = time.perf_counter()
+        curvature_covariance(p, loc.omega)
+        t3 = time.perf_counter()
+        t_prob.append(t1 - t0)
+        t_loc.append(t2 - t1)
+        t_cov.append(t3 - t2)
+        init = tuple(float(v) for v in res.omega) if res.ok else init
+    print(f"  problem:                        {stats(t_prob)}")
+    print(f"  solve_local (ascent):           {stats(t_loc)}")
+    print(f"  covariance from scratch:        {stats(t_cov)}")
+
+
+SEARCH = None  # the YAML's global search settings (set by load)
+
+
+def searches(camera, jobs, results) -> None:
+    """Time the global search of every window, seeded with its first estimate."""
+    from cm_bnb_ros.pipeline.solving import solve_window, warm_up
+
+    if SEARCH is None:
+        print("  (the YAML runs no global search)")
+        return
+    warm_up(SEARCH, camera)
+    wall, over, statuses = [], [], []
+    for job, (res, _det) in zip(jobs, results):
+        t0 = time.perf_counter()
+        r, _d = solve_window(SEARCH, camera, job, tuple(float(v) for v in res.omega))
+        wall.append(time.perf_counter() - t0)
+        over.append(r.seconds - SEARCH.time_limit_s)
+        statuses.append(str(r.status))
+    print(f"  global search {SEARCH.method}, limit {SEARCH.time_limit_s * 1e3:g} ms: wall "
+          f"{stats(wall)}; solver past its limit: {stats(over)}; statuses "
+          f"{ {k: statuses.count(k) for k in sorted(set(statuses))} }")
+
+
+def kernels(settings, camera, jobs) -> None:
+    """One more pass with the smooth kernels timed: calls and ms per window of each."""
+    from cm_bnb_ros.core import _smooth_kernels
+
+    try:
+        from cm_bnb_ros.core import _smooth_hessian
+    except ImportError:
+        print("  (--kernels needs the grouped covariance kernels of core/_smooth_hessian.py)")
+        return
+    names = [(_smooth_hessian, "_value_grad_hess", "evaluation with the Hessian"),
+             (_smooth_kernels, "_value_grad", "evaluation without (chord step)"),
+             (_smooth_hessian, "_group_grad_hess", "covariance terms (2 subsets)")]
+    took = {label: [0, 0.0] for _m, _n, label in names}
+    orig = {}
+    for mod, name, label in names:
+        orig[(mod, name)] = fn = getattr(mod, name)
+
+        def timed(*args, _fn=fn, _label=label):
+            t0 = time.perf_counter()
+            out = _fn(*args)
+            took[_label][0] += 1
+            took[_label][1] += time.perf_counter() - t0
+            return out
+        setattr(mod, name, timed)
+    try:
+        t0 = time.perf_counter()
+        one_pass(settings, camera, jobs)
+        total = time.perf_counter() - t0
+    finally:
+        for (mod, name), fn in orig.items():
+            setattr(mod, name, fn)
+    n = len(jobs)
+    for label, (calls, sec) in took.items():
+        print(f"  {label:32s} {calls / n:4.2f} calls, {1e3 * sec / n:5.2f} ms per window "
+              f"({1e3 * sec / max(calls, 1):.2f} ms each)")
+    rest = total - sum(sec for _c, sec in took.values())
+    print(f"  {'the rest (Python, problem, ...)':32s} {1e3 * rest / n:5.2f} ms per window")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--bag", default=str(REPO / "bags" / "sim_slow_dense.mcap"))
+    ap.add_argument("--config", default=str(REPO / "config" / "rotation_estimator.yaml"))
+    ap.add_argument("--windows", type=int, default=0, help="first N windows (0: all)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--parts", action="store_true", help="also time the pieces apart")
+    ap.add_argument("--search", action="store_true", help="also time the global search")
+    ap.add_argument("--kernels", action="store_true", help="also time the smooth kernels")
+    a = ap.parse_args(argv)
+    from cm_bnb_ros.pipeline.solving import warm_up
+
+    settings, camera, jobs, totals = load(a.bag, a.config, a.windows or None)
+    warm_up(settings, camera)
+    one_pass(settings, camera, jobs)  # warm: scratch, caches
+    walls, cpus = [], []
+    for _ in range(max(1, a.repeats)):
+        w, c, results = one_pass(settings, camera, jobs)
+        walls.append(w)
+        cpus.append(c)
+    wall = [statistics.median(v) for v in zip(*walls)]
+    cpu = [statistics.median(v) for v in zip(*cpus)]
+    load1 = os.getloadavg()[0]
+    n_ev = [j.n_events for j in jobs]
+    print(f"{Path(a.bag).name}: {len(jobs)} windows, events per window median "
+          f"{int(np.median(totals))} -> {int(np.median(n_ev))} after the cap; method "
+          f"{settings.method}, max_evaluations {settings.max_evaluations}, t_ref "
+          f"{settings.t_ref}, covariance {settings.covariance}; {a.repeats} passes, per-window "
+          f"median; {platform.processor() or platform.machine()}, nproc {os.cpu_count()}, "
+          f"load average {load1:.1f}")
+    print(f"  first solve wall: {stats(wall)}")
+    print(f"  first solve CPU:  {stats(cpu)}")
+    ok = [(r, d) for r, d in results if r.ok]
+    n_cov = sum(d.covariance is not None for _, d in ok)
+    ev = [r.bound_evaluations for r, _ in ok]
+    print(f"  solved {len(ok)}/{len(results)}, covariance on {n_cov}; statuses "
+          f"{sorted({str(r.status) for r, _ in ok})}; evaluations per window median "
+          f"{np.median(ev):g}, max {max(ev)}")
+    if a.parts:
+        parts(settings, camera, jobs, results)
+    if a.kernels:
+        kernels(settings, camera, jobs)
+    if a.search:
+        searches(camera, jobs, results)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -6,7 +6,7 @@ The windows are cut as the node cuts them (``WindowCutter`` with the shipped YAM
 node never publishes it), and solved one after another with the node's first-solve
 settings (``config_from_values`` of the YAML: ``SolveSettings`` of method ``gd``, its
 ``max_evaluations``, ``time_limit_s``, ``t_ref``, the covariance on) by
-:func:`~cm_bnb_ros.pipeline.solving.solve_window`, each started from the previous window's
+:func:`~cm_bnb_ros.pipeline.solving.solve_job`, each started from the previous window's
 estimate (the pool's ``warm_start`` chain; the first window from zero), after
 :func:`~cm_bnb_ros.pipeline.solving.warm_up` and one untimed pass over the windows.
 ``NUMBA_NUM_THREADS=1`` (the YAML's ``numba_threads``).
@@ -70,17 +70,17 @@ def load(bag: str, config: str, n_windows: int | None):
 
 
 def one_pass(settings, camera, jobs) -> tuple[list[float], list[float], list]:
-    """Solve every job in order, chained; (wall s, CPU s, (result, details)) per job."""
-    from cm_bnb_ros.pipeline.solving import solve_window
+    """Solve every job in order, chained; (wall s, CPU s, result) per job."""
+    from cm_bnb_ros.pipeline.solving import solve_job
 
     wall, cpu, out = [], [], []
     init = None
     for job in jobs:
         c0, t0 = time.process_time(), time.perf_counter()
-        res, det = solve_window(settings, camera, job, init)
+        res = solve_job(settings, camera, job, init)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-        out.append((res, det))
+        out.append(res)
         if res.ok:
             init = tuple(float(v) for v in res.omega)
     return wall, cpu, out
@@ -103,7 +103,7 @@ def parts(settings, camera, jobs, results) -> None:
                       max_iterations=int(settings.max_evaluations),
                       time_limit=settings.time_limit_s)
     init = None
-    for job, (res, _det) in zip(jobs, results):
+    for job, res in zip(jobs, results):
         t0 = time.perf_counter()
         p = Problem.from_events(job.t, job.x, job.y, camera, t0=0.0, t_ref=settings.t_ref)
         t1 = time.perf_counter()
@@ -125,16 +125,16 @@ SEARCH = None  # the YAML's global search settings (set by load)
 
 def searches(camera, jobs, results) -> None:
     """Time the global search of every window, seeded with its first estimate."""
-    from cm_bnb_ros.pipeline.solving import solve_window, warm_up
+    from cm_bnb_ros.pipeline.solving import solve_job, warm_up
 
     if SEARCH is None:
         print("  (the YAML runs no global search)")
         return
     warm_up(SEARCH, camera)
     wall, over, statuses = [], [], []
-    for job, (res, _det) in zip(jobs, results):
+    for job, res in zip(jobs, results):
         t0 = time.perf_counter()
-        r, _d = solve_window(SEARCH, camera, job, tuple(float(v) for v in res.omega))
+        r = solve_job(SEARCH, camera, job, tuple(float(v) for v in res.omega))
         wall.append(time.perf_counter() - t0)
         over.append(r.seconds - SEARCH.time_limit_s)
         statuses.append(str(r.status))
@@ -214,11 +214,11 @@ def main(argv: list[str] | None = None) -> int:
           f"load average {load1:.1f}")
     print(f"  first solve wall: {stats(wall)}")
     print(f"  first solve CPU:  {stats(cpu)}")
-    ok = [(r, d) for r, d in results if r.ok]
-    n_cov = sum(d.covariance is not None for _, d in ok)
-    ev = [r.bound_evaluations for r, _ in ok]
+    ok = [r for r in results if r.ok]
+    n_cov = sum(r.covariance is not None for r in ok)
+    ev = [r.bound_evaluations for r in ok]
     print(f"  solved {len(ok)}/{len(results)}, covariance on {n_cov}; statuses "
-          f"{sorted({str(r.status) for r, _ in ok})}; evaluations per window median "
+          f"{sorted({str(r.status) for r in ok})}; evaluations per window median "
           f"{np.median(ev):g}, max {max(ev)}")
     if a.parts:
         parts(settings, camera, jobs, results)

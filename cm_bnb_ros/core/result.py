@@ -5,9 +5,11 @@
 * :class:`SolveResult` -- the outcome of one solve of a
   :class:`~cm_bnb_ros.core.problem.Problem` (BnB or local), from the core.
 * :class:`WindowResult` -- the answer for one window of a recording: the window's
-  identity plus the numbers of its :class:`SolveResult` (or why there are none). It is
-  the one record type that the pipeline hands to every output: the CLI's JSON, the
-  MCAP/CSV results (:mod:`cm_bnb_ros.io.results`) and the node's messages.
+  identity plus the numbers of its :class:`SolveResult` (or why there are none), the
+  method's own objective at the estimate (and at the initial incumbent) and the
+  estimate's covariance. It is the one result type that the pipeline hands to every
+  output: the CLI's JSON, the MCAP/CSV results (:mod:`cm_bnb_ros.io.results`) and the
+  node's messages (estimate, covariance, certificate).
 
 This module imports nothing of the solver, so every layer can use it (it breaks the old
 ``bnb`` <-> ``local`` import circle).
@@ -115,7 +117,7 @@ class SolveResult:
 _INT_FIELDS = ("index", "start_ns", "end_ns", "stamp_ns", "iterations", "bound_evaluations",
                "n_events", "n_total")
 _COUNT_FIELDS = ("index", "iterations", "bound_evaluations", "n_events", "n_total")
-_FLOAT_FIELDS = ("contrast", "upper_bound", "gap", "seconds")
+_FLOAT_FIELDS = ("contrast", "upper_bound", "gap", "seconds", "objective", "init_objective")
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
@@ -133,7 +135,15 @@ class WindowResult:
         omega: float64 (3,) angular velocity, rad/s, camera optical frame (read-only).
         contrast: the discrete contrast at ``omega`` (whatever the method).
         upper_bound, gap: the BnB certificate of the method's objective (NaN for local
-            methods and unsolved windows).
+            methods and unsolved windows): ``gap = upper_bound - objective``.
+        objective: the value at ``omega`` of the method's own objective: the discrete
+            contrast for ``bnb`` (equal to ``contrast``), the C1 cut-Gaussian contrast for
+            ``bnb-continuous`` and ``gd``, the reward ``Rw`` for ``rw``; the contrasts are
+            variances of an event image, (events per pixel)^2, and so is ``Rw``'s first
+            term; NaN unsolved.
+        init_objective: a BnB given an initial incumbent: its objective there (projected
+            onto the ball ``|omega| <= r_max``), so ``upper_bound - init_objective`` is
+            the certified gap of that start point; NaN otherwise.
         iterations, bound_evaluations: search counts.
         n_events: events the solver used; n_total: events in the window before the cap.
         seconds: solve wall time, s.
@@ -145,13 +155,21 @@ class WindowResult:
         init: the start / initial incumbent the solve was given, rad/s, or None.
         worker_pid: the worker process that solved it (0: in-process / unknown).
         image: uint8 (H, W) motion-compensated event image, when asked for, else None.
+        covariance: float64 (3, 3) covariance of ``omega``, (rad/s)^2 (read-only;
+            :func:`~cm_bnb_ros.pipeline.solving.curvature_covariance`), when asked for and
+            defined; else None.
 
-    Equality (``==``) compares the record fields (those an MCAP/CSV file keeps: index to
-    stamp_ns), NaN equal to NaN.
+    Equality (``==``) compares the record fields (:attr:`RECORD_FIELDS`: those an MCAP/CSV
+    file keeps), NaN equal to NaN; the other fields (``objective``, ``init_objective``,
+    ``covariance``, ``capped``, ``error``, ``latency_s``, ``init``, ``worker_pid``,
+    ``image``) are not written to results files and do not count.
+    Instances are not hashable (``omega`` and ``covariance`` are arrays); they pickle
+    (spawn workers, Dask) with every field.
 
     Raises:
-        InputError: a field of the wrong type, ``omega`` not 3 numbers, negative counts,
-            ``end_ns < start_ns``, an unknown status.
+        InputError: a field of the wrong type, ``omega`` not 3 numbers, ``covariance``
+            not None or a (3, 3) matrix, negative counts, ``end_ns < start_ns``, an
+            unknown status.
     """
 
     index: int
@@ -164,6 +182,8 @@ class WindowResult:
     contrast: float = math.nan
     upper_bound: float = math.nan
     gap: float = math.nan
+    objective: float = math.nan
+    init_objective: float = math.nan
     iterations: int = 0
     bound_evaluations: int = 0
     n_events: int = 0
@@ -176,6 +196,7 @@ class WindowResult:
     init: tuple[float, float, float] | None = None
     worker_pid: int = 0
     image: np.ndarray | None = None
+    covariance: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.stamp_ns is None:
@@ -214,6 +235,17 @@ class WindowResult:
             raise InputError(f"WindowResult.omega must be 3 numbers (wx, wy, wz), got {w.size}")
         w.setflags(write=False)
         object.__setattr__(self, "omega", w)
+        if self.covariance is not None:
+            try:
+                c = np.array(self.covariance, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise InputError(f"WindowResult.covariance must be None or a (3, 3) matrix, "
+                                 f"got {self.covariance!r}") from None
+            if c.shape != (3, 3):
+                raise InputError(f"WindowResult.covariance must be None or a (3, 3) matrix, "
+                                 f"got shape {c.shape}")
+            c.setflags(write=False)
+            object.__setattr__(self, "covariance", c)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -229,8 +261,8 @@ class WindowResult:
             result: the solver's :class:`SolveResult`.
             contrast: the discrete contrast at ``result.omega``.
             n_total: events in the window before the cap.
-            kw: ``stamp_ns``, ``capped``, ``latency_s``, ``init``, ``worker_pid``,
-                ``image``.
+            kw: ``objective``, ``init_objective``, ``covariance``, ``stamp_ns``,
+                ``capped``, ``latency_s``, ``init``, ``worker_pid``, ``image``.
         """
         return cls(index=index, start_ns=start_ns, end_ns=end_ns, frame_id=frame_id,
                    method=result.method, status=result.status, omega=result.omega,

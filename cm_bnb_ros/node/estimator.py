@@ -40,7 +40,6 @@ from cm_bnb_ros.node.outputs import Outputs
 from cm_bnb_ros.node.schedule import WindowBook
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.pool import SolverPool
-from cm_bnb_ros.pipeline.solving import SolveDetails
 from cm_bnb_ros.pipeline.windows import WindowCutter
 
 __all__ = ["RotationEstimator", "EVENTS_QOS", "EVENT_TYPES"]
@@ -259,19 +258,17 @@ class RotationEstimator(Node):
         the pool has capacity, publish what is due (``flush``: all with an estimate)."""
         s, pool, book = self.stats, self.pool, self.book
         now = time.monotonic()
-        take = getattr(pool, "take_details", None)
         for r in results:
-            details = take(r.index) if take is not None else None
             if not r.ok:
                 s.failed += 1
                 if s.failed <= _LOG_FIRST or s.failed % _LOG_EVERY == 0:
                     self.get_logger().error(f"window {r.index} failed ({s.failed} so far): "
                                             f"{r.error}")
-            book.first_done(r, details or SolveDetails(), now)
+            book.first_done(r, now)
         if hasattr(pool, "search"):
-            for r, details in pool.take_searched():
+            for r in pool.take_searched():
                 s.search_failed += int(not r.ok)
-                book.search_done(r, details, now)
+                book.search_done(r, now)
             while not self.stopping and pool.can_search:
                 job = book.next_search(now)
                 if job is None or not pool.search(job, book.first_estimate(job.index).omega):

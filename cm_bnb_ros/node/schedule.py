@@ -22,8 +22,10 @@ keeps the windows between the two and decides, on each :meth:`WindowBook.ready` 
   second estimate.
 
 The certified gap of a published estimate comes from the search's upper bound, valid over
-the whole ball: ``gap = upper_bound - objective(published omega)``; it is certified when
-``gap <= max(tol, rel_tol * objective)`` (the settings' tolerances).
+the whole ball: ``gap = upper_bound - objective(published omega)`` (the search's result
+carries both objective values: ``objective`` at its own estimate, ``init_objective`` at
+its seed, the first estimate); it is certified when ``gap <= max(tol, rel_tol *
+objective)`` (the settings' tolerances).
 
 The time a search takes: the branch-and-bound stops within one child bound of its time
 limit (:func:`~cm_bnb_ros.core.bnb.solve_bnb` reads the clock before each bound), so a
@@ -47,11 +49,10 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveDetails
 
 __all__ = ["Certificate", "Publication", "WindowBook", "OVERRUNS_KEPT"]
 
@@ -66,13 +67,13 @@ class Certificate:
 
     Attributes:
         record: the published estimate as a result record: its omega; ``upper_bound``,
-            ``gap`` and ``status`` those of the certificate of that omega
+            ``gap``, ``objective`` and ``status`` those of the certificate of that omega
             (:attr:`~cm_bnb_ros.core.result.Status.OPTIMAL` when certified, else the
             search's stop status, or the first solve's status without a search).
-        objective: the certified objective (the search method's) at the published omega;
-            NaN without a search.
+        objective: the certified objective (the bounding BnB's) at the published omega;
+            NaN without a bound (no search after a local first solve).
         certified: ``gap <= max(tol, rel_tol * objective)``.
-        rel_gap: ``gap / |objective|`` (NaN without a search).
+        rel_gap: ``gap / |objective|`` (NaN without a bound).
         local: the first solve's result; search: the global search's, or None (none ran).
         changed: the search's estimate differs from the published one (it ended after
             the window was published with the first estimate, and moved).
@@ -95,7 +96,10 @@ class Certificate:
 
 @dataclass(frozen=True, eq=False)
 class Publication:
-    """A window to publish now: its estimate, covariance and (if final) certificate."""
+    """A window to publish now: its estimate, covariance and (if final) certificate.
+
+    ``covariance`` is the first solve's (float64 (3, 3), (rad/s)^2, or None), also when
+    ``result`` is the global search's estimate."""
 
     result: WindowResult
     covariance: object  # float64 (3, 3) or None
@@ -111,12 +115,10 @@ class _Entry:
     last_event_at: float
     deadline: float
     first: WindowResult | None = None
-    first_details: SolveDetails = field(default_factory=SolveDetails)
     first_at: float = math.nan
     search: str = ""  # "", "pending", "done"
     search_at: float = math.nan
     found: WindowResult | None = None
-    found_details: SolveDetails = field(default_factory=SolveDetails)
     published: Publication | None = None
 
 
@@ -172,7 +174,7 @@ class WindowBook:
         """The pool dropped the window: forget it."""
         self._entries.pop(index, None)
 
-    def first_done(self, result: WindowResult, details: SolveDetails, now: float) -> None:
+    def first_done(self, result: WindowResult, now: float) -> None:
         """The first solve of a window is back (failed ones are forgotten: no estimate)."""
         e = self._entries.get(result.index)
         if e is None:
@@ -180,7 +182,7 @@ class WindowBook:
         if not result.ok:
             del self._entries[result.index]
             return
-        e.first, e.first_details, e.first_at = result, details, now
+        e.first, e.first_at = result, now
 
     def next_search(self, now: float) -> WindowJob | None:
         """The window to search next: the newest one not yet published whose first solve
@@ -204,7 +206,7 @@ class WindowBook:
             self._entries[index].search = "pending"
             self._entries[index].search_at = now
 
-    def search_done(self, result: WindowResult, details: SolveDetails, now: float) -> None:
+    def search_done(self, result: WindowResult, now: float) -> None:
         """A global search ended (``result`` failed: the window keeps its first estimate);
         unless it failed, its overrun (the wall time since its start less
         ``min(result.seconds, search_limit_s)``, see the module docstring) updates
@@ -215,7 +217,7 @@ class WindowBook:
         if math.isfinite(e.search_at) and result.ok:
             own = min(float(result.seconds), self.search_limit_s)
             self._overruns.append(max(0.0, now - e.search_at - own))
-        e.search, e.found, e.found_details = "done", result, details
+        e.search, e.found = "done", result
         if e.published is not None:
             self._finalise(result.index)
 
@@ -240,9 +242,8 @@ class WindowBook:
                 break
             use_search = e.search == "done" and e.found is not None and e.found.ok
             res = e.found if use_search else e.first
-            cov = e.first_details.covariance
             e.published = Publication(
-                result=res, covariance=cov, latency_s=now - e.last_event_at,
+                result=res, covariance=e.first.covariance, latency_s=now - e.last_event_at,
                 by_deadline=e.search == "pending", deadline_missed=e.first_at > e.deadline,
                 certificate=None)
             if e.search != "pending":
@@ -276,16 +277,16 @@ class WindowBook:
         certified = record.certified
         if found is not None:
             published_found = pub.result is found
-            objective = (e.found_details.objective if published_found
-                         else e.found_details.init_objective)
+            objective = found.objective if published_found else found.init_objective
             gap = found.upper_bound - objective
             certified = bool(gap <= max(self.tol, self.rel_tol * abs(objective)))
             status = Status.OPTIMAL if certified else (
                 found.status if found.status is not Status.OPTIMAL else local.status)
-            record = replace(record, upper_bound=found.upper_bound, gap=gap, status=status)
+            record = replace(record, upper_bound=found.upper_bound, gap=gap, status=status,
+                             objective=objective)
             rel = gap / abs(objective) if objective else math.inf
         elif math.isfinite(record.gap) and math.isfinite(record.upper_bound):
-            objective = record.upper_bound - record.gap
+            objective = record.objective
             rel = record.gap / abs(objective) if objective else math.inf
         changed = found is not None and pub.result is not found and not (
             (found.omega == local.omega).all())

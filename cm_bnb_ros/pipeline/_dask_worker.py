@@ -13,9 +13,8 @@ every Dask worker when it unpickles the pool's plugin (so every worker needs
   process (in a thread of the worker, so the worker keeps answering its scheduler), also
   on workers that join later. Nothing compiles per task.
 * :func:`solve_task` -- the task: one :class:`~cm_bnb_ros.pipeline.jobs.WindowJob` to
-  its :class:`~cm_bnb_ros.core.result.WindowResult` and
-  :class:`~cm_bnb_ros.pipeline.solving.SolveDetails`
-  (:func:`~cm_bnb_ros.pipeline.solving.solve_window` with the plugin's settings); never
+  its :class:`~cm_bnb_ros.core.result.WindowResult`
+  (:func:`~cm_bnb_ros.pipeline.solving.solve_job` with the plugin's settings); never
   raises for a window (like the spawn pool's worker).
 """
 
@@ -32,7 +31,7 @@ from distributed import WorkerPlugin, get_worker
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.errors import ConfigError, SolverError
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings, solve_window, warm_up
+from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job, warm_up
 
 __all__ = ["SolverPlugin", "connect", "solve_task"]
 
@@ -76,7 +75,7 @@ class SolverPlugin(WorkerPlugin):
             warm_up(self.settings)
         self.warm_seconds = time.perf_counter() - t0
 
-    def solve(self, job: WindowJob, init: tuple | None) -> tuple[WindowResult, SolveDetails]:
+    def solve(self, job: WindowJob, init: tuple | None) -> WindowResult:
         """Solve ``job`` here (``init``: (3,) rad/s or None), ``worker_pid`` this process."""
         from cm_bnb_ros._numba import set_num_threads
 
@@ -90,15 +89,13 @@ class SolverPlugin(WorkerPlugin):
                 cam = self._seen  # an equal model: reuse its tables
             else:
                 self._seen = cam
-            res, details = solve_window(self.settings, cam, job, init)
-            return replace(res, worker_pid=pid), details
+            return replace(solve_job(self.settings, cam, job, init), worker_pid=pid)
         except Exception as e:  # noqa: BLE001 - a failed window, not a failed task
             return job.unsolved(self.settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
-                                init=init, worker_pid=pid), SolveDetails()
+                                init=init, worker_pid=pid)
 
 
-def solve_task(plugin_name: str, job: WindowJob, init: tuple | None
-               ) -> tuple[WindowResult, SolveDetails]:
+def solve_task(plugin_name: str, job: WindowJob, init: tuple | None) -> WindowResult:
     """The Dask task of one window: solve ``job`` with the worker's :class:`SolverPlugin`.
 
     Raises:

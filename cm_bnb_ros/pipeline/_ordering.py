@@ -6,7 +6,7 @@
   :class:`~cm_bnb_ros.pipeline.dask_pool.DaskPool`: the argument checks they have in
   common, the queue of windows waiting for a worker, the in-flight bound and the drop
   policy (:meth:`OrderedPool.submit`), the bookkeeping of each result (counters, the
-  latest estimate for the warm start, its details) and the release of results in window
+  latest estimate for the warm start) and the release of results in window
   order (a result waits until every earlier window submitted has its own; dropped windows
   are skipped). A backend says how it hands windows out and takes results back
   (``start``, ``_dispatch``, ``_collect``, ``_handed_out``, ``_abandon``); by default it
@@ -25,7 +25,7 @@ from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.errors import ConfigError, SolverError
 from cm_bnb_ros.pipeline._worker import PoolConfig
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings
+from cm_bnb_ros.pipeline.solving import SolveSettings
 
 __all__ = ["OrderedPool", "PoolStats"]
 
@@ -78,7 +78,6 @@ class OrderedPool:
         self._pending: deque[WindowJob] = deque()  # waiting for a worker, oldest first
         self._order: deque[int] = deque()  # indices awaiting release, in submission order
         self._done: dict[int, WindowResult] = {}  # results held until their turn
-        self._details: dict[int, SolveDetails] = {}
         self._last_omega: tuple | None = None  # the latest estimate (warm start), rad/s
         self._last_index = -1  # window index of _last_omega
         self._closed = False
@@ -142,14 +141,9 @@ class OrderedPool:
         """Start the global search of ``job``; returns whether it did (here: declines)."""
         return False
 
-    def take_searched(self) -> list[tuple[WindowResult, SolveDetails]]:
+    def take_searched(self) -> list[WindowResult]:
         """The global searches finished since the last call (here: none)."""
         return []
-
-    def take_details(self, index: int) -> SolveDetails:
-        """The :class:`~cm_bnb_ros.pipeline.solving.SolveDetails` of window ``index``'s
-        released result (once; empty details if there are none)."""
-        return self._details.pop(index, None) or SolveDetails()
 
     def __enter__(self) -> Self:
         self.start()
@@ -254,9 +248,9 @@ class OrderedPool:
         if self.on_event is not None:
             self.on_event(text)
 
-    def _record(self, res: WindowResult, details: SolveDetails | None = None) -> None:
+    def _record(self, res: WindowResult) -> None:
         """Count a first solve's result, keep its estimate as the latest (when it is of a
-        later window than the latest) and hold it, with ``details``, for release."""
+        later window than the latest) and hold it for release."""
         if res.ok:
             self.stats.solved += 1
             if res.index > self._last_index:
@@ -266,8 +260,6 @@ class OrderedPool:
             self.stats.failed += 1
             self.stats.skipped += int(res.status == Status.SKIPPED)
         self._done[res.index] = res
-        if details is not None:
-            self._details[res.index] = details
 
     def _release(self) -> list[WindowResult]:
         """The results whose every earlier window has its result, in window order."""

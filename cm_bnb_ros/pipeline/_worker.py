@@ -7,7 +7,7 @@ worker process and the pool's handle of one (private to :mod:`cm_bnb_ros.pipelin
   cores the first solves leave), and the pool's queue limits.
 * :func:`worker_main` -- what a spawned worker runs: its priority (global-search workers
   run at a lower one), numba threads, warm-up, ``ready``, then ``(job, init, init_index,
-  chain)`` messages in, ``("result", WindowResult, SolveDetails)`` messages out. With
+  chain)`` messages in, ``("result", WindowResult)`` messages out. With
   ``chain`` the worker starts from its own latest estimate when that is of a later window
   than ``init_index`` (the pool's latest when it sent the job): a job queued behind
   another in the worker's pipe starts from the estimate of the window just before.
@@ -29,7 +29,7 @@ from typing import Any
 from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings, solve_window, warm_up
+from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job, warm_up
 
 __all__ = ["Worker", "release", "spawn", "stop_all", "exit_reason", "worker_main",
            "SOLVE", "GLOBAL", "GLOBAL_NICE", "DROP_POLICIES", "PoolConfig",
@@ -184,16 +184,14 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
                 cam = seen  # an equal model: reuse its tables
             else:
                 seen = cam
-            res, details = solve_window(settings, cam, job, init)
-            res = replace(res, worker_pid=pid)
+            res = replace(solve_job(settings, cam, job, init), worker_pid=pid)
             if res.ok and res.index > own_index:
                 own_index, own = res.index, tuple(float(v) for v in res.omega)
         except Exception as e:  # noqa: BLE001 - a failed window, not a dead worker
             res = job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
                                init=init, worker_pid=pid)
-            details = SolveDetails()
         try:
-            conn.send(("result", res, details))
+            conn.send(("result", res))
         except (OSError, BrokenPipeError):
             return
 

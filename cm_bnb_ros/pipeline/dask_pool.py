@@ -4,7 +4,7 @@
   :class:`~cm_bnb_ros.pipeline.pool.SolverPool` (spawned local processes, the default)
   or, given a scheduler address, :class:`DaskPool`.
 * :class:`DaskPool` -- the interface and semantics of ``SolverPool`` (``start``,
-  ``submit``, ``poll``, ``drain``, ``close``, ``stats``, ``in_flight``, ``take_details``;
+  ``submit``, ``poll``, ``drain``, ``close``, ``stats``, ``in_flight``;
   results as :class:`~cm_bnb_ros.core.result.WindowResult` in window order; the same
   :class:`~cm_bnb_ros.pipeline.pool.PoolConfig` drop policies and warm start) on the
   workers of a running Dask scheduler (``dask scheduler`` / ``dask worker``, or a
@@ -19,7 +19,7 @@ How it works:
   SolverPlugin`) holding the frozen settings, the camera and ``numba_threads``: each
   worker process warms the kernels up once, when the plugin is set up (also on workers
   that join later); each task solves one window with
-  :func:`~cm_bnb_ros.pipeline.solving.solve_window`. Jobs travel as numpy arrays.
+  :func:`~cm_bnb_ros.pipeline.solving.solve_job`. Jobs travel as numpy arrays.
 * Windows wait here until a worker thread of the cluster is free (at most one more per
   thread is handed to the scheduler ahead, none with ``warm_start``: then ``init`` is the
   estimate of the latest window solved when a job is handed out, as in ``SolverPool``).
@@ -293,10 +293,9 @@ class DaskPool(OrderedPool):
 
     def _take(self, fut: Any, job: WindowJob, init: tuple | None) -> None:
         status = fut.status
-        details = None
         if status == "finished":
             try:
-                res, details = fut.result()
+                res = fut.result()
             except Exception as e:  # noqa: BLE001 - a result that cannot be read back
                 res = self._failed(job, f"{type(e).__name__}: {e}", init=init)
         elif status == "error":
@@ -310,4 +309,4 @@ class DaskPool(OrderedPool):
             res = self._failed(job, "the Dask task returned something else", init=init)
         if job.received_at:
             res = replace(res, latency_s=time.monotonic() - job.received_at)
-        self._record(res, details)
+        self._record(res)

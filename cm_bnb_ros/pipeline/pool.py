@@ -11,7 +11,7 @@ Used by the node (``rotation_estimator``) and by ``cm-bnb estimate``.
   node's anytime BnB). Each worker sets numba's thread count, warms its kernels up on a
   tiny problem (so the first real window is not slowed by compilation or cache loading),
   reports ``ready``, then solves one window at a time
-  (:func:`~cm_bnb_ros.pipeline.solving.solve_window`).
+  (:func:`~cm_bnb_ros.pipeline.solving.solve_job`).
 
 How it behaves:
 
@@ -34,8 +34,7 @@ How it behaves:
   zero (results never depend on timing).
 * Results (:class:`~cm_bnb_ros.core.result.WindowResult`) come back in window order: a
   result is released once every earlier window has its result (dropped windows are
-  skipped). Each result's :class:`~cm_bnb_ros.pipeline.solving.SolveDetails` waits in
-  :meth:`SolverPool.take_details`.
+  skipped); each carries its solve's objective values and covariance.
 * Global search (``global_workers > 0``, ``global_settings``): :meth:`SolverPool.search`
   hands a solved window, with its estimate as the initial incumbent, to an idle
   global-search worker -- only while no first solve is waiting (:attr:`can_search`), and
@@ -71,7 +70,7 @@ from cm_bnb_ros.pipeline._worker import (AUTO_GLOBAL_WORKERS, DROP_POLICIES, GLO
                                          PoolConfig, Worker, available_cores, exit_reason,
                                          release, spawn, stop_all)
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveDetails, SolveSettings
+from cm_bnb_ros.pipeline.solving import SolveSettings
 
 __all__ = ["AUTO_GLOBAL_WORKERS", "DROP_POLICIES", "PoolConfig", "PoolStats", "SolverPool",
            "available_cores"]
@@ -115,7 +114,7 @@ class SolverPool(OrderedPool):
         self.warm = warm_up
         self._ctx = mp.get_context("spawn")
         self._workers: list[Worker] = []
-        self._searched: list[tuple[WindowResult, SolveDetails]] = []
+        self._searched: list[WindowResult] = []
         self._start_failures = 0
 
     # ------------------------------------------------------------------ lifecycle
@@ -196,9 +195,9 @@ class SolverPool(OrderedPool):
                 return True
         return False
 
-    def take_searched(self) -> list[tuple[WindowResult, SolveDetails]]:
+    def take_searched(self) -> list[WindowResult]:
         """The global searches finished since the last call, as they finished: each
-        window's result (``error`` when the search failed or was stopped) and details."""
+        window's result (``error`` when the search failed or was stopped)."""
         out, self._searched = self._searched, []
         return out
 
@@ -212,7 +211,7 @@ class SolverPool(OrderedPool):
                     res = self._failed(job, f"not finished within the {timeout:g} s shutdown "
                                             "allowance", pid=w.proc.pid or 0, init=init)
                     if w.role == GLOBAL:
-                        self._searched.append((res, SolveDetails()))
+                        self._searched.append(res)
                     else:
                         self._done[job.index] = res
                         self.stats.failed += 1
@@ -277,16 +276,15 @@ class SolverPool(OrderedPool):
             self._start_failures = _MAX_START_FAILURES  # a deterministic failure: give up
         elif kind == "result":
             res: WindowResult = msg[1]
-            details: SolveDetails = msg[2] if len(msg) > 2 else SolveDetails()
             if not w.tasks or w.tasks[0][0].index != res.index:  # pragma: no cover - protocol
                 return
             job, _init = w.tasks.popleft()
             if job.received_at:
                 res = replace(res, latency_s=time.monotonic() - job.received_at)
             if w.role == GLOBAL:
-                self._searched.append((res, details))
-            else:  # the details of a window without an estimate are not kept
-                self._record(res, details if res.ok else None)
+                self._searched.append(res)
+            else:
+                self._record(res)
 
     def _worker_died(self, w: Worker) -> None:
         how = exit_reason(w)
@@ -300,7 +298,7 @@ class SolverPool(OrderedPool):
                 res = self._failed(job, f"the solver worker {pid} died ({how})", pid=pid,
                                    init=init)
                 if w.role == GLOBAL:
-                    self._searched.append((res, SolveDetails()))
+                    self._searched.append(res)
                 else:
                     self._record(res)
             w.tasks.clear()

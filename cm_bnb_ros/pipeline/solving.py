@@ -10,10 +10,10 @@ and ``cm-bnb solve``:
 * :func:`solve_problem` -- dispatch a :class:`~cm_bnb_ros.core.problem.Problem` to
   :func:`~cm_bnb_ros.core.bnb.solve_bnb` or :func:`~cm_bnb_ros.core.local.solve_local`;
 * :func:`solve_job` -- a :class:`~cm_bnb_ros.pipeline.jobs.WindowJob` to its
-  :class:`~cm_bnb_ros.core.result.WindowResult`; never raises for a window (too few
-  events: ``skipped``; a failure: ``error`` with the reason); :func:`solve_window` gives
-  the same result plus its :class:`SolveDetails` (the method's own objective value, the
-  objective at the start, the curvature covariance of omega);
+  :class:`~cm_bnb_ros.core.result.WindowResult` (with the method's own objective value,
+  the objective at the start and, when asked for, the curvature covariance of omega);
+  never raises for a window (too few events: ``skipped``; a failure: ``error`` with the
+  reason);
 * :func:`curvature_covariance` -- the covariance of an estimate from the curvature of the
   smooth contrast and a jackknife scale (documented there; the node publishes it);
 * :func:`warm_up` -- compile / load the numba kernels of a settings' path on a tiny window.
@@ -34,8 +34,8 @@ from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 
-__all__ = ["METHODS", "SolveSettings", "SolveDetails", "solve_problem", "solve_job",
-           "solve_window", "curvature_covariance", "warm_up"]
+__all__ = ["METHODS", "SolveSettings", "solve_problem", "solve_job", "curvature_covariance",
+           "warm_up"]
 
 #: The solver methods: ``"bnb"`` (CMBnB2, discrete objective), ``"bnb-continuous"``
 #: (CMBnB1), ``"gd"`` (CMGD, local) and ``"rw"`` (CMRW, local).
@@ -77,7 +77,7 @@ class SolveSettings:
         max_evaluations: ``gd``/``rw``: objective evaluations per window at most (an
             integer >= 1; ``LocalConfig.max_iterations``).
         covariance: also compute :func:`curvature_covariance` of each estimate
-            (:attr:`SolveDetails.covariance`).
+            (the :class:`~cm_bnb_ros.core.result.WindowResult`'s ``covariance``).
         device: where the BnB's bounds run: ``"cpu"`` or ``"cuda"`` (``bnb-continuous``
             only: :func:`cm_bnb_ros.core.cuda_bounds.solve_bnb_cuda`; checked here, with
             what is missing when cuda cannot run: :func:`cm_bnb_ros.core.device.resolve_device`).
@@ -155,29 +155,6 @@ class SolveSettings:
     def is_bnb(self) -> bool:
         """Whether the method is a branch-and-bound one."""
         return self.method.startswith("bnb")
-
-
-@dataclass(frozen=True, eq=False)
-class SolveDetails:
-    """What a solve gives beyond its :class:`~cm_bnb_ros.core.result.WindowResult`.
-
-    Attributes:
-        objective: the value of the method's own objective at omega (the C1 cut-Gaussian
-            contrast of ``bnb-continuous`` and ``gd``, the reward of ``rw``, the discrete
-            contrast of ``bnb``); NaN unsolved.
-        init_objective: BnB given an initial incumbent: the objective at it (projected
-            onto the ball), so that ``upper_bound - init_objective`` is the certified gap
-            of that start point; NaN otherwise.
-        covariance: float64 (3, 3) covariance of omega, (rad/s)^2
-            (:func:`curvature_covariance`), when asked for and defined; else None.
-    """
-
-    objective: float = math.nan
-    init_objective: float = math.nan
-    covariance: np.ndarray | None = None
-
-
-_NO_DETAILS = SolveDetails()
 
 
 def _bnb_config(settings: SolveSettings) -> Any:
@@ -344,9 +321,11 @@ def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_G
 
 
 def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
-           ) -> tuple[SolveResult, float, np.ndarray | None, SolveDetails]:
-    """``(result, discrete contrast, uint8 image or None, details)`` of ``job``; raises on
-    failure."""
+           ) -> tuple[SolveResult, dict[str, Any]]:
+    """``(result, fields)`` of ``job``: the solve's result and the
+    :class:`~cm_bnb_ros.core.result.WindowResult` fields beyond its numbers (``contrast``,
+    the discrete one; ``image``, uint8 or None; ``objective``, ``init_objective``,
+    ``covariance``); raises on failure."""
     from cm_bnb_ros.core.problem import Problem
 
     problem = Problem.from_events(job.t, job.x, job.y, camera, t0=0.0, t_ref=settings.t_ref)
@@ -366,35 +345,10 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
         terms = ((ex.pop("group_gradients"), ex.pop("group_hessians"))
                  if "group_hessians" in ex else None)  # the local solve's (not sent on)
         cov = curvature_covariance(problem, res.omega, terms=terms)
-    details = SolveDetails(objective=float(res.extra.get("objective_value", res.contrast)),
-                           init_objective=_init_objective(settings, problem, res, init),
-                           covariance=cov)
-    return res, contrast, image, details
-
-
-def solve_window(settings: SolveSettings, camera: Any, job: WindowJob, init: Any = None
-                 ) -> tuple[WindowResult, SolveDetails]:
-    """:func:`solve_job` and the solve's :class:`SolveDetails` (empty for unsolved
-    windows); never raises for a window."""
-    n = job.n_events
-    init_t = None if init is None else tuple(float(v) for v in init)
-    if n < settings.min_events:
-        return job.unsolved(settings.method, Status.SKIPPED,
-                            f"{n} event(s), fewer than min_events {settings.min_events}",
-                            init=init_t), _NO_DETAILS
-    cam = job.camera if camera is None else camera
-    t0 = time.perf_counter()
-    try:
-        if cam is None:
-            raise ConfigError("no camera calibration was given for the window")
-        res, contrast, image, details = _solve(settings, cam, job, init)
-    except Exception as e:  # noqa: BLE001 - a failed window is a result, not a failed run
-        return job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
-                            seconds=time.perf_counter() - t0, init=init_t), _NO_DETAILS
-    return WindowResult.solved(index=job.index, start_ns=job.start_ns, end_ns=job.end_ns,
-                               frame_id=job.frame_id, result=res, contrast=contrast,
-                               n_total=max(int(job.n_total), n), capped=bool(job.capped),
-                               init=init_t, image=image), details
+    return res, {"contrast": contrast, "image": image,
+                 "objective": float(res.extra.get("objective_value", res.contrast)),
+                 "init_objective": _init_objective(settings, problem, res, init),
+                 "covariance": cov}
 
 
 def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
@@ -409,13 +363,33 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
 
     Returns:
         the :class:`~cm_bnb_ros.core.result.WindowResult` (``n_total`` at least the events
-        given, ``init`` as given, ``latency_s`` and ``worker_pid`` unset): solved; or
-        :attr:`~cm_bnb_ros.core.result.Status.SKIPPED` with fewer than
+        given, ``init`` as given, ``latency_s`` and ``worker_pid`` unset): solved, with
+        ``objective``, ``init_objective`` and (with ``settings.covariance``, where defined)
+        ``covariance``; or :attr:`~cm_bnb_ros.core.result.Status.SKIPPED` with fewer than
         ``settings.min_events`` events; or :attr:`~cm_bnb_ros.core.result.Status.ERROR`
         (bad events, e.g. outside the image, or a solver failure), the reason in
-        ``error``. Unsolved windows have omega NaN.
+        ``error``. Unsolved windows have omega, ``objective`` and ``init_objective`` NaN
+        and no covariance.
     """
-    return solve_window(settings, camera, job, init)[0]
+    n = job.n_events
+    init_t = None if init is None else tuple(float(v) for v in init)
+    if n < settings.min_events:
+        return job.unsolved(settings.method, Status.SKIPPED,
+                            f"{n} event(s), fewer than min_events {settings.min_events}",
+                            init=init_t)
+    cam = job.camera if camera is None else camera
+    t0 = time.perf_counter()
+    try:
+        if cam is None:
+            raise ConfigError("no camera calibration was given for the window")
+        res, fields = _solve(settings, cam, job, init)
+    except Exception as e:  # noqa: BLE001 - a failed window is a result, not a failed run
+        return job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
+                            seconds=time.perf_counter() - t0, init=init_t)
+    return WindowResult.solved(index=job.index, start_ns=job.start_ns, end_ns=job.end_ns,
+                               frame_id=job.frame_id, result=res,
+                               n_total=max(int(job.n_total), n), capped=bool(job.capped),
+                               init=init_t, **fields)
 
 
 def warm_up(settings: SolveSettings, camera: Any = None) -> None:

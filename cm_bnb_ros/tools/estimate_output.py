@@ -89,16 +89,16 @@ class Progress:
 
 
 def relative_gap(record: WindowResult) -> float:
-    """The relative gap ``(upper_bound - C) / |C|`` of a window's certificate, ``C`` the
-    value of the method's objective at its omega (``upper_bound - gap``: the record's
-    ``contrast`` may be another objective's); 0 for ``gap == 0``, inf for ``C == 0 <
-    gap``, NaN without a certificate (local methods, unsolved windows)."""
-    gap, ub = float(record.gap), float(record.upper_bound)
-    if not (math.isfinite(gap) and math.isfinite(ub)):
+    """The relative gap ``gap / |C|`` of a window's certificate, ``C`` the value of the
+    method's objective at its omega (the record's ``objective``; the record's ``contrast``
+    may be another objective's); 0 for ``gap == 0``, inf for ``C == 0 < gap``, NaN
+    without a certificate (local methods, unsolved windows) or without ``objective`` (a
+    record read back from a results file, which keeps no objective)."""
+    gap, ub, objective = float(record.gap), float(record.upper_bound), float(record.objective)
+    if not (math.isfinite(gap) and math.isfinite(ub) and math.isfinite(objective)):
         return math.nan
     if gap == 0.0:
         return 0.0
-    objective = ub - gap
     return math.inf if objective == 0.0 else gap / abs(objective)
 
 

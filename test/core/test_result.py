@@ -1,10 +1,12 @@
 """Tests of cm_bnb_ros.core.result: the Status vocabulary (values, solved / certified /
 level) and WindowResult (checks, equality with NaN, default stamp, the solved() constructor,
-to_dict)."""
+to_dict, the objective values and covariance, pickling)."""
 
 from __future__ import annotations
 
 import math
+import pickle
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -81,6 +83,7 @@ def test_unsolved_window_carries_no_estimate():
     w = unsolved(status=Status.ERROR, error="boom")
     assert not w.ok and not w.certified and w.error == "boom"
     assert np.all(np.isnan(w.omega)) and math.isnan(w.contrast) and math.isnan(w.gap)
+    assert math.isnan(w.objective) and math.isnan(w.init_objective) and w.covariance is None
     assert w.status is Status.ERROR
 
 
@@ -99,6 +102,11 @@ def test_unsolved_window_carries_no_estimate():
     ({"status": "done"}, "status 'done' is not one of optimal, iteration_limit"),
     ({"omega": (1.0, 2.0)}, "omega must be 3 numbers"),
     ({"omega": "abc"}, "omega must be 3 numbers"),
+    ({"objective": "0.5"}, "objective must be a number"),
+    ({"init_objective": None}, "init_objective must be a number"),
+    ({"covariance": np.eye(2)}, r"covariance must be None or a \(3, 3\) matrix, got shape \(2, 2\)"),
+    ({"covariance": np.zeros(9)}, r"covariance must be None or a \(3, 3\) matrix, got shape \(9,\)"),
+    ({"covariance": "abc"}, r"covariance must be None or a \(3, 3\) matrix, got 'abc'"),
 ])
 def test_window_result_validation(kw, match):
     with pytest.raises(InputError, match=match):
@@ -111,6 +119,12 @@ def test_window_result_normalises_types():
     assert w.omega.dtype == np.float64 and not w.omega.flags.writeable
     with pytest.raises(ValueError):
         w.omega[0] = 5.0
+    cov = np.diag([1, 2, 3])  # ints: stored as a float64 copy, read-only
+    c = unsolved(covariance=cov, objective=np.float32(0.5), init_objective=1).covariance
+    assert c.dtype == np.float64 and np.array_equal(c, cov) and not c.flags.writeable
+    assert type(unsolved(objective=np.float32(0.5)).objective) is float
+    cov[0, 0] = 9
+    assert c[0, 0] == 1.0
 
 
 def test_equality_compares_record_fields_with_nan_equal():
@@ -122,6 +136,8 @@ def test_equality_compares_record_fields_with_nan_equal():
     assert a != unsolved(omega=[math.nan, math.nan, 0.0])
     assert a != unsolved(contrast=0.0)
     assert a != unsolved(status=Status.ERROR)
+    # the objective values and the covariance are not written to results files
+    assert a == unsolved(objective=1.0, init_objective=0.5, covariance=np.eye(3))
     assert a != "not a window"
     with pytest.raises(TypeError):
         hash(a)
@@ -130,15 +146,18 @@ def test_equality_compares_record_fields_with_nan_equal():
 def test_solved_constructor_copies_the_solve_result():
     r = solve_result()
     w = WindowResult.solved(index=2, start_ns=10, end_ns=30, frame_id="cam", result=r,
-                            contrast=0.49, n_total=1000, capped=True, latency_s=0.1, init=(0, 0, 1))
+                            contrast=0.49, n_total=1000, capped=True, latency_s=0.1, init=(0, 0, 1),
+                            objective=0.5, init_objective=0.45, covariance=np.eye(3) * 1e-4)
     assert w.ok and w.certified and w.status is Status.OPTIMAL
     np.testing.assert_array_equal(w.omega, r.omega)
     assert (w.contrast, w.upper_bound, w.gap) == (0.49, r.upper_bound, r.gap)
     assert (w.iterations, w.bound_evaluations, w.n_events, w.n_total) == (12, 90, 800, 1000)
     assert (w.seconds, w.method, w.stamp_ns, w.capped, w.latency_s) == (0.25, "bnb", 20, True, 0.1)
     assert w.init == (0, 0, 1)
+    assert (w.objective, w.init_objective) == (0.5, 0.45)
+    np.testing.assert_array_equal(w.covariance, np.eye(3) * 1e-4)
     d = w.to_dict()
-    assert list(d) == list(WindowResult.RECORD_FIELDS)
+    assert list(d) == list(WindowResult.RECORD_FIELDS)  # the objective stays out of the JSON
     assert d["status"] == "optimal" and d["omega"] == [0.1, -0.2, 0.3]
     local = WindowResult.solved(index=0, start_ns=0, end_ns=2, frame_id="f",
                                 result=solve_result(status="not_converged", upper_bound=math.nan,
@@ -146,3 +165,18 @@ def test_solved_constructor_copies_the_solve_result():
                                 contrast=0.3, n_total=800)
     assert local.ok and not local.certified and local.status.level == 1
     assert math.isnan(local.upper_bound) and local.method == "gd"
+
+
+def test_objective_values_and_covariance_survive_pickling_and_replace():
+    """What a spawn worker or a Dask task sends back: every field, the covariance bit-exact."""
+    cov = np.array([[2e-4, 1e-5, 0.0], [1e-5, 3e-4, -2e-6], [0.0, -2e-6, 1e-4]])
+    w = unsolved(status=Status.CONVERGED, omega=(0.1, 0.2, 0.3), contrast=0.4, objective=0.61,
+                 init_objective=math.nan, covariance=cov, worker_pid=12)
+    back = pickle.loads(pickle.dumps(w, protocol=pickle.HIGHEST_PROTOCOL))
+    assert back == w and back.objective == 0.61 and math.isnan(back.init_objective)
+    assert back.covariance.dtype == np.float64 and np.array_equal(back.covariance, cov)
+    assert back.worker_pid == 12 and back.status is Status.CONVERGED
+    later = replace(back, latency_s=0.02)  # what the pool does on arrival: re-checked, kept
+    assert np.array_equal(later.covariance, cov) and not later.covariance.flags.writeable
+    assert later.objective == 0.61 and later.latency_s == 0.02
+    assert replace(later, covariance=None).covariance is None

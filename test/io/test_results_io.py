@@ -5,6 +5,7 @@ the CSV form."""
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -368,6 +369,32 @@ GOLDEN_CSV = (
 
 def test_csv_bytes_are_unchanged(tmp_path: Path) -> None:
     assert write_results_csv(tmp_path / "r.csv", RECORDS).read_bytes() == GOLDEN_CSV
+
+
+def test_objective_values_and_covariance_are_not_written(tmp_path: Path) -> None:
+    """A result's ``objective``, ``init_objective`` and ``covariance`` change no byte of the
+    CSV and no value of the MCAP bag's messages; records read back have them unset."""
+    full = [replace(r, objective=0.25 * r.index + 1.0, init_objective=0.5,
+                    covariance=np.diag([1e-4, 2e-4, 3e-4])) for r in RECORDS]
+    assert write_results_csv(tmp_path / "r.csv", full).read_bytes() == GOLDEN_CSV
+    plain = write_results_mcap(tmp_path / "plain", RECORDS)
+    rich = write_results_mcap(tmp_path / "rich", full)
+
+    def contents(path: Path) -> list:
+        out = []
+        for m in iter_messages(path):
+            if m.topic == DEFAULT_REPORT_TOPIC:
+                out.append((m.timestamp_ns, [(kv.key, kv.value) for kv in m.message.values]))
+            else:
+                a = m.message.twist.angular
+                out.append((m.timestamp_ns, m.message.header.frame_id, repr([a.x, a.y, a.z])))
+        return out
+
+    assert contents(rich) == contents(plain)
+    for back in (read_results_csv(tmp_path / "r.csv"), read_results_mcap(rich)):
+        assert back == RECORDS
+        assert all(np.isnan(b.objective) and np.isnan(b.init_objective) and b.covariance is None
+                   for b in back)
 
 
 def test_csv_streaming_writer_flushes_each_row(tmp_path: Path) -> None:

@@ -12,7 +12,6 @@ import pytest
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.node.schedule import WindowBook
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.solving import SolveDetails
 
 W = 10_000_000
 COV = np.diag([1e-4, 2e-4, 3e-4])
@@ -24,15 +23,20 @@ def job(i: int) -> WindowJob:
                      x=z.astype(np.uint16), y=z.astype(np.uint16), n_total=1)
 
 
-def first(i: int, omega=(1.0, 2.0, 3.0), status=Status.CONVERGED) -> WindowResult:
+def first(i: int, omega=(1.0, 2.0, 3.0), status=Status.CONVERGED, covariance=None
+          ) -> WindowResult:
     return WindowResult(index=i, start_ns=i * W, end_ns=(i + 1) * W, frame_id="cam",
-                        method="gd", status=status, omega=omega, contrast=0.5)
+                        method="gd", status=status, omega=omega, contrast=0.5, objective=0.6,
+                        covariance=covariance)
 
 
-def found(i: int, omega, ub: float, value: float, status=Status.TIME_LIMIT) -> WindowResult:
+def found(i: int, omega, ub: float, value: float, status=Status.TIME_LIMIT,
+          init_value: float = math.nan) -> WindowResult:
+    """A search's result: its objective ``value`` at ``omega``, ``init_value`` at its seed."""
     return WindowResult(index=i, start_ns=i * W, end_ns=(i + 1) * W, frame_id="cam",
                         method="bnb-continuous", status=status, omega=omega, contrast=0.4,
-                        upper_bound=ub, gap=ub - value, seconds=0.02)
+                        upper_bound=ub, gap=ub - value, objective=value,
+                        init_objective=init_value, seconds=0.02)
 
 
 def book_with(n: int, deadline: float = 0.1) -> WindowBook:
@@ -44,15 +48,15 @@ def book_with(n: int, deadline: float = 0.1) -> WindowBook:
 
 def test_published_in_order_as_soon_as_the_first_solve_is_back():
     b = book_with(3)
-    b.first_done(first(1), SolveDetails(covariance=COV), now=0.02)
+    b.first_done(first(1, covariance=COV), now=0.02)
     assert b.ready(0.02) == []  # window 0 first, in order
-    b.first_done(first(0), SolveDetails(covariance=COV), now=0.021)
+    b.first_done(first(0, covariance=COV), now=0.021)
     out = b.ready(0.021)
     assert [p.result.index for p in out] == [0, 1]
     assert [p.latency_s for p in out] == pytest.approx([0.021, 0.011])
     assert not any(p.by_deadline or p.deadline_missed for p in out)
     assert all(p.certificate is not None and not p.certificate.certified for p in out)
-    assert out[0].covariance is COV and len(b) == 1 and b.waiting == 1
+    assert np.array_equal(out[0].covariance, COV) and len(b) == 1 and b.waiting == 1
     certs = b.take_certificates()
     assert [c.record.index for c in certs] == [0, 1] and b.take_certificates() == []
     c = certs[0]
@@ -62,11 +66,11 @@ def test_published_in_order_as_soon_as_the_first_solve_is_back():
 
 def test_a_failed_first_solve_is_never_published_and_does_not_block():
     b = book_with(3)
-    b.first_done(first(0), SolveDetails(), now=0.01)
+    b.first_done(first(0), now=0.01)
     b.first_done(first(1).__class__(index=1, start_ns=W, end_ns=2 * W, frame_id="cam",
                                     method="gd", status=Status.ERROR, error="boom"),
-                 SolveDetails(), now=0.02)
-    b.first_done(first(2), SolveDetails(), now=0.03)
+                 now=0.02)
+    b.first_done(first(2), now=0.03)
     assert [p.result.index for p in b.ready(0.03)] == [0, 2]
     assert len(b) == 0
 
@@ -74,7 +78,7 @@ def test_a_failed_first_solve_is_never_published_and_does_not_block():
 def test_a_pending_search_holds_the_window_until_done_or_deadline():
     b = book_with(2)
     for i in (0, 1):
-        b.first_done(first(i), SolveDetails(covariance=COV), now=0.015)
+        b.first_done(first(i, covariance=COV), now=0.015)
     assert b.next_search(0.015).index == 1  # the newest unpublished window
     b.search_started(1, 0.015)
     assert b.next_search(0.015).index == 0
@@ -82,8 +86,7 @@ def test_a_pending_search_holds_the_window_until_done_or_deadline():
     assert [p.result.index for p in out] == [0]  # 1 waits for its search
     assert b.ready(0.05) == []
     # the search ends before the deadline (0.012 + 0.1): its estimate is published
-    b.search_done(found(1, (1.1, 2.0, 3.0), ub=1.0, value=0.995), SolveDetails(
-        objective=0.995, init_objective=0.99), now=0.055)
+    b.search_done(found(1, (1.1, 2.0, 3.0), ub=1.0, value=0.995, init_value=0.99), now=0.055)
     (p,) = b.ready(0.06)
     assert p.result.method == "bnb-continuous" and p.result.omega[0] == 1.1
     cert = p.certificate
@@ -94,9 +97,9 @@ def test_a_pending_search_holds_the_window_until_done_or_deadline():
 
 def test_at_the_deadline_the_first_estimate_goes_out_and_the_certificate_comes_later():
     b = book_with(2)
-    b.first_done(first(0), SolveDetails(), now=0.01)
+    b.first_done(first(0), now=0.01)
     b.search_started(0, 0.015)
-    b.first_done(first(1), SolveDetails(), now=0.02)
+    b.first_done(first(1), now=0.02)
     assert b.ready(0.05) == []  # window 0 waits for its search, 1 waits for 0
     out = b.ready(0.103)  # past window 0's deadline, 0.002 + 0.1
     assert [p.result.index for p in out] == [0, 1]
@@ -104,27 +107,41 @@ def test_at_the_deadline_the_first_estimate_goes_out_and_the_certificate_comes_l
     assert out[1].certificate is not None  # no search for 1: final at once
     assert [c.record.index for c in b.take_certificates()] == [1]
     # the search ends later with another estimate; it bounds the published one too
-    b.search_done(found(0, (5.0, 0.0, 0.0), ub=2.0, value=1.5), SolveDetails(
-        objective=1.5, init_objective=1.0), now=0.2)
+    b.search_done(found(0, (5.0, 0.0, 0.0), ub=2.0, value=1.5, init_value=1.0), now=0.2)
     (cert,) = b.take_certificates()
     assert cert.changed and cert.by_deadline and not cert.certified
     assert cert.record.omega.tolist() == [1.0, 2.0, 3.0]  # what was published
     assert (cert.record.upper_bound, cert.record.gap, cert.objective) == (2.0, 1.0, 1.0)
+    assert cert.record.objective == 1.0  # the search's value at its seed, the published omega
     assert cert.record.status == Status.TIME_LIMIT and cert.rel_gap == 1.0
     assert cert.search.omega.tolist() == [5.0, 0.0, 0.0] and len(b) == 0
+
+
+def test_a_bnb_first_solve_without_search_is_certified_by_its_own_bound():
+    """The first solve's own certificate: gap over its ``objective`` (not its ``contrast``,
+    the discrete one)."""
+    b = book_with(1)
+    bnb = replace(found(0, (1.0, 2.0, 3.0), ub=1.0, value=0.8, status=Status.ITERATION_LIMIT),
+                  covariance=COV)
+    b.first_done(bnb, now=0.01)
+    (p,) = b.ready(0.01)
+    cert = p.certificate
+    assert p.result is bnb and np.array_equal(p.covariance, COV) and cert.search is None
+    assert cert.objective == 0.8 and cert.rel_gap == pytest.approx(0.2 / 0.8)
+    assert not cert.certified and cert.record.status == Status.ITERATION_LIMIT
 
 
 def test_no_estimate_by_the_deadline_is_a_miss_published_when_it_comes():
     b = book_with(1)
     assert b.ready(0.5) == []
-    b.first_done(first(0), SolveDetails(), now=0.6)
+    b.first_done(first(0), now=0.6)
     (p,) = b.ready(0.6)
     assert p.deadline_missed and not p.by_deadline and p.latency_s == pytest.approx(0.6)
 
 
 def test_no_deadline_waits_for_every_search_and_flush_publishes_all():
     b = book_with(2, deadline=0.0)
-    b.first_done(first(0), SolveDetails(), now=0.01)
+    b.first_done(first(0), now=0.01)
     b.search_started(0, 0.015)
     assert b.ready(1e6) == []
     b.drop(1)
@@ -137,11 +154,11 @@ def test_no_deadline_waits_for_every_search_and_flush_publishes_all():
 
 def test_a_failed_search_keeps_the_first_estimate():
     b = book_with(1)
-    b.first_done(first(0), SolveDetails(), now=0.01)
+    b.first_done(first(0), now=0.01)
     b.search_started(0, 0.015)
     bad = WindowResult(index=0, start_ns=0, end_ns=W, frame_id="cam", method="bnb-continuous",
                        status=Status.ERROR, error="the solver worker 7 died")
-    b.search_done(bad, SolveDetails(), now=0.02)
+    b.search_done(bad, now=0.02)
     (p,) = b.ready(0.02)
     assert p.result.method == "gd" and p.certificate.search is bad
     assert not p.certificate.certified and math.isnan(p.certificate.record.gap)
@@ -152,13 +169,13 @@ def test_a_search_starts_only_when_the_deadline_leaves_it_time():
     assert b.search_wall_s == 0.06  # the limit, until a search has been measured
     for i in range(3):
         b.add(job(i), last_event_at=0.0, completed_at=0.0)  # deadlines at 0.1
-    b.first_done(first(2), SolveDetails(), now=0.01)
+    b.first_done(first(2), now=0.01)
     assert b.next_search(0.03).index == 2  # 0.07 s left >= 0.06
     assert b.next_search(0.05) is None  # 0.05 s left: it would only hold window 2
     # without a deadline, every window may be searched
     nb = WindowBook(0.0, tol=0.0, rel_tol=0.01, search_wall_s=1e6)
     nb.add(job(0), last_event_at=0.0, completed_at=0.0)
-    nb.first_done(first(0), SolveDetails(), now=0.01)
+    nb.first_done(first(0), now=0.01)
     assert nb.next_search(100.0).index == 0
 
 
@@ -168,15 +185,14 @@ def timed(i: int, seconds: float, ok: bool = True) -> WindowResult:
         return WindowResult(index=i, start_ns=i * W, end_ns=(i + 1) * W, frame_id="cam",
                             method="bnb-continuous", status=Status.ERROR, error="died",
                             seconds=seconds)
-    return replace(found(i, (1.0, 2.0, 3.0), ub=1.0, value=0.5), seconds=seconds)
+    return replace(found(i, (1.0, 2.0, 3.0), ub=1.0, value=0.5, init_value=0.5), seconds=seconds)
 
 
 def search(b: WindowBook, i: int, start: float, wall: float, seconds: float, ok=True) -> None:
     b.add(job(i), last_event_at=start, completed_at=start)
-    b.first_done(first(i), SolveDetails(), now=start)
+    b.first_done(first(i), now=start)
     b.search_started(i, start)
-    b.search_done(timed(i, seconds, ok), SolveDetails(objective=0.5, init_objective=0.5),
-                  now=start + wall)
+    b.search_done(timed(i, seconds, ok), now=start + wall)
 
 
 def test_expected_search_time_is_the_limit_plus_the_largest_recent_overrun():
@@ -208,7 +224,7 @@ def test_expected_search_time_is_the_limit_plus_the_largest_recent_overrun():
     d = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.03)
     search(d, 0, 0.0, wall=0.036, seconds=0.0305)
     d.add(job(1), last_event_at=1.0, completed_at=1.0)
-    d.first_done(first(1), SolveDetails(), now=1.0)
+    d.first_done(first(1), now=1.0)
     assert d.next_search(1.0 + 0.1 - 0.037).index == 1
     assert d.next_search(1.0 + 0.1 - 0.035) is None
     with pytest.raises(ValueError, match="search_limit_s"):

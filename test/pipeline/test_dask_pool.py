@@ -160,10 +160,10 @@ def test_results_in_window_order_bit_identical_to_the_local_pool(address):
         assert pool.total_threads == 2 and len(pool.workers) == 2
         remote = run_all(pool, jobs)
         st = pool.stats
-        details = [pool.take_details(i) for i in range(8)]
         assert not pool.can_search and pool.searching == [] and not pool.search(jobs[0], (0, 0, 0))
         assert pool.take_searched() == []
-    assert all(math.isfinite(d.objective) for d in details)
+    assert all(math.isfinite(r.objective) for r in remote)  # the whole result came back
+    assert [r.objective for r in remote] == [r.objective for r in local]
     assert [r.index for r in remote] == list(range(8)) and all(r.ok for r in remote)
     assert [record(r) for r in remote] == [record(r) for r in local]
     assert all(np.array_equal(a.omega, b.omega) for a, b in zip(remote, local))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
 import signal
@@ -73,6 +74,7 @@ def test_results_in_order_with_previous_estimate_as_init():
         want = solve_job(GD, CAM, j, prev)
         assert np.array_equal(r.omega, want.omega)  # same code, same inputs: bit for bit
         assert without_seconds(r) == without_seconds(want)
+        assert r.objective == want.objective and r.covariance is None  # not asked for
         assert r.centre_ns == j.start_ns + 5_000_000 and r.worker_pid in pids
         assert r.latency_s >= r.seconds > 0
         prev = tuple(float(v) for v in r.omega)
@@ -81,8 +83,10 @@ def test_results_in_order_with_previous_estimate_as_init():
 
 
 def test_without_warm_start_every_window_starts_from_zero_and_camera_is_the_pools():
+    """... and the covariance comes back from the worker with each result, bit for bit."""
+    cov = SolveSettings(method="gd", r_max=6.0, min_events=1, covariance=True)
     jobs = [job(i, camera=None) for i in range(3)]
-    with pool_of(pool_size=1, max_in_flight=8, warm_start=False, camera=CAM) as pool:
+    with pool_of(cov, pool_size=1, max_in_flight=8, warm_start=False, camera=CAM) as pool:
         out = []
         for j in jobs:
             out += pool.submit(j)
@@ -90,7 +94,9 @@ def test_without_warm_start_every_window_starts_from_zero_and_camera_is_the_pool
     assert [r.index for r in out] == [0, 1, 2] and all(r.ok for r in out)
     for j, r in zip(jobs, out):
         assert r.init is None
-        assert np.array_equal(r.omega, solve_job(GD, CAM, j).omega)
+        want = solve_job(cov, CAM, j)
+        assert np.array_equal(r.omega, want.omega) and r.objective == want.objective
+        assert r.covariance.shape == (3, 3) and np.array_equal(r.covariance, want.covariance)
 
 
 def test_min_events_skips_small_windows_and_pool_keeps_going():
@@ -256,10 +262,9 @@ def test_global_search_runs_in_a_low_priority_worker_seeded_by_the_first_estimat
         solve_pid, search_pid = pool.worker_pids
         assert _nice(search_pid) == _nice(solve_pid) + 19
         out = pool.submit(job(0)) + pool.drain(60)
-        (first,) = out
-        d = pool.take_details(0)
-        assert first.ok and first.method == "gd" and d.covariance.shape == (3, 3)
-        assert pool.take_details(0).covariance is None  # taken once
+        (first,) = out  # the covariance comes back with the result, from the worker
+        assert first.ok and first.method == "gd" and first.covariance.shape == (3, 3)
+        assert math.isfinite(first.objective) and math.isnan(first.init_objective)
         assert pool.can_search and pool.searching == []
         assert pool.search(job(0), first.omega)
         assert pool.searching == [0] and not pool.can_search
@@ -269,10 +274,10 @@ def test_global_search_runs_in_a_low_priority_worker_seeded_by_the_first_estimat
         while not found and time.monotonic() < deadline:
             assert pool.poll(0.05) == []  # searches never enter the in-order stream
             found = pool.take_searched()
-        ((r, det),) = found
+        (r,) = found
         assert r.ok and r.method == "bnb-continuous" and r.index == 0
         assert r.init == tuple(first.omega) and r.worker_pid == search_pid
-        assert r.upper_bound >= det.objective >= det.init_objective
+        assert r.upper_bound >= r.objective >= r.init_objective and r.covariance is None
         assert pool.stats.searched == 1 and pool.can_search
 
 
@@ -294,7 +299,7 @@ def test_no_search_while_a_first_solve_waits_and_drain_reports_an_unfinished_one
         t0 = time.monotonic()
         assert pool.drain(0.2) == []
         assert time.monotonic() - t0 < 5.0
-        ((r, _d),) = pool.take_searched()
+        (r,) = pool.take_searched()
         assert r.status == Status.ERROR and "shutdown allowance" in r.error
         pids = pool.worker_pids
     assert all(_gone(p) for p in pids)

@@ -16,8 +16,7 @@ from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.core.problem import Problem
-from cm_bnb_ros.pipeline.solving import (SolveSettings, curvature_covariance, solve_job,
-                                         solve_window, warm_up)
+from cm_bnb_ros.pipeline.solving import SolveSettings, curvature_covariance, solve_job, warm_up
 from cm_bnb_ros.pipeline.windows import cut_windows
 
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
@@ -79,6 +78,8 @@ def test_solve_job_solved_skipped_and_error_results():
     err = solve_job(gd, small, job())
     assert err.status == Status.ERROR and "outside" in err.error and "\n" not in err.error
     assert err.n_events == 300 and np.all(np.isnan(err.omega)) and not err.ok
+    for u in (skipped, err):  # no estimate: no objective values, no covariance
+        assert math.isnan(u.objective) and math.isnan(u.init_objective) and u.covariance is None
 
     # the camera may come with the job; without any, the window is an error, not a raise
     assert np.array_equal(solve_job(gd, None, job()).omega, solve_job(gd, CAM, job()).omega)
@@ -91,6 +92,9 @@ def test_solve_job_image_and_bnb():
                         multistart=False, min_events=1)
     r = solve_job(bnb, CAM, job())
     assert r.ok and r.upper_bound >= r.contrast and r.iterations <= 50
+    # bnb's own objective is the discrete contrast; no start, so no objective there
+    assert r.objective == r.contrast and r.gap == r.upper_bound - r.objective
+    assert math.isnan(r.init_objective)
     assert r.image.dtype == np.uint8 and r.image.shape == (96, 128) and r.image.max() == 255
     warm_up(bnb)  # raises on failure
 
@@ -116,47 +120,49 @@ SMOOTH = SolveSettings(method="gd", r_max=6.0, min_events=1, local_time_limit=Tr
                        t_ref="middle")
 
 
-def test_smooth_path_result_and_details():
-    r, d = solve_window(SMOOTH, CAM, job(n=400), init=(1.8, -2.8, 1.2))
+def test_smooth_path_result_objective_and_covariance():
+    r = solve_job(SMOOTH, CAM, job(n=400), init=(1.8, -2.8, 1.2))
     assert r.ok and r.method == "gd" and r.status in (Status.CONVERGED, Status.NOT_CONVERGED)
     assert np.linalg.norm(r.omega - (2.0, -3.0, 1.5)) < 0.5
     assert math.isnan(r.upper_bound) and math.isnan(r.gap) and 0 < r.iterations
     assert r.bound_evaluations <= SMOOTH.max_evaluations
-    # contrast: the discrete one (every result's); the smooth objective is in the details
+    # contrast: the discrete one (every result's); objective: the method's own (smooth) one
     from cm_bnb_ros.core.images import discrete_contrast
     from cm_bnb_ros.core.smooth import smooth_objective
 
     prob = Problem.from_events(job(n=400).t, job(n=400).x, job(n=400).y, CAM, t0=0.0,
                                t_ref="middle")
     assert r.contrast == discrete_contrast(prob, r.omega)
-    assert d.objective == pytest.approx(smooth_objective(prob, r.omega), rel=1e-12)
-    assert math.isnan(d.init_objective)
-    c = d.covariance
+    assert r.objective == pytest.approx(smooth_objective(prob, r.omega), rel=1e-12)
+    assert r.objective != r.contrast and math.isnan(r.init_objective)
+    c = r.covariance
     assert c.shape == (3, 3) and np.array_equal(c, c.T) and np.linalg.eigvalsh(c).min() > 0
     # without it asked for, no covariance; the budget stops the ascent
-    r1, d1 = solve_window(SolveSettings(method="gd", r_max=6.0, local_time_limit=True, max_evaluations=1,
-                                        t_ref="middle"), CAM, job(n=400), init=(1.0, -2.0, 1.0))
-    assert d1.covariance is None and r1.bound_evaluations == 1
+    r1 = solve_job(SolveSettings(method="gd", r_max=6.0, local_time_limit=True, max_evaluations=1,
+                                 t_ref="middle"), CAM, job(n=400), init=(1.0, -2.0, 1.0))
+    assert r1.covariance is None and r1.bound_evaluations == 1
     assert r1.status == Status.NOT_CONVERGED and np.allclose(r1.omega, (1.0, -2.0, 1.0))
 
 
-def test_bnb_details_give_the_objective_at_the_start():
+def test_bnb_result_gives_the_objective_at_the_start():
     bnb = SolveSettings(method="bnb-continuous", r_max=6.0, tol=0.0, rel_tol=0.01,
                         max_iterations=3, multistart=False, local_incumbent=False,
                         min_events=1, t_ref="middle")
     init = (2.1, -2.9, 1.4)
-    r, d = solve_window(bnb, CAM, job(n=300), init=init)
-    assert r.ok and r.upper_bound >= d.objective >= d.init_objective > 0
-    from cm_bnb_ros.core.images import continuous_contrast
+    r = solve_job(bnb, CAM, job(n=300), init=init)
+    assert r.ok and r.upper_bound >= r.objective >= r.init_objective > 0 and r.covariance is None
+    from cm_bnb_ros.core.images import continuous_contrast, discrete_contrast
 
     prob = Problem.from_events(job(n=300).t, job(n=300).x, job(n=300).y, CAM, t0=0.0,
                                t_ref="middle")
-    assert d.init_objective == pytest.approx(continuous_contrast(prob, init), rel=1e-12)
-    assert r.gap == pytest.approx(r.upper_bound - d.objective)
+    assert r.init_objective == pytest.approx(continuous_contrast(prob, init), rel=1e-12)
+    assert r.objective == pytest.approx(continuous_contrast(prob, r.omega), rel=1e-12)
+    assert r.gap == pytest.approx(r.upper_bound - r.objective)
+    assert r.contrast == discrete_contrast(prob, r.omega)  # the discrete one, whatever the method
     # a start outside the ball is valued where the BnB puts it: on the sphere
     far = (30.0, 0.0, 0.0)
-    _r, d2 = solve_window(bnb, CAM, job(n=300), init=far)
-    assert d2.init_objective == pytest.approx(continuous_contrast(prob, (6.0, 0.0, 0.0)),
+    r2 = solve_job(bnb, CAM, job(n=300), init=far)
+    assert r2.init_objective == pytest.approx(continuous_contrast(prob, (6.0, 0.0, 0.0)),
                                               rel=1e-12)
 
 
@@ -230,16 +236,16 @@ def test_covariance_from_the_ascent_equals_the_recomputed_one(groups):
         curvature_covariance(prob, r.omega, groups=groups, terms=bad)
 
 
-def test_solve_window_covariance_uses_the_ascent_and_matches_the_old_one():
+def test_solve_job_covariance_uses_the_ascent_and_matches_the_old_one():
     """The node's first solve (gd with the covariance): the published covariance is the old
     computation's at the estimate; without the covariance nothing extra is computed."""
     from cm_bnb_ros.pipeline.solving import solve_problem
 
     s = SolveSettings(method="gd", r_max=10.0, t_ref="middle", min_events=1, covariance=True)
     j = job(3000)
-    res, det = solve_window(s, None, j, (2.1, -2.9, 1.4))
+    res = solve_job(s, None, j, (2.1, -2.9, 1.4))
     prob = Problem.from_events(j.t, j.x, j.y, CAM, t0=0.0, t_ref="middle")
-    np.testing.assert_allclose(det.covariance, old_covariance(prob, res.omega), rtol=1e-12)
+    np.testing.assert_allclose(res.covariance, old_covariance(prob, res.omega), rtol=1e-12)
     r_cov, _c = solve_problem(s, prob, (2.1, -2.9, 1.4))
     assert len(r_cov.extra["group_hessians"]) == 2
     r_off, _c = solve_problem(replace(s, covariance=False), prob, (2.1, -2.9, 1.4))

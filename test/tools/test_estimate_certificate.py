@@ -1,5 +1,6 @@
 """``cm-bnb estimate``'s certificate summary: how many solved windows are certified and the
-median and max relative gap ``(upper_bound - C) / |C|`` of the method's objective ``C``.
+median and max relative gap ``(upper_bound - C) / |C|`` of the method's objective ``C`` (the
+result's ``objective``).
 
 Unit tests of :func:`relative_gap`, :class:`CertificateTally` and
 :func:`format_certificate` on hand-made records, and one run of the default path
@@ -25,12 +26,13 @@ from cm_bnb_ros.tools.estimate_output import CertificateTally, format_certificat
 
 
 def rec(status: Status, ub: float = math.nan, gap: float = math.nan, contrast: float = 0.5,
-        index: int = 0) -> WindowResult:
-    """A record of ``status`` whose objective is ``ub - gap`` (``contrast`` is another
-    objective's, as a bnb-continuous record's discrete contrast is)."""
+        index: int = 0, objective: float | None = None) -> WindowResult:
+    """A record of ``status`` whose objective is ``objective`` (None: ``ub - gap``;
+    ``contrast`` is another objective's, as a bnb-continuous record's discrete contrast is)."""
     omega = (math.nan,) * 3 if status in (Status.SKIPPED, Status.ERROR) else (0.1, 0.2, 0.3)
     return WindowResult(index=index, start_ns=0, end_ns=10, frame_id="c", method="bnb-continuous",
-                        status=status, omega=omega, contrast=contrast, upper_bound=ub, gap=gap)
+                        status=status, omega=omega, contrast=contrast, upper_bound=ub, gap=gap,
+                        objective=ub - gap if objective is None else objective)
 
 
 def test_relative_gap_is_of_the_methods_own_objective():
@@ -40,6 +42,10 @@ def test_relative_gap_is_of_the_methods_own_objective():
     assert relative_gap(rec(Status.TIME_LIMIT, ub=0.5, gap=0.5)) == math.inf  # C = 0 < gap
     assert math.isnan(relative_gap(rec(Status.CONVERGED)))  # a local method: no certificate
     assert math.isnan(relative_gap(rec(Status.SKIPPED)))
+    # the gap over the record's objective (inconsistent with the bound on purpose)
+    assert relative_gap(rec(Status.TIME_LIMIT, ub=1.5, gap=0.5, objective=2.0)) == 0.25
+    # a record read back from a results file keeps no objective: no relative gap
+    assert math.isnan(relative_gap(rec(Status.TIME_LIMIT, ub=1.5, gap=0.5, objective=math.nan)))
 
 
 def test_tally_counts_solved_and_certified_windows_and_their_gaps():

@@ -10,6 +10,12 @@ Six simulated 10 ms DAVIS240C windows (``core.synthetic``: segment scenes, integ
   seeded): the local ascent of the same objective;
 * H_c at the truth vs at each estimate (is the estimate's contrast above the truth's?).
 
+Second table, where certification is within reach today: six small simulated windows like
+the README's demo window (128x96, f = 100 px, 400 events over 20 ms, six edges, 5 % noise,
+t_ref middle, r_max 6 rad/s): the *certified* optimum of CMBnB1 (smooth H_c) and of CMBnB2
+(discrete, the paper's) at a 1 % gap, each with its status, next to CMGD from zero and from
+the truth's neighbourhood.
+
 Run:  .venv/bin/python bench/bench_accuracy.py [--time-limit 10]
 Writes ``bench/results/accuracy.md`` and ``bench/results/accuracy.json``.
 """
@@ -29,7 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb  # noqa: E402
-from cm_bnb_ros.core.camera import DAVIS240C  # noqa: E402
+from cm_bnb_ros.core.camera import DAVIS240C, CameraModel  # noqa: E402
 from cm_bnb_ros.core.images import continuous_contrast  # noqa: E402
 from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
 from cm_bnb_ros.core.problem import Problem  # noqa: E402
@@ -39,12 +45,45 @@ DEG = 180.0 / np.pi
 #: (events, truth rad/s) of the six windows.
 CASES = ((10_000, (0.6, -0.8, 0.3)), (20_000, (2.0, 1.0, -1.5)), (30_000, (-3.5, 2.5, 1.0)),
          (40_000, (5.0, -4.0, 3.0)), (50_000, (1.0, -2.0, 1.5)), (60_000, (-8.0, 9.0, -6.0)))
+#: truths (rad/s) of the small certified windows (128x96, 400 events, 20 ms)
+SMALL = ((2.0, -3.0, 1.5), (0.5, 1.0, -0.8), (-2.5, 0.5, 2.0), (1.0, 2.5, 3.0),
+         (-1.5, -2.0, -1.0), (3.0, 1.0, 0.5))
+SMALL_CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
+
+
+def small_rows(rng: np.random.Generator, time_limit: float) -> list[dict]:
+    """The second table's rows: certified CMBnB1 / CMBnB2 and CMGD on the small windows."""
+    rows = []
+    for k, w in enumerate(SMALL):
+        truth = np.asarray(w, np.float64)
+        t, x, y, _ = synthetic_events(SMALL_CAM, truth, 400, 0.02, n_segments=6, noise_fraction=0.05,
+                                      seed=300 + k)
+        p = Problem.from_events(t, x, y, SMALL_CAM, t_ref="middle")
+        near = truth + rng.uniform(-0.3, 0.3, 3)
+        bnb = dict(r_max=6.0, tol=0.0, rel_tol=0.01, time_limit=time_limit)
+        runs = {
+            "CMBnB1 (H_c)": solve_bnb(p, BnBConfig(objective="continuous", **bnb)),
+            "CMBnB2 (H_d)": solve_bnb(p, BnBConfig(objective="discrete", **bnb)),
+            "CMGD from 0": solve_local(p, LocalConfig(method="gd", r_max=6.0)),
+            "CMGD from truth+-0.3": solve_local(p, LocalConfig(method="gd", r_max=6.0), start=near),
+        }
+        for label, r in runs.items():
+            row = dict(window=f"small{k}", n=400, truth=list(w), method=label, status=str(r.status),
+                       seconds=round(r.seconds, 2),
+                       error_deg_s=round(float(np.linalg.norm(r.omega - truth)) * DEG, 2),
+                       rel_gap=float(r.extra.get("rel_gap", float("nan"))),
+                       omega=[round(float(v), 4) for v in r.omega])
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--time-limit", type=float, default=10.0, help="CMBnB1 per window, s")
     ap.add_argument("--rmax", type=float, default=15.0)
+    ap.add_argument("--small-time-limit", type=float, default=120.0,
+                    help="CMBnB1/CMBnB2 per small window, s")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "accuracy"))
     args = ap.parse_args()
     rng = np.random.default_rng(0)
@@ -91,11 +130,27 @@ def main() -> int:
             f"{args.time_limit} s, r_max {args.rmax} rad/s, tol 0, rel_tol 0.01; errors are "
             "|omega - truth| in deg/s.")
     table = "\n".join(lines)
+    small = small_rows(rng, args.small_time_limit)
+    lines = ["| window | truth rad/s | method | status | s | error deg/s | rel gap |",
+             "|---|---|---|---|---|---|---|"]
+    for r in small:
+        gap = "" if np.isnan(r["rel_gap"]) else f"{100 * r['rel_gap']:.3g} %"
+        lines.append(f"| {r['window']} | {r['truth']} | {r['method']} | {r['status']} | {r['seconds']} "
+                     f"| {r['error_deg_s']} | {gap} |")
+    for label in ("CMBnB1 (H_c)", "CMBnB2 (H_d)", "CMGD from 0", "CMGD from truth+-0.3"):
+        errs = [r["error_deg_s"] for r in small if r["method"] == label]
+        ok = sum(r["status"] == "optimal" for r in small if r["method"] == label)
+        lines.append(f"| median | | {label} | {ok} optimal | | {np.median(errs):.2f} | |")
+    small_table = "\n".join(lines)
     print(meta)
     print(table)
-    Path(args.out + ".md").write_text("# Accuracy on simulated windows (exact truth)\n\n" + meta
-                                      + "\n\n" + table + "\n")
-    Path(args.out + ".json").write_text(json.dumps(rows, indent=1))
+    print(small_table)
+    Path(args.out + ".md").write_text(
+        "# Accuracy on simulated windows (exact truth)\n\n" + meta + "\n\n" + table + "\n\n"
+        "## Small windows where the optimum is certified (128x96, f = 100 px, 400 events, 20 ms, "
+        f"t_ref middle, r_max 6 rad/s, 1 % gap, time limit {args.small_time_limit} s)\n\n"
+        + small_table + "\n")
+    Path(args.out + ".json").write_text(json.dumps(rows + small, indent=1))
     return 0
 
 

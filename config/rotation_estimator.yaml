@@ -42,7 +42,7 @@ rotation_estimator:
     rel_tol: 0.01
     max_iterations: 1000000           # BnB boxes per search at most
     multistart: false                 # BnB grid-started ascents (slow: off in real time)
-    # deadlines: published when the window's work is done, or deadline_s after it was complete
+    # deadlines: published when the window's work is done, or deadline_s after its last event
     deadline_s: 0.1                   # seconds; 0: no deadline (wait for all the work)
     # solver processes: (pool_size + global_workers) * numba_threads <= cores (auto fits)
     pool_size: 1

@@ -84,7 +84,8 @@ class RotationEstimator(Node):
                                   lambda text: self.get_logger().warning(text))
         g = cfg.global_search
         self.book = WindowBook(cfg.deadline_s, cfg.solver.tol, cfg.solver.rel_tol,
-                               search_limit_s=g.time_limit_s if g else 0.0)
+                               search_limit_s=g.time_limit_s if g else 0.0,
+                               tick_s=_POLL_PERIOD_S)
         self.pool = self._make_pool()
         self.out = Outputs(self, cfg, self.stats)
         self._events_sub = self._info_sub = self._poll_timer = None

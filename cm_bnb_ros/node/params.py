@@ -189,7 +189,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               lo=AUTO_GLOBAL_WORKERS, hi=256),
     ParamSpec("deadline_s", 0.1,
               "a window's estimate is published as soon as its work is done, or at the latest "
-              "this many seconds after the window was complete (node clock) with the best "
+              "this many seconds after its last event arrived (node clock) with the best "
               "estimate available then; 0: no deadline (wait for all the work)",
               lo=0.0, hi=3600.0),
     # output

@@ -10,8 +10,8 @@ keeps the windows between the two and decides, on each :meth:`WindowBook.ready` 
   to the deadline;
 * a window is published, in window order, as soon as its work is complete -- its first
   solve is back and no global search is pending for it -- or else once its deadline
-  (``deadline_s`` after the node received the event that completed it, on the node's
-  monotonic clock) has passed, with the best estimate available then: the global
+  (``deadline_s`` after the node received the window's last event, on the node's
+  monotonic clock, less one publication tick) has passed, with the best estimate available then: the global
   search's if it has finished (its incumbent is at least as good as its seed), else the
   first solve's. A window whose first solve is not back by its deadline is published
   when it comes back (a *deadline miss*); a window whose first solve failed is never
@@ -126,17 +126,24 @@ class WindowBook:
     """The windows between their completion and their final certificate.
 
     Args:
-        deadline_s: seconds after completion by which a window is published (0: none,
-            every window waits for all its work).
+        deadline_s: seconds after the arrival of its last event by which a window is
+            published (0: none, every window waits for all its work).
         tol, rel_tol: the search's tolerances (what "certified" means).
         search_wall_s: the wall time a search is expected to take until one has been
             measured, s; None: ``search_limit_s``.
         search_limit_s: the searches' time limit, s (>= 0; see the module docstring).
+        tick_s: the period of the caller's :meth:`ready` ticks, s (>= 0): a deadline is
+            taken ``tick_s`` early, so that the tick that publishes a window comes by
+            ``deadline_s`` and not up to one period after it.
     """
 
     def __init__(self, deadline_s: float, tol: float, rel_tol: float,
-                 search_wall_s: float | None = None, *, search_limit_s: float = 0.0) -> None:
+                 search_wall_s: float | None = None, *, search_limit_s: float = 0.0,
+                 tick_s: float = 0.0) -> None:
         self.deadline_s = float(deadline_s)
+        self.tick_s = float(tick_s)
+        if not (self.tick_s >= 0 and math.isfinite(self.tick_s)):
+            raise ValueError(f"tick_s must be finite and >= 0 s; got {tick_s!r}")
         self.tol, self.rel_tol = float(tol), float(rel_tol)
         self.search_limit_s = float(search_limit_s)
         if not (self.search_limit_s >= 0 and math.isfinite(self.search_limit_s)):
@@ -166,8 +173,10 @@ class WindowBook:
 
     def add(self, job: WindowJob, last_event_at: float, completed_at: float) -> None:
         """A complete window handed to the pool (``completed_at``: ``time.monotonic()``
-        when the event completing it arrived; ``last_event_at``: when its last one did)."""
-        deadline = completed_at + self.deadline_s if self.deadline_s > 0 else math.inf
+        when the event completing it arrived; ``last_event_at``: when its last one did,
+        from which its deadline counts)."""
+        deadline = (last_event_at + self.deadline_s - self.tick_s if self.deadline_s > 0
+                    else math.inf)
         self._entries[job.index] = _Entry(job, last_event_at, deadline)
 
     def drop(self, index: int) -> None:

@@ -85,7 +85,7 @@ def test_a_pending_search_holds_the_window_until_done_or_deadline():
     out = b.ready(0.02)
     assert [p.result.index for p in out] == [0]  # 1 waits for its search
     assert b.ready(0.05) == []
-    # the search ends before the deadline (0.012 + 0.1): its estimate is published
+    # the search ends before the deadline (0.01 + 0.1): its estimate is published
     b.search_done(found(1, (1.1, 2.0, 3.0), ub=1.0, value=0.995, init_value=0.99), now=0.055)
     (p,) = b.ready(0.06)
     assert p.result.method == "bnb-continuous" and p.result.omega[0] == 1.1
@@ -95,13 +95,26 @@ def test_a_pending_search_holds_the_window_until_done_or_deadline():
     assert not cert.changed and not cert.by_deadline
 
 
+def test_the_deadline_counts_from_the_last_event_and_one_tick_early():
+    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, tick_s=0.005)
+    # last event at 0.0, the window completed (next window's first event) only at 0.05
+    b.add(job(0), last_event_at=0.0, completed_at=0.05)
+    b.first_done(first(0), now=0.06)
+    b.search_started(0, 0.06)
+    assert b.ready(0.094) == []  # the search still holds it
+    (p,) = b.ready(0.0951)  # 0.1 after the last event, less the 5 ms tick
+    assert p.by_deadline and p.latency_s == pytest.approx(0.0951)
+    with pytest.raises(ValueError, match="tick_s"):
+        WindowBook(0.1, tol=0.0, rel_tol=0.01, tick_s=-1.0)
+
+
 def test_at_the_deadline_the_first_estimate_goes_out_and_the_certificate_comes_later():
     b = book_with(2)
     b.first_done(first(0), now=0.01)
     b.search_started(0, 0.015)
     b.first_done(first(1), now=0.02)
     assert b.ready(0.05) == []  # window 0 waits for its search, 1 waits for 0
-    out = b.ready(0.103)  # past window 0's deadline, 0.002 + 0.1
+    out = b.ready(0.103)  # past window 0's deadline, 0.0 + 0.1 (from its last event)
     assert [p.result.index for p in out] == [0, 1]
     assert out[0].by_deadline and out[0].certificate is None and out[0].result.method == "gd"
     assert out[1].certificate is not None  # no search for 1: final at once

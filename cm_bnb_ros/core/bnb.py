@@ -144,13 +144,14 @@ class _ContinuousEngine:
     """CMBnB1: per-box bounds on the continuous image: the mass-coupled (or the paper's plain)
     per-event bound, and on small boxes also the second-order bound; the smaller is kept."""
 
+    taylor: TaylorBounder | None = None  # the second-order bound (continuous objective only)
+    _taylor_half = 0.0  # boxes up to this half-width (rad/s) also get it
+
     def __init__(self, problem: Problem, config: BnBConfig) -> None:
         self.problem = problem
         self.config = config
         self.bounder = ContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate,
                                          mass=config.mass_bound)
-        self.taylor = None
-        self._taylor_half = 0.0
         if config.taylor_radius > 0 and problem.n_events:
             cam = problem.camera
             typical = max(cam.fx, cam.fy) * float(np.median(np.abs(problem.t))) * math.sqrt(3.0)
@@ -213,7 +214,6 @@ class _PlainDiscreteEngine(_ContinuousEngine):
         self.problem = problem
         self.config = config
         self.bounder = DiscreteBounder(problem, sos=config.sos)
-        self.taylor = None  # the second-order bound is of the continuous objective
 
     def value(self, node, w: np.ndarray, in_box: bool) -> float:
         return discrete_contrast(self.problem, w)

@@ -51,7 +51,7 @@ image couple the events again:
   sum has fewer non-negative terms). So ``S <= Sbar - sum_i max(sq_i - E_max, 0)``: an event
   cannot sit at its best place for every pixel at once.
 
-So ``C <= min(Sbar - excess, K(M_hi)) / P - (max(M_lo, sum_j Hlo_j) / P)^2`` (A1'), each
+So ``C <= min(Sbar - excess, K(M_hi)) / P - (M_lo / P)^2`` (A1'; ``M_lo >= sum_j Hlo_j``), each
 piece an upper bound of ``S`` or a lower bound of ``mu`` for every ``omega`` of the box. At a
 point box ``r_i = 0``: ``up_i = lo_i = m_i <= L_max``, ``sq_i = E_i <= E_max`` and the
 knapsack holds all the mass, so the bound is ``C`` again up to rounding (A2; ``M_hi`` is
@@ -259,7 +259,7 @@ def lattice_mass_range(sigma: float, truncate: float = DEFAULT_TRUNCATE,
         ``(L_min, L_max)``, float.
     """
     sigma, truncate, samples = _check_lattice_args(sigma, truncate, samples)
-    return _lattice_range(sigma, truncate, samples, 1)
+    return _lattice_ranges(sigma, truncate, samples)[0]
 
 
 def self_energy_max(sigma: float, truncate: float = DEFAULT_TRUNCATE, samples: int = 401) -> float:
@@ -270,7 +270,7 @@ def self_energy_max(sigma: float, truncate: float = DEFAULT_TRUNCATE, samples: i
     on the grid, ``sum_j g(|x_j - u|)^2``, is at most ``E(u)`` (fewer, non-negative terms).
     """
     sigma, truncate, samples = _check_lattice_args(sigma, truncate, samples)
-    return _lattice_range(sigma, truncate, samples, 2)[1]
+    return _lattice_ranges(sigma, truncate, samples)[1][1]
 
 
 def _check_lattice_args(sigma, truncate, samples) -> tuple[float, float, int]:
@@ -284,8 +284,10 @@ def _check_lattice_args(sigma, truncate, samples) -> tuple[float, float, int]:
 
 
 @functools.lru_cache(maxsize=16)
-def _lattice_range(sigma: float, truncate: float, samples: int, power: int) -> tuple[float, float]:
-    """(min, max) of ``sum_z g(|z - u|)^power`` over all ``u`` (see lattice_mass_range)."""
+def _lattice_ranges(sigma: float, truncate: float, samples: int
+                    ) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``((min, max) of sum_z g(|z - u|), (min, max) of sum_z g(|z - u|)^2)`` over all ``u``
+    (see lattice_mass_range and self_energy_max), from one pass over the samples."""
     norm, tail, c2 = cut_gaussian_constants(sigma, truncate)
     radius = truncate * sigma
     delta = 0.5 / (samples - 1)
@@ -294,19 +296,23 @@ def _lattice_range(sigma: float, truncate: float, samples: int, power: int) -> t
     ux, uy = np.meshgrid(grid, grid, indexing="ij")
     reach = int(math.ceil(radius + rho)) + 1
     lat = np.arange(-reach, reach + 1, dtype=np.float64)
-    total = np.zeros_like(ux)
+    mass = np.zeros_like(ux)
+    energy = np.zeros_like(ux)
     count = np.zeros_like(ux)
     for zx in lat:
         dx2 = (zx - ux) ** 2
         for zy in lat:
             d = np.sqrt(dx2 + (zy - uy) ** 2)
-            total += cut_gaussian(d, sigma, truncate) ** power
+            g = cut_gaussian(d, sigma, truncate)
+            mass += g
+            energy += g ** 2
             count += d < radius + rho
     slope = norm * math.exp(-0.5) / sigma  # max |g'|
-    if power == 2:
-        slope *= 2.0 * norm * (1.0 - tail * (1.0 + 0.5 * c2))  # 2 g(0) max|g'|
     margin = rho * count * slope
-    return float(np.min(total - margin)), float(np.max(total + margin))
+    # |d g^2 / dd| = 2 g |g'| <= 2 g(0) max|g'|
+    margin2 = margin * (2.0 * norm * (1.0 - tail * (1.0 + 0.5 * c2)))
+    return ((float(np.min(mass - margin)), float(np.max(mass + margin))),
+            (float(np.min(energy - margin2)), float(np.max(energy + margin2))))
 
 
 _KNAPSACK_BINS = 4096
@@ -384,7 +390,7 @@ class ContinuousBounder:
             if knap >= 0.0:
                 sos = min(sos, knap)
             sos = min(max(sos, 0.0), plain)
-            lo_sum = max(lo_sum, m_lo)
+            lo_sum = m_lo  # >= the plain sum of Hlo: every term is max(lo_i, ...)
         mean_lo = lo_sum / self._P
         return BoundParts(sos / self._P - mean_lo * mean_lo, sos, mean_lo, s)
 

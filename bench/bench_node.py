@@ -7,8 +7,12 @@ config/rotation_estimator.yaml``); the bags are replayed into it at 1x. Per run,
 separate processes on a private ROS domain limited to localhost (like the tests):
 
 * a recorder (``cm-bnb record``) of the node's estimates, covariances, certificates and
-  ``/diagnostics``, and of the bag's ``/imu`` (1 kHz, to map bag time to wall time);
-* the node; once it is ready, a replay (``cm-bnb replay BAG --rate 1``) of the whole bag;
+  ``/diagnostics`` (only the node's topics: until 2026-12-15 it also recorded the bag's
+  1 kHz ``/imu`` to map bag time to wall time, which cost the recorder ~0.35 core-s per
+  second of bag on these 2 cores);
+* the node; once it is ready, a replay (``cm-bnb replay BAG --rate 1 --timing CSV``) of
+  the whole bag (every topic), which writes the wall time at which it published each
+  message;
 * ``SETTLE_S`` after the replay ends (the late certificates), SIGINT to the node; its exit
   status and the time it takes to exit are kept.
 
@@ -19,8 +23,10 @@ From the recording and the bag:
   **dropped / failed / deadline misses / searched**: the node's last ``/diagnostics``.
 * **latency** per published window: the recorder's receive time of its TwistStamped minus
   the wall time at which the replay published the event packet holding the window's last
-  event (interpolated from the recorder's receive times of the bag's ``/imu``, published
-  by the same replay loop in bag order; ~1 ms error). Both on the recorder's clock.
+  event (``time.time_ns()`` in both processes, from the replay's ``--timing`` CSV).
+  **replay late**: how far behind its schedule the replay published (p95 / max over the
+  messages, its ``--json`` summary): a starved replay delays the packets, and that delay is
+  counted in neither latency.
   Beside it the node's own ``latency_ms_p95`` (last event's packet arrival -> publication,
   node clock).
 * **AVG(eps)**: ``cm-bnb evaluate`` of the recording against the bag's
@@ -78,7 +84,7 @@ NODE = [str(BIN / "rotation_estimator"), "--ros-args", "--params-file",
 EVENTS_TOPIC = "/event_camera/events"
 NS = "/rotation_estimator"
 TWIST, COV, CERT = f"{NS}/angular_velocity", f"{NS}/angular_velocity_cov", f"{NS}/certificate"
-IMU_TOPIC, GT_TOPIC = "/imu", "/ground_truth/twist"
+GT_TOPIC = "/ground_truth/twist"
 WINDOW_S = 0.01
 BAGS = ("bags/sim_slow_dense.mcap", "bags/sim_fast_dense.mcap")
 START_DELAY_S = 1.5
@@ -149,6 +155,7 @@ class RunResult:
     others: list = field(default_factory=list)
     process_cpu_s: dict = field(default_factory=dict)  # during the replay + settle
     replay_cpu_s: float = math.nan
+    replay_late_ms: list = field(default_factory=list)  # p95, max
     twists: list = field(default_factory=list)  # (centre_ns, recv_ns, wx, wy, wz)
 
     def targets(self) -> dict[str, bool]:
@@ -264,7 +271,7 @@ def run_one(info: BagInfo, k: int, tmp: Path, env: dict, params: list[str]) -> R
     out = tmp / "out.mcap"
     t0 = time.monotonic()
     rec = Proc([PY, "-m", "cm_bnb_ros.tools.cli", "record", str(out), "--topics", TWIST, COV,
-                CERT, "/diagnostics", IMU_TOPIC], env, tmp / "record.log")
+                CERT, "/diagnostics"], env, tmp / "record.log")
     node = Proc(NODE + [a for kv in params for a in ("-p", kv)], env, tmp / "node.log")
     try:
         node.wait_for("ready:", 120)
@@ -277,7 +284,8 @@ def run_one(info: BagInfo, k: int, tmp: Path, env: dict, params: list[str]) -> R
         r = subprocess.run([PY, "-m", "cm_bnb_ros.tools.cli", "replay", str(REPO / info.path),
                             "--rate", "1", "--wait-subscribers", "1", "--wait-topic",
                             EVENTS_TOPIC, "--wait-timeout", "60", "--start-delay",
-                            str(START_DELAY_S), "--json", "--quiet"], env=env, cwd=REPO,
+                            str(START_DELAY_S), "--timing", str(tmp / "timing.csv"), "--json",
+                            "--quiet"], env=env, cwd=REPO,
                            capture_output=True, text=True, timeout=120 + info.duration_s)
         if r.returncode != 0:
             raise RuntimeError(f"replay failed ({r.returncode}): {r.stderr[-2000:]}")
@@ -286,6 +294,8 @@ def run_one(info: BagInfo, k: int, tmp: Path, env: dict, params: list[str]) -> R
         res.process_cpu_s = {key: round(pc1[key] - pc0.get(key, 0.0), 3) for key in pc1}
         ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         res.replay_cpu_s = round(ru1.ru_utime + ru1.ru_stime - ru0.ru_utime - ru0.ru_stime, 3)
+        summary = json.loads(r.stdout)
+        res.replay_late_ms = [summary["late_p95_s"] * 1e3, summary["late_max_s"] * 1e3]
         ts = time.monotonic()
         node.p.send_signal(signal.SIGINT)
         res.exit_code = node.p.wait(60)
@@ -315,7 +325,7 @@ def run_one(info: BagInfo, k: int, tmp: Path, env: dict, params: list[str]) -> R
 def analyse(res: RunResult, info: BagInfo, out: Path, env: dict) -> None:
     from cm_bnb_ros.io.bags import open_bag
 
-    twists, covs, certs, diags, imu_recv, imu_bag = [], [], [], [], [], []
+    twists, covs, certs, diags = [], [], [], []
     with open_bag(out) as b:
         for m in b.messages():
             msg = m.message
@@ -335,10 +345,6 @@ def analyse(res: RunResult, info: BagInfo, out: Path, env: dict) -> None:
                 for s in msg.status:
                     if s.name.startswith("rotation_estimator"):
                         diags.append({kv.key: kv.value for kv in s.values})
-            elif m.topic == IMU_TOPIC:
-                st = msg.header.stamp
-                imu_bag.append(st.sec * 10**9 + st.nanosec)
-                imu_recv.append(m.timestamp_ns)
     res.twists = twists
     res.published = len(twists)
     d = diags[-1] if diags else {}
@@ -367,30 +373,35 @@ def analyse(res: RunResult, info: BagInfo, out: Path, env: dict) -> None:
     if stamps != sorted(stamps) or len(set(stamps)) != len(stamps):
         res.error += " the estimates are not in window order;"
 
-    # bag time -> replay wall time (recorder clock), from the IMU messages
-    if len(imu_bag) < 2:
-        res.error += " too few /imu messages recorded to map bag time to wall time;"
+    # bag time -> the replay's wall time, from its --timing CSV (every message it published)
+    rows = np.loadtxt(out.parent / "timing.csv", delimiter=",", skiprows=1, usecols=(0, 1),
+                      dtype=np.int64, ndmin=2)
+    with open(out.parent / "timing.csv") as f:
+        is_packet = np.array([line.rstrip("\n").rsplit(",", 1)[1] == EVENTS_TOPIC
+                              for line in list(f)[1:]], bool)
+    if not is_packet.any():
+        res.error += " the replay's timing lists no event packet;"
         return
-    ib, ir = np.asarray(imu_bag, float), np.asarray(imu_recv, float)
-    order = np.argsort(ib, kind="stable")
-    ib, ir = ib[order], ir[order]
-    if ib[0] > info.packets_ns[0] + 5_000_000:
-        res.error += (f" the first {(ib[0] - info.packets_ns[0]) / 1e6:.0f} ms (bag) of /imu "
-                      "were not recorded (extrapolated);")
+    packet_wall = dict(zip(rows[is_packet, 0].tolist(), rows[is_packet, 1].tolist()))
+    order = np.argsort(rows[:, 0], kind="stable")
+    tb, tw = rows[order, 0].astype(float), rows[order, 1].astype(float)
 
     def wall_of(bag_ns: float) -> float:
-        if bag_ns < ib[0]:
-            return float(ir[0] - (ib[0] - bag_ns))
-        if bag_ns > ib[-1]:
-            return float(ir[-1] + (bag_ns - ib[-1]))
-        return float(np.interp(bag_ns, ib, ir))
+        """Wall time (ns) of bag time ``bag_ns``: interpolated between the published messages
+        (the replay keeps the bag's spacing), extrapolated at the ends."""
+        if bag_ns < tb[0]:
+            return float(tw[0] - (tb[0] - bag_ns))
+        if bag_ns > tb[-1]:
+            return float(tw[-1] + (bag_ns - tb[-1]))
+        return float(np.interp(bag_ns, tb, tw))
 
     half = int(round(WINDOW_S * 1e9)) // 2
     lat = []
     for centre, recv, *_ in twists:
         j = int(np.searchsorted(info.event_t_ns, centre + half, side="left")) - 1
         k = int(np.searchsorted(info.packets_ns, info.event_t_ns[max(j, 0)], side="right")) - 1
-        lat.append((recv - wall_of(float(info.packets_ns[max(k, 0)]))) / 1e6)
+        pk = int(info.packets_ns[max(k, 0)])
+        lat.append((recv - packet_wall.get(pk, wall_of(float(pk)))) / 1e6)
     if lat:
         lat = np.asarray(lat)
         res.latency_ms_median = float(np.median(lat))
@@ -435,6 +446,7 @@ def _f(v, fmt="{:.0f}"):
 HEADER = ("| bag | Mev/s | round | expected | published | dropped | failed | deadline misses "
           "| latency ms median / p95 / max (node p95) | AVG(eps) deg/s evaluate (N) / at centre "
           "| searched | certified in 1 s | cov: N, SPD, mean e'C^-1 e, median sd deg/s "
+          "| replay late ms p95 / max "
           "| shutdown s (exit) | load 1m before/after | CPU busy | targets |")
 
 
@@ -443,7 +455,7 @@ def table(results: list[RunResult]) -> str:
     for r in results:
         if not r.ok:
             rows.append(f"| {r.bag} | {r.mev_s:.2f} | {r.round} | FAILED: {r.error[:300]} |"
-                        + " |" * 14)
+                        + " |" * 15)
             continue
         missed = [k for k, ok in r.targets().items() if not ok]
         sd = "/".join(f"{v:.1f}" for v in r.cov_sd_deg_median) or "-"
@@ -455,6 +467,7 @@ def table(results: list[RunResult]) -> str:
             f"| {_f(r.avg_eps_evaluate, '{:.2f}')} ({r.evaluate_n}) / {_f(r.avg_eps_centre, '{:.2f}')} "
             f"| {r.searched} | {r.certified_in_1s}/{r.expected} "
             f"| {r.cov_n}, {'yes' if r.cov_spd else 'no'}, {_f(r.cov_mahal2_mean, '{:.2f}')}, {sd} "
+            f"| {' / '.join(_f(v, '{:.1f}') for v in r.replay_late_ms) or '-'} "
             f"| {_f(r.shutdown_s, '{:.2f}')} ({r.exit_code}) "
             f"| {_f(r.load_before[0], '{:.2f}')} / {_f(r.load_after[0], '{:.2f}')} "
             f"| {_f(r.cpu_busy_frac * 100, '{:.0f}%')} "

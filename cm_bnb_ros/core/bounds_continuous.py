@@ -52,7 +52,22 @@ image couple the events again:
   cannot sit at its best place for every pixel at once.
 
 So ``C <= min(Sbar - excess, K(M_hi)) / P - (M_lo / P)^2`` (A1'; ``M_lo >= sum_j Hlo_j``), each
-piece an upper bound of ``S`` or a lower bound of ``mu`` for every ``omega`` of the box. At a
+piece an upper bound of ``S`` or a lower bound of ``mu`` for every ``omega`` of the box.
+
+* Events whose cone reaches behind the camera. Such an event ``k`` (``n_b`` of them, set
+  ``K``) may land anywhere or nowhere, but ``0 <= g_kj <= g(0)``, its mass on the grid is
+  at most ``L_max`` and its self-energy at most ``E_max``. Split ``H_j = G_j + Q_j`` into
+  the other events' part ``G`` and theirs ``Q``. The bound above, over the other events
+  alone, gives ``S_G >= sum_j G_j^2`` and ``M_lo`` (``mu >= M_lo / P``, as ``Q >= 0``);
+  ``Hbar_max = max_j Hbar_j >= G_j``. Then ``sum_j Q_j^2 = sum_{k, l in K} sum_j g_kj
+  g_lj <= n_b^2 E_max`` (Cauchy-Schwarz per pair), ``sum_j G_j Q_j <= Hbar_max sum_k
+  sum_j g_kj <= n_b L_max Hbar_max`` and, by Cauchy-Schwarz, ``sum_j G_j Q_j <= sqrt(S_G)
+  n_b sqrt(E_max)``. Hence ``S <= S_G + n_b^2 E_max + 2 min(n_b L_max Hbar_max, n_b
+  sqrt(S_G E_max))`` (A1''), also capped by the trivial ``P (N g(0))^2`` and by
+  ``N^2 E_max`` (the same argument over all pairs). Instead of a trivial bound as soon as
+  one cone crosses, a box keeps most of its bound while few do (long windows, large
+  ``r_max``). A child's cones are narrower, so fewer of its events cross; the
+  branch-and-bound caps a child at its parent's bound all the same. At a
 point box ``r_i = 0``: ``up_i = lo_i = m_i <= L_max``, ``sq_i = E_i <= E_max`` and the
 knapsack holds all the mass, so the bound is ``C`` again up to rounding (A2; ``M_hi`` is
 inflated by a relative 1e-12 against the different summation order). A child box has
@@ -70,7 +85,7 @@ import numpy as np
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.geometry import (_SQRT3, BoundParts, _auto_block, _check_block, _check_box,
-                                      _discs_kernel)
+                                      _discs_kernel, _discs_partial_kernel)
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, _cut_gaussian, cut_gaussian, cut_gaussian_constants
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
@@ -82,7 +97,8 @@ __all__ = ["ContinuousBounder", "lattice_mass_range", "self_energy_max"]
 def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, height, s, hbar,
                              l_min, l_max, e_max):
     """Returns (Sbar, sum of Hlo over pixels, M_lo, M_hi, self excess) (module docstring;
-    ``l_min``, ``l_max`` the lattice-mass range, ``e_max`` the self-energy maximum).
+    ``l_min``, ``l_max`` the lattice-mass range, ``e_max`` the self-energy maximum) of the
+    events with ``dr >= 0`` (the others are left out).
     ``hbar`` float64 scratch >= blocks, left holding the block values ``Hbar_b``."""
     bw = (width + s - 1) // s
     bh = (height + s - 1) // s
@@ -96,6 +112,8 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, h
         cxi = dx[i]
         cyi = dy[i]
         ri = dr[i]
+        if ri < 0.0:
+            continue  # an event bounded apart (its cone reaches behind the camera)
         reach = ri + radius
         x0 = max(0, int(math.ceil(cxi - reach)))
         x1 = min(width - 1, int(math.floor(cxi + reach)))
@@ -365,22 +383,39 @@ class ContinuousBounder:
         p = self.problem
         cam = p.camera
         self.evaluations += 1
-        ok = _discs_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h,
-                           cam.fx, cam.fy, cam.cx, cam.cy, self._x, self._y, self._r)
         norm, tail, c2 = self._kernel
         g0 = norm * (1.0 - tail * (1.0 + 0.5 * c2))  # g(0), the kernel's maximum
         n = p.n_events
-        if not ok:
-            # Every pixel value is at most N g(0): S <= P (N g0)^2, mu >= 0.
-            return BoundParts((n * g0) ** 2, self._P * (n * g0) ** 2, 0.0, 0)
+        trivial = self._P * (n * g0) ** 2  # every pixel value is at most N g(0); mu >= 0
+        if self.mass:
+            n_bad = _discs_partial_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h,
+                                          cam.fx, cam.fy, cam.cx, cam.cy, self._x, self._y,
+                                          self._r)
+            if n_bad:
+                return self._partial_parts(n_bad, trivial)
+        elif not _discs_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h,
+                               cam.fx, cam.fy, cam.cx, cam.cy, self._x, self._y, self._r):
+            return BoundParts(trivial / self._P, trivial, 0.0, 0)
+        sos, lo_sum, s = self._sum_of_squares(self._r)
+        if self.mass:
+            sos = min(sos, n * n * self._e_max * (1.0 + 1e-12))  # (A1''), all pairs
+        mean_lo = lo_sum / self._P
+        return BoundParts(sos / self._P - mean_lo * mean_lo, sos, mean_lo, s)
+
+    def _sum_of_squares(self, radii: np.ndarray) -> tuple[float, float, int]:
+        """``(S bound, lower bound of sum_j H_j, block)`` of the events with a disc (those
+        of radius >= 0 in the filled disc arrays; (A1) or (A1'))."""
+        cam = self.problem.camera
+        norm, tail, c2 = self._kernel
         if self.block == "auto":
-            r_median = float(np.median(self._r)) if n else 0.0
+            good = radii[radii >= 0.0]
+            r_median = float(np.median(good)) if good.size else 0.0
             s = _auto_block(r_median, self.auto_radius)
         else:
             s = int(self.block)
         l_min, l_max = self._l_range
         sos, lo_sum, m_lo, m_hi, excess = _continuous_bound_kernel(
-            self._x, self._y, self._r, self.sigma, self.radius, norm, tail, c2, cam.width,
+            self._x, self._y, radii, self.sigma, self.radius, norm, tail, c2, cam.width,
             cam.height, s, self._hbar, l_min, l_max, self._e_max)
         if self.mass:
             plain = sos
@@ -391,7 +426,23 @@ class ContinuousBounder:
                 sos = min(sos, knap)
             sos = min(max(sos, 0.0), plain)
             lo_sum = m_lo  # >= the plain sum of Hlo: every term is max(lo_i, ...)
-        mean_lo = lo_sum / self._P
+        return sos, lo_sum, s
+
+    def _partial_parts(self, n_bad: int, trivial: float) -> BoundParts:
+        """(A1'') of the module docstring: ``n_bad`` events' cones reach behind the camera
+        (radius -1 in the disc arrays), the others' bound is (A1')."""
+        cam = self.problem.camera
+        n = self.problem.n_events
+        e_max, l_max = self._e_max, self._l_range[1]
+        cap = min(trivial, n * n * e_max * (1.0 + 1e-12))
+        if n_bad == n:
+            return BoundParts(cap / self._P, cap, 0.0, 0)
+        s_g, m_lo, s = self._sum_of_squares(self._r)
+        blocks = ((cam.width + s - 1) // s) * ((cam.height + s - 1) // s)
+        h_max = float(self._hbar[:blocks].max())
+        cross = n_bad * min(l_max * h_max, math.sqrt(max(s_g, 0.0) * e_max))
+        sos = min(cap, (s_g + n_bad * n_bad * e_max + 2.0 * cross) * (1.0 + 1e-12))
+        mean_lo = m_lo / self._P
         return BoundParts(sos / self._P - mean_lo * mean_lo, sos, mean_lo, s)
 
     def upper(self, centre, half: float) -> float:

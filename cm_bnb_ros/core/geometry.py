@@ -40,8 +40,10 @@ computed here in closed form instead of by the construction of its supplementary
 pixels, ``x = fx X + cx``, ``y = fy Y + cy`` maps that disc into the disc of radius
 ``max(fx, fy) A`` about the mapped centre. The radius is inflated by a relative 1e-9 and an
 absolute 1e-9 pixel to absorb floating-point rounding of the warp. If ``T0 Ta >= 1`` the
-cone reaches behind the camera: the event may land anywhere and the box gets a trivial
-bound.
+cone reaches behind the camera: the event may land anywhere (or nowhere). The discrete
+bounds and the plain continuous one then give the box a trivial bound; the mass-coupled
+continuous bound bounds such events apart (:mod:`cm_bnb_ros.core.bounds_continuous`, from
+``_discs_partial_kernel``, which marks them with radius -1).
 
 Pixels and blocks
 -----------------
@@ -111,6 +113,27 @@ def _discs_kernel(bearings, t, wx, wy, wz, half_diag, fx, fy, cx, cy, out_x, out
         out_y[i] = dyi
         out_r[i] = dri
     return True
+
+
+@kernel
+def _discs_partial_kernel(bearings, t, wx, wy, wz, half_diag, fx, fy, cx, cy, out_x, out_y,
+                          out_r):
+    """As :func:`_discs_kernel`, but an event whose cone reaches z <= 0 gets radius -1 (its
+    centre unset) and the others their discs. Returns the number of such events."""
+    n_bad = 0
+    for i in range(t.shape[0]):
+        ok, dxi, dyi, dri = _disc_of(bearings[i, 0], bearings[i, 1], bearings[i, 2], t[i],
+                                     wx, wy, wz, half_diag, fx, fy, cx, cy)
+        if ok:
+            out_x[i] = dxi
+            out_y[i] = dyi
+            out_r[i] = dri
+        else:
+            out_x[i] = 0.0
+            out_y[i] = 0.0
+            out_r[i] = -1.0
+            n_bad += 1
+    return n_bad
 
 
 @kernel

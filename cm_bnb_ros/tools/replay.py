@@ -58,15 +58,20 @@ class ReplayOptions:
     remap: tuple[tuple[str, str], ...] = ()
     limit: int = 0
     quiet: bool = False
+    timing: str = ""            # CSV of every message's publication time ("": none)
 
 
 @dataclass
 class ReplayReport:
-    """What was published: per-topic counts and the wall time taken."""
+    """What was published: per-topic counts, the wall time taken, and how far behind its
+    schedule (bag spacing / rate) the replay published: ``late_max_s`` and
+    ``late_p95_s`` over the messages (s; a replay starved of CPU publishes late)."""
 
     counts: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
     interrupted: bool = False
+    late_max_s: float = 0.0
+    late_p95_s: float = 0.0
 
     @property
     def total(self) -> int:
@@ -209,6 +214,8 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
         raise ConfigError(f"--rate must be a finite number > 0; got {opts.rate!r}")
     if opts.start_delay_s < 0 or opts.wait_timeout_s < 0:
         raise ConfigError("--start-delay and --wait-timeout must be >= 0")
+    if opts.timing:
+        _write_timing(opts.timing, [], {})  # fail now, not after the whole replay
     from cm_bnb_ros.io.bags import open_bag
 
     bag = open_bag(opts.bag)
@@ -261,6 +268,8 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
                 t_wall0 = time.perf_counter()
                 t_bag0 = None
                 n = 0
+                late: list[float] = []
+                timing: list[tuple[int, int, str]] = []
                 for m in bag.raw_messages(names):
                     if stop["n"]:
                         report.interrupted = True
@@ -274,12 +283,22 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
                             break
                         time.sleep(min(left, 0.05))
                     pub, conv = pubs[m.topic]
-                    pub.publish(conv(m.data))
+                    data = conv(m.data)
+                    late.append(time.perf_counter() - due)
+                    if opts.timing:
+                        timing.append((m.timestamp_ns, time.time_ns(), m.topic))
+                    pub.publish(data)
                     report.counts[remap.get(m.topic, m.topic)] += 1
                     n += 1
                     if opts.limit and n >= opts.limit:
                         break
                 report.seconds = time.perf_counter() - t_wall0
+                if late:
+                    lat = sorted(late)
+                    report.late_max_s = max(0.0, lat[-1])
+                    report.late_p95_s = max(0.0, lat[min(len(lat) - 1, int(0.95 * len(lat)))])
+                if opts.timing:
+                    _write_timing(opts.timing, timing, remap)
                 # Let the middleware hand the last samples over before the node goes away.
                 end = time.monotonic() + 0.5
                 while time.monotonic() < end and not stop["n"]:
@@ -290,6 +309,23 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
         finally:
             if node is not None:
                 node.destroy_node()
+
+
+def _write_timing(path: str, rows: list[tuple[int, int, str]], remap: dict[str, str]) -> None:
+    """Write ``--timing``: one CSV row per published message, in publication order:
+    ``bag_ns`` (its bag timestamp, ns), ``wall_ns`` (``time.time_ns()`` just before it was
+    handed to the middleware), ``topic`` (as published, after ``--remap``).
+
+    Raises:
+        ConfigError: the file cannot be written.
+    """
+    try:
+        with open(path, "w", encoding="utf-8") as f:
+            f.write("bag_ns,wall_ns,topic\n")
+            for bag_ns, wall_ns, topic in rows:
+                f.write(f"{bag_ns},{wall_ns},{remap.get(topic, topic)}\n")
+    except OSError as e:
+        raise ConfigError(f"--timing {path}: cannot write it ({e.strerror or e})") from None
 
 
 def parse_remaps(items: Sequence[str]) -> tuple[tuple[str, str], ...]:
@@ -342,6 +378,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="stop after N messages (default: all)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+    p.add_argument("--timing", default="", metavar="CSV",
+                   help="write every message's publication time to CSV (bag_ns, wall_ns: "
+                        "time.time_ns() as it was published, topic), e.g. to measure latency")
     return p
 
 
@@ -352,8 +391,9 @@ def handle(args: argparse.Namespace) -> int:
         bag=args.bag, topics=tuple(args.topics), rate=args.rate, start_delay_s=args.start_delay,
         wait_subscribers=args.wait_subscribers, wait_topic=args.wait_topic,
         wait_timeout_s=args.wait_timeout, remap=parse_remaps(args.remap), limit=args.limit,
-        quiet=args.quiet))
+        quiet=args.quiet, timing=args.timing))
     if args.json:
         print(json.dumps({"counts": rep.counts, "total": rep.total, "seconds": rep.seconds,
-                          "interrupted": rep.interrupted}))
+                          "interrupted": rep.interrupted, "late_max_s": rep.late_max_s,
+                          "late_p95_s": rep.late_p95_s}))
     return 0

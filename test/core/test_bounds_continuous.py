@@ -16,7 +16,10 @@ from hypothesis import strategies as st
 
 from cm_bnb_ros.core.bounds_continuous import (_KNAPSACK_BINS, ContinuousBounder, _knapsack_sos,
                                                lattice_mass_range, self_energy_max)
+from cm_bnb_ros.core.geometry import _discs_kernel, _discs_partial_kernel
 from cm_bnb_ros.core.images import continuous_contrast, cut_gaussian
+from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.core.synthetic import synthetic_events
 from cm_bnb_ros.errors import InputError
 
 
@@ -116,12 +119,81 @@ def test_mass_bound_is_much_tighter_on_wide_boxes():
 
 def test_unbounded_cone_gives_trivial_bound():
     p = make_problem(1, 50, (0, 0, 0))
-    parts = ContinuousBounder(p, sigma=1.0).parts(np.zeros(3), 200.0)
+    parts = ContinuousBounder(p, sigma=1.0, mass=False).parts(np.zeros(3), 200.0)
     g0 = float(cut_gaussian(0.0))  # the kernel's maximum
     assert g0 == pytest.approx((1 - math.exp(-4.5) * 5.5) / (math.pi * (2 - 31.25 * math.exp(-4.5))))
     assert parts.block == 0 and parts.mean_lo == 0.0
     assert parts.upper == pytest.approx((50 * g0) ** 2)
     assert parts.sos == pytest.approx(CAM.n_pixels * (50 * g0) ** 2)
+    # the mass-coupled bound bounds the crossing events apart (A1''), at most N^2 E_max
+    coupled = ContinuousBounder(p, sigma=1.0).parts(np.zeros(3), 200.0)
+    assert coupled.sos <= 50 ** 2 * self_energy_max(1.0) * (1 + 1e-9)
+    assert coupled.sos < 0.01 * parts.sos
+    # with no event at t = 0 every cone crosses: exactly the all-pairs cap, no mean term
+    t, x, y, _ = synthetic_events(CAM, (0, 0, 0), 50, 0.01, seed=1)
+    q = Problem.from_events(t + 0.001, x, y, CAM, t0=0.0)
+    every = ContinuousBounder(q, sigma=1.0).parts(np.zeros(3), 2000.0)
+    assert every.block == 0 and every.mean_lo == 0.0
+    assert every.sos == pytest.approx(q.n_events ** 2 * self_energy_max(1.0), rel=1e-9)
+
+
+def _long_problem(seed: int, n: int, w, duration: float, t_ref: str) -> Problem:
+    """A window of ``duration`` s (long: at large omega some cones reach behind the camera)."""
+    t, x, y, _ = synthetic_events(CAM, w, n, duration, n_segments=3, noise_fraction=0.2,
+                                  seed=seed)
+    return Problem.from_events(t, x, y, CAM, t_ref=t_ref)
+
+
+long_windows = st.builds(_long_problem, seed=st.integers(0, 10_000), n=st.integers(5, 150),
+                         w=st.tuples(*[st.floats(-6, 6)] * 3),
+                         duration=st.floats(0.05, 0.3), t_ref=st.sampled_from(["start", "middle"]))
+
+
+@SETTINGS
+@given(p=long_windows, c=st.tuples(*[st.floats(-8, 8)] * 3).map(np.array),
+       h=st.floats(0.5, 6.0), seed=st.integers(0, 1000))
+def test_bound_with_cones_behind_the_camera_is_valid_and_below_the_trivial_one(p, c, h, seed):
+    b = ContinuousBounder(p, sigma=1.0)
+    n_bad = _discs_partial_kernel(p.bearings, p.t, c[0], c[1], c[2], math.sqrt(3.0) * h,
+                                  CAM.fx, CAM.fy, CAM.cx, CAM.cy, np.empty(p.n_events),
+                                  np.empty(p.n_events), np.empty(p.n_events))
+    parts = b.parts(c, h)
+    rng = np.random.default_rng(seed)
+    best = max(continuous_contrast(p, w) for w in sample_box(rng, c, h, 25))
+    assert parts.upper >= best - 1e-9
+    plain = ContinuousBounder(p, sigma=1.0, mass=False).parts(c, h)
+    assert parts.upper <= plain.upper + 1e-9
+    if n_bad:  # the plain bound is the trivial one there; the partial one is not worse
+        assert plain.block == 0
+        assert parts.sos <= p.n_events ** 2 * self_energy_max(1.0) * (1 + 1e-9)
+
+
+def test_partial_discs_kernel_marks_exactly_the_crossing_cones():
+    p = _long_problem(3, 120, (3.0, -2.0, 1.0), 0.25, "start")
+    c, h = np.array([8.0, 8.0, 0.0]), 2.0
+    x, y, r = (np.empty(p.n_events) for _ in range(3))
+    n_bad = _discs_partial_kernel(p.bearings, p.t, c[0], c[1], c[2], math.sqrt(3.0) * h,
+                                  CAM.fx, CAM.fy, CAM.cx, CAM.cy, x, y, r)
+    assert 0 < n_bad < p.n_events and n_bad == int((r < 0).sum())
+    for i in range(p.n_events):  # one event at a time: the global kernel agrees
+        one = (np.empty(1), np.empty(1), np.empty(1))
+        ok = _discs_kernel(p.bearings[i:i + 1], p.t[i:i + 1], c[0], c[1], c[2],
+                           math.sqrt(3.0) * h, CAM.fx, CAM.fy, CAM.cx, CAM.cy, *one)
+        assert ok == (r[i] >= 0)
+        if ok:
+            assert (one[0][0], one[1][0], one[2][0]) == (x[i], y[i], r[i])
+
+
+def test_few_crossing_cones_keep_most_of_the_bound():
+    # the same box: with the crossing events bounded apart, the bound is far below both
+    # the trivial one and the all-pairs cap
+    p = _long_problem(3, 120, (3.0, -2.0, 1.0), 0.25, "start")
+    c, h = np.array([8.0, 8.0, 0.0]), 0.5  # one cone of 120 crosses
+    coupled = ContinuousBounder(p).parts(c, h)
+    plain = ContinuousBounder(p, mass=False).parts(c, h)
+    assert plain.block == 0 and coupled.block > 0
+    assert coupled.sos < 0.2 * p.n_events ** 2 * self_energy_max(1.0)
+    assert coupled.sos < 1e-3 * plain.sos
 
 
 def test_continuous_bounder_rejects_bad_arguments():

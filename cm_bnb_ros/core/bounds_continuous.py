@@ -93,10 +93,18 @@ from cm_bnb_ros.errors import InputError
 __all__ = ["ContinuousBounder", "lattice_mass_range", "self_energy_max"]
 
 
+#: Disc radius (pixels) above which the bound takes ``L_min`` for an interior event's mass
+#: without evaluating its (39) sum: that sum is then below ``L_min`` (it falls by about the
+#: kernel's mean slope, ~1.25 / sigma, per pixel of radius, while ``L_max - L_min`` is
+#: ~0.008), and either is a valid lower bound.
+_LO_SKIP_RADIUS = 0.05
+
+
 @kernel
 def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, height, s, hbar,
                              l_min, l_max, e_max):
-    """Returns (Sbar, sum of Hlo over pixels, M_lo, M_hi, self excess) (module docstring;
+    """Returns (Sbar, sum of Hlo over pixels (those (39) sums it evaluates: all with
+    ``l_min == 0``), M_lo, M_hi, self excess) (module docstring;
     ``l_min``, ``l_max`` the lattice-mass range, ``e_max`` the self-energy maximum) of the
     events with ``dr >= 0`` (the others are left out).
     ``hbar`` float64 scratch >= blocks, left holding the block values ``Hbar_b``."""
@@ -156,6 +164,14 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, h
                         up += v * npix
                         sq += v * v * npix
         lo = 0.0
+        interior = (cxi - reach > -1.0 and cxi + reach < width and cyi - reach > -1.0
+                    and cyi + reach < height)
+        if interior and l_min > 0.0 and ri > _LO_SKIP_RADIUS:
+            m_lo += l_min  # (39) is below L_min at such radii; L_min is the bound used
+            m_hi += min(up, l_max)
+            if sq > e_max:
+                excess += sq - e_max
+            continue
         if ri < radius:  # lower bound (39): pixels with d + r <= radius
             inner = radius - ri
             lx0 = max(0, int(math.ceil(cxi - inner)))
@@ -173,8 +189,7 @@ def _continuous_bound_kernel(dx, dy, dr, sigma, radius, norm, tail, c2, width, h
         m_hi += min(up, l_max)
         if sq > e_max:
             excess += sq - e_max
-        if (cxi - reach > -1.0 and cxi + reach < width and cyi - reach > -1.0
-                and cyi + reach < height):
+        if interior:
             lo = max(lo, l_min)  # every lattice point the kernel reaches is a pixel
         m_lo += lo
     sos = 0.0

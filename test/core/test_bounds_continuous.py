@@ -208,3 +208,54 @@ def test_continuous_bounder_rejects_bad_arguments():
         ContinuousBounder(p, mass="yes")
     with pytest.raises(InputError, match="box centre"):
         ContinuousBounder(p).upper([0, 0, math.nan], 1.0)
+
+
+def _bound_kernel_reference(x, y, r, width, height, l_min, l_max, e_max, radius=3.0):
+    """Plain numpy (s = 1) of ``_continuous_bound_kernel``: (Sbar, sum of the evaluated
+    (39) sums, M_lo, M_hi, excess); events with r < 0 are left out."""
+    hbar = np.zeros((height, width))
+    lo_sum = m_lo = m_hi = excess = 0.0
+    px, py = np.meshgrid(np.arange(width), np.arange(height))
+    for cx, cy, ri in zip(x, y, r):
+        if ri < 0:
+            continue
+        reach = ri + radius
+        d = np.hypot(px - cx, py - cy)
+        box = ((px >= math.ceil(cx - reach)) & (px <= math.floor(cx + reach))
+               & (py >= math.ceil(cy - reach)) & (py <= math.floor(cy + reach)))
+        if not box.any():
+            continue
+        near = box & (d - ri <= radius)
+        v = np.where(near, cut_gaussian(np.maximum(d - ri, 0.0)), 0.0)
+        hbar += v
+        up, sq = float(v.sum()), float((v ** 2).sum())
+        m_hi += min(up, l_max)
+        excess += max(sq - e_max, 0.0)
+        interior = cx - reach > -1 and cx + reach < width and cy - reach > -1 and cy + reach < height
+        if interior and l_min > 0 and ri > 0.05:
+            m_lo += l_min
+            continue
+        lo = float(np.where(box & (d + ri <= radius), cut_gaussian(d + ri), 0.0).sum()) if ri < radius else 0.0
+        lo_sum += lo
+        m_lo += max(lo, l_min) if interior else lo
+    return float((hbar ** 2).sum()), lo_sum, m_lo, m_hi, excess
+
+
+@pytest.mark.parametrize("mass", [True, False])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bound_kernel_matches_numpy_reference(seed, mass):
+    from cm_bnb_ros.core.bounds_continuous import _continuous_bound_kernel
+    from cm_bnb_ros.core.images import cut_gaussian_constants
+
+    rng = np.random.default_rng(seed)
+    n, w, hgt = 40, 20, 14
+    x, y = rng.uniform(-4, w + 3, n), rng.uniform(-4, hgt + 3, n)
+    r = rng.choice([0.0, 0.01, 0.04, 0.06, 0.3, 1.5, 4.0], n)
+    r[rng.random(n) < 0.15] = -1.0  # bounded apart
+    (l_min, l_max), e_max = ((lattice_mass_range(1.0), self_energy_max(1.0)) if mass
+                             else ((0.0, math.inf), math.inf))
+    norm, tail, c2 = cut_gaussian_constants(1.0, 3.0)
+    got = _continuous_bound_kernel(x, y, r, 1.0, 3.0, norm, tail, c2, w, hgt, 1,
+                                   np.zeros(w * hgt), l_min, l_max, e_max)
+    want = _bound_kernel_reference(x, y, r, w, hgt, l_min, l_max, e_max)
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-12)

@@ -235,7 +235,8 @@ def _bound_kernel_reference(x, y, r, width, height, l_min, l_max, e_max, radius=
         if interior and l_min > 0 and ri > 0.05:
             m_lo += l_min
             continue
-        lo = float(np.where(box & (d + ri <= radius), cut_gaussian(d + ri), 0.0).sum()) if ri < radius else 0.0
+        lo = (float(np.where(box & (d + ri <= radius), cut_gaussian(d + ri), 0.0).sum())
+              if ri < radius else 0.0)
         lo_sum += lo
         m_lo += max(lo, l_min) if interior else lo
     return float((hbar ** 2).sum()), lo_sum, m_lo, m_hi, excess

@@ -22,11 +22,16 @@ global search (``global_method``, ``global_time_limit_s``, seeded with the first
 as the node's low-priority worker runs it; one pass): its wall time and how far it ran
 past its limit. With ``--kernels`` one more pass with the smooth objective's kernels
 wrapped in timers: their calls and time per window (what dominates the first solve).
+With ``--accuracy`` (no timing) one chained pass over each of ``--accuracy-bags``
+(default ``sim_slow_dense`` and ``sim_fast_dense``): the mean and median error of the first
+solves against the bag's ground truth (``cm-bnb evaluate``'s: the mean of
+``/ground_truth/twist`` over each window, deg/s), and the mean of ``e^T C^-1 e`` (``e`` that
+error, ``C`` the window's covariance; 3 for a calibrated one) with the windows that have one.
 
 Usage::
 
     .venv/bin/python bench/bench_first_solve.py [--bag bags/sim_slow_dense.mcap]
-        [--windows 60] [--repeats 5] [--parts] [--search] [--kernels]
+        [--windows 60] [--repeats 5] [--parts] [--search] [--kernels] [--accuracy]
 """
 
 from __future__ import annotations
@@ -96,12 +101,14 @@ def parts(settings, camera, jobs, results) -> None:
     """Time the problem, the ascent and the covariance from scratch, apart (medians)."""
     from cm_bnb_ros.core.local import LocalConfig, solve_local
     from cm_bnb_ros.core.problem import Problem
-    from cm_bnb_ros.pipeline.solving import curvature_covariance
+    from cm_bnb_ros.pipeline import solving
 
+    curvature_covariance = solving.curvature_covariance
     t_prob, t_loc, t_cov = [], [], []
     cfg = LocalConfig(method=settings.method, r_max=settings.r_max,
                       max_iterations=int(settings.max_evaluations),
-                      time_limit=settings.time_limit_s)
+                      time_limit=settings.time_limit_s,
+                      xtol=getattr(solving, "LOCAL_XTOL", 1e-6))  # the tree's first solve
     init = None
     for job, res in zip(jobs, results):
         t0 = time.perf_counter()
@@ -182,6 +189,34 @@ def kernels(settings, camera, jobs) -> None:
     print(f"  {'the rest (Python, problem, ...)':32s} {1e3 * rest / n:5.2f} ms per window")
 
 
+def accuracy(bags: list[str], config: str) -> None:
+    """Error of the chained first solves against each bag's ground truth, and the covariance's
+    calibration (mean ``e^T C^-1 e``); prints one line per bag."""
+    from cm_bnb_ros.pipeline.solving import warm_up
+    from cm_bnb_ros.tools.evaluate import load_ground_truth
+
+    for bag in bags:
+        settings, camera, jobs, _totals = load(bag, config, None)
+        warm_up(settings, camera)
+        _wall, _cpu, results = one_pass(settings, camera, jobs)
+        track = load_ground_truth(bag, "twist").track
+        err, m2, n_cov, n_bad = [], [], 0, 0
+        for job, r in zip(jobs, results):
+            if not r.ok:
+                n_bad += 1
+                continue
+            e = np.asarray(r.omega, np.float64) - track.mean_over(job.start_ns, job.end_ns)
+            err.append(float(np.degrees(np.linalg.norm(e))))
+            if r.covariance is not None:
+                n_cov += 1
+                m2.append(float(e @ np.linalg.solve(np.asarray(r.covariance, np.float64), e)))
+        ev = [r.bound_evaluations for r in results if r.ok]
+        print(f"{Path(bag).name}: {len(jobs)} windows ({n_bad} unsolved); error of the first "
+              f"solve mean {np.mean(err):.4f} deg/s, median {np.median(err):.4f}, max "
+              f"{np.max(err):.3f}; covariance on {n_cov}, mean e'C^-1 e {np.mean(m2):.3f}; "
+              f"evaluations per window mean {np.mean(ev):.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--bag", default=str(REPO / "bags" / "sim_slow_dense.mcap"))
@@ -191,7 +226,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--parts", action="store_true", help="also time the pieces apart")
     ap.add_argument("--search", action="store_true", help="also time the global search")
     ap.add_argument("--kernels", action="store_true", help="also time the smooth kernels")
+    ap.add_argument("--accuracy", action="store_true",
+                    help="only the first solves' error against the bags' ground truth")
+    ap.add_argument("--accuracy-bags", nargs="+",
+                    default=[str(REPO / "bags" / f"sim_{k}_dense.mcap") for k in ("slow", "fast")])
     a = ap.parse_args(argv)
+    import cm_bnb_ros
+
+    print(f"package: {Path(cm_bnb_ros.__file__).parent}")
+    if a.accuracy:
+        accuracy(a.accuracy_bags, a.config)
+        return 0
     from cm_bnb_ros.pipeline.solving import warm_up
 
     settings, camera, jobs, totals = load(a.bag, a.config, a.windows or None)

@@ -18,6 +18,10 @@ Derivatives: exact gradient (the adjoint blur ``W~ = K^T W``, then per event
 ``a_i = sum_k W~_k grad_u beta``); the Newton Hessian adds the Gauss-Newton part through
 the blurred ``dH/domega`` images and ``sum_i J_i^T (sum_k W~_k hess_u beta) J_i``,
 without the warp-curvature term (as :mod:`._smooth_kernels`).
+
+The kernels here read :mod:`._smooth_kernels`' scratch layout (its column constants) and
+call its helpers; numba's on-disk cache is keyed on this file alone, so a change there
+must come with an edit here (else a stale compiled kernel keeps the old layout).
 """
 
 from __future__ import annotations

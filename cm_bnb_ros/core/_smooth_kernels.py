@@ -9,17 +9,20 @@ this module documents only the data layout and the numerical devices.
 Per-event scratch ``ev`` (float64 (N, _NEV), C-contiguous), written by the splat pass and
 read by the gather pass, so that the gather needs no trigonometry and no exponential:
 columns ``_X, _Y`` (warped pixel), ``_VX.._VZ`` (rotated ray ``v``), ``_C2, _C3`` (the
-``J_r`` coefficients of ``phi = omega t``), ``_EX, _RX, _EY, _RY`` (the first
-exponential of the event's pixel box along x / y and its first ratio, see below) and, in
+``J_r`` coefficients of ``phi = omega t``), ``_RX, _EY, _RY`` (the first ratios of the
+event's pixel box along x and y and its corner's exponential, see below) and, in
 Hessian mode, ``_J0X.._J1Z`` (the two rows of ``du'/domega``, pixels per rad/s).
 ``ok`` (bool (N,)) marks the events whose kernel support meets the image.
 
 Separable exponentials by recurrence: along a row of the box, with ``dx_k = dx_0 + k``,
 ``exp(-dx_{k+1}^2 / 2s^2) = exp(-dx_k^2 / 2s^2) r_k`` where ``r_k = exp(-(2 dx_k + 1) / 2s^2)``
-and ``r_{k+1} = r_k exp(-1/s^2)``: two exponentials per axis and event instead of one per
-column. Inside the support every factor lies in ``[e^-4.5, e^4.5]``, so nothing overflows
-or underflows there; the rounding error grows by about one ulp per column (< 1e-15
-relative for sigma = 1).
+and ``r_{k+1} = r_k exp(-1/s^2)``, and the same down the rows: the kernel's exponential at
+pixel ``(k, l)`` of the box is ``E_0 (prod_{k' < k} r_k') (prod_{l' < l} r_l')`` with the
+corner's ``E_0 = exp(-(dx_0^2 + dy_0^2) / 2s^2)``: three exponentials per event instead of
+one per pixel (the column factors start at 1, the row factor at ``E_0``). Inside the
+support every factor lies in ``[e^-9, e^4.5]``, so nothing overflows or underflows there;
+the rounding error grows by about one ulp per column and row (< 1e-15 relative for
+sigma = 1).
 
 Rotation derivative (exact): with ``phi = omega t`` and ``v = exp([phi]x) b``,
 ``d v / d omega = -exp([phi]x) [b]x J_r(phi) t`` where
@@ -44,9 +47,9 @@ import numpy as np
 from cm_bnb_ros._numba import kernel
 
 # per-event scratch columns
-_X, _Y, _VX, _VY, _VZ, _C2, _C3, _EX, _RX, _EY, _RY = range(11)
-_J0X, _J0Y, _J0Z, _J1X, _J1Y, _J1Z = range(11, 17)
-_NEV = 17
+_X, _Y, _VX, _VY, _VZ, _C2, _C3, _RX, _EY, _RY = range(10)
+_J0X, _J0Y, _J0Z, _J1X, _J1Y, _J1Z = range(10, 16)
+_NEV = 16
 
 _C0 = math.exp(-4.5)
 
@@ -132,19 +135,19 @@ def _warp_event(bearings, i, ti, wx, wy, wz, fx, fy, cx, cy, rad, width, height,
 
 @kernel
 def _start_exps(i, x, y, x0, y0, inv2s2, ev):
-    """First exponentials and ratios of the box along x and y (stored in ev)."""
+    """The box corner's exponential and the first ratios along x and y (stored in ev)."""
     dx0 = x0 - x
     dy0 = y0 - y
-    ev[i, _EX] = math.exp(-dx0 * dx0 * inv2s2)
     ev[i, _RX] = math.exp(-(2.0 * dx0 + 1.0) * inv2s2)
-    ev[i, _EY] = math.exp(-dy0 * dy0 * inv2s2)
+    ev[i, _EY] = math.exp(-(dx0 * dx0 + dy0 * dy0) * inv2s2)
     ev[i, _RY] = math.exp(-(2.0 * dy0 + 1.0) * inv2s2)
 
 
 @kernel
 def _columns(i, x, x0, x1, kstep, ev, ex, dxs, dx2):
-    """ex[k] = exp(-dx_k^2/2s^2), dxs[k] = dx_k, dx2[k] = dx_k^2 for the box columns x0 + k."""
-    e = ev[i, _EX]
+    """ex[k] = exp(-(dx_k^2 - dx_0^2)/2s^2) (the row factor ``ey`` carries ``exp(-dx_0^2/2s^2)``),
+    dxs[k] = dx_k, dx2[k] = dx_k^2 for the box columns x0 + k."""
+    e = 1.0
     r = ev[i, _RX]
     for k in range(x1 - x0 + 1):
         ex[k] = e
@@ -192,14 +195,35 @@ def _splat(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, img, ev, ok):
             dy = py - y
             dy2 = dy * dy
             ay = c0 * (dy2 * inv2s2 - 5.5) * invz
-            row = img[py]
+            row = img[py, x0:x1 + 1]  # a view of the box's row: simpler addressing, ~10 % faster
             for k in range(nk):
                 v = ey * ex[k] + (ax[k] + ay)
                 if dx2[k] + dy2 > r2:
                     v = 0.0
-                row[x0 + k] += v
+                row[k] += v
             ey *= ry
             ry *= kstep
+
+
+@kernel
+def _image_total(img):
+    """Sum of the pixels of ``img`` (H, W): four interleaved partial sums per row (an add's
+    latency, not its throughput, bounds one running sum: 2.5x faster), then added."""
+    height, width = img.shape
+    t0 = t1 = t2 = t3 = 0.0
+    for k in range(height):
+        row = img[k]
+        c_ = 0
+        while c_ + 4 <= width:
+            t0 += row[c_]
+            t1 += row[c_ + 1]
+            t2 += row[c_ + 2]
+            t3 += row[c_ + 3]
+            c_ += 4
+        while c_ < width:
+            t0 += row[c_]
+            c_ += 1
+    return (t0 + t1) + (t2 + t3)
 
 
 @kernel
@@ -207,11 +231,9 @@ def _weights(img, reward):
     """Objective from the image; img is overwritten by W_j = dObjective/dH_j."""
     height, width = img.shape
     p = float(width * height)
-    total = 0.0
-    for k in range(height):
-        for c_ in range(width):
-            total += img[k, c_]
-    mu = total / p
+    mu = _image_total(img) / p
+    ip = 1.0 / p
+    tw = 2.0 * ip
     var = 0.0
     extra = 0.0
     for k in range(height):
@@ -219,12 +241,12 @@ def _weights(img, reward):
             h = img[k, c_]
             d = h - mu
             var += d * d
-            w = 2.0 * d / p
+            w = tw * d
             if reward:
                 eh = math.exp(h)
                 emh = math.exp(-h)
                 extra += eh + emh
-                w += (eh - emh) / p
+                w += (eh - emh) * ip
             img[k, c_] = w
     value = var / p
     if reward:
@@ -273,9 +295,9 @@ def _value_grad(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, reward, img, ev,
             dy2 = dy * dy
             sx = 0.0
             sr = 0.0
-            row = img[py]
+            row = img[py, x0:x1 + 1]
             for k in range(nk):
-                c = row[x0 + k] * (ey * ex[k] - c0)
+                c = row[k] * (ey * ex[k] - c0)
                 if dx2[k] + dy2 > r2:
                     c = 0.0
                 sx += c * dxs[k]

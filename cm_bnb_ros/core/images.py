@@ -224,15 +224,31 @@ def image_contrast(img: np.ndarray) -> float:
     return float(np.mean((a - a.mean()) ** 2))
 
 
+@kernel
+def _discrete_sos(bearings, t, wx, wy, wz, fx, fy, cx, cy, width, height):
+    """(S, n_in) of the discrete image of all the events: ``S = sum_j H_j^2`` and the events
+    landing inside (integers), as :func:`_sos_kernel` gives them from empty counts."""
+    counts = np.zeros(width * height, np.int32)
+    s = 0
+    n_in = 0
+    for i in range(t.shape[0]):
+        k = _landing_pixel(bearings[i, 0], bearings[i, 1], bearings[i, 2], t[i], wx, wy, wz,
+                           fx, fy, cx, cy, width, height)
+        if k < 0:
+            continue
+        c = counts[k]
+        s += 2 * c + 1
+        counts[k] = c + 1
+        n_in += 1
+    return s, n_in
+
+
 def discrete_contrast(problem: Problem, omega) -> float:
     """Contrast of the discrete event image at ``omega`` (rad/s), computed in O(N)."""
     w = _check_omega(omega)
     cam = problem.camera
-    n = problem.n_events
-    counts = np.zeros(cam.n_pixels, np.int32)
-    s, n_in = _sos_kernel(problem.bearings, problem.t, np.arange(n, dtype=np.int64), w[0], w[1], w[2],
-                          cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height, counts, 0, 0,
-                          np.empty(n, np.int64))
+    s, n_in = _discrete_sos(problem.bearings, problem.t, w[0], w[1], w[2], cam.fx, cam.fy, cam.cx,
+                            cam.cy, cam.width, cam.height)
     p = float(cam.n_pixels)
     mu = n_in / p
     return s / p - mu * mu

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -33,11 +34,36 @@ from cm_bnb_ros.errors import InputError
 
 __all__ = [
     "continuous_contrast_and_grad", "reward_and_grad", "solve_local", "warm_up", "LocalConfig",
-    "LOCAL_METHODS",
+    "LOCAL_METHODS", "jackknife_covariance",
 ]
 
 #: Local methods: ``"gd"`` maximises the contrast (CMGD), ``"rw"`` the reward (CMRW).
 LOCAL_METHODS = ("gd", "rw")
+
+
+def jackknife_covariance(grads: Any, hesses: Any) -> np.ndarray | None:
+    """The covariance ``s^2 (-H)^-1`` from K event subsets' contrast gradients and Hessians
+    at an estimate (the formulas: :func:`cm_bnb_ros.pipeline.solving.curvature_covariance`).
+
+    Args:
+        grads: (K, 3) gradients, K >= 2; hesses: (K, 3, 3) Hessians (any float dtype).
+
+    Returns:
+        float64 (3, 3) symmetric positive definite, (rad/s)^2; None where a term is not
+        finite, ``-H`` is not positive definite or ``s^2`` is not positive and finite.
+
+    Raises:
+        InputError: shapes other than (K, 3) and (K, 3, 3) with K >= 2.
+    """
+    from cm_bnb_ros.core._smooth_hessian import _jackknife_covariance
+
+    g = np.ascontiguousarray(grads, np.float64)
+    h = np.ascontiguousarray(hesses, np.float64)
+    if g.ndim != 2 or g.shape[0] < 2 or g.shape[1] != 3 or h.shape != (g.shape[0], 3, 3):
+        raise InputError(f"grads must be (K, 3) and hesses (K, 3, 3) with K >= 2; got shapes "
+                         f"{g.shape}, {h.shape}")
+    cov = np.empty((3, 3))
+    return cov if _jackknife_covariance(g, h, cov) else None
 
 
 def _check_problem(problem) -> Problem:
@@ -80,7 +106,9 @@ class LocalConfig:
         gtol: converged when the largest gradient component is below this (on the
             objective's own scale; >= 0, finite; 0: only the step test).
         xtol: converged when the Newton step (or the trust radius) is below this, rad/s
-            (>= 0, finite).
+            (>= 0, finite); the estimate then lies within about xtol of the local maximum
+            (the last Newton step's length). The pipeline's local methods
+            (:func:`cm_bnb_ros.pipeline.solving.solve_problem`) use 1e-4 rad/s.
 
     Raises:
         InputError: a bad value of any of them (the messages name the setting).

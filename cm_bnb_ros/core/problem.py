@@ -6,10 +6,12 @@ Also the one rule for subsampling a window's events (:func:`subsample_indices`),
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 
@@ -41,6 +43,37 @@ def subsample_indices(n: int, k: int, seed) -> np.ndarray:
         return np.arange(int(n), dtype=np.int64)
     keep = np.random.default_rng(seed).choice(int(n), size=int(k), replace=False)
     return np.sort(keep).astype(np.int64, copy=False)
+
+
+@kernel
+def _integer_events(t, x, y, table, t0, has_t0, middle, bearings, t_out):
+    """One pass over integer pixel events: validate, gather their bearings from ``table``
+    (float64 (H, W, 3)) into ``bearings`` (N, 3) and their times relative to the reference
+    into ``t_out`` (N,), with the arithmetic of :meth:`Problem.from_events`' numpy path.
+    Returns ``(True, offset)`` (seconds from the window start to the reference time), or
+    ``(False, 0.0)`` when any event is bad (non-finite t, a pixel outside the image, a time
+    before ``t0``; the outputs are then unusable: the caller reports it)."""
+    height, width = table.shape[0], table.shape[1]
+    n = t.shape[0]
+    t_min = math.inf
+    t_max = -math.inf
+    for i in range(n):
+        ti = t[i]
+        if not math.isfinite(ti) or x[i] < 0 or x[i] > width - 1 or y[i] < 0 or y[i] > height - 1:
+            return False, 0.0
+        t_min = min(t_min, ti)
+        t_max = max(t_max, ti)
+    start = t0 if has_t0 else t_min
+    if t_min < start:
+        return False, 0.0
+    offset = 0.5 * (t_max - start) if middle else 0.0
+    for i in range(n):
+        row = table[y[i], x[i]]
+        bearings[i, 0] = row[0]
+        bearings[i, 1] = row[1]
+        bearings[i, 2] = row[2]
+        t_out[i] = (t[i] - start) - offset
+    return True, offset
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +129,20 @@ class Problem:
         n = t.size
         if n == 0:
             raise InputError("the window holds no events; nothing to estimate (skip empty windows)")
+        whole = max_events is None or (not isinstance(max_events, bool)
+                                       and isinstance(max_events, (int, np.integer))
+                                       and 1 <= n <= max_events)
+        if (whole and t_ref in ("start", "middle") and np.issubdtype(x.dtype, np.integer)
+                and np.issubdtype(y.dtype, np.integer)):
+            # the common case in one compiled pass: integer pixels, no subsampling
+            b = np.empty((n, 3), np.float64)
+            t_rel = np.empty(n, np.float64)
+            good, offset = _integer_events(t, x, y, camera.bearing_table,
+                                           0.0 if t0 is None else float(t0), t0 is not None,
+                                           t_ref == "middle", b, t_rel)
+            if good:
+                return cls(camera=camera, bearings=b, t=t_rel, n_total=int(n), t_offset=offset)
+            # a bad event: the checks below say which
         xf = x.astype(np.float64)
         yf = y.astype(np.float64)
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(xf)) and np.all(np.isfinite(yf))):

@@ -158,11 +158,14 @@ class WindowResult:
         covariance: float64 (3, 3) covariance of ``omega``, (rad/s)^2 (read-only;
             :func:`~cm_bnb_ros.pipeline.solving.curvature_covariance`), when asked for and
             defined; else None.
+        caught_up: solved in catch-up mode: its solve started later than the settings'
+            ``catch_up_s`` after the window was complete, so no covariance was computed
+            (:class:`~cm_bnb_ros.pipeline.solving.SolveSettings`).
 
     Equality (``==``) compares the record fields (:attr:`RECORD_FIELDS`: those an MCAP/CSV
     file keeps), NaN equal to NaN; the other fields (``objective``, ``init_objective``,
     ``covariance``, ``capped``, ``error``, ``latency_s``, ``init``, ``worker_pid``,
-    ``image``) are not written to results files and do not count.
+    ``image``, ``caught_up``) are not written to results files and do not count.
     Instances are not hashable (``omega`` and ``covariance`` are arrays); they pickle
     (spawn workers, Dask) with every field.
 
@@ -197,6 +200,7 @@ class WindowResult:
     worker_pid: int = 0
     image: np.ndarray | None = None
     covariance: np.ndarray | None = None
+    caught_up: bool = False
 
     def __post_init__(self) -> None:
         if self.stamp_ns is None:

@@ -29,8 +29,8 @@ term ``sum_i a_i . d^2 u'_i / domega^2`` (``a_i = sum_j W_j grad_u g``), which i
 size ``~ sigma / f`` (0.5 % for a DAVIS240C); it only shapes the steps, the optimum is
 defined by the exact gradient.
 
-Cost: one fused numba call per evaluation (warp + splat + gather); two exponentials per
-axis and event (separable kernel, see :mod:`._smooth_kernels`), float64 accumulation.
+Cost: one fused numba call per evaluation (warp + splat + gather); three exponentials per
+event (separable kernel, see :mod:`._smooth_kernels`), float64 accumulation.
 
 :func:`smooth_ascent` maximises the objective from a start omega by a trust-region
 Newton method (saddle-free: the Hessian's eigenvalues are taken in absolute value) with one
@@ -152,11 +152,12 @@ _SCRATCH = threading.local()
 
 def _scratch(height: int, width: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """This thread's reusable scratch (img, gimg, ev[:n], ok[:n]); it grows to the largest
-    window seen (fresh arrays cost page faults: ~0.5 ms per 15k-event evaluation)."""
+    window seen (fresh arrays cost page faults: ~0.5 ms per 15k-event evaluation). ``gimg``
+    starts as zeros: the Hessian kernels keep it so between evaluations (_smooth_hessian)."""
     have = getattr(_SCRATCH, "arrays", None)
     if have is None or have[0].shape != (height, width) or have[2].shape[0] < n:
         m = max(n, 0 if have is None or have[0].shape != (height, width) else have[2].shape[0])
-        have = (np.empty((height, width)), np.empty((height, width, 3)), np.empty((m, _k._NEV)),
+        have = (np.empty((height, width)), np.zeros((3, height, width)), np.empty((m, _k._NEV)),
                 np.empty(m, np.bool_))
         _SCRATCH.arrays = have
     return have[0], have[1], have[2][:n], have[3][:n]
@@ -180,7 +181,8 @@ class _Workspace:
             self.img, self.gimg, self.ev, self.ok = _scratch(cam.height, cam.width, n)
         else:
             self.img = np.empty((cam.height, cam.width), np.float64)
-            self.gimg = np.empty((cam.height, cam.width, 3), np.float64) if hessian else None
+            # zeros: the Hessian kernels keep it so between evaluations (_smooth_hessian)
+            self.gimg = np.zeros((3, cam.height, cam.width), np.float64) if hessian else None
             self.ev = np.empty((n, _k._NEV), np.float64)
             self.ok = np.empty(n, np.bool_)
         self.grad = np.zeros(3, np.float64)
@@ -486,3 +488,6 @@ def warm_up(modes: tuple[str, ...] = SMOOTH_MODES) -> None:
             ws.full(w)
             if isinstance(ws, _Workspace):
                 ws.groups(w, 2)
+    _Run(_workspace(p, 1.0, "gd", "exact"), w, xtol=1e-6, gtol=0.0, max_evaluations=2,
+         deadline=math.inf, time_limit=math.inf, radius=0.1, reuse=0.0, h=1.0,
+         reward=False).run()  # the step's kernels

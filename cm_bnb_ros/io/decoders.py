@@ -60,6 +60,11 @@ EVENT_PACKET_TYPES: tuple[str, ...] = (
     "event_array_msgs/msg/EventArray",
 )
 
+# Evt3State.to_array / load_array write the kernel's state vector in this order
+assert (_k.EVT3_TIME_HIGH, _k.EVT3_TIME_LOW, _k.EVT3_ROLLOVERS, _k.EVT3_Y, _k.EVT3_BASE_X,
+        _k.EVT3_POL, _k.EVT3_HAVE_HIGH, _k.EVT3_HAVE_TIME) == tuple(range(_k.EVT3_STATE_SIZE))
+_NO_TRIGGERS = Triggers.empty()  # shared by the packets without triggers (arrays of size 0)
+
 _WORD_BYTES = {"evt3": 2, "libcaer_cmp": 2, "libcaer": 8, "mono": 8}
 #: The advice that ends the message of a damaged packet (shared with the dvs_msgs decoders).
 SKIP_HINT = ("the packet is damaged: skip it (read_events(..., skip_bad=True) / "
@@ -101,27 +106,15 @@ class Evt3State:
 
     def to_array(self) -> np.ndarray:
         """The state as the kernel's int64 (8,) vector (a new array)."""
-        a = np.zeros(_k.EVT3_STATE_SIZE, np.int64)
-        a[_k.EVT3_TIME_HIGH] = self.time_high
-        a[_k.EVT3_TIME_LOW] = self.time_low
-        a[_k.EVT3_ROLLOVERS] = self.rollovers
-        a[_k.EVT3_Y] = self.y
-        a[_k.EVT3_BASE_X] = self.base_x
-        a[_k.EVT3_POL] = self.polarity
-        a[_k.EVT3_HAVE_HIGH] = int(self.have_time_high)
-        a[_k.EVT3_HAVE_TIME] = int(self.have_time)
-        return a
+        return np.array((self.time_high, self.time_low, self.rollovers, self.y, self.base_x,
+                         self.polarity, int(self.have_time_high), int(self.have_time)),
+                        np.int64)
 
     def load_array(self, a: np.ndarray) -> None:
         """Set the fields from a kernel state vector, int64 (8,)."""
-        self.time_high = int(a[_k.EVT3_TIME_HIGH])
-        self.time_low = int(a[_k.EVT3_TIME_LOW])
-        self.rollovers = int(a[_k.EVT3_ROLLOVERS])
-        self.y = int(a[_k.EVT3_Y])
-        self.base_x = int(a[_k.EVT3_BASE_X])
-        self.polarity = int(a[_k.EVT3_POL])
-        self.have_time_high = bool(a[_k.EVT3_HAVE_HIGH])
-        self.have_time = bool(a[_k.EVT3_HAVE_TIME])
+        (self.time_high, self.time_low, self.rollovers, self.y, self.base_x, self.polarity,
+         high, have) = a.tolist()
+        self.have_time_high, self.have_time = bool(high), bool(have)
 
     def resync(self) -> None:
         """Stop emitting until the next TIME_HIGH + TIME_LOW (after a lost/bad packet).
@@ -156,6 +149,8 @@ class DecodedPacket:
         triggers: evt3 EXT_TRIGGER pulses (empty for other encodings).
         n_dropped: events outside ``width x height`` that were dropped.
         width, height: the sensor size the packet was decoded with (0: unknown).
+        t_range: ``(min, max)`` of ``events.t`` in ns where the decoder found it (so a
+            caller checking the times needs no pass of its own), else None.
     """
 
     events: Events
@@ -163,6 +158,7 @@ class DecodedPacket:
     n_dropped: int = 0
     width: int = 0
     height: int = 0
+    t_range: tuple[int, int] | None = None
 
 
 # ------------------------------------------------------------------------- helpers
@@ -195,14 +191,15 @@ def _as_bytes_array(data: Any, topic: str, seq: int) -> np.ndarray:
 def _words(arr: np.ndarray, dtype: str) -> np.ndarray:
     """View little-endian bytes as native words.
 
-    Copies when the view would be unaligned, read-only (e.g. a view of ``bytes``) or
-    non-native, so the kernels always see one array type (one compiled specialisation).
+    Copies only when the view would be unaligned or non-native; a read-only view (of
+    ``bytes``, e.g. a raw subscription's message) is decoded in place (the kernels are
+    compiled for read-only and writable words, :func:`warm_up` compiles both).
     """
     if not arr.flags.c_contiguous:
         arr = np.ascontiguousarray(arr)
     w = arr.view(dtype)
     native = w.dtype.newbyteorder("=")
-    if w.dtype != native or not w.flags.aligned or not w.flags.writeable:
+    if w.dtype != native or not w.flags.aligned:
         w = w.astype(native)
     return w
 
@@ -216,18 +213,19 @@ def inside_sensor(width: int, height: int, x: np.ndarray, y: np.ndarray) -> np.n
 
 
 def check_event_times(t: np.ndarray, where: str, what: str, *, low: int = 0,
-                      high: int = INT64_MAX, rule: str = "wraps int64 or is negative") -> None:
+                      high: int = INT64_MAX, rule: str = "wraps int64 or is negative"
+                      ) -> tuple[int, int] | None:
     """Raise :class:`DecodeError` unless every time of ``t`` (int64 (N,) ns) lies in
-    ``[low, high]``.
+    ``[low, high]``; return ``(min, max)`` of ``t`` in ns (None when ``t`` is empty).
 
     The message is ``"<where>: <what> of event <i> is <t> ns: <rule>; <skip hint>"``
     (``what`` names the field, e.g. ``"time_base 5 ns + the packet's time"``).
     """
     if t.size == 0:
-        return
+        return None
     lo, hi = int(t.min()), int(t.max())
     if lo >= low and hi <= high:
-        return
+        return lo, hi
     i = int(np.flatnonzero((t < low) | (t > high))[0])
     raise DecodeError(f"{where}: {what} of event {i} is {int(t[i])} ns: {rule}; {SKIP_HINT}")
 
@@ -307,11 +305,14 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
                               f"{SKIP_HINT}")
         # the packet's own times are >= 0: a time below time_base wrapped int64
         where = message_where(topic, seq)
-        check_event_times(t, where, f"time_base {tb} ns + the packet's time", low=tb)
-        check_event_times(tt, where, f"time_base {tb} ns + the trigger time", low=tb)
+        t_range = check_event_times(t, where, f"time_base {tb} ns + the packet's time", low=tb)
+        if tt.size:
+            check_event_times(tt, where, f"time_base {tb} ns + the trigger time", low=tb)
         if state is not None:
             state.load_array(st)
-        return DecodedPacket(Events(x, y, t, p), Triggers(tt, te, ti), int(dropped), w, h)
+        trig = Triggers(tt, te, ti) if tt.size else _NO_TRIGGERS
+        return DecodedPacket(Events(x, y, t, p), trig, int(dropped), w, h,
+                             t_range)
 
     if enc == "libcaer_cmp":
         words = _words(arr, "<u2")
@@ -321,9 +322,10 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
             raise DecodeError(f"{message_where(topic, seq)}: invalid libcaer_cmp word type "
                               f"0x{int(err):X} (word 0x{int(words[idx]):04X}) at byte offset "
                               f"{2 * int(idx)}; {SKIP_HINT}")
-        check_event_times(t, message_where(topic, seq), f"time_base {tb} ns + the packet's time",
-                          low=tb)
-        return DecodedPacket(Events(x, y, t, p), Triggers.empty(), int(dropped), w, h)
+        t_range = check_event_times(t, message_where(topic, seq),
+                                    f"time_base {tb} ns + the packet's time", low=tb)
+        return DecodedPacket(Events(x, y, t, p), _NO_TRIGGERS, int(dropped), w, h,
+                             t_range)
 
     if enc == "libcaer":
         raw = _words(arr, "<u4").reshape(-1, 2)
@@ -361,7 +363,7 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
     return DecodedPacket(Events(np.ascontiguousarray(x), np.ascontiguousarray(y),
                                 np.ascontiguousarray(t, dtype=np.int64),
                                 np.ascontiguousarray(p)),
-                         Triggers.empty(), dropped, w, h)
+                         _NO_TRIGGERS, dropped, w, h)
 
 
 def decode_event_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarray,
@@ -377,8 +379,11 @@ def decode_event_packet(encoding: str, data: bytes | bytearray | memoryview | np
 
 
 def warm_up() -> None:
-    """Compile (or load from the cache) the decoder kernels with tiny inputs."""
-    w = np.array([0x8000, 0x6000, 0x0001, 0x2001], np.uint16)
-    _k._decode_evt3(w, np.int64(4), np.int64(4), np.int64(0), Evt3State().to_array())
-    _k._decode_libcaer_cmp(np.array([0x2001, 0x3001], np.uint16), np.int64(4), np.int64(4),
-                           np.int64(0))
+    """Compile (or load from the cache) the decoder kernels with tiny inputs, for writable
+    and for read-only words (a view of ``bytes``)."""
+    for writeable in (True, False):
+        w = np.array([0x8000, 0x6000, 0x0001, 0x2001], np.uint16)
+        c = np.array([0x2001, 0x3001], np.uint16)
+        w.flags.writeable = c.flags.writeable = writeable
+        _k._decode_evt3(w, np.int64(4), np.int64(4), np.int64(0), Evt3State().to_array())
+        _k._decode_libcaer_cmp(c, np.int64(4), np.int64(4), np.int64(0))

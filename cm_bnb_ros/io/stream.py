@@ -9,19 +9,28 @@ every message that could not be decoded -- including one whose ``time_base`` or 
 times do not fit a ROS time stamp (``[0, 2**31 s)``: :data:`ROS_TIME_MAX_NS`), so that
 every time it returns can stamp a ROS message. The node decodes its subscriptions with it, and
 :func:`cm_bnb_ros.io.bag_events.read_events` a bag's event topic.
+
+:func:`read_event_packet_cdr` reads a serialised ``EventPacket`` (little-endian CDR, as a
+raw subscription delivers it) in place, without the message object; malformed CDR is a
+:class:`~cm_bnb_ros.errors.DecodeError` naming the field and its byte offset, which
+:meth:`PacketDecoder.decode_event_packet_cdr` records like any bad message.
 """
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from cm_bnb_ros.errors import DecodeError
 from cm_bnb_ros.io.decoders import SKIP_HINT, Evt3State, check_event_times, decode_packet, message_where
 from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes, decode_dvs_message
 from cm_bnb_ros.io.events import Events, Triggers
 
-__all__ = ["ROS_TIME_MAX_NS", "PacketError", "PacketDecoder"]
+__all__ = ["ROS_TIME_MAX_NS", "PacketError", "PacketDecoder", "CdrEventPacket",
+           "read_event_packet_cdr"]
 
 #: The latest time a ROS ``builtin_interfaces/Time`` holds (int32 seconds), ns.
 ROS_TIME_MAX_NS = (2**31 - 1) * 10**9 + 999_999_999
@@ -43,6 +52,97 @@ class PacketError:
     seq: int
     index: int
     reason: str
+
+
+@dataclass(frozen=True)
+class CdrEventPacket:
+    """The fields of a serialised ``event_camera_msgs/msg/EventPacket`` (see
+    :func:`read_event_packet_cdr`), named as the message's, so :class:`PacketDecoder`
+    decodes it like the message object.
+
+    Attributes:
+        stamp_ns: ``header.stamp`` in ns; frame_id: ``header.frame_id``.
+        height, width: sensor size, pixels; seq: the packet's sequence number;
+        time_base: ns; encoding: as written; is_bigendian: the words' byte order.
+        events: uint8 (B,) the encoded events, a read-only view of the serialised data.
+    """
+
+    stamp_ns: int
+    frame_id: str
+    height: int
+    width: int
+    seq: int
+    time_base: int
+    encoding: str
+    is_bigendian: bool
+    events: np.ndarray
+
+
+_CDR_LE = b"\x00\x01"   # encapsulation: plain CDR, little-endian
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_SIZE = struct.Struct("<II")
+_SEQ_BASE = struct.Struct("<QQ")
+_BOOL = struct.Struct("<B")
+
+
+def _cdr_string(buf: memoryview, off: int, what: str, topic: str) -> tuple[str, int]:
+    """The CDR string at ``off`` (4-aligned, relative to ``buf``) and the offset after it."""
+    off = (off + 3) & ~3
+    n = _cdr_field(_U32, buf, off, f"{what} length", topic)[0]
+    if n < 1 or off + 4 + n > len(buf) or buf[off + 3 + n] != 0:
+        raise DecodeError(f"{message_where(topic, -1)}: malformed EventPacket CDR: {what} of "
+                          f"length {n} at byte offset {off + 4 + 4} does not fit the "
+                          f"{len(buf) + 4}-byte message or is not NUL-terminated; {SKIP_HINT}")
+    try:
+        return str(buf[off + 4:off + 3 + n], "utf-8"), off + 4 + n
+    except UnicodeDecodeError:
+        raise DecodeError(f"{message_where(topic, -1)}: malformed EventPacket CDR: {what} at byte "
+                          f"offset {off + 4 + 4} is not UTF-8; {SKIP_HINT}") from None
+
+
+def _cdr_field(fmt: struct.Struct, buf: memoryview, off: int, what: str,
+               topic: str) -> tuple[Any, ...]:
+    if off + fmt.size > len(buf):
+        raise DecodeError(f"{message_where(topic, -1)}: malformed EventPacket CDR: truncated, "
+                          f"{what} at byte offset {off + 4} lies past the end of the "
+                          f"{len(buf) + 4}-byte message; {SKIP_HINT}")
+    return fmt.unpack_from(buf, off)
+
+
+def read_event_packet_cdr(data: bytes | bytearray | memoryview, topic: str = ""
+                          ) -> CdrEventPacket:
+    """Read a serialised ``event_camera_msgs/msg/EventPacket`` (little-endian CDR with its
+    4-byte encapsulation header, as a raw ROS 2 subscription delivers it) without building
+    the message object; ``events`` is a view of ``data`` (no copy).
+
+    Raises:
+        DecodeError: not little-endian CDR, or a field (named, with its byte offset) that
+            lies past the end of the data, a string that is not NUL-terminated UTF-8.
+    """
+    whole = memoryview(data).cast("B")
+    if len(whole) < 4 or whole[:2] != _CDR_LE:
+        raise DecodeError(f"{message_where(topic, -1)}: malformed EventPacket CDR: the "
+                          f"encapsulation header {bytes(whole[:4])!r} at byte offset 0 is not "
+                          f"little-endian CDR (00 01 ..); {SKIP_HINT}")
+    buf = whole[4:]  # CDR alignment counts from here
+    sec, nsec = _cdr_field(_STAMP, buf, 0, "header.stamp", topic)
+    frame_id, off = _cdr_string(buf, 8, "header.frame_id", topic)
+    off = (off + 3) & ~3
+    height, width = _cdr_field(_SIZE, buf, off, "height", topic)
+    off = (off + 8 + 7) & ~7
+    seq, time_base = _cdr_field(_SEQ_BASE, buf, off, "seq", topic)
+    encoding, off = _cdr_string(buf, off + 16, "encoding", topic)
+    is_big = _cdr_field(_BOOL, buf, off, "is_bigendian", topic)[0]
+    off = (off + 1 + 3) & ~3
+    n = _cdr_field(_U32, buf, off, "events length", topic)[0]
+    if off + 4 + n > len(buf):
+        raise DecodeError(f"{message_where(topic, seq)}: malformed EventPacket CDR: truncated, "
+                          f"{n} bytes of events from byte offset {off + 8} but the message has "
+                          f"{len(whole)} bytes; {SKIP_HINT}")
+    events = np.frombuffer(whole, np.uint8, count=n, offset=off + 8)
+    return CdrEventPacket(sec * 1_000_000_000 + nsec, frame_id, height, width, seq, time_base,
+                          encoding, bool(is_big), events)
 
 
 def _msg_seq(msg: Any) -> int:
@@ -173,6 +273,23 @@ class PacketDecoder:
         self.width, self.height = res.width, res.height
         return res.events
 
+    def decode_event_packet_cdr(self, data: bytes | bytearray | memoryview) -> Events:
+        """Decode a serialised ``event_camera_msgs/msg/EventPacket`` (see
+        :func:`read_event_packet_cdr`) with this decoder's bookkeeping, as :meth:`decode`
+        does the message object: malformed CDR is a bad message like any other.
+
+        Raises:
+            DecodeError: malformed data and ``skip_bad`` is False.
+        """
+        try:
+            packet = read_event_packet_cdr(data, self.topic)
+        except DecodeError as e:
+            self.record_error(-1, str(e))
+            if not self.skip_bad:
+                raise
+            return Events.empty()
+        return self.decode(packet)
+
     def _where(self, seq: int) -> str:
         return f"{message_where(self.topic, seq)} (message {self.n_messages})"
 
@@ -205,8 +322,10 @@ class PacketDecoder:
         if tb > ROS_TIME_MAX_NS:
             raise DecodeError(f"{self._where(seq)}: time_base {tb} ns is {_ROS_RANGE}; "
                               f"{SKIP_HINT}")
-        self._check_ros_times(res.events.t, seq, f"time_base {tb} ns + the packet's time")
-        self._check_ros_times(res.triggers.t, seq, f"time_base {tb} ns + the trigger time")
+        if res.t_range is None or res.t_range[1] > ROS_TIME_MAX_NS:  # else: known to fit
+            self._check_ros_times(res.events.t, seq, f"time_base {tb} ns + the packet's time")
+        if res.triggers.t.size:
+            self._check_ros_times(res.triggers.t, seq, f"time_base {tb} ns + the trigger time")
         self.encodings.add(enc)
         self.width, self.height = int(width), int(height)
         return res.events, res.triggers, res.n_dropped

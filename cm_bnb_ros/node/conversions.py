@@ -1,8 +1,9 @@
 """Conversions between ROS 2 messages and the package's types, for the node.
 
-* In: :func:`packet_view` (an ``event_camera_msgs/EventPacket`` as rclpy delivers it ->
-  what :class:`~cm_bnb_ros.io.decoders.PacketDecoder` decodes), :func:`cdr_frame_id` (the
-  ``header.frame_id`` of a raw, still serialised ``dvs_msgs/EventArray``) and
+* In: :func:`cdr_frame_id` (the ``header.frame_id`` of a raw, still serialised event
+  message: the node subscribes to its events raw, and
+  :meth:`~cm_bnb_ros.io.stream.PacketDecoder.decode_event_packet_cdr` /
+  :meth:`~cm_bnb_ros.io.stream.PacketDecoder.decode_dvs_bytes` read the CDR in place) and
   :func:`describe_camera` (the log line of a calibration; the ``sensor_msgs/CameraInfo``
   -> :class:`~cm_bnb_ros.core.camera.CameraModel` conversion itself is
   :func:`cm_bnb_ros.io.camera_info.camera_from_info`).
@@ -18,7 +19,8 @@ Imports the ROS message packages (not rclpy itself); used only by :mod:`cm_bnb_r
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import struct
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -30,35 +32,15 @@ from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.io.results import FORMAT_VERSION, to_row
 
-__all__ = ["PacketView", "packet_view", "cdr_frame_id", "describe_camera", "twist_message",
+__all__ = ["cdr_frame_id", "describe_camera", "twist_message",
            "twist_covariance_message", "certificate_values", "certificate_status",
+           "twist_cdr", "twist_covariance_cdr", "certificate_cdr",
            "image_message", "diagnostic_array", "NOT_ESTIMATED"]
 
 _NS_PER_S = 1_000_000_000
 #: Variance written for what the node does not estimate (the linear velocity), after
 #: REP 145's convention for "no estimate" (-1).
 NOT_ESTIMATED = -1.0
-
-
-@dataclass
-class PacketView:
-    """An ``EventPacket`` whose ``events`` is a buffer the decoder accepts (rclpy gives an
-    ``array.array`` of uint8)."""
-
-    header: object
-    height: int
-    width: int
-    seq: int
-    time_base: int
-    encoding: str
-    is_bigendian: bool
-    events: memoryview
-
-
-def packet_view(msg: Any) -> PacketView:
-    """The :class:`PacketView` of an rclpy ``event_camera_msgs/EventPacket`` (no copy)."""
-    return PacketView(msg.header, msg.height, msg.width, msg.seq, msg.time_base,
-                      msg.encoding, msg.is_bigendian, memoryview(msg.events))
 
 
 def cdr_frame_id(data: bytes) -> str:
@@ -104,10 +86,10 @@ def twist_covariance_message(result: WindowResult, frame_id: str,
     msg = TwistWithCovarianceStamped()
     msg.header = t.header
     msg.twist.twist = t.twist
-    full = np.zeros((6, 6))
-    full[0, 0] = full[1, 1] = full[2, 2] = NOT_ESTIMATED
-    full[3:, 3:] = np.asarray(covariance, np.float64).reshape(3, 3)
-    msg.twist.covariance = [float(v) for v in full.ravel()]
+    full = np.zeros(36)
+    full[[0, 7, 14]] = NOT_ESTIMATED
+    full.reshape(6, 6)[3:, 3:] = np.asarray(covariance, np.float64).reshape(3, 3)
+    msg.twist.covariance = full  # a float64 (36,) array: no per-element checks
     return msg
 
 
@@ -125,7 +107,8 @@ def certificate_values(cert: Any) -> dict[str, str]:
     published record (:func:`cm_bnb_ros.io.results.to_row`: omega, upper_bound, gap,
     status, ...), then ``certified``, ``objective``, ``rel_gap``, the first (``local_*``)
     and the global search's (``global_*``) status, omega, gap and seconds, ``changed``,
-    ``by_deadline``, ``deadline_missed`` and ``latency_ms``. Floats as ``repr``."""
+    ``by_deadline``, ``deadline_missed``, ``latency_ms`` and ``caught_up`` (the first solve
+    skipped the covariance to catch up). Floats as ``repr``."""
     v = {"format": FORMAT_VERSION, **to_row(cert.record)}
     s = cert.search
     v.update({"certified": _bool(cert.certified), "objective": repr(float(cert.objective)),
@@ -138,7 +121,8 @@ def certificate_values(cert: Any) -> dict[str, str]:
               "global_error": "" if s is None else s.error,
               "changed": _bool(cert.changed), "by_deadline": _bool(cert.by_deadline),
               "deadline_missed": _bool(cert.deadline_missed),
-              "latency_ms": repr(float(cert.latency_s) * 1e3)})
+              "latency_ms": repr(float(cert.latency_s) * 1e3),
+              "caught_up": _bool(cert.local.caught_up)})
     return v
 
 
@@ -152,8 +136,20 @@ def certificate_status(cert: Any) -> DiagnosticStatus:
     st.name = r.method
     st.message = str(r.status)
     st.hardware_id = r.frame_id
-    st.values = [KeyValue(key=k, value=v) for k, v in certificate_values(cert).items()]
+    st.values = _key_values(certificate_values(cert))
     return st
+
+
+def _key_values(values: dict[str, str]) -> list[KeyValue]:
+    """``KeyValue`` messages of ``values`` (strings), built without keyword arguments (a
+    third cheaper)."""
+    out = []
+    for k, v in values.items():
+        kv = KeyValue()
+        kv.key = k
+        kv.value = v
+        out.append(kv)
+    return out
 
 
 def image_message(image: np.ndarray, header: Any) -> Image:
@@ -175,3 +171,66 @@ def diagnostic_array(status: DiagnosticStatus, stamp: Any) -> DiagnosticArray:
     arr.header.stamp = stamp
     arr.status = [status]
     return arr
+
+
+# ------------------------------------------------------- serialised (CDR) output messages
+# What the node publishes per window, serialised here (little-endian CDR with its 4-byte
+# encapsulation header, byte for byte the fields rclpy would serialise) and published raw
+# (``Publisher.publish(bytes)``): building and converting the Python message objects cost
+# about ten times as much. The tests compare each with the message objects above.
+_ENCAPSULATION = b"\x00\x01\x00\x00"
+_STAMP = struct.Struct("<iI")
+_TWIST = struct.Struct("<6d")
+
+
+def _cdr_string(text: str, pad: bool = True) -> bytes:
+    """A CDR string that starts 4-aligned: its length (with the NUL), UTF-8 bytes, the NUL
+    and (``pad``) the padding that aligns what follows to 4."""
+    b = text.encode("utf-8")
+    n = len(b) + 1
+    return n.to_bytes(4, "little") + b + b"\x00" * (1 + (-n % 4 if pad else 0))
+
+
+_cdr_key = lru_cache(maxsize=512)(_cdr_string)  # the certificate's keys recur every window
+
+
+def _header8(result: WindowResult, frame_id: str) -> bytes:
+    """A ``std_msgs/Header`` at offset 0 (stamp: the window centre) padded to 8."""
+    stamp = result.centre_ns
+    b = frame_id.encode("utf-8")
+    n = len(b) + 1
+    return (_STAMP.pack(stamp // _NS_PER_S, stamp % _NS_PER_S) + n.to_bytes(4, "little") + b
+            + b"\x00" * (1 + (-(12 + n)) % 8))
+
+
+def _twist(result: WindowResult) -> bytes:
+    wx, wy, wz = (float(v) for v in result.omega)
+    return _TWIST.pack(0.0, 0.0, 0.0, wx, wy, wz)
+
+
+def twist_cdr(result: WindowResult, frame_id: str) -> bytes:
+    """:func:`twist_message` serialised (``geometry_msgs/TwistStamped``, CDR bytes)."""
+    return _ENCAPSULATION + _header8(result, frame_id) + _twist(result)
+
+
+def twist_covariance_cdr(result: WindowResult, frame_id: str, covariance: Any) -> bytes:
+    """:func:`twist_covariance_message` serialised
+    (``geometry_msgs/TwistWithCovarianceStamped``, CDR bytes); ``covariance`` (3, 3)
+    (rad/s)^2."""
+    full = np.zeros((6, 6), "<f8")
+    full[0, 0] = full[1, 1] = full[2, 2] = NOT_ESTIMATED
+    full[3:, 3:] = np.asarray(covariance, np.float64).reshape(3, 3)
+    return _ENCAPSULATION + _header8(result, frame_id) + _twist(result) + full.tobytes()
+
+
+def certificate_cdr(cert: Any) -> bytes:
+    """:func:`certificate_status` serialised (``diagnostic_msgs/DiagnosticStatus``, CDR
+    bytes)."""
+    r = cert.record
+    values = certificate_values(cert)
+    parts = [_ENCAPSULATION, bytes((r.status.level, 0, 0, 0)), _cdr_string(r.method),
+             _cdr_string(str(r.status)), _cdr_string(r.frame_id),
+             len(values).to_bytes(4, "little")]
+    for i, (k, v) in enumerate(values.items(), 1 - len(values)):
+        parts += (_cdr_key(k), _cdr_string(v, pad=i < 0))
+    return b"".join(parts)

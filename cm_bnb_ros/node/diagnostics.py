@@ -12,7 +12,11 @@ last event to the publication of its estimate (node's monotonic clock); the p95 
 the latest :data:`LATENCY_WINDOWS` published windows. ``deadline_misses`` counts windows
 with no estimate by their deadline (published late), ``windows_published_at_deadline``
 those published at their deadline while their global search still ran,
-``windows_certified`` the certificates that certify their published estimate.
+``windows_certified`` the certificates that certify their published estimate,
+``windows_caught_up`` those whose first solve started later than half the deadline after
+the window was complete and so skipped the covariance
+(:attr:`~cm_bnb_ros.core.result.WindowResult.caught_up`), ``covariance_undefined`` the
+others published without a covariance (the curvature defines none).
 """
 
 from __future__ import annotations
@@ -70,6 +74,7 @@ class Stats:
         self.certificates = 0
         self.changed = 0
         self.no_covariance = 0
+        self.caught_up = 0
 
     def add_published(self, r: WindowResult, latency_s: float = math.nan) -> None:
         """Count the published estimate of a solved window (latency from its last event
@@ -141,6 +146,7 @@ class Stats:
             "certificates_published": str(self.certificates),
             "certificates_changed": str(self.changed),
             "covariance_undefined": str(self.no_covariance),
+            "windows_caught_up": str(self.caught_up),
         }
 
     def status(self, values: dict[str, str], *, pool_dropped: int, calibrated: bool,

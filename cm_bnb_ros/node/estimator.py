@@ -15,15 +15,16 @@ order) -> outputs, built by :mod:`cm_bnb_ros.node.conversions`:
 * each published window's certificate, once final, on ``certificate_topic``;
 * optionally the event image, and ``/diagnostics`` (:mod:`cm_bnb_ros.node.diagnostics`).
 
-It subscribes to the events once its workers are warm, and warns once when the events
-topic's publishers have another type than it expects. It imports rclpy at the top: import
-it only in the node's own process.
+It subscribes to the events once its workers are warm (raw: their CDR is read in place),
+and warns once when the events topic's publishers have another type than it expects. It
+imports rclpy at the top: import it only in the node's own process.
 """
 
 from __future__ import annotations
 
 import time
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
@@ -55,7 +56,11 @@ EVENT_TYPES = {"event_packet": "event_camera_msgs/msg/EventPacket",
 _CAMERA_INFO_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                               reliability=ReliabilityPolicy.BEST_EFFORT,
                               durability=DurabilityPolicy.VOLATILE)
+#: No event handlers (waitables each wake-up pays for): BEST_EFFORT VOLATILE matches any
+#: publisher, and a wrong type is _check_type's warning.
+_NO_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 _POLL_PERIOD_S = 0.005
+_DRAIN_MAX = 16      # packets taken in one callback at most
 _TYPE_CHECK_PERIOD_S = 1.0
 _LOG_FIRST = 10      # log the first N failed windows, then every Nth
 _LOG_EVERY = 100
@@ -76,7 +81,6 @@ class RotationEstimator(Node):
         self.stats = Stats()
         self.stopping = False
         self.camera: CameraModel | None = cfg.camera
-        self._type_warned = False
         self.decoder = PacketDecoder(cfg.events_topic, skip_bad=True, keep_triggers=False)
         self.cutter = WindowCutter(cfg.window_s, max_events=cfg.max_events or None,
                                    seed=cfg.seed)
@@ -124,15 +128,17 @@ class RotationEstimator(Node):
             log.info(f"waiting for the calibration on {self._info_sub.topic_name} "
                      f"(up to {cfg.camera_info_timeout_s:g} s)")
         if cfg.input_type == "dvs":
-            from dvs_msgs.msg import EventArray
+            from dvs_msgs.msg import EventArray as msg_type
 
-            self._events_sub = self.create_subscription(EventArray, cfg.events_topic,
-                                                        self._on_dvs_raw, EVENTS_QOS, raw=True)
+            decode = lambda data: self.decoder.decode_dvs_bytes(data, ros1=False)  # noqa: E731
         else:
-            from event_camera_msgs.msg import EventPacket
+            from event_camera_msgs.msg import EventPacket as msg_type
 
-            self._events_sub = self.create_subscription(EventPacket, cfg.events_topic,
-                                                        self._on_packet, EVENTS_QOS)
+            decode = self.decoder.decode_event_packet_cdr
+        # raw: the CDR is read in place (io.stream), no message object is built
+        self._events_sub = self.create_subscription(
+            msg_type, cfg.events_topic, lambda data: self._on_raw(data, decode), EVENTS_QOS,
+            raw=True, event_callbacks=_NO_EVENTS)
         self._poll_timer = self.create_timer(_POLL_PERIOD_S, self._poll)
         self._timers += [self._poll_timer,
                          self.create_timer(cfg.diagnostics_period_s, self.publish_diagnostics),
@@ -204,31 +210,26 @@ class RotationEstimator(Node):
             self.exit_code = 1
 
     def _check_type(self) -> None:
-        """Warn once when the events topic's publishers have another type than expected."""
-        if self._type_warned or self._events_sub is None:
-            return
-        topic = self._events_sub.topic_name
-        want = EVENT_TYPES[self.config.input_type]
-        other = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)} - {want})
-        if other:
-            self._type_warned = True
-            self.get_logger().warning(
-                f"the publishers of {topic} have type {', '.join(other)}, but the node expects "
-                f"{want} (input_type {self.config.input_type}): their messages never arrive; "
-                "check events_topic and input_type")
+        """Warn once about publishers of the events with another type than expected, and
+        about subscribers of the outputs with an incompatible QoS."""
+        self.out.check_subscribers(self, self.get_logger().warning)
+        if self._events_sub is not None:
+            self.intake.check_publishers(self.get_publishers_info_by_topic(
+                self._events_sub.topic_name), self._events_sub.topic_name,
+                EVENT_TYPES[self.config.input_type], self.config.input_type)
 
-    def _on_packet(self, msg) -> None:
-        view = conv.packet_view(msg)
-        self._handle(lambda: self.decoder.decode(view), msg.header.frame_id)
-
-    def _on_dvs_raw(self, data: bytes) -> None:
-        self._handle(lambda: self.decoder.decode_dvs_bytes(data, ros1=False),
-                     conv.cdr_frame_id(data))
+    def _on_raw(self, data: bytes, decode) -> None:
+        for d in EventIntake.waiting(data, self._events_sub, _DRAIN_MAX):
+            self._handle(lambda: decode(d), conv.cdr_frame_id(d))
 
     def _handle(self, decode, frame_id: str) -> None:
+        """Decode one message, submit the windows it completes, tick: the poll timer,
+        restarted here, fires only when packets pause (an executor wake-up costs more
+        main-thread CPU than a packet's data)."""
         if self.stopping:
             return
         now = time.monotonic()
+        ticked = False
         for w, last_event_at in self.intake.push(decode, frame_id, now):
             self.stats.windows += 1
             if self.camera is None:
@@ -240,15 +241,18 @@ class RotationEstimator(Node):
             self.intake.check_size(self.camera)
             job = WindowJob.from_window(w, self.camera, received_at=now)
             self.book.add(job, last_event_at, now)
-            if self._poll_timer.is_canceled():
-                self._poll_timer.reset()
             self._tick(self.pool.submit(job, stop=lambda: self.stopping))
+            ticked = True
+        if len(self.book) or self.pool.in_flight:
+            if not ticked:
+                self._tick(self.pool.poll(0.0))
+            self._poll_timer.reset()  # restarts its period (and re-arms it if cancelled)
 
     def _on_drop(self, job: WindowJob, reason: str) -> None:
         self.book.drop(job.index)
         self.get_logger().warning(f"window {job.index} dropped ({self.pool.stats.dropped} so far): {reason}")
 
-    def _poll(self) -> None:  # every 5 ms while windows are in flight, else idle
+    def _poll(self) -> None:  # 5 ms after the last packet or poll while windows are in flight
         if self.exit_code is None:
             self._tick(self.pool.poll(0.0))
         if not len(self.book) and not self.pool.in_flight:

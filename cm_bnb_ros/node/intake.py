@@ -11,7 +11,7 @@ held its last event (the start of its latency).
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from cm_bnb_ros.io.stream import PacketDecoder
@@ -39,7 +39,17 @@ class EventIntake:
                  warn: Callable[[str], None]) -> None:
         self.decoder, self.cutter, self.stats, self.warn = decoder, cutter, stats, warn
         self._packets: deque[tuple[int, float]] = deque(maxlen=_PACKETS_KEPT)
-        self._size_warned = False
+        self._size_warned = self._type_warned = False
+
+    def check_publishers(self, publishers: Any, topic: str, want: str, input_type: str) -> None:
+        """Warn once when ``publishers`` (the ROS graph's endpoint infos of ``topic``, with
+        ``topic_type``) have another type than ``want`` (the node's ``input_type``)."""
+        other = sorted({i.topic_type for i in publishers} - {want})
+        if other and not self._type_warned:
+            self._type_warned = True
+            self.warn(f"the publishers of {topic} have type {', '.join(other)}, but the node "
+                      f"expects {want} (input_type {input_type}): their messages never "
+                      "arrive; check events_topic and input_type")
 
     def check_size(self, camera: Any) -> None:
         """Warn once when the packets' sensor size is not the calibration's."""
@@ -50,6 +60,21 @@ class EventIntake:
                       f"{camera.height}; events outside the calibrated image make their windows fail")
 
     @staticmethod
+    def waiting(first: bytes, sub: Any, limit: int) -> Iterator[bytes]:
+        """``first``, then the raw messages already waiting on ``sub`` (an rclpy
+        subscription made with ``raw=True``), ``limit`` in all, in order: a node that fell
+        behind catches up without an executor wake-up per message."""
+        yield first
+        for _ in range(limit - 1):
+            if sub is None:
+                return
+            with sub.handle:
+                taken = sub.handle.take_message(sub.msg_type, True)
+            if taken is None:
+                return
+            yield taken[0]
+
+    @staticmethod
     def warm_up() -> None:
         """Compile (or load from numba's cache) the decoders' and the cutter's kernels, so
         the first packets are not held up."""
@@ -57,7 +82,9 @@ class EventIntake:
         from cm_bnb_ros.io.events import Events
 
         decoders.warm_up()
-        WindowCutter(0.001).push(Events.from_arrays([1, 2], [1, 2], [0, 2_000_000], [0, 1]))
+        # three events: the first window (two) is capped to one, compiling the gather too
+        WindowCutter(0.001, max_events=1).push(
+            Events.from_arrays([1, 2, 3], [1, 2, 3], [0, 1, 2_000_000], [0, 1, 0]))
 
     def push(self, decode: Callable[[], Any], frame_id: str, now: float) -> list[tuple[Any, float]]:
         """Decode one message (``decode()`` returns its events) that arrived at ``now``

@@ -38,10 +38,11 @@ INPUT_TYPES = ("event_packet", "dvs")
 #: The node's parameter of each :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` and
 #: :class:`~cm_bnb_ros.pipeline.pool.PoolConfig` field (``ConfigError.key``): their
 #: checks' errors are renamed with it (``ConfigError.renamed``, as ``parameter 'name'``).
-#: ``min_events``, ``warm_start``, ``cores``, ``local_time_limit``, ``covariance`` and
-#: ``local_incumbent`` have no parameter (the node solves every window, each seeded with
-#: the latest estimate, on the cores it may run on; its gd/rw stop at time_limit_s, with
-#: the covariance; its global search is seeded by that solve).
+#: ``min_events``, ``warm_start``, ``cores``, ``local_time_limit``, ``covariance``,
+#: ``local_incumbent`` and ``catch_up_s`` have no parameter (the node solves every window,
+#: each seeded with the latest estimate, on the cores it may run on; its gd/rw stop at
+#: time_limit_s, with the covariance unless the window's solve starts later than half
+#: ``deadline_s`` after it was complete; its global search is seeded by that solve).
 SETTING_PARAMETERS: Mapping[str, str] = {
     "method": "method", "r_max": "r_max", "tol": "tol", "rel_tol": "rel_tol",
     "time_limit_s": "time_limit_s", "max_iterations": "max_iterations",
@@ -390,6 +391,7 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
                        max_iterations=v["max_iterations"], multistart=v["multistart"],
                        local_time_limit=local, max_evaluations=v["max_evaluations"],
                        covariance=bool(v["covariance_topic"].strip()),
+                       catch_up_s=0.5 * v["deadline_s"] if v["deadline_s"] > 0 else math.inf,
                        device=v["device"] if v["method"] == "bnb-continuous" else "cpu")
     search = None
     if searching:

@@ -5,9 +5,12 @@ path in the real-time configuration); then, as far as the pool has capacity, a g
 search (anytime BnB seeded with the first estimate) may run on it. :class:`WindowBook`
 keeps the windows between the two and decides, on each :meth:`WindowBook.ready` call:
 
-* a window gets a global search only if its deadline leaves the time a search takes
-  (:attr:`WindowBook.search_wall_s`, below), so that a search does not hold its window
-  to the deadline;
+* a window gets a global search only if the first :data:`SEARCH_SHARE` (half) of its
+  deadline leaves the time a search takes (:attr:`WindowBook.search_wall_s`, below): a
+  search holds its window, and in window order every later one, until it ends, so it
+  may use only the first half of the window's time; the second half is kept for the
+  first solves' hiccups (on 2 shared cores a search that could run to the deadline made
+  the windows after it miss theirs);
 * a window is published, in window order, as soon as its work is complete -- its first
   solve is back and no global search is pending for it -- or else once its deadline
   (``deadline_s`` after the node received the window's last event, on the node's
@@ -54,11 +57,14 @@ from dataclasses import dataclass, replace
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.pipeline.jobs import WindowJob
 
-__all__ = ["Certificate", "Publication", "WindowBook", "OVERRUNS_KEPT"]
+__all__ = ["Certificate", "Publication", "WindowBook", "OVERRUNS_KEPT", "SEARCH_SHARE"]
 
 #: The latest searches whose overrun (wall time past the limit) the expected search time
 #: takes the largest of.
 OVERRUNS_KEPT = 8
+#: The share of a window's deadline a global search may use (from its last event's arrival):
+#: a search must be expected to end by then to start.
+SEARCH_SHARE = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,7 +105,8 @@ class Publication:
     """A window to publish now: its estimate, covariance and (if final) certificate.
 
     ``covariance`` is the first solve's (float64 (3, 3), (rad/s)^2, or None), also when
-    ``result`` is the global search's estimate."""
+    ``result`` is the global search's estimate; ``caught_up`` the first solve's (it ran
+    without the covariance to catch up)."""
 
     result: WindowResult
     covariance: object  # float64 (3, 3) or None
@@ -107,6 +114,7 @@ class Publication:
     by_deadline: bool
     deadline_missed: bool
     certificate: Certificate | None
+    caught_up: bool = False
 
 
 @dataclass(eq=False)
@@ -195,13 +203,15 @@ class WindowBook:
 
     def next_search(self, now: float) -> WindowJob | None:
         """The window to search next: the newest one not yet published whose first solve
-        is back, that has had no search, and whose deadline leaves the time a search takes
-        (:attr:`search_wall_s`; a search that could not end in time would only hold the
-        window to its deadline); None if there is none."""
+        is back, that has had no search, and where the time a search takes
+        (:attr:`search_wall_s`) ends within the first :data:`SEARCH_SHARE` of its
+        deadline (module docstring); None if there is none."""
         for index in sorted(self._entries, reverse=True):
             e = self._entries[index]
             if e.first is not None and not e.search and e.published is None:
-                return e.job if e.deadline - now >= self.search_wall_s else None
+                end = (e.last_event_at + SEARCH_SHARE * self.deadline_s - self.tick_s
+                       if self.deadline_s > 0 else math.inf)
+                return e.job if end - now >= self.search_wall_s else None
         return None
 
     def first_estimate(self, index: int) -> WindowResult | None:
@@ -254,7 +264,7 @@ class WindowBook:
             e.published = Publication(
                 result=res, covariance=e.first.covariance, latency_s=now - e.last_event_at,
                 by_deadline=e.search == "pending", deadline_missed=e.first_at > e.deadline,
-                certificate=None)
+                certificate=None, caught_up=e.first.caught_up)
             if e.search != "pending":
                 self._finalise(index)
                 e.published = replace(e.published, certificate=self._certificates[-1])

@@ -32,20 +32,52 @@ _START = 9   # open window start, ns
 _END = 10    # open window end (exclusive), ns
 _STATE_SIZE = 11
 
+# Rows of the kernel's output array (int64 (_OUT_ROWS, n)).
+_LABELS = 0    # per event: its window (local number), -1 if dropped
+_C_START = 1   # per closed window: start, end, flag bits, epoch
+_C_END = 2
+_C_FLAGS = 3
+_C_EPOCH = 4
+_I_KIND = 5    # per incident: kind (1 gap, 2 reset), new time, previous latest time
+_I_T = 6
+_I_TPREV = 7
+_OUT_ROWS = 8
+
 
 @kernel
-def _cut_kernel(t, count_mode, d, count, reset, max_gap, state, labels,
-                c_start, c_end, c_flags, c_epoch, i_kind, i_t, i_tprev):
+def _cut_kernel(t, count_mode, d, count, reset, max_gap, state, out):
     """Assign each event of ``t`` (int64 ns, arrival order) to a window; see the module rules.
 
-    ``labels[i]`` is -1 for a dropped (late) event, else the local number of its window:
-    0 is the window open when the call starts (or the first one opened), and every window
-    closed in the call increments it. Closed windows' start/end/flags/epoch go to
-    ``c_*``; epoch changes (kind 1 forward gap, 2 time reset; new time; previous latest
-    time) to ``i_*``. ``state`` is read and updated in place.
+    ``out`` is int64 (_OUT_ROWS, >= len(t)), its rows (:data:`_LABELS` ...) written from
+    column 0. ``labels[i]`` is -1 for a dropped (late) event, else the local number of its
+    window: 0 is the window open when the call starts (or the first one opened), and every
+    window closed in the call increments it. Closed windows' start/end/flags/epoch go to
+    the ``c_*`` rows; epoch changes (kind 1 forward gap, 2 time reset; new time; previous
+    latest time) to the ``i_*`` rows. ``state`` is read at the start and written back at
+    the end (the loop keeps it in locals: the outputs could alias it, which would force a
+    reload of every field per event).
 
     Returns (n_closed, n_incidents, n_late, max_lateness_ns, n_empty_skipped).
     """
+    labels = out[_LABELS]
+    c_start = out[_C_START]
+    c_end = out[_C_END]
+    c_flags = out[_C_FLAGS]
+    c_epoch = out[_C_EPOCH]
+    i_kind = out[_I_KIND]
+    i_t = out[_I_T]
+    i_tprev = out[_I_TPREV]
+    have = state[_HAVE]
+    t0 = state[_T0]
+    k = state[_K]
+    floor = state[_FLOOR]
+    tlast = state[_TLAST]
+    is_open = state[_OPEN]
+    nopen = state[_NOPEN]
+    wflags = state[_WFLAGS]
+    epoch = state[_EPOCH]
+    start = state[_START]
+    end = state[_END]
     n = t.shape[0]
     n_closed = 0
     n_inc = 0
@@ -53,96 +85,138 @@ def _cut_kernel(t, count_mode, d, count, reset, max_gap, state, labels,
     max_late = np.int64(0)
     n_empty = np.int64(0)
     lab = 0
-    for i in range(n):
+    i = -1
+    while i + 1 < n:
+        i += 1
+        if have == 1 and not count_mode:
+            # fast path (duration mode): the run of events that fall in the open window,
+            # in order, without a gap; each is what the general rules below would do
+            j = i
+            while j < n:
+                tj = t[j]
+                if tj < floor or tj >= end or (max_gap >= 0 and tj - tlast > max_gap):
+                    break
+                labels[j] = lab
+                if tj > tlast:
+                    tlast = tj
+                j += 1
+            nopen += j - i
+            if j == n:
+                break
+            i = j
         ti = t[i]
         reason = 0
-        if state[_HAVE] == 1:
-            if max_gap >= 0 and ti - state[_TLAST] > max_gap:
+        if have == 1:
+            if max_gap >= 0 and ti - tlast > max_gap:
                 reason = 1
-            elif ti < state[_FLOOR] - reset:
+            elif ti < floor - reset:
                 reason = 2
-            elif ti < state[_FLOOR]:
+            elif ti < floor:
                 labels[i] = -1
                 n_late += 1
-                late = state[_FLOOR] - ti
+                late = floor - ti
                 if late > max_late:
                     max_late = late
                 continue
             if reason != 0:
                 i_kind[n_inc] = reason
                 i_t[n_inc] = ti
-                i_tprev[n_inc] = state[_TLAST]
+                i_tprev[n_inc] = tlast
                 n_inc += 1
-                if state[_OPEN] == 1:
-                    fl = state[_WFLAGS]
-                    if count_mode or ti < state[_END]:
+                if is_open == 1:
+                    fl = wflags
+                    if count_mode or ti < end:
                         fl |= _PARTIAL
-                    c_start[n_closed] = state[_START]
-                    c_end[n_closed] = state[_END]
+                    c_start[n_closed] = start
+                    c_end[n_closed] = end
                     c_flags[n_closed] = fl
-                    c_epoch[n_closed] = state[_EPOCH]
+                    c_epoch[n_closed] = epoch
                     n_closed += 1
                     lab += 1
-                    state[_OPEN] = 0
-                    state[_NOPEN] = 0
-                state[_HAVE] = 0
-        if state[_HAVE] == 0:
+                    is_open = 0
+                    nopen = 0
+                have = 0
+        if have == 0:
             # a new epoch, aligned to this event
-            state[_HAVE] = 1
-            state[_T0] = ti
-            state[_K] = 0
-            state[_FLOOR] = ti
-            state[_TLAST] = ti
-            state[_EPOCH] += 1
-            state[_OPEN] = 1
-            state[_NOPEN] = 0
-            state[_WFLAGS] = _AFTER_GAP if reason == 1 else (_AFTER_RESET if reason == 2 else 0)
-            state[_START] = ti
-            state[_END] = ti + 1 if count_mode else ti + d
+            have = 1
+            t0 = ti
+            k = 0
+            floor = ti
+            tlast = ti
+            epoch += 1
+            is_open = 1
+            nopen = 0
+            wflags = _AFTER_GAP if reason == 1 else (_AFTER_RESET if reason == 2 else 0)
+            start = ti
+            end = ti + 1 if count_mode else ti + d
         if count_mode:
-            if state[_OPEN] == 0:
-                state[_OPEN] = 1
-                state[_NOPEN] = 0
-                state[_WFLAGS] = 0
-                state[_START] = ti
-                state[_END] = ti + 1
+            if is_open == 0:
+                is_open = 1
+                nopen = 0
+                wflags = 0
+                start = ti
+                end = ti + 1
             labels[i] = lab
-            state[_NOPEN] += 1
-            if ti < state[_START]:
-                state[_START] = ti
-            if ti + 1 > state[_END]:
-                state[_END] = ti + 1
-            if ti > state[_TLAST]:
-                state[_TLAST] = ti
-            if state[_NOPEN] >= count:
-                c_start[n_closed] = state[_START]
-                c_end[n_closed] = state[_END]
-                c_flags[n_closed] = state[_WFLAGS]
-                c_epoch[n_closed] = state[_EPOCH]
+            nopen += 1
+            if ti < start:
+                start = ti
+            if ti + 1 > end:
+                end = ti + 1
+            if ti > tlast:
+                tlast = ti
+            if nopen >= count:
+                c_start[n_closed] = start
+                c_end[n_closed] = end
+                c_flags[n_closed] = wflags
+                c_epoch[n_closed] = epoch
                 n_closed += 1
                 lab += 1
-                state[_OPEN] = 0
-                state[_NOPEN] = 0
-                state[_FLOOR] = state[_END] - 1
+                is_open = 0
+                nopen = 0
+                floor = end - 1
         else:
-            if ti >= state[_END]:
-                c_start[n_closed] = state[_START]
-                c_end[n_closed] = state[_END]
-                c_flags[n_closed] = state[_WFLAGS]
-                c_epoch[n_closed] = state[_EPOCH]
+            if ti >= end:
+                c_start[n_closed] = start
+                c_end[n_closed] = end
+                c_flags[n_closed] = wflags
+                c_epoch[n_closed] = epoch
                 n_closed += 1
                 lab += 1
-                k2 = (ti - state[_T0]) // d
-                skipped = k2 - state[_K] - 1
+                k2 = (ti - t0) // d
+                skipped = k2 - k - 1
                 n_empty += skipped
-                state[_K] = k2
-                state[_FLOOR] = state[_T0] + k2 * d
-                state[_START] = state[_FLOOR]
-                state[_END] = state[_FLOOR] + d
-                state[_NOPEN] = 0
-                state[_WFLAGS] = _GAP_BEFORE if skipped > 0 else 0
+                k = k2
+                floor = t0 + k2 * d
+                start = floor
+                end = floor + d
+                nopen = 0
+                wflags = _GAP_BEFORE if skipped > 0 else 0
             labels[i] = lab
-            state[_NOPEN] += 1
-            if ti > state[_TLAST]:
-                state[_TLAST] = ti
+            nopen += 1
+            if ti > tlast:
+                tlast = ti
+    state[_HAVE] = have
+    state[_T0] = t0
+    state[_K] = k
+    state[_FLOOR] = floor
+    state[_TLAST] = tlast
+    state[_OPEN] = is_open
+    state[_NOPEN] = nopen
+    state[_WFLAGS] = wflags
+    state[_EPOCH] = epoch
+    state[_START] = start
+    state[_END] = end
     return n_closed, n_inc, n_late, max_late, n_empty
+
+
+@kernel
+def _gather_part(src_x, src_y, src_t, src_p, keep, base, out_x, out_y, out_t, out_p, lo, hi):
+    """Copy the events ``keep[lo:hi] - base`` of one part (uint16 x, y; int64 t; int8 p)
+    into ``out_*[lo:hi]`` (``keep`` int64, the window's sorted indices; ``base`` the
+    part's offset in the window)."""
+    for j in range(lo, hi):
+        s = keep[j] - base
+        out_x[j] = src_x[s]
+        out_y[j] = src_y[s]
+        out_t[j] = src_t[s]
+        out_p[j] = src_p[s]

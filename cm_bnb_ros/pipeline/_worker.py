@@ -20,6 +20,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field, replace
@@ -170,9 +171,9 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
         try:
             msg = conn.recv()
         except (EOFError, OSError, KeyboardInterrupt):
-            return
+            _exit_now(conn)
         if msg is None:
-            return
+            _exit_now(conn)
         job, init, init_index, chain = msg
         if chain and own is not None and own_index > init_index:
             init = own
@@ -194,6 +195,24 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
             conn.send(("result", res))
         except (OSError, BrokenPipeError):
             return
+
+
+def _exit_now(conn: Connection) -> None:
+    """End a stopped worker at once: flush its output, close its pipe and ``os._exit(0)``.
+
+    Everything it made has been sent; a normal interpreter exit would only tear down the
+    compiled kernels and their LLVM state (~0.4 s here), which the parent's
+    :func:`stop_all` would wait for at every shutdown."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    try:
+        conn.close()
+    except OSError:
+        pass
+    os._exit(0)
 
 
 # ------------------------------------------------------------------- parent side

@@ -23,6 +23,7 @@ The solver modules (numba) are imported only when something is solved.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -36,6 +37,11 @@ from cm_bnb_ros.pipeline.jobs import WindowJob
 
 __all__ = ["METHODS", "SolveSettings", "solve_problem", "solve_job", "curvature_covariance",
            "warm_up"]
+
+#: ``LocalConfig.xtol`` of the local methods here, rad/s: 1e-4 (0.006 deg/s, ~1/1000 of a
+#: 10 ms window's statistical error) saves the evaluation that would only confirm a finer
+#: tolerance (bench/results/first_solve.md: the node's first solves move by < 0.001 deg/s).
+LOCAL_XTOL = 1e-4
 
 #: The solver methods: ``"bnb"`` (CMBnB2, discrete objective), ``"bnb-continuous"``
 #: (CMBnB1), ``"gd"`` (CMGD, local) and ``"rw"`` (CMRW, local).
@@ -75,9 +81,16 @@ class SolveSettings:
             ``time_limit_s`` too (the node's real-time use); False: it runs to its
             convergence tests or ``max_evaluations``.
         max_evaluations: ``gd``/``rw``: objective evaluations per window at most (an
-            integer >= 1; ``LocalConfig.max_iterations``).
+            integer >= 1; ``LocalConfig.max_iterations``). Their ascent converges to
+            :data:`LOCAL_XTOL` (``LocalConfig.xtol``).
         covariance: also compute :func:`curvature_covariance` of each estimate
             (the :class:`~cm_bnb_ros.core.result.WindowResult`'s ``covariance``).
+        catch_up_s: ``gd``/``rw`` with ``covariance``: a window whose solve starts more
+            than this many seconds after it was complete (its job's ``received_at``, on
+            ``time.monotonic()``; jobs without one never) is solved without the covariance
+            (~20 % of the first solve), its result marked ``caught_up``: a worker that fell
+            behind catches up instead of falling further behind (> 0 s, may be inf: never;
+            the node sets half its ``deadline_s``).
         device: where the BnB's bounds run: ``"cpu"`` or ``"cuda"`` (``bnb-continuous``
             only: :func:`cm_bnb_ros.core.cuda_bounds.solve_bnb_cuda`; checked here, with
             what is missing when cuda cannot run: :func:`cm_bnb_ros.core.device.resolve_device`).
@@ -101,6 +114,7 @@ class SolveSettings:
     local_time_limit: bool = False
     max_evaluations: int = 60
     covariance: bool = False
+    catch_up_s: float = math.inf
     device: str = "cpu"
 
     def __post_init__(self) -> None:
@@ -119,6 +133,10 @@ class SolveSettings:
         if self.is_bnb and self.tol == 0 and self.rel_tol == 0:
             raise ConfigError("and {rel_tol} cannot both be 0 (the search would not terminate)",
                               key="tol")
+        if not (isinstance(self.catch_up_s, (int, float)) and not isinstance(self.catch_up_s, bool)
+                and self.catch_up_s > 0):
+            raise ConfigError(f"must be > 0 seconds (inf: never); got {self.catch_up_s!r}",
+                              key="catch_up_s")
         if not self.time_limit_s > 0:
             raise ConfigError(f"must be > 0 seconds; got {self.time_limit_s!r}", key="time_limit_s")
         if self.t_ref not in ("start", "middle"):
@@ -202,7 +220,7 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
         cfg = LocalConfig(method=settings.method, r_max=settings.r_max,
                           max_iterations=int(settings.max_evaluations),
                           time_limit=settings.time_limit_s if settings.local_time_limit
-                          else math.inf)
+                          else math.inf, xtol=LOCAL_XTOL)
         # with the covariance, the ascent also returns its inputs at the end point (the
         # per-subset gradients and Hessians, from its last evaluation's warp)
         groups = COVARIANCE_GROUPS if settings.covariance and cfg.sigma == 1.0 else 0
@@ -277,10 +295,13 @@ def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_G
             ``["group_hessians"]``), used instead of evaluating them; None: evaluated here
             (one call on all N events).
 
+    The algebra from the subsets' terms runs in one compiled call
+    (:func:`cm_bnb_ros.core.local.jackknife_covariance`).
+
     Returns:
         float64 (3, 3) symmetric positive definite, (rad/s)^2; None when the curvature
         does not define one (``H`` not negative definite: not at a local maximum; fewer
-        than ``10 K`` events; a non-finite step).
+        than ``10 K`` events; a non-finite term or step).
 
     Raises:
         InputError: ``terms`` not of the shapes (K, 3) and (K, 3, 3).
@@ -301,23 +322,9 @@ def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_G
             raise InputError(f"terms must be the gradients ({k_sub}, 3) and Hessians ({k_sub}, "
                              f"3, 3) of the {k_sub} subsets; got shapes {grads.shape}, "
                              f"{hesses.shape}")
-    steps, hess = [], np.zeros((3, 3))
-    for k in range(k_sub):
-        gk, hk = grads[k], hesses[k]
-        hk = 0.5 * (hk + hk.T)
-        hess += k_sub * hk
-        lk, vk = np.linalg.eigh(hk)
-        mag = np.maximum(np.abs(lk), max(float(np.abs(lk).max()) * 1e-8, 1e-300))
-        steps.append(vk @ ((vk.T @ gk) / mag))
-    neg = -hess
-    lam = np.linalg.eigvalsh(neg)
-    if not (np.all(np.isfinite(lam)) and lam.min() > 0):
-        return None
-    s2 = sum(float(d @ neg @ d) for d in steps) / (3.0 * k_sub * (k_sub - 1))
-    if not (math.isfinite(s2) and s2 > 0):
-        return None
-    cov = s2 * np.linalg.inv(neg)
-    return 0.5 * (cov + cov.T)
+    from cm_bnb_ros.core.local import jackknife_covariance
+
+    return jackknife_covariance(grads, hesses)
 
 
 def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
@@ -351,6 +358,12 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
                  "covariance": cov}
 
 
+@functools.lru_cache(maxsize=8)
+def _without_covariance(settings: SolveSettings) -> SolveSettings:
+    """``settings`` in catch-up mode (no covariance), made once per settings."""
+    return replace(settings, covariance=False)
+
+
 def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
               init: Any = None) -> WindowResult:
     """Solve one window here (what a pool worker does); never raises for a window.
@@ -378,11 +391,16 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
                             f"{n} event(s), fewer than min_events {settings.min_events}",
                             init=init_t)
     cam = job.camera if camera is None else camera
+    caught_up = bool(settings.covariance and not settings.is_bnb and job.received_at
+                     and time.monotonic() - job.received_at > settings.catch_up_s)
+    if caught_up:
+        settings = _without_covariance(settings)
     t0 = time.perf_counter()
     try:
         if cam is None:
             raise ConfigError("no camera calibration was given for the window")
         res, fields = _solve(settings, cam, job, init)
+        fields["caught_up"] = caught_up
     except Exception as e:  # noqa: BLE001 - a failed window is a result, not a failed run
         return job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
                             seconds=time.perf_counter() - t0, init=init_t)

@@ -51,9 +51,11 @@ import numpy as np
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.core.problem import subsample_indices
 from cm_bnb_ros.io.events import Events
-from cm_bnb_ros.pipeline._cut_kernel import (_END, _EPOCH, _FLAG_BITS, _HAVE, _NOPEN, _OPEN,
+from cm_bnb_ros.pipeline._cut_kernel import (_C_END, _C_EPOCH, _C_FLAGS, _C_START, _END,
+                                             _EPOCH, _FLAG_BITS, _HAVE, _I_KIND, _I_T,
+                                             _I_TPREV, _LABELS, _NOPEN, _OPEN, _OUT_ROWS,
                                              _PARTIAL, _START, _STATE_SIZE, _WFLAGS,
-                                             _cut_kernel)
+                                             _cut_kernel, _gather_part)
 
 __all__ = ["FLAGS", "Window", "WindowReport", "WindowCutter", "cut_windows"]
 
@@ -243,6 +245,9 @@ class WindowCutter:
         self._reset_ns = _to_ns("reset_s", self.reset_s)
         self._gap_ns = -1 if self.max_gap_s is None else _to_ns("max_gap_s", self.max_gap_s)
         self._state = np.zeros(_STATE_SIZE, np.int64)
+        # the kernel's outputs, reused from push to push (rows: labels, the closed
+        # windows' start/end/flags/epoch, the incidents' kind/time/previous time)
+        self._scratch = np.empty((_OUT_ROWS, 0), np.int64)
         self._buffer: list[Events] = []
         self._buffer_frame = ""
         self._next_index = 0
@@ -279,18 +284,16 @@ class WindowCutter:
         rep.events_in += n
         carried = bool(self._buffer)
         t = np.ascontiguousarray(events.t)
-        labels = np.empty(n, np.int64)
-        c_start = np.empty(n, np.int64)
-        c_end = np.empty(n, np.int64)
-        c_flags = np.empty(n, np.int64)
-        c_epoch = np.empty(n, np.int64)
-        i_kind = np.empty(n, np.int64)
-        i_t = np.empty(n, np.int64)
-        i_tprev = np.empty(n, np.int64)
+        work = self._scratch
+        if work.shape[1] < n:  # grown, never shrunk: no fresh pages per packet
+            work = self._scratch = np.empty((_OUT_ROWS, max(n, 2 * work.shape[1])), np.int64)
         n_closed, n_inc, n_late, max_late, n_empty = _cut_kernel(
             t, self.count is not None, np.int64(self._d_ns), np.int64(self.count or 0),
-            np.int64(self._reset_ns), np.int64(self._gap_ns), self._state, labels,
-            c_start, c_end, c_flags, c_epoch, i_kind, i_t, i_tprev)
+            np.int64(self._reset_ns), np.int64(self._gap_ns), self._state, work)
+        labels = work[_LABELS, :n]
+        c_start, c_end, c_flags, c_epoch = (work[_C_START], work[_C_END], work[_C_FLAGS],
+                                            work[_C_EPOCH])
+        i_kind, i_t, i_tprev = work[_I_KIND], work[_I_T], work[_I_TPREV]
         n_closed, n_inc, n_late = int(n_closed), int(n_inc), int(n_late)
         rep.empty_skipped += int(n_empty)
         for j in range(n_inc):
@@ -353,15 +356,16 @@ class WindowCutter:
 
     def _emit(self, parts: list[Events], start: int, end: int, flag_bits: int, epoch: int,
               frame_id: str) -> Window:
-        ev = Events.concatenate(parts)
         index = self._next_index
         self._next_index += 1
-        n_total = len(ev)
-        capped = False
-        if self.max_events is not None and n_total > self.max_events:
-            keep = subsample_indices(n_total, self.max_events, self.seed + index)
-            ev = ev[keep]
-            capped = True
+        n_total = sum(len(e) for e in parts)
+        capped = self.max_events is not None and n_total > self.max_events
+        if capped:
+            # the indices into the window's events (its packets' parts in order), gathered
+            # from the parts: the window is never concatenated whole
+            ev = _gather(parts, subsample_indices(n_total, self.max_events, self.seed + index))
+        else:
+            ev = Events.concatenate(parts)
         flags = frozenset(name for bit, name in _FLAG_BITS if flag_bits & bit)
         rep = self.report
         rep.windows += 1
@@ -371,6 +375,23 @@ class WindowCutter:
         rep.partial += int("partial" in flags)
         return Window(index=index, start_ns=start, end_ns=end, frame_id=frame_id, events=ev,
                       n_total=n_total, capped=capped, flags=flags, epoch=epoch)
+
+
+def _gather(parts: list[Events], keep: np.ndarray) -> Events:
+    """The events at ``keep`` (int64 (K,) sorted indices into the concatenation of
+    ``parts``), as new contiguous arrays."""
+    k = keep.shape[0]
+    x, y = np.empty(k, np.uint16), np.empty(k, np.uint16)
+    t, p = np.empty(k, np.int64), np.empty(k, np.int8)
+    lo = off = 0
+    for part in parts:
+        off += len(part)
+        hi = int(np.searchsorted(keep, off, side="left"))
+        if hi > lo:
+            _gather_part(part.x, part.y, part.t, part.p, keep, np.int64(off - len(part)),
+                         x, y, t, p, lo, hi)
+        lo = hi
+    return Events(x, y, t, p)
 
 
 def cut_windows(events: Events | Iterable[Events], duration_s: float = 0.01, *,

@@ -356,6 +356,20 @@ def test_local_config_normalises_numbers():
     assert math.isinf(d.time_limit)
 
 
+def test_coarse_xtol_stops_within_it_of_the_fine_optimum():
+    """A tolerance xtol of 1e-4 rad/s (the pipeline's) ends within about xtol of the optimum
+    that a much finer tolerance reaches, on fewer (or as many) evaluations."""
+    w_true = np.array([10.0, -15.0, 20.0])
+    p = rotated_problem(w_true)
+    for start in (w_true + [0.8, -0.8, 0.8], w_true + [0.05, 0.02, -0.03]):
+        coarse = local.solve_local(p, start=start, xtol=1e-4)
+        fine = local.solve_local(p, start=start, xtol=1e-9)
+        assert coarse.status == Status.CONVERGED and fine.status == Status.CONVERGED
+        assert np.linalg.norm(coarse.omega - fine.omega) < 2e-4  # rad/s
+        assert coarse.bound_evaluations <= fine.bound_evaluations
+        assert coarse.extra["objective_value"] <= fine.extra["objective_value"] * (1 + 1e-12)
+
+
 def test_solve_local_config_and_keywords_agree(prob):
     """A LocalConfig and the same settings by keyword give the same numbers."""
     start = [4.0, -6.0, 9.0]
@@ -394,3 +408,16 @@ def test_covariance_groups_come_back_exact_and_change_nothing(prob, method):
     assert isinstance(r.extra["group_warp_reused"], bool)
     with pytest.raises(InputError, match="groups"):
         local.solve_local(prob, method=method, covariance_groups=1)
+
+
+def test_jackknife_covariance_checks_its_terms():
+    from cm_bnb_ros.core.local import jackknife_covariance
+
+    grads = np.array([[1.0, -2.0, 0.5], [-0.5, 1.0, 2.0]])
+    hesses = -np.array([np.diag([3.0, 2.0, 1.0]), np.diag([2.5, 2.0, 1.5])])
+    cov = jackknife_covariance(grads, hesses)
+    assert cov.shape == (3, 3) and np.linalg.eigvalsh(cov).min() > 0
+    assert jackknife_covariance(grads, -hesses) is None  # a minimum: none
+    for g, h in ((grads[:1], hesses[:1]), (grads[:, :2], hesses), (grads, hesses[:, :2])):
+        with pytest.raises(InputError, match=r"\(K, 3\).*K >= 2"):
+            jackknife_covariance(g, h)

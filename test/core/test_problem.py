@@ -62,3 +62,42 @@ def test_multistart_subset_uses_the_rule_with_seed_0():
     np.testing.assert_array_equal(sub.bearings, p.bearings[keep])
     assert sub.n_total == p.n_total and sub.t_offset == p.t_offset
     assert _subsample(p, 600) is p
+
+
+# ----------------------------------------------------------------------------- from_events
+@pytest.mark.parametrize("t_ref,t0", [("start", None), ("middle", None), ("middle", -0.002),
+                                      ("start", 0.0)])
+@pytest.mark.parametrize("dtype", [np.uint16, np.int64, np.int32])
+def test_from_events_integer_pixels_match_the_numpy_rule(t_ref, t0, dtype):
+    """Integer pixels (the compiled one-pass path): the bearings are the camera's table at
+    the pixels and the times the documented shift, bit for bit as numpy computes them."""
+    t, x, y, _ = synthetic_events(CAM, [0.5, -1.0, 2.0], 700, 0.01, seed=5)
+    xi, yi = np.round(x).astype(dtype), np.round(y).astype(dtype)
+    p = Problem.from_events(t, xi, yi, CAM, t0=t0, t_ref=t_ref, max_events=700)
+    start = float(t.min()) if t0 is None else t0
+    offset = 0.5 * float(t.max() - start) if t_ref == "middle" else 0.0
+    np.testing.assert_array_equal(p.bearings, CAM.bearing_table[yi.astype(np.intp),
+                                                                xi.astype(np.intp)])
+    np.testing.assert_array_equal(p.t, t - start - offset)
+    assert p.t_offset == offset and p.n_total == 700 and p.bearings.flags.c_contiguous
+    # the same pixels as floats take the numpy path: the same window
+    pf = Problem.from_events(t, xi.astype(np.float64), yi.astype(np.float64), CAM, t0=t0,
+                             t_ref=t_ref)
+    np.testing.assert_allclose(pf.bearings, p.bearings, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(pf.t, p.t)
+
+
+@pytest.mark.parametrize("change,match", [
+    (lambda t, x, y: (np.where(np.arange(t.size) == 3, np.nan, t), x, y), "non-finite"),
+    (lambda t, x, y: (t, np.where(np.arange(t.size) == 5, CAM.width, x), y), "outside"),
+    (lambda t, x, y: (t, x, np.where(np.arange(t.size) == 7, -1, y)), "outside"),
+])
+def test_from_events_integer_pixels_bad_events_raise(change, match):
+    t, x, y, _ = synthetic_events(CAM, [0.5, -1.0, 2.0], 50, 0.01, seed=5)
+    t, x, y = change(t, np.round(x).astype(np.int64), np.round(y).astype(np.int64))
+    with pytest.raises(InputError, match=match):
+        Problem.from_events(t, x, y, CAM)
+    t2, x2, y2, _ = synthetic_events(CAM, [0.5, -1.0, 2.0], 50, 0.01, seed=5)
+    with pytest.raises(InputError, match="precede the window start"):
+        Problem.from_events(t2, np.round(x2).astype(np.uint16), np.round(y2).astype(np.uint16),
+                            CAM, t0=float(t2.min()) + 1e-4)

@@ -361,6 +361,59 @@ def test_warm_up_runs():
     smooth.warm_up(("exact",))
 
 
+def test_hessian_scratch_is_left_zero_and_reused_exactly(small, wide):
+    """The Hessian kernels leave dH/domega's scratch all zero (the next splat relies on it
+    instead of clearing 1 MB), so repeated and interleaved evaluations give the same bits."""
+    ws = smooth._Workspace(wide, 1.0, False)
+    w, w2 = np.array([0.5, 2.0, -1.0]), np.array([0.4, 2.1, -0.9])
+    first = ws.full(w)
+    assert not ws.gimg.any()
+    ws.groups(w2, 2)
+    assert not ws.gimg.any()
+    ws.full(w2)
+    again = ws.full(w)
+    assert again[0] == first[0]
+    np.testing.assert_array_equal(again[1], first[1])
+    np.testing.assert_array_equal(again[2], first[2])
+    fresh = smooth._Workspace(wide, 1.0, False).full(w)
+    np.testing.assert_array_equal(fresh[2], first[2])
+
+
+# ----------------------------------------------------------------------------- the step
+def numpy_trust_step(g, hess, radius):
+    """Reference of _newton._trust_step: the saddle-free step, cut to the radius, its
+    model's predicted increase and whether the Hessian is negative definite."""
+    lam, vec = np.linalg.eigh(0.5 * (hess + hess.T))
+    mag = np.maximum(np.abs(lam), max(float(np.abs(lam).max()) * 1e-8, 1e-300))
+    p = vec @ ((vec.T @ g) / mag)
+    pn = float(np.linalg.norm(p))
+    d = p * min(1.0, radius / pn) if pn > 0 else p
+    model = (vec * mag) @ vec.T
+    return pn, d, float(g @ d - 0.5 * d @ model @ d), bool(np.all(lam < 0))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_trust_step_matches_numpy_reference(seed):
+    from cm_bnb_ros.core._newton import _trust_step
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(3, 3))
+    hess = -(a @ a.T + 0.1 * np.eye(3)) if seed % 2 == 0 else a + a.T  # concave / indefinite
+    hess[0, 1] += 0.01  # not exactly symmetric: the step symmetrises it
+    g = rng.normal(size=3)
+    for radius in (1e-3, 0.5, 1e3):
+        d = np.empty(3)
+        pn, dn, pred, concave = _trust_step(g, hess, radius, d)
+        pn_ref, d_ref, pred_ref, concave_ref = numpy_trust_step(g, hess, radius)
+        assert pn == pytest.approx(pn_ref, rel=1e-12) and concave == concave_ref
+        np.testing.assert_allclose(d, d_ref, rtol=1e-11, atol=1e-14 * np.abs(d_ref).max())
+        assert dn == pytest.approx(np.linalg.norm(d_ref), rel=1e-12) and dn <= radius * (1 + 1e-12)
+        assert pred == pytest.approx(pred_ref, rel=1e-10) and pred > 0
+    assert concave == (seed % 2 == 0)
+    zero = np.empty(3)
+    assert _trust_step(np.zeros(3), hess, 1.0, zero)[:2] == (0.0, 0.0)
+
+
 # ----------------------------------------------------------------------------- subsets' terms
 def subset(p: Problem, k: int, groups: int) -> Problem:
     """Events k, k + groups, ... of ``p`` as a problem of their own."""

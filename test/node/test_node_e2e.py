@@ -73,11 +73,12 @@ def packets_of(ev: Events, packet_s: float = 0.0025) -> list[Events]:
 
 
 def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozenset(),
-              camera_info: bool = False, dvs: bool = False,
-              sensor: tuple[int, int] | None = None) -> int:
+              bad_cdr_after: set[int] = frozenset(), camera_info: bool = False,
+              dvs: bool = False, sensor: tuple[int, int] | None = None) -> int:
     """A rosbag2 MCAP with EventPacket messages (evt3) on EVENTS_TOPIC; returns #bad.
 
-    ``bad_after``: packet indices after which a malformed packet (truncated evt3) follows.
+    ``bad_after``: packet indices after which a malformed packet (truncated evt3) follows;
+    ``bad_cdr_after``: the same with a malformed message (its CDR cut in the events).
     ``dvs``: dvs_msgs/EventArray messages instead. ``camera_info``: also a CameraInfo on
     /cam/camera_info after every 4th packet. ``sensor``: the packets' (width, height)
     (default: CAM's).
@@ -115,14 +116,25 @@ def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozen
             if i in bad_after and not dvs:
                 msgs.append(data[:-1] if len(data) > 2 else b"\x00")  # odd length: truncated
                 n_bad += 1
+            if i in bad_cdr_after and not dvs:
+                msgs.append(None)
+                n_bad += 1
+            good_cdr = b""
             for j, payload in enumerate(msgs):
+                if payload is None:  # the good packet's serialisation, cut short
+                    w.write(conn, stamp + 1000 * j, good_cdr[:len(good_cdr) // 2])
+                    seq += 1
+                    continue
                 hdr = Header(stamp=Time(sec=stamp // 10**9, nanosec=stamp % 10**9),
                              frame_id="cam_optical")
                 msg = Packet(header=hdr, height=height, width=width, seq=seq, time_base=0,
                              encoding="evt3", is_bigendian=False,
                              events=np.frombuffer(payload, np.uint8))
                 # a bad packet follows its good one by 1 us of bag time
-                w.write(conn, stamp + 1000 * j, store.serialize_cdr(msg, conn.msgtype))
+                cdr = store.serialize_cdr(msg, conn.msgtype)
+                if j == 0:
+                    good_cdr = cdr
+                w.write(conn, stamp + 1000 * j, cdr)
                 seq += 1
             if camera_info and i % 4 == 0:
                 CI = store.types["sensor_msgs/msg/CameraInfo"]
@@ -295,6 +307,81 @@ def test_messages_of_a_window_result():
     assert cdr_frame_id(b"\x00\x01") == ""
 
 
+def test_covariance_and_certificate_messages():
+    from cm_bnb_ros.node.conversions import (NOT_ESTIMATED, certificate_status,
+                                             certificate_values, twist_covariance_message)
+    from cm_bnb_ros.node.schedule import Certificate
+
+    r = _solved(3, 1_999_999_999, 2_010_000_000)
+    cov = np.array([[1.0, 0.1, 0.2], [0.1, 2.0, 0.3], [0.2, 0.3, 3.0]]) * 1e-4
+    m = twist_covariance_message(r, "optical", cov)
+    c = np.asarray(m.twist.covariance).reshape(6, 6)
+    np.testing.assert_array_equal(c[3:, 3:], cov)
+    np.testing.assert_array_equal(c[:3, :3], np.diag([NOT_ESTIMATED] * 3))
+    assert not c[:3, 3:].any() and not c[3:, :3].any()
+    assert (m.header.frame_id, m.twist.twist.angular.z) == ("optical", 3.0)
+    cert = Certificate(record=r, objective=2.0, certified=True, rel_gap=0.0625, local=r,
+                       search=None, changed=False, by_deadline=False, deadline_missed=False,
+                       latency_s=0.02)
+    st = certificate_status(cert)
+    assert [(kv.key, kv.value) for kv in st.values] == list(certificate_values(cert).items())
+    assert (st.name, st.hardware_id) == ("gd", "cam")
+
+
+@pytest.mark.parametrize("frame_len", range(9))  # every padding of the strings
+def test_serialised_outputs_equal_the_message_objects(frame_len):
+    """What the node publishes (CDR bytes, published raw) deserialises to the message
+    objects of the same window, field for field."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
+    from rclpy.serialization import deserialize_message
+
+    from cm_bnb_ros.core.result import Status, WindowResult
+    from cm_bnb_ros.node import conversions as conv
+    from cm_bnb_ros.node.schedule import Certificate
+
+    frame = ("\u00e9" * (frame_len % 3) + "f" * frame_len)[:frame_len]
+    r = WindowResult(index=frame_len, start_ns=1_999_999_999, end_ns=2_010_000_000 + frame_len,
+                     frame_id=frame, method="m" * frame_len, omega=(0.5, -1.25, np.nan),
+                     status=Status.TIME_LIMIT if frame_len % 2 else Status.OPTIMAL, gap=0.125)
+    cov = np.arange(1.0, 10.0).reshape(3, 3) * 1e-3 * (frame_len + 1)
+    t = deserialize_message(conv.twist_cdr(r, frame), TwistStamped)
+    assert repr(t) == repr(conv.twist_message(r, frame))  # repr: omega_z is NaN
+    c = deserialize_message(conv.twist_covariance_cdr(r, frame, cov), TwistWithCovarianceStamped)
+    assert repr(c) == repr(conv.twist_covariance_message(r, frame, cov))
+    for search in (None, r):
+        cert = Certificate(record=r, objective=2.0, certified=bool(frame_len % 2),
+                           rel_gap=0.0625, local=r, search=search, changed=False,
+                           by_deadline=True, deadline_missed=False, latency_s=0.02)
+        d = deserialize_message(conv.certificate_cdr(cert), DiagnosticStatus)
+        assert d == conv.certificate_status(cert) and len(d.values) > 30
+
+
+def test_intake_counts_malformed_cdr_and_goes_on(tmp_path):
+    from cm_bnb_ros.io.stream import PacketDecoder
+    from cm_bnb_ros.node.conversions import cdr_frame_id
+    from cm_bnb_ros.node.diagnostics import Stats
+    from cm_bnb_ros.node.intake import EventIntake
+
+    bag = tmp_path / "b.mcap"
+    pk = packets_of(synth_stream(3, 200, seed=4))
+    write_bag(bag, pk)
+    with open_bag(bag) as b:
+        raws = [m[3] for m in b.raw_messages([EVENTS_TOPIC])]
+    stats, warned = Stats(), []
+    dec = PacketDecoder(EVENTS_TOPIC, skip_bad=True, keep_triggers=False)
+    intake = EventIntake(dec, WindowCutter(WINDOW_S), stats, warned.append)
+    wins = []
+    for k, data in enumerate(raws):
+        wins += intake.push(lambda: dec.decode_event_packet_cdr(data), cdr_frame_id(data), k)
+        if k == 1:
+            assert intake.push(lambda: dec.decode_event_packet_cdr(data[:30]), "", k) == []
+    assert stats.malformed == 1 and stats.packets == len(raws) + 1
+    assert len(warned) == 1 and "malformed EventPacket CDR" in warned[0], warned
+    assert stats.events == sum(len(p) for p in pk)
+    assert len(wins) == 2 and all(w.frame_id == "cam_optical" for w, _ in wins)
+
+
 def test_diagnostics_values_and_level():
     from types import SimpleNamespace
 
@@ -330,7 +417,7 @@ def test_diagnostics_values_and_level():
         "method", "calibrated", "latency_ms_p95", "deadline_misses",
         "windows_published_at_deadline", "windows_searched", "windows_search_failed",
         "windows_certified", "certificates_published", "certificates_changed",
-        "covariance_undefined"]
+        "covariance_undefined", "windows_caught_up"]
     assert v["latency_ms_p95"] == "500.000" and v["deadline_misses"] == "0"
     assert (v["windows_solved"], v["windows_time_limited"], v["queue_depth"]) == ("2", "1", "2")
     assert (v["packets_lost"], v["events_outside_sensor"], v["events_late_dropped"]) == \
@@ -398,12 +485,12 @@ def test_malformed_packets_are_counted_and_skipped(tmp_path, ros_env):
     ev = synth_stream(5, 300, seed=20)
     pk = packets_of(ev)
     bag = tmp_path / "bad.mcap"
-    n_bad = write_bag(bag, pk, bad_after={1, 5, 9})
+    n_bad = write_bag(bag, pk, bad_after={1, 5, 9}, bad_cdr_after={3, 11})
     expected = offline_estimates(pk)
     rc, log, twists, diag = run_pipeline(tmp_path, ros_env, bag, rate=0.25)
     assert rc == 0, log
     assert diag["packets_malformed"] == str(n_bad), diag
-    assert "malformed packet skipped" in log
+    assert "malformed packet skipped" in log and "malformed EventPacket CDR" in log
     assert [t[0] for t in twists] == [e[0] for e in expected], log
     for (_, _, omega), (_, want) in zip(twists, expected):
         np.testing.assert_allclose(omega, want, rtol=0, atol=1e-9)
@@ -458,6 +545,42 @@ def test_bad_parameters_exit_nonzero(tmp_path, ros_env, override, needle):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, (r.stdout, r.stderr)
     assert needle in r.stderr + r.stdout
+
+
+_LATCHED_SUBSCRIBER = """
+import sys, time, rclpy
+from geometry_msgs.msg import TwistStamped
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+rclpy.init()
+nodes = [rclpy.create_node(name) for name in ("latched_listener", "plain_listener")]
+for n, durability in zip(nodes, (DurabilityPolicy.TRANSIENT_LOCAL, DurabilityPolicy.VOLATILE)):
+    n.create_subscription(TwistStamped, sys.argv[1], lambda m: None, QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=durability))
+end = time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    for n in nodes:
+        rclpy.spin_once(n, timeout_sec=0.05)
+"""
+
+
+def test_incompatible_subscriber_of_an_output_is_warned_once(tmp_path, ros_env):
+    """The output publishers have no middleware event handlers (a cost per executor
+    wake-up); the node's 1 s check warns about an incompatible subscriber instead."""
+    node = start_node(tmp_path, ros_env)
+    try:
+        node.wait_for("ready:", 90)
+        listener = subprocess.run([PY, "-c", _LATCHED_SUBSCRIBER, TWIST_TOPIC, "4"],
+                                  env=ros_env, cwd=REPO, capture_output=True, text=True,
+                                  timeout=60)
+        assert listener.returncode == 0, listener.stderr
+        assert node.stop(60) == 0
+        log = node.text()
+    finally:
+        node.kill()
+    lines = [ln for ln in log.splitlines() if "requests a QoS incompatible" in ln]
+    assert len(lines) == 1, log
+    assert "/latched_listener" in lines[0] and TWIST_TOPIC in lines[0]
+    assert "transient local" in lines[0].lower() and "plain_listener" not in log, lines[0]
 
 
 def test_no_camera_info_in_time_exits_1(tmp_path, ros_env):

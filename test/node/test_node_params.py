@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import py_compile
 from pathlib import Path
 
@@ -114,11 +115,15 @@ def test_config_holds_the_solve_settings_and_the_pool_config():
     assert cfg.solver == SolveSettings(method="rw", r_max=4.0, tol=0.01, rel_tol=0.1,
                                        time_limit_s=0.5, make_image=True, min_events=1,
                                        t_ref="middle", multistart=False, local_time_limit=True,
-                                       max_evaluations=12, covariance=True)
+                                       max_evaluations=12, covariance=True,
+                                       catch_up_s=0.05)  # half the 0.1 s deadline
     assert cfg.global_search == SolveSettings(
         method="bnb-continuous", r_max=4.0, tol=0.01, rel_tol=0.1, time_limit_s=0.25,
         min_events=1, t_ref="middle", multistart=False, local_incumbent=False,
-        max_evaluations=12)
+        max_evaluations=12, catch_up_s=0.05)
+    # no deadline: the first solve never skips its covariance
+    assert config_from_values({**INTR, "deadline_s": 0.0}, cores=2).solver.catch_up_s == math.inf
+    assert config_from_values({**INTR, "deadline_s": 0.3}, cores=2).solver.catch_up_s == 0.15
     # the node solves every window, each from the latest estimate
     assert cfg.solver.min_events == 1 and cfg.pool.warm_start is True
     assert cfg.pool == PoolConfig(pool_size=1, numba_threads=1, max_in_flight=7,
@@ -136,7 +141,7 @@ def test_setting_names_are_parameters():
     # every SolveSettings / PoolConfig field the node sets from a parameter is mapped
     assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores",
                                                 "local_time_limit", "covariance",
-                                                "local_incumbent"}
+                                                "local_incumbent", "catch_up_s"}
 
 
 @pytest.mark.parametrize("values, match", [

@@ -37,7 +37,10 @@ from test_node_e2e import (EVENTS_TOPIC, PY, REPO, TWIST_TOPIC, WINDOW_S, packet
 COV_TOPIC = "/rotation_estimator/angular_velocity_cov"
 CERT_TOPIC = "/rotation_estimator/certificate"
 #: The node's own defaults for what the other tests pin (issue 11's real-time settings).
-REAL_TIME = dict(global_method="bnb-continuous", deadline_s=0.1, shutdown_timeout_s=1.0)
+#: A search may use the first half of a window's deadline (schedule.SEARCH_SHARE): with
+#: packets 16 ms apart at rate 0.25 a window is complete up to 16 ms after its last event,
+#: so the tests give 0.3 s (searches up to 150 ms after it) to see searches run.
+REAL_TIME = dict(global_method="bnb-continuous", deadline_s=0.3, shutdown_timeout_s=1.0)
 TRUTH = np.array([2.0, -3.0, 1.5])
 
 pytestmark = pytest.mark.timeout(180)
@@ -93,9 +96,13 @@ def test_every_window_published_in_order_with_covariance_and_certificate(tmp_pat
     assert diag["windows_received"] == "7" and diag["windows_dropped"] == "0", diag
     twists, covs, certs = _records(tmp_path / "out.mcap")
     assert all(np.linalg.norm(w - TRUTH) < 2.0 and np.all(w != 0) for _, w, _ in twists)
-    # the covariance message: the same estimate, SPD angular block, linear not estimated
-    assert [(c[0], c[3]) for c in covs] == [(t[0], t[2]) for t in twists]
-    for (_, w, _), (_, wc, full, _) in zip(twists, covs):
+    # the covariance message: the same estimate, SPD angular block, linear not estimated;
+    # none for a window whose first solve caught up (it started after half the deadline)
+    caught = {from_row(v).stamp_ns for _, v in certs if v["caught_up"] == "true"}
+    assert diag["windows_caught_up"] == str(len(caught)), diag
+    with_cov = [t for t in twists if t[0] not in caught]
+    assert [(c[0], c[3]) for c in covs] == [(t[0], t[2]) for t in with_cov]
+    for (_, w, _), (_, wc, full, _) in zip(with_cov, covs):
         assert np.array_equal(w, wc)
         ang = full[3:, 3:]
         assert np.array_equal(ang, ang.T) and np.linalg.eigvalsh(ang).min() > 0

@@ -177,14 +177,17 @@ def test_a_failed_search_keeps_the_first_estimate():
     assert not p.certificate.certified and math.isnan(p.certificate.record.gap)
 
 
-def test_a_search_starts_only_when_the_deadline_leaves_it_time():
-    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.06)
-    assert b.search_wall_s == 0.06  # the limit, until a search has been measured
+def test_a_search_starts_only_when_the_first_half_of_the_deadline_leaves_it_time():
+    from cm_bnb_ros.node.schedule import SEARCH_SHARE
+
+    assert SEARCH_SHARE == 0.5
+    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.03)
+    assert b.search_wall_s == 0.03  # the limit, until a search has been measured
     for i in range(3):
         b.add(job(i), last_event_at=0.0, completed_at=0.0)  # deadlines at 0.1
     b.first_done(first(2), now=0.01)
-    assert b.next_search(0.03).index == 2  # 0.07 s left >= 0.06
-    assert b.next_search(0.05) is None  # 0.05 s left: it would only hold window 2
+    assert b.next_search(0.015).index == 2  # ends by 0.045 <= 0.05, half the deadline
+    assert b.next_search(0.025) is None  # would end at 0.055, in the second half
     # without a deadline, every window may be searched
     nb = WindowBook(0.0, tol=0.0, rel_tol=0.01, search_wall_s=1e6)
     nb.add(job(0), last_event_at=0.0, completed_at=0.0)
@@ -233,12 +236,24 @@ def test_expected_search_time_is_the_limit_plus_the_largest_recent_overrun():
     assert c.search_wall_s == 0.09  # the initial expectation, until measured
     search(c, 0, 0.0, wall=0.02, seconds=0.025)
     assert c.search_wall_s == pytest.approx(0.03)
-    # the expectation decides: with 0.036 expected, 0.035 s left is too little
+    # the expectation decides: with 0.036 expected, 0.035 s left (of the first half of
+    # the deadline) is too little
     d = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.03)
     search(d, 0, 0.0, wall=0.036, seconds=0.0305)
     d.add(job(1), last_event_at=1.0, completed_at=1.0)
     d.first_done(first(1), now=1.0)
-    assert d.next_search(1.0 + 0.1 - 0.037).index == 1
-    assert d.next_search(1.0 + 0.1 - 0.035) is None
+    assert d.next_search(1.0 + 0.05 - 0.037).index == 1
+    assert d.next_search(1.0 + 0.05 - 0.035) is None
     with pytest.raises(ValueError, match="search_limit_s"):
         WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=-1.0)
+
+
+def test_the_publication_says_whether_the_first_solve_caught_up():
+    b = WindowBook(0.1, tol=0.0, rel_tol=0.01)
+    for i in range(2):
+        b.add(job(i), last_event_at=0.0, completed_at=0.0)
+    b.first_done(first(0), now=0.01)
+    b.first_done(replace(first(1), caught_up=True), now=0.02)
+    pubs = b.ready(0.03)
+    assert [p.caught_up for p in pubs] == [False, True]
+    assert pubs[1].certificate.local.caught_up

@@ -48,6 +48,8 @@ def job(n: int = 300, camera: CameraModel | None = CAM, **kw) -> WindowJob:
     ({"method": "gd", "max_evaluations": 0}, "max_evaluations",
      "max_evaluations must be an integer >= 1 (objective evaluations per window); got 0"),
     ({"covariance": "no"}, "covariance", "covariance must be true or false; got 'no'"),
+    ({"catch_up_s": 0.0}, "catch_up_s", "catch_up_s must be > 0 seconds (inf: never); got 0.0"),
+    ({"catch_up_s": True}, "catch_up_s", "catch_up_s must be > 0 seconds (inf: never); got True"),
 ])
 def test_settings_checks_carry_the_field_as_key(values, key, text):
     with pytest.raises(ConfigError) as exc:
@@ -195,25 +197,21 @@ def test_curvature_covariance_is_spd_and_shrinks_with_more_events():
 
 def old_covariance(problem: Problem, omega, groups: int = 2):
     """curvature_covariance as it was computed before the ascent returned its inputs: each
-    subset k::K copied into a problem of its own, evaluated by smooth_objective_grad_hess."""
+    subset k::K copied into a problem of its own, evaluated by smooth_objective_grad_hess,
+    then the algebra of reference_covariance."""
     from cm_bnb_ros.core.smooth import smooth_objective_grad_hess
 
     w = np.asarray(omega, np.float64)
-    steps, hess = [], np.zeros((3, 3))
+    grads, hesses = [], []
     for k in range(groups):
         sub = Problem(camera=problem.camera,
                       bearings=np.ascontiguousarray(problem.bearings[k::groups]),
                       t=np.ascontiguousarray(problem.t[k::groups]), n_total=problem.n_total,
                       t_offset=problem.t_offset)
         _v, gk, hk = smooth_objective_grad_hess(sub, w)
-        hk = 0.5 * (hk + hk.T)
-        hess += groups * hk
-        lk, vk = np.linalg.eigh(hk)
-        mag = np.maximum(np.abs(lk), max(float(np.abs(lk).max()) * 1e-8, 1e-300))
-        steps.append(vk @ ((vk.T @ gk) / mag))
-    s2 = sum(float(d @ -hess @ d) for d in steps) / (3.0 * groups * (groups - 1))
-    cov = s2 * np.linalg.inv(-hess)
-    return 0.5 * (cov + cov.T)
+        grads.append(gk)
+        hesses.append(hk)
+    return reference_covariance(np.array(grads), np.array(hesses))
 
 
 @pytest.mark.parametrize("groups", [2, 3])
@@ -236,6 +234,40 @@ def test_covariance_from_the_ascent_equals_the_recomputed_one(groups):
         curvature_covariance(prob, r.omega, groups=groups, terms=bad)
 
 
+def test_covariance_is_none_where_the_terms_define_none():
+    """Terms that are not finite, or whose summed Hessian is not negative definite (not at a
+    maximum), give no covariance; a zero gradient (no jackknife spread) gives none either."""
+    prob = _window(3000, 0)
+    w = np.array([2.0, -3.0, 1.5])
+    grads = np.array([[1.0, -2.0, 0.5], [-0.5, 1.0, 2.0]])
+    concave = -np.array([np.diag([3.0, 2.0, 1.0]), np.diag([2.5, 2.0, 1.5])])
+    good = curvature_covariance(prob, w, terms=(grads, concave))
+    assert good is not None and np.array_equal(good, good.T)
+    np.testing.assert_allclose(good, reference_covariance(grads, concave), rtol=1e-12)
+    for bad in (np.where(np.arange(3) == 1, np.nan, grads), np.where(np.arange(3) == 2, np.inf, grads)):
+        assert curvature_covariance(prob, w, terms=(bad, concave)) is None
+    assert curvature_covariance(prob, w, terms=(grads, -concave)) is None  # convex: a minimum
+    saddle = concave.copy()
+    saddle[:, 2, 2] = 5.0
+    assert curvature_covariance(prob, w, terms=(grads, saddle)) is None
+    assert curvature_covariance(prob, w, terms=(np.zeros((2, 3)), concave)) is None
+
+
+def reference_covariance(grads, hesses):
+    """The numpy reference of the covariance's algebra from the subsets' terms."""
+    k_sub = len(grads)
+    steps, hess = [], np.zeros((3, 3))
+    for gk, hk in zip(grads, hesses):
+        hk = 0.5 * (hk + hk.T)
+        hess += k_sub * hk
+        lk, vk = np.linalg.eigh(hk)
+        mag = np.maximum(np.abs(lk), max(float(np.abs(lk).max()) * 1e-8, 1e-300))
+        steps.append(vk @ ((vk.T @ gk) / mag))
+    s2 = sum(float(d @ -hess @ d) for d in steps) / (3.0 * k_sub * (k_sub - 1))
+    cov = s2 * np.linalg.inv(-hess)
+    return 0.5 * (cov + cov.T)
+
+
 def test_solve_job_covariance_uses_the_ascent_and_matches_the_old_one():
     """The node's first solve (gd with the covariance): the published covariance is the old
     computation's at the estimate; without the covariance nothing extra is computed."""
@@ -251,3 +283,44 @@ def test_solve_job_covariance_uses_the_ascent_and_matches_the_old_one():
     r_off, _c = solve_problem(replace(s, covariance=False), prob, (2.1, -2.9, 1.4))
     assert "group_hessians" not in r_off.extra
     np.testing.assert_array_equal(r_off.omega, r_cov.omega)
+
+
+def test_local_methods_converge_to_the_pipeline_xtol():
+    """gd/rw through solve_problem run the ascent to LOCAL_XTOL (1e-4 rad/s): the same
+    result as solve_local with that xtol, within it of the 1e-9 optimum, in fewer or as
+    many evaluations."""
+    from cm_bnb_ros.core.local import solve_local
+    from cm_bnb_ros.pipeline.solving import LOCAL_XTOL, solve_problem
+
+    assert LOCAL_XTOL == 1e-4
+    prob = _window(3000, 1)
+    start = np.array([2.3, -2.7, 1.2])
+    for method in ("gd", "rw"):
+        s = SolveSettings(method=method, r_max=10.0, t_ref="middle", min_events=1)
+        res, _c = solve_problem(s, prob, start)
+        same = solve_local(prob, method=method, r_max=10.0, start=start, xtol=LOCAL_XTOL)
+        fine = solve_local(prob, method=method, r_max=10.0, start=start, xtol=1e-9)
+        np.testing.assert_array_equal(res.omega, same.omega)
+        assert np.linalg.norm(res.omega - fine.omega) < 2 * LOCAL_XTOL
+        assert res.bound_evaluations <= fine.bound_evaluations
+
+
+def test_a_late_first_solve_catches_up_without_the_covariance():
+    """A window whose solve starts later than catch_up_s after it was complete is solved
+    the same way but without the covariance, and says so; on time, or without a
+    completion time, it gets its covariance."""
+    import time
+
+    s = replace(SMOOTH, catch_up_s=0.05)
+    on_time = solve_job(s, CAM, job(n=400, received_at=time.monotonic()), init=(1.8, -2.8, 1.2))
+    late = solve_job(s, CAM, job(n=400, received_at=time.monotonic() - 0.2), init=(1.8, -2.8, 1.2))
+    unknown = solve_job(s, CAM, job(n=400), init=(1.8, -2.8, 1.2))
+    assert not on_time.caught_up and on_time.covariance is not None
+    assert not unknown.caught_up and unknown.covariance is not None
+    assert late.caught_up and late.covariance is None and late.ok
+    np.testing.assert_array_equal(late.omega, on_time.omega)
+    assert late.objective == on_time.objective
+    # the default (inf) never catches up; nor does a method without the covariance
+    assert not solve_job(SMOOTH, CAM, job(n=400, received_at=1.0), init=(1.8, -2.8, 1.2)).caught_up
+    bare = replace(s, covariance=False)
+    assert not solve_job(bare, CAM, job(n=400, received_at=1.0), init=(1.8, -2.8, 1.2)).caught_up

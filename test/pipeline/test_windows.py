@@ -232,6 +232,33 @@ def test_cap_subsamples_with_fixed_seed() -> None:
     assert not all(a.equals(b) for a, b in zip(other, wins, strict=True))
 
 
+def test_capped_windows_over_many_packets_are_the_subsample_of_their_events() -> None:
+    """A capped window is gathered from its packets' parts, never concatenated whole: the
+    same events as subsampling the concatenation, for windows spanning 1 to 6 packets."""
+    from cm_bnb_ros.core.problem import subsample_indices
+
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.integers(0, 80 * MS, 4000))
+    e = Events.from_arrays(rng.integers(0, 60000, 4000), rng.integers(0, 60000, 4000), t,
+                           rng.integers(0, 2, 4000))
+    full, _ = cut_windows(e, 0.01)
+    sizes = [1, 7, 300, 13, 900, 2, 50, 5, 1500, 40, 4000]  # packets of varying sizes
+    cuts = np.cumsum([0] + sizes)
+    packets = [e[int(a):int(b)] for a, b in zip(cuts[:-1], cuts[1:]) if a < len(e)]
+    c = WindowCutter(0.01, max_events=100, seed=11)
+    wins = stream(c, packets)
+    assert len(wins) == len(full) and sum(w.capped for w in wins) == len(wins)
+    for f, w in zip(full, wins, strict=True):
+        keep = subsample_indices(f.n_total, 100, 11 + w.index)
+        assert w.n_total == f.n_total and w.events.equals(f.events[keep])
+        for a in (w.events.x, w.events.y, w.events.t, w.events.p):
+            assert a.flags.c_contiguous and a.flags.owndata  # its own arrays, not a view
+    # the windows outlive the cutter's reused work arrays: pushing more changes nothing
+    before = [w.events.t.copy() for w in wins]
+    c.push(ev(np.arange(90, 200) * MS))
+    assert all(np.array_equal(b, w.events.t) for b, w in zip(before, wins))
+
+
 # ============================================================= streaming vs one go (property)
 def reference(t: np.ndarray, d: int, count: int | None, reset: int, gap: int | None):
     """Plain per-event implementation of the module's rules: (start, end, idx, flags, epoch)."""

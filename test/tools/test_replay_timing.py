@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from bag_factory import make_bag
 from ros_procs import ros_env as make_ros_env
@@ -40,13 +41,14 @@ def test_timing_lists_every_message_in_order_at_its_spacing(tmp_path, ros_env):
     assert [(int(x["bag_ns"]), x["topic"]) for x in rows] == expected
     wall = [int(x["wall_ns"]) for x in rows]
     assert wall == sorted(wall) and t0 <= wall[0] and wall[-1] <= t1
-    # published at the bag's spacing (rate 1): no message before its due time, and the
-    # summary's lateness covers what the rows show
+    # published at the bag's spacing (rate 1): each message is late on its schedule by
+    # 0..late_max, so against the first one it is off by at most late_max either way
+    # (plus 2 ms: time.time_ns against the perf_counter schedule)
     bag_ns = [int(x["bag_ns"]) for x in rows]
-    offsets = [(w - wall[0]) - (b - bag_ns[0]) for w, b in zip(wall, bag_ns)]
-    assert min(offsets) > -2_000_000  # ns: time.time_ns vs the perf_counter schedule
+    offsets = np.array([(w - wall[0]) - (b - bag_ns[0]) for w, b in zip(wall, bag_ns)]) / 1e9
     assert 0 <= summary["late_p95_s"] <= summary["late_max_s"]
-    assert max(offsets) / 1e9 <= summary["late_max_s"] + 0.002
+    assert np.abs(offsets).max() <= summary["late_max_s"] + 0.002
+    assert bag_ns[-1] - bag_ns[0] > 0.05e9  # a span the check means something on
 
 
 def test_timing_path_is_checked_before_replaying(tmp_path, ros_env):

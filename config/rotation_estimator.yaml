@@ -5,8 +5,10 @@
 # This is the real-time configuration (the parameters' defaults), for 2 cores: every 10 ms
 # window is solved first by the fast local path (warm-started Newton on the smooth contrast
 # of at most 3000 events, a few ms), published within 100 ms of its end; the global search
-# (anytime BnB seeded with that estimate) runs in a low-priority worker on what is left and
-# reports its certificate on ~/certificate. For certified-only offline use see the README.
+# (anytime BnB seeded with that estimate) runs in a low-priority worker on what is left,
+# where it can end within the first half of the window's deadline, and reports its
+# certificate on ~/certificate. A first solve that starts after half the deadline skips
+# the covariance to catch up. For certified-only offline use see the README.
 rotation_estimator:
   ros__parameters:
     # input

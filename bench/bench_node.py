@@ -53,6 +53,7 @@ estimates against the ground truth (``--plot``, default ``docs/node_vs_gt.png``)
 from __future__ import annotations
 
 import argparse
+import csv
 import datetime as _dt
 import json
 import math
@@ -374,11 +375,11 @@ def analyse(res: RunResult, info: BagInfo, out: Path, env: dict) -> None:
         res.error += " the estimates are not in window order;"
 
     # bag time -> the replay's wall time, from its --timing CSV (every message it published)
-    rows = np.loadtxt(out.parent / "timing.csv", delimiter=",", skiprows=1, usecols=(0, 1),
-                      dtype=np.int64, ndmin=2)
-    with open(out.parent / "timing.csv") as f:
-        is_packet = np.array([line.rstrip("\n").rsplit(",", 1)[1] == EVENTS_TOPIC
-                              for line in list(f)[1:]], bool)
+    with open(out.parent / "timing.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    rows = np.array([(int(x["bag_ns"]), int(x["wall_ns"])) for x in table],
+                    np.int64).reshape(-1, 2)
+    is_packet = np.array([x["topic"] == EVENTS_TOPIC for x in table], bool)
     if not is_packet.any():
         res.error += " the replay's timing lists no event packet;"
         return

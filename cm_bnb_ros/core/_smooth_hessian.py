@@ -35,8 +35,8 @@ import numpy as np
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core._smooth_kernels import (_C0, _C2, _C3, _EY, _J0X, _J0Y, _J0Z, _J1X, _J1Y,
                                              _J1Z, _RY, _VX, _VY, _VZ, _X, _Y, _box, _chain,
-                                             _columns, _image_total, _norm, _start_exps,
-                                             _warp_event)
+                                             _columns, _image_total, _norm, _row_setup,
+                                             _start_exps, _warp_event)
 
 
 @kernel
@@ -49,17 +49,12 @@ def _splat_jac(bearings, t, start, step, wx, wy, wz, fx, fy, cx, cy, sigma, img,
     and ``ok`` already hold these events' warp at this omega."""
     height, width = img.shape
     n = t.shape[0]
-    rad = 3.0 * sigma
-    r2 = rad * rad
+    rad, r2, kstep, ex, dxs, dx2 = _row_setup(sigma)
     inv2s2 = 0.5 / (sigma * sigma)
-    kstep = math.exp(-1.0 / (sigma * sigma))
     invz = _norm(sigma)
     scale = invz * (1.0 / (sigma * sigma))
     c0 = _C0
-    m = int(math.floor(2.0 * rad)) + 3
-    ex = np.empty(m)
-    dxs = np.empty(m)
-    dx2 = np.empty(m)
+    m = ex.shape[0]
     ax_ = np.empty(m)
     cj = np.empty((m, 3))
     img[:, :] = 0.0
@@ -174,16 +169,10 @@ def _gather_hess(t, start, step, sigma, img, ev, ok, grad, hess, h00, h01, h02, 
     ``hess`` (3, 3)."""
     height, width = img.shape
     n = t.shape[0]
-    rad = 3.0 * sigma
-    r2 = rad * rad
-    kstep = math.exp(-1.0 / (sigma * sigma))
+    rad, r2, kstep, ex, dxs, dx2 = _row_setup(sigma)
     inv_s2 = 1.0 / (sigma * sigma)
     scale = _norm(sigma) * inv_s2
     c0 = _C0
-    m = int(math.floor(2.0 * rad)) + 3
-    ex = np.empty(m)
-    dxs = np.empty(m)
-    dx2 = np.empty(m)
     gx = gy = gz = 0.0
     for i in range(start, n, step):
         if not ok[i]:

@@ -159,21 +159,26 @@ def _columns(i, x, x0, x1, kstep, ev, ex, dxs, dx2):
 
 
 @kernel
+def _row_setup(sigma):
+    """What every splat and gather kernel starts from: ``(rad, r2, kstep, ex, dxs, dx2)``,
+    the kernel's support radius ``3 sigma`` (px) and its square, the ratio
+    ``exp(-1 / sigma^2)`` of successive column factors (:func:`_columns`), and three float64
+    scratch rows long enough for one event's box of columns."""
+    rad = 3.0 * sigma
+    m = int(math.floor(2.0 * rad)) + 3
+    return rad, rad * rad, math.exp(-1.0 / (sigma * sigma)), np.empty(m), np.empty(m), np.empty(m)
+
+
+@kernel
 def _splat(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, img, ev, ok):
     """Pass 1: warp every event and splat the C1 kernel into img ((H, W) float64)."""
     height, width = img.shape
     n = t.shape[0]
-    rad = 3.0 * sigma
-    r2 = rad * rad
+    rad, r2, kstep, ex, dxs, dx2 = _row_setup(sigma)
     inv2s2 = 0.5 / (sigma * sigma)
-    kstep = math.exp(-1.0 / (sigma * sigma))
     invz = _norm(sigma)
     c0 = _C0
-    m = int(math.floor(2.0 * rad)) + 3
-    ex = np.empty(m)
-    dxs = np.empty(m)
-    dx2 = np.empty(m)
-    ax = np.empty(m)
+    ax = np.empty(ex.shape[0])
     img[:, :] = 0.0
     for i in range(n):
         ti = t[i]
@@ -268,15 +273,9 @@ def _value_grad(bearings, t, wx, wy, wz, fx, fy, cx, cy, sigma, reward, img, ev,
     value = _weights(img, reward)
     height, width = img.shape
     n = t.shape[0]
-    rad = 3.0 * sigma
-    r2 = rad * rad
-    kstep = math.exp(-1.0 / (sigma * sigma))
+    rad, r2, kstep, ex, dxs, dx2 = _row_setup(sigma)
     scale = _norm(sigma) / (sigma * sigma)
     c0 = _C0
-    m = int(math.floor(2.0 * rad)) + 3
-    ex = np.empty(m)
-    dxs = np.empty(m)
-    dx2 = np.empty(m)
     gx = gy = gz = 0.0
     for i in range(n):
         if not ok[i]:

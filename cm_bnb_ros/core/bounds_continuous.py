@@ -411,19 +411,20 @@ class ContinuousBounder:
         elif not _discs_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h,
                                cam.fx, cam.fy, cam.cx, cam.cy, self._x, self._y, self._r):
             return BoundParts(trivial / self._P, trivial, 0.0, 0)
-        sos, lo_sum, s = self._sum_of_squares(self._r)
+        sos, lo_sum, s = self._sum_of_squares(0)
         if self.mass:
             sos = min(sos, n * n * self._e_max * (1.0 + 1e-12))  # (A1''), all pairs
         mean_lo = lo_sum / self._P
         return BoundParts(sos / self._P - mean_lo * mean_lo, sos, mean_lo, s)
 
-    def _sum_of_squares(self, radii: np.ndarray) -> tuple[float, float, int]:
-        """``(S bound, lower bound of sum_j H_j, block)`` of the events with a disc (those
-        of radius >= 0 in the filled disc arrays; (A1) or (A1'))."""
+    def _sum_of_squares(self, n_bad: int) -> tuple[float, float, int]:
+        """``(S bound, lower bound of sum_j H_j, block)`` of the events with a disc in the
+        filled disc arrays (all but the ``n_bad`` of radius -1; (A1) or (A1'))."""
         cam = self.problem.camera
         norm, tail, c2 = self._kernel
+        radii = self._r
         if self.block == "auto":
-            good = radii[radii >= 0.0]
+            good = radii[radii >= 0.0] if n_bad else radii
             r_median = float(np.median(good)) if good.size else 0.0
             s = _auto_block(r_median, self.auto_radius)
         else:
@@ -452,7 +453,7 @@ class ContinuousBounder:
         cap = min(trivial, n * n * e_max * (1.0 + 1e-12))
         if n_bad == n:
             return BoundParts(cap / self._P, cap, 0.0, 0)
-        s_g, m_lo, s = self._sum_of_squares(self._r)
+        s_g, m_lo, s = self._sum_of_squares(n_bad)
         blocks = ((cam.width + s - 1) // s) * ((cam.height + s - 1) // s)
         h_max = float(self._hbar[:blocks].max())
         cross = n_bad * min(l_max * h_max, math.sqrt(max(s_g, 0.0) * e_max))

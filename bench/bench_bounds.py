@@ -6,8 +6,10 @@ synthetic window; r_max 15 rad/s, ``--tol 0 --rel-tol 0.01`` (the certification 
 the same time limit for each bound: ``plain`` (the paper's per-event bound, eqs. 23,
 39-40), ``mass`` (the mass-coupled per-event bound of ``core/bounds_continuous.py``) and
 ``mass+taylor`` (also the second-order bound of ``core/bounds_taylor.py`` on small boxes,
-the default). For each: boxes expanded, bound evaluations, seconds,
-the root bound, the final upper bound and relative gap, and whether it certified.
+the default), and ``mass+taylor+pairs`` (also the pair-coupled sum of squares of
+``core/bounds_pairs.py`` on boxes of typical displacement <= 1.5 sigma). For each: boxes
+expanded, bound evaluations, seconds, the root bound, the final upper bound and relative gap,
+and whether it certified.
 
 Run:  .venv/bin/python bench/bench_bounds.py [--time-limit 20] [--windows all] [--t-ref start]
 Writes ``bench/results/bounds.md`` and ``bench/results/bounds.json``.
@@ -40,7 +42,8 @@ REAL = ("stppp_dynamic_rotation", "stppp_shapes_rotation", "eventemin_poster_6do
 #: bound variants: label -> BnBConfig fields
 VARIANTS = {"plain": dict(mass_bound=False, taylor_radius=0.0),
             "mass": dict(mass_bound=True, taylor_radius=0.0),
-            "mass+taylor": dict(mass_bound=True)}
+            "mass+taylor": dict(mass_bound=True),
+            "mass+taylor+pairs": dict(mass_bound=True, pair_radius=1.5)}
 
 
 def windows(names: set[str] | None, t_ref: str):
@@ -87,17 +90,18 @@ def main() -> int:
                        heuristic_s=round(r.extra["heuristic_seconds"], 2),
                        root_upper=float(r.extra["root_upper_bound"]), contrast=float(r.contrast),
                        upper_bound=float(r.upper_bound), rel_gap=float(r.extra["rel_gap"]),
-                       queue=int(r.extra["queue_size"]), omega=[round(float(v), 4) for v in r.omega])
+                       queue=int(r.extra["queue_size"]), pair_bounds=int(r.extra["pair_bounds"]),
+                       omega=[round(float(v), 4) for v in r.omega])
             rows.append(row)
             print(json.dumps(row), flush=True)
     head = ("| window | N | bound | status | s | boxes expanded | bound evals | root UB / C | "
-            "final UB | C (H_c) | rel gap |\n|---|---|---|---|---|---|---|---|---|---|---|")
+            "final UB | C (H_c) | rel gap | pair bounds |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         lines.append(f"| {r['window']} | {r['n']} | {r['bound']} | {r['status']} | {r['seconds']} "
                      f"| {r['boxes']} | {r['bound_evaluations']} "
                      f"| {r['root_upper'] / r['contrast']:.4g} | {r['upper_bound']:.5g} "
-                     f"| {r['contrast']:.5g} | {100 * r['rel_gap']:.4g} % |")
+                     f"| {r['contrast']:.5g} | {100 * r['rel_gap']:.4g} % | {r['pair_bounds']} |")
     meta = (f"Machine: {platform.processor() or platform.machine()}, 1 core (numba serial), python "
             f"{platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; CMBnB1 (C1 cut Gaussian, "
             f"sigma 1 px), r_max {args.rmax} rad/s, tol 0, rel_tol {args.rel_tol}, time limit "

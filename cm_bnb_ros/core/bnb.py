@@ -34,6 +34,7 @@ import numpy as np
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
 from cm_bnb_ros.core.bounds_discrete import DiscreteBounder
 from cm_bnb_ros.core.bounds_incremental import IncrementalDiscreteBounder
+from cm_bnb_ros.core.bounds_pairs import PAIR_TILES, PairBounder
 from cm_bnb_ros.core.bounds_taylor import TaylorBounder
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
@@ -67,6 +68,12 @@ class BnBConfig:
             most ``taylor_radius * sigma`` pixels (it is tight on small boxes, loose and
             costly on large ones), and alone on boxes a quarter that size; 0 turns it off
             (>= 0, finite).
+        pair_radius: CMBnB1 also bounds a box by the pair-coupled sum of squares of
+            :mod:`cm_bnb_ros.core.bounds_pairs` (combined with the mass-coupled one), on boxes
+            whose typical displacement (as for ``taylor_radius``) is at most ``pair_radius *
+            sigma`` pixels, and only when the other bounds do not already prune the box (it
+            costs ~20-60 per-event bounds); 0 (the default) turns it off (>= 0, finite).
+        pair_tile: its tile side, pixels (4, 8, 16, 32 or 64).
         max_iterations, time_limit: stopping limits (boxes expanded; seconds).
         heuristic_share: the primal heuristics below (local ascents, multistart) stop once
             ``heuristic_share * time_limit`` seconds of the solve have passed (in (0, 1];
@@ -99,6 +106,8 @@ class BnBConfig:
     truncate: float = DEFAULT_TRUNCATE
     mass_bound: bool = True
     taylor_radius: float = 2.0
+    pair_radius: float = 0.0
+    pair_tile: int = 16
     max_iterations: int = 1_000_000
     time_limit: float = math.inf
     heuristic_share: float = 0.25
@@ -122,6 +131,11 @@ class BnBConfig:
         if not (self.taylor_radius >= 0 and math.isfinite(self.taylor_radius)):
             raise InputError(f"taylor_radius must be >= 0 and finite (pixels per sigma); got "
                              f"{self.taylor_radius!r}")
+        if not (self.pair_radius >= 0 and math.isfinite(self.pair_radius)):
+            raise InputError(f"pair_radius must be >= 0 and finite (pixels per sigma); got "
+                             f"{self.pair_radius!r}")
+        if isinstance(self.pair_tile, bool) or self.pair_tile not in PAIR_TILES:
+            raise InputError(f"pair_tile must be one of {PAIR_TILES} pixels; got {self.pair_tile!r}")
         if self.objective not in ("discrete", "continuous"):
             raise InputError(f"objective must be 'discrete' or 'continuous'; got {self.objective!r}")
         if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
@@ -142,26 +156,35 @@ _OFFSETS = np.array([[(k >> 0) & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8
 
 class _ContinuousEngine:
     """CMBnB1: per-box bounds on the continuous image: the mass-coupled (or the paper's plain)
-    per-event bound, and on small boxes also the second-order bound; the smaller is kept."""
+    per-event bound, on small boxes also the second-order bound, and (``pair_radius``) the
+    pair-coupled sum of squares where the others do not prune; the smallest is kept."""
 
     taylor: TaylorBounder | None = None  # the second-order bound (continuous objective only)
     _taylor_half = 0.0  # boxes up to this half-width (rad/s) also get it
+    pairs: PairBounder | None = None  # the pair-coupled sum of squares
+    _pair_half = 0.0  # boxes up to this half-width (rad/s) also get it
 
     def __init__(self, problem: Problem, config: BnBConfig) -> None:
         self.problem = problem
         self.config = config
         self.bounder = ContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate,
                                          mass=config.mass_bound)
-        if config.taylor_radius > 0 and problem.n_events:
-            cam = problem.camera
-            typical = max(cam.fx, cam.fy) * float(np.median(np.abs(problem.t))) * math.sqrt(3.0)
-            if typical > 0:
-                self.taylor = TaylorBounder(problem, sigma=config.sigma, truncate=config.truncate)
-                self._taylor_half = config.taylor_radius * config.sigma / typical
+        self._n_pixels = float(problem.camera.n_pixels)
+        cam = problem.camera
+        typical = (max(cam.fx, cam.fy) * float(np.median(np.abs(problem.t))) * math.sqrt(3.0)
+                   if problem.n_events else 0.0)  # pixels per rad/s of half-width
+        if config.taylor_radius > 0 and typical > 0:
+            self.taylor = TaylorBounder(problem, sigma=config.sigma, truncate=config.truncate)
+            self._taylor_half = config.taylor_radius * config.sigma / typical
+        if config.pair_radius > 0 and typical > 0:
+            self.pairs = PairBounder(problem, sigma=config.sigma, truncate=config.truncate,
+                                     tile=config.pair_tile)
+            self._pair_half = config.pair_radius * config.sigma / typical
 
     @property
     def evaluations(self) -> int:
-        return self.bounder.evaluations + (self.taylor.evaluations if self.taylor else 0)
+        return (self.bounder.evaluations + (self.taylor.evaluations if self.taylor else 0)
+                + (self.pairs.evaluations if self.pairs else 0))
 
     def root(self):
         return None
@@ -169,13 +192,21 @@ class _ContinuousEngine:
     def expand(self, parent, centre: np.ndarray, half: float):
         return None
 
-    def child_upper(self, node, centre: np.ndarray, half: float) -> float:
+    def child_upper(self, node, centre: np.ndarray, half: float, target: float = -math.inf) -> float:
+        """The box's bound; ``target``: the value at or below which the search prunes it
+        (the costly pair-coupled bound is skipped once the others reach it)."""
+        ub = math.inf
         if self.taylor is not None and half <= self._taylor_half:
             ub = self.taylor.upper(centre, half)
-            if half > 0.25 * self._taylor_half or not math.isfinite(ub):
-                ub = min(ub, self.bounder.upper(centre, half))
-            return ub  # on the smallest boxes the second-order bound alone (it is far tighter)
-        return self.bounder.upper(centre, half)
+            if half <= 0.25 * self._taylor_half and math.isfinite(ub):
+                return ub  # on the smallest boxes the second-order bound alone (far tighter)
+        parts = self.bounder.parts(centre, half)
+        ub = min(ub, parts.upper)
+        if self.pairs is not None and half <= self._pair_half and ub > target:
+            sos = self.pairs.sos(centre, half)
+            if sos < parts.sos:  # both bound S over the box; mean_lo bounds the mean
+                ub = min(ub, sos / self._n_pixels - parts.mean_lo ** 2)
+        return ub
 
     def value(self, node, w: np.ndarray, in_box: bool) -> float:
         return continuous_contrast(self.problem, w, self.config.sigma, self.config.truncate)
@@ -198,7 +229,7 @@ class _DiscreteEngine:
     def expand(self, parent, centre: np.ndarray, half: float):
         return self.bounder.expand(parent, centre, half)
 
-    def child_upper(self, node, centre: np.ndarray, half: float) -> float:
+    def child_upper(self, node, centre: np.ndarray, half: float, target: float = -math.inf) -> float:
         return self.bounder.child_upper(node, centre, half)
 
     def value(self, node, w: np.ndarray, in_box: bool) -> float:
@@ -276,7 +307,7 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
     # heap items: (-upper, tie-breaker, half, centre, parent node)
     heap: list = []
     counter = 0
-    root_ub = engine.child_upper(root_node, np.zeros(3), r_max)
+    root_ub = engine.child_upper(root_node, np.zeros(3), r_max, best + tol_now())
     heapq.heappush(heap, (-root_ub, counter, r_max, np.zeros(3), None))
     pruned_ub = -math.inf  # largest upper bound of any box discarded by the bound test
     iterations = 0
@@ -315,7 +346,7 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
                 cub = ub
                 unbounded += 1
             else:
-                cub = min(engine.child_upper(node, c, h2), ub)  # never above the parent's
+                cub = min(engine.child_upper(node, c, h2, best + tol_now()), ub)  # never above the parent's
             if cub - best <= tol_now():
                 pruned_ub = max(pruned_ub, cub)
                 continue
@@ -325,6 +356,7 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
             callback(iterations, best, -heap[0][0] if heap else best)
     top = -heap[0][0] if heap else -math.inf
     upper = max(top, pruned_ub, best)
+    pairs = getattr(engine, "pairs", None)
     return SolveResult(
         omega=np.asarray(best_w, np.float64).copy(), contrast=float(best), upper_bound=float(upper),
         gap=float(upper - best), status=status, iterations=iterations,
@@ -334,5 +366,6 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
         objective=config.objective,
         extra={"objective_evaluations": n_obj, "queue_size": len(heap),
                "root_upper_bound": float(root_ub), "heuristic_seconds": heuristic_s,
-               "rel_gap": _rel_gap(best, upper), "unbounded_children": unbounded},
+               "rel_gap": _rel_gap(best, upper), "unbounded_children": unbounded,
+               "pair_bounds": pairs.evaluations if pairs is not None else 0},
     )

@@ -86,7 +86,8 @@ import numpy as np
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.geometry import (_SQRT3, BoundParts, _auto_block, _check_block, _check_box,
                                       _discs_kernel, _discs_partial_kernel)
-from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, _cut_gaussian, cut_gaussian, cut_gaussian_constants
+from cm_bnb_ros.core.images import (DEFAULT_TRUNCATE, _cut_gaussian, check_kernel, cut_gaussian,
+                                    cut_gaussian_constants)
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
 
@@ -307,10 +308,7 @@ def self_energy_max(sigma: float, truncate: float = DEFAULT_TRUNCATE, samples: i
 
 
 def _check_lattice_args(sigma, truncate, samples) -> tuple[float, float, int]:
-    sigma, truncate = float(sigma), float(truncate)
-    if not (sigma > 0 and math.isfinite(sigma) and truncate > 0 and math.isfinite(truncate)):
-        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
-                         f"truncate={truncate})")
+    sigma, truncate = check_kernel(sigma, truncate)
     if isinstance(samples, bool) or int(samples) != samples or samples < 2:
         raise InputError(f"samples must be an integer >= 2; got {samples!r}")
     return sigma, truncate, int(samples)
@@ -369,9 +367,7 @@ class ContinuousBounder:
 
     def __init__(self, problem: Problem, sigma: float = 1.0, truncate: float = DEFAULT_TRUNCATE,
                  block: str | int = "auto", auto_radius: float = 1.5, mass: bool = True) -> None:
-        if not (sigma > 0 and math.isfinite(sigma)) or not (truncate > 0 and math.isfinite(truncate)):
-            raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
-                             f"truncate={truncate})")
+        check_kernel(sigma, truncate)
         _check_block(block)
         if not isinstance(mass, (bool, np.bool_)):
             raise InputError(f"mass must be True or False; got {mass!r}")

@@ -72,9 +72,8 @@ import numpy as np
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core._smooth_kernels import _chain, _rotate
 from cm_bnb_ros.core.geometry import _check_box
-from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, cut_gaussian_constants
+from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, check_kernel, cut_gaussian_constants
 from cm_bnb_ros.core.problem import Problem
-from cm_bnb_ros.errors import InputError
 
 __all__ = ["TaylorBounder", "derivative_envelopes"]
 
@@ -106,10 +105,7 @@ def derivative_envelopes(sigma: float, truncate: float = DEFAULT_TRUNCATE
         ``(phi1, phi2, step)``: float64 (4097,) tables (the last entry, at ``d = R``, holds
         the inside limit) and the step, pixels.
     """
-    sigma, truncate = float(sigma), float(truncate)
-    if not (sigma > 0 and math.isfinite(sigma) and truncate > 0 and math.isfinite(truncate)):
-        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
-                         f"truncate={truncate})")
+    sigma, truncate = check_kernel(sigma, truncate)
     return _envelopes(sigma, truncate)
 
 
@@ -136,6 +132,35 @@ def _envelopes(sigma: float, truncate: float) -> tuple[np.ndarray, np.ndarray, f
 
 
 @kernel
+def _event_expansion(bearings, i, ti, wx, wy, wz, sq3h, fx, fy, cx, cy):
+    """Event ``i``'s warp at the box centre and its derivative bounds (module docstring):
+    ``(ok, x, y, dx/dw (3), dy/dw (3), a_i, b_i)`` (pixels; pixels per rad/s; pixels per
+    (rad/s)^2), with ``sq3h = sqrt(3) h``; ``ok`` is False when the cone reaches pi/2."""
+    phx, phy, phz = wx * ti, wy * ti, wz * ti
+    vx, vy, vz, cc2, cc3 = _rotate(bearings[i, 0], bearings[i, 1], bearings[i, 2], phx, phy, phz)
+    nrm = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if vz <= 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    theta = math.atan2(math.sqrt(vx * vx + vy * vy), vz) + sq3h * abs(ti)
+    if theta >= 0.5 * math.pi - 1e-6:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    fmax = max(fx, fy)
+    rmax = math.tan(theta) * (1.0 + 1e-12) + 1e-12
+    one = 1.0 + rmax * rmax
+    ai = abs(ti) * fmax * one
+    bi = ti * ti * fmax * one * (1.0 + _SQRT2 * (rmax + math.sqrt(one)))
+    vx /= nrm
+    vy /= nrm
+    vz /= nrm
+    iz = 1.0 / vz
+    x = fx * vx * iz + cx
+    y = fy * vy * iz + cy
+    j0x, j0y, j0z = _chain(ti, phx, phy, phz, cc2, cc3, fx * iz, 0.0, -fx * vx * iz * iz, vx, vy, vz)
+    j1x, j1y, j1z = _chain(ti, phx, phy, phz, cc2, cc3, 0.0, fy * iz, -fy * vy * iz * iz, vx, vy, vz)
+    return True, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi
+
+
+@kernel
 def _taylor_fields(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, sigma, radius, norm, tail, c2,
                    phi1, phi2, step, width, height, a_img, g_img, r_img, touched, mark):
     """Per pixel ``A_j`` (a_img (P,)), ``G_j`` (g_img (P, 3)) and ``sum_i K_ij`` (r_img (P,))
@@ -153,33 +178,15 @@ def _taylor_fields(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, sigma, radius,
         mark[j] = False
     m = 0
     touched[n_pix] = 0
-    fmax = max(fx, fy)
     sq3h = _SQRT3 * half
     inv_s2 = 1.0 / (sigma * sigma)
     last = phi1.shape[0] - 1
     for i in range(t.shape[0]):
-        ti = t[i]
-        phx, phy, phz = wx * ti, wy * ti, wz * ti
-        vx, vy, vz, cc2, cc3 = _rotate(bearings[i, 0], bearings[i, 1], bearings[i, 2], phx, phy, phz)
-        nrm = math.sqrt(vx * vx + vy * vy + vz * vz)
-        if vz <= 0.0:
+        ok, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi = _event_expansion(
+            bearings, i, t[i], wx, wy, wz, sq3h, fx, fy, cx, cy)
+        if not ok:
             return False
-        theta = math.atan2(math.sqrt(vx * vx + vy * vy), vz) + sq3h * abs(ti)
-        if theta >= 0.5 * math.pi - 1e-6:
-            return False
-        rmax = math.tan(theta) * (1.0 + 1e-12) + 1e-12
-        one = 1.0 + rmax * rmax
-        ai = abs(ti) * fmax * one
-        bi = ti * ti * fmax * one * (1.0 + _SQRT2 * (rmax + math.sqrt(one)))
         ri = ai * sq3h * (1.0 + 1e-12) + 1e-12
-        vx /= nrm
-        vy /= nrm
-        vz /= nrm
-        iz = 1.0 / vz
-        x = fx * vx * iz + cx
-        y = fy * vy * iz + cy
-        j0x, j0y, j0z = _chain(ti, phx, phy, phz, cc2, cc3, fx * iz, 0.0, -fx * vx * iz * iz, vx, vy, vz)
-        j1x, j1y, j1z = _chain(ti, phx, phy, phz, cc2, cc3, 0.0, fy * iz, -fy * vy * iz * iz, vx, vy, vz)
         reach = radius + ri
         x0 = max(0, int(math.ceil(x - reach)))
         x1 = min(width - 1, int(math.floor(x + reach)))

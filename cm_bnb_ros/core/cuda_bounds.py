@@ -51,7 +51,7 @@ from cm_bnb_ros.core._cuda_kernels import (_EV_CHUNK, _MAX_BRACKETS, _block_thre
 from cm_bnb_ros.core.bnb import BnBConfig, _rel_gap
 from cm_bnb_ros.core.camera import CameraModel
 from cm_bnb_ros.core.geometry import _SQRT3, _check_block
-from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast
+from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, check_kernel, continuous_contrast
 from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
@@ -129,12 +129,6 @@ def kernel_profile(sigma: float = 1.0, truncate: float = DEFAULT_TRUNCATE) -> st
 
 
 # ------------------------------------------------------------------------ host side
-def _check_sigma_truncate(sigma: float, truncate: float) -> None:
-    if not (sigma > 0 and math.isfinite(sigma)) or not (truncate > 0 and math.isfinite(truncate)):
-        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
-                         f"truncate={truncate})")
-
-
 @functools.lru_cache(maxsize=2)
 def _workspace(threads: int, rows: int, npix: int, brackets: int) -> SimpleNamespace:
     """Device buffers for ``rows`` boxes of ``npix`` pixels (see :mod:`._cuda_kernels`), kept
@@ -175,7 +169,7 @@ class CudaContinuousBounder:
                  config: CudaConfig = CudaConfig()) -> None:
         from cm_bnb_ros.core.device import resolve_device
 
-        _check_sigma_truncate(sigma, truncate)
+        check_kernel(sigma, truncate)
         _check_block(block)
         resolve_device("cuda")
         self.problem = problem
@@ -339,8 +333,9 @@ def solve_bnb_cuda(problem: Problem, config: BnBConfig, init=None, *,
     checked between steps. Candidates are screened by their device values; an incumbent is
     only ever a point valued on the CPU (:func:`~cm_bnb_ros.core.images.continuous_contrast`),
     so the contrast returned and the certificate are the CPU's. The device bound is the
-    plain per-event one: ``config.mass_bound`` and ``config.taylor_radius`` (the CPU's
-    coupled bounds) are not used here, so the CPU search is the tighter one.
+    plain per-event one: ``config.mass_bound``, ``config.taylor_radius`` and
+    ``config.pair_radius`` (the CPU's coupled bounds) are not used here, so the CPU search
+    is the tighter one.
 
     Args:
         problem: the window.

@@ -32,7 +32,7 @@ from cm_bnb_ros.errors import InputError
 __all__ = [
     "discrete_image", "continuous_image", "image_contrast",
     "discrete_contrast", "continuous_contrast", "binned_sums_of_squares", "DEFAULT_TRUNCATE",
-    "cut_gaussian", "cut_gaussian_constants",
+    "cut_gaussian", "cut_gaussian_constants", "check_kernel",
 ]
 
 DEFAULT_TRUNCATE = 3.0
@@ -45,6 +45,19 @@ def cut_gaussian_constants(sigma: float, truncate: float) -> tuple[float, float,
     tail = math.exp(-0.5 * c2)
     z = math.pi * float(sigma) ** 2 * (2.0 - tail * (2.0 + c2 + 0.25 * c2 * c2))
     return 1.0 / z, tail, c2
+
+
+def check_kernel(sigma, truncate) -> tuple[float, float]:
+    """``(sigma, truncate)`` as floats (pixels; sigmas) of the cut Gaussian.
+
+    Raises:
+        InputError: either is not positive and finite.
+    """
+    sigma, truncate = float(sigma), float(truncate)
+    if not (sigma > 0 and math.isfinite(sigma) and truncate > 0 and math.isfinite(truncate)):
+        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
+                         f"truncate={truncate})")
+    return sigma, truncate
 
 
 @kernel
@@ -207,9 +220,7 @@ def continuous_image(problem: Problem, omega, sigma: float = 1.0,
     Raises:
         InputError: non-finite ``omega``, or a bad sigma or truncate.
     """
-    if not (sigma > 0 and math.isfinite(sigma)) or not (truncate > 0 and math.isfinite(truncate)):
-        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
-                         f"truncate={truncate})")
+    check_kernel(sigma, truncate)
     cam = problem.camera
     img = np.zeros((cam.height, cam.width), np.float64)
     norm, tail, c2 = cut_gaussian_constants(sigma, truncate)

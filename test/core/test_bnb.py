@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -199,10 +201,10 @@ def _fake_clock(monkeypatch, engine_cls):
     now, starts = [0.0], []
     orig = engine_cls.child_upper
 
-    def child_upper(self, node, centre, half):
+    def child_upper(self, node, centre, half, target=-math.inf):
         starts.append(now[0])
         now[0] += 1.0
-        return orig(self, node, centre, half)
+        return orig(self, node, centre, half, target)
 
     monkeypatch.setattr(engine_cls, "child_upper", child_upper)
     monkeypatch.setattr(bnb, "_clock", lambda: now[0])

@@ -1,0 +1,215 @@
+"""Tests of cm_bnb_ros.core.bounds_pairs, the pair-coupled bound of the continuous image's
+sum of squares: the bound holds over the box (hypothesis, dense samples); each claim of its
+proof on its own (the overlap envelope against brute-force lattice sums; the relative
+displacement remainder at sampled omegas); the kernel against a plain numpy reference
+(one flow cell per tile); a finer flow search never raises it; it is far tighter than the
+per-event bounds on mid-size boxes; the argument checks; and in the branch-and-bound the
+certificate stays valid with it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from bound_cases import SETTINGS, centres, make_problem, sample_box, windows
+from hypothesis import given
+from hypothesis import strategies as st
+from test_bounds_taylor import _derivative_bounds
+
+from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb
+from cm_bnb_ros.core.bounds_continuous import ContinuousBounder, self_energy_max
+from cm_bnb_ros.core.bounds_pairs import PairBounder, pair_overlap_envelope
+from cm_bnb_ros.core.images import continuous_contrast, continuous_image, cut_gaussian
+from cm_bnb_ros.core.warp import warp_points
+from cm_bnb_ros.errors import InputError
+
+
+def _sos(p, w) -> float:
+    return float(np.sum(continuous_image(p, w) ** 2))
+
+
+@SETTINGS
+@given(p=windows, c=centres, h=st.floats(1e-4, 1.5), seed=st.integers(0, 1000),
+       tile=st.sampled_from([4, 8, 16]))
+def test_pair_bound_holds_over_the_box(p, c, h, seed, tile):
+    ub = PairBounder(p, tile=tile).sos(c, h)
+    rng = np.random.default_rng(seed)
+    pts = sample_box(rng, c, h, 25)
+    faces = c + h * np.clip(rng.uniform(-1.5, 1.5, (12, 3)), -1, 1)
+    best = max(_sos(p, w) for w in np.vstack([pts, faces]))
+    assert ub >= best * (1 - 1e-12) - 1e-12
+
+
+def _phi(a, b, sigma=1.0) -> float:
+    """Brute-force lattice overlap sum_z g(|z - a|) g(|z - b|)."""
+    z = np.arange(-12, 13)
+    zx, zy = np.meshgrid(z, z, indexing="ij")
+    ga = cut_gaussian(np.hypot(zx - a[0], zy - a[1]), sigma)
+    gb = cut_gaussian(np.hypot(zx - b[0], zy - b[1]), sigma)
+    return float(np.sum(ga * gb))
+
+
+@pytest.mark.parametrize("sigma", [1.0, 0.7])
+def test_overlap_envelope_bounds_the_lattice_overlap_and_does_not_increase(sigma):
+    table, step = pair_overlap_envelope(sigma)
+    assert np.all(np.diff(table) <= 0) and table[-1] == 0.0
+    rng = np.random.default_rng(1)
+    worst_gap = math.inf
+    for _ in range(3000):
+        a = rng.uniform(-2, 2, 2)
+        d = rng.uniform(0, 6.2 * sigma) if rng.random() < 0.9 else rng.uniform(0, 0.2)
+        th = rng.uniform(0, 2 * math.pi)
+        b = a + d * np.array([math.cos(th), math.sin(th)])
+        k = min(int(d / step), table.size - 1)
+        phi = _phi(a, b, sigma)
+        assert table[k] >= phi, (a, b, d)
+        if d < 0.3 * sigma:
+            worst_gap = min(worst_gap, table[k] - phi)
+    # tight to a few per cent near the origin (a looser table would still be valid)
+    assert worst_gap <= 0.06 * table[0]
+    # no overlap from 2R = 6 sigma (plus the squares' diagonals)
+    assert table[int((6.0 * sigma + 2 * math.sqrt(2) / 32) / step) + 1] == 0.0
+    with pytest.raises(InputError, match="sigma and truncate"):
+        pair_overlap_envelope(-1.0)
+
+
+def _motion(p, c):
+    """Warped positions (N, 2) and central-difference Jacobians (N, 2, 3) at ``c``."""
+    cam = p.camera
+    u = warp_points(p.bearings, p.t, c, cam.fx, cam.fy, cam.cx, cam.cy)
+    jac = np.empty((p.n_events, 2, 3))
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = 1e-6
+        jac[:, :, j] = (warp_points(p.bearings, p.t, c + e, cam.fx, cam.fy, cam.cx, cam.cy)
+                        - warp_points(p.bearings, p.t, c - e, cam.fx, cam.fy, cam.cx, cam.cy)) / 2e-6
+    return u, jac
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_relative_displacement_remainder_holds_at_sampled_omegas(seed):
+    """The proof's P2/P3 claim, pair by pair: |D(w)| >= |D + dt J d| - e (any J)."""
+    rng = np.random.default_rng(seed)
+    p = make_problem(seed, 60, rng.uniform(-5, 5, 3))
+    c, h = rng.uniform(-5, 5, 3), [0.05, 0.3, 1.0, 2.0][seed]
+    u, jac = _motion(p, c)
+    b = _derivative_bounds(p, c, h)[1]
+    J = rng.normal(size=(2, 3)) * 20
+    i, k = np.triu_indices(p.n_events, 1)
+    dt = p.t[i] - p.t[k]
+    E = jac[i] - jac[k] - dt[:, None, None] * J
+    e = h * np.linalg.norm(E, axis=1).sum(1) + 1.5 * h * h * (b[i] + b[k])
+    for w in sample_box(rng, c, h, 15):
+        uw, _ = _motion(p, w)
+        d = w - c
+        lhs = np.linalg.norm(uw[i] - uw[k], axis=1)
+        rhs = np.linalg.norm(u[i] - u[k] + dt[:, None] * (J @ d), axis=1) - e
+        assert np.all(lhs >= rhs - 1e-6)
+
+
+def _reference_one_cell(p, c, h, tile):
+    """Plain numpy reference of the bound with one flow cell per tile (levels = 0)."""
+    cam = p.camera
+    table, step = pair_overlap_envelope(1.0)
+    u, jac = _motion(p, c)
+    b = _derivative_bounds(p, c, h)[1]
+    brem = 1.5 * h * h * b
+    reach = h * np.linalg.norm(jac, axis=1).sum(1) + brem
+    R = 3.0
+    inside = ((u[:, 0] + reach + R > 0) & (u[:, 0] - reach - R < cam.width - 1)
+              & (u[:, 1] + reach + R > 0) & (u[:, 1] - reach - R < cam.height - 1))
+    margin, cell = 8, 4
+    ncx = (cam.width + 2 * margin + cell - 1) // cell
+    ncy = (cam.height + 2 * margin + cell - 1) // cell
+    gx = np.clip(np.floor((u[:, 0] + margin) / cell).astype(int), 0, ncx - 1)
+    gy = np.clip(np.floor((u[:, 1] + margin) / cell).astype(int), 0, ncy - 1)
+    key = np.where(inside, gy * ncx + gx, -1)
+    idx = np.flatnonzero(inside)
+    order = idx[np.argsort(key[idx], kind="stable")]
+    rank = np.full(p.n_events, -1)
+    rank[order] = np.arange(order.size)
+    tc = tile // cell
+    tid = (gy // tc) * ((ncx + tc - 1) // tc) + gx // tc
+    total = 0.0
+    for t_k in np.unique(tid[idx]):
+        mem = idx[tid[idx] == t_k]
+        w2 = np.sum(p.t[mem] ** 2)
+        J = np.einsum("i,ijk->jk", p.t[mem], jac[mem]) / w2 if w2 > 0 else np.zeros((2, 3))
+        vx, vy = h * np.abs(J[0]).sum(), h * np.abs(J[1]).sum()
+        s = 0.0
+        for i in mem:
+            for k in idx:
+                if rank[k] <= rank[i]:
+                    continue
+                D = u[i] - u[k]
+                if np.hypot(*D) - reach[i] - reach[k] >= 2 * R:
+                    continue
+                dt = p.t[i] - p.t[k]
+                E = jac[i] - jac[k] - dt * J
+                e = h * np.linalg.norm(E, axis=0).sum() + brem[i] + brem[k]
+                dm = max(np.hypot(*D) - abs(dt) * math.hypot(vx, vy) - e, 0.0)
+                j = int(dm / step)
+                s += table[j] if j < table.size - 1 else 0.0
+        total += s
+    return inside.sum() * self_energy_max(1.0) + 2 * total
+
+
+@pytest.mark.parametrize("seed,tile", [(0, 4), (1, 8), (2, 16), (3, 8)])
+def test_kernel_matches_the_numpy_reference_with_one_cell(seed, tile):
+    rng = np.random.default_rng(20 + seed)
+    p = make_problem(seed, 70, rng.uniform(-4, 4, 3))
+    c, h = rng.uniform(-4, 4, 3), [0.01, 0.2, 0.6, 1.2][seed]
+    got = PairBounder(p, tile=tile, levels=0).sos(c, h)
+    assert got == pytest.approx(_reference_one_cell(p, c, h, tile), rel=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_finer_flow_search_never_raises_the_bound(seed):
+    rng = np.random.default_rng(30 + seed)
+    p = make_problem(seed, 200, rng.uniform(-4, 4, 3))
+    c, h = rng.uniform(-4, 4, 3), 0.4
+    values = [PairBounder(p, levels=lv, budget=10_000).sos(c, h) for lv in range(5)]
+    assert all(b <= a * (1 + 1e-12) for a, b in zip(values, values[1:]))
+    assert values[-1] < values[0]
+
+
+def test_far_tighter_than_the_per_event_bound_on_mid_size_boxes():
+    p = make_problem(5, 250, (1.0, -2.0, 0.5))
+    c = np.array([1.0, -2.0, 0.5])
+    s_true = _sos(p, c)
+    for h in (0.5, 1.0):
+        pair = PairBounder(p).sos(c, h) - s_true
+        mass = ContinuousBounder(p).parts(c, h).sos - s_true
+        assert 0 <= pair < 0.5 * mass
+
+
+def test_cone_reaching_ninety_degrees_gives_inf_and_bad_settings_are_refused():
+    p = make_problem(1, 50, (0, 0, 0))
+    assert PairBounder(p).sos(np.zeros(3), 500.0) == math.inf
+    with pytest.raises(InputError, match="box centre"):
+        PairBounder(p).sos([0, 0, math.nan], 1.0)
+    with pytest.raises(InputError, match="tile must be one of"):
+        PairBounder(p, tile=12)
+    with pytest.raises(InputError, match="levels must be"):
+        PairBounder(p, levels=-1)
+    with pytest.raises(InputError, match="budget must be"):
+        PairBounder(p, budget=0)
+    with pytest.raises(InputError, match="pair_radius"):
+        BnBConfig(r_max=1.0, pair_radius=math.inf)
+    with pytest.raises(InputError, match="pair_tile"):
+        BnBConfig(r_max=1.0, pair_tile=3)
+
+
+def test_bnb_with_the_pair_bound_keeps_a_valid_certificate():
+    p = make_problem(3, 150, (1.0, -2.0, 0.5), t_ref="middle")
+    r_max = 3.0
+    cfg = dict(r_max=r_max, tol=0.0, rel_tol=0.01, objective="continuous", max_iterations=400)
+    with_pairs = solve_bnb(p, BnBConfig(pair_radius=4.0, **cfg))
+    without = solve_bnb(p, BnBConfig(**cfg))
+    assert with_pairs.extra["pair_bounds"] > 0 and without.extra["pair_bounds"] == 0
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-r_max, r_max, (3000, 3))
+    pts = pts[np.linalg.norm(pts, axis=1) <= r_max]
+    assert max(continuous_contrast(p, w) for w in pts) <= with_pairs.upper_bound
+    assert with_pairs.upper_bound >= with_pairs.contrast

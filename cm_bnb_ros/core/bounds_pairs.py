@@ -40,16 +40,16 @@ tile's pair terms sum to at most ``R_k(v) = sum_pairs T(max(|D + dt v| - e, 0))`
 
 (P4) The flow search. On a cell ``Q`` of ``V_k`` (centre ``v_Q``, half-sides ``q``),
 ``|D + dt v| >= |D + dt v_Q| - |dt| |q|``, so ``R_k <= F_k(Q) = sum_pairs T(max(|D + dt
-v_Q| - |dt| |q| - e, 0))`` there. Each tile splits ``V_k`` level by level into quarters;
-a cell with ``F_k(Q) < R_k(v_s)`` at some cell centre ``v_s`` (a point of ``V_k``) cannot
-hold the maximiser of ``R_k`` over ``V_k`` and is dropped; after the last level (or the
-cell budget) ``U_k = max F_k`` over the cells left is at least ``max_{V_k} R_k`` (each
-point of ``V_k`` is in a cell left or in a dropped one, where ``R_k <= F_k(Q) <
-R_k(v_s)``). ``T`` is looked up at ``floor(x / step)`` (a smaller argument: a larger
-value). A pair with ``|D| - |dt| |(v_x, v_y)| - e`` at or beyond the envelope's zero gets no
-term in any cell (a cell's centre norm plus its radius is at most the rectangle's
-half-diagonal ``|(v_x, v_y)|``) and is left out. The sum is inflated by a relative 1e-12
-against rounding.
+v_Q| - |dt| |q| - e, 0))`` there. Each tile's cells partition ``V_k`` at every step, so
+``U_k = max_Q F_k(Q)`` is at least ``max_{V_k} R_k``. The search is best first: the cell of
+largest ``F_k`` is split into quarters (a child's ``F_k`` is at most its parent's: its
+centre is ``|q| / 2`` from the parent's and its radius ``|q| / 2``) until that bound is within
+0.1 % of the largest ``R_k`` seen at a cell centre (then no split can lower ``U_k`` by more),
+the cell is ``levels`` splits deep, or ``budget`` cells have been bounded. ``T`` is looked
+up at ``floor(x / step)`` (a smaller argument: a larger value). A pair with ``|D| - |dt|
+|(v_x, v_y)| - e`` at or beyond the envelope's zero gets no term in any cell (a cell's
+centre norm plus its radius is at most the rectangle's half-diagonal ``|(v_x, v_y)|``) and
+is left out. The sum is inflated by a relative 1e-12 against rounding.
 
 At a point box (``h = 0``) the bound is ``|I| E_max + 2 sum T(|D|)``: not the contrast
 (``T`` is an envelope over the lattice phase, ``E_max`` over the event's own), so it is
@@ -221,81 +221,86 @@ def _event_motions(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, radius, width,
 
 
 @kernel
-def _tile_search(dx, dy, dt, de, n, vx, vy, table, step, levels, budget, cxs, cys, ubs, nxs, nys):
-    """``(U_k, cells evaluated)`` of one tile (module docstring, P4): its ``n`` pairs
-    ``(dx, dy, dt, de)`` (pixels; s; pixels), the flow rectangle ``[-vx, vx] x [-vy, vy]``
-    (pixels per s), at most ``levels`` splits and about ``budget`` cells. The four float64
-    scratch arrays hold ``4 budget + 4`` cells."""
+def _cell_bound(dx, dy, dt, de, n, vcx, vcy, rad, table, step):
+    """``(F_k(Q), R_k(v_Q))`` (module docstring, P3-P4) of the cell with centre
+    ``(vcx, vcy)`` and radius ``rad`` (pixels per s), without the factor 2."""
     last = table.shape[0] - 1
-    ncell = 1
+    ub = 0.0
+    pv = 0.0
+    for q in range(n):
+        ex = dx[q] + dt[q] * vcx
+        ey = dy[q] + dt[q] * vcy
+        dd = math.sqrt(ex * ex + ey * ey) - de[q]
+        dm = dd - abs(dt[q]) * rad
+        if dm < 0.0:
+            dm = 0.0
+        idx = int(dm / step)
+        if idx < last:
+            ub += table[idx]
+            if dd < 0.0:
+                dd = 0.0
+            idx = int(dd / step)
+            if idx < last:
+                pv += table[idx]
+    return ub, pv
+
+
+@kernel
+def _tile_search(dx, dy, dt, de, n, vx, vy, table, step, levels, budget, cxs, cys, ubs, dep):
+    """``(U_k, cells evaluated)`` of one tile (module docstring, P4), best first: its ``n``
+    pairs ``(dx, dy, dt, de)`` (pixels; s; pixels), the flow rectangle ``[-vx, vx] x [-vy,
+    vy]`` (pixels per s), cells at most ``levels`` splits deep, at most ``budget`` cell
+    bounds. The float64 scratch arrays (cell centres, bounds, depths) hold ``budget + 8``."""
+    ub, best = _cell_bound(dx, dy, dt, de, n, 0.0, 0.0, math.sqrt(vx * vx + vy * vy) * (1.0 + 1e-12),
+                           table, step)
     cxs[0] = 0.0
     cys[0] = 0.0
-    hx = vx
-    hy = vy
-    best = 0.0
-    evals = 0
+    ubs[0] = ub
+    dep[0] = 0.0
+    ncell = 1
+    evals = 1
     cap = cxs.shape[0]
-    top = 0.0
-    for lev in range(levels + 1):
+    while True:
+        top = -1.0
+        c_top = 0
+        for c in range(ncell):
+            if ubs[c] > top:
+                top = ubs[c]
+                c_top = c
+        if (top <= best * (1.0 + 1e-3) or dep[c_top] >= levels or evals + 4 > budget
+                or ncell + 3 > cap):
+            return top, evals
+        x = cxs[c_top]
+        y = cys[c_top]
+        d = dep[c_top] + 1.0
+        hx = vx * 0.5 ** d  # the children's half-sides
+        hy = vy * 0.5 ** d
         rad = math.sqrt(hx * hx + hy * hy) * (1.0 + 1e-12)
-        top = 0.0
-        for c in range(ncell):
-            ub = 0.0
-            pv = 0.0
-            vcx = cxs[c]
-            vcy = cys[c]
-            for q in range(n):
-                ex = dx[q] + dt[q] * vcx
-                ey = dy[q] + dt[q] * vcy
-                dd = math.sqrt(ex * ex + ey * ey) - de[q]
-                dm = dd - abs(dt[q]) * rad
-                if dm < 0.0:
-                    dm = 0.0
-                idx = int(dm / step)
-                if idx < last:
-                    ub += table[idx]
-                    if dd < 0.0:
-                        dd = 0.0
-                    idx = int(dd / step)
-                    if idx < last:
-                        pv += table[idx]
-            ubs[c] = ub
-            if ub > top:
-                top = ub
-            if pv > best:
-                best = pv
-            evals += 1
-        if lev == levels or top <= best * (1.0 + 1e-3):
-            break
-        m = 0
-        for c in range(ncell):
-            if ubs[c] >= best:
-                m += 1
-        if 4 * m > cap or evals + 4 * m > budget:
-            break
-        j = 0
-        for c in range(ncell):
-            if ubs[c] >= best:
-                for sx in (-0.5, 0.5):
-                    for sy in (-0.5, 0.5):
-                        nxs[j] = cxs[c] + sx * hx
-                        nys[j] = cys[c] + sy * hy
-                        j += 1
-        ncell = j
-        for c in range(ncell):
-            cxs[c] = nxs[c]
-            cys[c] = nys[c]
-        hx *= 0.5
-        hy *= 0.5
-    return top, evals
+        slot = c_top  # the first child takes the parent's place, the others are appended
+        for sx in (-1.0, 1.0):
+            for sy in (-1.0, 1.0):
+                ccx = x + sx * hx
+                ccy = y + sy * hy
+                u, pv = _cell_bound(dx, dy, dt, de, n, ccx, ccy, rad, table, step)
+                evals += 1
+                if pv > best:
+                    best = pv
+                cxs[slot] = ccx
+                cys[slot] = ccy
+                ubs[slot] = u
+                dep[slot] = d
+                slot = ncell
+                ncell += 1
+        ncell -= 1  # the parent's place was reused
 
 
 @kernel
 def _pair_sum_kernel(ux, uy, jac, brem, reach, t, inside, width, height, tile, radius, half,
-                     table, step, levels, budget, bx, by, bt, be, cxs, cys, ubs, nxs, nys):
+                     table, step, levels, budget, bx, by, bt, be, cxs, cys, ubs, dep):
     """``(sum_k U_k, |I|, cells evaluated, pairs needed)`` (module docstring, B1 without the
     factor 2 and ``E_max``). ``bx, by, bt, be``: pair scratch; when a tile has more pairs
-    than they hold, returns ``sum = -1`` and the count needed in the last field."""
+    than they hold, returns ``sum = -1`` and the count needed in the last field. ``cxs, cys,
+    ubs, dep``: the flow search's scratch (:func:`_tile_search`)."""
     n = ux.shape[0]
     # spatial hash over the image plus a margin; positions are clamped into it, which
     # never increases a cell distance, so no pair within reach is missed
@@ -397,7 +402,7 @@ def _pair_sum_kernel(ux, uy, jac, brem, reach, t, inside, width, height, tile, r
             if m == 0:
                 continue
             u, ev = _tile_search(bx, by, bt, be, m, vx, vy, table, step, levels, budget,
-                                 cxs, cys, ubs, nxs, nys)
+                                 cxs, cys, ubs, dep)
             total += u
             evals += ev
     return total, n_in, evals, 0
@@ -411,15 +416,15 @@ class PairBounder:
         problem: the window.
         sigma: kernel bandwidth, pixels (> 0); truncate: the cut, in sigmas (> 0).
         tile: tile side, pixels (one of 4, 8, 16, 32, 64).
-        levels: flow-search splits per tile (>= 0).
-        budget: flow cells evaluated per tile, about (>= 1).
+        levels: the deepest a tile's flow cell is split (>= 0).
+        budget: flow cells bounded per tile at most (>= 1).
 
     Raises:
         InputError: a bad setting; a bad box in :meth:`sos`.
     """
 
     def __init__(self, problem: Problem, sigma: float = 1.0, truncate: float = DEFAULT_TRUNCATE,
-                 tile: int = 16, levels: int = 6, budget: int = 64) -> None:
+                 tile: int = 16, levels: int = 8, budget: int = 32) -> None:
         self._table, self._step = pair_overlap_envelope(sigma, truncate)
         if tile not in PAIR_TILES or isinstance(tile, bool):
             raise InputError(f"tile must be one of {PAIR_TILES} pixels; got {tile!r}")
@@ -439,7 +444,7 @@ class PairBounder:
         self._brem, self._reach = np.empty(n), np.empty(n)
         self._inside = np.empty(n, np.bool_)
         self._pairs = tuple(np.empty(1 << 16) for _ in range(4))
-        self._cells = tuple(np.empty(4 * self.budget + 4) for _ in range(5))
+        self._cells = tuple(np.empty(self.budget + 8) for _ in range(4))
         self.evaluations = 0
         self.cells = 0  # flow cells evaluated, all boxes
 

@@ -34,7 +34,7 @@ import numpy as np
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
 from cm_bnb_ros.core.bounds_discrete import DiscreteBounder
 from cm_bnb_ros.core.bounds_incremental import IncrementalDiscreteBounder
-from cm_bnb_ros.core.bounds_pairs import PAIR_TILES, PairBounder
+from cm_bnb_ros.core.bounds_pairs import PairBounder, check_tile
 from cm_bnb_ros.core.bounds_taylor import TaylorBounder
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
@@ -134,8 +134,7 @@ class BnBConfig:
         if not (self.pair_radius >= 0 and math.isfinite(self.pair_radius)):
             raise InputError(f"pair_radius must be >= 0 and finite (pixels per sigma); got "
                              f"{self.pair_radius!r}")
-        if isinstance(self.pair_tile, bool) or self.pair_tile not in PAIR_TILES:
-            raise InputError(f"pair_tile must be one of {PAIR_TILES} pixels; got {self.pair_tile!r}")
+        check_tile(self.pair_tile, "pair_tile")
         if self.objective not in ("discrete", "continuous"):
             raise InputError(f"objective must be 'discrete' or 'continuous'; got {self.objective!r}")
         if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
@@ -214,6 +213,8 @@ class _ContinuousEngine:
 
 class _DiscreteEngine:
     """CMBnB2 with inherited sure/maybe classification (fast path, ``sos="sure_maybe"``)."""
+
+    pairs = None  # the pair-coupled bound is CMBnB1's only
 
     def __init__(self, problem: Problem, config: BnBConfig) -> None:
         self.problem = problem
@@ -356,7 +357,6 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
             callback(iterations, best, -heap[0][0] if heap else best)
     top = -heap[0][0] if heap else -math.inf
     upper = max(top, pruned_ub, best)
-    pairs = getattr(engine, "pairs", None)
     return SolveResult(
         omega=np.asarray(best_w, np.float64).copy(), contrast=float(best), upper_bound=float(upper),
         gap=float(upper - best), status=status, iterations=iterations,
@@ -367,5 +367,5 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
         extra={"objective_evaluations": n_obj, "queue_size": len(heap),
                "root_upper_bound": float(root_ub), "heuristic_seconds": heuristic_s,
                "rel_gap": _rel_gap(best, upper), "unbounded_children": unbounded,
-               "pair_bounds": pairs.evaluations if pairs is not None else 0},
+               "pair_bounds": engine.pairs.evaluations if engine.pairs is not None else 0},
     )

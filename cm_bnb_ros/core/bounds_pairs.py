@@ -70,11 +70,11 @@ from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.bounds_continuous import self_energy_max
 from cm_bnb_ros.core.bounds_taylor import _event_expansion
 from cm_bnb_ros.core.geometry import _SQRT3, _check_box
-from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, check_kernel, cut_gaussian_constants
+from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, _cut_gaussian, check_kernel, cut_gaussian_constants
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
 
-__all__ = ["PAIR_TILES", "PairBounder", "pair_overlap_envelope"]
+__all__ = ["PAIR_TILES", "PairBounder", "check_tile", "pair_overlap_envelope"]
 
 _SQ_PER_PX = 32  # overlap envelope: squares of side 1/32 px for both points
 _STEP = 1.0 / 64.0  # overlap envelope: table step, in sigmas
@@ -83,9 +83,16 @@ _MARGIN = 8  # hash grid margin around the image, pixels
 PAIR_TILES = (4, 8, 16, 32, 64)  #: tile sides, pixels (multiples of the hash cell)
 
 
+def check_tile(tile, name: str = "tile") -> None:
+    """Raise InputError unless ``tile`` is one of :data:`PAIR_TILES` (pixels); ``name`` is
+    the setting's name in the message."""
+    if isinstance(tile, bool) or tile not in PAIR_TILES:
+        raise InputError(f"{name} must be one of {PAIR_TILES} pixels; got {tile!r}")
+
+
 # --------------------------------------------------------------------- overlap envelope
 @kernel
-def _square_gauss_table(sigma, radius, norm, tail, c2, k, q_max):
+def _square_gauss_table(sigma, norm, tail, c2, k, q_max):
     """``tab[q + q_max, r + q_max] = g(dist(((q - 1/2) / k, (r - 1/2) / k), Q0))``, ``Q0`` the
     square of side ``1 / k`` centred at the origin (``g`` is non-increasing in distance, so
     this is its maximum over the square)."""
@@ -97,9 +104,7 @@ def _square_gauss_table(sigma, radius, norm, tail, c2, k, q_max):
         dx = max(abs((a - q_max - 0.5) * eps) - 0.5 * eps, 0.0)
         for b in range(n):
             dy = max(abs((b - q_max - 0.5) * eps) - 0.5 * eps, 0.0)
-            q = (dx * dx + dy * dy) * inv_s2
-            if q < c2:
-                tab[a, b] = norm * (math.exp(-0.5 * q) - tail * (1.0 + 0.5 * c2 - 0.5 * q))
+            tab[a, b] = _cut_gaussian((dx * dx + dy * dy) * inv_s2, norm, tail, c2)
     return tab
 
 
@@ -181,7 +186,7 @@ def _envelope(sigma: float, truncate: float) -> tuple[np.ndarray, float]:
     radius = truncate * sigma
     k = _SQ_PER_PX
     q_max = int(math.ceil((radius + 1.0) * k)) + 2
-    tab = _square_gauss_table(sigma, radius, norm, tail, c2, k, q_max)
+    tab = _square_gauss_table(sigma, norm, tail, c2, k, q_max)
     step = _STEP * sigma
     bins = np.zeros(int(math.ceil((2.0 * radius + 2.0 * math.sqrt(2.0) / k) / step)) + 2)
     _overlap_bins(tab, q_max, k, radius, step, bins)
@@ -426,8 +431,7 @@ class PairBounder:
     def __init__(self, problem: Problem, sigma: float = 1.0, truncate: float = DEFAULT_TRUNCATE,
                  tile: int = 16, levels: int = 8, budget: int = 32) -> None:
         self._table, self._step = pair_overlap_envelope(sigma, truncate)
-        if tile not in PAIR_TILES or isinstance(tile, bool):
-            raise InputError(f"tile must be one of {PAIR_TILES} pixels; got {tile!r}")
+        check_tile(tile)
         for name, v, lo in (("levels", levels, 0), ("budget", budget, 1)):
             if isinstance(v, bool) or int(v) != v or v < lo:
                 raise InputError(f"{name} must be an integer >= {lo}; got {v!r}")

@@ -115,7 +115,7 @@ def main() -> int:
     meta = (f"Machine: {platform.processor() or platform.machine()}, 1 core (numba serial), python "
             f"{platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; CMBnB1 (C1 cut Gaussian, "
             f"sigma 1 px), t_ref {args.t_ref}, all events; pair bound: tile {args.tile} px, best-first flow "
-            f"search of 32 cells per tile, 8 levels deep at most.")
+            f"search of {pairs.budget} cells per tile (the default), {pairs.levels} levels deep at most.")
     table = "\n".join(lines)
     print(meta)
     print(table)

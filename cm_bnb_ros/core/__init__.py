@@ -27,7 +27,9 @@ Modules (the layering runs top to bottom; none imports one listed below it):
   a rigorous per-event remainder; uses the warp Jacobian of ``_smooth_kernels``).
 * :mod:`~cm_bnb_ros.core.bounds_pairs` -- ``PairBounder``: the pair-coupled bound of the
   continuous image's sum of squares (pairs of events, a shared 2-D flow per image tile, a
-  rigorous remainder; ``pair_overlap_envelope``), for mid-size boxes.
+  rigorous remainder), for mid-size boxes; the lattice overlap envelope of two events in
+  :mod:`~cm_bnb_ros.core.pair_envelope`, the warp's second derivatives and third-derivative
+  bound in ``_warp_hessian``.
 * :mod:`~cm_bnb_ros.core.local` -- ``LocalConfig`` and ``solve_local``: the CMGD / CMRW
   local baselines, by the smooth Newton ascent of ``smooth``.
 * :mod:`~cm_bnb_ros.core.multistart` -- the BnB's primal heuristics (local ascents, the

@@ -134,16 +134,17 @@ def _envelopes(sigma: float, truncate: float) -> tuple[np.ndarray, np.ndarray, f
 @kernel
 def _event_expansion(bearings, i, ti, wx, wy, wz, sq3h, fx, fy, cx, cy):
     """Event ``i``'s warp at the box centre and its derivative bounds (module docstring):
-    ``(ok, x, y, dx/dw (3), dy/dw (3), a_i, b_i)`` (pixels; pixels per rad/s; pixels per
-    (rad/s)^2), with ``sq3h = sqrt(3) h``; ``ok`` is False when the cone reaches pi/2."""
+    ``(ok, x, y, dx/dw (3), dy/dw (3), a_i, b_i, 1 + rho_i^2)`` (pixels; pixels per rad/s;
+    pixels per (rad/s)^2; 1), with ``sq3h = sqrt(3) h``; ``ok`` is False when the cone
+    reaches pi/2."""
     phx, phy, phz = wx * ti, wy * ti, wz * ti
     vx, vy, vz, cc2, cc3 = _rotate(bearings[i, 0], bearings[i, 1], bearings[i, 2], phx, phy, phz)
     nrm = math.sqrt(vx * vx + vy * vy + vz * vz)
     if vz <= 0.0:
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0
     theta = math.atan2(math.sqrt(vx * vx + vy * vy), vz) + sq3h * abs(ti)
     if theta >= 0.5 * math.pi - 1e-6:
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0
     fmax = max(fx, fy)
     rmax = math.tan(theta) * (1.0 + 1e-12) + 1e-12
     one = 1.0 + rmax * rmax
@@ -157,7 +158,7 @@ def _event_expansion(bearings, i, ti, wx, wy, wz, sq3h, fx, fy, cx, cy):
     y = fy * vy * iz + cy
     j0x, j0y, j0z = _chain(ti, phx, phy, phz, cc2, cc3, fx * iz, 0.0, -fx * vx * iz * iz, vx, vy, vz)
     j1x, j1y, j1z = _chain(ti, phx, phy, phz, cc2, cc3, 0.0, fy * iz, -fy * vy * iz * iz, vx, vy, vz)
-    return True, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi
+    return True, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi, one
 
 
 @kernel
@@ -182,7 +183,7 @@ def _taylor_fields(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, sigma, radius,
     inv_s2 = 1.0 / (sigma * sigma)
     last = phi1.shape[0] - 1
     for i in range(t.shape[0]):
-        ok, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi = _event_expansion(
+        ok, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi, _ = _event_expansion(
             bearings, i, t[i], wx, wy, wz, sq3h, fx, fy, cx, cy)
         if not ok:
             return False

@@ -1,10 +1,11 @@
 """Tests of cm_bnb_ros.core.bounds_pairs, the pair-coupled bound of the continuous image's
-sum of squares: the bound holds over the box (hypothesis, dense samples); each claim of its
-proof on its own (the overlap envelope against brute-force lattice sums; the relative
-displacement remainder at sampled omegas); the kernel against a plain numpy reference
-(one flow cell per tile); a finer flow search never raises it; it is far tighter than the
-per-event bounds on mid-size boxes; the argument checks; and in the branch-and-bound the
-certificate stays valid with it."""
+sum of squares: the bound holds over the box (hypothesis, dense samples); the proof's
+relative-displacement remainder at sampled omegas (the envelope and the warp's derivatives
+have their own tests: test_pair_envelope, test_warp_hessian); the kernel against a plain
+numpy reference (one flow cell per tile); a finer flow search never raises it; far pairs
+outside the search cost little; it is far tighter than the per-event bounds on mid-size
+boxes; the argument checks; and in the branch-and-bound the certificate stays valid with
+it."""
 
 from __future__ import annotations
 
@@ -16,12 +17,13 @@ from bound_cases import SETTINGS, centres, make_problem, sample_box, windows
 from hypothesis import given
 from hypothesis import strategies as st
 from test_bounds_taylor import _derivative_bounds
+from test_warp_hessian import _hessians, _motion, _third_order
 
 from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder, self_energy_max
-from cm_bnb_ros.core.bounds_pairs import PairBounder, pair_overlap_envelope
-from cm_bnb_ros.core.images import continuous_contrast, continuous_image, cut_gaussian
-from cm_bnb_ros.core.warp import warp_points
+from cm_bnb_ros.core.bounds_pairs import PairBounder
+from cm_bnb_ros.core.images import continuous_contrast, continuous_image
+from cm_bnb_ros.core.pair_envelope import pair_overlap_envelope
 from cm_bnb_ros.errors import InputError
 
 
@@ -41,65 +43,29 @@ def test_pair_bound_holds_over_the_box(p, c, h, seed, tile):
     assert ub >= best * (1 - 1e-12) - 1e-12
 
 
-def _phi(a, b, sigma=1.0) -> float:
-    """Brute-force lattice overlap sum_z g(|z - a|) g(|z - b|)."""
-    z = np.arange(-12, 13)
-    zx, zy = np.meshgrid(z, z, indexing="ij")
-    ga = cut_gaussian(np.hypot(zx - a[0], zy - a[1]), sigma)
-    gb = cut_gaussian(np.hypot(zx - b[0], zy - b[1]), sigma)
-    return float(np.sum(ga * gb))
-
-
-@pytest.mark.parametrize("sigma", [1.0, 0.7])
-def test_overlap_envelope_bounds_the_lattice_overlap_and_does_not_increase(sigma):
-    table, step = pair_overlap_envelope(sigma)
-    assert np.all(np.diff(table) <= 0) and table[-1] == 0.0
-    rng = np.random.default_rng(1)
-    worst_gap = math.inf
-    for _ in range(3000):
-        a = rng.uniform(-2, 2, 2)
-        d = rng.uniform(0, 6.2 * sigma) if rng.random() < 0.9 else rng.uniform(0, 0.2)
-        th = rng.uniform(0, 2 * math.pi)
-        b = a + d * np.array([math.cos(th), math.sin(th)])
-        k = min(int(d / step), table.size - 1)
-        phi = _phi(a, b, sigma)
-        assert table[k] >= phi, (a, b, d)
-        if d < 0.3 * sigma:
-            worst_gap = min(worst_gap, table[k] - phi)
-    # tight to a few per cent near the origin (a looser table would still be valid)
-    assert worst_gap <= 0.06 * table[0]
-    # no overlap from 2R = 6 sigma (plus the squares' diagonals)
-    assert table[int((6.0 * sigma + 2 * math.sqrt(2) / 32) / step) + 1] == 0.0
-    with pytest.raises(InputError, match="sigma and truncate"):
-        pair_overlap_envelope(-1.0)
-
-
-def _motion(p, c):
-    """Warped positions (N, 2) and central-difference Jacobians (N, 2, 3) at ``c``."""
-    cam = p.camera
-    u = warp_points(p.bearings, p.t, c, cam.fx, cam.fy, cam.cx, cam.cy)
-    jac = np.empty((p.n_events, 2, 3))
-    for j in range(3):
-        e = np.zeros(3)
-        e[j] = 1e-6
-        jac[:, :, j] = (warp_points(p.bearings, p.t, c + e, cam.fx, cam.fy, cam.cx, cam.cy)
-                        - warp_points(p.bearings, p.t, c - e, cam.fx, cam.fy, cam.cx, cam.cy)) / 2e-6
-    return u, jac
+def _pair_remainder(p, c, h, i, k, hess, skip_below: float = 0.0) -> np.ndarray:
+    """The proof's pair remainder min(q_ik, 1.5 h^2 (b_i + b_k)) (P2, P2'), pixels; where
+    1.5 h^2 (b_i + b_k) <= ``skip_below`` that alone (as the kernel does below 1e-3 px)."""
+    b = _derivative_bounds(p, c, h)[1]
+    ci = _third_order(p, c, h)
+    dh = np.abs(hess[i] - hess[k]).sum((2, 3))
+    q = 0.5 * h * h * np.hypot(dh[:, 0], dh[:, 1]) + 0.5 * math.sqrt(3) * h ** 3 * (ci[i] + ci[k])
+    old = 1.5 * h * h * (b[i] + b[k])
+    return np.where(old > skip_below, np.minimum(q, old), old)
 
 
 @pytest.mark.parametrize("seed", range(4))
 def test_relative_displacement_remainder_holds_at_sampled_omegas(seed):
-    """The proof's P2/P3 claim, pair by pair: |D(w)| >= |D + dt J d| - e (any J)."""
+    """The proof's P2-P3 claim, pair by pair: |D(w)| >= |D + dt J d| - e (any J)."""
     rng = np.random.default_rng(seed)
     p = make_problem(seed, 60, rng.uniform(-5, 5, 3))
     c, h = rng.uniform(-5, 5, 3), [0.05, 0.3, 1.0, 2.0][seed]
     u, jac = _motion(p, c)
-    b = _derivative_bounds(p, c, h)[1]
     J = rng.normal(size=(2, 3)) * 20
     i, k = np.triu_indices(p.n_events, 1)
     dt = p.t[i] - p.t[k]
     E = jac[i] - jac[k] - dt[:, None, None] * J
-    e = h * np.linalg.norm(E, axis=1).sum(1) + 1.5 * h * h * (b[i] + b[k])
+    e = h * np.linalg.norm(E, axis=1).sum(1) + _pair_remainder(p, c, h, i, k, _hessians(p, c))
     for w in sample_box(rng, c, h, 15):
         uw, _ = _motion(p, w)
         d = w - c
@@ -114,8 +80,10 @@ def _reference_one_cell(p, c, h, tile):
     table, step = pair_overlap_envelope(1.0)
     u, jac = _motion(p, c)
     b = _derivative_bounds(p, c, h)[1]
-    brem = 1.5 * h * h * b
-    reach = h * np.linalg.norm(jac, axis=1).sum(1) + brem
+    hess = _hessians(p, c)
+    sq = np.abs(hess).sum((2, 3))
+    own = 0.5 * h * h * np.hypot(sq[:, 0], sq[:, 1]) + 0.5 * math.sqrt(3) * h ** 3 * _third_order(p, c, h)
+    reach = h * np.linalg.norm(jac, axis=1).sum(1) + np.minimum(1.5 * h * h * b, own)
     R = 3.0
     inside = ((u[:, 0] + reach + R > 0) & (u[:, 0] - reach - R < cam.width - 1)
               & (u[:, 1] + reach + R > 0) & (u[:, 1] - reach - R < cam.height - 1))
@@ -147,8 +115,10 @@ def _reference_one_cell(p, c, h, tile):
                     continue
                 dt = p.t[i] - p.t[k]
                 E = jac[i] - jac[k] - dt * J
-                e = h * np.linalg.norm(E, axis=0).sum() + brem[i] + brem[k]
-                dm = max(np.hypot(*D) - abs(dt) * math.hypot(vx, vy) - e, 0.0)
+                e = h * np.linalg.norm(E, axis=0).sum() + _pair_remainder(p, c, h, [i], [k], hess, 1e-3)[0]
+                # the exact minimum of |D + dt v| over the rectangle, less e
+                dm = max(math.hypot(max(abs(D[0]) - abs(dt) * vx, 0.0), max(abs(D[1]) - abs(dt) * vy, 0.0))
+                         - e, 0.0)
                 j = int(dm / step)
                 s += table[j] if j < table.size - 1 else 0.0
         total += s
@@ -172,6 +142,19 @@ def test_finer_flow_search_never_raises_the_bound(seed):
     values = [PairBounder(p, levels=lv, budget=10_000).sos(c, h) for lv in range(5)]
     assert all(b <= a * (1 + 1e-12) for a, b in zip(values, values[1:]))
     assert values[-1] < values[0]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_far_pairs_outside_the_search_cost_little_and_keep_the_bound_valid(seed):
+    rng = np.random.default_rng(60 + seed)
+    p = make_problem(seed, 250, rng.uniform(-4, 4, 3))
+    c, h = rng.uniform(-4, 4, 3), [0.1, 0.3, 0.6][seed]
+    with_far, without = PairBounder(p), PairBounder(p)
+    without._far = 0.0
+    a, b = with_far.sos(c, h), without.sos(c, h)
+    assert a == pytest.approx(b, rel=0.02) and a != b  # some pairs were far, at a small price
+    best = max(_sos(p, w) for w in sample_box(rng, c, h, 30))
+    assert a >= best * (1 - 1e-12)
 
 
 def test_far_tighter_than_the_per_event_bound_on_mid_size_boxes():

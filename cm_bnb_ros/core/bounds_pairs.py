@@ -263,7 +263,6 @@ def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, heigh
             order[start[key[i]]] = i
             rank[i] = start[key[i]]
             start[key[i]] += 1
-    nc = int(math.ceil((2.0 * radius + 2.0 * r_max) / _HASH))
     tc = tile // _HASH
     ntx = (ncx + tc - 1) // tc
     nty = (ncy + tc - 1) // tc
@@ -302,8 +301,15 @@ def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, heigh
                     c = gy * ncx + gx
                     for a in range(count[c], count[c + 1]):
                         i = order[a]
-                        for hy in range(max(0, gy - nc), min(ncy, gy + nc + 1)):
-                            for hx in range(max(0, gx - nc), min(ncx, gx + nc + 1)):
+                        # the hash cells of every partner within reach (floor and the clamp
+                        # are monotone, so a clamped partner's cell is in the clamped range)
+                        rho = 2.0 * radius + reach[i] + r_max
+                        hx0 = min(max(int(math.floor((ux[i] - rho + _MARGIN) / _HASH)), 0), ncx - 1)
+                        hx1 = min(max(int(math.floor((ux[i] + rho + _MARGIN) / _HASH)), 0), ncx - 1)
+                        hy0 = min(max(int(math.floor((uy[i] - rho + _MARGIN) / _HASH)), 0), ncy - 1)
+                        hy1 = min(max(int(math.floor((uy[i] + rho + _MARGIN) / _HASH)), 0), ncy - 1)
+                        for hy in range(hy0, hy1 + 1):
+                            for hx in range(hx0, hx1 + 1):
                                 cc = hy * ncx + hx
                                 for b in range(count[cc], count[cc + 1]):
                                     k = order[b]

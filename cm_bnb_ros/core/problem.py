@@ -108,7 +108,8 @@ class Problem:
         Args:
             t: (N,) timestamps in seconds (any float dtype).
             x, y: (N,) raw pixel coordinates (integers or floats) on the sensor grid.
-            camera: calibration; pixels must lie in ``[0, width) x [0, height)``.
+            camera: calibration; pixels must lie in ``[0, width - 1] x [0, height - 1]`` (the
+                pixel centres' range).
             t0: window start, seconds; default ``min(t)``. Every ``t`` must be >= t0.
             max_events: if given and smaller than N, keep a uniform random subset of this
                 many events (:func:`subsample_indices` with ``seed``), in their order.

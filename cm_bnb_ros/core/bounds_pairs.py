@@ -96,6 +96,7 @@ __all__ = ["PAIR_TILES", "PairBounder", "check_tile"]
 
 _HASH = 4  # pixel side of the spatial hash cells
 _MARGIN = 8  # hash grid margin around the image, pixels
+_Q_MIN = 1e-3  # pixels: where 1.5 h^2 (b_i + b_k) is below this, the pair's q_ik is not computed
 _FAR_SHARE = 0.01  # a pair whose term over the whole flow rectangle is <= this x T(0) skips the search
 PAIR_TILES = (4, 8, 16, 32, 64)  #: tile sides, pixels (multiples of the hash cell)
 
@@ -151,10 +152,17 @@ def _event_motions(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, radius, width,
 
 
 @kernel
+def _term(dist, table, step):
+    """``T(max(dist, 0))`` read from the envelope table (``floor(x / step)``: a smaller
+    argument, a larger value), 0 from its last entry."""
+    idx = int(max(dist, 0.0) / step)
+    return table[idx] if idx < table.shape[0] - 1 else 0.0
+
+
+@kernel
 def _cell_bound(dx, dy, dt, de, n, vcx, vcy, hx, hy, table, step):
     """``(F_k(Q), R_k(v_Q))`` (module docstring, P3-P4) of the cell with centre
     ``(vcx, vcy)`` and half-sides ``(hx, hy)`` (pixels per s), without the factor 2."""
-    last = table.shape[0] - 1
     ub = 0.0
     pv = 0.0
     for q in range(n):
@@ -163,18 +171,10 @@ def _cell_bound(dx, dy, dt, de, n, vcx, vcy, hx, hy, table, step):
         adt = abs(dt[q])
         mx = max(abs(ex) - adt * hx, 0.0)
         my = max(abs(ey) - adt * hy, 0.0)
-        dm = math.sqrt(mx * mx + my * my) - de[q]
-        if dm < 0.0:
-            dm = 0.0
-        idx = int(dm / step)
-        if idx < last:
-            ub += table[idx]
-            dd = math.sqrt(ex * ex + ey * ey) - de[q]
-            if dd < 0.0:
-                dd = 0.0
-            idx = int(dd / step)
-            if idx < last:
-                pv += table[idx]
+        u = _term(math.sqrt(mx * mx + my * my) - de[q], table, step)
+        if u > 0.0:  # the centre is no nearer than the cell's nearest point: else its term is 0 too
+            ub += u
+            pv += _term(math.sqrt(ex * ex + ey * ey) - de[q], table, step)
     return ub, pv
 
 
@@ -326,7 +326,7 @@ def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, heigh
                                         e += math.hypot(jac[i, 0, q] - jac[k, 0, q] - dti * jt[0, q],
                                                         jac[i, 1, q] - jac[k, 1, q] - dti * jt[1, q])
                                     rem = brem[i] + brem[k]
-                                    if rem > 1e-3:  # else q_ik cannot gain much (P2')
+                                    if rem > _Q_MIN:  # else q_ik cannot gain much (P2')
                                         qx = 0.0
                                         qy = 0.0
                                         sx = 0.0
@@ -348,9 +348,9 @@ def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, heigh
                                         continue
                                     # a far pair's term is small in every cell: bound it by its
                                     # term over the whole rectangle, outside the search
-                                    idx = int(max(dr, 0.0) / step)
-                                    if table[idx] <= far:
-                                        fixed += table[idx]
+                                    u = _term(dr, table, step)
+                                    if u <= far:
+                                        fixed += u
                                         continue
                                     if m < cap:
                                         bx[m] = ddx

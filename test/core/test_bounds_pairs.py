@@ -21,7 +21,7 @@ from test_warp_hessian import _hessians, _motion, _third_order
 
 from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder, self_energy_max
-from cm_bnb_ros.core.bounds_pairs import PairBounder
+from cm_bnb_ros.core.bounds_pairs import _Q_MIN, PairBounder
 from cm_bnb_ros.core.images import continuous_contrast, continuous_image
 from cm_bnb_ros.core.pair_envelope import pair_overlap_envelope
 from cm_bnb_ros.errors import InputError
@@ -43,11 +43,10 @@ def test_pair_bound_holds_over_the_box(p, c, h, seed, tile):
     assert ub >= best * (1 - 1e-12) - 1e-12
 
 
-def _pair_remainder(p, c, h, i, k, hess, skip_below: float = 0.0) -> np.ndarray:
-    """The proof's pair remainder min(q_ik, 1.5 h^2 (b_i + b_k)) (P2, P2'), pixels; where
-    1.5 h^2 (b_i + b_k) <= ``skip_below`` that alone (as the kernel does below 1e-3 px)."""
-    b = _derivative_bounds(p, c, h)[1]
-    ci = _third_order(p, c, h)
+def _pair_remainder(h, b, ci, hess, i, k, skip_below: float = 0.0) -> np.ndarray:
+    """The proof's pair remainder min(q_ik, 1.5 h^2 (b_i + b_k)) (P2, P2'), pixels, from the
+    events' b_i, c_i and Hessians; where 1.5 h^2 (b_i + b_k) <= ``skip_below`` that alone
+    (as the kernel does below ``_Q_MIN``)."""
     dh = np.abs(hess[i] - hess[k]).sum((2, 3))
     q = 0.5 * h * h * np.hypot(dh[:, 0], dh[:, 1]) + 0.5 * math.sqrt(3) * h ** 3 * (ci[i] + ci[k])
     old = 1.5 * h * h * (b[i] + b[k])
@@ -65,7 +64,8 @@ def test_relative_displacement_remainder_holds_at_sampled_omegas(seed):
     i, k = np.triu_indices(p.n_events, 1)
     dt = p.t[i] - p.t[k]
     E = jac[i] - jac[k] - dt[:, None, None] * J
-    e = h * np.linalg.norm(E, axis=1).sum(1) + _pair_remainder(p, c, h, i, k, _hessians(p, c))
+    rem = _pair_remainder(h, _derivative_bounds(p, c, h)[1], _third_order(p, c, h), _hessians(p, c), i, k)
+    e = h * np.linalg.norm(E, axis=1).sum(1) + rem
     for w in sample_box(rng, c, h, 15):
         uw, _ = _motion(p, w)
         d = w - c
@@ -79,10 +79,9 @@ def _reference_one_cell(p, c, h, tile):
     cam = p.camera
     table, step = pair_overlap_envelope(1.0)
     u, jac = _motion(p, c)
-    b = _derivative_bounds(p, c, h)[1]
-    hess = _hessians(p, c)
+    b, ci, hess = _derivative_bounds(p, c, h)[1], _third_order(p, c, h), _hessians(p, c)
     sq = np.abs(hess).sum((2, 3))
-    own = 0.5 * h * h * np.hypot(sq[:, 0], sq[:, 1]) + 0.5 * math.sqrt(3) * h ** 3 * _third_order(p, c, h)
+    own = 0.5 * h * h * np.hypot(sq[:, 0], sq[:, 1]) + 0.5 * math.sqrt(3) * h ** 3 * ci
     reach = h * np.linalg.norm(jac, axis=1).sum(1) + np.minimum(1.5 * h * h * b, own)
     R = 3.0
     inside = ((u[:, 0] + reach + R > 0) & (u[:, 0] - reach - R < cam.width - 1)
@@ -115,7 +114,7 @@ def _reference_one_cell(p, c, h, tile):
                     continue
                 dt = p.t[i] - p.t[k]
                 E = jac[i] - jac[k] - dt * J
-                e = h * np.linalg.norm(E, axis=0).sum() + _pair_remainder(p, c, h, [i], [k], hess, 1e-3)[0]
+                e = h * np.linalg.norm(E, axis=0).sum() + _pair_remainder(h, b, ci, hess, [i], [k], _Q_MIN)[0]
                 # the exact minimum of |D + dt v| over the rectangle, less e
                 dm = max(math.hypot(max(abs(D[0]) - abs(dt) * vx, 0.0), max(abs(D[1]) - abs(dt) * vy, 0.0))
                          - e, 0.0)

@@ -35,6 +35,9 @@ rotation_estimator:
     time_limit_s: 1.0                 # per window (BnB as the first solve; bound of gd/rw)
     t_ref: middle                     # start | middle (warp reference time)
     device: cpu                       # cpu | cuda (the bnb-continuous search on a GPU)
+    taylor_radius: 2.0                # bnb-continuous, cpu: second-order bound on boxes moving <= 2 sigma
+    pair_radius: 0.0                  # pair-coupled bound (0: off; seconds per box, not for real time)
+    pair_tile: 16                     # its tile side, pixels: 4 | 8 | 16 | 32 | 64
     # global search, seeded with the first estimate, as far as capacity allows
     global_method: bnb-continuous     # bnb-continuous | bnb | none
     global_time_limit_s: 0.03         # per search

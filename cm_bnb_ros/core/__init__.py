@@ -25,6 +25,8 @@ Modules (the layering runs top to bottom; none imports one listed below it):
 * :mod:`~cm_bnb_ros.core.bounds_taylor` -- ``TaylorBounder``: the second-order bound of
   the continuous contrast over small boxes (exact first-order motion of every event,
   a rigorous per-event remainder; uses the warp Jacobian of ``_smooth_kernels``).
+* :mod:`~cm_bnb_ros.core.bound_settings` -- the coupled bounds' settings (tile sides,
+  radii) and their checks (imports no numba).
 * :mod:`~cm_bnb_ros.core.bounds_pairs` -- ``PairBounder``: the pair-coupled bound of the
   continuous image's sum of squares (pairs of events, a shared 2-D flow per image tile, a
   rigorous remainder), for mid-size boxes; the lattice overlap envelope of two events in

@@ -34,7 +34,8 @@ import numpy as np
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
 from cm_bnb_ros.core.bounds_discrete import DiscreteBounder
 from cm_bnb_ros.core.bounds_incremental import IncrementalDiscreteBounder
-from cm_bnb_ros.core.bounds_pairs import PairBounder, check_tile
+from cm_bnb_ros.core.bound_settings import check_coupled_bounds
+from cm_bnb_ros.core.bounds_pairs import PairBounder
 from cm_bnb_ros.core.bounds_taylor import TaylorBounder
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
@@ -72,7 +73,9 @@ class BnBConfig:
             :mod:`cm_bnb_ros.core.bounds_pairs` (combined with the mass-coupled one), on boxes
             whose typical displacement (as for ``taylor_radius``) is at most ``pair_radius *
             sigma`` pixels, and only when the other bounds do not already prune the box (it
-            costs ~20-60 per-event bounds); 0 (the default) turns it off (>= 0, finite).
+            costs ~30-150 per-event bounds: bench/results/pairs.md; under a time limit it is
+            given up between tile rows, see :func:`solve_bnb`); 0 (the default) turns it off
+            (>= 0, finite).
         pair_tile: its tile side, pixels (4, 8, 16, 32 or 64).
         max_iterations, time_limit: stopping limits (boxes expanded; seconds).
         heuristic_share: the primal heuristics below (local ascents, multistart) stop once
@@ -128,13 +131,7 @@ class BnBConfig:
             raise InputError("tol and rel_tol cannot both be 0 (the search would not terminate)")
         if not isinstance(self.mass_bound, (bool, np.bool_)):
             raise InputError(f"mass_bound must be True or False; got {self.mass_bound!r}")
-        if not (self.taylor_radius >= 0 and math.isfinite(self.taylor_radius)):
-            raise InputError(f"taylor_radius must be >= 0 and finite (pixels per sigma); got "
-                             f"{self.taylor_radius!r}")
-        if not (self.pair_radius >= 0 and math.isfinite(self.pair_radius)):
-            raise InputError(f"pair_radius must be >= 0 and finite (pixels per sigma); got "
-                             f"{self.pair_radius!r}")
-        check_tile(self.pair_tile, "pair_tile")
+        check_coupled_bounds(self.taylor_radius, self.pair_radius, self.pair_tile)
         if self.objective not in ("discrete", "continuous"):
             raise InputError(f"objective must be 'discrete' or 'continuous'; got {self.objective!r}")
         if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
@@ -162,6 +159,8 @@ class _ContinuousEngine:
     _taylor_half = 0.0  # boxes up to this half-width (rad/s) also get it
     pairs: PairBounder | None = None  # the pair-coupled sum of squares
     _pair_half = 0.0  # boxes up to this half-width (rad/s) also get it
+    deadline = math.inf  # the pair-coupled bound is abandoned past this time (seconds on clock)
+    clock: Callable[[], float] = time.perf_counter
 
     def __init__(self, problem: Problem, config: BnBConfig) -> None:
         self.problem = problem
@@ -202,7 +201,7 @@ class _ContinuousEngine:
         parts = self.bounder.parts(centre, half)
         ub = min(ub, parts.upper)
         if self.pairs is not None and half <= self._pair_half and ub > target:
-            sos = self.pairs.sos(centre, half)
+            sos = self.pairs.sos(centre, half, self.deadline, self.clock)  # inf if abandoned
             if sos < parts.sos:  # both bound S over the box; mean_lo bounds the mean
                 ub = min(ub, sos / self._n_pixels - parts.mean_lo ** 2)
         return ub
@@ -275,6 +274,9 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
     search stops with status ``time_limit``; so ``upper_bound`` stays valid over the whole
     ball, and the search ends at most one child bound (or one box's classification and
     centre value) after the limit; ``extra["unbounded_children"]`` counts those children.
+    The pair-coupled bound (``pair_radius``), the one that can take seconds, reads the clock
+    between its tile rows and is abandoned once the limit has passed (the box keeps its
+    other bounds; ``extra["pair_bounds_abandoned"]``), so it overruns by one row at most.
 
     Args:
         problem: the window (see :class:`~cm_bnb_ros.core.problem.Problem`).
@@ -295,6 +297,8 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
         engine = _DiscreteEngine(problem, config)
     else:
         engine = _PlainDiscreteEngine(problem, config)
+    engine.deadline = t_start + config.time_limit
+    engine.clock = clock
 
     root_node = engine.expand(engine.root(), np.zeros(3), r_max)
     best_w, best, n_obj = seed_incumbent(problem, config, engine, root_node, init, t_start,
@@ -367,5 +371,6 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
         extra={"objective_evaluations": n_obj, "queue_size": len(heap),
                "root_upper_bound": float(root_ub), "heuristic_seconds": heuristic_s,
                "rel_gap": _rel_gap(best, upper), "unbounded_children": unbounded,
-               "pair_bounds": engine.pairs.evaluations if engine.pairs is not None else 0},
+               "pair_bounds": engine.pairs.evaluations if engine.pairs is not None else 0,
+               "pair_bounds_abandoned": engine.pairs.abandoned if engine.pairs is not None else 0},
     )

@@ -79,12 +79,15 @@ branch-and-bound caps every child at its parent's bound.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 
 import numpy as np
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core._warp_hessian import _third_derivative_bound, _warp_hessian
 from cm_bnb_ros.core.bounds_continuous import self_energy_max
+from cm_bnb_ros.core.bound_settings import check_tile
 from cm_bnb_ros.core.bounds_taylor import _event_expansion
 from cm_bnb_ros.core.geometry import _SQRT3, _check_box
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE
@@ -92,20 +95,12 @@ from cm_bnb_ros.core.pair_envelope import pair_overlap_envelope
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.errors import InputError
 
-__all__ = ["PAIR_TILES", "PairBounder", "check_tile"]
+__all__ = ["PairBounder"]
 
 _HASH = 4  # pixel side of the spatial hash cells
 _MARGIN = 8  # hash grid margin around the image, pixels
 _Q_MIN = 1e-3  # pixels: where 1.5 h^2 (b_i + b_k) is below this, the pair's q_ik is not computed
 _FAR_SHARE = 0.01  # a pair whose term over the whole flow rectangle is <= this x T(0) skips the search
-PAIR_TILES = (4, 8, 16, 32, 64)  #: tile sides, pixels (multiples of the hash cell)
-
-
-def check_tile(tile, name: str = "tile") -> None:
-    """Raise InputError unless ``tile`` is one of :data:`PAIR_TILES` (pixels); ``name`` is
-    the setting's name in the message."""
-    if isinstance(tile, bool) or tile not in PAIR_TILES:
-        raise InputError(f"{name} must be one of {PAIR_TILES} pixels; got {tile!r}")
 
 
 # --------------------------------------------------------------------------- the bound
@@ -226,13 +221,24 @@ def _tile_search(dx, dy, dt, de, n, vx, vy, table, step, levels, budget, cxs, cy
         ncell -= 1  # the parent's place was reused
 
 
+def _tile_rows(height: int, tile: int) -> int:
+    """The number of tile rows of :func:`_pair_sum_kernel` (tiles of the hash grid, which
+    covers the image plus ``_MARGIN`` pixels on each side)."""
+    ncy = (height + 2 * _MARGIN + _HASH - 1) // _HASH
+    tc = tile // _HASH
+    return (ncy + tc - 1) // tc
+
+
 @kernel
 def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, height, tile, radius, half,
-                     table, step, levels, budget, far_share, bx, by, bt, be, cxs, cys, ubs, dep):
+                     table, step, levels, budget, far_share, ty0, ty1, bx, by, bt, be, cxs, cys, ubs,
+                     dep):
     """``(sum_k U_k, |I|, cells evaluated, pairs needed)`` (module docstring, B1 without the
-    factor 2 and ``E_max``). ``bx, by, bt, be``: pair scratch; when a tile has more pairs
-    than they hold, returns ``sum = -1`` and the count needed in the last field. ``cxs, cys,
-    ubs, dep``: the flow search's scratch (:func:`_tile_search`)."""
+    factor 2 and ``E_max``) over the tiles of tile rows ``ty0 <= ty < ty1`` (of
+    :func:`_tile_rows`; the sum over all rows is the whole image's). ``bx, by, bt, be``:
+    pair scratch; when a tile has more pairs than they hold, returns ``sum = -1`` and the
+    count needed in the last field. ``cxs, cys, ubs, dep``: the flow search's scratch
+    (:func:`_tile_search`)."""
     n = ux.shape[0]
     # spatial hash over the image plus a margin; positions are clamped into it, which
     # never increases a cell distance, so no pair within reach is missed
@@ -274,7 +280,7 @@ def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, heigh
     fixed = 0.0  # the far pairs' terms (all tiles)
     total = 0.0
     evals = 0
-    for ty in range(nty):
+    for ty in range(max(ty0, 0), min(ty1, nty)):
         for tx in range(ntx):
             # the tile's flow matrix: least squares G_i ~ t_i J over its events
             jt[:, :] = 0.0
@@ -381,7 +387,8 @@ class PairBounder:
         budget: flow cells bounded per tile at most (>= 1).
 
     Raises:
-        InputError: a bad setting; a bad box in :meth:`sos`.
+        ConfigError: a tile side not in :data:`~cm_bnb_ros.core.bound_settings.PAIR_TILES`.
+        InputError: another bad setting; a bad box in :meth:`sos`.
     """
 
     def __init__(self, problem: Problem, sigma: float = 1.0, truncate: float = DEFAULT_TRUNCATE,
@@ -409,10 +416,17 @@ class PairBounder:
         self._cells = tuple(np.empty(self.budget + 8) for _ in range(4))
         self.evaluations = 0
         self.cells = 0  # flow cells evaluated, all boxes
+        self.abandoned = 0  # bounds given up at their deadline (:meth:`sos`)
 
-    def sos(self, centre, half: float) -> float:
+    def sos(self, centre, half: float, deadline: float = math.inf,
+            clock: Callable[[], float] = time.perf_counter) -> float:
         """Upper bound of the sum of squares ``S`` over the cube ``centre + [-half, half]^3``
-        (rad/s); ``inf`` when some event's cone reaches 90 degrees from the optical axis."""
+        (rad/s); ``inf`` when some event's cone reaches 90 degrees from the optical axis.
+
+        The tiles are bounded one tile row at a time; ``clock()`` is read before each row
+        and once it is past ``deadline`` (seconds, on ``clock``'s scale) the bound is
+        abandoned and ``inf`` returned (valid, and counted in :attr:`abandoned`): a search
+        under a time limit overruns it by at most one row's share of a bound."""
         c, h = _check_box(centre, half)
         p = self.problem
         cam = p.camera
@@ -422,14 +436,23 @@ class PairBounder:
                               self._jac, self._hess, self._brem, self._r3, self._reach,
                               self._inside):
             return math.inf
-        while True:
-            total, n_in, cells, need = _pair_sum_kernel(
+        total = 0.0
+        n_in = 0
+        ty = 0
+        rows = _tile_rows(cam.height, self.tile)
+        while ty < rows:
+            if clock() > deadline:
+                self.abandoned += 1
+                return math.inf
+            part, n_in, cells, need = _pair_sum_kernel(
                 self._ux, self._uy, self._jac, self._hess, self._brem, self._r3, self._reach, p.t,
                 self._inside,
                 cam.width, cam.height, self.tile, self.radius, h, self._table, self._step,
-                self.levels, self.budget, self._far, *self._pairs, *self._cells)
-            if total >= 0.0:
-                break
-            self._pairs = tuple(np.empty(int(need * 1.25) + 1) for _ in range(4))
-        self.cells += int(cells)
+                self.levels, self.budget, self._far, ty, ty + 1, *self._pairs, *self._cells)
+            if part < 0.0:  # a tile had more pairs than the scratch holds: grow it, redo the row
+                self._pairs = tuple(np.empty(int(need * 1.25) + 1) for _ in range(4))
+                continue
+            total += part
+            self.cells += int(cells)
+            ty += 1
         return (n_in * self._e_max + 2.0 * total) * (1.0 + 1e-12)

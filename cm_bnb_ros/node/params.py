@@ -47,7 +47,8 @@ SETTING_PARAMETERS: Mapping[str, str] = {
     "method": "method", "r_max": "r_max", "tol": "tol", "rel_tol": "rel_tol",
     "time_limit_s": "time_limit_s", "max_iterations": "max_iterations",
     "multistart": "multistart", "t_ref": "t_ref", "make_image": "publish_image",
-    "device": "device",
+    "device": "device", "taylor_radius": "taylor_radius", "pair_radius": "pair_radius",
+    "pair_tile": "pair_tile",
     "max_evaluations": "max_evaluations",
     "pool_size": "pool_size", "numba_threads": "numba_threads",
     "max_in_flight": "max_in_flight", "drop_policy": "drop_policy",
@@ -156,6 +157,16 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "where the BnB's bounds run: 'cpu' or 'cuda' (the bnb-continuous search on an "
               "NVIDIA GPU through numba-cuda; a machine without one exits with what is missing)",
               choices=("cpu", "cuda")),
+    ParamSpec("taylor_radius", 2.0,
+              "bnb-continuous on the cpu: boxes whose typical event displacement is at most "
+              "this many sigmas also get the second-order bound (0: off)", lo=0.0, hi=1e3),
+    ParamSpec("pair_radius", 0.0,
+              "bnb-continuous on the cpu: boxes whose typical event displacement is at most "
+              "this many sigmas also get the pair-coupled bound (0: off, the default: it costs "
+              "~30-150 per-event bounds, seconds on 30k events, too slow for real time)",
+              lo=0.0, hi=1e3),
+    ParamSpec("pair_tile", 16,
+              "the pair-coupled bound's image tile side, pixels: 4, 8, 16, 32 or 64", lo=4, hi=64),
     ParamSpec("t_ref", "middle",
               "reference time of the warp: 'start' (the window start, the paper's) or 'middle' "
               "(half the motion per box: a much faster BnB; omega is the same model)",
@@ -392,7 +403,9 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
                        local_time_limit=local, max_evaluations=v["max_evaluations"],
                        covariance=bool(v["covariance_topic"].strip()),
                        catch_up_s=0.5 * v["deadline_s"] if v["deadline_s"] > 0 else math.inf,
-                       device=v["device"] if v["method"] == "bnb-continuous" else "cpu")
+                       device=v["device"] if v["method"] == "bnb-continuous" else "cpu",
+                       taylor_radius=v["taylor_radius"], pair_radius=v["pair_radius"],
+                       pair_tile=v["pair_tile"])
     search = None
     if searching:
         try:

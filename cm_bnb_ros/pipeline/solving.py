@@ -91,6 +91,11 @@ class SolveSettings:
             (~20 % of the first solve), its result marked ``caught_up``: a worker that fell
             behind catches up instead of falling further behind (> 0 s, may be inf: never;
             the node sets half its ``deadline_s``).
+        taylor_radius, pair_radius, pair_tile: ``bnb-continuous`` on the cpu: where its
+            second-order and pair-coupled bounds apply, and the pair bound's tile side
+            (:class:`~cm_bnb_ros.core.bnb.BnBConfig`, which documents and checks them:
+            :func:`~cm_bnb_ros.core.bound_settings.check_coupled_bounds`); the other methods
+            and the cuda bounds do not use them.
         device: where the BnB's bounds run: ``"cpu"`` or ``"cuda"`` (``bnb-continuous``
             only: :func:`cm_bnb_ros.core.cuda_bounds.solve_bnb_cuda`; checked here, with
             what is missing when cuda cannot run: :func:`cm_bnb_ros.core.device.resolve_device`).
@@ -115,6 +120,9 @@ class SolveSettings:
     max_evaluations: int = 60
     covariance: bool = False
     catch_up_s: float = math.inf
+    taylor_radius: float = 2.0
+    pair_radius: float = 0.0
+    pair_tile: int = 16
     device: str = "cpu"
 
     def __post_init__(self) -> None:
@@ -158,7 +166,10 @@ class SolveSettings:
         if isinstance(ev, bool) or not isinstance(ev, (int, np.integer)) or ev < 1:
             raise ConfigError(f"must be an integer >= 1 (objective evaluations per window); "
                               f"got {ev!r}", key="max_evaluations")
+        from cm_bnb_ros.core.bound_settings import check_coupled_bounds
         from cm_bnb_ros.core.device import DEVICES, resolve_device
+
+        check_coupled_bounds(self.taylor_radius, self.pair_radius, self.pair_tile)
 
         if self.device not in DEVICES:
             raise ConfigError(f"must be one of {', '.join(DEVICES)}; got {self.device!r}",
@@ -182,7 +193,9 @@ def _bnb_config(settings: SolveSettings) -> Any:
                      objective="discrete" if settings.method == "bnb" else "continuous",
                      time_limit=settings.time_limit_s,
                      max_iterations=int(settings.max_iterations),
-                     multistart=settings.multistart, local_incumbent=settings.local_incumbent)
+                     multistart=settings.multistart, local_incumbent=settings.local_incumbent,
+                     taylor_radius=settings.taylor_radius, pair_radius=settings.pair_radius,
+                     pair_tile=settings.pair_tile)
 
 
 def solve_problem(settings: SolveSettings, problem: Any, init: Any = None

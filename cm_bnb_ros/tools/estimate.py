@@ -56,7 +56,7 @@ from cm_bnb_ros.tools.estimate_output import (CertificateTally, EstimateOutput, 
                                               format_certificate)
 from cm_bnb_ros.tools.options import (DEFAULT_METHOD, DEFAULT_REL_TOL, DEFAULT_TOL,
                                       SETTING_OPTIONS, WINDOW_TIME_LIMIT_S, bnb_max_iterations,
-                                      bnb_time_limit, opt)
+                                      bnb_time_limit, coupled_bounds, opt)
 
 __all__ = ["START_MODES", "EstimateInterrupted", "settings_from_args", "run_estimate",
            "format_summary"]
@@ -101,7 +101,7 @@ def settings_from_args(args: Any) -> SolveSettings:
                              min_events=opt(args, "min_events", 10),
                              max_iterations=bnb_max_iterations(args),
                              multistart=not bool(getattr(args, "no_multistart", False)),
-                             device=opt(args, "device", "cpu"))
+                             device=opt(args, "device", "cpu"), **coupled_bounds(args))
     except ConfigError as e:
         raise _renamed(e) from None
 

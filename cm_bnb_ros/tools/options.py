@@ -38,7 +38,7 @@ from cm_bnb_ros.errors import ConfigError
 __all__ = [
     "SETTING_OPTIONS", "DEFAULT_METHOD", "DEFAULT_TOL", "DEFAULT_REL_TOL",
     "DEFAULT_MAX_ITERATIONS", "SOLVE_TIME_LIMIT_S", "WINDOW_TIME_LIMIT_S", "Handler",
-    "add_command", "add_camera_arguments", "add_bnb_arguments", "bnb_time_limit",
+    "add_command", "add_camera_arguments", "add_bnb_arguments", "bnb_time_limit", "coupled_bounds",
     "bnb_max_iterations", "add_solver_arguments", "add_window_arguments", "parse_floats",
     "check_number", "opt", "value_options", "join_negative_values",
 ]
@@ -48,7 +48,8 @@ SETTING_OPTIONS: dict[str, str] = {
     "method": "--method", "r_max": "--rmax", "tol": "--tol", "rel_tol": "--rel-tol",
     "time_limit_s": "--time-limit", "t_ref": "--t-ref", "min_events": "--min-events",
     "max_iterations": "--max-iterations", "multistart": "--no-multistart",
-    "pool_size": "--workers", "device": "--device",
+    "pool_size": "--workers", "device": "--device", "taylor_radius": "--taylor-radius",
+    "pair_radius": "--pair-radius", "pair_tile": "--pair-tile",
 }
 
 #: The method of ``solve`` and ``estimate`` when ``--method`` is not given: the certified
@@ -139,6 +140,16 @@ def add_bnb_arguments(g: argparse._ArgumentGroup, per: str, default_time_limit: 
     g.add_argument("--device", default="cpu", metavar="D",
                    help="where the BnB's bounds run: cpu (default) or cuda (bnb-continuous on "
                         "an NVIDIA GPU through numba-cuda; the error says what is missing)")
+    g.add_argument("--taylor-radius", type=float, default=None, metavar="R",
+                   help="bnb-continuous: also bound boxes whose typical event displacement is at "
+                        "most R sigmas by the second-order bound (default 2; 0: off)")
+    g.add_argument("--pair-radius", type=float, default=None, metavar="R",
+                   help="bnb-continuous: also bound boxes whose typical event displacement is at "
+                        "most R sigmas by the pair-coupled bound (default 0: off; it is tighter on "
+                        "mid-size boxes but costs ~30-150 per-event bounds; e.g. 1.5)")
+    g.add_argument("--pair-tile", type=int, default=None, metavar="PX",
+                   help="the pair-coupled bound's image tile side, pixels: 4, 8, 16 (default), "
+                        "32 or 64")
 
 
 def bnb_time_limit(args: Any, default_s: float) -> Any:
@@ -149,6 +160,14 @@ def bnb_time_limit(args: Any, default_s: float) -> Any:
     if given is not None:
         return given
     return math.inf if opt(args, "max_iterations") is not None else float(default_s)
+
+
+def coupled_bounds(args: Any) -> dict:
+    """``--taylor-radius``, ``--pair-radius`` and ``--pair-tile`` of ``args`` as
+    :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` keywords, those given only
+    (unchecked: the settings check them)."""
+    return {key: v for key in ("taylor_radius", "pair_radius", "pair_tile")
+            if (v := opt(args, key)) is not None}
 
 
 def bnb_max_iterations(args: Any) -> Any:

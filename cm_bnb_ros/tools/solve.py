@@ -44,8 +44,8 @@ from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.pipeline.solving import METHODS
 from cm_bnb_ros.tools.options import (DEFAULT_METHOD, DEFAULT_REL_TOL, DEFAULT_TOL,
                                       SOLVE_TIME_LIMIT_S, add_bnb_arguments, add_command,
-                                      bnb_max_iterations, bnb_time_limit, check_number, opt,
-                                      parse_floats)
+                                      bnb_max_iterations, bnb_time_limit, check_number,
+                                      coupled_bounds, opt, parse_floats)
 
 __all__ = ["RESULT_KEYS", "add_parser", "handle", "run_solve", "format_summary"]
 
@@ -206,7 +206,7 @@ def run_solve(args: Any) -> dict:
                              rel_tol=rel_tol, time_limit_s=time_limit, t_ref=t_ref,
                              min_events=1, max_iterations=bnb_max_iterations(args),
                              multistart=not bool(opt(args, "no_multistart", False)),
-                             device=opt(args, "device", "cpu"))
+                             device=opt(args, "device", "cpu"), **coupled_bounds(args))
     max_events = opt(args, "max_events")
     if max_events is not None:
         if isinstance(max_events, bool) or not isinstance(max_events, (int, np.integer)) \

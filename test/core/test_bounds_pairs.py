@@ -24,7 +24,8 @@ from cm_bnb_ros.core.bounds_continuous import ContinuousBounder, self_energy_max
 from cm_bnb_ros.core.bounds_pairs import _Q_MIN, PairBounder
 from cm_bnb_ros.core.images import continuous_contrast, continuous_image
 from cm_bnb_ros.core.pair_envelope import pair_overlap_envelope
-from cm_bnb_ros.errors import InputError
+from cm_bnb_ros.core.result import Status
+from cm_bnb_ros.errors import ConfigError, InputError
 
 
 def _sos(p, w) -> float:
@@ -171,15 +172,15 @@ def test_cone_reaching_ninety_degrees_gives_inf_and_bad_settings_are_refused():
     assert PairBounder(p).sos(np.zeros(3), 500.0) == math.inf
     with pytest.raises(InputError, match="box centre"):
         PairBounder(p).sos([0, 0, math.nan], 1.0)
-    with pytest.raises(InputError, match="tile must be one of"):
+    with pytest.raises(ConfigError, match="tile must be one of"):
         PairBounder(p, tile=12)
     with pytest.raises(InputError, match="levels must be"):
         PairBounder(p, levels=-1)
     with pytest.raises(InputError, match="budget must be"):
         PairBounder(p, budget=0)
-    with pytest.raises(InputError, match="pair_radius"):
+    with pytest.raises(ConfigError, match="pair_radius"):
         BnBConfig(r_max=1.0, pair_radius=math.inf)
-    with pytest.raises(InputError, match="pair_tile"):
+    with pytest.raises(ConfigError, match="pair_tile"):
         BnBConfig(r_max=1.0, pair_tile=3)
 
 
@@ -195,3 +196,46 @@ def test_bnb_with_the_pair_bound_keeps_a_valid_certificate():
     pts = pts[np.linalg.norm(pts, axis=1) <= r_max]
     assert max(continuous_contrast(p, w) for w in pts) <= with_pairs.upper_bound
     assert with_pairs.upper_bound >= with_pairs.contrast
+
+
+def test_a_bound_past_its_deadline_is_abandoned_between_tile_rows():
+    p = make_problem(2, 200, (1.0, -2.0, 0.5))
+    c = np.array([1.0, -2.0, 0.5])
+    b = PairBounder(p, tile=16)
+    full = b.sos(c, 0.5)
+    assert b.sos(c, 0.5, deadline=math.inf) == full and b.abandoned == 0
+    reads = []
+
+    def clock() -> float:  # past the deadline from its third reading on
+        reads.append(1)
+        return 0.0 if len(reads) <= 2 else 2.0
+
+    assert b.sos(c, 0.5, deadline=1.0, clock=clock) == math.inf
+    assert len(reads) == 3 and b.abandoned == 1  # two rows bounded, then given up
+    assert b.sos(c, 0.5, deadline=1.0, clock=lambda: 0.0) == full  # never late: the same bound
+
+
+def test_bnb_time_limit_stops_a_pair_bound_after_one_tile_row(monkeypatch):
+    import cm_bnb_ros.core.bnb as bnb
+    import cm_bnb_ros.core.bounds_pairs as bp
+
+    rows = []
+    kernel = bp._pair_sum_kernel
+
+    def one_row(*args):  # the real kernel; the clock jumps once the first row is bounded
+        rows.append(args[19:21])
+        return kernel(*args)
+
+    monkeypatch.setattr(bp, "_pair_sum_kernel", one_row)
+    monkeypatch.setattr(bnb, "_clock", lambda: 1e6 if rows else 0.0)
+    p = make_problem(3, 150, (1.0, -2.0, 0.5), t_ref="middle")
+    r_max = 3.0
+    res = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=0.01, objective="continuous",
+                                 pair_radius=4.0, time_limit=100.0, max_iterations=400))
+    assert res.status is Status.TIME_LIMIT
+    assert rows == [(0, 1)]  # one row, then the bound was given up
+    assert res.extra["pair_bounds"] == 1 and res.extra["pair_bounds_abandoned"] == 1
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-r_max, r_max, (3000, 3))
+    pts = pts[np.linalg.norm(pts, axis=1) <= r_max]
+    assert max(continuous_contrast(p, w) for w in pts) <= res.upper_bound

@@ -21,7 +21,7 @@ from cm_bnb_ros.core.images import continuous_contrast, continuous_image, cut_ga
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.synthetic import synthetic_events
 from cm_bnb_ros.core.warp import warp_points
-from cm_bnb_ros.errors import InputError
+from cm_bnb_ros.errors import ConfigError, InputError
 
 
 @SETTINGS
@@ -150,7 +150,7 @@ def test_cone_reaching_ninety_degrees_gives_inf_and_bad_boxes_are_refused():
         TaylorBounder(p).upper([0, 0, math.nan], 1.0)
     with pytest.raises(InputError, match="sigma and truncate"):
         TaylorBounder(p, sigma=0.0)
-    with pytest.raises(InputError, match="taylor_radius"):
+    with pytest.raises(ConfigError, match="taylor_radius"):
         BnBConfig(r_max=1.0, taylor_radius=-1.0)
 
 

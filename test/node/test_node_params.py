@@ -103,6 +103,12 @@ def test_valid_config_is_frozen():
     assert cfg.global_search.t_ref == "start" and cfg.global_search.max_iterations == 400
     assert cfg.solver.multistart is False
     assert config_from_values({**INTR, "multistart": True}).solver.multistart is True
+    cfg = config_from_values({**INTR, "pair_radius": 1.5, "pair_tile": 32, "taylor_radius": 0.0},
+                             cores=2)
+    for s in (cfg.solver, cfg.global_search):
+        assert (s.pair_radius, s.pair_tile, s.taylor_radius) == (1.5, 32, 0.0)
+    assert (config_from_values(INTR).solver.pair_radius, config_from_values(INTR).solver.pair_tile) \
+        == (0.0, 16)
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.window_s = 2.0
 
@@ -182,6 +188,9 @@ def test_setting_names_are_parameters():
     ({"max_iterations": 0}, "'max_iterations' = 0 is out of range"),
     ({"t_ref": "end"}, "parameter 't_ref' must be one of"),
     ({"device": "gpu"}, "parameter 'device' must be one of"),
+    ({"pair_tile": 12}, "^parameter 'pair_tile' must be one of \\(4, 8, 16, 32, 64\\) pixels; got 12"),
+    ({"pair_radius": -1.0}, "^parameter 'pair_radius' = -1.0 is out of range"),
+    ({"taylor_radius": 1e4}, "^parameter 'taylor_radius' = 10000.0 is out of range"),
     ({"multistart": "yes"}, "'multistart' must be true or false"),
 ])
 def test_bad_values_are_one_clear_line(values, match):

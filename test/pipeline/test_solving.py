@@ -50,12 +50,28 @@ def job(n: int = 300, camera: CameraModel | None = CAM, **kw) -> WindowJob:
     ({"covariance": "no"}, "covariance", "covariance must be true or false; got 'no'"),
     ({"catch_up_s": 0.0}, "catch_up_s", "catch_up_s must be > 0 seconds (inf: never); got 0.0"),
     ({"catch_up_s": True}, "catch_up_s", "catch_up_s must be > 0 seconds (inf: never); got True"),
+    ({"method": "bnb-continuous", "pair_radius": -1.0}, "pair_radius",
+     "pair_radius must be >= 0 and finite (pixels per sigma); got -1.0"),
+    ({"method": "bnb-continuous", "taylor_radius": math.inf}, "taylor_radius",
+     "taylor_radius must be >= 0 and finite (pixels per sigma); got inf"),
+    ({"method": "bnb-continuous", "pair_tile": 12}, "pair_tile",
+     "pair_tile must be one of (4, 8, 16, 32, 64) pixels; got 12"),
 ])
 def test_settings_checks_carry_the_field_as_key(values, key, text):
     with pytest.raises(ConfigError) as exc:
         SolveSettings(**values)
     assert exc.value.key == key and str(exc.value).startswith(text), str(exc.value)
     assert exc.value.renamed({key: "--opt"}).startswith("--opt ")
+
+
+def test_coupled_bound_settings_reach_the_bnb_config():
+    from cm_bnb_ros.pipeline.solving import _bnb_config
+
+    cfg = _bnb_config(SolveSettings(method="bnb-continuous", pair_radius=1.5, pair_tile=32,
+                                    taylor_radius=0.0))
+    assert (cfg.pair_radius, cfg.pair_tile, cfg.taylor_radius) == (1.5, 32, 0.0)
+    default = _bnb_config(SolveSettings(method="bnb-continuous"))
+    assert (default.pair_radius, default.pair_tile, default.taylor_radius) == (0.0, 16, 2.0)
 
 
 def test_local_methods_need_no_radius_and_zero_tolerances_are_fine_for_them():

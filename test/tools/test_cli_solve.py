@@ -211,6 +211,35 @@ def test_bnb_continuous_reports_its_own_objective_and_both_contrasts(window, cap
     check_contrast(r, sub)
 
 
+def test_coupled_bound_options_reach_the_search(window, capsys, monkeypatch):
+    """--pair-radius, --pair-tile and --taylor-radius reach the BnB's config, and the pair
+    bound then runs (its count in the search's extra) with the certificate still valid."""
+    import cm_bnb_ros.core.bnb as bnb
+
+    seen = []
+    solve_bnb = bnb.solve_bnb
+
+    def spy(problem, config, init=None):
+        seen.append(res := solve_bnb(problem, config, init=init))
+        seen.append(config)
+        return res
+
+    monkeypatch.setattr(bnb, "solve_bnb", spy)
+    base = ["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--method", "bnb-continuous",
+            "--t-ref", "middle", "--max-iterations", "30", "--json"]
+    for extra, want, pair_bounds in (([], (0.0, 16, 2.0), False),
+                                     (["--pair-radius", "4", "--pair-tile", "8",
+                                       "--taylor-radius", "1"], (4.0, 8, 1.0), True)):
+        rc, out, err = run_main(base + extra, capsys)
+        assert rc == 0, err
+        r = json.loads(out)
+        check_result_schema(r, local=False)
+        res, config = seen[-2:]
+        assert (config.pair_radius, config.pair_tile, config.taylor_radius) == want
+        assert (res.extra["pair_bounds"] > 0) == pair_bounds
+        assert r["upper_bound"] == res.upper_bound >= r["contrast"]
+
+
 def test_middle_reference_time(window, capsys):
     rc, out, _ = run_main(["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-2",
                            *OLD_BNB, "--t-ref", "middle", "--json"], capsys)
@@ -385,6 +414,10 @@ BAD_OPTIONS = [
     (["--bogus"], ["unrecognized arguments: --bogus"]),
     (["--width", "64.5"], ["--width"]),
     (["--t-ref", "end"], ["--t-ref", "invalid choice"]),
+    (["--pair-radius", "-1"], ["--pair-radius must be >= 0 and finite"]),
+    (["--taylor-radius", "nan"], ["--taylor-radius must be >= 0 and finite"]),
+    (["--pair-tile", "12"], ["--pair-tile must be one of (4, 8, 16, 32, 64)"]),
+    (["--pair-tile", "1.5"], ["--pair-tile", "invalid int"]),
 ]
 
 

@@ -51,9 +51,13 @@ def check_kernel(sigma, truncate) -> tuple[float, float]:
     """``(sigma, truncate)`` as floats (pixels; sigmas) of the cut Gaussian.
 
     Raises:
-        InputError: either is not positive and finite.
+        InputError: either is not a number, or not positive and finite.
     """
-    sigma, truncate = float(sigma), float(truncate)
+    try:
+        sigma, truncate = float(sigma), float(truncate)
+    except (TypeError, ValueError):
+        raise InputError(f"sigma and truncate must be numbers (pixels; sigmas); got sigma="
+                         f"{sigma!r}, truncate={truncate!r}") from None
     if not (sigma > 0 and math.isfinite(sigma) and truncate > 0 and math.isfinite(truncate)):
         raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
                          f"truncate={truncate})")

@@ -45,6 +45,17 @@ _OUT_ROWS = 8
 
 
 @kernel
+def _record_closed(c_start, c_end, c_flags, c_epoch, n_closed, start, end, flags, epoch):
+    """Write closed window number ``n_closed`` (start, end, flag bits, epoch) to the ``c_*``
+    rows; returns the new count."""
+    c_start[n_closed] = start
+    c_end[n_closed] = end
+    c_flags[n_closed] = flags
+    c_epoch[n_closed] = epoch
+    return n_closed + 1
+
+
+@kernel
 def _cut_kernel(t, count_mode, d, count, reset, max_gap, state, out):
     """Assign each event of ``t`` (int64 ns, arrival order) to a window; see the module rules.
 
@@ -127,11 +138,8 @@ def _cut_kernel(t, count_mode, d, count, reset, max_gap, state, out):
                     fl = wflags
                     if count_mode or ti < end:
                         fl |= _PARTIAL
-                    c_start[n_closed] = start
-                    c_end[n_closed] = end
-                    c_flags[n_closed] = fl
-                    c_epoch[n_closed] = epoch
-                    n_closed += 1
+                    n_closed = _record_closed(c_start, c_end, c_flags, c_epoch, n_closed, start,
+                                              end, fl, epoch)
                     lab += 1
                     is_open = 0
                     nopen = 0
@@ -165,22 +173,16 @@ def _cut_kernel(t, count_mode, d, count, reset, max_gap, state, out):
             if ti > tlast:
                 tlast = ti
             if nopen >= count:
-                c_start[n_closed] = start
-                c_end[n_closed] = end
-                c_flags[n_closed] = wflags
-                c_epoch[n_closed] = epoch
-                n_closed += 1
+                n_closed = _record_closed(c_start, c_end, c_flags, c_epoch, n_closed, start, end,
+                                          wflags, epoch)
                 lab += 1
                 is_open = 0
                 nopen = 0
                 floor = end - 1
         else:
             if ti >= end:
-                c_start[n_closed] = start
-                c_end[n_closed] = end
-                c_flags[n_closed] = wflags
-                c_epoch[n_closed] = epoch
-                n_closed += 1
+                n_closed = _record_closed(c_start, c_end, c_flags, c_epoch, n_closed, start, end,
+                                          wflags, epoch)
                 lab += 1
                 k2 = (ti - t0) // d
                 skipped = k2 - k - 1

@@ -201,3 +201,20 @@ def test_problem_validation():
                             max_events=10, seed=1)
     assert p.n_events == 10 and p.n_total == 100 and p.t.min() >= 0
     assert np.all(np.diff(p.t) >= 0)
+
+
+@pytest.mark.parametrize("sigma, truncate, match", [
+    ("wide", 3.0, "sigma and truncate must be numbers .*got sigma='wide', truncate=3.0"),
+    (1.0, None, "sigma and truncate must be numbers .*truncate=None"),
+    (0.0, 3.0, "sigma and truncate must be positive and finite"),
+    (1.0, math.inf, "sigma and truncate must be positive and finite"),
+])
+def test_kernel_settings_are_checked_with_input_errors(sigma, truncate, match):
+    from cm_bnb_ros.core.images import check_kernel
+
+    with pytest.raises(InputError, match=match):
+        check_kernel(sigma, truncate)
+    p = Problem.from_events(np.array([0.0]), np.array([3]), np.array([4]),
+                            CameraModel(10.0, 10.0, 4.5, 4.5, 10, 10))
+    with pytest.raises(InputError, match=match):
+        continuous_image(p, np.zeros(3), sigma, truncate)

@@ -91,17 +91,20 @@ def main() -> int:
                        root_upper=float(r.extra["root_upper_bound"]), contrast=float(r.contrast),
                        upper_bound=float(r.upper_bound), rel_gap=float(r.extra["rel_gap"]),
                        queue=int(r.extra["queue_size"]), pair_bounds=int(r.extra["pair_bounds"]),
+                       pairs_abandoned=int(r.extra["pair_bounds_abandoned"]),
                        omega=[round(float(v), 4) for v in r.omega])
             rows.append(row)
             print(json.dumps(row), flush=True)
     head = ("| window | N | bound | status | s | boxes expanded | bound evals | root UB / C | "
-            "final UB | C (H_c) | rel gap | pair bounds |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+            "final UB | C (H_c) | rel gap | pair bounds (given up) |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         lines.append(f"| {r['window']} | {r['n']} | {r['bound']} | {r['status']} | {r['seconds']} "
                      f"| {r['boxes']} | {r['bound_evaluations']} "
                      f"| {r['root_upper'] / r['contrast']:.4g} | {r['upper_bound']:.5g} "
-                     f"| {r['contrast']:.5g} | {100 * r['rel_gap']:.4g} % | {r['pair_bounds']} |")
+                     f"| {r['contrast']:.5g} | {100 * r['rel_gap']:.4g} % | {r['pair_bounds']} "
+                     f"({r['pairs_abandoned']}) |")
     meta = (f"Machine: {platform.processor() or platform.machine()}, 1 core (numba serial), python "
             f"{platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; CMBnB1 (C1 cut Gaussian, "
             f"sigma 1 px), r_max {args.rmax} rad/s, tol 0, rel_tol {args.rel_tol}, time limit "

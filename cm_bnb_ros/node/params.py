@@ -151,7 +151,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               lo=1, hi=2**31 - 1),
     ParamSpec("multistart", False,
               "BnB: run the multistart heuristic (ascents from the best points of a coarse "
-              "grid over the ball; ~1.7 s per 5000-event window); false: faster, same "
+              "grid over the ball; ~0.04 s per 5000-event window); false: faster, same "
               "certificate, but under a small budget only the basin of the ascent from 0"),
     ParamSpec("device", "cpu",
               "where the BnB's bounds run: 'cpu' or 'cuda' (the bnb-continuous search on an "

@@ -70,7 +70,7 @@ class SolveSettings:
             estimate so far is kept, status ``iteration_limit``. Unlike the time limit it
             gives the same result on any machine.
         multistart: run the BnB's multistart heuristic (see
-            :class:`~cm_bnb_ros.core.bnb.BnBConfig`); False saves ~1.7 s per 5000-event
+            :class:`~cm_bnb_ros.core.bnb.BnBConfig`); False saves ~0.04 s per 5000-event
             window but finds only the basin of the ascent from 0 under a small budget.
         local_incumbent: BnB: seed the incumbent with local ascents from 0 and from the
             initial incumbent (``BnBConfig.local_incumbent``); False when the initial

@@ -131,7 +131,7 @@ def add_bnb_arguments(g: argparse._ArgumentGroup, per: str, default_time_limit: 
                         "iteration_limit (unlike --time-limit, the same result on every machine)")
     g.add_argument("--no-multistart", action="store_true",
                    help="BnB: skip the multistart heuristic (ascents from the best points of a "
-                        "coarse grid over the ball; ~1.7 s per 5000-event window); faster, same "
+                        "coarse grid over the ball; ~0.04 s per 5000-event window); faster, same "
                         "certificate, but under a small budget only the basin of omega = 0")
     g.add_argument("--t-ref", choices=("start", "middle"), default="start",
                    help="reference time of the warp: the window start (default, the paper's) "

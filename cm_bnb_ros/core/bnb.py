@@ -74,7 +74,7 @@ class BnBConfig:
             whose typical displacement (as for ``taylor_radius``) is at most ``pair_radius *
             sigma`` pixels, and only when the other bounds do not already prune the box (it
             costs ~30-150 per-event bounds: bench/results/pairs.md; under a time limit it is
-            given up between tile rows, see :func:`solve_bnb`); 0 (the default) turns it off
+            given up between tiles, see :func:`solve_bnb`); 0 (the default) turns it off
             (>= 0, finite).
         pair_tile: its tile side, pixels (4, 8, 16, 32 or 64).
         max_iterations, time_limit: stopping limits (boxes expanded; seconds).
@@ -275,8 +275,8 @@ def solve_bnb(problem: Problem, config: BnBConfig, init=None,
     ball, and the search ends at most one child bound (or one box's classification and
     centre value) after the limit; ``extra["unbounded_children"]`` counts those children.
     The pair-coupled bound (``pair_radius``), the one that can take seconds, reads the clock
-    between its tile rows and is abandoned once the limit has passed (the box keeps its
-    other bounds; ``extra["pair_bounds_abandoned"]``), so it overruns by one row at most.
+    between its tiles and is abandoned once the limit has passed (the box keeps its other
+    bounds; ``extra["pair_bounds_abandoned"]``), so it overruns by one tile at most.
 
     Args:
         problem: the window (see :class:`~cm_bnb_ros.core.problem.Problem`).

@@ -221,31 +221,27 @@ def _tile_search(dx, dy, dt, de, n, vx, vy, table, step, levels, budget, cxs, cy
         ncell -= 1  # the parent's place was reused
 
 
-def _tile_rows(height: int, tile: int) -> int:
-    """The number of tile rows of :func:`_pair_sum_kernel` (tiles of the hash grid, which
-    covers the image plus ``_MARGIN`` pixels on each side)."""
+def _tile_grid(width: int, height: int, tile: int) -> tuple[int, int, int, int]:
+    """``(ncx, ncy, ntx, nty)``: the spatial hash's cells (``_HASH`` pixels, covering the
+    image plus ``_MARGIN`` pixels on each side) and the tiles of :func:`_pair_sum_kernel`
+    (``tile // _HASH`` hash cells a side; tile ``kt`` is row ``kt // ntx``, column ``kt %
+    ntx``)."""
+    ncx = (width + 2 * _MARGIN + _HASH - 1) // _HASH
     ncy = (height + 2 * _MARGIN + _HASH - 1) // _HASH
     tc = tile // _HASH
-    return (ncy + tc - 1) // tc
+    return ncx, ncy, (ncx + tc - 1) // tc, (ncy + tc - 1) // tc
 
 
 @kernel
-def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, height, tile, radius, half,
-                     table, step, levels, budget, far_share, ty0, ty1, bx, by, bt, be, cxs, cys, ubs,
-                     dep):
-    """``(sum_k U_k, |I|, cells evaluated, pairs needed)`` (module docstring, B1 without the
-    factor 2 and ``E_max``) over the tiles of tile rows ``ty0 <= ty < ty1`` (of
-    :func:`_tile_rows`; the sum over all rows is the whole image's). ``bx, by, bt, be``:
-    pair scratch; when a tile has more pairs than they hold, returns ``sum = -1`` and the
-    count needed in the last field. ``cxs, cys, ubs, dep``: the flow search's scratch
-    (:func:`_tile_search`)."""
+def _pair_hash(ux, uy, reach, inside, ncx, ncy, count, rank):
+    """The spatial hash of the events that can reach a pixel (``inside``): ``count``
+    (int64, ``ncx * ncy + 1``) receives each hash cell's first slot, ``rank`` (int64, n)
+    each event's slot (-1: not hashed); returns ``(order, |I|, largest reach)``, ``order``
+    the events by slot. Positions are clamped into the grid, which never increases a cell
+    distance, so no pair within reach is missed."""
     n = ux.shape[0]
-    # spatial hash over the image plus a margin; positions are clamped into it, which
-    # never increases a cell distance, so no pair within reach is missed
-    ncx = (width + 2 * _MARGIN + _HASH - 1) // _HASH
-    ncy = (height + 2 * _MARGIN + _HASH - 1) // _HASH
     key = np.empty(n, np.int64)
-    count = np.zeros(ncx * ncy + 1, np.int64)
+    count[:] = 0
     r_max = 0.0
     n_in = 0
     for i in range(n):
@@ -263,12 +259,26 @@ def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, heigh
         count[c + 1] += count[c]
     start = count.copy()
     order = np.empty(n_in, np.int64)
-    rank = np.full(n, -1, np.int64)
+    rank[:] = -1
     for i in range(n):
         if key[i] >= 0:
             order[start[key[i]]] = i
             rank[i] = start[key[i]]
             start[key[i]] += 1
+    return order, n_in, r_max
+
+
+@kernel
+def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, count, order, rank, r_max, ncx, ncy,
+                     tile, radius, half, table, step, levels, budget, far_share, k0, k1, bx, by, bt,
+                     be, cxs, cys, ubs, dep):
+    """``(sum_k U_k, cells evaluated, pairs needed)`` (module docstring, B1 without the
+    factor 2 and ``E_max``) over the tiles ``k0 <= kt < k1`` (numbered as in
+    :func:`_tile_grid`; the sum over all tiles is the whole image's), with the hash of
+    :func:`_pair_hash` (``count``, ``order``, ``rank``, the largest reach ``r_max``).
+    ``bx, by, bt, be``: pair scratch; when a tile has more pairs than they hold, returns
+    ``sum = -1`` and the count needed in the last field. ``cxs, cys, ubs, dep``: the flow
+    search's scratch (:func:`_tile_search`)."""
     tc = tile // _HASH
     ntx = (ncx + tc - 1) // tc
     nty = (ncy + tc - 1) // tc
@@ -280,99 +290,100 @@ def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, inside, width, heigh
     fixed = 0.0  # the far pairs' terms (all tiles)
     total = 0.0
     evals = 0
-    for ty in range(max(ty0, 0), min(ty1, nty)):
-        for tx in range(ntx):
-            # the tile's flow matrix: least squares G_i ~ t_i J over its events
-            jt[:, :] = 0.0
-            w2 = 0.0
-            for gy in range(ty * tc, min(ncy, ty * tc + tc)):
-                for gx in range(tx * tc, min(ncx, tx * tc + tc)):
-                    c = gy * ncx + gx
-                    for a in range(count[c], count[c + 1]):
-                        i = order[a]
-                        ti = t[i]
-                        w2 += ti * ti
-                        for r in range(2):
-                            for q in range(3):
-                                jt[r, q] += ti * jac[i, r, q]
-            if w2 > 0.0:
-                for r in range(2):
-                    for q in range(3):
-                        jt[r, q] /= w2
-            vx = half * (abs(jt[0, 0]) + abs(jt[0, 1]) + abs(jt[0, 2])) * (1.0 + 1e-12)
-            vy = half * (abs(jt[1, 0]) + abs(jt[1, 1]) + abs(jt[1, 2])) * (1.0 + 1e-12)
-            m = 0
-            for gy in range(ty * tc, min(ncy, ty * tc + tc)):
-                for gx in range(tx * tc, min(ncx, tx * tc + tc)):
-                    c = gy * ncx + gx
-                    for a in range(count[c], count[c + 1]):
-                        i = order[a]
-                        # the hash cells of every partner within reach (floor and the clamp
-                        # are monotone, so a clamped partner's cell is in the clamped range)
-                        rho = 2.0 * radius + reach[i] + r_max
-                        hx0 = min(max(int(math.floor((ux[i] - rho + _MARGIN) / _HASH)), 0), ncx - 1)
-                        hx1 = min(max(int(math.floor((ux[i] + rho + _MARGIN) / _HASH)), 0), ncx - 1)
-                        hy0 = min(max(int(math.floor((uy[i] - rho + _MARGIN) / _HASH)), 0), ncy - 1)
-                        hy1 = min(max(int(math.floor((uy[i] + rho + _MARGIN) / _HASH)), 0), ncy - 1)
-                        for hy in range(hy0, hy1 + 1):
-                            for hx in range(hx0, hx1 + 1):
-                                cc = hy * ncx + hx
-                                for b in range(count[cc], count[cc + 1]):
-                                    k = order[b]
-                                    if rank[k] <= a:
-                                        continue
-                                    ddx = ux[i] - ux[k]
-                                    ddy = uy[i] - uy[k]
-                                    d = math.sqrt(ddx * ddx + ddy * ddy)
-                                    if d - reach[i] - reach[k] >= 2.0 * radius:
-                                        continue
-                                    dti = t[i] - t[k]
-                                    e = 0.0  # h sum_col |E_col|, E = G_i - G_k - dt J
-                                    for q in range(3):
-                                        e += math.hypot(jac[i, 0, q] - jac[k, 0, q] - dti * jt[0, q],
-                                                        jac[i, 1, q] - jac[k, 1, q] - dti * jt[1, q])
-                                    rem = brem[i] + brem[k]
-                                    if rem > _Q_MIN:  # else q_ik cannot gain much (P2')
-                                        qx = 0.0
-                                        qy = 0.0
-                                        sx = 0.0
-                                        for q in range(9):
-                                            qx += abs(hess[i, 0, q] - hess[k, 0, q])
-                                            qy += abs(hess[i, 1, q] - hess[k, 1, q])
-                                            sx += (abs(hess[i, 0, q]) + abs(hess[k, 0, q])
-                                                   + abs(hess[i, 1, q]) + abs(hess[k, 1, q]))
-                                        rem = min(rem, hh * (math.hypot(qx, qy) + 1e-9 * sx) + r3[i] + r3[k])
-                                    e = half * e * (1.0 + 1e-12) + rem
-                                    # every cell lies in the rectangle, so its distance is at
-                                    # least the rectangle's (P4): no term anywhere from the
-                                    # envelope's zero
-                                    adt = abs(dti)
-                                    mx = max(abs(ddx) - adt * vx, 0.0)
-                                    my = max(abs(ddy) - adt * vy, 0.0)
-                                    dr = math.sqrt(mx * mx + my * my) - e
-                                    if dr >= zero_at:
-                                        continue
-                                    # a far pair's term is small in every cell: bound it by its
-                                    # term over the whole rectangle, outside the search
-                                    u = _term(dr, table, step)
-                                    if u <= far:
-                                        fixed += u
-                                        continue
-                                    if m < cap:
-                                        bx[m] = ddx
-                                        by[m] = ddy
-                                        bt[m] = dti
-                                        be[m] = e
-                                    m += 1
-            if m > cap:
-                return -1.0, n_in, evals, m
-            if m == 0:
-                continue
-            u, ev = _tile_search(bx, by, bt, be, m, vx, vy, table, step, levels, budget,
-                                 cxs, cys, ubs, dep)
-            total += u
-            evals += ev
-    return total + fixed, n_in, evals, 0
+    for kt in range(max(k0, 0), min(k1, ntx * nty)):
+        ty = kt // ntx
+        tx = kt % ntx
+        # the tile's flow matrix: least squares G_i ~ t_i J over its events
+        jt[:, :] = 0.0
+        w2 = 0.0
+        for gy in range(ty * tc, min(ncy, ty * tc + tc)):
+            for gx in range(tx * tc, min(ncx, tx * tc + tc)):
+                c = gy * ncx + gx
+                for a in range(count[c], count[c + 1]):
+                    i = order[a]
+                    ti = t[i]
+                    w2 += ti * ti
+                    for r in range(2):
+                        for q in range(3):
+                            jt[r, q] += ti * jac[i, r, q]
+        if w2 > 0.0:
+            for r in range(2):
+                for q in range(3):
+                    jt[r, q] /= w2
+        vx = half * (abs(jt[0, 0]) + abs(jt[0, 1]) + abs(jt[0, 2])) * (1.0 + 1e-12)
+        vy = half * (abs(jt[1, 0]) + abs(jt[1, 1]) + abs(jt[1, 2])) * (1.0 + 1e-12)
+        m = 0
+        for gy in range(ty * tc, min(ncy, ty * tc + tc)):
+            for gx in range(tx * tc, min(ncx, tx * tc + tc)):
+                c = gy * ncx + gx
+                for a in range(count[c], count[c + 1]):
+                    i = order[a]
+                    # the hash cells of every partner within reach (floor and the clamp
+                    # are monotone, so a clamped partner's cell is in the clamped range)
+                    rho = 2.0 * radius + reach[i] + r_max
+                    hx0 = min(max(int(math.floor((ux[i] - rho + _MARGIN) / _HASH)), 0), ncx - 1)
+                    hx1 = min(max(int(math.floor((ux[i] + rho + _MARGIN) / _HASH)), 0), ncx - 1)
+                    hy0 = min(max(int(math.floor((uy[i] - rho + _MARGIN) / _HASH)), 0), ncy - 1)
+                    hy1 = min(max(int(math.floor((uy[i] + rho + _MARGIN) / _HASH)), 0), ncy - 1)
+                    for hy in range(hy0, hy1 + 1):
+                        for hx in range(hx0, hx1 + 1):
+                            cc = hy * ncx + hx
+                            for b in range(count[cc], count[cc + 1]):
+                                k = order[b]
+                                if rank[k] <= a:
+                                    continue
+                                ddx = ux[i] - ux[k]
+                                ddy = uy[i] - uy[k]
+                                d = math.sqrt(ddx * ddx + ddy * ddy)
+                                if d - reach[i] - reach[k] >= 2.0 * radius:
+                                    continue
+                                dti = t[i] - t[k]
+                                e = 0.0  # h sum_col |E_col|, E = G_i - G_k - dt J
+                                for q in range(3):
+                                    e += math.hypot(jac[i, 0, q] - jac[k, 0, q] - dti * jt[0, q],
+                                                    jac[i, 1, q] - jac[k, 1, q] - dti * jt[1, q])
+                                rem = brem[i] + brem[k]
+                                if rem > _Q_MIN:  # else q_ik cannot gain much (P2')
+                                    qx = 0.0
+                                    qy = 0.0
+                                    sx = 0.0
+                                    for q in range(9):
+                                        qx += abs(hess[i, 0, q] - hess[k, 0, q])
+                                        qy += abs(hess[i, 1, q] - hess[k, 1, q])
+                                        sx += (abs(hess[i, 0, q]) + abs(hess[k, 0, q])
+                                               + abs(hess[i, 1, q]) + abs(hess[k, 1, q]))
+                                    rem = min(rem, hh * (math.hypot(qx, qy) + 1e-9 * sx) + r3[i] + r3[k])
+                                e = half * e * (1.0 + 1e-12) + rem
+                                # every cell lies in the rectangle, so its distance is at
+                                # least the rectangle's (P4): no term anywhere from the
+                                # envelope's zero
+                                adt = abs(dti)
+                                mx = max(abs(ddx) - adt * vx, 0.0)
+                                my = max(abs(ddy) - adt * vy, 0.0)
+                                dr = math.sqrt(mx * mx + my * my) - e
+                                if dr >= zero_at:
+                                    continue
+                                # a far pair's term is small in every cell: bound it by its
+                                # term over the whole rectangle, outside the search
+                                u = _term(dr, table, step)
+                                if u <= far:
+                                    fixed += u
+                                    continue
+                                if m < cap:
+                                    bx[m] = ddx
+                                    by[m] = ddy
+                                    bt[m] = dti
+                                    be[m] = e
+                                m += 1
+        if m > cap:
+            return -1.0, evals, m
+        if m == 0:
+            continue
+        u, ev = _tile_search(bx, by, bt, be, m, vx, vy, table, step, levels, budget,
+                             cxs, cys, ubs, dep)
+        total += u
+        evals += ev
+    return total + fixed, evals, 0
 
 
 class PairBounder:
@@ -423,10 +434,10 @@ class PairBounder:
         """Upper bound of the sum of squares ``S`` over the cube ``centre + [-half, half]^3``
         (rad/s); ``inf`` when some event's cone reaches 90 degrees from the optical axis.
 
-        The tiles are bounded one tile row at a time; ``clock()`` is read before each row
-        and once it is past ``deadline`` (seconds, on ``clock``'s scale) the bound is
-        abandoned and ``inf`` returned (valid, and counted in :attr:`abandoned`): a search
-        under a time limit overruns it by at most one row's share of a bound."""
+        The tiles are bounded one at a time; ``clock()`` is read before each and once it is
+        past ``deadline`` (seconds, on ``clock``'s scale) the bound is abandoned and ``inf``
+        returned (valid, and counted in :attr:`abandoned`): a search under a time limit
+        overruns it by at most one tile's share of a bound."""
         c, h = _check_box(centre, half)
         p = self.problem
         cam = p.camera
@@ -436,23 +447,26 @@ class PairBounder:
                               self._jac, self._hess, self._brem, self._r3, self._reach,
                               self._inside):
             return math.inf
+        ncx, ncy, ntx, nty = _tile_grid(cam.width, cam.height, self.tile)
+        count = np.empty(ncx * ncy + 1, np.int64)
+        rank = np.empty(p.n_events, np.int64)
+        order, n_in, r_max = _pair_hash(self._ux, self._uy, self._reach, self._inside, ncx, ncy,
+                                        count, rank)
         total = 0.0
-        n_in = 0
-        ty = 0
-        rows = _tile_rows(cam.height, self.tile)
-        while ty < rows:
+        kt = 0
+        while kt < ntx * nty:
             if clock() > deadline:
                 self.abandoned += 1
                 return math.inf
-            part, n_in, cells, need = _pair_sum_kernel(
+            part, cells, need = _pair_sum_kernel(
                 self._ux, self._uy, self._jac, self._hess, self._brem, self._r3, self._reach, p.t,
-                self._inside,
-                cam.width, cam.height, self.tile, self.radius, h, self._table, self._step,
-                self.levels, self.budget, self._far, ty, ty + 1, *self._pairs, *self._cells)
-            if part < 0.0:  # a tile had more pairs than the scratch holds: grow it, redo the row
+                count, order, rank, r_max, ncx, ncy, self.tile, self.radius, h, self._table,
+                self._step, self.levels, self.budget, self._far, kt, kt + 1, *self._pairs,
+                *self._cells)
+            if part < 0.0:  # the tile has more pairs than the scratch holds: grow it, redo it
                 self._pairs = tuple(np.empty(int(need * 1.25) + 1) for _ in range(4))
                 continue
             total += part
             self.cells += int(cells)
-            ty += 1
+            kt += 1
         return (n_in * self._e_max + 2.0 * total) * (1.0 + 1e-12)

@@ -198,7 +198,7 @@ def test_bnb_with_the_pair_bound_keeps_a_valid_certificate():
     assert with_pairs.upper_bound >= with_pairs.contrast
 
 
-def test_a_bound_past_its_deadline_is_abandoned_between_tile_rows():
+def test_a_bound_past_its_deadline_is_abandoned_between_tiles():
     p = make_problem(2, 200, (1.0, -2.0, 0.5))
     c = np.array([1.0, -2.0, 0.5])
     b = PairBounder(p, tile=16)
@@ -211,29 +211,29 @@ def test_a_bound_past_its_deadline_is_abandoned_between_tile_rows():
         return 0.0 if len(reads) <= 2 else 2.0
 
     assert b.sos(c, 0.5, deadline=1.0, clock=clock) == math.inf
-    assert len(reads) == 3 and b.abandoned == 1  # two rows bounded, then given up
+    assert len(reads) == 3 and b.abandoned == 1  # two tiles bounded, then given up
     assert b.sos(c, 0.5, deadline=1.0, clock=lambda: 0.0) == full  # never late: the same bound
 
 
-def test_bnb_time_limit_stops_a_pair_bound_after_one_tile_row(monkeypatch):
+def test_bnb_time_limit_stops_a_pair_bound_after_one_tile(monkeypatch):
     import cm_bnb_ros.core.bnb as bnb
     import cm_bnb_ros.core.bounds_pairs as bp
 
-    rows = []
+    tiles = []
     kernel = bp._pair_sum_kernel
 
-    def one_row(*args):  # the real kernel; the clock jumps once the first row is bounded
-        rows.append(args[19:21])
+    def one_tile(*args):  # the real kernel; the clock jumps once the first tile is bounded
+        tiles.append(args[22:24])
         return kernel(*args)
 
-    monkeypatch.setattr(bp, "_pair_sum_kernel", one_row)
-    monkeypatch.setattr(bnb, "_clock", lambda: 1e6 if rows else 0.0)
+    monkeypatch.setattr(bp, "_pair_sum_kernel", one_tile)
+    monkeypatch.setattr(bnb, "_clock", lambda: 1e6 if tiles else 0.0)
     p = make_problem(3, 150, (1.0, -2.0, 0.5), t_ref="middle")
     r_max = 3.0
     res = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=0.01, objective="continuous",
                                  pair_radius=4.0, time_limit=100.0, max_iterations=400))
     assert res.status is Status.TIME_LIMIT
-    assert rows == [(0, 1)]  # one row, then the bound was given up
+    assert tiles == [(0, 1)]  # one tile, then the bound was given up
     assert res.extra["pair_bounds"] == 1 and res.extra["pair_bounds_abandoned"] == 1
     rng = np.random.default_rng(1)
     pts = rng.uniform(-r_max, r_max, (3000, 3))

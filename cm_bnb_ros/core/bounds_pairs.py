@@ -270,18 +270,16 @@ def _pair_hash(ux, uy, reach, inside, ncx, ncy, count, rank):
 
 @kernel
 def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, count, order, rank, r_max, ncx, ncy,
-                     tile, radius, half, table, step, levels, budget, far_share, k0, k1, bx, by, bt,
-                     be, cxs, cys, ubs, dep):
+                     ntx, nty, tile, radius, half, table, step, levels, budget, far_share, k0, k1, bx,
+                     by, bt, be, cxs, cys, ubs, dep):
     """``(sum_k U_k, cells evaluated, pairs needed)`` (module docstring, B1 without the
-    factor 2 and ``E_max``) over the tiles ``k0 <= kt < k1`` (numbered as in
+    factor 2 and ``E_max``) over the tiles ``k0 <= kt < k1`` (the grid and numbering of
     :func:`_tile_grid`; the sum over all tiles is the whole image's), with the hash of
     :func:`_pair_hash` (``count``, ``order``, ``rank``, the largest reach ``r_max``).
     ``bx, by, bt, be``: pair scratch; when a tile has more pairs than they hold, returns
     ``sum = -1`` and the count needed in the last field. ``cxs, cys, ubs, dep``: the flow
     search's scratch (:func:`_tile_search`)."""
     tc = tile // _HASH
-    ntx = (ncx + tc - 1) // tc
-    nty = (ncy + tc - 1) // tc
     cap = bx.shape[0]
     zero_at = (table.shape[0] - 1) * step  # T is 0 from here (its last entry)
     jt = np.zeros((2, 3))
@@ -460,7 +458,7 @@ class PairBounder:
                 return math.inf
             part, cells, need = _pair_sum_kernel(
                 self._ux, self._uy, self._jac, self._hess, self._brem, self._r3, self._reach, p.t,
-                count, order, rank, r_max, ncx, ncy, self.tile, self.radius, h, self._table,
+                count, order, rank, r_max, ncx, ncy, ntx, nty, self.tile, self.radius, h, self._table,
                 self._step, self.levels, self.budget, self._far, kt, kt + 1, *self._pairs,
                 *self._cells)
             if part < 0.0:  # the tile has more pairs than the scratch holds: grow it, redo it

@@ -223,7 +223,7 @@ def test_bnb_time_limit_stops_a_pair_bound_after_one_tile(monkeypatch):
     kernel = bp._pair_sum_kernel
 
     def one_tile(*args):  # the real kernel; the clock jumps once the first tile is bounded
-        tiles.append(args[22:24])
+        tiles.append(args[-10:-8])  # (k0, k1), before the 8 scratch arrays
         return kernel(*args)
 
     monkeypatch.setattr(bp, "_pair_sum_kernel", one_tile)

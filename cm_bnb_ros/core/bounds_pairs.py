@@ -106,10 +106,11 @@ _FAR_SHARE = 0.01  # a pair whose term over the whole flow rectangle is <= this 
 # --------------------------------------------------------------------------- the bound
 @kernel
 def _event_motions(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, radius, width, height,
-                   ux, uy, jac, hess, brem, r3, reach, inside):
+                   ux, uy, jac, hess, habs, brem, r3, reach, inside):
     """Per event: centre position (ux, uy), Jacobian ``jac`` (N, 2, 3), exact second
-    derivatives ``hess`` (N, 2, 9), remainders ``brem = 1.5 h^2 b_i`` (P2) and ``r3 =
-    (sqrt 3 / 2) h^3 c_i`` (P2'), displacement bound ``reach = h sum_col |G_col| + min(brem,
+    derivatives ``hess`` (N, 2, 9) and the sum of their magnitudes ``habs`` (N,; the pair
+    remainder's rounding term), remainders ``brem = 1.5 h^2 b_i`` (P2) and ``r3 = (sqrt 3 /
+    2) h^3 c_i`` (P2'), displacement bound ``reach = h sum_col |G_col| + min(brem,
     q_i + r3)`` (pixels) and whether it can reach a pixel (``inside``). Returns False when
     a cone reaches pi/2."""
     sq3h = _SQRT3 * half
@@ -137,6 +138,7 @@ def _event_motions(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, radius, width,
         for m in range(9):
             qx += abs(hess[i, 0, m])
             qy += abs(hess[i, 1, m])
+        habs[i] = qx + qy
         qi = hh * (math.hypot(qx, qy) + 1e-9 * (qx + qy))
         rr = (half * (math.hypot(j0x, j1x) + math.hypot(j0y, j1y) + math.hypot(j0z, j1z)) * (1.0 + 1e-12)
               + min(br, qi + r3[i]))
@@ -269,9 +271,9 @@ def _pair_hash(ux, uy, reach, inside, ncx, ncy, count, rank):
 
 
 @kernel
-def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, count, order, rank, r_max, ncx, ncy,
-                     ntx, nty, tile, radius, half, table, step, levels, budget, far_share, k0, k1, bx,
-                     by, bt, be, cxs, cys, ubs, dep):
+def _pair_sum_kernel(ux, uy, jac, hess, habs, brem, r3, reach, t, count, order, rank, r_max, ncx,
+                     ncy, ntx, nty, tile, radius, half, table, step, levels, budget, far_share, k0,
+                     k1, bx, by, bt, be, cxs, cys, ubs, dep):
     """``(sum_k U_k, cells evaluated, pairs needed)`` (module docstring, B1 without the
     factor 2 and ``E_max``) over the tiles ``k0 <= kt < k1`` (the grid and numbering of
     :func:`_tile_grid`; the sum over all tiles is the whole image's), with the hash of
@@ -344,13 +346,11 @@ def _pair_sum_kernel(ux, uy, jac, hess, brem, r3, reach, t, count, order, rank, 
                                 if rem > _Q_MIN:  # else q_ik cannot gain much (P2')
                                     qx = 0.0
                                     qy = 0.0
-                                    sx = 0.0
                                     for q in range(9):
                                         qx += abs(hess[i, 0, q] - hess[k, 0, q])
                                         qy += abs(hess[i, 1, q] - hess[k, 1, q])
-                                        sx += (abs(hess[i, 0, q]) + abs(hess[k, 0, q])
-                                               + abs(hess[i, 1, q]) + abs(hess[k, 1, q]))
-                                    rem = min(rem, hh * (math.hypot(qx, qy) + 1e-9 * sx) + r3[i] + r3[k])
+                                    rem = min(rem, hh * (math.hypot(qx, qy) + 1e-9 * (habs[i] + habs[k]))
+                                              + r3[i] + r3[k])
                                 e = half * e * (1.0 + 1e-12) + rem
                                 # every cell lies in the rectangle, so its distance is at
                                 # least the rectangle's (P4): no term anywhere from the
@@ -419,6 +419,7 @@ class PairBounder:
         self._ux, self._uy = np.empty(n), np.empty(n)
         self._jac = np.empty((n, 2, 3))
         self._hess = np.empty((n, 2, 9))
+        self._habs = np.empty(n)
         self._brem, self._r3, self._reach = np.empty(n), np.empty(n), np.empty(n)
         self._inside = np.empty(n, np.bool_)
         self._pairs = tuple(np.empty(1 << 16) for _ in range(4))
@@ -442,8 +443,8 @@ class PairBounder:
         self.evaluations += 1
         if not _event_motions(p.bearings, p.t, c[0], c[1], c[2], h, cam.fx, cam.fy, cam.cx,
                               cam.cy, self.radius, cam.width, cam.height, self._ux, self._uy,
-                              self._jac, self._hess, self._brem, self._r3, self._reach,
-                              self._inside):
+                              self._jac, self._hess, self._habs, self._brem, self._r3,
+                              self._reach, self._inside):
             return math.inf
         ncx, ncy, ntx, nty = _tile_grid(cam.width, cam.height, self.tile)
         count = np.empty(ncx * ncy + 1, np.int64)
@@ -457,10 +458,10 @@ class PairBounder:
                 self.abandoned += 1
                 return math.inf
             part, cells, need = _pair_sum_kernel(
-                self._ux, self._uy, self._jac, self._hess, self._brem, self._r3, self._reach, p.t,
-                count, order, rank, r_max, ncx, ncy, ntx, nty, self.tile, self.radius, h, self._table,
-                self._step, self.levels, self.budget, self._far, kt, kt + 1, *self._pairs,
-                *self._cells)
+                self._ux, self._uy, self._jac, self._hess, self._habs, self._brem, self._r3,
+                self._reach, p.t, count, order, rank, r_max, ncx, ncy, ntx, nty, self.tile,
+                self.radius, h, self._table, self._step, self.levels, self.budget, self._far, kt,
+                kt + 1, *self._pairs, *self._cells)
             if part < 0.0:  # the tile has more pairs than the scratch holds: grow it, redo it
                 self._pairs = tuple(np.empty(int(need * 1.25) + 1) for _ in range(4))
                 continue

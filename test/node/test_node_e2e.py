@@ -256,7 +256,9 @@ def run_pipeline(tmp: Path, env, bag: Path, *, rate: float, sig: int = signal.SI
         for t in extra_topics:
             rec.wait_for(f"subscribed to {t}", 30)
         time.sleep(0.5)  # the data path matches a moment after the graph shows the endpoints
-        replay(tmp, env, bag, "--rate", str(rate))
+        # and the node's best-effort subscription may match the replay's new publisher only
+        # after the publisher sees it: a start delay keeps the first packet from being lost
+        replay(tmp, env, bag, "--rate", str(rate), "--start-delay", "1.0")
         time.sleep(0.3)
         workers = _children(node.p.pid)
         assert workers, "the node has no solver worker processes"

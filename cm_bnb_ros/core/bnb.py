@@ -27,6 +27,7 @@ import heapq
 import math
 import time
 from dataclasses import dataclass
+from numbers import Real
 from typing import Callable
 
 import numpy as np
@@ -35,13 +36,15 @@ from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
 from cm_bnb_ros.core.bounds_discrete import DiscreteBounder
 from cm_bnb_ros.core.bounds_incremental import IncrementalDiscreteBounder
 from cm_bnb_ros.core.bound_settings import check_coupled_bounds
+from cm_bnb_ros.core.checks import (check_count, check_flag, check_rate, check_seconds,
+                                    check_tolerances)
 from cm_bnb_ros.core.bounds_pairs import PairBounder
 from cm_bnb_ros.core.bounds_taylor import TaylorBounder
 from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
-from cm_bnb_ros.errors import InputError
+from cm_bnb_ros.errors import ConfigError
 
 __all__ = ["BnBConfig", "solve_bnb"]
 
@@ -98,6 +101,12 @@ class BnBConfig:
         multistart_events: events of the heuristic's subset (>= 10).
         multistart_starts: ascents started from the grid (>= 1).
         multistart_grid: grid points at most (>= 8).
+
+    Numbers are stored as ``float`` / ``int``.
+
+    Raises:
+        ConfigError: the first bad value, ``key`` its field name (the shared checks:
+            :mod:`cm_bnb_ros.core.checks`).
     """
 
     r_max: float
@@ -121,30 +130,25 @@ class BnBConfig:
     multistart_grid: int = 20_000
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.r_max) and self.r_max > 0):
-            raise InputError(f"r_max must be a positive finite angular rate (rad/s); got {self.r_max!r}")
-        if not (self.tol >= 0 and math.isfinite(self.tol)):
-            raise InputError(f"tol must be >= 0 and finite; got {self.tol!r}")
-        if not (self.rel_tol >= 0 and math.isfinite(self.rel_tol)):
-            raise InputError(f"rel_tol must be >= 0 and finite; got {self.rel_tol!r}")
-        if self.tol == 0 and self.rel_tol == 0:
-            raise InputError("tol and rel_tol cannot both be 0 (the search would not terminate)")
-        if not isinstance(self.mass_bound, (bool, np.bool_)):
-            raise InputError(f"mass_bound must be True or False; got {self.mass_bound!r}")
+        put = object.__setattr__
+        put(self, "r_max", check_rate(self.r_max, "r_max"))
+        tol, rel_tol = check_tolerances(self.tol, self.rel_tol)
+        put(self, "tol", tol)
+        put(self, "rel_tol", rel_tol)
+        for name in ("mass_bound", "local_incumbent", "multistart"):
+            check_flag(getattr(self, name), name)
         check_coupled_bounds(self.taylor_radius, self.pair_radius, self.pair_tile)
         if self.objective not in ("discrete", "continuous"):
-            raise InputError(f"objective must be 'discrete' or 'continuous'; got {self.objective!r}")
-        if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
-            raise InputError(f"max_iterations must be a positive integer; got {self.max_iterations!r}")
-        if not self.time_limit > 0:
-            raise InputError(f"time_limit must be > 0 seconds; got {self.time_limit!r}")
-        if not (0.0 < self.heuristic_share <= 1.0):
-            raise InputError(f"heuristic_share must be in (0, 1]; got {self.heuristic_share!r}")
-        for name, lo in (("multistart_events", 10), ("multistart_starts", 1),
-                         ("multistart_grid", 8)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or int(v) != v or v < lo:
-                raise InputError(f"{name} must be an integer >= {lo}; got {v!r}")
+            raise ConfigError(f"must be 'discrete' or 'continuous'; got {self.objective!r}",
+                              key="objective")
+        put(self, "max_iterations", check_count(self.max_iterations, "max_iterations"))
+        put(self, "time_limit", check_seconds(self.time_limit, "time_limit"))
+        share = self.heuristic_share
+        if isinstance(share, bool) or not (isinstance(share, Real) and 0.0 < share <= 1.0):
+            raise ConfigError(f"must be in (0, 1]; got {share!r}", key="heuristic_share")
+        for name, least in (("multistart_events", 10), ("multistart_starts", 1),
+                            ("multistart_grid", 8)):
+            put(self, name, check_count(getattr(self, name), name, least))
 
 
 _OFFSETS = np.array([[(k >> 0) & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], np.float64) * 2.0 - 1.0
@@ -167,7 +171,6 @@ class _ContinuousEngine:
         self.config = config
         self.bounder = ContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate,
                                          mass=config.mass_bound)
-        self._n_pixels = float(problem.camera.n_pixels)
         cam = problem.camera
         typical = (max(cam.fx, cam.fy) * float(np.median(np.abs(problem.t))) * math.sqrt(3.0)
                    if problem.n_events else 0.0)  # pixels per rad/s of half-width
@@ -203,7 +206,7 @@ class _ContinuousEngine:
         if self.pairs is not None and half <= self._pair_half and ub > target:
             sos = self.pairs.sos(centre, half, self.deadline, self.clock)  # inf if abandoned
             if sos < parts.sos:  # both bound S over the box; mean_lo bounds the mean
-                ub = min(ub, sos / self._n_pixels - parts.mean_lo ** 2)
+                ub = min(ub, self.bounder.contrast_bound(sos, parts.mean_lo))
         return ub
 
     def value(self, node, w: np.ndarray, in_box: bool) -> float:

@@ -11,9 +11,7 @@ settings check them before anything is solved).
 
 from __future__ import annotations
 
-import math
-from numbers import Real
-
+from cm_bnb_ros.core.checks import check_nonnegative
 from cm_bnb_ros.errors import ConfigError
 
 __all__ = ["PAIR_TILES", "check_tile", "check_coupled_bounds"]
@@ -40,7 +38,6 @@ def check_coupled_bounds(taylor_radius, pair_radius, pair_tile) -> None:
     Raises:
         ConfigError: the first bad value, ``key`` its name.
     """
-    for key, v in (("taylor_radius", taylor_radius), ("pair_radius", pair_radius)):
-        if isinstance(v, bool) or not isinstance(v, Real) or not (v >= 0 and math.isfinite(v)):
-            raise ConfigError(f"must be >= 0 and finite (pixels per sigma); got {v!r}", key=key)
+    check_nonnegative(taylor_radius, "taylor_radius", " (pixels per sigma)")
+    check_nonnegative(pair_radius, "pair_radius", " (pixels per sigma)")
     check_tile(pair_tile, "pair_tile")

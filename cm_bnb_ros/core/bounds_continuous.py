@@ -388,6 +388,12 @@ class ContinuousBounder:
         self._buf = (np.empty(problem.camera.n_pixels), np.empty(problem.camera.n_pixels))
         self.evaluations = 0
 
+    def contrast_bound(self, sos: float, mean_lo: float) -> float:
+        """The contrast bound from a bound ``sos`` of ``S = sum_j H_j^2`` over a box and a
+        lower bound ``mean_lo >= 0`` of the mean pixel value ``mu`` there:
+        ``C = S / P - mu^2 <= sos / P - mean_lo^2`` (P pixels)."""
+        return sos / self._P - mean_lo * mean_lo
+
     def parts(self, centre, half: float) -> BoundParts:
         """Bound pieces of the cube ``centre + [-half, half]^3`` (rad/s)."""
         c, h = _check_box(centre, half)
@@ -411,7 +417,7 @@ class ContinuousBounder:
         if self.mass:
             sos = min(sos, n * n * self._e_max * (1.0 + 1e-12))  # (A1''), all pairs
         mean_lo = lo_sum / self._P
-        return BoundParts(sos / self._P - mean_lo * mean_lo, sos, mean_lo, s)
+        return BoundParts(self.contrast_bound(sos, mean_lo), sos, mean_lo, s)
 
     def _sum_of_squares(self, n_bad: int) -> tuple[float, float, int]:
         """``(S bound, lower bound of sum_j H_j, block)`` of the events with a disc in the
@@ -455,7 +461,7 @@ class ContinuousBounder:
         cross = n_bad * min(l_max * h_max, math.sqrt(max(s_g, 0.0) * e_max))
         sos = min(cap, (s_g + n_bad * n_bad * e_max + 2.0 * cross) * (1.0 + 1e-12))
         mean_lo = m_lo / self._P
-        return BoundParts(sos / self._P - mean_lo * mean_lo, sos, mean_lo, s)
+        return BoundParts(self.contrast_bound(sos, mean_lo), sos, mean_lo, s)
 
     def upper(self, centre, half: float) -> float:
         """The continuous-contrast upper bound of the cube."""

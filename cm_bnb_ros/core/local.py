@@ -27,10 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast, discrete_contrast
+from cm_bnb_ros.core.checks import check_count, check_nonnegative, check_rate, check_seconds
+from cm_bnb_ros.core.images import (DEFAULT_TRUNCATE, check_kernel, continuous_contrast,
+                                    discrete_contrast)
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
-from cm_bnb_ros.errors import InputError
+from cm_bnb_ros.errors import ConfigError, InputError
 
 __all__ = [
     "continuous_contrast_and_grad", "reward_and_grad", "solve_local", "warm_up", "LocalConfig",
@@ -73,16 +75,9 @@ def _check_problem(problem) -> Problem:
 
 
 def _check_kernel(sigma, truncate) -> tuple[float, float]:
-    try:
-        s = float(sigma)
-        tr = float(truncate)
-    except (TypeError, ValueError):
-        raise InputError(
-            f"sigma and truncate must be numbers (sigma={sigma!r}, truncate={truncate!r})") from None
-    if not (math.isfinite(s) and s > 0):
-        raise InputError(f"sigma must be a positive finite bandwidth (pixels); got {sigma!r}")
-    if not (math.isfinite(tr) and tr > 0):
-        raise InputError(f"truncate must be a positive finite number of sigmas; got {truncate!r}")
+    """``(sigma, truncate)`` as floats (:func:`~cm_bnb_ros.core.images.check_kernel`), the
+    cut at 3 sigma: the local methods' kernel is the C1 cut Gaussian."""
+    s, tr = check_kernel(sigma, truncate)
     if tr != DEFAULT_TRUNCATE:
         raise InputError(f"truncate must be {DEFAULT_TRUNCATE:g} (the C1 cut Gaussian of the local "
                          f"methods is cut at 3 sigma); got {truncate!r}")
@@ -111,7 +106,8 @@ class LocalConfig:
             (:func:`cm_bnb_ros.pipeline.solving.solve_problem`) use 1e-4 rad/s.
 
     Raises:
-        InputError: a bad value of any of them (the messages name the setting).
+        ConfigError: the first bad value, ``key`` its field name (the shared checks:
+            :mod:`cm_bnb_ros.core.checks`; a bad kernel has no key, its message names it).
     """
 
     method: str = "gd"
@@ -126,41 +122,21 @@ class LocalConfig:
     def __post_init__(self) -> None:
         method = self.method
         if not isinstance(method, str) or method not in LOCAL_METHODS:
-            raise InputError(f"method must be one of {', '.join(LOCAL_METHODS)} (gd: contrast, "
-                             f"rw: reward); got {method!r}")
-        s, tr = _check_kernel(self.sigma, self.truncate)
-        max_iterations = self.max_iterations
+            raise ConfigError(f"must be one of {', '.join(LOCAL_METHODS)} (gd: contrast, rw: "
+                              f"reward); got {method!r}", key="method")
         try:
-            bad_it = (isinstance(max_iterations, bool) or int(max_iterations) != max_iterations
-                      or max_iterations < 1)
-        except (TypeError, ValueError, OverflowError):
-            bad_it = True
-        if bad_it:
-            raise InputError(f"max_iterations must be a positive integer; got {max_iterations!r}")
+            s, tr = _check_kernel(self.sigma, self.truncate)
+        except InputError as e:
+            raise ConfigError(str(e)) from None
+        put = object.__setattr__
+        put(self, "sigma", s)
+        put(self, "truncate", tr)
+        put(self, "max_iterations", check_count(self.max_iterations, "max_iterations"))
         for name in ("gtol", "xtol"):
-            v = getattr(self, name)
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                raise InputError(f"{name} must be a non-negative number; got {v!r}") from None
-            if not (math.isfinite(f) and f >= 0):
-                raise InputError(f"{name} must be a non-negative finite number; got {v!r}")
-            object.__setattr__(self, name, f)
-        r_max = self.r_max
-        if r_max is not None:
-            try:
-                rm = float(r_max)
-            except (TypeError, ValueError):
-                raise InputError(f"r_max must be a positive number (rad/s); got {r_max!r}") from None
-            if not (math.isfinite(rm) and rm > 0):
-                raise InputError(f"r_max must be a positive finite radius (rad/s); got {r_max!r}")
-            object.__setattr__(self, "r_max", rm)
-        if not (self.time_limit > 0):
-            raise InputError(f"time_limit must be > 0 seconds; got {self.time_limit!r}")
-        object.__setattr__(self, "sigma", s)
-        object.__setattr__(self, "truncate", tr)
-        object.__setattr__(self, "max_iterations", int(max_iterations))
-        object.__setattr__(self, "time_limit", float(self.time_limit))
+            put(self, name, check_nonnegative(getattr(self, name), name))
+        if self.r_max is not None:
+            put(self, "r_max", check_rate(self.r_max, "r_max"))
+        put(self, "time_limit", check_seconds(self.time_limit, "time_limit"))
 
 
 # ----------------------------------------------------------------------------- public API

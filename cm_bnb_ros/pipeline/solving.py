@@ -6,7 +6,9 @@ and ``cm-bnb solve``:
 
 * :data:`METHODS` -- the solver methods;
 * :class:`SolveSettings` -- how a window is solved (frozen, sent to worker processes); it
-  owns every solver check (:class:`~cm_bnb_ros.errors.ConfigError` keyed by the field);
+  checks every setting before a solver module loads (:class:`~cm_bnb_ros.errors.ConfigError`
+  keyed by the field), with the checks that the solvers' own configs share
+  (:mod:`cm_bnb_ros.core.checks`, :mod:`cm_bnb_ros.core.bound_settings`);
 * :func:`solve_problem` -- dispatch a :class:`~cm_bnb_ros.core.problem.Problem` to
   :func:`~cm_bnb_ros.core.bnb.solve_bnb` or :func:`~cm_bnb_ros.core.local.solve_local`;
 * :func:`solve_job` -- a :class:`~cm_bnb_ros.pipeline.jobs.WindowJob` to its
@@ -31,6 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from cm_bnb_ros.core.bound_settings import check_coupled_bounds
+from cm_bnb_ros.core.checks import (check_count, check_flag, check_rate, check_seconds,
+                                    check_tolerances)
 from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
@@ -127,46 +132,32 @@ class SolveSettings:
 
     def __post_init__(self) -> None:
         method, r_max = self.method, self.r_max
+        put = object.__setattr__
         if method not in METHODS:
             raise ConfigError(f"must be one of {', '.join(METHODS)}; got {method!r}", key="method")
-        if r_max is not None and not (math.isfinite(r_max) and r_max > 0):
-            raise ConfigError(f"must be a positive finite rate (rad/s); got {r_max!r}", key="r_max")
-        if self.is_bnb and r_max is None:
+        if r_max is not None:
+            put(self, "r_max", check_rate(r_max, "r_max"))
+        elif self.is_bnb:
             raise ConfigError(f"is required for {{method}} {method} (the radius of the searched "
                               "ball |omega| <= R, rad/s)", key="r_max")
-        for key in ("tol", "rel_tol"):
-            v = getattr(self, key)
-            if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"must be a finite number >= 0; got {v!r}", key=key)
-        if self.is_bnb and self.tol == 0 and self.rel_tol == 0:
-            raise ConfigError("and {rel_tol} cannot both be 0 (the search would not terminate)",
-                              key="tol")
-        if not (isinstance(self.catch_up_s, (int, float)) and not isinstance(self.catch_up_s, bool)
-                and self.catch_up_s > 0):
-            raise ConfigError(f"must be > 0 seconds (inf: never); got {self.catch_up_s!r}",
-                              key="catch_up_s")
-        if not self.time_limit_s > 0:
-            raise ConfigError(f"must be > 0 seconds; got {self.time_limit_s!r}", key="time_limit_s")
+        tol, rel_tol = check_tolerances(self.tol, self.rel_tol, both_zero=not self.is_bnb)
+        put(self, "tol", tol)
+        put(self, "rel_tol", rel_tol)
+        put(self, "catch_up_s", check_seconds(self.catch_up_s, "catch_up_s", " (inf: never)"))
+        put(self, "time_limit_s", check_seconds(self.time_limit_s, "time_limit_s"))
         if self.t_ref not in ("start", "middle"):
             raise ConfigError(f"must be 'start' or 'middle'; got {self.t_ref!r}", key="t_ref")
-        m = self.min_events
-        if isinstance(m, bool) or int(m) != m or m < 1:
-            raise ConfigError(f"must be an integer >= 1; got {m!r}", key="min_events")
-        it = self.max_iterations
-        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
-            raise ConfigError(f"must be an integer >= 1 (boxes expanded per window); got {it!r}",
-                              key="max_iterations")
-        for key in ("multistart", "local_incumbent", "local_time_limit", "covariance"):
-            if not isinstance(getattr(self, key), bool):
-                raise ConfigError(f"must be true or false; got {getattr(self, key)!r}", key=key)
+        put(self, "min_events", check_count(self.min_events, "min_events"))
+        put(self, "max_iterations", check_count(self.max_iterations, "max_iterations", 1,
+                                                " (boxes expanded per window)"))
+        for key in ("make_image", "multistart", "local_incumbent", "local_time_limit",
+                    "covariance"):
+            check_flag(getattr(self, key), key)
         if self.local_time_limit and self.is_bnb:
             raise ConfigError(f"applies to the local methods gd and rw, not {{method}} {method}",
                               key="local_time_limit")
-        ev = self.max_evaluations
-        if isinstance(ev, bool) or not isinstance(ev, (int, np.integer)) or ev < 1:
-            raise ConfigError(f"must be an integer >= 1 (objective evaluations per window); "
-                              f"got {ev!r}", key="max_evaluations")
-        from cm_bnb_ros.core.bound_settings import check_coupled_bounds
+        put(self, "max_evaluations", check_count(self.max_evaluations, "max_evaluations", 1,
+                                                 " (objective evaluations per window)"))
         from cm_bnb_ros.core.device import DEVICES, resolve_device
 
         check_coupled_bounds(self.taylor_radius, self.pair_radius, self.pair_tile)

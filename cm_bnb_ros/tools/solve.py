@@ -52,7 +52,8 @@ __all__ = ["RESULT_KEYS", "add_parser", "handle", "run_solve", "format_summary"]
 #: Keys of the result of :func:`run_solve` (the ``--json`` object), in output order.
 RESULT_KEYS = ("omega", "contrast", "upper_bound", "gap", "rel_gap", "certified", "status",
                "iterations", "bound_evaluations", "n_events", "n_total", "seconds", "method",
-               "objective", "contrast_discrete", "contrast_continuous")
+               "objective", "contrast_discrete", "contrast_continuous", "pair_bounds",
+               "pair_bounds_abandoned")
 
 # ----------------------------------------------------------------------------- parser
 _DESCRIPTION = """\
@@ -94,7 +95,9 @@ output (--json): one JSON object with the keys
   rel_gap (gap / contrast): its certificate (null for gd/rw); certified (status optimal);
   status; iterations; bound_evaluations; n_events (used); n_total (in the file); seconds
   (solver time); method; objective; contrast_discrete, contrast_continuous (both
-  contrasts at omega).
+  contrasts at omega); pair_bounds, pair_bounds_abandoned: pair-coupled bounds computed
+  (--pair-radius) and given up at the time limit (0 for a BnB without them, null for
+  gd/rw).
 
 exit status: 0 solved (also when a limit stopped the search: see status), 2 bad input
 or options (one line on stderr), 1 the solver could not run.
@@ -260,7 +263,13 @@ def run_solve(args: Any) -> dict:
         "objective": str(res.objective),
         "contrast_discrete": float(contrast_d),
         "contrast_continuous": float(contrast_c),
+        "pair_bounds": _json_count(res.extra.get("pair_bounds")),
+        "pair_bounds_abandoned": _json_count(res.extra.get("pair_bounds_abandoned")),
     }
+
+
+def _json_count(v: Any) -> int | None:
+    return None if v is None else int(v)
 
 
 def _check_in_image(path: Path, x: np.ndarray, y: np.ndarray, camera: Any,
@@ -321,4 +330,7 @@ def format_summary(result: dict) -> str:
                      f"{'certified' if result['certified'] else 'NOT certified'})")
     lines.append(f"status     {result['status']}: {result['iterations']} iterations, "
                  f"{result['bound_evaluations']} bound evaluations, {result['seconds']:.3f} s")
+    if result.get("pair_bounds"):
+        lines.append(f"pairs      {result['pair_bounds']} pair-coupled bounds "
+                     f"({result['pair_bounds_abandoned']} given up at the time limit)")
     return "\n".join(lines)

@@ -14,7 +14,7 @@ from cm_bnb_ros.core.images import continuous_contrast, discrete_contrast
 from cm_bnb_ros.core.local import LocalConfig, solve_local
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.synthetic import synthetic_events
-from cm_bnb_ros.errors import InputError
+from cm_bnb_ros.errors import ConfigError, InputError
 
 CAM = CameraModel(40.0, 42.0, 15.3, 11.7, 32, 24, dist=(-0.2, 0.05, 0.001, -0.001, 0.0))
 R_MAX = 4.0
@@ -121,16 +121,42 @@ def test_iteration_limit_reports_gap():
     assert r.gap > 0 and r.upper_bound > r.contrast
 
 
-@pytest.mark.parametrize("kwargs", [dict(r_max=0.0), dict(r_max=-1.0), dict(r_max=float("nan")),
-                                    dict(r_max=1.0, tol=-1.0), dict(r_max=1.0, tol=0.0),
-                                    dict(r_max=1.0, objective="x"), dict(r_max=1.0, max_iterations=0),
-                                    dict(r_max=1.0, time_limit=0.0),
-                                    dict(r_max=1.0, multistart_events=5),
-                                    dict(r_max=1.0, multistart_starts=0),
-                                    dict(r_max=1.0, multistart_grid=2)])
-def test_config_validation(kwargs):
-    with pytest.raises(InputError):
+@pytest.mark.parametrize("kwargs, key, text", [
+    (dict(r_max=0.0), "r_max", "r_max must be a positive finite rate (rad/s); got 0.0"),
+    (dict(r_max=-1.0), "r_max", "r_max must be a positive finite rate"),
+    (dict(r_max=float("nan")), "r_max", "r_max must be a positive finite rate"),
+    (dict(r_max="1"), "r_max", "r_max must be a positive finite rate"),
+    (dict(r_max=1.0, tol=-1.0), "tol", "tol must be a finite number >= 0; got -1.0"),
+    (dict(r_max=1.0, tol=0.0), "tol", "tol and rel_tol cannot both be 0"),
+    (dict(r_max=1.0, rel_tol=math.inf), "rel_tol", "rel_tol must be a finite number >= 0"),
+    (dict(r_max=1.0, objective="x"), "objective", "objective must be 'discrete' or"),
+    (dict(r_max=1.0, max_iterations=0), "max_iterations", "max_iterations must be an integer >= 1"),
+    (dict(r_max=1.0, max_iterations=2.5), "max_iterations", "max_iterations must be an integer"),
+    (dict(r_max=1.0, time_limit=0.0), "time_limit", "time_limit must be > 0 seconds; got 0.0"),
+    (dict(r_max=1.0, heuristic_share=1.5), "heuristic_share", "heuristic_share must be in (0, 1]"),
+    (dict(r_max=1.0, mass_bound=1), "mass_bound", "mass_bound must be true or false; got 1"),
+    (dict(r_max=1.0, multistart="no"), "multistart", "multistart must be true or false"),
+    (dict(r_max=1.0, local_incumbent=None), "local_incumbent", "local_incumbent must be true"),
+    (dict(r_max=1.0, multistart_events=5), "multistart_events",
+     "multistart_events must be an integer >= 10; got 5"),
+    (dict(r_max=1.0, multistart_starts=0), "multistart_starts", "multistart_starts must be an"),
+    (dict(r_max=1.0, multistart_grid=2), "multistart_grid", "multistart_grid must be an integer >= 8"),
+])
+def test_config_validation(kwargs, key, text):
+    """Each bad setting is a ConfigError keyed by its field, worded as SolveSettings words it
+    (the shared checks of cm_bnb_ros.core.checks)."""
+    with pytest.raises(ConfigError) as exc:
         BnBConfig(**kwargs)
+    assert exc.value.key == key and str(exc.value).startswith(text), str(exc.value)
+
+
+def test_config_stores_numbers_as_float_and_int():
+    cfg = BnBConfig(r_max=np.float32(2), tol=0, rel_tol=np.float64(0.01), max_iterations=7.0,
+                    time_limit=5, multistart_events=np.int64(100))
+    assert (cfg.r_max, cfg.tol, cfg.rel_tol, cfg.time_limit) == (2.0, 0.0, 0.01, 5.0)
+    assert all(type(v) is float for v in (cfg.r_max, cfg.tol, cfg.rel_tol, cfg.time_limit))
+    assert (cfg.max_iterations, cfg.multistart_events) == (7, 100)
+    assert type(cfg.max_iterations) is int and type(cfg.multistart_events) is int
 
 
 def test_bad_init_rejected():
@@ -188,7 +214,7 @@ def test_heuristics_never_consume_the_time_limit():
     assert r.extra["heuristic_seconds"] <= 0.25 * limit + 0.3  # one evaluation may overrun
     assert r.iterations >= 1 and r.status is Status.TIME_LIMIT
     assert r.extra["rel_gap"] == pytest.approx(r.gap / r.contrast)
-    with pytest.raises(InputError, match="heuristic_share"):
+    with pytest.raises(ConfigError, match="heuristic_share"):
         BnBConfig(r_max=1.0, heuristic_share=0.0)
 
 

@@ -16,11 +16,13 @@ from cm_bnb_ros.errors import ConfigError
 
 
 @pytest.mark.parametrize("args, key, text", [
-    ((-0.5, 0.0, 16), "taylor_radius", "taylor_radius must be >= 0 and finite (pixels per sigma); got -0.5"),
-    ((2.0, math.inf, 16), "pair_radius", "pair_radius must be >= 0 and finite (pixels per sigma); got inf"),
-    ((2.0, math.nan, 16), "pair_radius", "pair_radius must be >= 0 and finite"),
-    ((True, 0.0, 16), "taylor_radius", "taylor_radius must be >= 0 and finite"),
-    (("2", 0.0, 16), "taylor_radius", "taylor_radius must be >= 0 and finite"),
+    ((-0.5, 0.0, 16), "taylor_radius",
+     "taylor_radius must be a finite number >= 0 (pixels per sigma); got -0.5"),
+    ((2.0, math.inf, 16), "pair_radius",
+     "pair_radius must be a finite number >= 0 (pixels per sigma); got inf"),
+    ((2.0, math.nan, 16), "pair_radius", "pair_radius must be a finite number >= 0"),
+    ((True, 0.0, 16), "taylor_radius", "taylor_radius must be a finite number >= 0"),
+    (("2", 0.0, 16), "taylor_radius", "taylor_radius must be a finite number >= 0"),
     ((2.0, 0.0, 12), "pair_tile", "pair_tile must be one of (4, 8, 16, 32, 64) pixels; got 12"),
     ((2.0, 0.0, True), "pair_tile", "pair_tile must be one of"),
     ((2.0, 0.0, 16.5), "pair_tile", "pair_tile must be one of"),

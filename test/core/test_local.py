@@ -18,7 +18,7 @@ from cm_bnb_ros.core.local import LocalConfig
 from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.problem import Problem
-from cm_bnb_ros.errors import InputError
+from cm_bnb_ros.errors import ConfigError, InputError
 from conftest import requires_shared
 
 CAM = CameraModel(fx=60.0, fy=62.0, cx=31.5, cy=23.5, width=64, height=48)
@@ -245,24 +245,28 @@ def test_max_iterations_is_respected(prob):
 
 
 # ----------------------------------------------------------------------------- validation
-@pytest.mark.parametrize("kwargs,match", [
-    ({"method": "bnb"}, "method must be one of"),
-    ({"method": None}, "method must be one of"),
-    ({"start": [0.0, np.nan, 0.0]}, "start must be 3 finite numbers"),
-    ({"start": [0.0, 1.0]}, "start must be 3 finite numbers"),
-    ({"sigma": 0.0}, "sigma must be a positive"),
-    ({"sigma": -1.0}, "sigma must be a positive"),
-    ({"sigma": float("inf")}, "sigma must be a positive"),
-    ({"truncate": 0.0}, "truncate must be a positive"),
-    ({"truncate": 2.5}, "truncate must be 3"),
-    ({"max_iterations": 0}, "max_iterations must be a positive integer"),
-    ({"max_iterations": 2.5}, "max_iterations must be a positive integer"),
-    ({"gtol": -1.0}, "gtol must be a non-negative"),
-    ({"r_max": 0.0}, "r_max must be a positive"),
-    ({"r_max": float("nan")}, "r_max must be a positive"),
+KERNEL = "sigma and truncate must be positive and finite"
+
+
+@pytest.mark.parametrize("kwargs,error,match", [
+    ({"method": "bnb"}, ConfigError, "method must be one of"),
+    ({"method": None}, ConfigError, "method must be one of"),
+    ({"start": [0.0, np.nan, 0.0]}, InputError, "start must be 3 finite numbers"),
+    ({"start": [0.0, 1.0]}, InputError, "start must be 3 finite numbers"),
+    ({"sigma": 0.0}, ConfigError, KERNEL),
+    ({"sigma": -1.0}, ConfigError, KERNEL),
+    ({"sigma": float("inf")}, ConfigError, KERNEL),
+    ({"truncate": 0.0}, ConfigError, KERNEL),
+    ({"truncate": 2.5}, ConfigError, "truncate must be 3"),
+    ({"max_iterations": 0}, ConfigError, "max_iterations must be an integer >= 1"),
+    ({"max_iterations": 2.5}, ConfigError, "max_iterations must be an integer >= 1"),
+    ({"gtol": -1.0}, ConfigError, "gtol must be a finite number >= 0"),
+    ({"r_max": 0.0}, ConfigError, "r_max must be a positive finite rate"),
+    ({"r_max": float("nan")}, ConfigError, "r_max must be a positive finite rate"),
 ])
-def test_solve_local_rejects_bad_input(prob, kwargs, match):
-    with pytest.raises(InputError, match=match):
+def test_solve_local_rejects_bad_input(prob, kwargs, error, match):
+    """Bad settings are ConfigErrors (LocalConfig's), a bad start an InputError."""
+    with pytest.raises(error, match=match):
         local.solve_local(prob, **kwargs)
 
 
@@ -272,9 +276,9 @@ def test_objective_functions_reject_bad_input(prob):
             fn(prob, [1.0, np.inf, 0.0])
         with pytest.raises(InputError, match="omega must be 3 finite numbers"):
             fn(prob, np.zeros(4))
-        with pytest.raises(InputError, match="sigma must be a positive"):
+        with pytest.raises(InputError, match=KERNEL):
             fn(prob, np.zeros(3), sigma=0.0)
-        with pytest.raises(InputError, match="truncate must be a positive"):
+        with pytest.raises(InputError, match=KERNEL):
             fn(prob, np.zeros(3), truncate=-3.0)
         with pytest.raises(InputError, match="problem must be"):
             fn("not a problem", np.zeros(3))
@@ -315,31 +319,33 @@ def test_time_limit_stops_early_with_best_point():
     assert quick.bound_evaluations < full.bound_evaluations
     v0, _ = continuous_contrast_and_grad(p, [0.0, 0.0, 0.0])
     assert quick.extra["objective_value"] >= v0 - 1e-12
-    with pytest.raises(InputError, match="time_limit must be > 0"):
+    with pytest.raises(ConfigError, match="time_limit must be > 0"):
         LocalConfig(method="gd", time_limit=0.0)
 
 
 # ----------------------------------------------------------------------------- LocalConfig
-@pytest.mark.parametrize("kwargs,match", [
-    ({"method": "bnb"}, "method must be one of gd, rw"),
-    ({"method": 3}, "method must be one of"),
-    ({"sigma": "x"}, "sigma and truncate must be numbers"),
-    ({"sigma": 0.0}, "sigma must be a positive finite bandwidth"),
-    ({"truncate": float("nan")}, "truncate must be a positive finite number of sigmas"),
-    ({"max_iterations": 0}, "max_iterations must be a positive integer"),
-    ({"max_iterations": True}, "max_iterations must be a positive integer"),
-    ({"max_iterations": "many"}, "max_iterations must be a positive integer"),
-    ({"gtol": "x"}, "gtol must be a non-negative number"),
-    ({"gtol": float("inf")}, "gtol must be a non-negative finite number"),
-    ({"r_max": "x"}, "r_max must be a positive number"),
-    ({"r_max": -1.0}, "r_max must be a positive finite radius"),
-    ({"time_limit": 0.0}, "time_limit must be > 0 seconds"),
-    ({"time_limit": float("nan")}, "time_limit must be > 0 seconds"),
-    ({"xtol": -1.0}, "xtol must be a non-negative"),
+@pytest.mark.parametrize("kwargs,key,match", [
+    ({"method": "bnb"}, "method", "method must be one of gd, rw"),
+    ({"method": 3}, "method", "method must be one of"),
+    ({"sigma": "x"}, None, "sigma and truncate must be numbers"),
+    ({"sigma": 0.0}, None, KERNEL),
+    ({"truncate": float("nan")}, None, KERNEL),
+    ({"max_iterations": 0}, "max_iterations", "max_iterations must be an integer >= 1; got 0"),
+    ({"max_iterations": True}, "max_iterations", "max_iterations must be an integer >= 1"),
+    ({"max_iterations": "many"}, "max_iterations", "max_iterations must be an integer >= 1"),
+    ({"gtol": "x"}, "gtol", "gtol must be a finite number >= 0; got 'x'"),
+    ({"gtol": float("inf")}, "gtol", "gtol must be a finite number >= 0"),
+    ({"r_max": "x"}, "r_max", "r_max must be a positive finite rate"),
+    ({"r_max": -1.0}, "r_max", "r_max must be a positive finite rate .rad/s.; got -1.0"),
+    ({"time_limit": 0.0}, "time_limit", "time_limit must be > 0 seconds"),
+    ({"time_limit": float("nan")}, "time_limit", "time_limit must be > 0 seconds"),
+    ({"xtol": -1.0}, "xtol", "xtol must be a finite number >= 0"),
 ])
-def test_local_config_checks(kwargs, match):
-    with pytest.raises(InputError, match=match):
+def test_local_config_checks(kwargs, key, match):
+    """Each bad setting is a ConfigError keyed by its field (the kernel's names both)."""
+    with pytest.raises(ConfigError, match=match) as exc:
         LocalConfig(**kwargs)
+    assert exc.value.key == key
 
 
 def test_local_config_normalises_numbers():

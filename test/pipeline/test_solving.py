@@ -51,9 +51,9 @@ def job(n: int = 300, camera: CameraModel | None = CAM, **kw) -> WindowJob:
     ({"catch_up_s": 0.0}, "catch_up_s", "catch_up_s must be > 0 seconds (inf: never); got 0.0"),
     ({"catch_up_s": True}, "catch_up_s", "catch_up_s must be > 0 seconds (inf: never); got True"),
     ({"method": "bnb-continuous", "pair_radius": -1.0}, "pair_radius",
-     "pair_radius must be >= 0 and finite (pixels per sigma); got -1.0"),
+     "pair_radius must be a finite number >= 0 (pixels per sigma); got -1.0"),
     ({"method": "bnb-continuous", "taylor_radius": math.inf}, "taylor_radius",
-     "taylor_radius must be >= 0 and finite (pixels per sigma); got inf"),
+     "taylor_radius must be a finite number >= 0 (pixels per sigma); got inf"),
     ({"method": "bnb-continuous", "pair_tile": 12}, "pair_tile",
      "pair_tile must be one of (4, 8, 16, 32, 64) pixels; got 12"),
 ])

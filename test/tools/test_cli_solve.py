@@ -110,7 +110,7 @@ def check_result_schema(r: dict, local: bool) -> None:
     assert list(r) == list(RESULT_KEYS) and set(r) == {
         "omega", "contrast", "upper_bound", "gap", "rel_gap", "certified", "status", "iterations",
         "bound_evaluations", "n_events", "seconds", "method", "n_total", "objective",
-        "contrast_discrete", "contrast_continuous"}
+        "contrast_discrete", "contrast_continuous", "pair_bounds", "pair_bounds_abandoned"}
     assert isinstance(r["omega"], list) and len(r["omega"]) == 3
     assert all(isinstance(v, float) and math.isfinite(v) for v in r["omega"])
     assert isinstance(r["contrast"], float)
@@ -133,6 +133,8 @@ def check_result_schema(r: dict, local: bool) -> None:
     # contrast is the method's own objective; both contrasts under their own keys
     key = "contrast_discrete" if r["objective"] == "discrete" else "contrast_continuous"
     assert r["contrast"] == r[key]
+    for k in ("pair_bounds", "pair_bounds_abandoned"):  # counts of the cpu BnB only
+        assert r[k] is None if local else (isinstance(r[k], int) and r[k] >= 0)
 
 
 def check_contrast(r: dict, problem: Problem) -> None:
@@ -237,7 +239,11 @@ def test_coupled_bound_options_reach_the_search(window, capsys, monkeypatch):
         res, config = seen[-2:]
         assert (config.pair_radius, config.pair_tile, config.taylor_radius) == want
         assert (res.extra["pair_bounds"] > 0) == pair_bounds
+        assert r["pair_bounds"] == res.extra["pair_bounds"]
+        assert r["pair_bounds_abandoned"] == res.extra["pair_bounds_abandoned"] == 0
         assert r["upper_bound"] == res.upper_bound >= r["contrast"]
+        rc, out, err = run_main([a for a in base + extra if a != "--json"], capsys)
+        assert rc == 0 and ("pair-coupled bounds" in out) == pair_bounds, out
 
 
 def test_middle_reference_time(window, capsys):
@@ -414,8 +420,8 @@ BAD_OPTIONS = [
     (["--bogus"], ["unrecognized arguments: --bogus"]),
     (["--width", "64.5"], ["--width"]),
     (["--t-ref", "end"], ["--t-ref", "invalid choice"]),
-    (["--pair-radius", "-1"], ["--pair-radius must be >= 0 and finite"]),
-    (["--taylor-radius", "nan"], ["--taylor-radius must be >= 0 and finite"]),
+    (["--pair-radius", "-1"], ["--pair-radius must be a finite number >= 0"]),
+    (["--taylor-radius", "nan"], ["--taylor-radius must be a finite number >= 0"]),
     (["--pair-tile", "12"], ["--pair-tile must be one of (4, 8, 16, 32, 64)"]),
     (["--pair-tile", "1.5"], ["--pair-tile", "invalid int"]),
 ]

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, replace
 from multiprocessing.connection import Connection
 from typing import Any
 
+from cm_bnb_ros.core.checks import check_count, check_flag
 from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
@@ -95,7 +96,7 @@ class PoolConfig:
 
     def __post_init__(self) -> None:
         for key in ("pool_size", "numba_threads", "max_in_flight"):
-            object.__setattr__(self, key, self.check_count(key, getattr(self, key)))
+            object.__setattr__(self, key, check_count(getattr(self, key), key))
         g = self.global_workers
         if isinstance(g, bool) or not isinstance(g, int) or g < AUTO_GLOBAL_WORKERS:
             raise ConfigError(f"must be an integer >= 0, or {AUTO_GLOBAL_WORKERS} (auto: the "
@@ -103,8 +104,7 @@ class PoolConfig:
         if self.drop_policy not in DROP_POLICIES:
             raise ConfigError(f"must be one of {', '.join(DROP_POLICIES)}; "
                               f"got {self.drop_policy!r}", key="drop_policy")
-        if not isinstance(self.warm_start, bool):
-            raise ConfigError(f"must be true or false; got {self.warm_start!r}", key="warm_start")
+        check_flag(self.warm_start, "warm_start")
         cores = available_cores() if self.cores is None else int(self.cores)
         n, k = self.pool_size, self.numba_threads
         if g == AUTO_GLOBAL_WORKERS:
@@ -120,22 +120,6 @@ class PoolConfig:
         if self.max_in_flight < n:
             raise ConfigError(f"({self.max_in_flight}) must be at least pool_size ({n}), or "
                               "workers would stay idle", key="max_in_flight")
-
-    @staticmethod
-    def check_count(key: str, value: Any) -> int:
-        """The check of ``pool_size`` / ``numba_threads`` / ``max_in_flight``: an integer
-        >= 1 (bool refused); returns it as an ``int``.
-
-        Raises:
-            ConfigError: keyed ``key``.
-        """
-        try:
-            ok = not isinstance(value, bool) and int(value) == value and value >= 1
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
-            raise ConfigError(f"must be an integer >= 1; got {value!r}", key=key)
-        return int(value)
 
 
 # --------------------------------------------------------------------------- worker

@@ -50,6 +50,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
+from cm_bnb_ros.core.checks import check_count, check_seconds
 from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.errors import ConfigError, SolverError
 from cm_bnb_ros.pipeline._ordering import OrderedPool
@@ -122,12 +123,9 @@ class DaskPool(OrderedPool):
         if not isinstance(scheduler_address, str) or not scheduler_address.strip():
             raise ConfigError(f"must be a Dask scheduler address like tcp://HOST:8786; got "
                               f"{scheduler_address!r}", key="scheduler_address")
-        if not (isinstance(connect_timeout, (int, float)) and connect_timeout > 0):
-            raise ConfigError(f"must be > 0 seconds; got {connect_timeout!r}",
-                              key="connect_timeout")
+        connect_timeout = check_seconds(connect_timeout, "connect_timeout")
         if in_flight_per_thread is not None:
-            in_flight_per_thread = PoolConfig.check_count("in_flight_per_thread",
-                                                          in_flight_per_thread)
+            in_flight_per_thread = check_count(in_flight_per_thread, "in_flight_per_thread")
         self.address = scheduler_address.strip()
         self.camera = camera
         self.warm = warm_up

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from cm_bnb_ros.core.checks import check_count
 from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.errors import ConfigError, InputError, SolverError
 from cm_bnb_ros.pipeline.jobs import WindowJob
@@ -132,12 +133,13 @@ def _note(quiet: bool, text: str) -> None:
 
 # ==================================================================================== run
 def _check_workers(args: Any) -> int | None:
-    """``--workers`` as given (None: not given); the check is :class:`PoolConfig`'s."""
+    """``--workers`` as given (None: not given); checked as :class:`PoolConfig` checks its
+    ``pool_size``."""
     workers = getattr(args, "workers", None)
     if workers is None:
         return None
     try:
-        return PoolConfig.check_count("pool_size", workers)
+        return check_count(workers, "pool_size")
     except ConfigError as e:
         raise _renamed(e) from None
 

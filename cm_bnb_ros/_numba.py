@@ -6,8 +6,13 @@ sessions. Nothing is compiled at import time: kernels are lazily typed (``njit``
 signatures) and compile at their first call, or in :func:`warm_up`-style initialisers.
 
 Environment:
-    ``CM_BNB_NUMBA_CACHE_DIR``: cache directory (default ``~/.cache/cm_bnb_ros/numba``).
-    ``NUMBA_CACHE_DIR`` set by the user takes precedence.
+    ``CM_BNB_NUMBA_CACHE_DIR``: cache directory (default
+    ``$XDG_CACHE_HOME/cm_bnb_ros/numba``, ``~/.cache/cm_bnb_ros/numba`` without it).
+    ``NUMBA_CACHE_DIR`` set (non-empty) by the user takes precedence.
+
+The directory also holds when numba was imported before this module (numba reads its
+environment once, at its own import): numba's config is set to it before any kernel is
+decorated, which is when a kernel's cache location is fixed.
 """
 
 from __future__ import annotations
@@ -18,10 +23,13 @@ from pathlib import Path
 _DEFAULT_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "cm_bnb_ros" / "numba"
 CACHE_DIR = Path(os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("CM_BNB_NUMBA_CACHE_DIR")
                  or _DEFAULT_CACHE)
-os.environ.setdefault("NUMBA_CACHE_DIR", str(CACHE_DIR))
+os.environ["NUMBA_CACHE_DIR"] = str(CACHE_DIR)  # for numba's first import, and workers
 
 import numba  # noqa: E402  (must follow the cache-dir set-up)
 from numba import njit as _njit  # noqa: E402
+
+if numba.config.CACHE_DIR != str(CACHE_DIR):  # numba was imported first, with another
+    numba.config.CACHE_DIR = str(CACHE_DIR)
 
 __all__ = ["CACHE_DIR", "numba", "kernel", "set_num_threads"]
 

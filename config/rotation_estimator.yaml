@@ -2,7 +2,8 @@
 # `ros2 param describe /rotation_estimator <name>` and in cm_bnb_ros/node/params.py.
 # Use: rotation_estimator --ros-args --params-file config/rotation_estimator.yaml
 #
-# This is the real-time configuration (the parameters' defaults), for 2 cores: every 10 ms
+# This is the real-time configuration (the parameters' defaults, plus a DAVIS240C
+# calibration in the intrinsics parameters, which have no default), for 2 cores: every 10 ms
 # window is solved first by the fast local path (warm-started Newton on the smooth contrast
 # of at most 3000 events, a few ms), published within 100 ms of its end; the global search
 # (anytime BnB seeded with that estimate) runs in a low-priority worker on what is left,

@@ -215,7 +215,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("covariance_topic", "~/angular_velocity_cov",
               "output: geometry_msgs/TwistWithCovarianceStamped, the estimate with the "
               "covariance of omega from the curvature of the contrast (linear part not "
-              "estimated: variances -1); empty: not published, nor computed (saves ~2 ms "
+              "estimated: variances -1); empty: not published, nor computed (saves ~0.9 ms "
               "per window)"),
     ParamSpec("certificate_topic", "~/certificate",
               "output: diagnostic_msgs/DiagnosticStatus per window, its certificate (status, "

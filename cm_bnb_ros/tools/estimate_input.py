@@ -158,14 +158,28 @@ def resolve_camera(args: Any, kind: str, events_file: Path | None, bag: Any = No
     return _bag_camera(bag, info_topic)
 
 
-def _first_frame_id(bag: Any, topic: str) -> str:
-    """header.frame_id of the first message on ``topic`` ("" if it has none)."""
+#: events messages :func:`_first_frame_id` tries before it gives up
+_FRAME_TRIES = 100
+
+
+def _first_frame_id(bag: Any, topic: str) -> tuple[str, str | None]:
+    """``(header.frame_id of the first readable message on topic, None)`` (``""`` if it has
+    none), skipping messages that cannot be deserialised (the packet reader reports them);
+    ``("", why)`` if none of the first :data:`_FRAME_TRIES` can be, or the bag cannot be read."""
+    why = None
     try:
-        for m in bag.messages([topic]):
-            return str(getattr(getattr(m.message, "header", None), "frame_id", "") or "")
-    except BagError:
-        return ""
-    return ""
+        for k, m in enumerate(bag.raw_messages([topic])):
+            if k >= _FRAME_TRIES:
+                break
+            try:
+                msg = bag.deserialize(m.data, m.msgtype, m.topic)
+            except BagError as e:
+                why = why or str(e)
+                continue
+            return str(getattr(getattr(msg, "header", None), "frame_id", "") or ""), None
+    except BagError as e:
+        return "", str(e)
+    return "", why
 
 
 def load_input(args: Any) -> LoadedInput:
@@ -201,8 +215,14 @@ def load_input(args: Any) -> LoadedInput:
                 bag.resolve_topic(topic)
             camera, source = resolve_camera(args, kind, None, bag)
             events, report = read_events(p, topic)
-            frame = getattr(args, "frame_id", None) or _first_frame_id(bag, report.topic) \
-                or DEFAULT_FRAME
+            frame = getattr(args, "frame_id", None)
+            if not frame:
+                frame, why = _first_frame_id(bag, report.topic)
+                if why is not None:
+                    notes.append(f"no frame_id could be read from the messages on "
+                                 f"{report.topic} ({why}); the estimates are in frame "
+                                 f"'{DEFAULT_FRAME}' (--frame-id sets it)")
+                frame = frame or DEFAULT_FRAME
         text_report = None
         if report.damage:
             notes.append(report.damage)

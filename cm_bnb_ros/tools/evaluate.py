@@ -449,7 +449,8 @@ def run_evaluate(args: Any) -> dict:
     offset = getattr(args, "time_offset", None) or 0.0
     if not math.isfinite(offset):
         raise ConfigError(f"--time-offset must be finite; got {offset!r}")
-    step = getattr(args, "pose_step", None) or 2
+    step = getattr(args, "pose_step", None)
+    step = 2 if step is None else step  # 0 is refused below, not taken for the default
     if isinstance(step, bool) or int(step) != step or step < 1:
         raise ConfigError(f"--pose-step must be an integer >= 1; got {step!r}")
     R = _parse_rotation(getattr(args, "R_cam_gt", None))

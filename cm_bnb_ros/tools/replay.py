@@ -33,6 +33,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from cm_bnb_ros.core.checks import check_count, check_nonnegative
 from cm_bnb_ros.errors import BagError, ConfigError
 from cm_bnb_ros.tools.options import add_command
 
@@ -212,8 +213,10 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
     """
     if not (opts.rate > 0 and math.isfinite(opts.rate)):
         raise ConfigError(f"--rate must be a finite number > 0; got {opts.rate!r}")
-    if opts.start_delay_s < 0 or opts.wait_timeout_s < 0:
-        raise ConfigError("--start-delay and --wait-timeout must be >= 0")
+    check_nonnegative(opts.start_delay_s, "--start-delay", " seconds")
+    check_nonnegative(opts.wait_timeout_s, "--wait-timeout", " seconds")
+    check_count(opts.wait_subscribers, "--wait-subscribers", 0, " (0: do not wait)")
+    check_count(opts.limit, "--limit", 0, " (0: every message)")
     if opts.timing:
         _write_timing(opts.timing, [], {})  # fail now, not after the whole replay
     from cm_bnb_ros.io.bags import open_bag

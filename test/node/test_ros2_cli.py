@@ -174,27 +174,35 @@ def test_ros2_run_with_the_installed_config_publishes_estimates(tmp_path):
     assert "estimates published" in node.text()
 
 
-@pytest.mark.parametrize("override", [False, True], ids=["defaults", "overridden"])
+@pytest.mark.parametrize("override", ["defaults", "overridden", "file"])
 def test_ros2_launch_starts_the_node_and_stops_it_cleanly(tmp_path, override):
-    env = _env(23 if override else 29)
+    """The shipped launch file with its defaults; with a params file of our own and another
+    events topic as launch arguments; and with a params file whose events_topic holds
+    because no launch argument overrides it."""
+    env = _env({"defaults": 29, "overridden": 23, "file": 27}[override])
     args = [ROS2, "launch", "cm_bnb_ros", "rotation_estimator.launch.py"]
     topic = "/event_camera/events"
-    if override:
-        # a params file of our own and another events topic, as launch arguments
-        topic = "/cam_left/events"
+    if override != "defaults":
+        topic = "/cam_left/events" if override == "overridden" else "/from_file/events"
         cfg = tmp_path / "fast.yaml"
         text = _share_config().read_text()
-        for key, value in (("method", "gd"), ("max_events", "1500"), ("r_max", "8.0")):
+        edits = [("method", "gd"), ("max_events", "1500"), ("r_max", "8.0")]
+        if override == "file":
+            edits.append(("events_topic", f'"{topic}"'))
+        for key, value in edits:
             lines = [ln if not ln.strip().startswith(f"{key}:") else
                      f"    {key}: {value}" for ln in text.splitlines()]
             text = "\n".join(lines) + "\n"
+        assert f"events_topic: \"{topic}\"" in text or override == "overridden"
         cfg.write_text(text)
-        args += [f"params_file:={cfg}", f"events_topic:={topic}"]
+        args += [f"params_file:={cfg}"]
+        if override == "overridden":
+            args += [f"events_topic:={topic}"]
     launch = GroupProc(args, env, tmp_path / "launch.log")
     try:
         launch.wait_for("; estimates on", 150)
         assert f"events on {topic}" in launch.text(), launch.text()
-        if override:
+        if override != "defaults":
             assert "method gd" in launch.text(), launch.text()
         replay = _replay(env, tmp_path, remap=None if topic == "/event_camera/events" else topic)
         try:

@@ -429,6 +429,8 @@ def test_evaluate_bad_inputs_exit_2_with_one_line(runs, bag, work):
         ((f, "--ground-truth", work / "missing.txt"), "no such ground truth"),
         ((f, "--ground-truth", bag.path, "--labels", "a", "b"), "one per file"),
         ((f, "--ground-truth", bag.path, "--R-cam-gt", "1,2,3"), "9 comma-separated"),
+        ((f, "--ground-truth", bag.path, "--pose-step", "0"),
+         "--pose-step must be an integer >= 1; got 0"),
         ((work / "missing.mcap", "--ground-truth", bag.path), "no such results bag"),
     ]
     for args, needle in cases:
@@ -591,3 +593,32 @@ def test_mean_solver_time_is_nan_where_nothing_was_measured(runs, bag):
     table = format_table([timed, untimed], gt_info).splitlines()
     assert table[-2].split()[-2] == f"{timed['mean_seconds']:.3f}"
     assert table[-1].split()[-2] == "nan" and "0.000" not in table[-1]
+
+
+def test_an_unreadable_first_packet_does_not_lose_the_frame_id(bag, runs, work):
+    """The first events message is garbage: the estimates are those of the bag without it,
+    in the frame of the first readable message; with no readable message among the first
+    ones, a note says the frame_id could not be read and the default frame is used."""
+    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.tools import estimate_input
+
+    with open_bag(bag.path) as b:
+        first = next(iter(b.raw_messages(["/events"]))).timestamp_ns
+    garbage = b"\x00\x01\x00\x00garbage"
+    dst = _copy_bag(bag.path, work / "garbage_first", [(first - 1, garbage)])
+    s = estimate_json(dst, *WIN, *GD, "--out", work / "garbage_first.mcap")
+    assert s["read_report"]["n_bad"] == 1 and not any("frame_id" in n for n in s["notes"])
+    assert without_seconds(read_results_mcap(work / "garbage_first.mcap")) == \
+        without_seconds(runs["gd"]["records"])
+    with open_bag(dst) as b:
+        assert estimate_input._first_frame_id(b, "/events") == ("syn_optical", None)
+        frame, why = estimate_input._first_frame_id(b, "/nowhere")
+        assert frame == "" and "'/nowhere' is not in" in why
+    many = _copy_bag(bag.path, work / "garbage_many",
+                     [(first - 1 - k, garbage) for k in range(estimate_input._FRAME_TRIES)])
+    s = estimate_json(many, *WIN, *GD, "--out", work / "garbage_many.mcap")
+    assert s["frame_id"] == "camera"
+    assert any("no frame_id could be read from the messages on /events" in n
+               for n in s["notes"]), s["notes"]
+    given = estimate_json(many, *WIN, *GD, "--frame-id", "cam0", "--out", work / "given.mcap")
+    assert given["frame_id"] == "cam0" and not any("frame_id" in n for n in given["notes"])

@@ -33,18 +33,19 @@ from typing import Callable
 import numpy as np
 
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
-from cm_bnb_ros.core.bounds_discrete import DiscreteBounder
+from cm_bnb_ros.core.bounds_discrete import SOS_BOUNDS, DiscreteBounder
 from cm_bnb_ros.core.bounds_incremental import IncrementalDiscreteBounder
 from cm_bnb_ros.core.bound_settings import check_coupled_bounds
 from cm_bnb_ros.core.checks import (check_count, check_flag, check_rate, check_seconds,
                                     check_tolerances)
 from cm_bnb_ros.core.bounds_pairs import PairBounder
 from cm_bnb_ros.core.bounds_taylor import TaylorBounder
-from cm_bnb_ros.core.images import DEFAULT_TRUNCATE, continuous_contrast, discrete_contrast
+from cm_bnb_ros.core.images import (DEFAULT_TRUNCATE, check_kernel, continuous_contrast,
+                                    discrete_contrast)
 from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
-from cm_bnb_ros.errors import ConfigError
+from cm_bnb_ros.errors import ConfigError, InputError
 
 __all__ = ["BnBConfig", "solve_bnb"]
 
@@ -141,6 +142,15 @@ class BnBConfig:
         if self.objective not in ("discrete", "continuous"):
             raise ConfigError(f"must be 'discrete' or 'continuous'; got {self.objective!r}",
                               key="objective")
+        if self.sos not in SOS_BOUNDS:
+            raise ConfigError(f"must be one of {', '.join(SOS_BOUNDS)}; got {self.sos!r}",
+                              key="sos")
+        try:
+            sigma, truncate = check_kernel(self.sigma, self.truncate)
+        except InputError as e:
+            raise ConfigError(str(e)) from None
+        put(self, "sigma", sigma)
+        put(self, "truncate", truncate)
         put(self, "max_iterations", check_count(self.max_iterations, "max_iterations"))
         put(self, "time_limit", check_seconds(self.time_limit, "time_limit"))
         share = self.heuristic_share

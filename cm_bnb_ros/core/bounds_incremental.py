@@ -27,9 +27,10 @@ import numpy as np
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.bounds_discrete import _child_bound_kernel, _classify_kernel
-from cm_bnb_ros.core.geometry import _SQRT3, _auto_block
-from cm_bnb_ros.core.images import _sos_kernel, discrete_contrast
+from cm_bnb_ros.core.geometry import _SQRT3, _auto_block, _check_box
+from cm_bnb_ros.core.images import _check_omega, _sos_kernel, discrete_contrast
 from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.errors import InputError
 
 __all__ = ["IncrementalDiscreteBounder"]
 
@@ -75,10 +76,25 @@ class IncrementalDiscreteBounder:
 
     Usage: ``rec = root_record()``; for a box to expand, ``node = expand(parent_rec, c, h)``
     classifies the box's events and loads its sure image; then ``child_upper(node, c', h')``
-    for each child and ``centre_contrast(node, w)`` for a point of the box.
+    for each child and ``centre_contrast(node, w)`` for a point of the box. Boxes are
+    ``centre + [-half, half]^3``: centre (3,) and half-width, rad/s.
+
+    Args:
+        problem: the window.
+        auto_radius: the maybe discs' mean radius (pixels, > 0) above which the bound sums
+            over pixel blocks (:func:`~cm_bnb_ros.core.geometry._auto_block`).
+
+    Raises:
+        InputError: not a Problem, a bad ``auto_radius``; a bad box or omega in the methods.
     """
 
     def __init__(self, problem: Problem, auto_radius: float = 1.5) -> None:
+        if not isinstance(problem, Problem):
+            raise InputError(f"problem must be a Problem; got {type(problem).__name__}")
+        if isinstance(auto_radius, bool) or not (isinstance(auto_radius, (int, float))
+                                                 and 0 < auto_radius < float("inf")):
+            raise InputError(f"auto_radius must be a positive finite radius (pixels); got "
+                             f"{auto_radius!r}")
         self.problem = problem
         cam = problem.camera
         n = problem.n_events
@@ -95,6 +111,7 @@ class IncrementalDiscreteBounder:
         self.evaluations = 0
 
     def root_record(self) -> _Record:
+        """The record of the root box: every event maybe, nothing sure."""
         n = self.problem.n_events
         return _Record(None, np.empty(0, np.int64), np.arange(n, dtype=np.int64), 0, 0, False)
 
@@ -126,6 +143,7 @@ class IncrementalDiscreteBounder:
     def expand(self, parent: _Record, centre: np.ndarray, half: float) -> _Record:
         """Classify the box ``centre + [-half, half]^3`` from its parent's record and load
         its sure image. A box with unbounded events keeps every event maybe."""
+        centre, half = _check_box(centre, half)
         m, n_unb = self._classify(parent, centre, half)
         self._load(parent)
         if n_unb:
@@ -149,7 +167,8 @@ class IncrementalDiscreteBounder:
         return rec
 
     def child_upper(self, node: _Record, centre: np.ndarray, half: float) -> float:
-        """Upper bound of a sub-box of the (loaded) ``node``'s box."""
+        """Upper bound of the discrete contrast over a sub-box of ``node``'s box."""
+        centre, half = _check_box(centre, half)
         self.evaluations += 1
         self._load(node)
         m, n_unb = self._classify(node, centre, half)
@@ -165,7 +184,8 @@ class IncrementalDiscreteBounder:
         return sos / self._P - mean_lo * mean_lo
 
     def centre_contrast(self, node: _Record, omega: np.ndarray) -> float:
-        """Discrete contrast at a point of the (loaded) ``node``'s box."""
+        """Discrete contrast at a point ``omega`` ((3,) rad/s) of ``node``'s box."""
+        omega = _check_omega(omega)
         self._load(node)
         p = self.problem
         cam = p.camera

@@ -89,6 +89,7 @@ class CameraModel:
 
     @property
     def has_distortion(self) -> bool:
+        """Whether any plumb_bob coefficient is non-zero."""
         return any(v != 0.0 for v in self.dist)
 
     def _distort_normalised(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,6 +188,7 @@ class CameraModel:
                          self.fy * v[:, 1] / v[:, 2] + self.cy], axis=1)
 
     def with_size(self, width: int, height: int) -> "CameraModel":
+        """The same intrinsics and distortion on a ``width x height`` pixel image."""
         return CameraModel(self.fx, self.fy, self.cx, self.cy, width, height, self.dist)
 
 

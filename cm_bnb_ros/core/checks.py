@@ -9,7 +9,7 @@ with one message, so that every owner says the same thing about it:
 * :func:`check_rate` -- a positive finite angular rate (rad/s), e.g. ``r_max``;
 * :func:`check_nonnegative` -- a finite number >= 0, e.g. a tolerance;
 * :func:`check_tolerances` -- a BnB's ``tol`` and ``rel_tol`` (not both 0);
-* :func:`check_seconds` -- a duration > 0 seconds, inf allowed (a time limit);
+* :func:`check_seconds` -- a duration > 0 seconds, inf allowed (a time limit) or not;
 * :func:`check_count` -- an integer >= a least value (a budget);
 * :func:`check_flag` -- True or False.
 
@@ -61,10 +61,14 @@ def check_tolerances(tol, rel_tol, *, both_zero: bool = False) -> tuple[float, f
     return t, r
 
 
-def check_seconds(value, key: str, note: str = "") -> float:
+def check_seconds(value, key: str, note: str = "", *, finite: bool = False) -> float:
     """A duration > 0 seconds; ``inf`` is allowed (no limit; ``note`` may say what it
-    means, e.g. ``" (inf: never)"``)."""
-    if not (_real(value) and value > 0):  # nan fails the comparison
+    means, e.g. ``" (inf: never)"``) unless ``finite`` (a length, such as a window's)."""
+    if finite:
+        if not (_real(value) and math.isfinite(value) and value > 0):
+            raise ConfigError(f"must be a finite number of seconds > 0{note}; got {value!r}",
+                              key=key)
+    elif not (_real(value) and value > 0):  # nan fails the comparison
         raise ConfigError(f"must be > 0 seconds{note}; got {value!r}", key=key)
     return float(value)
 

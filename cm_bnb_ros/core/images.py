@@ -21,8 +21,11 @@
 from __future__ import annotations
 
 import math
+from numbers import Real
 
 import numpy as np
+
+from numpy.typing import ArrayLike
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.problem import Problem
@@ -53,11 +56,11 @@ def check_kernel(sigma, truncate) -> tuple[float, float]:
     Raises:
         InputError: either is not a number, or not positive and finite.
     """
-    try:
-        sigma, truncate = float(sigma), float(truncate)
-    except (TypeError, ValueError):
+    if not all(isinstance(v, Real) and not isinstance(v, (bool, np.bool_))
+               for v in (sigma, truncate)):  # a number, not a string or a flag
         raise InputError(f"sigma and truncate must be numbers (pixels; sigmas); got sigma="
-                         f"{sigma!r}, truncate={truncate!r}") from None
+                         f"{sigma!r}, truncate={truncate!r}")
+    sigma, truncate = float(sigma), float(truncate)
     if not (sigma > 0 and math.isfinite(sigma) and truncate > 0 and math.isfinite(truncate)):
         raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
                          f"truncate={truncate})")
@@ -203,15 +206,20 @@ def _warp(problem: Problem, omega) -> np.ndarray:
     return warp_points(problem.bearings, problem.t, _check_omega(omega), cam.fx, cam.fy, cam.cx, cam.cy)
 
 
-def discrete_image(problem: Problem, omega) -> np.ndarray:
-    """Discrete event image ``H_d(.; omega)``: int64 array (height, width) of counts."""
+def discrete_image(problem: Problem, omega: ArrayLike) -> np.ndarray:
+    """Discrete event image ``H_d(.; omega)``: int64 array (height, width) of counts, each
+    event at the nearest pixel of its warped position; ``omega`` (3,) rad/s.
+
+    Raises:
+        InputError: ``omega`` is not 3 finite numbers.
+    """
     cam = problem.camera
     img = np.zeros((cam.height, cam.width), np.int64)
     _discrete_image_kernel(_warp(problem, omega), cam.width, cam.height, img)
     return img
 
 
-def continuous_image(problem: Problem, omega, sigma: float = 1.0,
+def continuous_image(problem: Problem, omega: ArrayLike, sigma: float = 1.0,
                      truncate: float = DEFAULT_TRUNCATE) -> np.ndarray:
     """Continuous event image ``H_c(.; omega)``: float64 (height, width).
 
@@ -224,17 +232,17 @@ def continuous_image(problem: Problem, omega, sigma: float = 1.0,
     Raises:
         InputError: non-finite ``omega``, or a bad sigma or truncate.
     """
-    check_kernel(sigma, truncate)
+    sigma, truncate = check_kernel(sigma, truncate)
     cam = problem.camera
     img = np.zeros((cam.height, cam.width), np.float64)
     norm, tail, c2 = cut_gaussian_constants(sigma, truncate)
-    _continuous_image_kernel(_warp(problem, omega), float(sigma), float(truncate * sigma), norm, tail,
-                             c2, img)
+    _continuous_image_kernel(_warp(problem, omega), sigma, truncate * sigma, norm, tail, c2, img)
     return img
 
 
-def image_contrast(img: np.ndarray) -> float:
-    """Variance of all pixel values of an event image (eq. 4), float."""
+def image_contrast(img: ArrayLike) -> float:
+    """Variance of all pixel values of an event image (eq. 4): ``img`` any numeric array,
+    e.g. (height, width) int64 counts or float64 values; returns a float."""
     a = np.asarray(img, dtype=np.float64)
     return float(np.mean((a - a.mean()) ** 2))
 
@@ -258,8 +266,8 @@ def _discrete_sos(bearings, t, wx, wy, wz, fx, fy, cx, cy, width, height):
     return s, n_in
 
 
-def discrete_contrast(problem: Problem, omega) -> float:
-    """Contrast of the discrete event image at ``omega`` (rad/s), computed in O(N)."""
+def discrete_contrast(problem: Problem, omega: ArrayLike) -> float:
+    """Contrast of the discrete event image at ``omega`` ((3,) rad/s), computed in O(N)."""
     w = _check_omega(omega)
     cam = problem.camera
     s, n_in = _discrete_sos(problem.bearings, problem.t, w[0], w[1], w[2], cam.fx, cam.fy, cam.cx,
@@ -304,7 +312,8 @@ def binned_sums_of_squares(problem: Problem, omegas, cell: int
     return out, n_in
 
 
-def continuous_contrast(problem: Problem, omega, sigma: float = 1.0,
+def continuous_contrast(problem: Problem, omega: ArrayLike, sigma: float = 1.0,
                         truncate: float = DEFAULT_TRUNCATE) -> float:
-    """Contrast of the continuous event image at ``omega`` (rad/s)."""
+    """Contrast of the continuous event image at ``omega`` ((3,) rad/s): the variance of
+    :func:`continuous_image` (kernel ``sigma`` pixels, cut at ``truncate`` sigmas)."""
     return image_contrast(continuous_image(problem, omega, sigma, truncate))

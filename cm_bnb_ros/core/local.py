@@ -77,7 +77,12 @@ def _check_problem(problem) -> Problem:
 def _check_kernel(sigma, truncate) -> tuple[float, float]:
     """``(sigma, truncate)`` as floats (:func:`~cm_bnb_ros.core.images.check_kernel`), the
     cut at 3 sigma: the local methods' kernel is the C1 cut Gaussian."""
+    from cm_bnb_ros.core.smooth import _SIGMA_MAX
+
     s, tr = check_kernel(sigma, truncate)
+    if s > _SIGMA_MAX:
+        raise InputError(f"sigma must be at most {_SIGMA_MAX:g} pixels (the smooth ascent's "
+                         f"limit); got {sigma!r}")
     if tr != DEFAULT_TRUNCATE:
         raise InputError(f"truncate must be {DEFAULT_TRUNCATE:g} (the C1 cut Gaussian of the local "
                          f"methods is cut at 3 sigma); got {truncate!r}")
@@ -210,8 +215,9 @@ def solve_local(problem: Problem, config: LocalConfig | None = None, start=None,
         The objective never decreases from ``start``.
 
     Raises:
-        InputError: an unknown method, non-finite start, a bad setting or a bad
-            ``covariance_groups`` (an integer >= 2, or 0).
+        ConfigError: a bad setting (:class:`LocalConfig`'s checks, keyed by the field).
+        InputError: a non-finite start or a bad ``covariance_groups`` (an integer >= 2, or
+            0).
         SolverError: the objective is not finite at ``start`` (the reward overflowing).
         TypeError: both ``config`` and keywords, or a ``config`` that is not a LocalConfig.
     """

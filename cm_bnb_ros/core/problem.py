@@ -87,6 +87,11 @@ class Problem:
             by default (t >= 0), or the window's middle with ``t_ref="middle"``.
         n_total: events in the window before any subsampling.
         t_offset: seconds from the window start to the reference time (0 or half the span).
+
+    Raises:
+        InputError: arrays of another dtype, shape or layout than these (the kernels take
+            them as they are), non-finite values, ``n_total`` below N, or a camera that is
+            not a :class:`~cm_bnb_ros.core.camera.CameraModel`.
     """
 
     camera: CameraModel
@@ -94,6 +99,28 @@ class Problem:
     t: np.ndarray
     n_total: int
     t_offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.camera, CameraModel):
+            raise InputError(f"camera must be a CameraModel; got {type(self.camera).__name__}")
+        b, t = self.bearings, self.t
+        for name, a, ndim in (("bearings", b, 2), ("t", t, 1)):
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == ndim
+                    and a.flags.c_contiguous):
+                what = (f"a {a.dtype} array of shape {a.shape}" if isinstance(a, np.ndarray)
+                        else type(a).__name__)
+                raise InputError(f"{name} must be a C-contiguous float64 array of shape "
+                                 f"{'(N, 3)' if ndim == 2 else '(N,)'}; got {what}")
+        if b.shape[1] != 3 or b.shape[0] != t.shape[0]:
+            raise InputError(f"bearings must be (N, 3) and t (N,) with the same N; got shapes "
+                             f"{b.shape} and {t.shape}")
+        if not (np.isfinite(b).all() and np.isfinite(t).all()):
+            raise InputError("bearings and t must be finite")
+        n = self.n_total
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < t.shape[0]:
+            raise InputError(f"n_total must be an integer >= the {t.shape[0]} events; got {n!r}")
+        if not math.isfinite(self.t_offset):
+            raise InputError(f"t_offset must be finite (seconds); got {self.t_offset!r}")
 
     @property
     def n_events(self) -> int:
@@ -122,7 +149,7 @@ class Problem:
             InputError: empty window, mismatched lengths, non-finite values, pixels outside
                 the image, times before ``t0``, or a bad ``max_events``.
         """
-        t = np.asarray(t, dtype=np.float64).reshape(-1)
+        t = np.ascontiguousarray(np.asarray(t, dtype=np.float64).reshape(-1))
         x = np.asarray(x).reshape(-1)
         y = np.asarray(y).reshape(-1)
         if not (t.shape == x.shape == y.shape):
@@ -138,7 +165,9 @@ class Problem:
             # the common case in one compiled pass: integer pixels, no subsampling
             b = np.empty((n, 3), np.float64)
             t_rel = np.empty(n, np.float64)
-            good, offset = _integer_events(t, x, y, camera.bearing_table,
+            # one contiguous int64 layout: the kernel compiles once, not per dtype or stride
+            xi, yi = np.ascontiguousarray(x, np.int64), np.ascontiguousarray(y, np.int64)
+            good, offset = _integer_events(t, xi, yi, camera.bearing_table,
                                            0.0 if t0 is None else float(t0), t0 is not None,
                                            t_ref == "middle", b, t_rel)
             if good:

@@ -257,8 +257,9 @@ def smooth_image(problem: Problem, omega: Any, sigma: float = 1.0) -> np.ndarray
 
 def smooth_objective(problem: Problem, omega: Any, *, method: str = "gd", sigma: float = 1.0,
                      mode: str = "exact") -> float:
-    """The contrast (``method="gd"``) or the reward (``"rw"``) of the C1 image at omega
-    (``mode="exact"``), or of the approximate blurred image (``"blurred"``).
+    """The contrast (``method="gd"``) or the reward (``"rw"``) of the C1 image at ``omega``
+    ((3,) rad/s; kernel ``sigma`` pixels, ``mode="exact"``), or of the approximate blurred
+    image (``"blurred"``).
 
     Raises:
         InputError: not a Problem, an unknown method or mode, a non-finite omega or a bad
@@ -269,7 +270,8 @@ def smooth_objective(problem: Problem, omega: Any, *, method: str = "gd", sigma:
 
 def smooth_objective_and_grad(problem: Problem, omega: Any, *, method: str = "gd",
                               sigma: float = 1.0, mode: str = "exact") -> tuple[float, np.ndarray]:
-    """Objective and its exact gradient: ``(float, float64 (3,))``, per rad/s.
+    """Objective and its exact gradient at ``omega`` ((3,) rad/s): ``(float, float64
+    (3,))``, the gradient per rad/s.
 
     Same arguments and errors as :func:`smooth_objective`.
     """
@@ -278,8 +280,9 @@ def smooth_objective_and_grad(problem: Problem, omega: Any, *, method: str = "gd
 
 def smooth_objective_grad_hess(problem: Problem, omega: Any, *, method: str = "gd", sigma: float = 1.0,
                                mode: str = "exact") -> tuple[float, np.ndarray, np.ndarray]:
-    """Objective, exact gradient (3,) and the Newton Hessian (3, 3) (exact but for the
-    warp-curvature term, see the module docstring). Same arguments and errors as
+    """Objective, exact gradient float64 (3,) (per rad/s) and the Newton Hessian float64
+    (3, 3) (per (rad/s)^2; exact but for the warp-curvature term, see the module docstring)
+    at ``omega`` ((3,) rad/s). Same arguments and errors as
     :func:`smooth_objective`."""
     return _workspace(problem, sigma, method, mode).full(_check_vec3("omega", omega))
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.errors import InputError
@@ -89,9 +90,15 @@ def _check_inputs(bearings: np.ndarray, t: np.ndarray, omega) -> tuple[np.ndarra
     return b, tt, w
 
 
-def rotation_matrix(phi) -> np.ndarray:
-    """``exp([phi]x)`` as a 3x3 float64 matrix (phi: axis-angle, radians)."""
-    phi = np.asarray(phi, np.float64).reshape(3)
+def rotation_matrix(phi: ArrayLike) -> np.ndarray:
+    """``exp([phi]x)`` as a (3, 3) float64 matrix; ``phi`` (3,) axis-angle, radians.
+
+    Raises:
+        InputError: ``phi`` is not 3 finite numbers.
+    """
+    phi = np.asarray(phi, np.float64)
+    if phi.shape != (3,) or not np.all(np.isfinite(phi)):
+        raise InputError(f"phi must be 3 finite numbers (radians); got {phi.tolist()!r}")
     out = np.empty((3, 3))
     for k in range(3):
         e = np.zeros(3)

@@ -69,6 +69,7 @@ class Evt3EncoderState:
     last_t_us: int = -1
 
     def to_array(self) -> np.ndarray:
+        """The state as the kernels take it: int64 (ENC_STATE_SIZE,)."""
         a = np.zeros(_k.ENC_STATE_SIZE, np.int64)
         a[_k.ENC_TIME_HIGH] = self.time_high
         a[_k.ENC_TIME_LOW] = self.time_low
@@ -79,6 +80,7 @@ class Evt3EncoderState:
         return a
 
     def load_array(self, a: np.ndarray) -> None:
+        """Take the state back from a kernel's int64 (ENC_STATE_SIZE,) array."""
         self.time_high = int(a[_k.ENC_TIME_HIGH])
         self.time_low = int(a[_k.ENC_TIME_LOW])
         self.have_time = bool(a[_k.ENC_HAVE_TIME])

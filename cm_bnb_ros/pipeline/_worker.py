@@ -105,7 +105,7 @@ class PoolConfig:
             raise ConfigError(f"must be one of {', '.join(DROP_POLICIES)}; "
                               f"got {self.drop_policy!r}", key="drop_policy")
         check_flag(self.warm_start, "warm_start")
-        cores = available_cores() if self.cores is None else int(self.cores)
+        cores = available_cores() if self.cores is None else check_count(self.cores, "cores")
         n, k = self.pool_size, self.numba_threads
         if g == AUTO_GLOBAL_WORKERS:
             g = max(0, cores // k - n)

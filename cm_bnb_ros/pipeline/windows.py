@@ -42,14 +42,14 @@ at the first ``push``); a window becomes a solver job with
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from cm_bnb_ros.errors import ConfigError, InputError
+from cm_bnb_ros.core.checks import check_count, check_seconds
 from cm_bnb_ros.core.problem import subsample_indices
+from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.pipeline._cut_kernel import (_C_END, _C_EPOCH, _C_FLAGS, _C_START, _END,
                                              _EPOCH, _FLAG_BITS, _HAVE, _I_KIND, _I_T,
@@ -185,23 +185,12 @@ class WindowReport:
         return s
 
 
-def _positive_float(name: str, value: object, *, allow_none: bool = False) -> float | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"{name} must be a number of seconds > 0, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v <= 0:
-        raise ConfigError(f"{name} must be a finite number of seconds > 0, got {value!r}")
-    return v
+def _seconds(name: str, value: object) -> float | None:
+    return None if value is None else check_seconds(value, name, finite=True)
 
 
-def _positive_int(name: str, value: object, *, allow_none: bool = True) -> int | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < 1:
-        raise ConfigError(f"{name} must be an integer >= 1 (or None), got {value!r}")
-    return int(value)
+def _count(name: str, value: object) -> int | None:
+    return None if value is None else check_count(value, name, 1, " (or None)")
 
 
 def _to_ns(name: str, seconds: float) -> int:
@@ -232,14 +221,12 @@ class WindowCutter:
     def __init__(self, duration_s: float = 0.01, *, count: int | None = None,
                  max_events: int | None = None, seed: int = 0, max_gap_s: float | None = 1.0,
                  reset_s: float | None = None) -> None:
-        self.duration_s = float(_positive_float("duration_s", duration_s))  # type: ignore[arg-type]
-        self.count = _positive_int("count", count)
-        self.max_events = _positive_int("max_events", max_events)
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ConfigError(f"seed must be an integer >= 0, got {seed!r}")
-        self.seed = int(seed)
-        self.max_gap_s = _positive_float("max_gap_s", max_gap_s, allow_none=True)
-        rs = _positive_float("reset_s", reset_s, allow_none=True)
+        self.duration_s = check_seconds(duration_s, "duration_s", finite=True)
+        self.count = _count("count", count)
+        self.max_events = _count("max_events", max_events)
+        self.seed = check_count(seed, "seed", 0)
+        self.max_gap_s = _seconds("max_gap_s", max_gap_s)
+        rs = _seconds("reset_s", reset_s)
         self.reset_s = self.duration_s if rs is None else rs
         self._d_ns = _to_ns("duration_s", self.duration_s)
         self._reset_ns = _to_ns("reset_s", self.reset_s)

@@ -51,3 +51,28 @@ def test_incremental_bound_valid_two_levels_down(p, c, h, seed):
     best = max(discrete_contrast(p, w) for w in sample_box(rng, c2, h / 4, 15))
     assert ub >= best - 1e-12
     assert inc.centre_contrast(child, c1) == pytest.approx(discrete_contrast(p, c1), abs=1e-12)
+
+
+def test_bad_input_is_refused_with_what_is_wrong():
+    from bound_cases import make_problem
+
+    from cm_bnb_ros.errors import InputError
+
+    p = make_problem(3, 200, [0.5, -0.3, 0.2])
+    with pytest.raises(InputError, match="problem must be a Problem; got str"):
+        IncrementalDiscreteBounder("p")
+    for bad in (0.0, -1.0, float("inf"), True, "1.5"):
+        with pytest.raises(InputError, match="auto_radius must be a positive finite radius"):
+            IncrementalDiscreteBounder(p, auto_radius=bad)
+    b = IncrementalDiscreteBounder(p)
+    root = b.root_record()
+    with pytest.raises(InputError, match="box centre must be 3 finite numbers"):
+        b.expand(root, [0.0, np.nan, 0.0], 1.0)
+    node = b.expand(root, np.zeros(3), 1.0)
+    with pytest.raises(InputError, match="box half-width must be finite and >= 0"):
+        b.child_upper(node, np.zeros(3), -0.5)
+    with pytest.raises(InputError, match="omega must be 3 finite numbers"):
+        b.centre_contrast(node, [0.0, 0.0])
+    # the checked calls give the same values as before on good input
+    w = np.array([0.1, -0.2, 0.05])
+    assert b.centre_contrast(node, w) == pytest.approx(discrete_contrast(p, w), rel=1e-12)

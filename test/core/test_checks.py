@@ -33,6 +33,9 @@ from cm_bnb_ros.errors import ConfigError
     (lambda: check_seconds(-math.inf, "t"), "t", "t must be > 0 seconds"),
     (lambda: check_seconds(True, "t", " (inf: never)"), "t", "t must be > 0 seconds (inf: never); got True"),
     (lambda: check_seconds("1", "t"), "t", "t must be > 0 seconds; got '1'"),
+    (lambda: check_seconds(math.inf, "w", finite=True), "w",
+     "w must be a finite number of seconds > 0; got inf"),
+    (lambda: check_seconds(0, "w", finite=True), "w", "w must be a finite number of seconds > 0"),
     (lambda: check_count(0, "n"), "n", "n must be an integer >= 1; got 0"),
     (lambda: check_count(2.5, "n"), "n", "n must be an integer >= 1; got 2.5"),
     (lambda: check_count(math.inf, "n"), "n", "n must be an integer >= 1; got inf"),
@@ -62,6 +65,7 @@ def test_good_values_pass_normalised():
     assert check_tolerances(0, 0, both_zero=True) == (0.0, 0.0)
     assert check_tolerances(np.float64(1e-3), 0) == (1e-3, 0.0)
     assert check_seconds(math.inf, "t") == math.inf and type(check_seconds(2, "t")) is float
+    assert check_seconds(np.float32(0.5), "w", finite=True) == 0.5
     for v in (7, np.int64(7), 7.0, np.float32(7.0)):
         assert check_count(v, "n") == 7 and type(check_count(v, "n")) is int
     assert check_count(10, "n", 10) == 10

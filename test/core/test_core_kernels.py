@@ -44,6 +44,9 @@ def test_rotation_matches_series():
     rng = np.random.default_rng(0)
     for a in list(rng.normal(size=(20, 3))) + [np.array([1e-7, -2e-7, 3e-8]), np.zeros(3)]:
         np.testing.assert_allclose(rotation_matrix(a), expm_series(a), atol=1e-13)
+    for bad in ([1.0, 2.0], [0.0, np.inf, 0.0], np.zeros((3, 1))):
+        with pytest.raises(InputError, match="phi must be 3 finite numbers"):
+            rotation_matrix(bad)
 
 
 def test_warp_matches_numpy_reference(small_problem):

@@ -329,6 +329,7 @@ def test_time_limit_stops_early_with_best_point():
     ({"method": 3}, "method", "method must be one of"),
     ({"sigma": "x"}, None, "sigma and truncate must be numbers"),
     ({"sigma": 0.0}, None, KERNEL),
+    ({"sigma": 50.5}, None, "sigma must be at most 50 pixels"),
     ({"truncate": float("nan")}, None, KERNEL),
     ({"max_iterations": 0}, "max_iterations", "max_iterations must be an integer >= 1; got 0"),
     ({"max_iterations": True}, "max_iterations", "max_iterations must be an integer >= 1"),

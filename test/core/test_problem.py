@@ -101,3 +101,48 @@ def test_from_events_integer_pixels_bad_events_raise(change, match):
     with pytest.raises(InputError, match="precede the window start"):
         Problem.from_events(t2, np.round(x2).astype(np.uint16), np.round(y2).astype(np.uint16),
                             CAM, t0=float(t2.min()) + 1e-4)
+
+
+def _good() -> dict:
+    p = Problem.from_events([0.0, 0.004, 0.009], [3, 10, 20], [4, 5, 6], CAM)
+    return dict(camera=CAM, bearings=p.bearings, t=p.t, n_total=3, t_offset=0.0)
+
+
+@pytest.mark.parametrize("change, match", [
+    (dict(camera="cam"), "camera must be a CameraModel; got str"),
+    (dict(bearings=[[0.0, 0.0, 1.0]] * 3), "bearings must be a C-contiguous float64 array of "
+                                           r"shape \(N, 3\); got list"),
+    (dict(bearings=np.ones((3, 3), np.float32)), "got a float32 array of shape"),
+    (dict(bearings=np.asfortranarray(np.ones((3, 3)))), "bearings must be a C-contiguous"),
+    (dict(bearings=np.ones((3, 2))), r"bearings must be \(N, 3\) and t \(N,\) with the same N"),
+    (dict(t=np.zeros(4)), r"same N; got shapes \(3, 3\) and \(4,\)"),
+    (dict(t=np.zeros(6)[::2]), r"t must be a C-contiguous float64 array of shape \(N,\)"),
+    (dict(t=np.array([0.0, np.nan, 0.0])), "bearings and t must be finite"),
+    (dict(n_total=2), "n_total must be an integer >= the 3 events; got 2"),
+    (dict(n_total=3.0), "n_total must be an integer"),
+    (dict(t_offset=float("inf")), "t_offset must be finite"),
+])
+def test_a_problem_built_directly_is_checked(change, match):
+    """The kernels take a Problem's arrays as they are: bad ones are refused at construction."""
+    Problem(**_good())  # the unchanged arguments are fine
+    with pytest.raises(InputError, match=match):
+        Problem(**(_good() | change))
+
+
+def test_from_events_gives_one_layout_for_any_integer_dtype_and_stride():
+    t = np.linspace(0.0, 0.01, 40)
+    x = np.arange(40) % 60
+    y = (np.arange(40) * 7) % 45
+    ref = Problem.from_events(t, x, y, CAM)
+    wide = np.zeros(80)
+    wide[::2] = t
+    for xs, ys, ts in ((x.astype(np.uint16), y.astype(np.int16), t),
+                       (np.repeat(x, 2)[::2], np.repeat(y, 2)[::2], wide[::2])):
+        p = Problem.from_events(ts, xs, ys, CAM)
+        np.testing.assert_array_equal(p.bearings, ref.bearings)
+        np.testing.assert_array_equal(p.t, ref.t)
+        assert p.t.flags.c_contiguous and p.bearings.flags.c_contiguous
+    from cm_bnb_ros.core.problem import _integer_events
+
+    assert all(sig[1].dtype.name == "int64" and sig[0].layout == "C"
+               for sig in _integer_events.signatures)

@@ -59,8 +59,10 @@ def check_invariants(wins: list[Window], rep: WindowReport) -> None:
     (dict(max_gap_s=float("inf")), "max_gap_s"), (dict(reset_s=-1.0), "reset_s"),
 ])
 def test_bad_parameters_raise_config_error(kw, what) -> None:
-    with pytest.raises(ConfigError, match=what):
+    with pytest.raises(ConfigError, match=what) as exc:
         WindowCutter(**kw)
+    if "shorter" not in what:  # the shared checks: keyed by the parameter, with its value
+        assert exc.value.key == what and f"got {next(iter(kw.values()))!r}" in str(exc.value)
 
 
 def test_push_rejects_non_events_and_bad_frame_id() -> None:

@@ -70,8 +70,9 @@ class Events:
         t: int64 (N,) time stamp in nanoseconds (the input's clock, e.g. ROS time).
         p: int8 (N,) polarity, 0 = OFF (darker), 1 = ON (brighter).
 
-    Construction checks dtypes, dimensions and equal lengths (cheap, O(1)); value checks
-    (polarity 0/1, bounds, ordering) are in :meth:`validate`.
+    Construction checks dtypes, dimensions and equal lengths (cheap, O(1)) and stores each
+    array C-contiguous (a strided one is copied: the kernels take them as they are); value
+    checks (polarity 0/1, bounds, ordering) are in :meth:`validate`.
     """
 
     x: np.ndarray
@@ -84,6 +85,10 @@ class Events:
         _check_field("y", self.y, _Y_DTYPE)
         _check_field("t", self.t, _T_DTYPE)
         _check_field("p", self.p, _P_DTYPE)
+        for name in ("x", "y", "t", "p"):
+            a = getattr(self, name)
+            if not a.flags.c_contiguous:
+                object.__setattr__(self, name, np.ascontiguousarray(a))
         n = self.x.shape[0]
         if not (self.y.shape[0] == n and self.t.shape[0] == n and self.p.shape[0] == n):
             raise InputError(

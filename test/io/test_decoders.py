@@ -296,6 +296,18 @@ def test_events_rejects_bad_input() -> None:
         bad_p.validate()
 
 
+def test_events_are_stored_contiguous() -> None:
+    """A strided array is copied into a C-contiguous one (the kernels take the arrays as they
+    are); a contiguous one is kept, not copied."""
+    base = np.arange(12, dtype=np.uint16)
+    t = np.arange(6, dtype=np.int64)
+    p = np.zeros(6, np.int8)
+    ev = Events(base[::2], base[1::2], t, p)
+    assert all(getattr(ev, k).flags.c_contiguous for k in "xytp")
+    assert ev.x.tolist() == [0, 2, 4, 6, 8, 10] and ev.y.tolist() == [1, 3, 5, 7, 9, 11]
+    assert ev.t is t and ev.p is p
+
+
 # ============================================================================== evt3
 @HYP
 @given(st.lists(st.tuples(st.integers(0, 3000), st.integers(0, 99), st.integers(0, 49),

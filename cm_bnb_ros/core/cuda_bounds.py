@@ -223,9 +223,9 @@ class CudaContinuousBounder:
         Raises:
             InputError: centres not finite (M, 3), halves not finite >= 0 (M,).
         """
-        c = np.ascontiguousarray(np.asarray(centres, np.float64).reshape(-1, 3))
+        c = np.ascontiguousarray(np.asarray(centres, np.float64))
         h = np.asarray(halves, np.float64).reshape(-1)
-        if h.shape[0] != c.shape[0] or not (np.all(np.isfinite(c)) and np.all(np.isfinite(h))
+        if c.ndim != 2 or c.shape[1] != 3 or h.shape[0] != c.shape[0] or not (np.all(np.isfinite(c)) and np.all(np.isfinite(h))
                                             and np.all(h >= 0)):
             raise InputError(f"boxes must be finite centres (M, 3) and half-widths (M,) >= 0, "
                              f"rad/s; got shapes {np.shape(centres)} and {np.shape(halves)}")

@@ -83,6 +83,11 @@ def _sim_bounds(out: str) -> None:
             for name, a in zip(("upper", "sos", "mean_lo", "block"), parts):
                 res[f"{w}_{block}_{name}"] = a
         res[f"{w}_values"] = b.contrast_many(_boxes(w)[:5])
+        try:  # flat centres, 3 per box, are refused, not reshaped
+            b.parts_many(_boxes(w).reshape(-1), HALVES)
+            res[f"{w}_flat_refused"] = np.array("accepted")
+        except InputError as e:
+            res[f"{w}_flat_refused"] = np.array(str(e))
         res[f"{w}_evaluations"] = np.array([b.evaluations, b.values])
     # the plan kernel alone: block sides from radius brackets made here
     from cm_bnb_ros.core._cuda_kernels import _block_thresholds, _kernels
@@ -157,6 +162,7 @@ def test_simulated_bounds_equal_the_cpu_bounds_never_below(tmp_path):
         want_v = [continuous_contrast(p, c) for c in boxes[:5]]
         np.testing.assert_allclose(got[f"{w}_values"], want_v, rtol=1e-12, atol=1e-15)
         assert list(got[f"{w}_evaluations"]) == [HALVES.size, 5]
+        assert "finite centres (M, 3)" in str(got[f"{w}_flat_refused"])
     assert {0, 1, 2, 4, 8} <= blocks_seen  # trivial, pixels and several block sides compared
     # the device's block rule is _auto_block of numpy's median (sides >= 32 bound alike here)
     from cm_bnb_ros.core.geometry import _auto_block

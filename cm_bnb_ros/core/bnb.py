@@ -31,6 +31,7 @@ from numbers import Real
 from typing import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cm_bnb_ros.core.bounds_continuous import ContinuousBounder
 from cm_bnb_ros.core.bounds_discrete import SOS_BOUNDS, DiscreteBounder
@@ -276,7 +277,7 @@ def _rel_gap(value: float, upper: float) -> float:
 _clock: Callable[[], float] = time.perf_counter
 
 
-def solve_bnb(problem: Problem, config: BnBConfig, init=None,
+def solve_bnb(problem: Problem, config: BnBConfig, init: ArrayLike | None = None,
               callback: Callable[[int, float, float], None] | None = None) -> SolveResult:
     """Globally maximise the contrast over ``|omega| <= r_max`` by branch-and-bound.
 

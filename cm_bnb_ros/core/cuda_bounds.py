@@ -45,6 +45,7 @@ from types import SimpleNamespace
 from typing import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cm_bnb_ros.core._cuda_kernels import (_EV_CHUNK, _MAX_BRACKETS, _block_thresholds, _g,
                                            _kernels, _profile_args)
@@ -210,7 +211,8 @@ class CudaContinuousBounder:
         blocks = int(items) if per_block else -(-int(items) // t)
         return fn[max(1, min(int(self.config.max_blocks), blocks)), t]
 
-    def parts_many(self, centres, halves) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def parts_many(self, centres: ArrayLike, halves: ArrayLike
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Bound pieces of the cubes ``centres[m] + [-halves[m], halves[m]]^3`` (rad/s).
 
         Args:
@@ -225,8 +227,8 @@ class CudaContinuousBounder:
         """
         c = np.ascontiguousarray(np.asarray(centres, np.float64))
         h = np.asarray(halves, np.float64).reshape(-1)
-        if c.ndim != 2 or c.shape[1] != 3 or h.shape[0] != c.shape[0] or not (np.all(np.isfinite(c)) and np.all(np.isfinite(h))
-                                            and np.all(h >= 0)):
+        shaped = c.ndim == 2 and c.shape[1] == 3 and h.shape[0] == c.shape[0]
+        if not (shaped and np.all(np.isfinite(c)) and np.all(np.isfinite(h)) and np.all(h >= 0)):
             raise InputError(f"boxes must be finite centres (M, 3) and half-widths (M,) >= 0, "
                              f"rad/s; got shapes {np.shape(centres)} and {np.shape(halves)}")
         out = [np.empty(c.shape[0]) for _ in range(3)] + [np.empty(c.shape[0], np.int64)]
@@ -236,7 +238,7 @@ class CudaContinuousBounder:
                 o[a:a + g.shape[0]] = g
         return tuple(out)
 
-    def upper_many(self, centres, halves) -> np.ndarray:
+    def upper_many(self, centres: ArrayLike, halves: ArrayLike) -> np.ndarray:
         """float64 (M,): the continuous-contrast upper bound of each cube (see
         :meth:`parts_many`)."""
         return self.parts_many(centres, halves)[0]
@@ -270,7 +272,7 @@ class CudaContinuousBounder:
         self.evaluations += nb
         return upper, sos, mean_lo, block
 
-    def contrast_many(self, omegas) -> np.ndarray:
+    def contrast_many(self, omegas: ArrayLike) -> np.ndarray:
         """float64 (M,): the continuous contrast (variance over all pixels of the image of
         :func:`~cm_bnb_ros.core.images.continuous_image`) at each of ``omegas`` (M, 3),
         rad/s; equal to the CPU's up to summation order.
@@ -318,7 +320,7 @@ def _ball_points(c: np.ndarray, r_max: float) -> np.ndarray:
     return w
 
 
-def solve_bnb_cuda(problem: Problem, config: BnBConfig, init=None, *,
+def solve_bnb_cuda(problem: Problem, config: BnBConfig, init: ArrayLike | None = None, *,
                    cuda_config: CudaConfig = CudaConfig(),
                    callback: Callable[[int, float, float], None] | None = None) -> SolveResult:
     """Globally maximise the continuous contrast over ``|omega| <= r_max`` (CMBnB1) with the

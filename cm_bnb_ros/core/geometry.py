@@ -60,6 +60,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.problem import Problem
@@ -223,7 +224,7 @@ def _auto_block(typical_radius: float, auto_radius: float) -> int:
     return s
 
 
-def compute_discs(problem: Problem, centre, half: float) -> Discs:
+def compute_discs(problem: Problem, centre: ArrayLike, half: float) -> Discs:
     """Discs of every event for the cube ``centre + [-half, half]^3`` (rad/s).
 
     Returns:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cm_bnb_ros.core.checks import check_count, check_nonnegative, check_rate, check_seconds
 from cm_bnb_ros.core.images import (DEFAULT_TRUNCATE, check_kernel, continuous_contrast,
@@ -145,7 +146,7 @@ class LocalConfig:
 
 
 # ----------------------------------------------------------------------------- public API
-def continuous_contrast_and_grad(problem: Problem, omega, sigma: float = 1.0,
+def continuous_contrast_and_grad(problem: Problem, omega: ArrayLike, sigma: float = 1.0,
                                  truncate: float = DEFAULT_TRUNCATE) -> tuple[float, np.ndarray]:
     """The continuous contrast (C1 cut Gaussian) and its exact gradient.
 
@@ -168,7 +169,7 @@ def continuous_contrast_and_grad(problem: Problem, omega, sigma: float = 1.0,
     return float(v), np.asarray(g, np.float64)
 
 
-def reward_and_grad(problem: Problem, omega, sigma: float = 1.0,
+def reward_and_grad(problem: Problem, omega: ArrayLike, sigma: float = 1.0,
                     truncate: float = DEFAULT_TRUNCATE) -> tuple[float, np.ndarray]:
     """The reward ``Rw`` (C1 cut Gaussian) and its exact gradient.
 
@@ -183,7 +184,8 @@ def reward_and_grad(problem: Problem, omega, sigma: float = 1.0,
     return float(v), np.asarray(g, np.float64)
 
 
-def solve_local(problem: Problem, config: LocalConfig | None = None, start=None, *,
+def solve_local(problem: Problem, config: LocalConfig | None = None,
+                start: ArrayLike | None = None, *,
                 covariance_groups: int = 0, **settings) -> SolveResult:
     """Locally optimal CM (CMGD / CMRW of the paper) by the smooth Newton ascent.
 

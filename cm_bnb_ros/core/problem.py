@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.camera import CameraModel
@@ -128,8 +129,9 @@ class Problem:
         return int(self.t.shape[0])
 
     @classmethod
-    def from_events(cls, t, x, y, camera: CameraModel, *, t0: float | None = None,
-                    max_events: int | None = None, seed: int = 0, t_ref: str = "start") -> "Problem":
+    def from_events(cls, t: ArrayLike, x: ArrayLike, y: ArrayLike, camera: CameraModel, *,
+                    t0: float | None = None, max_events: int | None = None, seed: int = 0,
+                    t_ref: str = "start") -> "Problem":
         """Validate raw events and undistort them.
 
         Args:

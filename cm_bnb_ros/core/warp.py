@@ -107,7 +107,7 @@ def rotation_matrix(phi: ArrayLike) -> np.ndarray:
     return out
 
 
-def rotate_bearings(bearings: np.ndarray, t: np.ndarray, omega) -> np.ndarray:
+def rotate_bearings(bearings: np.ndarray, t: np.ndarray, omega: ArrayLike) -> np.ndarray:
     """Rotate each bearing by ``exp([omega t_i]x)``.
 
     Args:
@@ -124,7 +124,7 @@ def rotate_bearings(bearings: np.ndarray, t: np.ndarray, omega) -> np.ndarray:
     return out
 
 
-def warp_points(bearings: np.ndarray, t: np.ndarray, omega, fx: float, fy: float,
+def warp_points(bearings: np.ndarray, t: np.ndarray, omega: ArrayLike, fx: float, fy: float,
                 cx: float, cy: float) -> np.ndarray:
     """Warped event positions ``f(u_i, t_i; omega)`` (eq. 9) in pixels.
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
 import sys
 import time
 from pathlib import Path
@@ -43,6 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
+from _results import heading, write_results  # noqa: E402
 from bench_bounds import windows  # noqa: E402
 from bench_pairs import STARTS  # noqa: E402
 
@@ -194,14 +194,11 @@ def main() -> int:
             f"| {r['l3_pixel']:.3g} | {r['l3_pair']:.3g} "
             f"| {r['radius_ideal']:.3g} / {r['radius_pixel']:.2g} / {r['radius_pair']:.2g} "
             f"| {r['drop_1']:.3g} / {r['drop_01']:.3g} |")
-    stamp = time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())
-    head = ["# Concavity study (issue 10, item 3): `bench/bench_concavity.py`", "",
-            f"{stamp}, {platform.processor() or platform.machine()}, one core. See the script's "
-            "docstring for what each column is; the L3 columns are point values at w* of "
-            "triangle-inequality bounds (a rigorous box bound is larger).", ""]
-    Path(args.out + ".md").write_text("\n".join(head + lines) + "\n")
-    Path(args.out + ".json").write_text(json.dumps(rows, indent=1) + "\n")
-    print("\n".join(lines))
+    head = heading("Concavity study (issue 10, item 3): `bench/bench_concavity.py`",
+                   "See the script's docstring for what each column is; the L3 columns are "
+                   "point values at w* of triangle-inequality bounds (a rigorous box bound is "
+                   "larger).")
+    write_results(args.out, head, lines, rows)
     return 0
 
 

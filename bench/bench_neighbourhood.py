@@ -24,7 +24,6 @@ import argparse
 import heapq
 import json
 import math
-import platform
 import sys
 import time
 from pathlib import Path
@@ -35,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
+from _results import heading, write_results  # noqa: E402
 from bench_bounds import windows  # noqa: E402
 from cm_bnb_ros.core.bnb import _OFFSETS, BnBConfig, _ContinuousEngine  # noqa: E402
 from cm_bnb_ros.core.images import continuous_contrast  # noqa: E402
@@ -93,16 +93,12 @@ def main() -> int:
         left = "-" if r["smallest_half"] is None else f"{r['smallest_half']:.3g}"
         lines.append(f"| {r['window']} ({r['n']}) | {r['rho']:g} | {'yes' if r['certified'] else 'no'} "
                      f"| {r['seconds']:.1f} | {r['boxes']} | {100 * r['rel_gap']:.2f} % | {left} |")
-    stamp = time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())
-    head = ["# Neighbourhood certificates (issue 10): `bench/bench_neighbourhood.py`", "",
-            f"{stamp}, {platform.processor() or platform.machine()}, one core, t_ref "
-            f"{args.t_ref}, time limit {args.time_limit:g} s per cube. The cube "
-            "`w* + [-rho, rho]^3` around the local optimum, certified to a 1 % relative gap "
-            "by CMBnB1's default bounds (the script's docstring): a local certificate, not "
-            "the global one of the ball.", ""]
-    Path(args.out + ".md").write_text("\n".join(head + lines) + "\n")
-    Path(args.out + ".json").write_text(json.dumps(rows, indent=1) + "\n")
-    print("\n".join(lines))
+    head = heading("Neighbourhood certificates (issue 10): `bench/bench_neighbourhood.py`",
+                   f"t_ref {args.t_ref}, time limit {args.time_limit:g} s per cube. The cube "
+                   "`w* + [-rho, rho]^3` around the local optimum, certified to a 1 % relative "
+                   "gap by CMBnB1's default bounds (the script's docstring): a local "
+                   "certificate, not the global one of the ball.")
+    write_results(args.out, head, lines, rows)
     return 0
 
 

@@ -271,6 +271,20 @@ def _pair_hash(ux, uy, reach, inside, ncx, ncy, count, rank):
 
 
 @kernel
+def _tile_members(count, order, ncx, ncy, tx, ty, tc, out):
+    """Write the hashed events of tile ``(tx, ty)`` (its ``tc x tc`` hash cells of the
+    hash of :func:`_pair_hash`) into ``out`` in slot order; returns how many."""
+    m = 0
+    for gy in range(ty * tc, min(ncy, ty * tc + tc)):
+        for gx in range(tx * tc, min(ncx, tx * tc + tc)):
+            c = gy * ncx + gx
+            for a in range(count[c], count[c + 1]):
+                out[m] = order[a]
+                m += 1
+    return m
+
+
+@kernel
 def _pair_sum_kernel(ux, uy, jac, hess, habs, brem, r3, reach, t, count, order, rank, r_max, ncx,
                      ncy, ntx, nty, tile, radius, half, table, step, levels, budget, far_share, k0,
                      k1, bx, by, bt, be, cxs, cys, ubs, dep):
@@ -283,6 +297,7 @@ def _pair_sum_kernel(ux, uy, jac, hess, habs, brem, r3, reach, t, count, order, 
     search's scratch (:func:`_tile_search`)."""
     tc = tile // _HASH
     cap = bx.shape[0]
+    members = np.empty(order.shape[0], np.int64)  # one tile's events (_tile_members)
     zero_at = (table.shape[0] - 1) * step  # T is 0 from here (its last entry)
     jt = np.zeros((2, 3))
     hh = 0.5 * half * half
@@ -293,19 +308,17 @@ def _pair_sum_kernel(ux, uy, jac, hess, habs, brem, r3, reach, t, count, order, 
     for kt in range(max(k0, 0), min(k1, ntx * nty)):
         ty = kt // ntx
         tx = kt % ntx
+        nm = _tile_members(count, order, ncx, ncy, tx, ty, tc, members)
         # the tile's flow matrix: least squares G_i ~ t_i J over its events
         jt[:, :] = 0.0
         w2 = 0.0
-        for gy in range(ty * tc, min(ncy, ty * tc + tc)):
-            for gx in range(tx * tc, min(ncx, tx * tc + tc)):
-                c = gy * ncx + gx
-                for a in range(count[c], count[c + 1]):
-                    i = order[a]
-                    ti = t[i]
-                    w2 += ti * ti
-                    for r in range(2):
-                        for q in range(3):
-                            jt[r, q] += ti * jac[i, r, q]
+        for s in range(nm):
+            i = members[s]
+            ti = t[i]
+            w2 += ti * ti
+            for r in range(2):
+                for q in range(3):
+                    jt[r, q] += ti * jac[i, r, q]
         if w2 > 0.0:
             for r in range(2):
                 for q in range(3):
@@ -313,66 +326,64 @@ def _pair_sum_kernel(ux, uy, jac, hess, habs, brem, r3, reach, t, count, order, 
         vx = half * (abs(jt[0, 0]) + abs(jt[0, 1]) + abs(jt[0, 2])) * (1.0 + 1e-12)
         vy = half * (abs(jt[1, 0]) + abs(jt[1, 1]) + abs(jt[1, 2])) * (1.0 + 1e-12)
         m = 0
-        for gy in range(ty * tc, min(ncy, ty * tc + tc)):
-            for gx in range(tx * tc, min(ncx, tx * tc + tc)):
-                c = gy * ncx + gx
-                for a in range(count[c], count[c + 1]):
-                    i = order[a]
-                    # the hash cells of every partner within reach (floor and the clamp
-                    # are monotone, so a clamped partner's cell is in the clamped range)
-                    rho = 2.0 * radius + reach[i] + r_max
-                    hx0 = min(max(int(math.floor((ux[i] - rho + _MARGIN) / _HASH)), 0), ncx - 1)
-                    hx1 = min(max(int(math.floor((ux[i] + rho + _MARGIN) / _HASH)), 0), ncx - 1)
-                    hy0 = min(max(int(math.floor((uy[i] - rho + _MARGIN) / _HASH)), 0), ncy - 1)
-                    hy1 = min(max(int(math.floor((uy[i] + rho + _MARGIN) / _HASH)), 0), ncy - 1)
-                    for hy in range(hy0, hy1 + 1):
-                        for hx in range(hx0, hx1 + 1):
-                            cc = hy * ncx + hx
-                            for b in range(count[cc], count[cc + 1]):
-                                k = order[b]
-                                if rank[k] <= a:
-                                    continue
-                                ddx = ux[i] - ux[k]
-                                ddy = uy[i] - uy[k]
-                                d = math.sqrt(ddx * ddx + ddy * ddy)
-                                if d - reach[i] - reach[k] >= 2.0 * radius:
-                                    continue
-                                dti = t[i] - t[k]
-                                e = 0.0  # h sum_col |E_col|, E = G_i - G_k - dt J
-                                for q in range(3):
-                                    e += math.hypot(jac[i, 0, q] - jac[k, 0, q] - dti * jt[0, q],
-                                                    jac[i, 1, q] - jac[k, 1, q] - dti * jt[1, q])
-                                rem = brem[i] + brem[k]
-                                if rem > _Q_MIN:  # else q_ik cannot gain much (P2')
-                                    qx = 0.0
-                                    qy = 0.0
-                                    for q in range(9):
-                                        qx += abs(hess[i, 0, q] - hess[k, 0, q])
-                                        qy += abs(hess[i, 1, q] - hess[k, 1, q])
-                                    rem = min(rem, hh * (math.hypot(qx, qy) + 1e-9 * (habs[i] + habs[k]))
-                                              + r3[i] + r3[k])
-                                e = half * e * (1.0 + 1e-12) + rem
-                                # every cell lies in the rectangle, so its distance is at
-                                # least the rectangle's (P4): no term anywhere from the
-                                # envelope's zero
-                                adt = abs(dti)
-                                mx = max(abs(ddx) - adt * vx, 0.0)
-                                my = max(abs(ddy) - adt * vy, 0.0)
-                                dr = math.sqrt(mx * mx + my * my) - e
-                                if dr >= zero_at:
-                                    continue
-                                # a far pair's term is small in every cell: bound it by its
-                                # term over the whole rectangle, outside the search
-                                u = _term(dr, table, step)
-                                if u <= far:
-                                    fixed += u
-                                    continue
-                                if m < cap:
-                                    bx[m] = ddx
-                                    by[m] = ddy
-                                    bt[m] = dti
-                                    be[m] = e
-                                m += 1
+        for s in range(nm):
+            i = members[s]
+            a = rank[i]  # its slot: partners of a later slot are its pairs
+            # the hash cells of every partner within reach (floor and the clamp
+            # are monotone, so a clamped partner's cell is in the clamped range)
+            rho = 2.0 * radius + reach[i] + r_max
+            hx0 = min(max(int(math.floor((ux[i] - rho + _MARGIN) / _HASH)), 0), ncx - 1)
+            hx1 = min(max(int(math.floor((ux[i] + rho + _MARGIN) / _HASH)), 0), ncx - 1)
+            hy0 = min(max(int(math.floor((uy[i] - rho + _MARGIN) / _HASH)), 0), ncy - 1)
+            hy1 = min(max(int(math.floor((uy[i] + rho + _MARGIN) / _HASH)), 0), ncy - 1)
+            for hy in range(hy0, hy1 + 1):
+                for hx in range(hx0, hx1 + 1):
+                    cc = hy * ncx + hx
+                    for b in range(count[cc], count[cc + 1]):
+                        k = order[b]
+                        if rank[k] <= a:
+                            continue
+                        ddx = ux[i] - ux[k]
+                        ddy = uy[i] - uy[k]
+                        d = math.sqrt(ddx * ddx + ddy * ddy)
+                        if d - reach[i] - reach[k] >= 2.0 * radius:
+                            continue
+                        dti = t[i] - t[k]
+                        e = 0.0  # h sum_col |E_col|, E = G_i - G_k - dt J
+                        for q in range(3):
+                            e += math.hypot(jac[i, 0, q] - jac[k, 0, q] - dti * jt[0, q],
+                                            jac[i, 1, q] - jac[k, 1, q] - dti * jt[1, q])
+                        rem = brem[i] + brem[k]
+                        if rem > _Q_MIN:  # else q_ik cannot gain much (P2')
+                            qx = 0.0
+                            qy = 0.0
+                            for q in range(9):
+                                qx += abs(hess[i, 0, q] - hess[k, 0, q])
+                                qy += abs(hess[i, 1, q] - hess[k, 1, q])
+                            rem = min(rem, hh * (math.hypot(qx, qy) + 1e-9 * (habs[i] + habs[k]))
+                                      + r3[i] + r3[k])
+                        e = half * e * (1.0 + 1e-12) + rem
+                        # every cell lies in the rectangle, so its distance is at
+                        # least the rectangle's (P4): no term anywhere from the
+                        # envelope's zero
+                        adt = abs(dti)
+                        mx = max(abs(ddx) - adt * vx, 0.0)
+                        my = max(abs(ddy) - adt * vy, 0.0)
+                        dr = math.sqrt(mx * mx + my * my) - e
+                        if dr >= zero_at:
+                            continue
+                        # a far pair's term is small in every cell: bound it by its
+                        # term over the whole rectangle, outside the search
+                        u = _term(dr, table, step)
+                        if u <= far:
+                            fixed += u
+                            continue
+                        if m < cap:
+                            bx[m] = ddx
+                            by[m] = ddy
+                            bt[m] = dti
+                            be[m] = e
+                        m += 1
         if m > cap:
             return -1.0, evals, m
         if m == 0:

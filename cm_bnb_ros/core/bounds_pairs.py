@@ -285,19 +285,19 @@ def _tile_members(count, order, ncx, ncy, tx, ty, tc, out):
 
 
 @kernel
-def _pair_sum_kernel(ux, uy, jac, hess, habs, brem, r3, reach, t, count, order, rank, r_max, ncx,
-                     ncy, ntx, nty, tile, radius, half, table, step, levels, budget, far_share, k0,
-                     k1, bx, by, bt, be, cxs, cys, ubs, dep):
+def _pair_sum_kernel(ux, uy, jac, hess, habs, brem, r3, reach, t, count, order, rank, members,
+                     r_max, ncx, ncy, ntx, nty, tile, radius, half, table, step, levels, budget,
+                     far_share, k0, k1, bx, by, bt, be, cxs, cys, ubs, dep):
     """``(sum_k U_k, cells evaluated, pairs needed)`` (module docstring, B1 without the
     factor 2 and ``E_max``) over the tiles ``k0 <= kt < k1`` (the grid and numbering of
     :func:`_tile_grid`; the sum over all tiles is the whole image's), with the hash of
-    :func:`_pair_hash` (``count``, ``order``, ``rank``, the largest reach ``r_max``).
+    :func:`_pair_hash` (``count``, ``order``, ``rank``, the largest reach ``r_max``);
+    ``members``: scratch of ``order``'s length for one tile's events (:func:`_tile_members`).
     ``bx, by, bt, be``: pair scratch; when a tile has more pairs than they hold, returns
     ``sum = -1`` and the count needed in the last field. ``cxs, cys, ubs, dep``: the flow
     search's scratch (:func:`_tile_search`)."""
     tc = tile // _HASH
     cap = bx.shape[0]
-    members = np.empty(order.shape[0], np.int64)  # one tile's events (_tile_members)
     zero_at = (table.shape[0] - 1) * step  # T is 0 from here (its last entry)
     jt = np.zeros((2, 3))
     hh = 0.5 * half * half
@@ -462,6 +462,7 @@ class PairBounder:
         rank = np.empty(p.n_events, np.int64)
         order, n_in, r_max = _pair_hash(self._ux, self._uy, self._reach, self._inside, ncx, ncy,
                                         count, rank)
+        members = np.empty(n_in, np.int64)
         total = 0.0
         kt = 0
         while kt < ntx * nty:
@@ -470,7 +471,7 @@ class PairBounder:
                 return math.inf
             part, cells, need = _pair_sum_kernel(
                 self._ux, self._uy, self._jac, self._hess, self._habs, self._brem, self._r3,
-                self._reach, p.t, count, order, rank, r_max, ncx, ncy, ntx, nty, self.tile,
+                self._reach, p.t, count, order, rank, members, r_max, ncx, ncy, ntx, nty, self.tile,
                 self.radius, h, self._table, self._step, self.levels, self.budget, self._far, kt,
                 kt + 1, *self._pairs, *self._cells)
             if part < 0.0:  # the tile has more pairs than the scratch holds: grow it, redo it

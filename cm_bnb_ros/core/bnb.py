@@ -46,7 +46,7 @@ from cm_bnb_ros.core.images import (DEFAULT_TRUNCATE, check_kernel, continuous_c
 from cm_bnb_ros.core.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.core.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
-from cm_bnb_ros.errors import ConfigError, InputError
+from cm_bnb_ros.errors import ConfigError
 
 __all__ = ["BnBConfig", "solve_bnb"]
 
@@ -146,10 +146,7 @@ class BnBConfig:
         if self.sos not in SOS_BOUNDS:
             raise ConfigError(f"must be one of {', '.join(SOS_BOUNDS)}; got {self.sos!r}",
                               key="sos")
-        try:
-            sigma, truncate = check_kernel(self.sigma, self.truncate)
-        except InputError as e:
-            raise ConfigError(str(e)) from None
+        sigma, truncate = check_kernel(self.sigma, self.truncate, ConfigError)
         put(self, "sigma", sigma)
         put(self, "truncate", truncate)
         put(self, "max_iterations", check_count(self.max_iterations, "max_iterations"))

@@ -50,20 +50,22 @@ def cut_gaussian_constants(sigma: float, truncate: float) -> tuple[float, float,
     return 1.0 / z, tail, c2
 
 
-def check_kernel(sigma, truncate) -> tuple[float, float]:
+def check_kernel(sigma, truncate, error: type[Exception] = InputError) -> tuple[float, float]:
     """``(sigma, truncate)`` as floats (pixels; sigmas) of the cut Gaussian.
 
     Raises:
-        InputError: either is not a number, or not positive and finite.
+        error: either is not a number, or not positive and finite (:class:`InputError` for
+            a function's arguments; the configs that own a kernel pass
+            :class:`~cm_bnb_ros.errors.ConfigError`).
     """
     if not all(isinstance(v, Real) and not isinstance(v, (bool, np.bool_))
                for v in (sigma, truncate)):  # a number, not a string or a flag
-        raise InputError(f"sigma and truncate must be numbers (pixels; sigmas); got sigma="
-                         f"{sigma!r}, truncate={truncate!r}")
+        raise error(f"sigma and truncate must be numbers (pixels; sigmas); got sigma="
+                    f"{sigma!r}, truncate={truncate!r}")
     sigma, truncate = float(sigma), float(truncate)
     if not (sigma > 0 and math.isfinite(sigma) and truncate > 0 and math.isfinite(truncate)):
-        raise InputError(f"sigma and truncate must be positive and finite (sigma={sigma}, "
-                         f"truncate={truncate})")
+        raise error(f"sigma and truncate must be positive and finite (sigma={sigma}, "
+                    f"truncate={truncate})")
     return sigma, truncate
 
 

@@ -75,18 +75,18 @@ def _check_problem(problem) -> Problem:
     return problem
 
 
-def _check_kernel(sigma, truncate) -> tuple[float, float]:
-    """``(sigma, truncate)`` as floats (:func:`~cm_bnb_ros.core.images.check_kernel`), the
-    cut at 3 sigma: the local methods' kernel is the C1 cut Gaussian."""
+def _check_kernel(sigma, truncate, error: type[Exception] = InputError) -> tuple[float, float]:
+    """``(sigma, truncate)`` as floats (:func:`~cm_bnb_ros.core.images.check_kernel`, raising
+    ``error``), the cut at 3 sigma: the local methods' kernel is the C1 cut Gaussian."""
     from cm_bnb_ros.core.smooth import _SIGMA_MAX
 
-    s, tr = check_kernel(sigma, truncate)
+    s, tr = check_kernel(sigma, truncate, error)
     if s > _SIGMA_MAX:
-        raise InputError(f"sigma must be at most {_SIGMA_MAX:g} pixels (the smooth ascent's "
-                         f"limit); got {sigma!r}")
+        raise error(f"sigma must be at most {_SIGMA_MAX:g} pixels (the smooth ascent's "
+                    f"limit); got {sigma!r}")
     if tr != DEFAULT_TRUNCATE:
-        raise InputError(f"truncate must be {DEFAULT_TRUNCATE:g} (the C1 cut Gaussian of the local "
-                         f"methods is cut at 3 sigma); got {truncate!r}")
+        raise error(f"truncate must be {DEFAULT_TRUNCATE:g} (the C1 cut Gaussian of the local "
+                    f"methods is cut at 3 sigma); got {truncate!r}")
     return s, tr
 
 
@@ -130,10 +130,7 @@ class LocalConfig:
         if not isinstance(method, str) or method not in LOCAL_METHODS:
             raise ConfigError(f"must be one of {', '.join(LOCAL_METHODS)} (gd: contrast, rw: "
                               f"reward); got {method!r}", key="method")
-        try:
-            s, tr = _check_kernel(self.sigma, self.truncate)
-        except InputError as e:
-            raise ConfigError(str(e)) from None
+        s, tr = _check_kernel(self.sigma, self.truncate, ConfigError)
         put = object.__setattr__
         put(self, "sigma", s)
         put(self, "truncate", tr)

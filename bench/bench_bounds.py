@@ -4,10 +4,10 @@ Same windows, same run, one core: every real window in ``../shared/data/real`` (
 events, DAVIS240C intrinsics as in bench_solver.py) and the solver benchmark's 50k-event
 synthetic window; r_max 15 rad/s, ``--tol 0 --rel-tol 0.01`` (the certification target),
 the same time limit for each bound: ``plain`` (the paper's per-event bound, eqs. 23,
-39-40), ``mass`` (the mass-coupled per-event bound of ``core/bounds_continuous.py``) and
-``mass+taylor`` (also the second-order bound of ``core/bounds_taylor.py`` on small boxes,
+39-40), ``mass`` (the mass-coupled per-event bound of ``core/bounds/continuous.py``) and
+``mass+taylor`` (also the second-order bound of ``core/bounds/taylor.py`` on small boxes,
 the default), and ``mass+taylor+pairs`` (also the pair-coupled sum of squares of
-``core/bounds_pairs.py`` on boxes of typical displacement <= 1.5 sigma). For each: boxes
+``core/bounds/pairs.py`` on boxes of typical displacement <= 1.5 sigma). For each: boxes
 expanded, bound evaluations, seconds, the root bound, the final upper bound and relative gap,
 and whether it certified.
 
@@ -29,10 +29,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb  # noqa: E402
-from cm_bnb_ros.core.camera import DAVIS240C  # noqa: E402
-from cm_bnb_ros.core.problem import Problem  # noqa: E402
-from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
+from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb  # noqa: E402
+from cm_bnb_ros.core.model.camera import DAVIS240C  # noqa: E402
+from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
+from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data" / "real"
 REAL = ("stppp_dynamic_rotation", "stppp_shapes_rotation", "eventemin_poster_6dof",

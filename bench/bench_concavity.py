@@ -46,9 +46,9 @@ from _results import heading, write_results  # noqa: E402
 from bench_bounds import windows  # noqa: E402
 from bench_pairs import STARTS  # noqa: E402
 
-from cm_bnb_ros.core._warp_hessian import _third_derivative_bound, _warp_hessian  # noqa: E402
-from cm_bnb_ros.core.bounds_taylor import _event_expansion  # noqa: E402
-from cm_bnb_ros.core.smooth import smooth_ascent, smooth_objective_and_grad  # noqa: E402
+from cm_bnb_ros.core.bounds._warp_hessian import _third_derivative_bound, _warp_hessian  # noqa: E402
+from cm_bnb_ros.core.bounds.taylor import _event_expansion  # noqa: E402
+from cm_bnb_ros.core.objective.smooth import smooth_ascent, smooth_objective_and_grad  # noqa: E402
 
 E45 = math.exp(-4.5)
 Z = math.pi * (2.0 - 31.25 * E45)  # the cut Gaussian's normaliser (sigma 1)

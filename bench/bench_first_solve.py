@@ -100,7 +100,7 @@ def stats(xs: list[float]) -> str:
 def parts(settings, camera, jobs, results) -> None:
     """Time the problem, the ascent and the covariance from scratch, apart (medians)."""
     from cm_bnb_ros.core.local import LocalConfig, solve_local
-    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.pipeline import solving
 
     curvature_covariance = solving.curvature_covariance
@@ -152,12 +152,12 @@ def searches(camera, jobs, results) -> None:
 
 def kernels(settings, camera, jobs) -> None:
     """One more pass with the smooth kernels timed: calls and ms per window of each."""
-    from cm_bnb_ros.core import _smooth_kernels
+    from cm_bnb_ros.core.objective import _smooth_kernels
 
     try:
-        from cm_bnb_ros.core import _smooth_hessian
+        from cm_bnb_ros.core.objective import _smooth_hessian
     except ImportError:
-        print("  (--kernels needs the grouped covariance kernels of core/_smooth_hessian.py)")
+        print("  (--kernels needs the grouped covariance kernels of core/objective/_smooth_hessian.py)")
         return
     names = [(_smooth_hessian, "_value_grad_hess", "evaluation with the Hessian"),
              (_smooth_kernels, "_value_grad", "evaluation without (chord step)"),

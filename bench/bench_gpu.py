@@ -3,9 +3,9 @@
 Windows: synthetic DAVIS240C windows as bench/bench_solver.py builds them
 (``synthetic_events(DAVIS240C, (1, -2, 1.5), N, 0.01, n_segments=40, noise_fraction=0.05,
 seed=N + k)`` for window ``k``), N = 50k by default. Each is solved by
-:func:`cm_bnb_ros.core.cuda_bounds.solve_bnb_cuda` (GPU) and by
-:func:`cm_bnb_ros.core.bnb.solve_bnb` (CPU, numba on one thread), same
-:class:`~cm_bnb_ros.core.bnb.BnBConfig` (continuous objective, ``--rel-tol`` 0.01, tol 0,
+:func:`cm_bnb_ros.core.bounds.cuda.solve_bnb_cuda` (GPU) and by
+:func:`cm_bnb_ros.core.search.bnb.solve_bnb` (CPU, numba on one thread), same
+:class:`~cm_bnb_ros.core.search.bnb.BnBConfig` (continuous objective, ``--rel-tol`` 0.01, tol 0,
 ``--rmax`` 15 rad/s, the per-window time limits ``--gpu-time`` / ``--cpu-time``). A window
 counts as certified when its status is ``optimal``; "certified windows/s" is certified
 windows over the summed solve time. A second table gives the raw bound throughput: boxes
@@ -39,12 +39,12 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb  # noqa: E402
-from cm_bnb_ros.core.bounds_continuous import ContinuousBounder  # noqa: E402
-from cm_bnb_ros.core.camera import DAVIS240C  # noqa: E402
-from cm_bnb_ros.core.device import cuda_device_name, simulated  # noqa: E402
-from cm_bnb_ros.core.problem import Problem  # noqa: E402
-from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
+from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb  # noqa: E402
+from cm_bnb_ros.core.bounds.continuous import ContinuousBounder  # noqa: E402
+from cm_bnb_ros.core.model.camera import DAVIS240C  # noqa: E402
+from cm_bnb_ros.core.bounds.device import cuda_device_name, simulated  # noqa: E402
+from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
+from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 from cm_bnb_ros.errors import ConfigError  # noqa: E402
 
 TRUTH = (1.0, -2.0, 1.5)  # rad/s, as bench/bench_solver.py
@@ -68,7 +68,7 @@ def cpu_name() -> str:
 
 
 def solve_rows(args, cuda_config) -> list[dict]:
-    from cm_bnb_ros.core.cuda_bounds import solve_bnb_cuda
+    from cm_bnb_ros.core.bounds.cuda import solve_bnb_cuda
 
     rows = []
     for n in [int(s) for s in args.sizes.split(",")]:
@@ -96,7 +96,7 @@ def solve_rows(args, cuda_config) -> list[dict]:
 
 def bound_rows(args, cuda_config) -> list[dict]:
     """Boxes bounded per second: one frontier of ``--boxes`` random boxes per half-width."""
-    from cm_bnb_ros.core.cuda_bounds import CudaContinuousBounder
+    from cm_bnb_ros.core.bounds.cuda import CudaContinuousBounder
 
     n = int(args.sizes.split(",")[0])
     p = window(n, 0, args.t_ref)
@@ -168,7 +168,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "gpu"))
     args = ap.parse_args()
 
-    from cm_bnb_ros.core.cuda_bounds import CudaConfig, warm_up
+    from cm_bnb_ros.core.bounds.cuda import CudaConfig, warm_up
 
     try:
         card = cuda_device_name()

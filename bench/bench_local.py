@@ -1,10 +1,10 @@
 """Local-path benchmark: today's CMGD (SciPy CG, truncated kernel) against the C1-kernel
-trust-region Newton ascent of :mod:`cm_bnb_ros.core.smooth`, ms per window, one core.
+trust-region Newton ascent of :mod:`cm_bnb_ros.core.objective.smooth`, ms per window, one core.
 
 OLD is the package at commit ``--old-commit`` (default 046c6b5): a temporary
 ``git worktree`` that a subprocess imports (its cwd is a temporary folder and the worktree
 comes first on ``sys.path``; the subprocess checks that ``cm_bnb_ros`` comes from there).
-NEW is this checkout's :func:`cm_bnb_ros.core.smooth.smooth_ascent`. Both processes run
+NEW is this checkout's :func:`cm_bnb_ros.core.objective.smooth.smooth_ascent`. Both processes run
 with ``NUMBA_NUM_THREADS=1``; compilation is done before anything is timed.
 
 Windows (identical arrays for both: written once to ``.npz`` files):
@@ -78,9 +78,9 @@ def _load(path: str, problem_cls, camera_cls):
 
 def static_windows(sizes: list[int], out: Path) -> list[dict]:
     """Synthetic and real windows (this checkout's Problem; arrays saved to ``out``)."""
-    from cm_bnb_ros.core.camera import DAVIS240C
-    from cm_bnb_ros.core.problem import Problem
-    from cm_bnb_ros.core.synthetic import synthetic_events
+    from cm_bnb_ros.core.model.camera import DAVIS240C
+    from cm_bnb_ros.core.model.problem import Problem
+    from cm_bnb_ros.core.model.synthetic import synthetic_events
 
     wins = []
     for n in sizes:
@@ -107,16 +107,16 @@ def _old_import(worktree: str):
 
     if not Path(cm_bnb_ros.__file__).resolve().is_relative_to(Path(worktree).resolve()):
         raise SystemExit(f"OLD runner imported {cm_bnb_ros.__file__}, not the worktree {worktree}")
-    from cm_bnb_ros.core.camera import CameraModel
+    from cm_bnb_ros.core.model.camera import CameraModel
     from cm_bnb_ros.core.local import solve_local
-    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.core.model.problem import Problem
 
     return CameraModel, Problem, solve_local
 
 
 def _old_dump_bag(bag: str, n_windows: int, sizes: list[int], out: Path) -> list[dict]:
     """Consecutive 10 ms windows of ``bag`` (decoded by the OLD package), one list per size."""
-    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.io.bags import open_bag, read_events
     from cm_bnb_ros.io.groundtruth import AngularVelocityTrack
     from cm_bnb_ros.tools.estimate import _bag_camera
@@ -177,7 +177,7 @@ def old_runner(task_file: str, out_file: str) -> None:
         Path(out_file).write_text(json.dumps(seqs))
         return
     if task.get("contrasts"):  # the truncated Gaussian's contrast (OLD objective) at given omegas
-        from cm_bnb_ros.core.images import continuous_contrast
+        from cm_bnb_ros.core.model.images import continuous_contrast
 
         out = [[continuous_contrast(_load(f, Problem, CameraModel), w) for w in oms]
                for f, oms in task["contrasts"]]
@@ -232,9 +232,9 @@ def _new_record(r, secs) -> dict:
 def run_new(static: list[dict], seqs: list[list[dict]], old: dict | None, method: str, rep: int,
             modes: tuple[str, ...]) -> dict:
     """NEW runs, per mode; the modes alternate inside every repeat (same machine load)."""
-    from cm_bnb_ros.core.camera import CameraModel
-    from cm_bnb_ros.core.problem import Problem
-    from cm_bnb_ros.core.smooth import smooth_ascent, warm_up
+    from cm_bnb_ros.core.model.camera import CameraModel
+    from cm_bnb_ros.core.model.problem import Problem
+    from cm_bnb_ros.core.objective.smooth import smooth_ascent, warm_up
 
     warm_up(modes)
     res = {m: {"static": [], "sequences": []} for m in modes}
@@ -303,9 +303,9 @@ def old_contrasts(worktree: Path, tmp: Path, results: list[dict]) -> None:
 
 def contrasts(w: dict, omegas: list) -> list[tuple[float, float | None]]:
     """(C1, Ctr) at each omega: C1 by this checkout's smooth_objective, Ctr from :data:`_CTR`."""
-    from cm_bnb_ros.core.camera import CameraModel
-    from cm_bnb_ros.core.problem import Problem
-    from cm_bnb_ros.core.smooth import smooth_objective
+    from cm_bnb_ros.core.model.camera import CameraModel
+    from cm_bnb_ros.core.model.problem import Problem
+    from cm_bnb_ros.core.objective.smooth import smooth_objective
 
     p = _load(w["file"], Problem, CameraModel)
     return [(smooth_objective(p, o), _CTR.get((w["file"], tuple(o)))) for o in omegas]

@@ -7,7 +7,7 @@ each window, the local optimum ``w*`` of the smooth contrast (CMGD, C1 cut Gauss
 sigma 1 px, ``LocalConfig(xtol=1e-6)`` from the window's start point), then a best-first
 branch-and-bound over the cube ``w* + [-rho, rho]^3`` with CMBnB1's default bounds (the
 mass-coupled per-event bound, and the second-order bound on small boxes, exactly as
-:func:`cm_bnb_ros.core.bnb.solve_bnb` applies them: ``_ContinuousEngine.child_upper``),
+:func:`cm_bnb_ros.core.search.bnb.solve_bnb` applies them: ``_ContinuousEngine.child_upper``),
 boxes valued at their centres, stopped at a relative gap of 1 % or the time limit. A box
 is pruned when its bound is within 1 % of the incumbent, so "certified" means: no point of
 the cube has a contrast more than 1 % above the incumbent. It is a statement about the
@@ -36,8 +36,8 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from _results import heading, write_results  # noqa: E402
 from bench_bounds import windows  # noqa: E402
-from cm_bnb_ros.core.bnb import _OFFSETS, BnBConfig, _ContinuousEngine  # noqa: E402
-from cm_bnb_ros.core.images import continuous_contrast  # noqa: E402
+from cm_bnb_ros.core.search.bnb import _OFFSETS, BnBConfig, _ContinuousEngine  # noqa: E402
+from cm_bnb_ros.core.model.images import continuous_contrast  # noqa: E402
 from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
 
 

@@ -7,7 +7,7 @@ contrast), boxes of half-width ``h`` are centred at ``w*`` and at points ``dist`
 from it in fixed random directions. For each box: the true contrast's maximum over 20
 sampled points (a lower estimate), the mass-coupled per-event bound, the second-order
 (Taylor) bound, and the pair-coupled one (its sum of squares combined with the mass
-bound's, ``core/bounds_pairs.py``), with seconds per bound; and whether each would prune
+bound's, ``core/bounds/pairs.py``), with seconds per bound; and whether each would prune
 the box at a 1 % gap (upper bound <= 1.01 C*).
 
 Run:  .venv/bin/python bench/bench_pairs.py [--windows stppp_dynamic_rotation,synthetic] [--t-ref start]
@@ -31,11 +31,11 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from bench_bounds import windows  # noqa: E402
 
-from cm_bnb_ros.core.bounds_continuous import ContinuousBounder  # noqa: E402
-from cm_bnb_ros.core.bounds_pairs import PairBounder  # noqa: E402
-from cm_bnb_ros.core.bounds_taylor import TaylorBounder  # noqa: E402
-from cm_bnb_ros.core.images import continuous_contrast  # noqa: E402
-from cm_bnb_ros.core.smooth import smooth_ascent  # noqa: E402
+from cm_bnb_ros.core.bounds.continuous import ContinuousBounder  # noqa: E402
+from cm_bnb_ros.core.bounds.pairs import PairBounder  # noqa: E402
+from cm_bnb_ros.core.bounds.taylor import TaylorBounder  # noqa: E402
+from cm_bnb_ros.core.model.images import continuous_contrast  # noqa: E402
+from cm_bnb_ros.core.objective.smooth import smooth_ascent  # noqa: E402
 
 #: the solver benchmark's estimates (t_ref start), polished here by a local ascent
 STARTS = {"stppp_dynamic_rotation": [0.4918, -2.1268, -0.6579],

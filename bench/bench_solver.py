@@ -23,12 +23,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from cm_bnb_ros.core.bnb import BnBConfig, solve_bnb  # noqa: E402
-from cm_bnb_ros.core.camera import DAVIS240C  # noqa: E402
-from cm_bnb_ros.core.images import discrete_contrast  # noqa: E402
+from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb  # noqa: E402
+from cm_bnb_ros.core.model.camera import DAVIS240C  # noqa: E402
+from cm_bnb_ros.core.model.images import discrete_contrast  # noqa: E402
 from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
-from cm_bnb_ros.core.problem import Problem  # noqa: E402
-from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
+from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
+from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "data" / "real"
 DEG = np.pi / 180.0

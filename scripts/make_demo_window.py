@@ -15,8 +15,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from cm_bnb_ros.core.camera import CameraModel  # noqa: E402
-from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
+from cm_bnb_ros.core.model.camera import CameraModel  # noqa: E402
+from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 
 cam = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
 t, x, y, p = synthetic_events(cam, [2.0, -3.0, 1.5], 400, 0.02, n_segments=6, noise_fraction=0.05, seed=21)

@@ -10,7 +10,7 @@
 of ``len(omegas)`` windows of ``WINDOW_S`` seconds, window ``k`` seen by a camera turning
 at ``omegas[k]`` over its own scene of ``N_POINTS`` points (:func:`point_events`).
 
-Why points and not :func:`cm_bnb_ros.core.synthetic.synthetic_events`: its scenes are
+Why points and not :func:`cm_bnb_ros.core.model.synthetic.synthetic_events`: its scenes are
 points spread uniformly along segments, so the flow along each segment is unobservable
 (the aperture problem) and, with a few hundred events, the discrete contrast's global
 maximum lies 40-80 deg/s away from the true omega (measured on 64x48 windows). Point
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cm_bnb_ros.core.camera import CameraModel
-from cm_bnb_ros.core.warp import rotate_bearings
+from cm_bnb_ros.core.model.camera import CameraModel
+from cm_bnb_ros.core.model.warp import rotate_bearings
 from cm_bnb_ros.io.encoders import Evt3EncoderState, encode_evt3
 from cm_bnb_ros.io.events import Events
 

@@ -18,7 +18,7 @@ import json, sys
 if sys.argv[1] == "numba-first":
     import numba  # noqa: F401  (before the package: numba reads its environment now)
 import cm_bnb_ros._numba as nb
-import cm_bnb_ros.core.images as im
+import cm_bnb_ros.core.model.images as im
 print(json.dumps({"cache": str(im._cut_gaussian._cache._cache_path),
                   "config": nb.numba.config.CACHE_DIR, "dir": str(nb.CACHE_DIR)}))
 """

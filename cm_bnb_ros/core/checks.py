@@ -2,7 +2,7 @@
 
 A setting such as the search radius or the time limit appears in more than one frozen
 config: :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` (the front ends' settings,
-checked before any solver module loads), :class:`~cm_bnb_ros.core.bnb.BnBConfig` and
+checked before any solver module loads), :class:`~cm_bnb_ros.core.search.bnb.BnBConfig` and
 :class:`~cm_bnb_ros.core.local.LocalConfig`. Each kind of value is checked here, once,
 with one message, so that every owner says the same thing about it:
 

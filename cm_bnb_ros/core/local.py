@@ -10,10 +10,10 @@ The paper's local baselines maximise, from a start point, an objective of the
 ``*1`` variants start at ``omega = 0``, ``*2`` variants at a given ``start`` (e.g. the
 previous window's estimate).
 
-The image is that of :func:`cm_bnb_ros.core.images.continuous_image`: the C1 cut Gaussian
-(cut at 3 sigma; value and slope zero there, see :mod:`cm_bnb_ros.core.images`), so both
+The image is that of :func:`cm_bnb_ros.core.model.images.continuous_image`: the C1 cut Gaussian
+(cut at 3 sigma; value and slope zero there, see :mod:`cm_bnb_ros.core.model.images`), so both
 objectives are continuously differentiable in ``omega``. The paper ran Matlab's
-conjugate gradient; here the ascent is :func:`cm_bnb_ros.core.smooth.smooth_ascent`, a
+conjugate gradient; here the ascent is :func:`cm_bnb_ros.core.objective.smooth.smooth_ascent`, a
 trust-region Newton method on one fused numba evaluation (warp, splat, exact gradient and
 Hessian) per trial point: a few evaluations per window instead of hundreds
 (``bench/results/local.md``). Its maximum is a local maximum of the same objective.
@@ -29,9 +29,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from cm_bnb_ros.core.checks import check_count, check_nonnegative, check_rate, check_seconds
-from cm_bnb_ros.core.images import (DEFAULT_TRUNCATE, check_kernel, continuous_contrast,
+from cm_bnb_ros.core.model.images import (DEFAULT_TRUNCATE, check_kernel, continuous_contrast,
                                     discrete_contrast)
-from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.errors import ConfigError, InputError
 
@@ -58,7 +58,7 @@ def jackknife_covariance(grads: Any, hesses: Any) -> np.ndarray | None:
     Raises:
         InputError: shapes other than (K, 3) and (K, 3, 3) with K >= 2.
     """
-    from cm_bnb_ros.core._smooth_hessian import _jackknife_covariance
+    from cm_bnb_ros.core.objective._smooth_hessian import _jackknife_covariance
 
     g = np.ascontiguousarray(grads, np.float64)
     h = np.ascontiguousarray(hesses, np.float64)
@@ -71,14 +71,14 @@ def jackknife_covariance(grads: Any, hesses: Any) -> np.ndarray | None:
 
 def _check_problem(problem) -> Problem:
     if not isinstance(problem, Problem):
-        raise InputError(f"problem must be a cm_bnb_ros.core.problem.Problem; got {type(problem).__name__}")
+        raise InputError(f"problem must be a cm_bnb_ros.core.model.problem.Problem; got {type(problem).__name__}")
     return problem
 
 
 def _check_kernel(sigma, truncate, error: type[Exception] = InputError) -> tuple[float, float]:
-    """``(sigma, truncate)`` as floats (:func:`~cm_bnb_ros.core.images.check_kernel`, raising
+    """``(sigma, truncate)`` as floats (:func:`~cm_bnb_ros.core.model.images.check_kernel`, raising
     ``error``), the cut at 3 sigma: the local methods' kernel is the C1 cut Gaussian."""
-    from cm_bnb_ros.core.smooth import _SIGMA_MAX
+    from cm_bnb_ros.core.objective.smooth import _SIGMA_MAX
 
     s, tr = check_kernel(sigma, truncate, error)
     if s > _SIGMA_MAX:
@@ -158,7 +158,7 @@ def continuous_contrast_and_grad(problem: Problem, omega: ArrayLike, sigma: floa
     Raises:
         InputError: a bad problem, omega, sigma or truncate.
     """
-    from cm_bnb_ros.core.smooth import smooth_objective_and_grad
+    from cm_bnb_ros.core.objective.smooth import smooth_objective_and_grad
 
     problem = _check_problem(problem)
     s, _tr = _check_kernel(sigma, truncate)
@@ -173,7 +173,7 @@ def reward_and_grad(problem: Problem, omega: ArrayLike, sigma: float = 1.0,
     Same arguments, return shape and errors as :func:`continuous_contrast_and_grad`.
     The value overflows to ``inf`` if a pixel of ``H`` exceeds ~709.
     """
-    from cm_bnb_ros.core.smooth import smooth_objective_and_grad
+    from cm_bnb_ros.core.objective.smooth import smooth_objective_and_grad
 
     problem = _check_problem(problem)
     s, _tr = _check_kernel(sigma, truncate)
@@ -196,7 +196,7 @@ def solve_local(problem: Problem, config: LocalConfig | None = None,
             gradient and Hessian of each of K interleaved event subsets (what
             :func:`cm_bnb_ros.pipeline.solving.curvature_covariance` needs; computed by
             the ascent from its last evaluation's warp, see
-            :func:`cm_bnb_ros.core.smooth.smooth_ascent`'s ``groups``); 0: not (default).
+            :func:`cm_bnb_ros.core.objective.smooth.smooth_ascent`'s ``groups``); 0: not (default).
 
     Returns:
         :class:`~cm_bnb_ros.core.result.SolveResult` with ``method`` ``"gd"``/``"rw"``,
@@ -220,7 +220,7 @@ def solve_local(problem: Problem, config: LocalConfig | None = None,
         SolverError: the objective is not finite at ``start`` (the reward overflowing).
         TypeError: both ``config`` and keywords, or a ``config`` that is not a LocalConfig.
     """
-    from cm_bnb_ros.core.smooth import smooth_ascent
+    from cm_bnb_ros.core.objective.smooth import smooth_ascent
 
     if config is None:
         config = LocalConfig(**settings)
@@ -228,7 +228,7 @@ def solve_local(problem: Problem, config: LocalConfig | None = None,
         raise TypeError(f"solve_local: give a LocalConfig or keywords, not both ({sorted(settings)})")
     elif not isinstance(config, LocalConfig):
         raise TypeError(f"solve_local: config must be a LocalConfig; got {type(config).__name__}")
-    from cm_bnb_ros.core.smooth import _check_vec3
+    from cm_bnb_ros.core.objective.smooth import _check_vec3
 
     problem = _check_problem(problem)
     w0 = None if start is None else _check_vec3("start", start)
@@ -267,6 +267,6 @@ def solve_local(problem: Problem, config: LocalConfig | None = None,
 
 def warm_up() -> None:
     """Compile / load the local path's numba kernels on a tiny problem."""
-    from cm_bnb_ros.core.smooth import warm_up as smooth_warm_up
+    from cm_bnb_ros.core.objective.smooth import warm_up as smooth_warm_up
 
     smooth_warm_up(("exact",))

@@ -3,7 +3,7 @@
 * :class:`Status` -- every status a solve or a window can end with (a ``StrEnum``: its
   members compare equal to, and print as, the strings written in every output).
 * :class:`SolveResult` -- the outcome of one solve of a
-  :class:`~cm_bnb_ros.core.problem.Problem` (BnB or local), from the core.
+  :class:`~cm_bnb_ros.core.model.problem.Problem` (BnB or local), from the core.
 * :class:`WindowResult` -- the answer for one window of a recording: the window's
   identity plus the numbers of its :class:`SolveResult` (or why there are none), the
   method's own objective at the estimate (and at the initial incumbent) and the

@@ -177,7 +177,7 @@ def dvs_packets(events: Events, bounds: list[tuple[int, int]], *, width: int, he
 
 def camera_info(store: Any, camera: Any, t_ns: int, frame_id: str) -> bytes:
     """A serialised ``sensor_msgs/CameraInfo`` of ``camera`` (a
-    :class:`~cm_bnb_ros.core.camera.CameraModel`: K, plumb_bob ``dist``, size; P = [K | 0],
+    :class:`~cm_bnb_ros.core.model.camera.CameraModel`: K, plumb_bob ``dist``, size; P = [K | 0],
     R = I) stamped ``t_ns``."""
     types = store.types
     k = camera.K

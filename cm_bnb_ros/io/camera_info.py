@@ -1,5 +1,5 @@
 """The calibration of a ``sensor_msgs/CameraInfo`` message as a
-:class:`~cm_bnb_ros.core.camera.CameraModel` (ROS-free).
+:class:`~cm_bnb_ros.core.model.camera.CameraModel` (ROS-free).
 
 :func:`camera_from_info` is the one conversion, used by the node (live CameraInfo) and by
 ``cm-bnb estimate`` (a bag's CameraInfo topic). The message is duck-typed: anything with
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 
 __all__ = ["camera_from_info"]

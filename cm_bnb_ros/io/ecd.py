@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.io.text_tables import (
@@ -295,7 +295,7 @@ def read_calib_txt(path: str | Path, *, default_size: tuple[int, int] = DEFAULT_
         default_size: ``(width, height)`` when the file gives none (the DAVIS240C's).
 
     Returns:
-        The :class:`~cm_bnb_ros.core.camera.CameraModel`.
+        The :class:`~cm_bnb_ros.core.model.camera.CameraModel`.
 
     Raises:
         InputError: missing file, no data, a non-number, a wrong count of numbers, a

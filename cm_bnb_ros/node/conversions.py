@@ -5,7 +5,7 @@
   :meth:`~cm_bnb_ros.io.stream.PacketDecoder.decode_event_packet_cdr` /
   :meth:`~cm_bnb_ros.io.stream.PacketDecoder.decode_dvs_bytes` read the CDR in place) and
   :func:`describe_camera` (the log line of a calibration; the ``sensor_msgs/CameraInfo``
-  -> :class:`~cm_bnb_ros.core.camera.CameraModel` conversion itself is
+  -> :class:`~cm_bnb_ros.core.model.camera.CameraModel` conversion itself is
   :func:`cm_bnb_ros.io.camera_info.camera_from_info`).
 * Out: :func:`twist_message` (``geometry_msgs/TwistStamped`` of a window's estimate),
   :func:`twist_covariance_message` (``geometry_msgs/TwistWithCovarianceStamped``: the
@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped, TwistWithCovarianceStamped
 from sensor_msgs.msg import Image
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.io.results import FORMAT_VERSION, to_row
 

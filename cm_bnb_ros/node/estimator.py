@@ -29,7 +29,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.camera_info import camera_from_info
 from cm_bnb_ros.io.stream import PacketDecoder

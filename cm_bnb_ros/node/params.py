@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.pipeline.pool import AUTO_GLOBAL_WORKERS, DROP_POLICIES, PoolConfig
 from cm_bnb_ros.pipeline.solving import METHODS, SolveSettings

@@ -31,7 +31,7 @@ its seed, the first estimate); it is certified when ``gap <= max(tol, rel_tol *
 objective)`` (the settings' tolerances).
 
 The time a search takes: the branch-and-bound stops within one child bound of its time
-limit (:func:`~cm_bnb_ros.core.bnb.solve_bnb` reads the clock before each bound), so a
+limit (:func:`~cm_bnb_ros.core.search.bnb.solve_bnb` reads the clock before each bound), so a
 search that runs to its limit takes ``search_limit_s`` plus a small *overrun*: that last
 bound, the problem's set-up and the final contrasts in the worker, the transfers to and
 from it, and up to one poll of the node. The overrun depends on the machine's load (the

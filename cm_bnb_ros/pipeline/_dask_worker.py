@@ -42,7 +42,7 @@ class SolverPlugin(WorkerPlugin):
     Args:
         name: the plugin's name on the workers (unique per pool).
         settings: the solver settings of every window.
-        camera: the :class:`~cm_bnb_ros.core.camera.CameraModel` of jobs without their own,
+        camera: the :class:`~cm_bnb_ros.core.model.camera.CameraModel` of jobs without their own,
             or None.
         numba_threads: numba threads of each solve (an integer >= 1).
         warm: warm the kernels up when the plugin is set up on a worker.

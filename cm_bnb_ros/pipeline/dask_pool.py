@@ -96,7 +96,7 @@ class DaskPool(OrderedPool):
         config: the :class:`~cm_bnb_ros.pipeline.pool.PoolConfig` (``pool_size`` is not
             used: the cluster's workers solve; ``numba_threads`` is per task).
         scheduler_address: the scheduler, e.g. ``"tcp://10.0.0.5:8786"``.
-        camera: the :class:`~cm_bnb_ros.core.camera.CameraModel` of jobs without their
+        camera: the :class:`~cm_bnb_ros.core.model.camera.CameraModel` of jobs without their
             own (sent once to each worker); None: every job carries one.
         warm_up: warm the kernels up on each worker before it solves.
         on_drop: called with ``(job, reason)`` for every dropped window.

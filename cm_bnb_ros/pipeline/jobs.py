@@ -33,7 +33,7 @@ class WindowJob:
         t: float64 (N,) seconds since ``start_ns``; x, y: (N,) integer pixel coordinates.
         n_total: events in the window before the cap (``>= N``); capped: whether the cap
             subsampled it.
-        camera: the :class:`~cm_bnb_ros.core.camera.CameraModel` to solve it with, or None
+        camera: the :class:`~cm_bnb_ros.core.model.camera.CameraModel` to solve it with, or None
             where the solver is given the camera otherwise (the pool's ``camera``).
         received_at: ``time.monotonic()`` when the window was complete, s (for the
             latency; 0: not measured).
@@ -85,7 +85,7 @@ class WindowJob:
 
         Args:
             window: the window (its events after the cap).
-            camera: a :class:`~cm_bnb_ros.core.camera.CameraModel`, or None.
+            camera: a :class:`~cm_bnb_ros.core.model.camera.CameraModel`, or None.
             received_at: ``time.monotonic()`` when the window was complete, s.
         """
         ev = window.events

@@ -26,7 +26,7 @@ How it behaves:
   Every dropped window is counted and passed to the ``on_drop`` callback (the node logs
   it).
 * With ``warm_start`` the previous window's estimate is the initial incumbent of the next
-  solve (``init`` of :func:`~cm_bnb_ros.core.bnb.solve_bnb`, the start of the local
+  solve (``init`` of :func:`~cm_bnb_ros.core.search.bnb.solve_bnb`, the start of the local
   methods): the estimate of the latest window solved *when the worker starts the job*
   (the pool's latest when it sent the job, or the worker's own when that is of a later
   window). With one worker that is always the window just before (unless it was dropped
@@ -88,7 +88,7 @@ class SolverPool(OrderedPool):
     Args:
         settings: the :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` of every window.
         config: the :class:`PoolConfig`.
-        camera: the :class:`~cm_bnb_ros.core.camera.CameraModel` sent to each worker once
+        camera: the :class:`~cm_bnb_ros.core.model.camera.CameraModel` sent to each worker once
             (jobs that carry their own camera use that one); None: every job carries one.
         warm_up: warm the kernels up in each worker before it takes jobs.
         on_drop: called with ``(job, reason)`` for every dropped window.

@@ -8,9 +8,9 @@ and ``cm-bnb solve``:
 * :class:`SolveSettings` -- how a window is solved (frozen, sent to worker processes); it
   checks every setting before a solver module loads (:class:`~cm_bnb_ros.errors.ConfigError`
   keyed by the field), with the checks that the solvers' own configs share
-  (:mod:`cm_bnb_ros.core.checks`, :mod:`cm_bnb_ros.core.bound_settings`);
-* :func:`solve_problem` -- dispatch a :class:`~cm_bnb_ros.core.problem.Problem` to
-  :func:`~cm_bnb_ros.core.bnb.solve_bnb` or :func:`~cm_bnb_ros.core.local.solve_local`;
+  (:mod:`cm_bnb_ros.core.checks`, :mod:`cm_bnb_ros.core.bounds.settings`);
+* :func:`solve_problem` -- dispatch a :class:`~cm_bnb_ros.core.model.problem.Problem` to
+  :func:`~cm_bnb_ros.core.search.bnb.solve_bnb` or :func:`~cm_bnb_ros.core.local.solve_local`;
 * :func:`solve_job` -- a :class:`~cm_bnb_ros.pipeline.jobs.WindowJob` to its
   :class:`~cm_bnb_ros.core.result.WindowResult` (with the method's own objective value,
   the objective at the start and, when asked for, the curvature covariance of omega);
@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from cm_bnb_ros.core.bound_settings import check_coupled_bounds
+from cm_bnb_ros.core.bounds.settings import check_coupled_bounds
 from cm_bnb_ros.core.checks import (check_count, check_flag, check_rate, check_seconds,
                                     check_tolerances)
 from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
@@ -63,10 +63,10 @@ class SolveSettings:
         r_max: search radius (BnB), or clipping radius of the local methods, rad/s (> 0,
             finite; None: no clipping, local methods only).
         tol, rel_tol: BnB tolerances (>= 0, finite; not both 0 for BnB; see
-            :class:`~cm_bnb_ros.core.bnb.BnBConfig`).
+            :class:`~cm_bnb_ros.core.search.bnb.BnBConfig`).
         time_limit_s: BnB time limit per window, seconds (> 0, may be inf).
         t_ref: ``"start"`` or ``"middle"`` (see
-            :meth:`~cm_bnb_ros.core.problem.Problem.from_events`).
+            :meth:`~cm_bnb_ros.core.model.problem.Problem.from_events`).
         min_events: windows with fewer events (an integer >= 1) are not solved:
             :func:`solve_job` returns them as :attr:`~cm_bnb_ros.core.result.Status.SKIPPED`
             (``cm-bnb estimate``: 10 by default; the node sets 1 and solves every window).
@@ -75,7 +75,7 @@ class SolveSettings:
             estimate so far is kept, status ``iteration_limit``. Unlike the time limit it
             gives the same result on any machine.
         multistart: run the BnB's multistart heuristic (see
-            :class:`~cm_bnb_ros.core.bnb.BnBConfig`); False saves ~0.04 s per 5000-event
+            :class:`~cm_bnb_ros.core.search.bnb.BnBConfig`); False saves ~0.04 s per 5000-event
             window but finds only the basin of the ascent from 0 under a small budget.
         local_incumbent: BnB: seed the incumbent with local ascents from 0 and from the
             initial incumbent (``BnBConfig.local_incumbent``); False when the initial
@@ -98,12 +98,12 @@ class SolveSettings:
             the node sets half its ``deadline_s``).
         taylor_radius, pair_radius, pair_tile: ``bnb-continuous`` on the cpu: where its
             second-order and pair-coupled bounds apply, and the pair bound's tile side
-            (:class:`~cm_bnb_ros.core.bnb.BnBConfig`, which documents and checks them:
-            :func:`~cm_bnb_ros.core.bound_settings.check_coupled_bounds`); the other methods
+            (:class:`~cm_bnb_ros.core.search.bnb.BnBConfig`, which documents and checks them:
+            :func:`~cm_bnb_ros.core.bounds.settings.check_coupled_bounds`); the other methods
             and the cuda bounds do not use them.
         device: where the BnB's bounds run: ``"cpu"`` or ``"cuda"`` (``bnb-continuous``
-            only: :func:`cm_bnb_ros.core.cuda_bounds.solve_bnb_cuda`; checked here, with
-            what is missing when cuda cannot run: :func:`cm_bnb_ros.core.device.resolve_device`).
+            only: :func:`cm_bnb_ros.core.bounds.cuda.solve_bnb_cuda`; checked here, with
+            what is missing when cuda cannot run: :func:`cm_bnb_ros.core.bounds.device.resolve_device`).
 
     Raises:
         ConfigError: the first bad value, ``key`` its field name (front ends name it their
@@ -158,7 +158,7 @@ class SolveSettings:
                               key="local_time_limit")
         put(self, "max_evaluations", check_count(self.max_evaluations, "max_evaluations", 1,
                                                  " (objective evaluations per window)"))
-        from cm_bnb_ros.core.device import DEVICES, resolve_device
+        from cm_bnb_ros.core.bounds.device import DEVICES, resolve_device
 
         check_coupled_bounds(self.taylor_radius, self.pair_radius, self.pair_tile)
 
@@ -178,7 +178,7 @@ class SolveSettings:
 
 
 def _bnb_config(settings: SolveSettings) -> Any:
-    from cm_bnb_ros.core.bnb import BnBConfig
+    from cm_bnb_ros.core.search.bnb import BnBConfig
 
     return BnBConfig(r_max=float(settings.r_max), tol=settings.tol, rel_tol=settings.rel_tol,
                      objective="discrete" if settings.method == "bnb" else "continuous",
@@ -195,7 +195,7 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
 
     Args:
         settings: the solver settings (``min_events`` is not applied here).
-        problem: a :class:`~cm_bnb_ros.core.problem.Problem`.
+        problem: a :class:`~cm_bnb_ros.core.model.problem.Problem`.
         init: (3,) rad/s: BnB's initial incumbent, the local methods' start; None: zero.
 
     Returns:
@@ -210,10 +210,10 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
     """
     init_arr = None if init is None else np.asarray(init, np.float64)
     if settings.is_bnb:
-        from cm_bnb_ros.core.bnb import solve_bnb
+        from cm_bnb_ros.core.search.bnb import solve_bnb
 
         if settings.device == "cuda":
-            from cm_bnb_ros.core.cuda_bounds import solve_bnb_cuda
+            from cm_bnb_ros.core.bounds.cuda import solve_bnb_cuda
 
             res = solve_bnb_cuda(problem, _bnb_config(settings), init=init_arr)
         else:
@@ -233,7 +233,7 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
     contrast = res.contrast
     if settings.method != "bnb":
         # Only the discrete engine reports the discrete contrast itself.
-        from cm_bnb_ros.core.images import discrete_contrast
+        from cm_bnb_ros.core.model.images import discrete_contrast
 
         contrast = discrete_contrast(problem, res.omega)
     return res, contrast
@@ -249,7 +249,7 @@ def _init_objective(settings: SolveSettings, problem: Any, res: SolveResult, ini
         w = w * (float(settings.r_max) / n)
     if np.array_equal(w, res.omega):
         return float(res.contrast)
-    from cm_bnb_ros.core import images
+    from cm_bnb_ros.core.model import images
 
     if settings.method == "bnb":
         return float(images.discrete_contrast(problem, w))
@@ -266,7 +266,7 @@ def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_G
     """Covariance of an estimate ``omega`` from the curvature of the smooth contrast.
 
     ``cov = s^2 (-H)^-1``, with ``H`` the Hessian (3, 3) of the C1 cut-Gaussian contrast
-    (:func:`~cm_bnb_ros.core.smooth.smooth_objective_grad_hess`, sigma 1 px) at ``omega``:
+    (:func:`~cm_bnb_ros.core.objective.smooth.smooth_objective_grad_hess`, sigma 1 px) at ``omega``:
     the shape of the uncertainty is that of the objective's peak. The window's events are
     split into ``K = groups`` interleaved subsets (every K-th event, so each spans the
     window); each subset ``k`` gives its contrast's gradient ``g_k`` and Hessian ``H_k`` at
@@ -289,12 +289,12 @@ def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_G
     (3 for a calibrated covariance).
 
     Args:
-        problem: the window (:class:`~cm_bnb_ros.core.problem.Problem`), its events those
+        problem: the window (:class:`~cm_bnb_ros.core.model.problem.Problem`), its events those
             the estimate was computed from.
         omega: (3,) the estimate, rad/s.
         groups: K, the number of subsets (an integer >= 2).
         terms: ``(gradients, hessians)`` of the K subsets at ``omega`` (float (K, 3) and
-            (K, 3, 3): :func:`~cm_bnb_ros.core.smooth.smooth_group_terms`, or what a local
+            (K, 3, 3): :func:`~cm_bnb_ros.core.objective.smooth.smooth_group_terms`, or what a local
             solve returned with them, ``extra["group_gradients"]`` and
             ``["group_hessians"]``), used instead of evaluating them; None: evaluated here
             (one call on all N events).
@@ -315,7 +315,7 @@ def curvature_covariance(problem: Any, omega: Any, *, groups: int = COVARIANCE_G
         return None
     w = np.asarray(omega, np.float64).reshape(3)
     if terms is None:
-        from cm_bnb_ros.core.smooth import smooth_group_terms
+        from cm_bnb_ros.core.objective.smooth import smooth_group_terms
 
         _values, grads, hesses = smooth_group_terms(problem, w, k_sub)
     else:
@@ -337,7 +337,7 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
     :class:`~cm_bnb_ros.core.result.WindowResult` fields beyond its numbers (``contrast``,
     the discrete one; ``image``, uint8 or None; ``objective``, ``init_objective``,
     ``covariance``); raises on failure."""
-    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.core.model.problem import Problem
 
     problem = Problem.from_events(job.t, job.x, job.y, camera, t0=0.0, t_ref=settings.t_ref)
     if job.n_total != problem.n_total:
@@ -345,7 +345,7 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
     res, contrast = solve_problem(settings, problem, init)
     image = None
     if settings.make_image:
-        from cm_bnb_ros.core.images import discrete_image
+        from cm_bnb_ros.core.model.images import discrete_image
 
         img = discrete_image(problem, res.omega)
         top = max(int(img.max()), 1)
@@ -374,7 +374,7 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
 
     Args:
         settings: the solver settings.
-        camera: the :class:`~cm_bnb_ros.core.camera.CameraModel`; None: ``job.camera``.
+        camera: the :class:`~cm_bnb_ros.core.model.camera.CameraModel`; None: ``job.camera``.
         job: the window.
         init: (3,) rad/s: BnB's initial incumbent, the local methods' start; None: zero.
 
@@ -423,13 +423,13 @@ def warm_up(settings: SolveSettings, camera: Any = None) -> None:
     Raises:
         InputError, SolverError: the solver failed on it.
     """
-    from cm_bnb_ros.core.camera import CameraModel
-    from cm_bnb_ros.core.synthetic import synthetic_events
+    from cm_bnb_ros.core.model.camera import CameraModel
+    from cm_bnb_ros.core.model.synthetic import synthetic_events
 
     tiny = replace(settings, r_max=min(settings.r_max or 2.0, 2.0), tol=max(settings.tol, 0.05),
                    time_limit_s=min(settings.time_limit_s, 2.0), min_events=1)
     if settings.covariance:
-        from cm_bnb_ros.core.smooth import warm_up as smooth_warm_up
+        from cm_bnb_ros.core.objective.smooth import warm_up as smooth_warm_up
 
         smooth_warm_up(("exact",))
     cams = [CameraModel(40.0, 40.0, 15.5, 11.5, 32, 24)]

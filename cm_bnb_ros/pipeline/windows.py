@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cm_bnb_ros.core.checks import check_count, check_seconds
-from cm_bnb_ros.core.problem import subsample_indices
+from cm_bnb_ros.core.model.problem import subsample_indices
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.pipeline._cut_kernel import (_C_END, _C_EPOCH, _C_FLAGS, _C_START, _END,

@@ -1,6 +1,6 @@
 """Angular velocity profiles, orientation integration and a simulated IMU (ROS-free).
 
-Sign convention (that of :mod:`cm_bnb_ros.core.warp`): ``omega(t)`` (rad/s) is the
+Sign convention (that of :mod:`cm_bnb_ros.core.model.warp`): ``omega(t)`` (rad/s) is the
 camera's angular velocity in its own optical frame (x right, y down, z forward), and the
 camera-to-world rotation evolves as ``dR_wc/dt = R_wc [omega]x``, i.e.
 ``R_wc(t + dt) = R_wc(t) exp([omega dt]x)``, with ``R_wc(0) = I`` (the world frame is the

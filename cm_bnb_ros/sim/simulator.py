@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 
 from cm_bnb_ros._numba import numba, set_num_threads
-from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
+from cm_bnb_ros.core.model.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.sim import _render_kernels as _k
@@ -81,7 +81,7 @@ _MAX_DURATION_S = 600.0
 
 
 def davis240c_like(width: int = 240, height: int = 180) -> CameraModel:
-    """The DAVIS240C calibration (:data:`~cm_bnb_ros.core.camera.DAVIS240C`), scaled to
+    """The DAVIS240C calibration (:data:`~cm_bnb_ros.core.model.camera.DAVIS240C`), scaled to
     ``width x height`` (fx, cx by width / 240; fy, cy by height / 180; same distortion,
     which acts on normalised coordinates, so the field of view is unchanged)."""
     for name, v in (("width", width), ("height", height)):

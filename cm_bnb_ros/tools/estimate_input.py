@@ -46,7 +46,7 @@ class LoadedInput:
     Attributes:
         path: the input as given; kind: ``"bag"`` or ``"ecd"`` (events.txt).
         events: :class:`~cm_bnb_ros.io.events.Events` (t int64 ns).
-        camera: the :class:`~cm_bnb_ros.core.camera.CameraModel`; camera_source: where it
+        camera: the :class:`~cm_bnb_ros.core.model.camera.CameraModel`; camera_source: where it
             came from (for the summary).
         frame_id: the camera frame (from the event messages, else ``"camera"``).
         read_report: the bag's :class:`~cm_bnb_ros.io.bag_events.ReadReport` (None for text).
@@ -108,7 +108,7 @@ def _bag_camera(bag: Any, topic: str | None) -> tuple[Any, str]:
 
 
 def _explicit_camera(args: Any) -> Any | None:
-    from cm_bnb_ros.core.camera import CameraModel
+    from cm_bnb_ros.core.model.camera import CameraModel
     from cm_bnb_ros.tools.options import parse_floats
 
     names = ("fx", "fy", "cx", "cy", "width", "height")

@@ -57,9 +57,9 @@ def _select_window(args: Any, events: Any, frame_id: str) -> tuple[Any, str]:
     (as ``cm-bnb estimate`` cuts them). ``--start S``: the window ``[S, S + --window)``
     seconds after the first event, index 0; with ``--max-events`` its events are
     subsampled by the cutter's rule for window 0
-    (:func:`~cm_bnb_ros.core.problem.subsample_indices` with ``--seed + 0``).
+    (:func:`~cm_bnb_ros.core.model.problem.subsample_indices` with ``--seed + 0``).
     """
-    from cm_bnb_ros.core.problem import subsample_indices
+    from cm_bnb_ros.core.model.problem import subsample_indices
     from cm_bnb_ros.pipeline.jobs import WindowJob
     from cm_bnb_ros.pipeline.windows import Window, cut_windows
     from cm_bnb_ros.tools.estimate import window_options
@@ -140,8 +140,8 @@ def run_render(args: Any) -> dict:
     Raises:
         ConfigError / InputError: bad options or input, a window out of range.
     """
-    from cm_bnb_ros.core.images import discrete_contrast, discrete_image
-    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.core.model.images import discrete_contrast, discrete_image
+    from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.pipeline.solving import solve_job
     from cm_bnb_ros.tools.estimate import unsolved_reason, settings_from_args
     from cm_bnb_ros.tools.estimate_input import load_input

@@ -20,7 +20,7 @@ unless ``--max-iterations`` is given.
 :func:`add_parser` builds the subcommand's options and :func:`handle` runs it;
 :func:`run_solve` checks the options, builds the camera, the
 :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` and the
-:class:`~cm_bnb_ros.core.problem.Problem`, solves it through the pipeline's dispatch
+:class:`~cm_bnb_ros.core.model.problem.Problem`, solves it through the pipeline's dispatch
 (:func:`cm_bnb_ros.pipeline.solving.solve_problem`) and returns the JSON-ready result;
 :func:`format_summary` renders that result for people.
 
@@ -192,9 +192,9 @@ def run_solve(args: Any) -> dict:
             events outside the image (the first one's line or index).
         SolverError: the local solver cannot start (reward overflow).
     """
-    from cm_bnb_ros.core.camera import CameraModel
-    from cm_bnb_ros.core.images import continuous_contrast
-    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.core.model.camera import CameraModel
+    from cm_bnb_ros.core.model.images import continuous_contrast
+    from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.io.ecd import read_event_file
     from cm_bnb_ros.pipeline.solving import SolveSettings, solve_problem
 

@@ -1,7 +1,7 @@
 """Tests of cm_bnb_ros.core.local: the continuous contrast / reward (C1 cut Gaussian) with
 its analytic gradient, and the CMGD / CMRW local solvers (the smooth Newton ascent).
 
-References used here: the numpy-path image of cm_bnb_ros.core.images (value), central and
+References used here: the numpy-path image of cm_bnb_ros.core.model.images (value), central and
 one-sided finite differences (gradient), a plain-numpy reward, and synthetic windows made
 by a known rotation (solver).
 """
@@ -13,11 +13,13 @@ import math
 import numpy as np
 import pytest
 
-from cm_bnb_ros.core import images, local, warp
+from cm_bnb_ros.core.model import images, warp
+
+from cm_bnb_ros.core import local
 from cm_bnb_ros.core.local import LocalConfig
 from cm_bnb_ros.core.result import SolveResult, Status
-from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
-from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.core.model.camera import DAVIS240C, CameraModel
+from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.errors import ConfigError, InputError
 from conftest import requires_shared
 
@@ -305,9 +307,9 @@ def test_real_window_with_distortion(shared):
 def test_time_limit_stops_early_with_best_point():
     """A tiny time limit stops the ascent after the first evaluations; the result is the
     best point evaluated (never worse than the start) and is reported not converged."""
-    from cm_bnb_ros.core.camera import CameraModel
-    from cm_bnb_ros.core.problem import Problem
-    from cm_bnb_ros.core.synthetic import synthetic_events
+    from cm_bnb_ros.core.model.camera import CameraModel
+    from cm_bnb_ros.core.model.problem import Problem
+    from cm_bnb_ros.core.model.synthetic import synthetic_events
     from cm_bnb_ros.core.local import continuous_contrast_and_grad, solve_local
 
     cam = CameraModel(80.0, 80.0, 40.0, 30.0, 80, 60)
@@ -400,7 +402,7 @@ def test_solve_local_rejects_a_non_config():
 def test_covariance_groups_come_back_exact_and_change_nothing(prob, method):
     """covariance_groups=K adds the K subsets' contrast gradients and Hessians at omega
     (nested lists of floats, equal to smooth_group_terms there); the solve is unchanged."""
-    from cm_bnb_ros.core.smooth import smooth_group_terms
+    from cm_bnb_ros.core.objective.smooth import smooth_group_terms
 
     start = np.array([0.3, -0.2, 0.4])
     plain = local.solve_local(prob, method=method, start=start)

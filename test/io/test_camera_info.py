@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.camera_info import camera_from_info
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import requires_shared, shared_dir
 
-from cm_bnb_ros.core.camera import DAVIS240C, CameraModel
+from cm_bnb_ros.core.model.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.errors import BagError, ConfigError, InputError
 from cm_bnb_ros.io.ecd import (
     read_calib_txt,

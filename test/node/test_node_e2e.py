@@ -1,7 +1,7 @@
 """End-to-end tests of the rotation_estimator node over real DDS (loopback, separate processes).
 
 Each test synthesises a small rosbag2 MCAP of evt3 EventPacket messages (events of a
-rotating camera, ``cm_bnb_ros.core.synthetic``), starts the node
+rotating camera, ``cm_bnb_ros.core.model.synthetic``), starts the node
 (``python -m cm_bnb_ros.node.rotation_estimator --ros-args --params-file ...``), a
 recorder (``cm-bnb record``) of its outputs and a replay (``cm-bnb replay``) of the bag,
 then stops the node with SIGINT and reads the recording.
@@ -25,8 +25,8 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("event_camera_msgs.msg")
 
-from cm_bnb_ros.core.camera import CameraModel  # noqa: E402
-from cm_bnb_ros.core.synthetic import synthetic_events  # noqa: E402
+from cm_bnb_ros.core.model.camera import CameraModel  # noqa: E402
+from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 from cm_bnb_ros.io.bags import open_bag  # noqa: E402
 from cm_bnb_ros.io.events import Events  # noqa: E402
 from cm_bnb_ros.node.params import config_from_values  # noqa: E402

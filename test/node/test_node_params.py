@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.node.params import (NODE_NAME, PARAMETERS, SETTING_PARAMETERS, NodeConfig,
                                     config_from_values)

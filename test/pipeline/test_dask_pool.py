@@ -23,9 +23,9 @@ import pytest
 from bag_factory import CAM_ARGS, WINDOW_S, make_bag
 from conftest import REPO_ROOT
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.core.result import Status, WindowResult
-from cm_bnb_ros.core.synthetic import synthetic_events
+from cm_bnb_ros.core.model.synthetic import synthetic_events
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.io.results import read_results_mcap
 from cm_bnb_ros.pipeline.dask_pool import DaskPool, make_pool

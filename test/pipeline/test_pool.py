@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.core.result import Status, WindowResult
-from cm_bnb_ros.core.synthetic import synthetic_events
+from cm_bnb_ros.core.model.synthetic import synthetic_events
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.pool import AUTO_GLOBAL_WORKERS, PoolConfig, SolverPool, available_cores

@@ -9,13 +9,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.core.result import Status, WindowResult
-from cm_bnb_ros.core.synthetic import synthetic_events
+from cm_bnb_ros.core.model.synthetic import synthetic_events
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.pipeline.solving import SolveSettings, curvature_covariance, solve_job, warm_up
 from cm_bnb_ros.pipeline.windows import cut_windows
 
@@ -145,8 +145,8 @@ def test_smooth_path_result_objective_and_covariance():
     assert math.isnan(r.upper_bound) and math.isnan(r.gap) and 0 < r.iterations
     assert r.bound_evaluations <= SMOOTH.max_evaluations
     # contrast: the discrete one (every result's); objective: the method's own (smooth) one
-    from cm_bnb_ros.core.images import discrete_contrast
-    from cm_bnb_ros.core.smooth import smooth_objective
+    from cm_bnb_ros.core.model.images import discrete_contrast
+    from cm_bnb_ros.core.objective.smooth import smooth_objective
 
     prob = Problem.from_events(job(n=400).t, job(n=400).x, job(n=400).y, CAM, t0=0.0,
                                t_ref="middle")
@@ -169,7 +169,7 @@ def test_bnb_result_gives_the_objective_at_the_start():
     init = (2.1, -2.9, 1.4)
     r = solve_job(bnb, CAM, job(n=300), init=init)
     assert r.ok and r.upper_bound >= r.objective >= r.init_objective > 0 and r.covariance is None
-    from cm_bnb_ros.core.images import continuous_contrast, discrete_contrast
+    from cm_bnb_ros.core.model.images import continuous_contrast, discrete_contrast
 
     prob = Problem.from_events(job(n=300).t, job(n=300).x, job(n=300).y, CAM, t0=0.0,
                                t_ref="middle")
@@ -193,7 +193,7 @@ def test_curvature_covariance_is_spd_and_shrinks_with_more_events():
     """SPD; its size falls with the events (median over windows: one window's jackknife
     scale is a single noisy sample); errors against the truth are of its size (the mean of
     e^T C^-1 e is 3 for a calibrated covariance, measured 2.4 / 6.0 here)."""
-    from cm_bnb_ros.core.smooth import smooth_ascent
+    from cm_bnb_ros.core.objective.smooth import smooth_ascent
 
     truth = np.array([2.0, -3.0, 1.5])
     traces, m2 = {}, []
@@ -215,7 +215,7 @@ def old_covariance(problem: Problem, omega, groups: int = 2):
     """curvature_covariance as it was computed before the ascent returned its inputs: each
     subset k::K copied into a problem of its own, evaluated by smooth_objective_grad_hess,
     then the algebra of reference_covariance."""
-    from cm_bnb_ros.core.smooth import smooth_objective_grad_hess
+    from cm_bnb_ros.core.objective.smooth import smooth_objective_grad_hess
 
     w = np.asarray(omega, np.float64)
     grads, hesses = [], []

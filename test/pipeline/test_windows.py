@@ -237,7 +237,7 @@ def test_cap_subsamples_with_fixed_seed() -> None:
 def test_capped_windows_over_many_packets_are_the_subsample_of_their_events() -> None:
     """A capped window is gathered from its packets' parts, never concatenated whole: the
     same events as subsampling the concatenation, for windows spanning 1 to 6 packets."""
-    from cm_bnb_ros.core.problem import subsample_indices
+    from cm_bnb_ros.core.model.problem import subsample_indices
 
     rng = np.random.default_rng(3)
     t = np.sort(rng.integers(0, 80 * MS, 4000))

@@ -179,7 +179,7 @@ def test_dvs_bytes_equal_rosbags_serialisation(n: int, frame_id: str) -> None:
 
 # ====================================================================== motion
 def test_orientation_integration_matches_closed_form() -> None:
-    from cm_bnb_ros.core.warp import rotation_matrix
+    from cm_bnb_ros.core.model.warp import rotation_matrix
 
     w = np.array([0.3, -1.2, 2.0])
     t = np.array([0.0, 0.1, 0.5, 1.0])
@@ -325,7 +325,7 @@ def test_sign_convention_recovered_by_the_solver(profile: str, axis: int) -> Non
     """+omega about y pans right: the scene moves toward -x; a local CM solver on a 10 ms
     window recovers omega with the right sign, close to the ground truth."""
     from cm_bnb_ros.core.local import solve_local
-    from cm_bnb_ros.core.problem import Problem
+    from cm_bnb_ros.core.model.problem import Problem
 
     cam = davis240c_like(120, 90)
     r = simulate(quiet(camera=cam, profile=profile, peak_rate_deg=100.0, duration=0.04,

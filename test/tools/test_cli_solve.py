@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from conftest import REPO_ROOT
 
-from cm_bnb_ros.core.camera import CameraModel
-from cm_bnb_ros.core.images import continuous_contrast, discrete_contrast
-from cm_bnb_ros.core.problem import Problem
+from cm_bnb_ros.core.model.camera import CameraModel
+from cm_bnb_ros.core.model.images import continuous_contrast, discrete_contrast
+from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.ecd import EventFileError, read_event_file
 from cm_bnb_ros.pipeline.solving import METHODS
@@ -216,7 +216,7 @@ def test_bnb_continuous_reports_its_own_objective_and_both_contrasts(window, cap
 def test_coupled_bound_options_reach_the_search(window, capsys, monkeypatch):
     """--pair-radius, --pair-tile and --taylor-radius reach the BnB's config, and the pair
     bound then runs (its count in the search's extra) with the certificate still valid."""
-    import cm_bnb_ros.core.bnb as bnb
+    import cm_bnb_ros.core.search.bnb as bnb
 
     seen = []
     solve_bnb = bnb.solve_bnb
@@ -506,7 +506,7 @@ def test_setting_options_are_options_of_the_window_commands():
 def test_device_option(window, capsys):
     """--device cpu is the default path; --device cuda on a machine without a usable GPU
     (or with another method) is one clear line and exit 2, naming the option."""
-    from cm_bnb_ros.core import device
+    from cm_bnb_ros.core.bounds import device
 
     base = ["solve", window["npz"], *CAM_ARGS, "--rmax", "3", "--tol", "1e-2", "--max-events", "60",
             "--max-iterations", "5", "--method", "bnb", "--json"]

@@ -112,8 +112,10 @@ def test_default_estimate_reports_its_certificate(tmp_path):
 
 
 def test_readme_main_job_runs_the_certified_solver():
-    """The Quick start's main job: ``cm-bnb estimate`` with bnb-continuous at a 1 % gap, on a
-    bundled bag, with a box budget (machine-independent) and a time limit."""
+    """The Quick start's main job: its first command sets up and runs scripts/main_job.sh,
+    whose ``cm-bnb estimate`` runs bnb-continuous at a 1 % gap on a bundled bag, with a box
+    budget (machine-independent) and a time limit, and whose ``cm-bnb evaluate`` scores it
+    against that bag's ground truth."""
     import shlex
 
     from conftest import REPO_ROOT
@@ -122,12 +124,23 @@ def test_readme_main_job_runs_the_certified_solver():
     from cm_bnb_ros.tools.estimate import settings_from_args
 
     text = (REPO_ROOT / "README.md").read_text()
-    quick = text[text.index("## Quick start"):text.index("\n## ", text.index("## Quick start") + 5)]
-    line = next(x for x in quick.splitlines() if "cm-bnb estimate" in x)
-    argv = shlex.split(line.split(".venv/bin/cm-bnb estimate", 1)[1].split("&&", 1)[0])
+    start = text.index("## Quick start")
+    quick = text[start:text.index("\n## ", start + 5)]
+    block = quick[quick.index("```bash\n") + 8:]
+    commands = block[:block.index("```")].splitlines()
+    assert commands == ["bash scripts/setup.sh && bash scripts/main_job.sh",
+                        "bash scripts/run_tests.sh"]
+    assert "bash scripts/run_tests.sh" in (REPO_ROOT / ".ci" / "run").read_text()
+    job = (REPO_ROOT / "scripts" / "main_job.sh").read_text().splitlines()
+    line = next(x for x in job if x.startswith(".venv/bin/cm-bnb estimate "))
+    argv = shlex.split(line.split(".venv/bin/cm-bnb estimate", 1)[1])
     _, subparsers = build_parser()
     args = subparsers["estimate"].parse_args(argv)
     s = settings_from_args(args)
     assert (s.method, s.tol, s.rel_tol) == ("bnb-continuous", 0.0, 0.01)
     assert s.max_iterations < 1_000_000 and math.isfinite(s.time_limit_s)
     assert (REPO_ROOT / args.input).is_file() and str(args.input).startswith("bags/")
+    assert str(args.out).startswith("out/")
+    evaluate = next(x for x in job if x.startswith(".venv/bin/cm-bnb evaluate "))
+    ev = subparsers["evaluate"].parse_args(shlex.split(evaluate.split(" evaluate", 1)[1]))
+    assert [str(p) for p in ev.results] == [str(args.out)] and ev.ground_truth == str(args.input)

@@ -23,7 +23,7 @@ import pytest
 from test_cli_solve import CAM_ARGS, CX, CY, FX, FY, H, W, assert_one_line_error, make_window, run_main
 
 import cm_bnb_ros.pipeline.solving as solving
-from cm_bnb_ros.core.camera import CameraModel
+from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.tools import options
 from cm_bnb_ros.tools import solve as solve_mod

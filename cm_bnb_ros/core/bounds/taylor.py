@@ -1,0 +1,312 @@
+"""A second-order (Taylor) upper bound of the continuous-image contrast over a box (CMBnB1).
+
+The per-event bounds of :mod:`cm_bnb_ros.core.bounds.continuous` let every event sit at its
+worst place for every pixel at once, so their slack is first order in the box size: at the
+optimum of a real window it is ~1-2 % of the contrast per 0.01 rad/s. This bound keeps the
+events' *exact* first-order motion, so first-order terms cancel between events, pixels and
+the mean as they do in the true contrast; only a second-order remainder is bounded per
+event. It is much tighter on small boxes (the tail of the search near the optimum) and
+useless on large ones; the branch-and-bound takes the smaller of the two.
+
+Notation. Box ``B = c + [-h, h]^3`` (rad/s), ``w = c + d``; event ``i`` with bearing ``b_i``
+and time ``t_i`` is warped to ``u_i(w) = pi(v_i(w))``, ``v_i(w) = exp([w t_i]x) b_i`` (unit),
+``pi(v) = (fx v_x / v_z + cx, fy v_y / v_z + cy)``; ``g`` the C1 cut Gaussian of
+:mod:`cm_bnb_ros.core.model.images` (support radius ``R = truncate * sigma``);
+``g_ij(w) = g(|x_j - u_i(w)|)``, ``H_j = sum_i g_ij``, ``mu = sum_j H_j / P``,
+``C = sum_j H_j^2 / P - mu^2``.
+
+Derivative bounds of the warp (for every ``w`` in ``B`` and unit ``e``)
+----------------------------------------------------------------------
+* ``|D_e v_i| <= |t_i|`` and ``|D_e^2 v_i| <= t_i^2``: along ``s -> w + s e`` the rotation is
+  ``exp(X(s))`` with ``X' = t_i [e]x`` (``||X'|| = |t_i|``) and ``X'' = 0``; by Duhamel's
+  formula ``d/ds e^X = int_0^1 e^{aX} X' e^{(1-a)X} da`` and, differentiating once more, the
+  second derivative is a double integral of products ``e^{.} X' e^{.} X' e^{.}`` of total
+  weight 1; every ``e^{.}`` is a rotation (norm 1).
+* With ``rho = |(v_x, v_y)| / v_z <= rho_i = tan(theta_0 + alpha_i)`` over the box (the
+  cone of :mod:`cm_bnb_ros.core.bounds.geometry`: axis angle ``theta_0`` from the optical axis,
+  half-angle ``alpha_i = sqrt(3) h |t_i|``; the bound is refused when
+  ``theta_0 + alpha_i`` reaches ``pi/2``): ``||d pi / d v|| <= f (1 + rho^2)``
+  (``f = max(fx, fy)``; the matrix ``[I | -(X, Y)] / v_z`` has norm
+  ``sqrt(1 + rho^2) / v_z`` and ``1 / v_z = sqrt(1 + rho^2)`` for a unit ``v``), and the
+  second derivative of ``v_x / v_z`` has norm ``(|X| + sqrt(1 + X^2)) / v_z^2`` (likewise
+  for y), so ``||d^2 pi|| <= f (1 + rho^2) sqrt(2) (rho + sqrt(1 + rho^2))``.
+* Hence ``|D_e u_i| <= a_i = f (1 + rho_i^2) |t_i|`` and
+  ``|D_e^2 u_i| <= b_i = f t_i^2 (1 + rho_i^2) (1 + sqrt(2) (rho_i + sqrt(1 + rho_i^2)))``,
+  and ``|u_i(w) - u_i(c)| <= r_i = sqrt(3) h a_i`` (mean value theorem).
+
+Remainder of one event at one pixel
+-----------------------------------
+``G(z) = g(|z|)`` is C1 and piecewise C2 (its Hessian jumps at ``|z| = R``); the eigenvalues
+of its Hessian are ``g''(d)`` and ``g'(d) / d``. With the non-increasing envelopes
+``phi1(d) >= sup_{s >= d} |g'(s)|`` and ``phi2(d) >= sup_{s >= d} max(|g''(s)|, |g'(s)| / s)``
+(:func:`derivative_envelopes`) and ``dmin_ij = max(|x_j - u_i(c)| - r_i, 0)``,
+``|D_e^2 g_ij| <= K_ij = phi2(dmin_ij) a_i^2 + phi1(dmin_ij) b_i`` almost everywhere on the
+segment from ``c`` to ``w`` (chain rule: ``D_e^2 g = (D_e u)^T Hess G (D_e u) - grad G .
+D_e^2 u``), and ``K_ij = 0`` when ``dmin_ij >= R``. Taylor's formula with integral remainder
+(valid for C1 functions with a Lipschitz derivative) gives ``g_ij(w) = g_ij(c) + grad
+g_ij(c) . d + e_ij`` with ``|e_ij| <= K_ij |d|^2 / 2 <= 1.5 h^2 K_ij``.
+
+The bound
+---------
+Per pixel, ``H_j(w) = A_j + G_j . d + e_j`` with ``A_j = H_j(c)``, ``G_j = grad H_j(c)``
+(exact, the analytic warp Jacobian of :mod:`cm_bnb_ros.core.objective._smooth_kernels`) and
+``|e_j| <= rho_j = 1.5 h^2 sum_i K_ij``. So ``S(w) <= Sbar(d) = sum_j (|A_j + G_j . d| +
+rho_j)^2`` and ``mu(w) >= mlo(d) = (sum_j A_j + (sum_j G_j) . d - sum_j rho_j) / P``. With
+``m0 = max(mlo(0), 0)`` the tangent of the concave ``-x^2`` gives ``-mu^2 <= m0^2 - 2 m0
+max(mlo(d), 0) <= m0^2 - 2 m0 mlo(d)``, so ``C(w) <= F(d) = Sbar(d) / P + m0^2 - 2 m0
+mlo(d)``. ``F`` is convex in ``d`` (a sum of squares of non-negative convex functions plus
+an affine one), so its maximum over the box is at one of the 8 corners: the bound is
+``max_corners F`` (A1), inflated by a relative 1e-12 against rounding. At a point box
+``h = 0``: ``rho = 0`` and ``F(0) = S / P - mu^2 = C`` (A2). A child's Taylor bound can exceed
+its parent's (it is expanded about another point); the search caps every child at its
+parent's bound. If some event's cone reaches ``pi/2`` the bound is ``inf``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from cm_bnb_ros._numba import kernel
+from cm_bnb_ros.core.objective._smooth_kernels import _chain, _rotate
+from cm_bnb_ros.core.bounds.geometry import _check_box
+from cm_bnb_ros.core.model.images import DEFAULT_TRUNCATE, check_kernel, cut_gaussian_constants
+from cm_bnb_ros.core.model.problem import Problem
+
+__all__ = ["TaylorBounder", "derivative_envelopes"]
+
+_TABLE = 4096  # envelope table entries over [0, R]
+_FINE = 8  # samples per table step
+_SQRT2 = math.sqrt(2.0)
+_SQRT3 = math.sqrt(3.0)
+
+
+def derivative_envelopes(sigma: float, truncate: float = DEFAULT_TRUNCATE
+                         ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Non-increasing upper envelopes of the kernel's derivatives, as lookup tables.
+
+    With ``s = d / sigma``, ``q = s^2`` and the constants ``norm, tail`` of
+    :func:`~cm_bnb_ros.core.model.images.cut_gaussian_constants`: ``g'(d) = (norm / sigma) s (tail -
+    e^{-q/2})``, ``g'(d) / d = (norm / sigma^2)(tail - e^{-q/2})``, ``g''(d) = (norm / sigma^2)
+    (tail + (q - 1) e^{-q/2})`` and ``g'''(d) = (norm / sigma^3) s (3 - q) e^{-q/2}`` inside the
+    support (all 0 beyond it). Entry ``k`` of a table bounds the function's supremum over
+    ``[k step, R]``: the maximum over samples ``step / 8`` apart from ``k step`` to ``R``
+    (both included) plus the Lipschitz margin ``L step / 16`` (every point is within
+    ``step / 16`` of a sample), with ``L = norm / sigma^2 >= max |g''|`` for ``|g'|`` and
+    ``L = 1.5 norm / sigma^3`` for ``max(|g''|, |g'| / d)`` (``max |s (3 - q) e^{-q/2}| <
+    1.4`` and ``|d/ds (e^{-q/2} - tail)| = s e^{-q/2} <= e^{-1/2}``).
+
+    Args:
+        sigma: bandwidth, pixels (> 0); truncate: the cut, in sigmas (> 0).
+
+    Returns:
+        ``(phi1, phi2, step)``: float64 (4097,) tables (the last entry, at ``d = R``, holds
+        the inside limit) and the step, pixels.
+    """
+    sigma, truncate = check_kernel(sigma, truncate)
+    return _envelopes(sigma, truncate)
+
+
+@functools.lru_cache(maxsize=16)
+def _envelopes(sigma: float, truncate: float) -> tuple[np.ndarray, np.ndarray, float]:
+    norm, tail, _ = cut_gaussian_constants(sigma, truncate)
+    radius = truncate * sigma
+    step = radius / _TABLE
+    s = np.linspace(0.0, truncate, _TABLE * _FINE + 1)
+    e = np.exp(-0.5 * s * s)
+    g1 = (norm / sigma) * s * np.abs(tail - e)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g1_over_d = (norm / sigma ** 2) * np.abs(tail - e)
+    g2 = (norm / sigma ** 2) * np.abs(tail + (s * s - 1.0) * e)
+    f2 = np.maximum(g2, g1_over_d)
+    suffix1 = np.maximum.accumulate(g1[::-1])[::-1][::_FINE]
+    suffix2 = np.maximum.accumulate(f2[::-1])[::-1][::_FINE]
+    fine = step / _FINE
+    phi1 = suffix1 + (norm / sigma ** 2) * fine / 2.0
+    phi2 = suffix2 + 1.5 * (norm / sigma ** 3) * fine / 2.0
+    phi1.setflags(write=False)
+    phi2.setflags(write=False)
+    return phi1, phi2, step
+
+
+@kernel
+def _event_expansion(bearings, i, ti, wx, wy, wz, sq3h, fx, fy, cx, cy):
+    """Event ``i``'s warp at the box centre and its derivative bounds (module docstring):
+    ``(ok, x, y, dx/dw (3), dy/dw (3), a_i, b_i, 1 + rho_i^2)`` (pixels; pixels per rad/s;
+    pixels per (rad/s)^2; 1), with ``sq3h = sqrt(3) h``; ``ok`` is False when the cone
+    reaches pi/2."""
+    phx, phy, phz = wx * ti, wy * ti, wz * ti
+    vx, vy, vz, cc2, cc3 = _rotate(bearings[i, 0], bearings[i, 1], bearings[i, 2], phx, phy, phz)
+    nrm = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if vz <= 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0
+    theta = math.atan2(math.sqrt(vx * vx + vy * vy), vz) + sq3h * abs(ti)
+    if theta >= 0.5 * math.pi - 1e-6:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0
+    fmax = max(fx, fy)
+    rmax = math.tan(theta) * (1.0 + 1e-12) + 1e-12
+    one = 1.0 + rmax * rmax
+    ai = abs(ti) * fmax * one
+    bi = ti * ti * fmax * one * (1.0 + _SQRT2 * (rmax + math.sqrt(one)))
+    vx /= nrm
+    vy /= nrm
+    vz /= nrm
+    iz = 1.0 / vz
+    x = fx * vx * iz + cx
+    y = fy * vy * iz + cy
+    j0x, j0y, j0z = _chain(ti, phx, phy, phz, cc2, cc3, fx * iz, 0.0, -fx * vx * iz * iz, vx, vy, vz)
+    j1x, j1y, j1z = _chain(ti, phx, phy, phz, cc2, cc3, 0.0, fy * iz, -fy * vy * iz * iz, vx, vy, vz)
+    return True, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi, one
+
+
+@kernel
+def _taylor_fields(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, sigma, radius, norm, tail, c2,
+                   phi1, phi2, step, width, height, a_img, g_img, r_img, touched, mark):
+    """Per pixel ``A_j`` (a_img (P,)), ``G_j`` (g_img (P, 3)) and ``sum_i K_ij`` (r_img (P,))
+    at the box centre (module docstring). ``touched`` (int64 (P + 1,)): on entry and exit,
+    ``touched[P]`` pixels listed first are the only non-zero ones (the others are 0 and
+    stay so); ``mark`` (bool (P,)) flags them. Returns False when a cone reaches pi/2."""
+    n_pix = a_img.shape[0]
+    for a in range(touched[n_pix]):
+        j = touched[a]
+        a_img[j] = 0.0
+        g_img[j, 0] = 0.0
+        g_img[j, 1] = 0.0
+        g_img[j, 2] = 0.0
+        r_img[j] = 0.0
+        mark[j] = False
+    m = 0
+    touched[n_pix] = 0
+    sq3h = _SQRT3 * half
+    inv_s2 = 1.0 / (sigma * sigma)
+    last = phi1.shape[0] - 1
+    for i in range(t.shape[0]):
+        ok, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi, _ = _event_expansion(
+            bearings, i, t[i], wx, wy, wz, sq3h, fx, fy, cx, cy)
+        if not ok:
+            return False
+        ri = ai * sq3h * (1.0 + 1e-12) + 1e-12
+        reach = radius + ri
+        x0 = max(0, int(math.ceil(x - reach)))
+        x1 = min(width - 1, int(math.floor(x + reach)))
+        y0 = max(0, int(math.ceil(y - reach)))
+        y1 = min(height - 1, int(math.floor(y + reach)))
+        for py in range(y0, y1 + 1):
+            dy = py - y
+            for px in range(x0, x1 + 1):
+                dx = px - x
+                d = math.sqrt(dx * dx + dy * dy)
+                dmin = d - ri
+                if dmin >= radius:
+                    continue
+                if dmin < 0.0:
+                    dmin = 0.0
+                k = min(int(dmin / step), last)
+                j = py * width + px
+                if not mark[j]:
+                    mark[j] = True
+                    touched[m] = j
+                    m += 1
+                r_img[j] += phi2[k] * ai * ai + phi1[k] * bi
+                if d < radius:
+                    q = d * d * inv_s2
+                    e = math.exp(-0.5 * q)
+                    a_img[j] += norm * (e - tail * (1.0 + 0.5 * (c2 - q)))
+                    kk = norm * inv_s2 * (e - tail)
+                    g_img[j, 0] += kk * (dx * j0x + dy * j1x)
+                    g_img[j, 1] += kk * (dx * j0y + dy * j1y)
+                    g_img[j, 2] += kk * (dx * j0z + dy * j1z)
+        touched[n_pix] = m
+    return True
+
+
+@kernel
+def _taylor_corners(a_img, g_img, r_img, touched, half):
+    """``max`` over the 8 corners of ``F(d)`` (module docstring); ``rho = 1.5 h^2 r_img``;
+    only the ``touched`` pixels (see _taylor_fields) are non-zero."""
+    n_pix = a_img.shape[0]
+    p = float(n_pix)
+    scale = 1.5 * half * half
+    sa = 0.0
+    sg0 = sg1 = sg2 = 0.0
+    sr = 0.0
+    sums = np.zeros(8)
+    for idx in range(touched[n_pix]):
+        j = touched[idx]
+        a = a_img[j]
+        ga, gb, gc = g_img[j, 0] * half, g_img[j, 1] * half, g_img[j, 2] * half
+        rho = scale * r_img[j]
+        sa += a
+        sg0 += ga
+        sg1 += gb
+        sg2 += gc
+        sr += rho
+        for k in range(8):
+            v = a + (ga if k & 1 else -ga) + (gb if k & 2 else -gb) + (gc if k & 4 else -gc)
+            v = abs(v) + rho
+            sums[k] += v * v
+    m0 = max((sa - sr) / p, 0.0)
+    best = -math.inf
+    for k in range(8):
+        dmu = (sg0 if k & 1 else -sg0) + (sg1 if k & 2 else -sg1) + (sg2 if k & 4 else -sg2)
+        mlo = (sa + dmu - sr) / p
+        f = sums[k] / p + m0 * m0 - 2.0 * m0 * mlo
+        if f > best:
+            best = f
+    return best
+
+
+class TaylorBounder:
+    """Second-order upper bounds of the continuous-image contrast over boxes (module docstring).
+
+    Args:
+        problem: the window.
+        sigma: kernel bandwidth, pixels (> 0); truncate: the cut, in sigmas (> 0).
+
+    Raises:
+        InputError: a bad sigma or truncate; a bad box in :meth:`upper`.
+    """
+
+    def __init__(self, problem: Problem, sigma: float = 1.0, truncate: float = DEFAULT_TRUNCATE) -> None:
+        self._phi1, self._phi2, self._step = derivative_envelopes(sigma, truncate)
+        self.problem = problem
+        self.sigma = float(sigma)
+        self.radius = float(truncate) * self.sigma
+        self._kernel = cut_gaussian_constants(self.sigma, float(truncate))
+        n_pix = problem.camera.n_pixels
+        self._a = np.zeros(n_pix)
+        self._g = np.zeros((n_pix, 3))
+        self._r = np.zeros(n_pix)
+        self._touched = np.zeros(n_pix + 1, np.int64)
+        self._mark = np.zeros(n_pix, np.bool_)
+        self.evaluations = 0
+
+    def upper(self, centre, half: float) -> float:
+        """The bound of the cube ``centre + [-half, half]^3`` (rad/s); ``inf`` when some
+        event's cone reaches 90 degrees from the optical axis."""
+        c, h = _check_box(centre, half)
+        p = self.problem
+        cam = p.camera
+        norm, tail, c2 = self._kernel
+        self.evaluations += 1
+        ok = _taylor_fields(p.bearings, p.t, c[0], c[1], c[2], h, cam.fx, cam.fy, cam.cx, cam.cy,
+                            self.sigma, self.radius, norm, tail, c2, self._phi1, self._phi2,
+                            self._step, cam.width, cam.height, self._a, self._g, self._r,
+                            self._touched, self._mark)
+        if not ok:
+            self._touched[-1] = self._touched.shape[0] - 1  # clear everything next time
+            self._touched[:-1] = np.arange(self._touched.shape[0] - 1)
+            return math.inf
+        f = _taylor_corners(self._a, self._g, self._r, self._touched, h)
+        return f + 1e-12 * abs(f)
+
+    def fields(self, centre, half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of ``(A, G, sum_i K)`` at the box: float64 (H, W), (H, W, 3), (H, W)."""
+        c, h = _check_box(centre, half)
+        self.upper(c, h)
+        cam = self.problem.camera
+        shape = (cam.height, cam.width)
+        return (self._a.reshape(shape).copy(), self._g.reshape(shape + (3,)).copy(),
+                self._r.reshape(shape).copy())

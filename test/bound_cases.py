@@ -1,0 +1,41 @@
+"""Shared cases of the bound property tests (test_bounds_*.py): random windows, boxes and
+points sampled in a box (hypothesis strategies and plain helpers)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import HealthCheck, settings
+from hypothesis import strategies as st
+
+from cm_bnb_ros.core.model.camera import CameraModel
+from cm_bnb_ros.core.model.problem import Problem
+from cm_bnb_ros.core.model.synthetic import synthetic_events
+
+CAM = CameraModel(40.0, 42.0, 15.3, 11.7, 32, 24, dist=(-0.2, 0.05, 0.001, -0.001, 0.0))
+SETTINGS = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+#: The eight child offsets of a box, in units of the child's half-width.
+OFFSETS = np.array([[(k >> 0) & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)]) * 2.0 - 1.0
+
+
+def make_problem(seed: int, n: int, w, t_ref: str = "start") -> Problem:
+    """A synthetic 10 ms window of ``n`` events of :data:`CAM` turning at ``w`` (rad/s)."""
+    t, x, y, _ = synthetic_events(CAM, w, n, 0.01, n_segments=3, noise_fraction=0.2, seed=seed)
+    return Problem.from_events(t, x, y, CAM, t_ref=t_ref)
+
+
+windows = st.builds(
+    make_problem,
+    seed=st.integers(0, 10_000),
+    n=st.integers(5, 250),
+    w=st.tuples(*[st.floats(-15, 15)] * 3),
+    t_ref=st.sampled_from(["start", "middle"]),
+)
+centres = st.tuples(*[st.floats(-20, 20)] * 3).map(np.array)
+halves = st.floats(1e-4, 8.0)
+
+
+def sample_box(rng: np.random.Generator, c: np.ndarray, h: float, k: int = 40) -> np.ndarray:
+    """float64 (k + 9, 3): ``k`` uniform points of the box ``c + [-h, h]^3``, its corners
+    and its centre (rad/s)."""
+    pts = c + rng.uniform(-h, h, (k, 3))
+    return np.vstack([pts, c + h * OFFSETS, c[None]])

@@ -2,6 +2,8 @@
 
 * :class:`Status` -- every status a solve or a window can end with (a ``StrEnum``: its
   members compare equal to, and print as, the strings written in every output).
+* :class:`Tolerance` -- what "certified" means: the one rule every caller asks (the BnB's
+  stop test, the node's certificate, the reports' tallies).
 * :class:`SolveResult` -- the outcome of one solve of a
   :class:`~cm_bnb_ros.core.model.problem.Problem` (BnB or local), from the core.
 * :class:`WindowResult` -- the answer for one window of a recording: the window's
@@ -26,7 +28,7 @@ import numpy as np
 
 from cm_bnb_ros.errors import InputError
 
-__all__ = ["Status", "SolveResult", "WindowResult"]
+__all__ = ["Status", "Tolerance", "SolveResult", "WindowResult"]
 
 
 class Status(StrEnum):
@@ -65,6 +67,32 @@ class Status(StrEnum):
         if self is Status.ERROR:
             return 2
         return 1
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """A BnB's tolerances and the one rule that says whether a gap is certified.
+
+    A point of value ``C`` with an upper bound ``U`` over the searched ball is certified
+    (status ``optimal``) when ``U - C <= max(tol, rel_tol * |C|)``: no angular velocity in
+    the ball beats it by more than the allowance. The values are taken as given (their
+    checks are :func:`cm_bnb_ros.core.checks.check_tolerances`, run by the configs).
+
+    Attributes:
+        tol: absolute tolerance on the objective (>= 0).
+        rel_tol: relative tolerance, a fraction of ``|C|`` (>= 0; 0.01: a 1 % gap).
+    """
+
+    tol: float
+    rel_tol: float
+
+    def allowance(self, value: float) -> float:
+        """``max(tol, rel_tol * |value|)``: the gap allowed at an objective ``value``."""
+        return max(self.tol, self.rel_tol * abs(value))
+
+    def certifies(self, value: float, upper: float) -> bool:
+        """Whether ``upper - value`` is within :meth:`allowance` of ``value``."""
+        return upper - value <= self.allowance(value)
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, replace
 
-from cm_bnb_ros.core.result import Status, WindowResult
+from cm_bnb_ros.core.result import Status, Tolerance, WindowResult
 from cm_bnb_ros.pipeline.jobs import WindowJob
 
 __all__ = ["Certificate", "Publication", "WindowBook", "OVERRUNS_KEPT", "SEARCH_SHARE"]
@@ -152,7 +152,7 @@ class WindowBook:
         self.tick_s = float(tick_s)
         if not (self.tick_s >= 0 and math.isfinite(self.tick_s)):
             raise ValueError(f"tick_s must be finite and >= 0 s; got {tick_s!r}")
-        self.tol, self.rel_tol = float(tol), float(rel_tol)
+        self.tolerance = Tolerance(float(tol), float(rel_tol))
         self.search_limit_s = float(search_limit_s)
         if not (self.search_limit_s >= 0 and math.isfinite(self.search_limit_s)):
             raise ValueError(f"search_limit_s must be finite and >= 0 s; got {search_limit_s!r}")
@@ -298,7 +298,7 @@ class WindowBook:
             published_found = pub.result is found
             objective = found.objective if published_found else found.init_objective
             gap = found.upper_bound - objective
-            certified = bool(gap <= max(self.tol, self.rel_tol * abs(objective)))
+            certified = self.tolerance.certifies(objective, found.upper_bound)
             status = Status.OPTIMAL if certified else (
                 found.status if found.status is not Status.OPTIMAL else local.status)
             record = replace(record, upper_bound=found.upper_bound, gap=gap, status=status,

@@ -56,7 +56,7 @@ def load(bag: str, config: str, n_windows: int | None):
     """``(settings, camera, jobs)`` of the node's first solve on ``bag``'s windows."""
     import yaml
 
-    from cm_bnb_ros.io.bag_events import read_events
+    from cm_bnb_ros.io.bags import read_events
     from cm_bnb_ros.node.params import config_from_values
     from cm_bnb_ros.pipeline.jobs import WindowJob
     from cm_bnb_ros.pipeline.windows import WindowCutter

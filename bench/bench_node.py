@@ -170,8 +170,7 @@ class RunResult:
 
 # ----------------------------------------------------------------------------- the bag
 def load_bag(path: str) -> BagInfo:
-    from cm_bnb_ros.io.bag_events import read_events
-    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.io.bags import open_bag, read_events
     from cm_bnb_ros.pipeline.windows import WindowCutter
 
     ev = read_events(REPO / path, EVENTS_TOPIC)[0]

@@ -10,16 +10,12 @@ Import the submodules directly (kept light on purpose: nothing heavy is imported
   order, with its state, counts and bad packets.
 * :mod:`cm_bnb_ros.io.encoders` -- evt3 packet and dvs_msgs/EventArray encoders (for writing
   synthetic recordings; numba kernels in ``_encode_kernels``).
-* :mod:`cm_bnb_ros.io.bags` -- opening ROS 1 ``.bag``, rosbag2 (sqlite3, mcap) and ``.mcap``
-  files; topics and messages.
-* :mod:`cm_bnb_ros.io.bag_types` -- the typestore set-up of ``bags`` (event types
-  registered from the project's ``.msg`` texts where a bag lacks them).
-* :mod:`cm_bnb_ros.io.salvage` -- what can still be read of a damaged ``.mcap`` / ``.db3``
-  (the fallback of ``bags``), and where the damage starts; the record scanner of a damaged
-  MCAP is :mod:`cm_bnb_ros.io.mcap_scan`.
-* :mod:`cm_bnb_ros.io.bag_events` -- :func:`read_events`: a bag's event topic as events.
-* :mod:`cm_bnb_ros.io.bag_writer` -- the one rosbag2 MCAP writer (timed streams, event
-  packets, CameraInfo), shared by the simulator and ``cm-bnb convert``.
+* :mod:`cm_bnb_ros.io.bags` -- bags, one subpackage: ``reading`` (:func:`open_bag`: ROS 1
+  ``.bag``, rosbag2 (sqlite3, mcap) and ``.mcap`` files; topics and messages), ``events``
+  (:func:`read_events`: a bag's event topic as events), ``typestore`` (the message types a
+  bag is read with), ``writing`` (the one rosbag2 MCAP writer, shared by the simulator and
+  ``cm-bnb convert``), ``salvage`` and ``mcap_scan`` (what can still be read of a damaged
+  ``.mcap`` / ``.db3``, and where the damage starts).
 * :mod:`cm_bnb_ros.io.conversion` -- ``cm-bnb convert``: the dataset's text form, and
   dvs_msgs / EventPacket bags, into rosbag2 MCAP event bags.
 * :mod:`cm_bnb_ros.io.msgs` -- the event message definitions for bags lacking them.

@@ -1,6 +1,6 @@
 """Converting recordings into rosbag2 MCAP event bags (ROS-free; ``cm-bnb convert``).
 
-Two conversions, both written by :func:`cm_bnb_ros.io.bag_writer.write_streams` with
+Two conversions, both written by :func:`cm_bnb_ros.io.bags.writing.write_streams` with
 the conventions of the simulated bags (``bags/sim_*.mcap``: packets of ``packet_ms``
 stamped with their first event, header.stamp = bag time, evt3 ``seq`` 0, 1, 2, ...):
 
@@ -53,7 +53,7 @@ from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
 
 if TYPE_CHECKING:
-    from cm_bnb_ros.io.bag_writer import Stream
+    from cm_bnb_ros.io.bags.writing import Stream
 
 __all__ = ["ENCODINGS", "EVENT_TOPICS", "FRAME_ID", "TIME_BASE_ZERO_LIMIT_S", "ConversionSummary",
            "to_microseconds", "convert_text", "convert_bag"]
@@ -145,8 +145,8 @@ def _check_encoding(encoding: str, packet_ms: float) -> int:
 
 def _event_stream(store: Any, events: Events, encoding: str, packet_ns: int, width: int,
                   height: int, frame_id: str, topic: str | None) -> tuple[Stream, int]:
-    """The event topic's :class:`~cm_bnb_ros.io.bag_writer.Stream` and its time_base."""
-    from cm_bnb_ros.io import bag_writer as bw
+    """The event topic's :class:`~cm_bnb_ros.io.bags.writing.Stream` and its time_base."""
+    from cm_bnb_ros.io.bags import writing as bw
 
     if encoding == "evt3" and (int(events.x.max()) > 2047 or int(events.y.max()) > 2047):
         raise ConfigError(f"evt3 holds x, y <= 2047; the events reach x = {int(events.x.max())}, "
@@ -171,7 +171,7 @@ def _event_stream(store: Any, events: Events, encoding: str, packet_ns: int, wid
 def _listed(key: str, topic: str, msgtype: str, items: list[tuple[int, bytes]],
             typestore: Any = None) -> Stream:
     """A stream of the listed ``(bag time, bytes)`` messages (sorted here)."""
-    from cm_bnb_ros.io import bag_writer as bw
+    from cm_bnb_ros.io.bags import writing as bw
 
     items.sort(key=lambda m: m[0])
     return bw.Stream(key, topic, msgtype, _PRIORITY.get(key, 3), lambda: iter(items), typestore)
@@ -204,7 +204,7 @@ def _check_stamps(t_ns: np.ndarray, path: Path) -> None:
 
 def _ground_truth_stream(store: Any, path: Path, kind: str, frame_id: str) -> Stream:
     """One ground-truth file as a stream (read and serialised at once)."""
-    from cm_bnb_ros.io import bag_writer as bw
+    from cm_bnb_ros.io.bags import writing as bw
     from cm_bnb_ros.io.ecd import read_groundtruth_txt, read_imu_txt
     from cm_bnb_ros.io.text_tables import read_timed_table
 
@@ -291,7 +291,7 @@ def convert_text(path: str | Path, out: str | Path, *, calib: str | Path | None 
         ConfigError: bad encoding / packet length, no calibration, ``out`` exists.
         BagError: the bag cannot be written.
     """
-    from cm_bnb_ros.io import bag_writer as bw
+    from cm_bnb_ros.io.bags import writing as bw
     from cm_bnb_ros.io.ecd import read_calib_txt, read_events_txt
 
     packet_ns = _check_encoding(encoding, packet_ms)
@@ -367,7 +367,7 @@ def _to_ros2(obj: Any, typename: str, store: Any) -> Any:
 
 def _copied(bag: Any, topics: list[Any], store: Any, notes: list[str]) -> list[Stream]:
     """The bag's other topics as streams (ROS 2: the bytes; ROS 1: converted)."""
-    from cm_bnb_ros.io import bag_writer as bw
+    from cm_bnb_ros.io.bags import writing as bw
 
     if not topics:
         return []
@@ -420,9 +420,8 @@ def convert_bag(path: str | Path, out: str | Path, *, encoding: str = "evt3",
         ConfigError: bad options, ``out`` exists, a copied topic named like the output's
             event topic.
     """
-    from cm_bnb_ros.io import bag_writer as bw
-    from cm_bnb_ros.io.bag_events import read_events
-    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.io.bags import writing as bw
+    from cm_bnb_ros.io.bags import open_bag, read_events
 
     packet_ns = _check_encoding(encoding, packet_ms)
     src = Path(path).expanduser()

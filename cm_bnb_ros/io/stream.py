@@ -8,7 +8,7 @@ packets lost to ``seq`` gaps), the evt3 trigger pulses and a :class:`PacketError
 every message that could not be decoded -- including one whose ``time_base`` or event
 times do not fit a ROS time stamp (``[0, 2**31 s)``: :data:`ROS_TIME_MAX_NS`), so that
 every time it returns can stamp a ROS message. The node decodes its subscriptions with it, and
-:func:`cm_bnb_ros.io.bag_events.read_events` a bag's event topic.
+:func:`cm_bnb_ros.io.bags.events.read_events` a bag's event topic.
 
 :func:`read_event_packet_cdr` reads a serialised ``EventPacket`` (little-endian CDR, as a
 raw subscription delivers it) in place, without the message object; malformed CDR is a

@@ -26,7 +26,7 @@ topic                         type                                content
 
 Empty packets are not written. The MCAP chunks are zstd-compressed by default (standard
 MCAP chunk compression; rosbags, the mcap tools and ``ros2 bag`` read it). The packets,
-the CameraInfo and the writing itself are :mod:`cm_bnb_ros.io.bag_writer`'s (shared with
+the CameraInfo and the writing itself are :mod:`cm_bnb_ros.io.bags.writing`'s (shared with
 ``cm-bnb convert``).
 """
 
@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.io import bag_writer as bw
+from cm_bnb_ros.io.bags import writing as bw
 from cm_bnb_ros.sim.simulator import SimulationResult
 
 __all__ = ["ENCODINGS", "DEFAULT_TOPICS", "FRAME_ID", "BagSummary", "write_bag"]

@@ -4,13 +4,13 @@
 
 * a bag -- ROS 1 ``.bag``, rosbag2 folder, ``.mcap`` or ``.db3`` -- with an event topic
   (``event_camera_msgs/EventPacket``, ``event_array_msgs/EventArray`` or
-  ``dvs_msgs/EventArray``: anything :func:`cm_bnb_ros.io.bag_events.read_events` decodes);
+  ``dvs_msgs/EventArray``: anything :func:`cm_bnb_ros.io.bags.events.read_events` decodes);
 * an Event Camera Dataset folder (``events.txt`` and ``calib.txt``) or an ``events.txt``
   (then the ``calib.txt`` beside it is used unless a calibration is given), read by
   :func:`cm_bnb_ros.io.events_text.read_events_text`: the events before its first bad
   line, or (``skip_bad``, ``--skip-bad``) every good line; the bad lines are noted.
 
-A damaged bag is read as far as it is readable (:mod:`cm_bnb_ros.io.salvage`); where its
+A damaged bag is read as far as it is readable (:mod:`cm_bnb_ros.io.bags.salvage`); where its
 damage starts is noted too. The notes are printed on stderr by ``cm-bnb estimate``.
 
 The camera (:func:`resolve_camera`) comes from ``--fx/--fy/--cx/--cy/--width/--height
@@ -49,7 +49,7 @@ class LoadedInput:
         camera: the :class:`~cm_bnb_ros.core.model.camera.CameraModel`; camera_source: where it
             came from (for the summary).
         frame_id: the camera frame (from the event messages, else ``"camera"``).
-        read_report: the bag's :class:`~cm_bnb_ros.io.bag_events.ReadReport` (None for text).
+        read_report: the bag's :class:`~cm_bnb_ros.io.bags.events.ReadReport` (None for text).
         events_file: the events file read (text inputs).
         text_report: its :class:`~cm_bnb_ros.io.events_text.TextReadReport` (None for bags).
         notes: remarks for the summary.
@@ -190,8 +190,7 @@ def load_input(args: Any) -> LoadedInput:
         InputError / BagError: missing, corrupt or empty input, missing topic.
         ConfigError: missing or contradictory calibration.
     """
-    from cm_bnb_ros.io.bag_events import read_events
-    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.io.bags import open_bag, read_events
     from cm_bnb_ros.io.events_text import read_events_text
 
     p = Path(args.input).expanduser()

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cm_bnb_ros.errors import DecodeError
-from cm_bnb_ros.io.bag_events import read_events
+from cm_bnb_ros.io.bags import read_events
 from cm_bnb_ros.io.decoders import decode_packet, warm_up
 from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes, decode_dvs_message
 from cm_bnb_ros.io.encoders import encode_dvs_event_array, encode_evt3

@@ -632,7 +632,7 @@ def test_replay_record_round_trip_keeps_types_and_bytes(tmp_path, ros_env):
 def test_replay_converts_a_ros1_bag(tmp_path, ros_env, shared):
     """A ROS 1 bag is converted to ROS 2 messages: the recording decodes to the same events
     as the rosbag2 copy of the same recording."""
-    from cm_bnb_ros.io.bag_events import read_events
+    from cm_bnb_ros.io.bags import read_events
 
     src = shared / "data" / "upstream" / "event_camera_py"
     out = tmp_path / "ros1.mcap"

@@ -93,8 +93,7 @@ NODE_PARAMS = dict(input_type="event_packet", events_topic=EVENTS_TOPIC,
 def node_solves(bag: Path) -> list:
     """Every complete window of ``bag`` solved offline, in order from the previous
     estimate, by the node's first solve (its settings from NODE_PARAMS, the bag's camera)."""
-    from cm_bnb_ros.io.bag_events import read_events
-    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.io.bags import open_bag, read_events
     from cm_bnb_ros.io.camera_info import camera_from_info
     from cm_bnb_ros.node.params import config_from_values
     from cm_bnb_ros.pipeline.jobs import WindowJob

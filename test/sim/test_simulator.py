@@ -18,8 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cm_bnb_ros.errors import ConfigError, InputError
-from cm_bnb_ros.io.bag_events import read_events
-from cm_bnb_ros.io.bags import iter_messages, open_bag
+from cm_bnb_ros.io.bags import iter_messages, open_bag, read_events
 from cm_bnb_ros.io.decoders import Evt3State, decode_event_packet
 from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes
 from cm_bnb_ros.io.encoders import (

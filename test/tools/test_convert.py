@@ -20,8 +20,7 @@ import pytest
 from bag_factory import OMEGAS, WINDOW_S, write_ecd
 from conftest import REPO_ROOT, requires_shared, shared_dir
 
-from cm_bnb_ros.io.bag_events import read_events
-from cm_bnb_ros.io.bags import open_bag
+from cm_bnb_ros.io.bags import open_bag, read_events
 from cm_bnb_ros.io.camera_info import camera_from_info
 from cm_bnb_ros.io.ecd import read_calib_txt, read_events_txt
 from cm_bnb_ros.io.events import Events

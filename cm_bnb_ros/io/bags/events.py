@@ -1,7 +1,7 @@
 """Decoding the event topic of a bag into :class:`~cm_bnb_ros.io.events.Events` (ROS-free).
 
-:func:`read_events` opens a bag (:func:`cm_bnb_ros.io.bags.open_bag`), picks its event
-topic (any type of :data:`cm_bnb_ros.io.bags.EVENT_TYPES`), decodes every message with a
+:func:`read_events` opens a bag (:func:`cm_bnb_ros.io.bags.reading.open_bag`), picks its event
+topic (any type of :data:`cm_bnb_ros.io.bags.reading.EVENT_TYPES`), decodes every message with a
 :class:`~cm_bnb_ros.io.stream.PacketDecoder` -- standard ``dvs_msgs/EventArray`` straight
 from the serialised bytes -- and says what it read in a :class:`ReadReport` (counts, bad
 packets skipped, trigger pulses, sensor size, time span, and where a damaged file's
@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cm_bnb_ros.errors import BagError
-from cm_bnb_ros.io.bags import EVENT_TYPES, open_bag
+from cm_bnb_ros.io.bags.reading import EVENT_TYPES, open_bag
 from cm_bnb_ros.io.dvs import DVS_ARRAY_TYPES
 from cm_bnb_ros.io.events import Events, Triggers
 from cm_bnb_ros.io.stream import PacketDecoder, PacketError
@@ -44,7 +44,7 @@ class ReadReport:
         t_first_ns, t_last_ns: bag time stamps of the first and last message read.
         damage: one line saying where the bag file's damage starts, when it is damaged
             (the messages read are those before it, or of its intact chunks / rows;
-            :attr:`cm_bnb_ros.io.bags.Bag.damage`), else ``""``.
+            :attr:`cm_bnb_ros.io.bags.reading.Bag.damage`), else ``""``.
     """
 
     path: str
@@ -90,7 +90,7 @@ def read_events(path: str | Path, topic: str | None = None, *, skip_bad: bool = 
     """Decode every event of one topic of a bag.
 
     Args:
-        path: a bag (see :func:`~cm_bnb_ros.io.bags.open_bag`).
+        path: a bag (see :func:`~cm_bnb_ros.io.bags.reading.open_bag`).
         topic: the event topic; None picks the only topic of an event type.
         skip_bad: skip (and report) messages that cannot be deserialised or decoded;
             False raises on the first one.

@@ -1,6 +1,6 @@
 """The message types of a bag: its embedded definitions, completed (ROS-free, rosbags).
 
-:func:`build_typestore` gives the rosbags Typestore a :class:`~cm_bnb_ros.io.bags.Bag`
+:func:`build_typestore` gives the rosbags Typestore a :class:`~cm_bnb_ros.io.bags.reading.Bag`
 deserialises with: the definitions the bag embeds where rosbags parses them (the first of
 conflicting ones), then whatever they lack from the event-camera types
 (:mod:`cm_bnb_ros.io.msgs`) and the ROS 1 Noetic / ROS 2 Jazzy standard types.

@@ -10,7 +10,7 @@ that runs past the end of the file or is not an MCAP record; a chunk that cannot
 is left out and the scan goes on past it (its framing is intact).
 
 The helpers :func:`decompress`, :func:`iter_records` and :func:`message_record` read a
-block's messages again (:mod:`cm_bnb_ros.io.salvage`). Nothing here raises for damage.
+block's messages again (:mod:`cm_bnb_ros.io.bags.salvage`). Nothing here raises for damage.
 See https://mcap.dev/spec for the format.
 """
 

@@ -1,16 +1,16 @@
 """What can still be read of a damaged bag file: MCAP record by record, sqlite3 row by row
 (ROS-free).
 
-:func:`salvage` is the fallback of :func:`cm_bnb_ros.io.bags.open_bag` when ``rosbags``
+:func:`salvage` is the fallback of :func:`cm_bnb_ros.io.bags.reading.open_bag` when ``rosbags``
 refuses a ``.mcap`` or ``.db3`` file (a truncated file, bytes appended, a damaged
-summary or tail), and of :meth:`cm_bnb_ros.io.bags.Bag.raw_messages` when one fails while
+summary or tail), and of :meth:`cm_bnb_ros.io.bags.reading.Bag.raw_messages` when one fails while
 it is read. It returns a :class:`SalvagedReader` with the interface of a rosbags storage
 reader (``connections``, ``messages(connections, start, stop)``, ``close``) over every
 message still readable, in bag-time order, and :attr:`SalvagedReader.damage`: ONE line
 saying where the damage starts.
 
 * **MCAP** is scanned from its start magic, record by record (opcode, 8-byte length,
-  content; :func:`cm_bnb_ros.io.mcap_scan.scan_mcap`), without the summary and footer:
+  content; :func:`cm_bnb_ros.io.bags.mcap_scan.scan_mcap`), without the summary and footer:
   every message of every intact chunk (and of unchunked message records) is kept; the
   scan stops at the first record that runs past the end of the file or is not an MCAP
   record, and a chunk that does not decompress or fails its CRC is left out (the scan
@@ -35,9 +35,9 @@ from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from cm_bnb_ros.io.mcap_scan import Block, decompress, iter_records, message_record, scan_mcap
+from cm_bnb_ros.io.bags.mcap_scan import Block, decompress, iter_records, message_record, scan_mcap
 
-__all__ = ["SalvagedReader", "salvage", "scan_mcap"]
+__all__ = ["SalvagedReader", "salvage"]
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _MAX_RANGE = 2**63 - 1

@@ -1,4 +1,4 @@
-"""Damaged bags are read as far as they are readable (issue 12): cm_bnb_ros.io.salvage
+"""Damaged bags are read as far as they are readable (issue 12): cm_bnb_ros.io.bags.salvage
 through open_bag / read_events.
 
 The damaged files are made in tmp_path from real recordings: the bundled
@@ -21,9 +21,9 @@ import pytest
 from conftest import REPO_ROOT
 
 from cm_bnb_ros.errors import BagError
-from cm_bnb_ros.io.bag_events import read_events
-from cm_bnb_ros.io.bags import open_bag
-from cm_bnb_ros.io.salvage import salvage, scan_mcap
+from cm_bnb_ros.io.bags import open_bag, read_events
+from cm_bnb_ros.io.bags.mcap_scan import scan_mcap
+from cm_bnb_ros.io.bags.salvage import salvage
 
 SIM = REPO_ROOT / "bags" / "sim_fast_dense.mcap"
 EVENTS = "/event_camera/events"

@@ -1,4 +1,4 @@
-"""Tests of cm_bnb_ros.io.bags and .bag_events: the upstream checksums, synthetic bags and error paths.
+"""Tests of cm_bnb_ros.io.bags.reading and .events: the upstream checksums, synthetic bags and error paths.
 
 The upstream bags (ros-event-camera test data, Apache-2.0) are read from ../shared; their
 checksums are listed in shared/notes/event-formats.md.
@@ -15,8 +15,7 @@ import pytest
 from conftest import requires_shared, shared_dir
 
 from cm_bnb_ros.errors import BagError, DecodeError, InputError
-from cm_bnb_ros.io.bag_events import read_events
-from cm_bnb_ros.io.bags import Bag, iter_messages, open_bag
+from cm_bnb_ros.io.bags import Bag, iter_messages, open_bag, read_events
 from cm_bnb_ros.io.decoders import warm_up
 from cm_bnb_ros.io.events import Events
 from cm_bnb_ros.io.msgs import register_event_types

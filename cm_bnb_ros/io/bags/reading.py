@@ -2,7 +2,7 @@
 
 :func:`open_bag` gives a :class:`Bag`: its topics, and its messages in bag-time order,
 serialised or deserialised (:func:`iter_messages` for a one-off pass). Decoding an event
-topic into events is :func:`cm_bnb_ros.io.bag_events.read_events`.
+topic into events is :func:`cm_bnb_ros.io.bags.events.read_events`.
 
 Supported inputs:
 
@@ -13,14 +13,14 @@ Supported inputs:
 * bare ``.mcap`` and ``.db3`` files.
 
 A damaged ``.mcap`` or ``.db3`` (truncated, bytes appended, a bad summary or tail; in a
-rosbag2 folder too) is read as far as it is readable (:mod:`cm_bnb_ros.io.salvage`: every
+rosbag2 folder too) is read as far as it is readable (:mod:`cm_bnb_ros.io.bags.salvage`: every
 message of its intact chunks, every readable row), whether ``rosbags`` refuses it at
 opening or fails on it while reading; :attr:`Bag.damage` then says in one line where the
 damage starts.
 
 Message definitions come from the bag where it embeds them; the event-camera types
 (:mod:`cm_bnb_ros.io.msgs`) and the ROS 1 Noetic / ROS 2 Jazzy standard types fill in
-whatever the bag lacks (:func:`cm_bnb_ros.io.bag_types.build_typestore`).
+whatever the bag lacks (:func:`cm_bnb_ros.io.bags.typestore.build_typestore`).
 
 Every failure is a :class:`~cm_bnb_ros.errors.BagError` with a one-line message that
 says what to do.
@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from cm_bnb_ros.errors import BagError, CmBnbError
-from cm_bnb_ros.io.bag_types import build_typestore
+from cm_bnb_ros.io.bags.typestore import build_typestore
 from cm_bnb_ros.io.decoders import EVENT_PACKET_TYPES
 from cm_bnb_ros.io.dvs import DVS_ARRAY_TYPES
 from cm_bnb_ros.io.msgs import event_type_defs
@@ -46,12 +46,13 @@ __all__ = [
     "EVENT_TYPES",
     "Bag",
     "BagMessage",
+    "RawMessage",
     "TopicInfo",
     "open_bag",
     "iter_messages",
 ]
 
-#: Message types :func:`~cm_bnb_ros.io.bag_events.read_events` can decode.
+#: Message types :func:`~cm_bnb_ros.io.bags.events.read_events` can decode.
 EVENT_TYPES: tuple[str, ...] = EVENT_PACKET_TYPES + DVS_ARRAY_TYPES
 
 _MAGIC_ROS1 = b"#ROSBAG V2.0\n"
@@ -76,7 +77,9 @@ class BagMessage(NamedTuple):
     message: Any
 
 
-class _RawMessage(NamedTuple):
+class RawMessage(NamedTuple):
+    """One message as stored: topic, message type, bag time stamp (ns) and its bytes."""
+
     topic: str
     msgtype: str
     timestamp_ns: int
@@ -179,7 +182,7 @@ class Bag:
             if c.msgtype == "dvs_msgs/msg/EventArray")
 
     def event_topics(self) -> list[TopicInfo]:
-        """Topics whose type :func:`~cm_bnb_ros.io.bag_events.read_events` decodes."""
+        """Topics whose type :func:`~cm_bnb_ros.io.bags.events.read_events` decodes."""
         return [t for t in self.topics.values() if t.msgtype in EVENT_TYPES]
 
     # --------------------------------------------------------------- messages
@@ -189,7 +192,7 @@ class Bag:
 
     def raw_messages(self, topics: Collection[str] | None = None, *,
                      start_ns: int | None = None, stop_ns: int | None = None
-                     ) -> Iterator[_RawMessage]:
+                     ) -> Iterator[RawMessage]:
         """Serialised messages in bag-time order: (topic, msgtype, timestamp_ns, data).
 
         Args:
@@ -223,12 +226,12 @@ class Bag:
                                "rosbag2: `ros2 bag reindex`) or re-record") from e
             conn, stamp, data = item
             count += 1
-            yield _RawMessage(conn.topic, conn.msgtype, int(stamp), data)
+            yield RawMessage(conn.topic, conn.msgtype, int(stamp), data)
 
     def _reader_messages(self, i: int, names: set[str] | None, start_ns: int | None,
                          stop_ns: int | None) -> Iterator[tuple[Any, int, Any]]:
         """Reader ``i``'s messages; when the reader fails midway on a damaged file, the
-        rest comes from :func:`~cm_bnb_ros.io.salvage.salvage` of its files (the messages
+        rest comes from :func:`~cm_bnb_ros.io.bags.salvage.salvage` of its files (the messages
         already given skipped) and the reader is replaced by the salvage."""
         reader = self._readers[i]
         conns = [c for c in reader.connections if names is None or c.topic in names]
@@ -246,7 +249,7 @@ class Bag:
             if not self._files[i] or hasattr(reader, "damage"):
                 raise
             failure = e
-        from cm_bnb_ros.io.salvage import salvage
+        from cm_bnb_ros.io.bags.salvage import salvage
 
         rescue = salvage(self._files[i])
         if not rescue.connections:
@@ -316,7 +319,7 @@ class Bag:
 
 def _open_reader(reader: Any, path: Path) -> Any:
     """``reader`` opened; a damaged ``.mcap`` / ``.db3`` it refuses gives the
-    :class:`~cm_bnb_ros.io.salvage.SalvagedReader` of its readable part instead."""
+    :class:`~cm_bnb_ros.io.bags.salvage.SalvagedReader` of its readable part instead."""
     try:
         reader.open()
     except CmBnbError:
@@ -324,7 +327,7 @@ def _open_reader(reader: Any, path: Path) -> Any:
     except Exception as e:  # noqa: BLE001  (rosbags raises ReaderError, OSError, sqlite3 errors...)
         damage = ""
         if path.suffix in (".mcap", ".db3"):
-            from cm_bnb_ros.io.salvage import salvage
+            from cm_bnb_ros.io.bags.salvage import salvage
 
             rescue = salvage(path)
             if rescue.connections and rescue.damage:

@@ -16,7 +16,7 @@ Import the submodules directly (kept light on purpose: nothing heavy is imported
   bag is read with), ``writing`` (the one rosbag2 MCAP writer, shared by the simulator and
   ``cm-bnb convert``), ``salvage`` and ``mcap_scan`` (what can still be read of a damaged
   ``.mcap`` / ``.db3``, and where the damage starts).
-* :mod:`cm_bnb_ros.io.conversion` -- ``cm-bnb convert``: the dataset's text form, and
+* :mod:`cm_bnb_ros.io.transcode` -- ``cm-bnb convert``: the dataset's text form, and
   dvs_msgs / EventPacket bags, into rosbag2 MCAP event bags.
 * :mod:`cm_bnb_ros.io.msgs` -- the event message definitions for bags lacking them.
 * :mod:`cm_bnb_ros.io.camera_info` -- :func:`camera_from_info`: sensor_msgs/CameraInfo to a

@@ -11,7 +11,7 @@ do.
 * :mod:`cm_bnb_ros.node.intake` -- event messages in, complete windows out (ROS-free).
 * :mod:`cm_bnb_ros.node.schedule` -- when each window is published and what: deadlines,
   window order, certificates (ROS-free).
-* :mod:`cm_bnb_ros.node.conversions` -- ROS messages in and out (event packets, the
+* :mod:`cm_bnb_ros.node.messages` -- ROS messages in and out (event packets, the
   estimate's ``TwistStamped`` and ``TwistWithCovarianceStamped``, the certificate's
   ``DiagnosticStatus``, the event ``Image``, ``DiagnosticArray``).
 * :mod:`cm_bnb_ros.node.outputs` -- the node's publishers.

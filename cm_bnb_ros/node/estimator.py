@@ -4,7 +4,7 @@ Data flow: event messages (BEST_EFFORT, KeepLast(1000)) -> :class:`EventIntake` 
 malformed packets counted and skipped; ``window_s`` windows, ``max_events`` cap) ->
 :class:`SolverPool` (every window's first solve, the previous estimate seeding the next;
 then a global search as far as capacity allows) -> :class:`WindowBook` (deadlines, window
-order) -> outputs, built by :mod:`cm_bnb_ros.node.conversions`:
+order) -> outputs, built by :mod:`cm_bnb_ros.node.messages`:
 
 * ``geometry_msgs/TwistStamped`` on ``twist_topic``, in window order (rad/s, camera optical
   frame, stamped at the window centre in the events' clock): the best estimate when the
@@ -33,7 +33,7 @@ from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.camera_info import camera_from_info
 from cm_bnb_ros.io.stream import PacketDecoder
-from cm_bnb_ros.node import conversions as conv
+from cm_bnb_ros.node import messages as conv
 from cm_bnb_ros.node.diagnostics import Stats
 from cm_bnb_ros.node.intake import EventIntake
 from cm_bnb_ros.node.params import NODE_NAME, NodeConfig, declare_and_load

@@ -7,7 +7,7 @@ per-window topics, 10 for ``/diagnostics``), publishes one
 ``TwistWithCovarianceStamped`` where a covariance is defined, the event image) and the
 final certificates, counting them in the node's
 :class:`~cm_bnb_ros.node.diagnostics.Stats`. The per-window messages are published
-serialised (built by :mod:`cm_bnb_ros.node.conversions` as CDR bytes, which rclpy sends
+serialised (built by :mod:`cm_bnb_ros.node.messages` as CDR bytes, which rclpy sends
 as they are), the image and the diagnostics as message objects.
 """
 
@@ -22,7 +22,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSPro
                        ReliabilityPolicy, qos_check_compatible)
 from sensor_msgs.msg import Image
 
-from cm_bnb_ros.node import conversions as conv
+from cm_bnb_ros.node import messages as conv
 
 __all__ = ["Outputs"]
 
@@ -85,7 +85,7 @@ class Outputs:
 
     def publish(self, p: Any) -> None:
         """Publish a window's estimate (and covariance, image); count it. The per-window
-        messages go out serialised (:func:`~cm_bnb_ros.node.conversions.twist_cdr`, ...:
+        messages go out serialised (:func:`~cm_bnb_ros.node.messages.twist_cdr`, ...:
         rclpy publishes bytes as they are)."""
         r, s = p.result, self.stats
         frame_id = self.config.frame_id or r.frame_id

@@ -2,7 +2,7 @@
 rosbag2 MCAP that the node and ``cm-bnb estimate`` read.
 
 :func:`add_parser` builds the subcommand's options; :func:`handle` runs
-:func:`run_convert` (the work is :mod:`cm_bnb_ros.io.conversion`'s) and prints one
+:func:`run_convert` (the work is :mod:`cm_bnb_ros.io.transcode`'s) and prints one
 summary line (notes on stderr). Bad inputs or options raise
 :class:`~cm_bnb_ros.errors.InputError` / :class:`~cm_bnb_ros.errors.ConfigError`: one
 line on stderr, exit status 2, nothing written.
@@ -51,7 +51,7 @@ examples:
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """The ``convert`` subcommand: a dataset window or an event bag into an MCAP."""
-    from cm_bnb_ros.io.conversion import ENCODINGS
+    from cm_bnb_ros.io.transcode import ENCODINGS
 
     p = add_command(subparsers, "convert",
                     help="convert an Event Camera Dataset window or a dvs/EventPacket bag to MCAP",
@@ -92,7 +92,7 @@ def run_convert(args: Any) -> dict:
     """
     from pathlib import Path
 
-    from cm_bnb_ros.io.conversion import FRAME_ID, convert_bag, convert_text
+    from cm_bnb_ros.io.transcode import FRAME_ID, convert_bag, convert_text
     from cm_bnb_ros.tools.estimate_input import _input_kind
 
     topic = getattr(args, "topic", None)

@@ -291,7 +291,7 @@ def _solved(index: int, start_ns: int, end_ns: int, *, status="converged", secon
 
 def test_messages_of_a_window_result():
     from cm_bnb_ros.io.encoders import encode_dvs_event_array
-    from cm_bnb_ros.node.conversions import cdr_frame_id, image_message, twist_message
+    from cm_bnb_ros.node.messages import cdr_frame_id, image_message, twist_message
 
     r = _solved(3, 1_999_999_999, 2_010_000_000)
     msg = twist_message(r, "optical")
@@ -310,8 +310,8 @@ def test_messages_of_a_window_result():
 
 
 def test_covariance_and_certificate_messages():
-    from cm_bnb_ros.node.conversions import (NOT_ESTIMATED, certificate_status,
-                                             certificate_values, twist_covariance_message)
+    from cm_bnb_ros.node.messages import (NOT_ESTIMATED, certificate_status,
+                                          certificate_values, twist_covariance_message)
     from cm_bnb_ros.node.schedule import Certificate
 
     r = _solved(3, 1_999_999_999, 2_010_000_000)
@@ -339,7 +339,7 @@ def test_serialised_outputs_equal_the_message_objects(frame_len):
     from rclpy.serialization import deserialize_message
 
     from cm_bnb_ros.core.result import Status, WindowResult
-    from cm_bnb_ros.node import conversions as conv
+    from cm_bnb_ros.node import messages as conv
     from cm_bnb_ros.node.schedule import Certificate
 
     frame = ("\u00e9" * (frame_len % 3) + "f" * frame_len)[:frame_len]
@@ -361,7 +361,7 @@ def test_serialised_outputs_equal_the_message_objects(frame_len):
 
 def test_intake_counts_malformed_cdr_and_goes_on(tmp_path):
     from cm_bnb_ros.io.stream import PacketDecoder
-    from cm_bnb_ros.node.conversions import cdr_frame_id
+    from cm_bnb_ros.node.messages import cdr_frame_id
     from cm_bnb_ros.node.diagnostics import Stats
     from cm_bnb_ros.node.intake import EventIntake
 

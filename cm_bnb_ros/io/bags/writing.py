@@ -2,7 +2,7 @@
 
 The one bag writer of the package's recordings (``cm-bnb simulate``'s
 :func:`cm_bnb_ros.sim.writer.write_bag` and ``cm-bnb convert``'s
-:mod:`cm_bnb_ros.io.conversion`):
+:mod:`cm_bnb_ros.io.transcode`):
 
 * :class:`Stream` -- one topic: name, type, a tie-break priority and a function giving its
   serialised messages ``(bag time ns, CDR bytes)`` in time order;

@@ -1,4 +1,4 @@
-"""Conversions between ROS 2 messages and the package's types, for the node.
+"""The node's ROS 2 messages: built from, and read into, the package's types.
 
 * In: :func:`cdr_frame_id` (the ``header.frame_id`` of a raw, still serialised event
   message: the node subscribes to its events raw, and

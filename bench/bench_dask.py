@@ -62,7 +62,7 @@ def record(r) -> dict:
 def solve_all(settings: SolveSettings, camera, jobs: list[WindowJob], workers: int,
               address: str | None) -> tuple[float, list]:
     """Seconds to solve ``jobs`` in a started pool (local, or Dask at ``address``)."""
-    config = PoolConfig(pool_size=workers if address is None else 1, numba_threads=1,
+    config = PoolConfig(global_workers=0, pool_size=workers if address is None else 1, numba_threads=1,
                         max_in_flight=PER_WORKER * workers, drop_policy="block",
                         warm_start=False)
     pool = make_pool(settings, config, scheduler_address=address, camera=camera,
@@ -116,7 +116,7 @@ def main() -> None:
                              max_events=args.max_events, seed=0)
     base = [WindowJob.from_window(w) for w in windows]
     jobs = [replace(j, index=k * len(base) + j.index) for k in range(args.passes) for j in base]
-    settings = SolveSettings(method=args.method, r_max=None if args.method in ("gd", "rw")
+    settings = SolveSettings(tol=1e-3, rel_tol=0.0, method=args.method, r_max=None if args.method in ("gd", "rw")
                              else 10.0, time_limit_s=math.inf, max_iterations=args.max_iterations)
     load0 = os.getloadavg()
     rows: list[dict] = []

@@ -26,8 +26,10 @@ from typing import Any
 
 from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import ConfigError, InputError
-from cm_bnb_ros.pipeline.pool import AUTO_GLOBAL_WORKERS, DROP_POLICIES, PoolConfig
-from cm_bnb_ros.pipeline.solving import METHODS, SolveSettings
+from cm_bnb_ros.pipeline.pool import PoolConfig
+from cm_bnb_ros.pipeline.settings import (PARAMETER_NAMES, POOL_SETTINGS, SOLVER_SETTINGS,
+                                          WINDOW_SETTINGS, Setting)
+from cm_bnb_ros.pipeline.solving import SolveSettings
 
 __all__ = ["INPUT_TYPES", "GLOBAL_METHODS", "ParamSpec", "PARAMETERS", "SETTING_PARAMETERS", "NodeConfig",
            "config_from_values", "declare_and_load", "NODE_NAME"]
@@ -35,25 +37,15 @@ __all__ = ["INPUT_TYPES", "GLOBAL_METHODS", "ParamSpec", "PARAMETERS", "SETTING_
 NODE_NAME = "rotation_estimator"
 INPUT_TYPES = ("event_packet", "dvs")
 
-#: The node's parameter of each :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` and
-#: :class:`~cm_bnb_ros.pipeline.pool.PoolConfig` field (``ConfigError.key``): their
-#: checks' errors are renamed with it (``ConfigError.renamed``, as ``parameter 'name'``).
-#: ``min_events``, ``warm_start``, ``cores``, ``local_time_limit``, ``covariance``,
-#: ``local_incumbent`` and ``catch_up_s`` have no parameter (the node solves every window,
-#: each seeded with the latest estimate, on the cores it may run on; its gd/rw stop at
-#: time_limit_s, with the covariance unless the window's solve starts later than half
-#: ``deadline_s`` after it was complete; its global search is seeded by that solve).
-SETTING_PARAMETERS: Mapping[str, str] = {
-    "method": "method", "r_max": "r_max", "tol": "tol", "rel_tol": "rel_tol",
-    "time_limit_s": "time_limit_s", "max_iterations": "max_iterations",
-    "multistart": "multistart", "t_ref": "t_ref", "make_image": "publish_image",
-    "device": "device", "taylor_radius": "taylor_radius", "pair_radius": "pair_radius",
-    "pair_tile": "pair_tile",
-    "max_evaluations": "max_evaluations",
-    "pool_size": "pool_size", "numba_threads": "numba_threads",
-    "max_in_flight": "max_in_flight", "drop_policy": "drop_policy",
-    "global_workers": "global_workers",
-}
+#: The node's parameter of each SolveSettings / PoolConfig field (``ConfigError.key``),
+#: from the settings table: their checks' errors are renamed with it
+#: (``ConfigError.renamed``, as ``parameter 'name'``). ``min_events``, ``warm_start``,
+#: ``cores``, ``local_time_limit``, ``covariance``, ``local_incumbent`` and ``catch_up_s``
+#: have no parameter (the node solves every window, each seeded with the latest estimate,
+#: on the cores it may run on; its gd/rw stop at time_limit_s, with the covariance unless
+#: the window's solve starts later than half ``deadline_s`` after it was complete; its
+#: global search is seeded by that solve).
+SETTING_PARAMETERS: Mapping[str, str] = PARAMETER_NAMES
 #: Values of the ``global_method`` parameter (``"none"``: no global search).
 GLOBAL_METHODS = ("bnb-continuous", "bnb", "none")
 #: SolveSettings.min_events of the node: every window the cutter emits (it never emits an
@@ -90,6 +82,16 @@ class ParamSpec:
 
 
 _BIG = 1e9
+
+
+def _from_table(rows: tuple[Setting, ...]) -> tuple[ParamSpec, ...]:
+    """The node parameters of the settings table's ``rows`` that have one: name, default,
+    description and range as the table (:mod:`cm_bnb_ros.pipeline.settings`) writes them."""
+    return tuple(ParamSpec(r.param, r.default, r.describe_unit(), lo=r.lo, hi=r.hi,
+                           choices=tuple(r.choices) if r.kind is str else ())
+                 for r in rows if r.param)
+
+
 PARAMETERS: tuple[ParamSpec, ...] = (
     # input
     ParamSpec("input_type", "event_packet",
@@ -119,73 +121,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "plumb_bob distortion k1, k2, p1, p2, k3 of the raw pixels (5 numbers, or empty "
               "for none)"),
     # windows
-    ParamSpec("window_s", 0.01, "window length, seconds", lo=1e-4, hi=10.0),
-    ParamSpec("max_events", 3000,
-              "cap on the events of a window (uniform random subset); 0: no cap",
-              lo=0, hi=100_000_000),
-    ParamSpec("seed", 0, "seed of the max_events subsets (window i uses seed + i)",
-              lo=0, hi=2**31 - 1),
-    # solver
-    ParamSpec("method", "gd",
-              "the first solve of every window: 'gd' (the real-time local path: trust-region "
-              "Newton on the smooth contrast, warm-started from the previous estimate, CMGD), "
-              "'rw' (the same on the reward, CMRW), 'bnb-continuous' (CMBnB1) or 'bnb' "
-              "(CMBnB2; globally optimal branch-and-bound, for certified-only use)",
-              choices=METHODS),
-    ParamSpec("r_max", 10.0, "radius of the search ball |omega| <= r_max, rad/s",
-              lo=1e-6, hi=1e4),
-    ParamSpec("tol", 0.0, "BnB absolute tolerance on the objective (first solve and global "
-              "search)", lo=0.0, hi=_BIG),
-    ParamSpec("rel_tol", 0.01,
-              "BnB relative tolerance (the effective one is max(tol, rel_tol * objective)); "
-              "a window is certified when its gap is within it", lo=0.0, hi=1.0),
-    ParamSpec("time_limit_s", 1.0,
-              "time limit of the first solve per window, seconds (BnB: the best estimate so "
-              "far is published, with status time_limit in the certificate)", lo=1e-3, hi=3600.0),
-    ParamSpec("max_evaluations", 20,
-              "gd/rw: objective evaluations per window at most (the local path usually "
-              "converges in 3-6)", lo=1, hi=100_000),
-    ParamSpec("max_iterations", 1_000_000,
-              "BnB budget per window: boxes expanded at most (the best estimate so far is "
-              "published, with status iteration_limit; unlike time_limit_s, machine-independent)",
-              lo=1, hi=2**31 - 1),
-    ParamSpec("multistart", False,
-              "BnB: run the multistart heuristic (ascents from the best points of a coarse "
-              "grid over the ball; ~0.04 s per 5000-event window); false: faster, same "
-              "certificate, but under a small budget only the basin of the ascent from 0"),
-    ParamSpec("device", "cpu",
-              "where the BnB's bounds run: 'cpu' or 'cuda' (the bnb-continuous search on an "
-              "NVIDIA GPU through numba-cuda; a machine without one exits with what is missing)",
-              choices=("cpu", "cuda")),
-    ParamSpec("taylor_radius", 2.0,
-              "bnb-continuous on the cpu: boxes whose typical event displacement is at most "
-              "this many sigmas also get the second-order bound (0: off)", lo=0.0, hi=1e3),
-    ParamSpec("pair_radius", 0.0,
-              "bnb-continuous on the cpu: boxes whose typical event displacement is at most "
-              "this many sigmas also get the pair-coupled bound (0: off, the default: it costs "
-              "~30-150 per-event bounds, seconds on 30k events, too slow for real time)",
-              lo=0.0, hi=1e3),
-    ParamSpec("pair_tile", 16,
-              "the pair-coupled bound's image tile side, pixels: 4, 8, 16, 32 or 64", lo=4, hi=64),
-    ParamSpec("t_ref", "middle",
-              "reference time of the warp: 'start' (the window start, the paper's) or 'middle' "
-              "(half the motion per box: a much faster BnB; omega is the same model)",
-              choices=("start", "middle")),
+    *_from_table(WINDOW_SETTINGS),
+    # solver (the first solve of every window; the global search's too, with its own
+    # method and time limit)
+    *_from_table(SOLVER_SETTINGS),
     # pool
-    ParamSpec("pool_size", 1, "solver worker processes", lo=1, hi=256),
-    ParamSpec("numba_threads", 1,
-              "numba threads per worker; (pool_size + global_workers) * numba_threads must not "
-              "exceed the cores",
-              lo=1, hi=256),
-    ParamSpec("max_in_flight", 16,
-              "windows queued or being solved at most; beyond that drop_policy applies",
-              lo=1, hi=100_000),
-    ParamSpec("drop_policy", "drop_oldest",
-              "when max_in_flight windows are in flight: 'drop_oldest' (discard the oldest "
-              "waiting window; every drop is counted and logged) or 'block' (wait for the pool; "
-              "packets then back up in the subscription queue)", choices=DROP_POLICIES),
+    *_from_table(POOL_SETTINGS),
     # global search and deadlines
-    ParamSpec("global_method", "bnb-continuous",
+    ParamSpec("global_method", "none",
               "the global search run after the first solve of a window, as far as the pool "
               "has capacity (a global_workers process is idle and no first solve waits), "
               "seeded with the first estimate: 'bnb-continuous' (anytime CMBnB1: the best "
@@ -193,12 +136,6 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("global_time_limit_s", 0.03,
               "time limit of one global search, seconds (it stops with the best estimate and "
               "its certified gap)", lo=1e-3, hi=3600.0),
-    ParamSpec("global_workers", AUTO_GLOBAL_WORKERS,
-              "global-search worker processes (run at a low priority, on what the first "
-              "solves leave idle); 0: no global search; -1: auto, the cores left after the "
-              "first solves (cores // numba_threads - pool_size, at least 0: 1 with pool_size "
-              "1 on two cores, none on one); an explicit number counts against the cores",
-              lo=AUTO_GLOBAL_WORKERS, hi=256),
     ParamSpec("deadline_s", 0.1,
               "a window's estimate is published as soon as its work is done, or at the latest "
               "this many seconds after its last event arrived (node clock) with the best "
@@ -206,9 +143,6 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               lo=0.0, hi=3600.0),
     # output
     ParamSpec("frame_id", "", "frame_id of the estimates; empty: the events' frame_id"),
-    ParamSpec("publish_image", False,
-              "also publish each window's motion-compensated event image (sensor_msgs/Image, "
-              "mono8) on image_topic"),
     ParamSpec("twist_topic", "~/angular_velocity",
               "output: geometry_msgs/TwistStamped, angular velocity in rad/s in the camera "
               "optical frame, stamped at the window centre in the events' clock"),

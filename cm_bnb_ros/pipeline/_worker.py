@@ -31,6 +31,7 @@ from cm_bnb_ros.core.checks import check_count, check_flag
 from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
+from cm_bnb_ros.pipeline.settings import AUTO_GLOBAL_WORKERS, DROP_POLICIES, default
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job, warm_up
 
 __all__ = ["Worker", "release", "spawn", "stop_all", "exit_reason", "worker_main",
@@ -43,11 +44,6 @@ SOLVE, GLOBAL = "solve", "global"
 GLOBAL_NICE = 19
 
 
-#: Values of :attr:`PoolConfig.drop_policy`.
-DROP_POLICIES = ("drop_oldest", "block")
-#: :attr:`PoolConfig.global_workers` "auto": as many global-search workers as the cores
-#: left after the first solves hold, ``max(0, cores // numba_threads - pool_size)``.
-AUTO_GLOBAL_WORKERS = -1
 
 
 def available_cores() -> int:
@@ -62,6 +58,8 @@ def available_cores() -> int:
 @dataclass(frozen=True)
 class PoolConfig:
     """How a :class:`SolverPool` runs (frozen; validated on construction).
+
+    The defaults are the rows of :mod:`cm_bnb_ros.pipeline.settings` (the node's).
 
     Attributes:
         pool_size: worker processes of the first solves (an integer >= 1).
@@ -86,13 +84,13 @@ class PoolConfig:
             ``"numba_threads"``).
     """
 
-    pool_size: int = 1
-    numba_threads: int = 1
-    max_in_flight: int = 4
-    drop_policy: str = "drop_oldest"
+    pool_size: int = default("pool_size")
+    numba_threads: int = default("numba_threads")
+    max_in_flight: int = default("max_in_flight")
+    drop_policy: str = default("drop_policy")
     warm_start: bool = True
     cores: int | None = None
-    global_workers: int = 0
+    global_workers: int = default("global_workers")
 
     def __post_init__(self) -> None:
         for key in ("pool_size", "numba_threads", "max_in_flight"):

@@ -39,6 +39,7 @@ from cm_bnb_ros.core.checks import (check_count, check_flag, check_rate, check_s
 from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
+from cm_bnb_ros.pipeline.settings import DEVICES, METHODS, T_REFS, default
 
 __all__ = ["METHODS", "SolveSettings", "solve_problem", "solve_job", "curvature_covariance",
            "warm_up"]
@@ -48,14 +49,15 @@ __all__ = ["METHODS", "SolveSettings", "solve_problem", "solve_job", "curvature_
 #: tolerance (bench/results/first_solve.md: the node's first solves move by < 0.001 deg/s).
 LOCAL_XTOL = 1e-4
 
-#: The solver methods: ``"bnb"`` (CMBnB2, discrete objective), ``"bnb-continuous"``
-#: (CMBnB1), ``"gd"`` (CMGD, local) and ``"rw"`` (CMRW, local).
-METHODS = ("bnb", "bnb-continuous", "gd", "rw")
 
 
 @dataclass(frozen=True)
 class SolveSettings:
     """How each window is solved (frozen: sent once to each worker process).
+
+    The defaults, ranges and help of every field are the rows of
+    :mod:`cm_bnb_ros.pipeline.settings` (the product's defaults: the command line and the
+    node derive theirs from the same rows); the checks are here.
 
     Attributes:
         method: ``"bnb"`` (CMBnB2), ``"bnb-continuous"`` (CMBnB1), ``"gd"`` (CMGD) or
@@ -110,25 +112,25 @@ class SolveSettings:
             way with :meth:`~cm_bnb_ros.errors.ConfigError.renamed`).
     """
 
-    method: str = "bnb"
-    r_max: float | None = 10.0
-    tol: float = 1e-3
-    rel_tol: float = 0.0
-    time_limit_s: float = 1.0
-    t_ref: str = "start"
-    min_events: int = 10
-    make_image: bool = False
-    max_iterations: int = 1_000_000
-    multistart: bool = True
-    local_incumbent: bool = True
-    local_time_limit: bool = False
-    max_evaluations: int = 60
-    covariance: bool = False
-    catch_up_s: float = math.inf
-    taylor_radius: float = 2.0
-    pair_radius: float = 0.0
-    pair_tile: int = 16
-    device: str = "cpu"
+    method: str = default("method")
+    r_max: float | None = default("r_max")
+    tol: float = default("tol")
+    rel_tol: float = default("rel_tol")
+    time_limit_s: float = default("time_limit_s")
+    t_ref: str = default("t_ref")
+    min_events: int = default("min_events")
+    make_image: bool = default("make_image")
+    max_iterations: int = default("max_iterations")
+    multistart: bool = default("multistart")
+    local_incumbent: bool = default("local_incumbent")
+    local_time_limit: bool = default("local_time_limit")
+    max_evaluations: int = default("max_evaluations")
+    covariance: bool = default("covariance")
+    catch_up_s: float = default("catch_up_s")
+    taylor_radius: float = default("taylor_radius")
+    pair_radius: float = default("pair_radius")
+    pair_tile: int = default("pair_tile")
+    device: str = default("device")
 
     def __post_init__(self) -> None:
         method, r_max = self.method, self.r_max
@@ -145,7 +147,7 @@ class SolveSettings:
         put(self, "rel_tol", rel_tol)
         put(self, "catch_up_s", check_seconds(self.catch_up_s, "catch_up_s", " (inf: never)"))
         put(self, "time_limit_s", check_seconds(self.time_limit_s, "time_limit_s"))
-        if self.t_ref not in ("start", "middle"):
+        if self.t_ref not in T_REFS:
             raise ConfigError(f"must be 'start' or 'middle'; got {self.t_ref!r}", key="t_ref")
         put(self, "min_events", check_count(self.min_events, "min_events"))
         put(self, "max_iterations", check_count(self.max_iterations, "max_iterations", 1,
@@ -158,7 +160,7 @@ class SolveSettings:
                               key="local_time_limit")
         put(self, "max_evaluations", check_count(self.max_evaluations, "max_evaluations", 1,
                                                  " (objective evaluations per window)"))
-        from cm_bnb_ros.core.bounds.device import DEVICES, resolve_device
+        from cm_bnb_ros.core.bounds.device import resolve_device
 
         check_coupled_bounds(self.taylor_radius, self.pair_radius, self.pair_tile)
 

@@ -46,10 +46,9 @@ from typing import Callable, NoReturn, Sequence
 
 from cm_bnb_ros import __version__
 from cm_bnb_ros.errors import CmBnbError, ConfigError, InputError
-from cm_bnb_ros.pipeline.solving import METHODS
 from cm_bnb_ros.tools import convert, evaluate, record, render, replay, simulate, solve
-from cm_bnb_ros.tools.options import (DEFAULT_METHOD, SETTING_OPTIONS, WINDOW_TIME_LIMIT_S,
-                                      add_camera_arguments, add_command, add_solver_arguments,
+from cm_bnb_ros.tools.options import (SETTING_OPTIONS, SOLVER_OPTIONS, WINDOW_TIME_LIMIT_S,
+                                      add_camera_arguments, add_command, add_setting_options,
                                       add_window_arguments, join_negative_values, value_options)
 
 __all__ = ["PROG", "build_parser", "main", "run_captured"]
@@ -131,8 +130,8 @@ options (one line on stderr, nothing written), 130 interrupted (OUT kept), 1 oth
 examples:
   cm-bnb estimate bags/sim_slow_dense.mcap --events-topic /event_camera/events \\
       --method gd --max-events 20000 --out gd.mcap
-  cm-bnb estimate ../shared/data/real/stppp_dynamic_rotation --rmax 10 \\
-      --time-limit 10 --t-ref middle --out bnb.mcap --csv bnb.csv"""
+  cm-bnb estimate bags/sim_steps_rapid.mcap --rmax 36 --max-iterations 20 \\
+      --t-ref middle --max-events 5000 --out bnb.mcap --csv bnb.csv"""
 
 
 def _add_estimate(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -152,9 +151,7 @@ def _add_estimate(subparsers: argparse._SubParsersAction) -> argparse.ArgumentPa
     win = p.add_argument_group("windows")
     add_window_arguments(win)
     sol = p.add_argument_group("solver")
-    sol.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
-                     help=f"{DEFAULT_METHOD} (default), bnb, gd or rw (see below)")
-    add_solver_arguments(sol)
+    add_setting_options(sol, SOLVER_OPTIONS + ("min_events",))
     sol.add_argument("--start", choices=("zero", "previous"), default=None,
                      help="warm start from the previous window, or from zero (see below)")
     run = p.add_argument_group("run and output")
@@ -229,8 +226,7 @@ window inside the ground truth's span, ...), 1 other failure.
 
 example:
   cm-bnb evaluate gd.mcap bnb.mcap --labels CMGD2 CMBnB \\
-      --ground-truth ../shared/data/real/stppp_dynamic_rotation/gt_omega_window.txt \\
-      --plots plots/
+      --ground-truth bags/sim_steps_rapid.mcap --plots plots/
   cm-bnb evaluate run.mcap --labels node --ground-truth bags/sim_slow_dense.mcap"""
 
 

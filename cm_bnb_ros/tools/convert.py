@@ -43,7 +43,7 @@ exit status: 0 written, 2 bad input or options (one line on stderr; nothing writ
 1 the bag could not be written.
 
 examples:
-  cm-bnb convert ../shared/data/real/eventemin_poster_6dof poster.mcap
+  cm-bnb convert DATASET_FOLDER poster.mcap   (a folder with events.txt, calib.txt)
   cm-bnb convert events.txt --calib calib.txt --gt groundtruth.txt --gt imu.txt out.mcap
   cm-bnb convert shapes_rotation.bag shapes_evt3.mcap --encoding evt3
   cm-bnb convert shapes_evt3.mcap shapes_dvs.mcap --encoding dvs"""

@@ -55,9 +55,7 @@ from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
 from cm_bnb_ros.tools.estimate_input import load_input
 from cm_bnb_ros.tools.estimate_output import (CertificateTally, EstimateOutput, Progress,
                                               format_certificate)
-from cm_bnb_ros.tools.options import (DEFAULT_METHOD, DEFAULT_REL_TOL, DEFAULT_TOL,
-                                      SETTING_OPTIONS, WINDOW_TIME_LIMIT_S, bnb_max_iterations,
-                                      bnb_time_limit, coupled_bounds, opt)
+from cm_bnb_ros.tools.options import SETTING_OPTIONS, opt, settings_from_args
 
 __all__ = ["START_MODES", "EstimateInterrupted", "settings_from_args", "run_estimate",
            "format_summary"]
@@ -78,33 +76,6 @@ Emit = Callable[[WindowResult], None]
 def _renamed(e: ConfigError) -> ConfigError:
     """``e`` with its setting named as ``cm-bnb`` names it (``--rmax``, ``--workers``)."""
     return ConfigError(e.renamed(SETTING_OPTIONS))
-
-
-def settings_from_args(args: Any) -> SolveSettings:
-    """:class:`~cm_bnb_ros.pipeline.solving.SolveSettings` from the options.
-
-    Options not given (missing or None) take the command line's defaults: ``--method``
-    :data:`~cm_bnb_ros.tools.options.DEFAULT_METHOD`, ``--tol`` 0, ``--rel-tol`` 0.01,
-    ``--max-iterations`` 1000000, and a time limit of
-    :data:`~cm_bnb_ros.tools.options.WINDOW_TIME_LIMIT_S` per window unless
-    ``--max-iterations`` is given (:func:`~cm_bnb_ros.tools.options.bnb_time_limit`).
-
-    Raises:
-        ConfigError: a bad value, named as the options are (``--rmax must be ...``).
-    """
-    try:
-        return SolveSettings(method=opt(args, "method", DEFAULT_METHOD),
-                             r_max=getattr(args, "rmax", None),
-                             tol=float(opt(args, "tol", DEFAULT_TOL)),
-                             rel_tol=float(opt(args, "rel_tol", DEFAULT_REL_TOL)),
-                             time_limit_s=float(bnb_time_limit(args, WINDOW_TIME_LIMIT_S)),
-                             t_ref=opt(args, "t_ref", "start"),
-                             min_events=opt(args, "min_events", 10),
-                             max_iterations=bnb_max_iterations(args),
-                             multistart=not bool(getattr(args, "no_multistart", False)),
-                             device=opt(args, "device", "cpu"), **coupled_bounds(args))
-    except ConfigError as e:
-        raise _renamed(e) from None
 
 
 def window_options(args: Any) -> tuple[float, int | None, int]:
@@ -344,7 +315,7 @@ def _cluster_pool(args: Any, settings: SolveSettings, camera: Any, start: str,
         _note(quiet, f"--workers {workers_req} is not used with --scheduler (the cluster's "
                      "workers solve)")
     per_thread = 1 + _QUEUE_PER_WORKER
-    config = PoolConfig(pool_size=1, numba_threads=1, max_in_flight=per_thread,
+    config = PoolConfig(global_workers=0, pool_size=1, numba_threads=1, max_in_flight=per_thread,
                         drop_policy="block", warm_start=False)
     events: list[str] = []
     pool = make_pool(settings, config, scheduler_address=address, camera=camera,
@@ -366,7 +337,7 @@ def _run_parallel(settings: SolveSettings, camera: Any, jobs: Iterable[WindowJob
     warm start, nothing dropped; emit the results in window order. Ctrl-C stops the
     workers at once."""
     if pool is None:
-        config = PoolConfig(pool_size=workers, numba_threads=1,
+        config = PoolConfig(global_workers=0, pool_size=workers, numba_threads=1,
                             max_in_flight=workers * (1 + _QUEUE_PER_WORKER), drop_policy="block",
                             warm_start=False)
         events = []  # the pool's messages about its workers (deaths, start failures)

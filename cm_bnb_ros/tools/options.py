@@ -1,19 +1,14 @@
 """Options and parsers the ``cm-bnb`` commands share (argument parsing only).
 
-* :data:`SETTING_OPTIONS`: how ``cm-bnb`` names each setting of
-  :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` /
-  :class:`~cm_bnb_ros.pipeline.pool.PoolConfig`; a front end turns a
-  :class:`~cm_bnb_ros.errors.ConfigError` into its message with
-  ``error.renamed(SETTING_OPTIONS)``.
+* The solver's options come from the settings table (:mod:`cm_bnb_ros.pipeline.settings`):
+  :func:`add_setting_options` adds a group of them (option, help, default shown) and
+  :func:`settings_from_args` turns the parsed options into
+  :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` (the table's defaults for those not
+  given; a time limit unless ``--max-iterations`` is given), its errors naming the options
+  (:data:`SETTING_OPTIONS`, the table's option names).
 * :func:`add_command`: a subcommand's parser (raw description / epilog text, its handler).
 * Argument groups several commands share: :func:`add_camera_arguments` (``estimate``,
-  ``render``), :func:`add_bnb_arguments` (``solve``, and the window commands through
-  :func:`add_solver_arguments`), :func:`add_window_arguments` (``estimate``, ``render``).
-  The values of ``--method`` are :data:`cm_bnb_ros.pipeline.solving.METHODS`; the
-  defaults of ``solve`` and ``estimate`` are :data:`DEFAULT_METHOD`, :data:`DEFAULT_TOL`,
-  :data:`DEFAULT_REL_TOL`, and a time limit (:data:`SOLVE_TIME_LIMIT_S`,
-  :data:`WINDOW_TIME_LIMIT_S` per window) unless ``--max-iterations`` is given
-  (:func:`bnb_time_limit`, :func:`bnb_max_iterations`).
+  ``render``), :func:`add_window_arguments` (``estimate``, ``render``).
 * Value parsers: :func:`parse_floats` (``"a,b,c"`` -> floats), :func:`check_number`,
   :func:`opt` (an attribute of the parsed options, with a default for a missing or None one).
 * :func:`join_negative_values` / :func:`value_options`: let ``--init -0.1,0,0`` through
@@ -34,38 +29,22 @@ from typing import Any
 import numpy as np
 
 from cm_bnb_ros.errors import ConfigError
+from cm_bnb_ros.pipeline.settings import (OPTION_NAMES, SOLVE_TIME_LIMIT_S, SOLVER_SETTINGS,
+                                          Setting, default, format_default, setting)
+from cm_bnb_ros.pipeline.solving import SolveSettings
 
 __all__ = [
-    "SETTING_OPTIONS", "DEFAULT_METHOD", "DEFAULT_TOL", "DEFAULT_REL_TOL",
-    "DEFAULT_MAX_ITERATIONS", "SOLVE_TIME_LIMIT_S", "WINDOW_TIME_LIMIT_S", "Handler",
-    "add_command", "add_camera_arguments", "add_bnb_arguments", "bnb_time_limit", "coupled_bounds",
-    "bnb_max_iterations", "add_solver_arguments", "add_window_arguments", "parse_floats",
-    "check_number", "opt", "value_options", "join_negative_values",
+    "SETTING_OPTIONS", "SOLVE_TIME_LIMIT_S", "WINDOW_TIME_LIMIT_S", "SOLVER_OPTIONS", "Handler",
+    "add_command", "add_camera_arguments", "add_setting_options", "settings_from_args",
+    "add_window_arguments", "parse_floats", "check_number", "opt", "value_options",
+    "join_negative_values",
 ]
 
-#: How ``cm-bnb`` names each setting of SolveSettings / PoolConfig (ConfigError.key).
-SETTING_OPTIONS: dict[str, str] = {
-    "method": "--method", "r_max": "--rmax", "tol": "--tol", "rel_tol": "--rel-tol",
-    "time_limit_s": "--time-limit", "t_ref": "--t-ref", "min_events": "--min-events",
-    "max_iterations": "--max-iterations", "multistart": "--no-multistart",
-    "pool_size": "--workers", "device": "--device", "taylor_radius": "--taylor-radius",
-    "pair_radius": "--pair-radius", "pair_tile": "--pair-tile",
-}
-
-#: The method of ``solve`` and ``estimate`` when ``--method`` is not given: the certified
-#: branch-and-bound of the smooth objective (CMBnB1's C1 cut Gaussian).
-DEFAULT_METHOD = "bnb-continuous"
-#: Default BnB tolerances: relative, since the contrast's size depends on the event count
-#: and the image size (certified at a 1 % relative gap).
-DEFAULT_TOL = 0.0
-DEFAULT_REL_TOL = 0.01
-#: Default BnB budget of boxes expanded per window.
-DEFAULT_MAX_ITERATIONS = 1_000_000
-#: Default BnB time limits, seconds, where neither ``--time-limit`` nor ``--max-iterations``
-#: is given: ``solve`` (one window) and per window of ``estimate`` / ``render``. A BnB of
-#: a real window runs far longer than either without a certificate (issue 10).
-SOLVE_TIME_LIMIT_S = 60.0
-WINDOW_TIME_LIMIT_S = 1.0
+#: How ``cm-bnb`` names each setting (``ConfigError.key`` -> option), from the table.
+SETTING_OPTIONS: dict[str, str] = OPTION_NAMES
+#: ``estimate`` / ``render``: the time limit per window where neither ``--time-limit`` nor
+#: ``--max-iterations`` is given (the table's); ``solve``'s is :data:`SOLVE_TIME_LIMIT_S`.
+WINDOW_TIME_LIMIT_S: float = default("time_limit_s")
 
 #: A subcommand's handler: runs the command on the parsed options, prints its output and
 #: returns the exit status.
@@ -108,93 +87,100 @@ def add_camera_arguments(p: argparse.ArgumentParser) -> None:
                      help="plumb_bob distortion of the raw pixels (default: none)")
 
 
-def add_bnb_arguments(g: argparse._ArgumentGroup, per: str, default_time_limit: float) -> None:
-    """The BnB options shared by ``solve`` (``per=""``) and the window commands
-    (``per=" per window"``): tolerances, budgets, multistart and the reference time.
-
-    ``--time-limit`` and ``--max-iterations`` default to None (not given):
-    :func:`bnb_time_limit` and :func:`bnb_max_iterations` resolve them, the time limit to
-    ``default_time_limit`` seconds unless ``--max-iterations`` is given."""
-    g.add_argument("--tol", type=float, default=None, metavar="T",
-                   help=f"BnB absolute tolerance on the contrast (default {DEFAULT_TOL:g})")
-    g.add_argument("--rel-tol", type=float, default=None, metavar="T",
-                   help="BnB relative tolerance: certified (status optimal) when upper_bound <= "
-                        "contrast + max(tol, rel_tol * contrast) "
-                        f"(default {DEFAULT_REL_TOL:g}: a 1 %% relative gap)")
-    g.add_argument("--time-limit", type=float, default=None, metavar="S",
-                   help=f"BnB time limit{per}, seconds (default {default_time_limit:g} s, or "
-                        "none when --max-iterations is given; inf: none); the best estimate so "
-                        "far is kept, status time_limit")
-    g.add_argument("--max-iterations", type=int, default=None, metavar="N",
-                   help=f"BnB budget{per}: boxes expanded at most (default "
-                        f"{DEFAULT_MAX_ITERATIONS}); the best estimate so far is kept, status "
-                        "iteration_limit (unlike --time-limit, the same result on every machine)")
-    g.add_argument("--no-multistart", action="store_true",
-                   help="BnB: skip the multistart heuristic (ascents from the best points of a "
-                        "coarse grid over the ball; ~0.04 s per 5000-event window); faster, same "
-                        "certificate, but under a small budget only the basin of omega = 0")
-    g.add_argument("--t-ref", choices=("start", "middle"), default="start",
-                   help="reference time of the warp: the window start (default, the paper's) "
-                        "or its middle (half the motion per box: a much faster BnB; the image "
-                        "and its optimum are those at the middle time)")
-    g.add_argument("--device", default="cpu", metavar="D",
-                   help="where the BnB's bounds run: cpu (default) or cuda (bnb-continuous on "
-                        "an NVIDIA GPU through numba-cuda; the error says what is missing)")
-    g.add_argument("--taylor-radius", type=float, default=None, metavar="R",
-                   help="bnb-continuous: also bound boxes whose typical event displacement is at "
-                        "most R sigmas by the second-order bound (default 2; 0: off)")
-    g.add_argument("--pair-radius", type=float, default=None, metavar="R",
-                   help="bnb-continuous: also bound boxes whose typical event displacement is at "
-                        "most R sigmas by the pair-coupled bound (default 0: off; it is tighter on "
-                        "mid-size boxes but costs ~30-150 per-event bounds; e.g. 1.5)")
-    g.add_argument("--pair-tile", type=int, default=None, metavar="PX",
-                   help="the pair-coupled bound's image tile side, pixels: 4, 8, 16 (default), "
-                        "32 or 64")
+#: The solver options of ``solve`` and the window commands, in the order ``--help`` lists
+#: them (``--method`` first; ``--min-events`` for the window commands only).
+SOLVER_OPTIONS = ("method", "r_max", "tol", "rel_tol", "time_limit_s", "max_iterations",
+                  "multistart", "t_ref", "device", "taylor_radius", "pair_radius", "pair_tile")
+#: Options whose argparse ``choices`` are the table's (the others are checked by the
+#: settings, whose message says more: ``--device cuda`` says what is missing).
+_ARGPARSE_CHOICES = ("method", "t_ref")
 
 
-def bnb_time_limit(args: Any, default_s: float) -> Any:
-    """The BnB time limit of ``args``: ``args.time_limit`` as given (unchecked: the
-    settings check it); else none (``inf``) when ``args.max_iterations`` is given (a
-    machine-independent budget stays one); else ``default_s`` seconds."""
-    given = opt(args, "time_limit")
-    if given is not None:
-        return given
-    return math.inf if opt(args, "max_iterations") is not None else float(default_s)
+def _dest(s: Setting) -> str:
+    """argparse's attribute of a setting's option (``--rel-tol`` -> ``rel_tol``)."""
+    return s.option[2:].replace("-", "_")
 
 
-def coupled_bounds(args: Any) -> dict:
-    """``--taylor-radius``, ``--pair-radius`` and ``--pair-tile`` of ``args`` as
-    :class:`~cm_bnb_ros.pipeline.solving.SolveSettings` keywords, those given only
-    (unchecked: the settings check them)."""
-    return {key: v for key in ("taylor_radius", "pair_radius", "pair_tile")
-            if (v := opt(args, key)) is not None}
+def _option_help(s: Setting, time_limit_s: float) -> str:
+    """A setting's ``--help`` line: its help, then its default (from the table)."""
+    if s.key == "r_max":
+        return s.help + " (required for BnB; gd/rw: default no clipping)"
+    if s.key == "time_limit_s":
+        return (f"{s.help} (default {time_limit_s:g} s, or none when --max-iterations is given; "
+                "inf: none)")
+    if s.negated:
+        return f"turn off the {s.help} (default: on)"
+    unit = f" {s.unit}" if s.unit and s.unit not in ("events", "boxes") else ""
+    return f"{s.help} (default {format_default(s.default)}{unit})"
 
 
-def bnb_max_iterations(args: Any) -> Any:
-    """``args.max_iterations``, or :data:`DEFAULT_MAX_ITERATIONS` where not given."""
-    return opt(args, "max_iterations", DEFAULT_MAX_ITERATIONS)
+def add_setting_options(g: argparse._ArgumentGroup, keys: Sequence[str], *,
+                        time_limit_s: float = WINDOW_TIME_LIMIT_S,
+                        required: Sequence[str] = ()) -> None:
+    """Add the options of the settings ``keys`` to ``g``, each from its row of
+    :mod:`cm_bnb_ros.pipeline.settings` (option, metavar, help, default shown).
+
+    Every option but ``--method`` and ``--t-ref`` (which the commands read) defaults to
+    None (not given), so :func:`settings_from_args` knows what was given; the defaults
+    are the table's, applied there. ``time_limit_s``: the
+    time limit the command applies where neither ``--time-limit`` nor
+    ``--max-iterations`` is given (shown in the help). ``required``: keys whose option
+    the command requires (``solve``: ``r_max``)."""
+    for key in keys:
+        s = setting(key)
+        text = _option_help(s, time_limit_s).replace("%", "%%")
+        if key in required:
+            g.add_argument(s.option, type=s.kind, required=True, metavar=s.metavar,
+                           help=f"{s.help} (required)")
+            continue
+        if s.negated:
+            g.add_argument(s.option, action="store_true", help=text)
+        elif key in _ARGPARSE_CHOICES:  # the value is read by the commands: never None
+            g.add_argument(s.option, choices=s.choices, default=s.default, help=text)
+        else:
+            g.add_argument(s.option, type=s.kind, default=None, metavar=s.metavar, help=text)
 
 
-def add_solver_arguments(g: argparse._ArgumentGroup) -> None:
-    """The solver options of the window commands (``estimate``, ``render``): ``--rmax``,
-    the BnB options (:func:`add_bnb_arguments`, per window) and ``--min-events``."""
-    g.add_argument("--rmax", type=float, default=None, metavar="R",
-                   help="BnB: radius of the searched ball |omega| <= R, rad/s (required); "
-                        "gd/rw: the estimate is clipped onto it (default: no clipping)")
-    add_bnb_arguments(g, per=" per window", default_time_limit=WINDOW_TIME_LIMIT_S)
-    g.add_argument("--min-events", type=int, default=10, metavar="N",
-                   help="windows with fewer events are not solved: status skipped (default 10)")
+def settings_from_args(args: Any, *, time_limit_s: float = WINDOW_TIME_LIMIT_S,
+                       **fixed: Any) -> SolveSettings:
+    """:class:`~cm_bnb_ros.pipeline.solving.SolveSettings` from the parsed options.
+
+    Each setting with an option takes the value given (an attribute missing or None: not
+    given, the table's default); ``--time-limit`` not given means ``time_limit_s`` seconds,
+    or none when ``--max-iterations`` is given (a machine-independent budget stays one);
+    ``--rmax`` not given is None (the BnB methods require it: the ball is the user's
+    choice). ``fixed``: settings the command sets itself (``solve``: ``min_events=1``).
+
+    Raises:
+        ConfigError: a bad value, keyed by its setting (``cm-bnb`` prints it renamed with
+            :data:`SETTING_OPTIONS`: ``--rmax must be ...``).
+    """
+    values: dict[str, Any] = {"r_max": None}
+    for s in SOLVER_SETTINGS:
+        if s.option is None:
+            continue
+        v = getattr(args, _dest(s), None)
+        if s.negated:
+            if v:
+                values[s.key] = False
+        elif v is not None:
+            values[s.key] = v
+    if "time_limit_s" not in values:
+        values["time_limit_s"] = math.inf if "max_iterations" in values else float(time_limit_s)
+    values.update(fixed)
+    return SolveSettings(**values)
 
 
 def add_window_arguments(g: argparse._ArgumentGroup) -> None:
     """How the window commands (``estimate``, ``render``) cut windows: ``--window``,
-    ``--max-events``, ``--seed``."""
-    g.add_argument("--window", type=float, default=0.01, metavar="S",
-                   help="window length, seconds (default 0.01, the paper's 10 ms)")
-    g.add_argument("--max-events", type=int, default=None, metavar="N",
-                   help="cap each window at N events, a uniform random subset (default: all)")
-    g.add_argument("--seed", type=int, default=0, metavar="N",
-                   help="seed of the --max-events subsets; window k uses seed + k (default 0)")
+    ``--max-events``, ``--seed`` (their rows of the table; ``--max-events`` not given: all
+    the events)."""
+    for key in ("window_s", "max_events", "seed"):
+        s = setting(key)
+        shown = "all" if key == "max_events" else format_default(s.default)
+        help_ = s.help.split("; 0: no cap")[0]
+        g.add_argument(s.option, type=s.kind, default=None if key == "max_events" else s.default,
+                       metavar=s.metavar, help=f"{help_} (default {shown}{' s' if s.unit == 's' else ''})")
 
 
 # ------------------------------------------------------------------------------ values

@@ -27,8 +27,9 @@ import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.pipeline.solving import METHODS
-from cm_bnb_ros.tools.options import (add_camera_arguments, add_command, add_solver_arguments,
-                                      add_window_arguments, parse_floats)
+from cm_bnb_ros.tools.options import (SOLVER_OPTIONS, add_camera_arguments, add_command,
+                                      add_setting_options, add_window_arguments, parse_floats,
+                                      settings_from_args)
 
 __all__ = ["PAD_PX", "TITLE_PX", "default_scale", "png_size", "run_render", "format_summary",
            "add_parser", "handle"]
@@ -143,7 +144,7 @@ def run_render(args: Any) -> dict:
     from cm_bnb_ros.core.model.images import discrete_contrast, discrete_image
     from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.pipeline.solving import solve_job
-    from cm_bnb_ros.tools.estimate import unsolved_reason, settings_from_args
+    from cm_bnb_ros.tools.estimate import unsolved_reason
     from cm_bnb_ros.tools.estimate_input import load_input
 
     out = Path(args.out).expanduser()
@@ -216,8 +217,8 @@ The PNG is (2 W s + 30) x (H s + 60) pixels for a W x H camera drawn at scale s
 exit status: 0 written, 2 bad input or options (e.g. a window out of range), 1 other.
 
 example:
-  cm-bnb render ../shared/data/real/stppp_dynamic_rotation --window-index 0 \\
-      --method gd --out docs/render_dynamic.png"""
+  cm-bnb render bags/sim_slow_dense.mcap --window-index 3 --method gd --rmax 10 \\
+      --out window3.png"""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -239,7 +240,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                      help="estimate omega with this method (options as 'cm-bnb estimate')")
     sol.add_argument("--init", metavar="wx,wy,wz", default=None,
                      help="gd/rw start or BnB initial incumbent, rad/s (default 0)")
-    add_solver_arguments(sol)
+    add_setting_options(sol, SOLVER_OPTIONS[1:] + ("min_events",))
     o = p.add_argument_group("output")
     o.add_argument("--out", required=True, metavar="IMAGE.png", help="the PNG to write")
     o.add_argument("--scale", type=int, default=None, metavar="S",

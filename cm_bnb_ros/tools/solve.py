@@ -42,10 +42,9 @@ import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.pipeline.solving import METHODS
-from cm_bnb_ros.tools.options import (DEFAULT_METHOD, DEFAULT_REL_TOL, DEFAULT_TOL,
-                                      SOLVE_TIME_LIMIT_S, add_bnb_arguments, add_command,
-                                      bnb_max_iterations, bnb_time_limit, check_number,
-                                      coupled_bounds, opt, parse_floats)
+from cm_bnb_ros.tools.options import (SOLVE_TIME_LIMIT_S, SOLVER_OPTIONS, add_command,
+                                      add_setting_options, opt, parse_floats,
+                                      settings_from_args)
 
 __all__ = ["RESULT_KEYS", "add_parser", "handle", "run_solve", "format_summary"]
 
@@ -128,18 +127,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     cam.add_argument("--dist", metavar="k1,k2,p1,p2,k3", default=None,
                      help="plumb_bob distortion of the raw pixels (default: none)")
     sol = p.add_argument_group("solver")
-    sol.add_argument("--rmax", type=float, required=True, metavar="R",
-                     help="radius of the search ball |omega| <= R, rad/s (> 0)")
-    sol.add_argument("--method", choices=METHODS, default=DEFAULT_METHOD,
-                     help=f"{DEFAULT_METHOD} (default): the certified BnB of the smooth "
-                          "objective; bnb: discrete BnB (CMBnB2); gd, rw: local baselines")
+    add_setting_options(sol, ("method", "r_max"), required=("r_max",))
     sol.add_argument("--init", metavar="wx,wy,wz", default=None,
                      help="rad/s: BnB initial incumbent, or gd/rw start (default 0,0,0)")
     sol.add_argument("--max-events", type=int, default=None, metavar="N",
                      help="use a uniform random subset of N events (default: all)")
     sol.add_argument("--seed", type=int, default=0, metavar="N",
                      help="seed of the --max-events subset (default 0)")
-    add_bnb_arguments(sol, per="", default_time_limit=SOLVE_TIME_LIMIT_S)
+    add_setting_options(sol, SOLVER_OPTIONS[2:], time_limit_s=SOLVE_TIME_LIMIT_S)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return p
 
@@ -196,20 +191,11 @@ def run_solve(args: Any) -> dict:
     from cm_bnb_ros.core.model.images import continuous_contrast
     from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.io.ecd import read_event_file
-    from cm_bnb_ros.pipeline.solving import SolveSettings, solve_problem
+    from cm_bnb_ros.pipeline.solving import solve_problem
 
-    r_max = check_number(opt(args, "rmax"), "--rmax", positive=True)
-    tol = check_number(opt(args, "tol", DEFAULT_TOL), "--tol", positive=False)
-    rel_tol = check_number(opt(args, "rel_tol", DEFAULT_REL_TOL), "--rel-tol", positive=False)
-    time_limit = check_number(bnb_time_limit(args, SOLVE_TIME_LIMIT_S), "--time-limit",
-                              positive=True, allow_inf=True)
-    t_ref = opt(args, "t_ref", "start")
     # The whole file is one window: min_events 1 (nothing is skipped).
-    settings = SolveSettings(method=opt(args, "method", DEFAULT_METHOD), r_max=r_max, tol=tol,
-                             rel_tol=rel_tol, time_limit_s=time_limit, t_ref=t_ref,
-                             min_events=1, max_iterations=bnb_max_iterations(args),
-                             multistart=not bool(opt(args, "no_multistart", False)),
-                             device=opt(args, "device", "cpu"), **coupled_bounds(args))
+    settings = settings_from_args(args, time_limit_s=SOLVE_TIME_LIMIT_S, min_events=1)
+    t_ref = settings.t_ref
     max_events = opt(args, "max_events")
     if max_events is not None:
         if isinstance(max_events, bool) or not isinstance(max_events, (int, np.integer)) \

@@ -181,7 +181,8 @@ def params_values(**over) -> dict:
                 fx=CAM.fx, fy=CAM.fy, cx=CAM.cx, cy=CAM.cy, width=CAM.width, height=CAM.height,
                 window_s=WINDOW_S, method="gd", r_max=R_MAX, pool_size=1, numba_threads=1,
                 max_in_flight=32, drop_policy="block", diagnostics_period_s=0.2,
-                shutdown_timeout_s=20.0, global_method="none", deadline_s=0.0)
+                shutdown_timeout_s=20.0, global_method="none", deadline_s=0.0,
+                t_ref="middle", max_evaluations=20, multistart=False, max_events=3000)
     vals.update(over)
     return vals
 

@@ -18,19 +18,26 @@ from cm_bnb_ros.pipeline.pool import PoolConfig
 from cm_bnb_ros.pipeline.solving import SolveSettings
 
 REPO = Path(__file__).resolve().parents[2]
-INTR = dict(fx=100.0, fy=100.0, cx=63.5, cy=47.5, width=128, height=96)
+CAL = dict(fx=100.0, fy=100.0, cx=63.5, cy=47.5, width=128, height=96)
+#: The shipped YAML's real-time overrides (everything but its calibration).
+REAL_TIME = {k: v for k, v in yaml.safe_load(
+    (REPO / "config" / "rotation_estimator.yaml").read_text())[NODE_NAME]["ros__parameters"].items()
+    if k not in ("fx", "fy", "cx", "cy", "width", "height", "distortion")}
+#: A calibration plus the real-time overrides: the configuration the tests below start from.
+INTR = {**CAL, **REAL_TIME}
 
 
 def test_defaults_need_a_calibration():
     with pytest.raises(ConfigError, match="no calibration"):
         config_from_values({})
     cfg = config_from_values({"camera_info_topic": "/cam/camera_info"})
-    assert cfg.camera is None and cfg.window_s == 0.01 and cfg.solver.method == "gd"
+    assert cfg.camera is None and cfg.window_s == 0.01
+    assert cfg.solver.method == "bnb-continuous"  # the library's default: certified BnB
 
 
-def test_defaults_are_the_real_time_configuration():
-    """Issue 11: the defaults (and the shipped YAML) are the real-time set-up: the smooth
-    local path on capped windows, a global search seeded by it, a 100 ms deadline."""
+def test_shipped_overrides_are_the_real_time_configuration():
+    """The shipped YAML's overrides are the real-time set-up: the smooth local path on
+    capped windows, a global search seeded by it, a 100 ms deadline."""
     cfg = config_from_values(INTR, cores=2)
     s, g = cfg.solver, cfg.global_search
     assert (s.method, s.local_time_limit, s.covariance, s.t_ref, s.max_evaluations) == \
@@ -142,7 +149,8 @@ def test_setting_names_are_parameters():
     names = {p.name for p in PARAMETERS}
     fields = ({f.name for f in dataclasses.fields(SolveSettings)}
               | {f.name for f in dataclasses.fields(PoolConfig)})
-    assert set(SETTING_PARAMETERS) <= fields
+    windows = {"window_s", "max_events", "seed"}  # the window cutter's, in NodeConfig
+    assert set(SETTING_PARAMETERS) <= fields | windows
     assert set(SETTING_PARAMETERS.values()) <= names
     # every SolveSettings / PoolConfig field the node sets from a parameter is mapped
     assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores",
@@ -199,17 +207,34 @@ def test_bad_values_are_one_clear_line(values, match):
     assert "\n" not in str(exc.value)
 
 
-def test_config_file_lists_every_parameter_and_is_valid():
+def test_config_file_is_calibration_and_real_time_overrides():
+    """The shipped YAML: every key a declared parameter, none equal to its default (the
+    table's), the calibration, and the real-time overrides; valid as a whole."""
     doc = yaml.safe_load((REPO / "config" / "rotation_estimator.yaml").read_text())
     values = doc[NODE_NAME]["ros__parameters"]
-    assert set(values) == {p.name for p in PARAMETERS}
+    defaults = {p.name: p.default for p in PARAMETERS}
+    assert set(values) <= set(defaults)
+    assert not {k for k, v in values.items() if v == defaults[k]}, "values equal to defaults"
+    calibration = {"fx", "fy", "cx", "cy", "width", "height", "distortion"}
+    assert calibration <= set(values)
     cfg = config_from_values(values, cores=2)
     assert cfg.camera.width == 240
-    # the shipped YAML is the real-time configuration: the parameters' defaults
+    assert cfg.solver.method == "gd" and cfg.solver.local_time_limit
+    assert cfg.global_search is not None and cfg.global_search.method == "bnb-continuous"
+    assert cfg.max_events == 3000 and cfg.solver.max_evaluations == 20
+
+
+def test_defaults_are_the_settings_table():
+    """The node's solver, pool and window parameters default to the library's values."""
+    from cm_bnb_ros.pipeline.settings import SETTINGS
+
     defaults = {p.name: p.default for p in PARAMETERS}
-    calibration = {"fx", "fy", "cx", "cy", "width", "height", "distortion"}
-    assert {k: v for k, v in values.items() if k not in calibration} == \
-        {k: v for k, v in defaults.items() if k not in calibration}
+    for s in SETTINGS:
+        if s.param:
+            assert defaults[s.param] == s.default, s.key
+    cfg = config_from_values(CAL, cores=2)
+    assert (cfg.solver.method, cfg.solver.tol, cfg.solver.rel_tol) == ("bnb-continuous", 0.0, 0.01)
+    assert cfg.global_search is None  # global_method none by default
 
 
 def test_launch_file_compiles(tmp_path):

@@ -87,7 +87,7 @@ NODE_PARAMS = dict(input_type="event_packet", events_topic=EVENTS_TOPIC,
                    max_events=MAX_EVENTS, seed=0, method="gd", r_max=R_MAX, pool_size=1,
                    numba_threads=1, max_in_flight=64, drop_policy="block",
                    diagnostics_period_s=0.5, shutdown_timeout_s=90.0, global_method="none",
-                   deadline_s=0.0)
+                   deadline_s=0.0, t_ref="middle", max_evaluations=20, multistart=False)
 
 
 def node_solves(bag: Path) -> list:

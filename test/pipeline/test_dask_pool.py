@@ -39,9 +39,9 @@ distributed = pytest.importorskip("distributed")
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
 GD = SolveSettings(method="gd", r_max=6.0, min_events=1)
 #: About half a second per 1000-event window, the same result on every machine.
-SLOW = SolveSettings(method="bnb", r_max=6.0, tol=1e-9, max_iterations=150, multistart=False,
+SLOW = SolveSettings(rel_tol=0.0, method="bnb", r_max=6.0, tol=1e-9, max_iterations=150, multistart=False,
                      time_limit_s=math.inf, min_events=1)
-BLOCK = PoolConfig(pool_size=1, max_in_flight=4, drop_policy="block", warm_start=False)
+BLOCK = PoolConfig(global_workers=0, pool_size=1, max_in_flight=4, drop_policy="block", warm_start=False)
 needs_two_cores = pytest.mark.skipif(available_cores() < 2,
                                      reason="a cluster of two worker processes needs two cores")
 pytestmark = pytest.mark.timeout(240)
@@ -115,7 +115,7 @@ def test_make_pool_picks_the_backend_and_checks_its_arguments():
     with pytest.raises(ConfigError, match="PoolConfig"):
         make_pool(GD, {"pool_size": 1}, scheduler_address="tcp://h:1")
     with pytest.raises(ConfigError, match="runs no global search") as exc:
-        make_pool(GD, PoolConfig(global_workers=1, cores=2), scheduler_address="tcp://h:1")
+        make_pool(GD, PoolConfig(max_in_flight=4, global_workers=1, cores=2), scheduler_address="tcp://h:1")
     assert exc.value.key == "global_workers"
 
 
@@ -175,7 +175,7 @@ def test_results_in_window_order_bit_identical_to_the_local_pool(address):
 @needs_two_cores
 def test_job_cameras_warm_start_and_failed_windows(address):
     small = CameraModel(100.0, 100.0, 20.0, 20.0, 40, 40)  # the events fall outside it
-    warm = PoolConfig(pool_size=1, max_in_flight=4, drop_policy="block", warm_start=True)
+    warm = PoolConfig(global_workers=0, pool_size=1, max_in_flight=4, drop_policy="block", warm_start=True)
     jobs = [job(0, camera=CAM), job(1, camera=small), job(2), job(3, camera=CAM)]
     with DaskPool(GD, warm, scheduler_address=address) as pool:
         out = pool.submit(jobs[0])
@@ -233,7 +233,7 @@ def test_first_windows_of_a_bundled_bag_bit_identical(address):
 @needs_two_cores
 def test_a_worker_killed_while_holding_windows_costs_no_window(address):
     jobs = [job(i, n=1000) for i in range(12)]
-    config = PoolConfig(pool_size=1, max_in_flight=8, drop_policy="block", warm_start=False)
+    config = PoolConfig(global_workers=0, pool_size=1, max_in_flight=8, drop_policy="block", warm_start=False)
     events: list[str] = []
     with distributed.Client(address, set_as_default=False) as watcher, \
             DaskPool(SLOW, config, scheduler_address=address, camera=CAM,
@@ -268,7 +268,7 @@ def test_a_worker_killed_while_holding_windows_costs_no_window(address):
 @needs_two_cores
 def test_drop_oldest_counts_every_window(address):
     dropped: list[int] = []
-    config = PoolConfig(pool_size=1, max_in_flight=2, drop_policy="drop_oldest",
+    config = PoolConfig(global_workers=0, pool_size=1, max_in_flight=2, drop_policy="drop_oldest",
                         warm_start=False)
     with DaskPool(SLOW, config, scheduler_address=address, camera=CAM,
                   on_drop=lambda j, why: dropped.append(j.index)) as pool:
@@ -281,7 +281,7 @@ def test_drop_oldest_counts_every_window(address):
 
 @needs_two_cores
 def test_drain_reports_windows_not_finished_in_time(address):
-    slow = SolveSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=3.0, min_events=1)
+    slow = SolveSettings(rel_tol=0.0, method="bnb", r_max=6.0, tol=1e-9, time_limit_s=3.0, min_events=1)
     with DaskPool(slow, BLOCK, scheduler_address=address, camera=CAM) as pool:
         pool.submit(job(0, n=2000))
         pool.submit(job(1, n=2000))

@@ -24,7 +24,7 @@ CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
 GD = SolveSettings(method="gd", r_max=6.0, min_events=1)
 # a solve that takes its whole 1 s (a BnB that cannot reach tol 1e-9): windows stay in
 # flight while later ones are submitted, whatever the machine (the local path takes ms)
-SLOW = SolveSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=1.0, multistart=False,
+SLOW = SolveSettings(rel_tol=0.0, method="bnb", r_max=6.0, tol=1e-9, time_limit_s=1.0, multistart=False,
                      min_events=1)
 
 pytestmark = pytest.mark.timeout(120)
@@ -174,7 +174,7 @@ def test_solver_error_fails_the_window_not_the_worker():
 
 
 def test_dead_worker_is_replaced_and_its_window_failed():
-    slow = SolveSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=30.0)
+    slow = SolveSettings(rel_tol=0.0, method="bnb", r_max=6.0, tol=1e-9, time_limit_s=30.0)
     events = []
     with pool_of(slow, pool_size=1, max_in_flight=4, on_event=events.append) as pool:
         pid = pool.worker_pids[0]
@@ -201,7 +201,7 @@ def test_dead_worker_is_replaced_and_its_window_failed():
 
 
 def test_drain_reports_unfinished_windows_and_close_leaves_no_process():
-    slow = SolveSettings(method="bnb", r_max=6.0, tol=1e-9, time_limit_s=60.0)
+    slow = SolveSettings(rel_tol=0.0, method="bnb", r_max=6.0, tol=1e-9, time_limit_s=60.0)
     pool = pool_of(slow, pool_size=1, max_in_flight=4)
     pool.start()
     pids = pool.worker_pids
@@ -219,12 +219,12 @@ def test_drain_reports_unfinished_windows_and_close_leaves_no_process():
 
 def test_bad_pool_configuration():
     with pytest.raises(ConfigError, match="exceeds") as exc:
-        PoolConfig(pool_size=available_cores() + 1, max_in_flight=1000)
+        PoolConfig(global_workers=0, pool_size=available_cores() + 1, max_in_flight=1000)
     assert exc.value.key == "numba_threads" and "pool_size * numba_threads" in str(exc.value)
     with pytest.raises(ConfigError, match="exceeds the 2 available cores"):
-        PoolConfig(pool_size=2, numba_threads=2, cores=2)
+        PoolConfig(max_in_flight=4, global_workers=0, pool_size=2, numba_threads=2, cores=2)
     with pytest.raises(ConfigError, match="drop_policy") as exc:
-        PoolConfig(drop_policy="newest")
+        PoolConfig(max_in_flight=4, global_workers=0, drop_policy="newest")
     assert exc.value.key == "drop_policy"
     for key, bad in (("max_in_flight", 0), ("pool_size", 0), ("numba_threads", True),
                      ("pool_size", 1.5)):
@@ -232,15 +232,15 @@ def test_bad_pool_configuration():
             PoolConfig(**{key: bad})
         assert exc.value.key == key
     with pytest.raises(ConfigError, match=r"\(1\) must be at least pool_size \(2\)") as exc:
-        PoolConfig(pool_size=2, max_in_flight=1, cores=2)
+        PoolConfig(global_workers=0, pool_size=2, max_in_flight=1, cores=2)
     assert exc.value.key == "max_in_flight"
     with pytest.raises(ConfigError, match="warm_start"):
-        PoolConfig(warm_start=1)
-    assert PoolConfig(pool_size=2.0, cores=2).pool_size == 2
+        PoolConfig(max_in_flight=4, global_workers=0, warm_start=1)
+    assert PoolConfig(max_in_flight=4, global_workers=0, pool_size=2.0, cores=2).pool_size == 2
     with pytest.raises(ConfigError, match="PoolConfig"):
         SolverPool(GD, {"pool_size": 1})
     with pytest.raises(ConfigError, match="SolveSettings"):
-        SolverPool(PoolConfig(), PoolConfig())
+        SolverPool(PoolConfig(max_in_flight=4, global_workers=0), PoolConfig(max_in_flight=4, global_workers=0))
 
 
 # ------------------------------------------------------------------ global search
@@ -315,34 +315,34 @@ def test_auto_global_workers_take_the_cores_the_first_solves_leave():
         assert cfg.global_workers == want, (cores, n, k)
         assert (cfg.pool_size + cfg.global_workers) * k <= cores
     # resolved once: the config equals the one with the explicit count
-    assert PoolConfig(global_workers=-1, cores=2) == PoolConfig(global_workers=1, cores=2)
-    assert PoolConfig(global_workers=-1).global_workers == max(0, available_cores() - 1)
+    assert PoolConfig(max_in_flight=4, global_workers=-1, cores=2) == PoolConfig(max_in_flight=4, global_workers=1, cores=2)
+    assert PoolConfig(max_in_flight=4, global_workers=-1).global_workers == max(0, available_cores() - 1)
     # auto never makes the first solves fit: too many of them is still the pool_size error
     with pytest.raises(ConfigError, match=r"pool_size \* numba_threads = 3 \* 1 = 3 exceeds "
                                           "the 2 available cores; lower pool_size or") as exc:
         PoolConfig(pool_size=3, max_in_flight=3, global_workers=-1, cores=2)
     assert exc.value.key == "numba_threads"
     # auto resolving to 0 needs no global-search settings; to 1 it does
-    assert SolverPool(GD, PoolConfig(global_workers=-1, cores=1)).global_settings is None
+    assert SolverPool(GD, PoolConfig(max_in_flight=4, global_workers=-1, cores=1)).global_settings is None
     with pytest.raises(ConfigError, match="global_settings must be SolveSettings"):
-        SolverPool(GD, PoolConfig(global_workers=-1, cores=2))
+        SolverPool(GD, PoolConfig(max_in_flight=4, global_workers=-1, cores=2))
 
 
 def test_global_workers_count_against_the_cores_and_need_settings():
     with pytest.raises(ConfigError, match=r"\(pool_size \+ global_workers\) \* numba_threads = "
                                           r"\(2 \+ 1\) \* 1 = 3 exceeds the 2") as exc:
-        PoolConfig(pool_size=2, global_workers=1, cores=2)
+        PoolConfig(max_in_flight=4, pool_size=2, global_workers=1, cores=2)
     assert exc.value.key == "numba_threads"
     for bad in (-2, 1.0, True, "auto"):
         with pytest.raises(ConfigError, match="global_workers must be an integer >= 0, or -1 "
                                               r"\(auto") as exc:
-            PoolConfig(global_workers=bad)
+            PoolConfig(max_in_flight=4, global_workers=bad)
         assert exc.value.key == "global_workers"
     # an explicit count is checked as it is, also on one core
     with pytest.raises(ConfigError, match=r"^numba_threads is too many: \(pool_size \+ "
                                           r"global_workers\) \* numba_threads = \(1 \+ 1\) \* 1 "
                                           r"= 2 exceeds the 1 available cores; lower pool_size, "
                                           "global_workers or numba_threads$"):
-        PoolConfig(global_workers=1, cores=1)
+        PoolConfig(max_in_flight=4, global_workers=1, cores=1)
     with pytest.raises(ConfigError, match="global_settings must be SolveSettings"):
-        SolverPool(GD, PoolConfig(global_workers=1, cores=2))
+        SolverPool(GD, PoolConfig(max_in_flight=4, global_workers=1, cores=2))

@@ -33,7 +33,7 @@ def job(n: int = 300, camera: CameraModel | None = CAM, **kw) -> WindowJob:
 @pytest.mark.parametrize("values, key, text", [
     ({"method": "newton"}, "method", "method must be one of bnb, bnb-continuous, gd, rw; got"),
     ({"r_max": -1.0}, "r_max", "r_max must be a positive finite rate (rad/s); got -1.0"),
-    ({"r_max": None}, "r_max", "r_max is required for method bnb (the radius"),
+    ({"r_max": None}, "r_max", "r_max is required for method bnb-continuous (the radius"),
     ({"tol": math.nan}, "tol", "tol must be a finite number >= 0; got nan"),
     ({"rel_tol": -1.0}, "rel_tol", "rel_tol must be a finite number >= 0; got -1.0"),
     ({"tol": 0.0, "rel_tol": 0.0}, "tol", "tol and rel_tol cannot both be 0"),
@@ -44,7 +44,7 @@ def job(n: int = 300, camera: CameraModel | None = CAM, **kw) -> WindowJob:
     ({"multistart": "yes"}, "multistart", "multistart must be true or false; got 'yes'"),
     ({"local_incumbent": 1}, "local_incumbent", "local_incumbent must be true or false; got 1"),
     ({"local_time_limit": True}, "local_time_limit",
-     "local_time_limit applies to the local methods gd and rw, not method bnb"),
+     "local_time_limit applies to the local methods gd and rw, not method bnb-continuous"),
     ({"method": "gd", "max_evaluations": 0}, "max_evaluations",
      "max_evaluations must be an integer >= 1 (objective evaluations per window); got 0"),
     ({"covariance": "no"}, "covariance", "covariance must be true or false; got 'no'"),
@@ -67,7 +67,7 @@ def test_settings_checks_carry_the_field_as_key(values, key, text):
 def test_coupled_bound_settings_reach_the_bnb_config():
     from cm_bnb_ros.pipeline.solving import _bnb_config
 
-    cfg = _bnb_config(SolveSettings(method="bnb-continuous", pair_radius=1.5, pair_tile=32,
+    cfg = _bnb_config(SolveSettings(tol=1e-3, rel_tol=0.0, method="bnb-continuous", pair_radius=1.5, pair_tile=32,
                                     taylor_radius=0.0))
     assert (cfg.pair_radius, cfg.pair_tile, cfg.taylor_radius) == (1.5, 32, 0.0)
     default = _bnb_config(SolveSettings(method="bnb-continuous"))
@@ -76,7 +76,7 @@ def test_coupled_bound_settings_reach_the_bnb_config():
 
 def test_local_methods_need_no_radius_and_zero_tolerances_are_fine_for_them():
     assert SolveSettings(method="gd", r_max=None, tol=0.0, rel_tol=0.0).r_max is None
-    assert not SolveSettings(method="rw").is_bnb and SolveSettings(method="bnb-continuous").is_bnb
+    assert not SolveSettings(method="rw").is_bnb and SolveSettings(tol=1e-3, rel_tol=0.0, method="bnb-continuous").is_bnb
 
 
 def test_solve_job_solved_skipped_and_error_results():
@@ -106,7 +106,7 @@ def test_solve_job_solved_skipped_and_error_results():
 
 
 def test_solve_job_image_and_bnb():
-    bnb = SolveSettings(method="bnb", r_max=6.0, tol=0.05, max_iterations=50, make_image=True,
+    bnb = SolveSettings(rel_tol=0.0, method="bnb", r_max=6.0, tol=0.05, max_iterations=50, make_image=True,
                         multistart=False, min_events=1)
     r = solve_job(bnb, CAM, job())
     assert r.ok and r.upper_bound >= r.contrast and r.iterations <= 50
@@ -312,7 +312,7 @@ def test_local_methods_converge_to_the_pipeline_xtol():
     prob = _window(3000, 1)
     start = np.array([2.3, -2.7, 1.2])
     for method in ("gd", "rw"):
-        s = SolveSettings(method=method, r_max=10.0, t_ref="middle", min_events=1)
+        s = SolveSettings(tol=1e-3, rel_tol=0.0, method=method, r_max=10.0, t_ref="middle", min_events=1)
         res, _c = solve_problem(s, prob, start)
         same = solve_local(prob, method=method, r_max=10.0, start=start, xtol=LOCAL_XTOL)
         fine = solve_local(prob, method=method, r_max=10.0, start=start, xtol=1e-9)

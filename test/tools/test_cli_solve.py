@@ -400,7 +400,7 @@ def test_bad_event_files(tmp_path, capsys, spec, expected):
 
 
 BAD_OPTIONS = [
-    (["--rmax", "0"], ["--rmax", "> 0"]),
+    (["--rmax", "0"], ["--rmax", "positive"]),
     (["--rmax", "-1"], ["--rmax"]),
     (["--rmax", "inf"], ["--rmax"]),
     (["--rmax", "abc"], ["--rmax", "invalid float"]),
@@ -497,7 +497,7 @@ def test_setting_options_are_options_of_the_window_commands():
     from cm_bnb_ros.pipeline.solving import SolveSettings
 
     keys = {f.name for f in fields(SolveSettings)} | {f.name for f in fields(PoolConfig)}
-    assert set(SETTING_OPTIONS) <= keys
+    assert set(SETTING_OPTIONS) <= keys | {"window_s", "max_events", "seed"}  # + the cutter's
     _, subparsers = build_parser()
     estimate = {o for a in subparsers["estimate"]._actions for o in a.option_strings}
     assert set(SETTING_OPTIONS.values()) <= estimate

@@ -114,7 +114,7 @@ def test_estimate_defaults_and_help():
     s = settings_from_args(argparse.Namespace(rmax=4.0, time_limit=0.5))
     assert s.time_limit_s == 0.5 and s.method == "bnb-continuous"
     text = p.format_help()
-    assert "bnb-continuous (default)" in text and "--max-iterations is given" in text
+    assert "(default bnb-continuous)" in text and "--max-iterations is given" in text
     assert f"default {options.WINDOW_TIME_LIMIT_S:g} s" in text
     assert "1 % relative gap" in text
 

@@ -46,7 +46,7 @@ from cm_bnb_ros.pipeline.pool import PoolConfig, available_cores  # noqa: E402
 from cm_bnb_ros.pipeline.solving import SolveSettings  # noqa: E402
 from cm_bnb_ros.pipeline.windows import cut_windows  # noqa: E402
 from cm_bnb_ros.tools.cli import run_captured  # noqa: E402
-from cm_bnb_ros.tools.estimate_input import load_input  # noqa: E402
+from cm_bnb_ros.tools.recording import load_input  # noqa: E402
 
 BAG = REPO / "bags" / "sim_fast_dense.mcap"
 TOPIC = "/event_camera/events"

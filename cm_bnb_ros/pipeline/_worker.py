@@ -44,8 +44,6 @@ SOLVE, GLOBAL = "solve", "global"
 GLOBAL_NICE = 19
 
 
-
-
 def available_cores() -> int:
     """CPU cores this process may run on."""
     try:

@@ -32,8 +32,9 @@ from cm_bnb_ros.core.bounds.device import DEVICES  # numba-free: "cpu", "cuda"
 from cm_bnb_ros.core.bounds.settings import PAIR_TILES  # numba-free: 4 ... 64 px
 
 __all__ = ["Setting", "METHODS", "T_REFS", "DEVICES", "DROP_POLICIES", "AUTO_GLOBAL_WORKERS",
-           "PAIR_TILES", "SOLVE_TIME_LIMIT_S", "SOLVER_SETTINGS", "POOL_SETTINGS", "SETTINGS", "WINDOW_SETTINGS", "setting", "default",
-           "OPTION_NAMES", "PARAMETER_NAMES", "format_default"]
+           "PAIR_TILES", "SOLVE_TIME_LIMIT_S", "SOLVER_SETTINGS", "POOL_SETTINGS",
+           "WINDOW_SETTINGS", "SETTINGS", "setting", "default", "OPTION_NAMES", "PARAMETER_NAMES",
+           "format_default"]
 
 #: The solver methods: ``"bnb"`` (CMBnB2, discrete objective), ``"bnb-continuous"``
 #: (CMBnB1), ``"gd"`` (CMGD, local) and ``"rw"`` (CMRW, local).

@@ -50,7 +50,6 @@ __all__ = ["METHODS", "SolveSettings", "solve_problem", "solve_job", "curvature_
 LOCAL_XTOL = 1e-4
 
 
-
 @dataclass(frozen=True)
 class SolveSettings:
     """How each window is solved (frozen: sent once to each worker process).

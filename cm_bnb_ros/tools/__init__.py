@@ -3,23 +3,21 @@
 :mod:`cm_bnb_ros.sim`).
 
 * :mod:`cm_bnb_ros.tools.cli` -- the entry point ``main``: the top-level parser, the
-  subcommand table, the error-to-exit-status rules; the ``estimate`` and ``evaluate``
-  parsers and handlers.
-* :mod:`cm_bnb_ros.tools.options` -- what the commands share: option groups (camera, BnB,
-  solver, window), value parsers, ``SETTING_OPTIONS`` (setting key -> option name), the
-  negative-value joining.
+  subcommand table, the error-to-exit-status rules; the ``evaluate`` parser and handler.
+* :mod:`cm_bnb_ros.tools.options` -- what the commands share: the solver's options from
+  the settings table (``add_setting_options``, ``settings_from_args``), the camera and
+  window groups, value parsers, the negative-value joining.
 * :mod:`cm_bnb_ros.tools.solve` -- ``cm-bnb solve``: one window of events from an
   events.txt / .npz file.
 * :mod:`cm_bnb_ros.tools.estimate` -- ``cm-bnb estimate``: every window of a recording into
-  a results bag / CSV; its input (events and calibration, also ``render``'s) is read by
-  :mod:`cm_bnb_ros.tools.estimate_input`, its outputs and progress bar are
-  :mod:`cm_bnb_ros.tools.estimate_output`.
-* :mod:`cm_bnb_ros.tools.evaluate` -- ``cm-bnb evaluate``: estimates against ground truth
-  (Table 1, Fig. 5).
+  a results bag / CSV, with its outputs, progress bar and report.
+* :mod:`cm_bnb_ros.tools.recording` -- the window commands' input (events and calibration
+  of a bag or events.txt), shared by ``estimate`` and ``render``.
+* :mod:`cm_bnb_ros.tools.evaluate` -- ``cm-bnb evaluate``: estimates (results files and
+  node recordings) against ground truth (Table 1, Fig. 5); how an estimate is scored (the
+  ground truth's window means, the errors eps and phi) is :mod:`cm_bnb_ros.tools.scoring`.
 * :mod:`cm_bnb_ros.tools.render` -- ``cm-bnb render``: one window's motion-compensated
   event image (PNG).
-* :mod:`cm_bnb_ros.tools.evaluate_input` -- what ``evaluate`` reads: results files and
-  node recordings (TwistStamped, certificates, diagnostics).
 * :mod:`cm_bnb_ros.tools.convert` -- ``cm-bnb convert``: Event Camera Dataset text and
   dvs_msgs bags to EventPacket MCAP (and back).
 * :mod:`cm_bnb_ros.tools.simulate` -- ``cm-bnb simulate``: a simulated recording (MCAP).
@@ -30,5 +28,5 @@
 run. Nothing heavy is imported here: the solver (numba) is loaded only when a command runs.
 """
 
-__all__ = ["cli", "options", "solve", "estimate", "estimate_input", "estimate_output", "evaluate",
-           "evaluate_input", "convert", "render", "simulate", "replay", "record"]
+__all__ = ["cli", "options", "solve", "estimate", "recording", "evaluate",
+           "scoring", "convert", "render", "simulate", "replay", "record"]

@@ -1,8 +1,8 @@
 """The ``cm-bnb`` command line (entry point :func:`main`).
 
-Subcommands, each a module holding its work and, except for ``estimate`` and ``evaluate``
-(whose parsers and handlers are in this module), its parser (``add_parser(subparsers)``)
-and its handler (``handle(args) -> exit status``: runs it and prints the output):
+Subcommands, each a module holding its work and, except for ``evaluate`` (whose parser
+and handler are in this module), its parser (``add_parser(subparsers)``) and its handler
+(``handle(args) -> exit status``: runs it and prints the output):
 
 * ``solve`` -- solve one window of events read from a file (:mod:`cm_bnb_ros.tools.solve`).
 * ``simulate`` -- simulate a rotating event camera into a rosbag2 MCAP
@@ -46,10 +46,9 @@ from typing import Callable, NoReturn, Sequence
 
 from cm_bnb_ros import __version__
 from cm_bnb_ros.errors import CmBnbError, ConfigError, InputError
-from cm_bnb_ros.tools import convert, evaluate, record, render, replay, simulate, solve
-from cm_bnb_ros.tools.options import (SETTING_OPTIONS, SOLVER_OPTIONS, WINDOW_TIME_LIMIT_S,
-                                      add_camera_arguments, add_command, add_setting_options,
-                                      add_window_arguments, join_negative_values, value_options)
+from cm_bnb_ros.tools import convert, estimate, evaluate, record, render, replay, simulate, solve
+from cm_bnb_ros.tools.options import (SETTING_OPTIONS, add_command, join_negative_values,
+                                      value_options)
 
 __all__ = ["PROG", "build_parser", "main", "run_captured"]
 
@@ -71,117 +70,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {_one_line(message)} (see '{self.prog} --help')\n")
 
 
-# ------------------------------------------------------------------ estimate, evaluate
-_ESTIMATE_DESCRIPTION = """\
-Estimate the camera's angular velocity (rad/s, camera optical frame) in every window of
-a recording, and write one estimate per window to a results bag (and a CSV).
-
-BAG is a ROS 1 .bag, a rosbag2 folder, an .mcap or .db3 file with an event topic
-(event_camera_msgs/EventPacket: evt3, libcaer_cmp, libcaer, mono; dvs_msgs/EventArray;
-event_array_msgs/EventArray), or the Event Camera Dataset's text form: a folder with
-events.txt and calib.txt, or an events.txt (the calib.txt beside it is used unless a
-calibration is given). Packets that cannot be decoded are skipped and reported.
-
-The events are cut into windows of --window seconds (slots without events are skipped;
-the last, partial window ends at its latest event). Each window is solved by --method:
-a window with fewer than --min-events events, or one the solver fails on, is written as
-a record with status 'skipped' or 'error' (omega NaN) and listed in the report."""
-
-_ESTIMATE_EPILOG = f"""\
-methods:
-  bnb-continuous  (the default) branch-and-bound on the smooth image (CMBnB1's Gaussian,
-                  sigma 1 px, cut at 3 px with zero value and slope): certified (status
-                  optimal) when upper_bound <= contrast + max(--tol, --rel-tol * contrast),
-                  by default a 1 % relative gap (--tol 0 --rel-tol 0.01); a window stops
-                  at --time-limit (default {WINDOW_TIME_LIMIT_S:g} s per window; none when
-                  --max-iterations is given) with status time_limit and its gap
-  bnb             branch-and-bound on the discrete event image (CMBnB2, the paper's),
-                  same tolerances and limits
-  gd, rw          local ascent of the smooth contrast (CMGD) or the reward (CMRW); no
-                  certificate
-
---start (default: previous for gd/rw, zero for bnb/bnb-continuous):
-  previous  gd/rw start from the previous window's estimate (the paper's CMGD2/CMRW2);
-            BnB uses it as an initial incumbent (it only speeds the search up, or, under
-            a time limit, seeds it). Inherently SEQUENTIAL: the windows are solved one
-            after the other in this process and --workers is not used.
-  zero      every window starts from omega = 0 (CMGD1/CMRW1; plain CMBnB): windows are
-            independent and solved in parallel by --workers processes (default: one per
-            available core, at most the number of windows; never more than the cores).
-
-output: OUT.mcap is one MCAP file (ros2 bag play / info read it) with the topics
-  /cm_bnb/twist   geometry_msgs/TwistStamped: omega at the window centre
-  /cm_bnb/report  diagnostic_msgs/DiagnosticStatus: every field of the record (window
-                  span, contrast, upper_bound, gap, status, iterations, events, seconds)
-  (any other OUT is a rosbag2 folder). Records are written in window order as they are
-  done: after Ctrl-C OUT holds every finished window; a run killed outright leaves the
-  folder OUT.partial ('cm-bnb evaluate --allow-partial' reads it). --csv writes the
-  same records as CSV. The end-of-run report (stdout; --json: one JSON object) gives
-  the counts, how many solved windows are certified and the median and max relative
-  gap (upper_bound - contrast) / |contrast| of the method's objective, the windowing
-  report (gaps, time resets, late events, capped windows) and the bag read report (bad
-  packets skipped, lost packets).
-
-progress: a one-line bar on stderr when it is a terminal; --quiet hides it and the notes.
-
-exit status: 0 done (skipped or failed windows are in the report), 2 bad input or
-options (one line on stderr, nothing written), 130 interrupted (OUT kept), 1 other failure.
-
-examples:
-  cm-bnb estimate bags/sim_slow_dense.mcap --events-topic /event_camera/events \\
-      --method gd --max-events 20000 --out gd.mcap
-  cm-bnb estimate bags/sim_steps_rapid.mcap --rmax 36 --max-iterations 20 \\
-      --t-ref middle --max-events 5000 --out bnb.mcap --csv bnb.csv"""
-
-
-def _add_estimate(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """The ``estimate`` subcommand: every window of a recording."""
-    p = add_command(subparsers, "estimate",
-                    help="estimate omega in every window of a bag or events.txt",
-                    description=_ESTIMATE_DESCRIPTION, epilog=_ESTIMATE_EPILOG,
-                    handler=_cmd_estimate)
-    p.add_argument("input", metavar="BAG", help="bag, dataset folder or events.txt")
-    add_camera_arguments(p)
-    p.add_argument("--frame-id", metavar="F", default=None,
-                   help="frame of the estimates (default: the event messages' frame_id, "
-                        "else 'camera')")
-    p.add_argument("--skip-bad", action="store_true",
-                   help="events.txt: skip bad lines and go on (default: keep the events before "
-                        "the first bad line); the lines are reported")
-    win = p.add_argument_group("windows")
-    add_window_arguments(win)
-    sol = p.add_argument_group("solver")
-    add_setting_options(sol, SOLVER_OPTIONS + ("min_events",))
-    sol.add_argument("--start", choices=("zero", "previous"), default=None,
-                     help="warm start from the previous window, or from zero (see below)")
-    run = p.add_argument_group("run and output")
-    run.add_argument("--workers", type=int, default=None, metavar="N",
-                     help="processes solving windows in parallel with --start zero (default: "
-                          "the available cores)")
-    run.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                     help="solve the windows (--start zero) on this Dask cluster instead of "
-                          "local processes (see 'On a cluster' in the README)")
-    run.add_argument("--out", required=True, metavar="OUT.mcap", help="results bag to write")
-    run.add_argument("--csv", default=None, metavar="OUT.csv", help="also write the records as CSV")
-    run.add_argument("--overwrite", action="store_true", help="replace existing outputs")
-    run.add_argument("--quiet", action="store_true", help="no progress bar or notes on stderr")
-    run.add_argument("--json", action="store_true", help="print the report as one JSON object")
-    return p
-
-
-def _cmd_estimate(args: argparse.Namespace) -> int:
-    """Run ``cm-bnb estimate``: print the end-of-run report (also when interrupted)."""
-    from cm_bnb_ros.tools.estimate import EstimateInterrupted, format_summary, run_estimate
-
-    try:
-        summary = run_estimate(args)
-    except EstimateInterrupted as exc:
-        print(json.dumps(exc.summary) if args.json else format_summary(exc.summary), flush=True)
-        raise KeyboardInterrupt from None
-    print(json.dumps(summary) if args.json else format_summary(summary))
-    return EXIT_OK
-
-
+# ------------------------------------------------------------------------- evaluate
 _EVALUATE_DESCRIPTION = """\
 Compare the estimates of one or more results files (one method each: results bags or
 CSVs written by 'cm-bnb estimate', or recordings of the rotation_estimator node) with
@@ -295,7 +184,7 @@ _SUBCOMMANDS: tuple[tuple[str, Callable[[argparse._SubParsersAction], argparse.A
     ("convert", convert.add_parser),
     ("replay", replay.add_parser),
     ("record", record.add_parser),
-    ("estimate", _add_estimate),
+    ("estimate", estimate.add_parser),
     ("evaluate", _add_evaluate),
     ("render", render.add_parser),
 )

@@ -93,7 +93,7 @@ def run_convert(args: Any) -> dict:
     from pathlib import Path
 
     from cm_bnb_ros.io.transcode import FRAME_ID, convert_bag, convert_text
-    from cm_bnb_ros.tools.estimate_input import _input_kind
+    from cm_bnb_ros.tools.recording import _input_kind
 
     topic = getattr(args, "topic", None)
     if topic is not None and (not topic.startswith("/") or len(topic) < 2):

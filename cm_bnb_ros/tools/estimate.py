@@ -1,7 +1,7 @@
 """``cm-bnb estimate``: estimate the angular velocity of every window of a recording.
 
 The input (a bag or an Event Camera Dataset ``events.txt``) and its calibration are read
-by :func:`cm_bnb_ros.tools.estimate_input.load_input`. The events are cut into
+by :func:`cm_bnb_ros.tools.recording.load_input`. The events are cut into
 fixed-duration windows (:func:`cm_bnb_ros.pipeline.windows.cut_windows`), each becomes a
 :class:`~cm_bnb_ros.pipeline.jobs.WindowJob` (``WindowJob.from_window``) and is solved by
 :func:`cm_bnb_ros.pipeline.solving.solve_job` with the chosen method. Windows that are
@@ -17,7 +17,7 @@ to ``1 + _QUEUE_PER_WORKER`` windows in flight per worker thread of the cluster;
 scheduler that cannot be reached is an error before anything is written). Either way
 every window gives one
 :class:`~cm_bnb_ros.core.result.WindowResult`, written in window order as soon as it and
-every earlier window are done (:class:`~cm_bnb_ros.tools.estimate_output.EstimateOutput`:
+every earlier window are done (:class:`EstimateOutput`:
 a results MCAP, and a CSV if asked), so an interrupted run keeps what it has. A window
 that cannot be solved is a record too: status ``skipped`` (fewer than ``--min-events``
 events) or ``error`` (the solver or its worker failed), with omega NaN; the reasons are
@@ -32,33 +32,281 @@ Every input problem is an :class:`~cm_bnb_ros.errors.InputError` /
 :class:`~cm_bnb_ros.errors.ConfigError` raised *before* anything is written (bad settings
 are named by their options, :data:`cm_bnb_ros.tools.options.SETTING_OPTIONS`); the command
 line turns them into one line on stderr and exit status 2.
+
+This module holds the command whole: its parser and handler (:func:`add_parser`,
+:func:`handle`), the run (:func:`run_estimate`), its outputs (:class:`EstimateOutput`,
+the results bag and CSV written window by window; :class:`Progress`, the progress bar)
+and its report (:class:`CertificateTally`, :func:`format_summary`).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
+import os
+import shutil
 import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
-from typing import Any
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
 
 import numpy as np
 
 from cm_bnb_ros.core.checks import check_count
 from cm_bnb_ros.core.result import Status, WindowResult
-from cm_bnb_ros.errors import ConfigError, InputError, SolverError
+from cm_bnb_ros.errors import BagError, ConfigError, InputError, SolverError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.dask_pool import make_pool
 from cm_bnb_ros.pipeline.pool import PoolConfig, available_cores
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
-from cm_bnb_ros.tools.estimate_input import load_input
-from cm_bnb_ros.tools.estimate_output import (CertificateTally, EstimateOutput, Progress,
-                                              format_certificate)
-from cm_bnb_ros.tools.options import SETTING_OPTIONS, opt, settings_from_args
+from cm_bnb_ros.tools.options import (SETTING_OPTIONS, SOLVER_OPTIONS, WINDOW_TIME_LIMIT_S,
+                                      add_camera_arguments, add_command, add_setting_options,
+                                      add_window_arguments, opt, settings_from_args)
+from cm_bnb_ros.tools.recording import load_input
 
 __all__ = ["START_MODES", "EstimateInterrupted", "settings_from_args", "run_estimate",
-           "format_summary"]
+           "format_summary", "EstimateOutput", "Progress", "CertificateTally", "relative_gap",
+           "format_certificate", "add_parser", "handle"]
+
+
+# ================================================================ outputs and report
+class Progress:
+    r"""A one-line text progress bar on ``stream`` (redrawn with ``\r``), shown only when
+    the stream is a terminal (or ``enabled=True``) and not ``quiet``."""
+
+    def __init__(self, total: int, *, stream: TextIO | None = None, enabled: bool | None = None,
+                 quiet: bool = False, label: str = "windows", width: int = 30,
+                 min_interval_s: float = 0.1) -> None:
+        self.stream = sys.stderr if stream is None else stream
+        if enabled is None:
+            try:
+                enabled = bool(self.stream.isatty())
+            except (AttributeError, ValueError):
+                enabled = False
+        self.enabled = bool(enabled) and not quiet
+        self.total = max(int(total), 0)
+        self.label = label
+        self.width = width
+        self.min_interval_s = min_interval_s
+        self.done = 0
+        self._t0 = time.monotonic()
+        self._last = -math.inf
+        self._shown = False
+
+    def line(self, extra: str = "") -> str:
+        """The bar's text: ``[###...] done/total label  elapsed s, ~left s left  extra``."""
+        frac = self.done / self.total if self.total else 1.0
+        fill = int(round(frac * self.width))
+        el = time.monotonic() - self._t0
+        s = (f"[{'#' * fill}{'.' * (self.width - fill)}] {self.done}/{self.total} {self.label} "
+             f"{el:6.1f} s")
+        if 0 < self.done < self.total:
+            s += f", ~{el / self.done * (self.total - self.done):.0f} s left"
+        return s + (f"  {extra}" if extra else "")
+
+    def update(self, done: int, extra: str = "", *, force: bool = False) -> None:
+        """Set the count done and redraw (at most every ``min_interval_s`` unless
+        ``force`` or finished)."""
+        self.done = int(done)
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if not force and now - self._last < self.min_interval_s and self.done < self.total:
+            return
+        self._last = now
+        self.stream.write("\r" + self.line(extra) + "\x1b[K")
+        self.stream.flush()
+        self._shown = True
+
+    def close(self) -> None:
+        """Draw the final state and end the line (if anything was shown)."""
+        if self.enabled and self._shown:
+            self.update(self.done, force=True)
+            self.stream.write("\n")
+            self.stream.flush()
+            self._shown = False
+
+
+def relative_gap(record: WindowResult) -> float:
+    """The relative gap ``gap / |C|`` of a window's certificate, ``C`` the value of the
+    method's objective at its omega (the record's ``objective``; the record's ``contrast``
+    may be another objective's); 0 for ``gap == 0``, inf for ``C == 0 < gap``, NaN
+    without a certificate (local methods, unsolved windows) or without ``objective`` (a
+    record read back from a results file, which keeps no objective)."""
+    gap, ub, objective = float(record.gap), float(record.upper_bound), float(record.objective)
+    if not (math.isfinite(gap) and math.isfinite(ub) and math.isfinite(objective)):
+        return math.nan
+    if gap == 0.0:
+        return 0.0
+    return math.inf if objective == 0.0 else gap / abs(objective)
+
+
+@dataclass
+class CertificateTally:
+    """The certificates of a BnB run's windows, added one by one (:meth:`add`).
+
+    Attributes:
+        tol, rel_tol: the run's tolerances (a window is certified, status ``optimal``,
+            when ``upper_bound <= C + max(tol, rel_tol * C)``).
+        solved: windows with an estimate (not skipped / error).
+        certified: of those, the certified ones.
+        rel_gaps: the finite or infinite :func:`relative_gap` of every solved window that
+            has one, in the order added.
+    """
+
+    tol: float
+    rel_tol: float
+    solved: int = 0
+    certified: int = 0
+    rel_gaps: list[float] = field(default_factory=list)
+
+    def add(self, record: WindowResult) -> None:
+        """Count ``record`` (unsolved windows are not counted)."""
+        if not record.ok:
+            return
+        self.solved += 1
+        self.certified += int(record.certified)
+        g = relative_gap(record)
+        if not math.isnan(g):
+            self.rel_gaps.append(g)
+
+    def summary(self) -> dict:
+        """JSON-ready: ``solved``, ``certified``, ``tol``, ``rel_tol``, ``with_gap`` (windows
+        with a gap), ``rel_gap_median`` and ``rel_gap_max`` (None where there is no gap or
+        the value is not finite)."""
+        def finite(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
+        g = np.asarray(self.rel_gaps, np.float64)
+        return {"solved": self.solved, "certified": self.certified, "tol": self.tol,
+                "rel_tol": self.rel_tol, "with_gap": int(g.size),
+                "rel_gap_median": finite(float(np.median(g))) if g.size else None,
+                "rel_gap_max": finite(float(g.max())) if g.size else None}
+
+
+def _percent(v: float | None) -> str:
+    if v is None:
+        return "n/a"
+    p = 100.0 * v
+    return f"{p:.3g} %" if p < 100.0 else f"{p:,.0f} %"
+
+
+def format_certificate(cert: dict | None, method: str) -> str:
+    """What the summary's ``certified`` line says, e.g. ``3 of 120 windows at rel gap <= 1
+    %; median rel gap 45 %, max 130 %``; ``cert`` is :meth:`CertificateTally.summary`
+    (None: ``method`` is a local one, without a certificate)."""
+    if cert is None:
+        return f"none ({method} is a local method: no certificate)"
+    tol, rel = cert["tol"], cert["rel_tol"]
+    if tol == 0:
+        at = f"rel gap <= {_percent(rel)}"
+    elif rel == 0:
+        at = f"gap <= {tol:g}"
+    else:
+        at = f"gap <= max({tol:g}, {_percent(rel)} of the contrast)"
+    line = f"{cert['certified']} of {cert['solved']} windows at {at}"
+    if cert["with_gap"] == 0:
+        return line + "; no gaps"
+    med, top = cert["rel_gap_median"], cert["rel_gap_max"]
+    return (line + f"; median rel gap {'inf' if med is None else _percent(med)}, "
+            f"max {'inf' if top is None else _percent(top)}")
+
+
+class EstimateOutput:
+    """The results bag (and CSV) of a run, written record by record.
+
+    ``OUT.mcap`` becomes one MCAP file: the rosbag2 folder ``OUT.mcap.partial`` is written
+    while the run goes and its MCAP file moved to ``OUT.mcap`` when it is closed
+    (normally or after Ctrl-C); a run killed outright leaves ``OUT.mcap.partial``
+    (readable with ``read_results_mcap(..., allow_partial=True)`` / ``cm-bnb evaluate
+    --allow-partial``). Any other OUT is the rosbag2 folder itself.
+    """
+
+    def __init__(self, out: str | Path, csv: str | Path | None = None, *,
+                 overwrite: bool = False) -> None:
+        self.out = Path(out).expanduser()
+        self.csv = None if csv is None else Path(csv).expanduser()
+        self.single = self.out.suffix == ".mcap"
+        self.bag_dir = self.out.with_name(self.out.name + ".partial") if self.single else self.out
+        self.count = 0
+        self._writer = None
+        self._csv = None
+        self.check(overwrite)
+
+    @staticmethod
+    def _remove(p: Path, what: str) -> None:
+        if p.is_dir():
+            files = [c for c in p.rglob("*") if c.is_file()]
+            if any(c.suffix not in (".mcap", ".yaml") for c in files):
+                raise ConfigError(f"{p} exists and is not a results bag (it holds other files); "
+                                  f"not overwriting it: choose another {what}")
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+    def check(self, overwrite: bool) -> None:
+        """Refuse (ConfigError) existing outputs unless ``overwrite``; check the folders."""
+        paths = [(self.out, "--out")] + ([(self.bag_dir, "--out")] if self.single else []) \
+            + ([(self.csv, "--csv")] if self.csv is not None else [])
+        if self.csv is not None and self.csv.resolve() == self.out.resolve():
+            raise ConfigError("--csv and --out must be different files")
+        for p, what in paths:
+            if not p.parent.is_dir():
+                raise ConfigError(f"cannot write {p}: the folder {p.parent} does not exist")
+            if p.exists() or p.is_symlink():
+                if not overwrite:
+                    raise ConfigError(f"{p} already exists; pass --overwrite to replace it or "
+                                      f"choose another {what}")
+        self._overwrite = overwrite
+
+    def open(self) -> None:
+        """Remove what ``--overwrite`` replaces, then open the writers."""
+        from cm_bnb_ros.io.results import ResultsMcapWriter
+        from cm_bnb_ros.io.results_csv import ResultsCsvWriter
+
+        if self._overwrite:
+            self._remove(self.out, "--out")
+            if self.single:
+                self._remove(self.bag_dir, "--out")
+            if self.csv is not None:
+                self._remove(self.csv, "--csv")
+        self._writer = ResultsMcapWriter(self.bag_dir, flush_every=1)
+        if self.csv is not None:
+            try:
+                self._csv = ResultsCsvWriter(self.csv)
+            except BaseException:
+                self._writer._abort()
+                shutil.rmtree(self.bag_dir, ignore_errors=True)
+                raise
+
+    def append(self, record: WindowResult) -> None:
+        """Write one window's :class:`~cm_bnb_ros.core.result.WindowResult`."""
+        self._writer.append(record)
+        if self._csv is not None:
+            self._csv.append(record)
+        self.count += 1
+
+    def close(self) -> None:
+        """Close the writers; move ``OUT.mcap.partial``'s MCAP file to ``OUT.mcap``."""
+        if self._csv is not None:
+            self._csv.close()
+        if self._writer is None:
+            return
+        w, self._writer = self._writer, None
+        w.close()
+        if self.single:
+            inner = self.bag_dir / f"{self.bag_dir.name}.mcap"
+            try:
+                os.replace(inner, self.out)
+                shutil.rmtree(self.bag_dir)
+            except OSError as e:
+                raise BagError(f"cannot move the results {inner} to {self.out}: "
+                               f"{e.strerror or e}") from None
+
 
 #: Values of ``--start``.
 START_MODES = ("zero", "previous")
@@ -407,3 +655,112 @@ def format_summary(s: dict) -> str:
     if s.get("interrupted"):
         lines.append(s.get("partial_output_note", "interrupted"))
     return "\n".join(lines)
+
+
+# ================================================================= the command line
+_ESTIMATE_DESCRIPTION = """\
+Estimate the camera's angular velocity (rad/s, camera optical frame) in every window of
+a recording, and write one estimate per window to a results bag (and a CSV).
+
+BAG is a ROS 1 .bag, a rosbag2 folder, an .mcap or .db3 file with an event topic
+(event_camera_msgs/EventPacket: evt3, libcaer_cmp, libcaer, mono; dvs_msgs/EventArray;
+event_array_msgs/EventArray), or the Event Camera Dataset's text form: a folder with
+events.txt and calib.txt, or an events.txt (the calib.txt beside it is used unless a
+calibration is given). Packets that cannot be decoded are skipped and reported.
+
+The events are cut into windows of --window seconds (slots without events are skipped;
+the last, partial window ends at its latest event). Each window is solved by --method:
+a window with fewer than --min-events events, or one the solver fails on, is written as
+a record with status 'skipped' or 'error' (omega NaN) and listed in the report."""
+
+_ESTIMATE_EPILOG = f"""\
+methods:
+  bnb-continuous  (the default) branch-and-bound on the smooth image (CMBnB1's Gaussian,
+                  sigma 1 px, cut at 3 px with zero value and slope): certified (status
+                  optimal) when upper_bound <= contrast + max(--tol, --rel-tol * contrast),
+                  by default a 1 % relative gap (--tol 0 --rel-tol 0.01); a window stops
+                  at --time-limit (default {WINDOW_TIME_LIMIT_S:g} s per window; none when
+                  --max-iterations is given) with status time_limit and its gap
+  bnb             branch-and-bound on the discrete event image (CMBnB2, the paper's),
+                  same tolerances and limits
+  gd, rw          local ascent of the smooth contrast (CMGD) or the reward (CMRW); no
+                  certificate
+
+--start (default: previous for gd/rw, zero for bnb/bnb-continuous):
+  previous  gd/rw start from the previous window's estimate (the paper's CMGD2/CMRW2);
+            BnB uses it as an initial incumbent (it only speeds the search up, or, under
+            a time limit, seeds it). Inherently SEQUENTIAL: the windows are solved one
+            after the other in this process and --workers is not used.
+  zero      every window starts from omega = 0 (CMGD1/CMRW1; plain CMBnB): windows are
+            independent and solved in parallel by --workers processes (default: one per
+            available core, at most the number of windows; never more than the cores).
+
+output: OUT.mcap is one MCAP file (ros2 bag play / info read it) with the topics
+  /cm_bnb/twist   geometry_msgs/TwistStamped: omega at the window centre
+  /cm_bnb/report  diagnostic_msgs/DiagnosticStatus: every field of the record (window
+                  span, contrast, upper_bound, gap, status, iterations, events, seconds)
+  (any other OUT is a rosbag2 folder). Records are written in window order as they are
+  done: after Ctrl-C OUT holds every finished window; a run killed outright leaves the
+  folder OUT.partial ('cm-bnb evaluate --allow-partial' reads it). --csv writes the
+  same records as CSV. The end-of-run report (stdout; --json: one JSON object) gives
+  the counts, how many solved windows are certified and the median and max relative
+  gap (upper_bound - contrast) / |contrast| of the method's objective, the windowing
+  report (gaps, time resets, late events, capped windows) and the bag read report (bad
+  packets skipped, lost packets).
+
+progress: a one-line bar on stderr when it is a terminal; --quiet hides it and the notes.
+
+exit status: 0 done (skipped or failed windows are in the report), 2 bad input or
+options (one line on stderr, nothing written), 130 interrupted (OUT kept), 1 other failure.
+
+examples:
+  cm-bnb estimate bags/sim_slow_dense.mcap --events-topic /event_camera/events \\
+      --method gd --max-events 20000 --out gd.mcap
+  cm-bnb estimate bags/sim_steps_rapid.mcap --rmax 36 --max-iterations 20 \\
+      --t-ref middle --max-events 5000 --out bnb.mcap --csv bnb.csv"""
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """The ``estimate`` subcommand: every window of a recording."""
+    p = add_command(subparsers, "estimate",
+                    help="estimate omega in every window of a bag or events.txt",
+                    description=_ESTIMATE_DESCRIPTION, epilog=_ESTIMATE_EPILOG,
+                    handler=handle)
+    p.add_argument("input", metavar="BAG", help="bag, dataset folder or events.txt")
+    add_camera_arguments(p)
+    p.add_argument("--frame-id", metavar="F", default=None,
+                   help="frame of the estimates (default: the event messages' frame_id, "
+                        "else 'camera')")
+    p.add_argument("--skip-bad", action="store_true",
+                   help="events.txt: skip bad lines and go on (default: keep the events before "
+                        "the first bad line); the lines are reported")
+    win = p.add_argument_group("windows")
+    add_window_arguments(win)
+    sol = p.add_argument_group("solver")
+    add_setting_options(sol, SOLVER_OPTIONS + ("min_events",))
+    sol.add_argument("--start", choices=("zero", "previous"), default=None,
+                     help="warm start from the previous window, or from zero (see below)")
+    run = p.add_argument_group("run and output")
+    run.add_argument("--workers", type=int, default=None, metavar="N",
+                     help="processes solving windows in parallel with --start zero (default: "
+                          "the available cores)")
+    run.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                     help="solve the windows (--start zero) on this Dask cluster instead of "
+                          "local processes (see 'On a cluster' in the README)")
+    run.add_argument("--out", required=True, metavar="OUT.mcap", help="results bag to write")
+    run.add_argument("--csv", default=None, metavar="OUT.csv", help="also write the records as CSV")
+    run.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    run.add_argument("--quiet", action="store_true", help="no progress bar or notes on stderr")
+    run.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    return p
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Run ``cm-bnb estimate``: print the end-of-run report (also when interrupted)."""
+    try:
+        summary = run_estimate(args)
+    except EstimateInterrupted as exc:
+        print(json.dumps(exc.summary) if args.json else format_summary(exc.summary), flush=True)
+        raise KeyboardInterrupt from None
+    print(json.dumps(summary) if args.json else format_summary(summary))
+    return 0

@@ -1,14 +1,12 @@
 """``cm-bnb evaluate``: compare per-window estimates with ground truth (Table 1 / Fig. 5).
 
 For every results file (one method each: a results bag written by ``cm-bnb estimate`` or
-its CSV, or a recording of the ``rotation_estimator`` node -- its TwistStamped estimates,
-per-window certificates and ``/diagnostics``; read by
-:func:`cm_bnb_ros.tools.evaluate_input.load_estimates`, topics chosen with
-``--estimate-topic`` / ``--report-topic``) and every window solved in it, the ground-truth
-angular velocity is averaged
-over the window (:meth:`~cm_bnb_ros.io.groundtruth.AngularVelocityTrack.mean_over`, the
+its CSV, or a recording of the ``rotation_estimator`` node; read by :func:`load_estimates`,
+see below) and every window solved in it, the ground-truth angular velocity is averaged
+over the window (:meth:`~cm_bnb_ros.tools.scoring.AngularVelocityTrack.mean_over`, the
 exact mean of the linearly interpolated track over ``[start, end]``) and compared with
-the estimate by the paper's two errors (eqs. 42, 43)::
+the estimate by the paper's two errors (eqs. 42, 43;
+:func:`~cm_bnb_ros.tools.scoring.angular_errors`)::
 
     eps = |w_gt - w|          (the error of the vector)
     phi = ||w_gt| - |w||      (the error of the angular rate)
@@ -17,7 +15,9 @@ reported in deg/s as AVG and SD over the windows (SD: the sample standard deviat
 N - 1, like Matlab's ``std``), with N, the windows left out (skipped or failed windows,
 windows not fully inside the ground truth's time span) and the mean solver time.
 
-Ground truth (:func:`load_ground_truth`), with its type from ``--gt-type`` or guessed:
+Ground truth (:func:`load_ground_truth`, read by
+:class:`~cm_bnb_ros.io.groundtruth.AngularVelocitySamples`' builders), with its type from
+``--gt-type`` or guessed:
 
 * a bag: ``geometry_msgs/TwistStamped`` (``twist``: ``twist.angular``), ``sensor_msgs/Imu``
   (``imu``: ``angular_velocity``) or ``geometry_msgs/PoseStamped`` (``pose``: differenced
@@ -31,31 +31,63 @@ Ground truth (:func:`load_ground_truth`), with its type from ``--gt-type`` or gu
 
 ``--time-offset`` is added to the ground-truth stamps and ``--R-cam-gt`` rotates its
 vectors into the camera frame (``w_cam = R w_gt``).
+
+Estimates (:func:`load_estimates`), per-window records of one file:
+
+* a results **CSV**, or a results **bag** of ``cm-bnb estimate`` (a bag with its
+  ``/cm_bnb/report`` topic, and ``/cm_bnb/twist`` or the ``--estimate-topic``): the
+  :class:`~cm_bnb_ros.core.result.WindowResult` of every window
+  (:func:`cm_bnb_ros.io.results.read_results_mcap`, strict: reports and twists must pair);
+* a **recording** of the ``rotation_estimator`` node (``cm-bnb record OUT.mcap --topics
+  /rotation_estimator/angular_velocity /rotation_estimator/certificate /diagnostics``):
+  its ``geometry_msgs/TwistStamped`` estimates (``--estimate-topic``; default
+  ``/cm_bnb/twist``, else the bag's only TwistStamped topic that is not the ground truth's),
+  stamped at the window centres. A window whose per-window report is in the recording
+  (``--report-topic``; default: ``<the estimates' namespace>/certificate``, else the only
+  ``diagnostic_msgs/DiagnosticStatus`` topic; the node's certificates carry the results
+  report's columns) is that report's record with the published omega; any other is a
+  :class:`PublishedWindow` (status ``published``, solver time unknown) whose span is one
+  window length around its stamp: ``--window``, else the reports' window length, else the
+  smallest spacing of the stamps (noted). The node's last ``/diagnostics`` values (the
+  status with ``windows_received``) are kept for the table (:func:`recording_notes`).
+
+Every problem is an :class:`~cm_bnb_ros.errors.InputError` (a :class:`BagError` for a
+bag) or a :class:`~cm_bnb_ros.errors.ConfigError` with a one-line message naming the
+file, the topic and the option to pass.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.errors import BagError, ConfigError, InputError
-from cm_bnb_ros.tools.evaluate_input import load_estimates, load_results, recording_notes
 from cm_bnb_ros.tools.options import parse_floats
 
-__all__ = ["GT_TYPES", "GroundTruth", "MethodEvaluation", "load_results", "load_ground_truth",
-           "evaluate_records", "run_evaluate", "format_table", "write_plots"]
+if TYPE_CHECKING:
+    from cm_bnb_ros.tools.scoring import AngularVelocityTrack
+
+__all__ = ["GT_TYPES", "TWIST_TYPE", "GroundTruth", "PublishedWindow", "LoadedEstimates",
+           "MethodEvaluation", "load_ground_truth", "load_results", "load_estimates",
+           "evaluate_records", "run_evaluate", "format_table", "recording_notes", "write_plots"]
 
 #: Values of ``--gt-type``.
 GT_TYPES = ("twist", "imu", "pose", "omega-txt", "imu-txt", "groundtruth-txt")
-_BAG_TYPES = {"twist": "geometry_msgs/msg/TwistStamped", "imu": "sensor_msgs/msg/Imu",
+#: The message type of a node recording's estimates (and of ``twist`` ground truth).
+TWIST_TYPE = "geometry_msgs/msg/TwistStamped"
+_BAG_TYPES = {"twist": TWIST_TYPE, "imu": "sensor_msgs/msg/Imu",
               "pose": "geometry_msgs/msg/PoseStamped"}
 _TEXT_TYPES = ("omega-txt", "imu-txt", "groundtruth-txt")
+_STATUS_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
+_ARRAY_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 DEG = 180.0 / math.pi
+_NS = 1_000_000_000
 
 
 # =========================================================================== ground truth
@@ -63,7 +95,7 @@ DEG = 180.0 / math.pi
 class GroundTruth:
     """A loaded ground-truth track and where it came from."""
 
-    track: Any
+    track: AngularVelocityTrack
     path: str
     gt_type: str
     topic: str | None = None
@@ -109,35 +141,6 @@ def _guess_text_type(p: Path) -> str:
     return guess
 
 
-def _twist_track(path: Path, topic: str, stamp: str, time_offset_s: float, R: Any):
-    from cm_bnb_ros.io.bags import open_bag
-    from cm_bnb_ros.io.groundtruth import AngularVelocityTrack
-
-    with open_bag(path) as bag:
-        info = bag.resolve_topic(topic)
-        if info.msgtype != _BAG_TYPES["twist"]:
-            raise BagError(f"topic {info.name} of {path} has type {info.msgtype}, not "
-                           f"{_BAG_TYPES['twist']}; topics: {bag.topic_list()}")
-        ts, ws, frame = [], [], ""
-        for m in bag.messages([info.name]):
-            msg = m.message
-            if stamp == "bag":
-                ts.append(m.timestamp_ns)
-            else:
-                st = msg.header.stamp
-                ts.append(int(st.sec) * 1_000_000_000 + int(st.nanosec))
-            a = msg.twist.angular
-            ws.append((float(a.x), float(a.y), float(a.z)))
-            frame = frame or str(msg.header.frame_id)
-    if not ts:
-        raise BagError(f"topic {info.name} of {path} has no messages; pick a recording with "
-                       "ground truth")
-    return AngularVelocityTrack.from_samples(
-        np.array(ts, np.int64), np.array(ws, np.float64),
-        frame="camera" if R is not None else (frame or "camera"),
-        time_offset_s=time_offset_s, R_cam_gt=R), info.name
-
-
 def load_ground_truth(path: str | Path, gt_type: str | None = None, topic: str | None = None, *,
                       time_offset_s: float = 0.0, R_cam_gt: Any = None, pose_step: int = 2,
                       stamp: str = "header") -> GroundTruth:
@@ -148,7 +151,7 @@ def load_ground_truth(path: str | Path, gt_type: str | None = None, topic: str |
         ConfigError: a ``gt_type`` that does not fit the source, bad offset / rotation.
     """
     from cm_bnb_ros.io.bags import open_bag
-    from cm_bnb_ros.io.groundtruth import AngularVelocityTrack
+    from cm_bnb_ros.tools.scoring import AngularVelocityTrack
 
     p = Path(path).expanduser()
     if gt_type is not None and gt_type not in GT_TYPES:
@@ -208,7 +211,7 @@ def load_ground_truth(path: str | Path, gt_type: str | None = None, topic: str |
                 raise BagError(f"{p} has no ground-truth topic ({want}); topics: "
                                f"{bag.topic_list()}; pass --gt-topic or another --ground-truth")
     if kind == "twist":
-        track, name = _twist_track(p, name, stamp, time_offset_s, R_cam_gt)
+        track = AngularVelocityTrack.from_bag_twist(p, name, stamp=stamp, **opts)
     elif kind == "imu":
         track = AngularVelocityTrack.from_bag_imu(p, name, stamp=stamp, **opts)
     else:
@@ -216,7 +219,255 @@ def load_ground_truth(path: str | Path, gt_type: str | None = None, topic: str |
     return GroundTruth(track, str(p), kind, name, float(time_offset_s), R_cam_gt is not None)
 
 
-# ================================================================================ results
+# ============================================================================== estimates
+@dataclass(frozen=True, eq=False)
+class PublishedWindow:
+    """A published estimate without its window's report (a node recording's twist).
+
+    Attributes:
+        index: its position among the recording's estimates.
+        start_ns, end_ns: the window span, int ns (one window length around the stamp).
+        stamp_ns: the message's header stamp (the window centre), int ns.
+        frame_id: the message's frame.
+        omega: float64 (3,) rad/s.
+        method: the node's method (from its diagnostics), or ``"unknown"``.
+        status: ``"published"`` (the solve's status is not known).
+        seconds: NaN (the solver time is not known).
+    """
+
+    index: int
+    start_ns: int
+    end_ns: int
+    stamp_ns: int
+    frame_id: str
+    omega: np.ndarray
+    method: str = "unknown"
+    status: str = "published"
+    seconds: float = math.nan
+
+
+@dataclass
+class LoadedEstimates:
+    """The records of one file and where they came from (see :func:`load_estimates`)."""
+
+    path: str
+    kind: str  # "results" or "recording"
+    records: list
+    topic: str | None = None
+    report_topic: str | None = None
+    reports: int = 0
+    window_s: float | None = None
+    window_from: str = ""
+    diagnostics: dict[str, str] | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def describe(self) -> dict:
+        """JSON-ready: kind, topics, reports matched, window length and its source,
+        the node's last diagnostics values, notes."""
+        return {"kind": self.kind, "topic": self.topic, "report_topic": self.report_topic,
+                "reports_matched": self.reports, "window_s": self.window_s,
+                "window_from": self.window_from, "diagnostics": self.diagnostics,
+                "notes": list(self.notes)}
+
+
+def load_results(path: str | Path, *, allow_partial: bool = False, topic: str | None = None,
+                 report_topic: str | None = None) -> list:
+    """The :class:`~cm_bnb_ros.core.result.WindowResult` records of a results bag / MCAP
+    file (its topics ``topic`` / ``report_topic``, default estimate's), or of a results CSV
+    (``*.csv``).
+
+    Raises:
+        InputError, BagError: unreadable, not a results file, or no windows.
+    """
+    from cm_bnb_ros.io.results import DEFAULT_REPORT_TOPIC, DEFAULT_TOPIC, read_results_mcap
+    from cm_bnb_ros.io.results_csv import read_results_csv
+
+    p = Path(path).expanduser()
+    if p.suffix.lower() == ".csv":
+        recs = read_results_csv(p, allow_partial=allow_partial)
+    else:
+        recs = read_results_mcap(p, allow_partial=allow_partial, topic=topic or DEFAULT_TOPIC,
+                                 report_topic=report_topic or DEFAULT_REPORT_TOPIC)
+    if not recs:
+        raise InputError(f"{p} holds no estimates (0 windows)")
+    return recs
+
+
+def load_estimates(path: str | Path, *, estimate_topic: str | None = None,
+                   report_topic: str | None = None, window_s: float | None = None,
+                   exclude: tuple[str, ...] = (), allow_partial: bool = False
+                   ) -> LoadedEstimates:
+    """The records of a results file or a node recording (see the module docstring).
+
+    Args:
+        path: the file.
+        estimate_topic: the TwistStamped topic of the estimates (None: see above).
+        report_topic: the per-window report topic (None: see above).
+        window_s: window length of estimates without a report, seconds (None: see above).
+        exclude: topics that are not estimates (the ground truth's).
+        allow_partial: read results bags left unclosed by a killed run.
+
+    Raises:
+        InputError, BagError, ConfigError: see the module docstring.
+    """
+    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.io.results import DEFAULT_REPORT_TOPIC, DEFAULT_TOPIC
+
+    if window_s is not None and not (math.isfinite(window_s) and window_s > 0):
+        raise ConfigError(f"--window must be a positive number of seconds; got {window_s!r}")
+    p = Path(path).expanduser()
+    if p.suffix.lower() == ".csv" or not p.exists():
+        return LoadedEstimates(str(path), "results", load_results(p, allow_partial=allow_partial))
+    try:
+        with open_bag(p) as bag:
+            topics = dict(bag.topics)
+    except BagError:  # damaged or unfinished: the results reader says how (or salvages it)
+        return LoadedEstimates(str(path), "results", load_results(
+            p, allow_partial=allow_partial, topic=estimate_topic, report_topic=report_topic))
+    if (report_topic or DEFAULT_REPORT_TOPIC) == DEFAULT_REPORT_TOPIC \
+            and DEFAULT_REPORT_TOPIC in topics:  # estimate's results bag: read strictly
+        recs = load_results(p, allow_partial=allow_partial, topic=estimate_topic)
+        return LoadedEstimates(str(path), "results", recs, estimate_topic or DEFAULT_TOPIC,
+                               DEFAULT_REPORT_TOPIC, len(recs))
+    return _load_recording(p, str(path), topics, estimate_topic, report_topic, window_s, exclude)
+
+
+def _twist_topic(where: str, topics: dict, given: str | None, exclude: tuple[str, ...]) -> str:
+    from cm_bnb_ros.io.results import DEFAULT_REPORT_TOPIC, DEFAULT_TOPIC
+
+    listing = ", ".join(f"{t.name} ({t.msgtype}, {t.count} msgs)" for t in topics.values())
+    if given is not None:
+        info = topics.get(given) or topics.get(given[1:] if given.startswith("/") else "/" + given)
+        if info is None:
+            raise BagError(f"{where} has no topic {given}; it has: {listing or 'no topics'}; "
+                           "pass another --estimate-topic")
+        if info.msgtype != TWIST_TYPE:
+            raise ConfigError(f"--estimate-topic {info.name} of {where} has type {info.msgtype}, "
+                              f"not {TWIST_TYPE}")
+        return info.name
+    if DEFAULT_TOPIC in topics and topics[DEFAULT_TOPIC].msgtype == TWIST_TYPE:
+        return DEFAULT_TOPIC
+    cands = [t.name for t in topics.values() if t.msgtype == TWIST_TYPE and t.name not in exclude]
+    if not cands:
+        truth = [t for t in exclude if t in topics]
+        raise InputError(
+            f"{where} has no topic {DEFAULT_REPORT_TOPIC} (it is not a results bag of cm-bnb "
+            f"estimate) and no {TWIST_TYPE} topic of estimates"
+            + (f" other than the ground truth's {', '.join(truth)}" if truth else "")
+            + f"; it has: {listing or 'no topics'}; record the node's "
+            "/rotation_estimator/angular_velocity, or pass --estimate-topic")
+    if len(cands) > 1:
+        raise ConfigError(f"{where} has {len(cands)} {TWIST_TYPE} topics ({', '.join(cands)}); "
+                          "pass --estimate-topic")
+    return cands[0]
+
+
+def _report_topic(where: str, topics: dict, given: str | None, twist: str) -> str | None:
+    if given is not None:
+        info = topics.get(given)
+        if info is None:
+            raise BagError(f"{where} has no topic {given}; pass another --report-topic")
+        if info.msgtype != _STATUS_TYPE:
+            raise ConfigError(f"--report-topic {given} of {where} has type {info.msgtype}, not "
+                              f"{_STATUS_TYPE}")
+        return given
+    sibling = twist.rsplit("/", 1)[0] + "/certificate"
+    if sibling in topics and topics[sibling].msgtype == _STATUS_TYPE:
+        return sibling
+    cands = [t.name for t in topics.values() if t.msgtype == _STATUS_TYPE]
+    return cands[0] if len(cands) == 1 else None
+
+
+def _stamp(header: Any) -> int:
+    return int(header.stamp.sec) * _NS + int(header.stamp.nanosec)
+
+
+def _load_recording(p: Path, where: str, topics: dict, estimate_topic: str | None,
+                    report_topic: str | None, window_s: float | None,
+                    exclude: tuple[str, ...]) -> LoadedEstimates:
+    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.io.results import from_row
+
+    twist = _twist_topic(where, topics, estimate_topic, exclude)
+    report = _report_topic(where, topics, report_topic, twist)
+    diag_topics = [t.name for t in topics.values() if t.msgtype == _ARRAY_TYPE]
+    twists: list[tuple[int, str, np.ndarray]] = []
+    reports: dict[int, Any] = {}
+    diagnostics: dict[str, str] | None = None
+    bad_reports = 0
+    with open_bag(p) as bag:
+        for m in bag.messages([twist] + ([report] if report else []) + diag_topics):
+            msg = m.message
+            if m.topic == twist:
+                a = msg.twist.angular
+                twists.append((_stamp(msg.header), str(msg.header.frame_id),
+                               np.array([a.x, a.y, a.z], np.float64)))
+            elif m.topic == report:
+                values = {kv.key: kv.value for kv in msg.values}
+                try:
+                    rec = from_row(values)
+                except InputError:
+                    bad_reports += 1
+                    continue
+                reports[rec.stamp_ns] = rec
+            else:
+                for st in msg.status:
+                    values = {kv.key: kv.value for kv in st.values}
+                    if "windows_received" in values:
+                        diagnostics = values
+    if not twists:
+        raise InputError(f"{where}: topic {twist} has no messages (nothing was published while "
+                         "it was recorded); nothing to evaluate")
+    if report_topic is not None and not reports:
+        raise InputError(f"{where}: no message of --report-topic {report} is a per-window report "
+                         "(the results report's columns, as the node's certificates have)")
+    out = LoadedEstimates(where, "recording", [], twist, report if reports else None,
+                          diagnostics=diagnostics)
+    if bad_reports:
+        out.notes.append(f"{bad_reports} message(s) of {report} are not per-window reports")
+    d_ns = _window_ns(out, window_s, reports, twists)
+    method = (diagnostics or {}).get("method") or "unknown"
+    for i, (stamp, frame, omega) in enumerate(twists):
+        rec = reports.pop(stamp, None)
+        if rec is not None:
+            out.reports += 1
+            if not np.array_equal(rec.omega, omega):
+                out.notes.append(f"window {rec.index}: its report's omega differs from the "
+                                 "published one; the published one is evaluated")
+                rec = replace(rec, omega=omega)
+            out.records.append(rec)
+            continue
+        if d_ns is None:
+            raise ConfigError(f"{where}: cannot tell the window length of the estimates on "
+                              f"{twist} (one estimate, no report); pass --window")
+        start = stamp - d_ns // 2
+        out.records.append(PublishedWindow(i, start, start + d_ns, stamp, frame, omega, method))
+    if reports:
+        out.notes.append(f"{len(reports)} report(s) on {report} match no published estimate")
+    return out
+
+
+def _window_ns(out: LoadedEstimates, window_s: float | None, reports: dict,
+               twists: list) -> int | None:
+    """The window length of estimates without a report, ns (sets ``out.window_*``)."""
+    if window_s is not None:
+        out.window_s, out.window_from = float(window_s), "--window"
+        return int(round(window_s * _NS))
+    if reports:
+        d = Counter(r.end_ns - r.start_ns for r in reports.values()).most_common(1)[0][0]
+        out.window_s, out.window_from = d / _NS, "reports"
+        return int(d)
+    stamps = np.unique(np.array([t[0] for t in twists], np.int64))
+    if stamps.size < 2:
+        return None
+    d = int(np.diff(stamps).min())
+    out.window_s, out.window_from = d / _NS, "stamps"
+    out.notes.append(f"window length {d / 1e6:g} ms inferred from the spacing of the stamps on "
+                     f"{out.topic}; pass --window if the node used another")
+    return d
+
+
+# ============================================================================= evaluation
 @dataclass
 class MethodEvaluation:
     """The evaluation of one results file.
@@ -268,7 +519,7 @@ class MethodEvaluation:
 
 def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> MethodEvaluation:
     """Compare ``records`` (:class:`~cm_bnb_ros.core.result.WindowResult`, or
-    :class:`~cm_bnb_ros.tools.evaluate_input.PublishedWindow` of a node recording) with
+    :class:`PublishedWindow` of a node recording) with
     ``gt`` (see the module docstring); a record whose
     :class:`~cm_bnb_ros.core.result.Status` is not ``solved`` (skipped, error), or whose
     omega is not finite, is left out as unsolved.
@@ -277,6 +528,8 @@ def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> M
         InputError: no window of the file can be evaluated (none solved, or none inside the
             ground truth's span: the message gives both spans).
     """
+    from cm_bnb_ros.tools.scoring import angular_errors
+
     track = gt.track
     rows = []
     n_unsolved = n_outside = 0
@@ -310,8 +563,7 @@ def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> M
     g = np.array([r[3] for r in rows], np.float64)
     secs = np.array([r[4] for r in rows], np.float64)
     starts = np.array([r[5] for r in rows], np.int64)
-    eps = np.linalg.norm(g - w, axis=1)
-    phi = np.abs(np.linalg.norm(g, axis=1) - np.linalg.norm(w, axis=1))
+    eps, phi = angular_errors(g, w)
     methods = sorted({r.method for r in records})
     return MethodEvaluation(label, str(path), "/".join(methods), len(records), n_unsolved,
                             n_outside, idx, t, w, g, eps, phi, secs, starts,
@@ -334,7 +586,7 @@ def _labels(paths: list[str], records: list[list], given: list[str] | None) -> l
     return out
 
 
-# ================================================================================ output
+# ================================================================================= output
 def _seconds(v: float | None) -> str:
     """A mean solver time for the table: 3 decimals, ``nan`` where nothing was measured."""
     return "nan" if v is None else f"{v:.3f}"
@@ -369,6 +621,27 @@ def format_table(rows: list[dict], gt: dict) -> str:
     if notes:
         lines += [""] + notes
     return "\n".join(lines)
+
+
+def recording_notes(row: dict) -> list[str]:
+    """The evaluation table's notes on a row of a node recording (its ``source``: topics,
+    window length, the node's diagnostics, notes); none for a results file."""
+    src = row.get("source") or {}
+    if src.get("kind") != "recording":
+        return []
+    lines = [f"{row['label']}: node recording, {row['records']} estimate(s) on {src['topic']}"
+             + (f", {src['reports_matched']} with their certificate on {src['report_topic']}"
+                if src["report_topic"] else ", no per-window certificates")
+             + (f"; window {src['window_s'] * 1e3:g} ms (from {src['window_from']})"
+                if src["window_s"] else "")]
+    d = src.get("diagnostics")
+    if d:
+        keys = ("windows_received", "windows_solved", "windows_dropped", "windows_failed",
+                "windows_certified", "deadline_misses", "latency_ms_p95")
+        lines.append(f"{row['label']}: node diagnostics: "
+                     + ", ".join(f"{k} {d[k]}" for k in keys if k in d))
+    lines += [f"{row['label']}: {n}" for n in src.get("notes", [])]
+    return lines
 
 
 def write_plots(evals: list[MethodEvaluation], gt: GroundTruth, out_dir: str | Path) -> list[str]:
@@ -435,6 +708,7 @@ def write_plots(evals: list[MethodEvaluation], gt: GroundTruth, out_dir: str | P
     return paths
 
 
+# ==================================================================================== run
 def _parse_rotation(value: Any) -> np.ndarray | None:
     v = parse_floats(value, 9, "--R-cam-gt", "r11,r12,r13,r21,r22,r23,r31,r32,r33 (row-major)")
     return None if v is None else np.array(v, np.float64).reshape(3, 3)

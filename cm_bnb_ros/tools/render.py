@@ -145,7 +145,7 @@ def run_render(args: Any) -> dict:
     from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.pipeline.solving import solve_job
     from cm_bnb_ros.tools.estimate import unsolved_reason
-    from cm_bnb_ros.tools.estimate_input import load_input
+    from cm_bnb_ros.tools.recording import load_input
 
     out = Path(args.out).expanduser()
     if out.suffix.lower() != ".png":

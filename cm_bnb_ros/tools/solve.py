@@ -41,7 +41,6 @@ from typing import Any
 import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, InputError
-from cm_bnb_ros.pipeline.solving import METHODS
 from cm_bnb_ros.tools.options import (SOLVE_TIME_LIMIT_S, SOLVER_OPTIONS, add_command,
                                       add_setting_options, opt, parse_floats,
                                       settings_from_args)

@@ -216,7 +216,7 @@ def test_estimate_scheduler_matches_the_local_pool_on_a_synthesised_bag(tmp_path
 @needs_two_cores
 def test_first_windows_of_a_bundled_bag_bit_identical(address):
     from cm_bnb_ros.pipeline.windows import cut_windows
-    from cm_bnb_ros.tools.estimate_input import load_input
+    from cm_bnb_ros.tools.recording import load_input
 
     inp = load_input(argparse.Namespace(input=str(REPO_ROOT / "bags" / "sim_fast_dense.mcap"),
                                         events_topic="/event_camera/events"))

@@ -24,7 +24,7 @@ from cm_bnb_ros.io.bags import open_bag, read_events
 from cm_bnb_ros.io.camera_info import camera_from_info
 from cm_bnb_ros.io.ecd import read_calib_txt, read_events_txt
 from cm_bnb_ros.io.events import Events
-from cm_bnb_ros.io.groundtruth import AngularVelocityTrack
+from cm_bnb_ros.io.groundtruth import AngularVelocitySamples
 from cm_bnb_ros.io.msgs import register_event_types
 from cm_bnb_ros.io.results import read_results_mcap
 from cm_bnb_ros.io.stream import PacketDecoder
@@ -130,11 +130,11 @@ def test_events_txt_with_calib_and_ground_truth_files(ecd, work):
     s = convert(ecd / "events.txt", "--calib", ecd / "calib.txt", "--gt", gt, "--gt", imu, out)
     assert (out / "metadata.yaml").is_file()
     assert s["messages"]["/ground_truth/pose"] == 30 and s["messages"]["/imu"] == 100
-    a = AngularVelocityTrack.from_bag_poses(out, "/ground_truth/pose", step=2)
-    b = AngularVelocityTrack.from_groundtruth_txt(gt, step=2)
+    a = AngularVelocitySamples.from_bag_poses(out, "/ground_truth/pose", step=2)
+    b = AngularVelocitySamples.from_groundtruth_txt(gt, step=2)
     assert np.array_equal(a.t_ns, b.t_ns) and np.array_equal(a.omega, b.omega)
-    c = AngularVelocityTrack.from_bag_imu(out, "/imu")
-    d = AngularVelocityTrack.from_imu_txt(imu)
+    c = AngularVelocitySamples.from_bag_imu(out, "/imu")
+    d = AngularVelocitySamples.from_imu_txt(imu)
     assert np.array_equal(c.t_ns, d.t_ns) and np.array_equal(c.omega, d.omega)
     with open_bag(out) as bag:
         first = next(bag.messages())
@@ -295,8 +295,8 @@ def test_real_windows_keep_every_event_to_the_microsecond(work, name):
     assert s["messages"]["/ground_truth/twist"] == n_omega > 0
     if (folder / "groundtruth.txt").is_file():
         assert s["messages"]["/ground_truth/pose"] > 1000
-        a = AngularVelocityTrack.from_bag_poses(out, "/ground_truth/pose", step=2)
-        b = AngularVelocityTrack.from_groundtruth_txt(folder / "groundtruth.txt", step=2)
+        a = AngularVelocitySamples.from_bag_poses(out, "/ground_truth/pose", step=2)
+        b = AngularVelocitySamples.from_groundtruth_txt(folder / "groundtruth.txt", step=2)
         assert np.array_equal(a.t_ns, b.t_ns) and np.array_equal(a.omega, b.omega)
     back = work / f"{name}_dvs.mcap"
     convert(out, back, "--encoding", "dvs")

@@ -22,7 +22,7 @@ from cm_bnb_ros.core.result import Status, WindowResult
 from cm_bnb_ros.io.results import read_results_mcap
 from cm_bnb_ros.tools.cli import run_captured
 from cm_bnb_ros.tools.estimate import format_summary
-from cm_bnb_ros.tools.estimate_output import CertificateTally, format_certificate, relative_gap
+from cm_bnb_ros.tools.estimate import CertificateTally, format_certificate, relative_gap
 
 
 def rec(status: Status, ub: float = math.nan, gap: float = math.nan, contrast: float = 0.5,

@@ -28,7 +28,7 @@ from cm_bnb_ros.io.results import ResultsMcapWriter, read_results_mcap
 from cm_bnb_ros.io.results_csv import read_results_csv
 from cm_bnb_ros.pipeline.pool import available_cores
 from cm_bnb_ros.tools.cli import run_captured
-from cm_bnb_ros.tools.estimate_output import Progress
+from cm_bnb_ros.tools.estimate import Progress
 
 DEG = 180.0 / math.pi
 WIN = ["--window", str(WINDOW_S)]
@@ -291,7 +291,7 @@ def test_interrupted_parallel_run_keeps_the_finished_windows_and_stops_the_worke
         bag, work, monkeypatch):
     import multiprocessing as mp
 
-    import cm_bnb_ros.tools.estimate_output as est_out
+    import cm_bnb_ros.tools.estimate as est_out
 
     real = est_out.EstimateOutput.append
 
@@ -600,7 +600,7 @@ def test_an_unreadable_first_packet_does_not_lose_the_frame_id(bag, runs, work):
     in the frame of the first readable message; with no readable message among the first
     ones, a note says the frame_id could not be read and the default frame is used."""
     from cm_bnb_ros.io.bags import open_bag
-    from cm_bnb_ros.tools import estimate_input
+    from cm_bnb_ros.tools import recording as estimate_input
 
     with open_bag(bag.path) as b:
         first = next(iter(b.raw_messages(["/events"]))).timestamp_ns

@@ -276,3 +276,13 @@ def test_declared_with_descriptors_and_ranges():
             bad.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
+
+
+def test_parameters_doc_is_up_to_date():
+    """docs/parameters.md is what the table generates (regenerate it with
+    ``python -m cm_bnb_ros.node.params > docs/parameters.md``)."""
+    from cm_bnb_ros.node.params import parameters_markdown
+
+    text = parameters_markdown()
+    assert all(f"| `{p.name}` |" in text for p in PARAMETERS)
+    assert (REPO / "docs" / "parameters.md").read_text() == text

@@ -118,8 +118,8 @@ def _old_dump_bag(bag: str, n_windows: int, sizes: list[int], out: Path) -> list
     """Consecutive 10 ms windows of ``bag`` (decoded by the OLD package), one list per size."""
     from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.io.bags import open_bag, read_events
-    from cm_bnb_ros.io.groundtruth import AngularVelocityTrack
     from cm_bnb_ros.tools.estimate import _bag_camera
+    from cm_bnb_ros.tools.scoring import AngularVelocityTrack
 
     events, _ = read_events(bag)
     with open_bag(bag) as b:

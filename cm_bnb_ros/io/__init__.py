@@ -26,8 +26,9 @@ Import the submodules directly (kept light on purpose: nothing heavy is imported
   ground truth) and :func:`read_event_file` (``events.txt`` or ``.npz``, for
   ``cm-bnb solve``); :mod:`cm_bnb_ros.io.events_text` -- an ``events.txt`` read up to, or
   past, its bad lines (``cm-bnb estimate``).
-* :mod:`cm_bnb_ros.io.groundtruth` -- :class:`AngularVelocityTrack`: ground-truth angular
-  velocity (from poses, IMU or omega samples, in bags or text files) to score estimates.
+* :mod:`cm_bnb_ros.io.groundtruth` -- :class:`AngularVelocitySamples`: ground-truth angular
+  velocity samples read from poses, IMU, twist or omega samples, in bags or text files
+  (scoring estimates against them is :mod:`cm_bnb_ros.tools.scoring`'s).
 * :mod:`cm_bnb_ros.io.results` -- per-window results as a rosbag2 MCAP bag, and their row
   format; :mod:`cm_bnb_ros.io.results_csv` -- the same rows as CSV.
 """

@@ -1,29 +1,31 @@
-"""Ground-truth angular velocity: a time track with interpolation and window means (ROS-free).
+"""Ground-truth angular velocity samples, read from files and messages (ROS-free).
 
-:class:`AngularVelocityTrack` holds ``M`` samples ``omega(t)`` (rad/s, int64 ns stamps) and
-answers the two questions an evaluation asks: the value at given times
-(:meth:`~AngularVelocityTrack.interpolate`, linear) and the mean over a window
-(:meth:`~AngularVelocityTrack.mean_over`, exact integral of the linear interpolant).
+:class:`AngularVelocitySamples` holds ``M`` samples ``omega(t)`` (rad/s, int64 ns stamps,
+strictly increasing) and the frame they are in; its builders (class methods) read them,
+each taking the options ``time_offset_s`` (seconds added to the ground-truth stamps, e.g.
+an IMU delay) and ``R_cam_gt`` (3x3 rotation taking ground-truth frame vectors into the
+camera frame, ``omega_cam = R_cam_gt @ omega_gt``), and ``frame`` (the label of the
+result's frame):
 
-Builders (class methods), each taking the options ``time_offset_s`` (seconds added to the
-ground-truth stamps, e.g. an IMU delay) and ``R_cam_gt`` (3x3 rotation taking ground-truth
-frame vectors into the camera frame, ``omega_cam = R_cam_gt @ omega_gt``), and ``frame``
-(the label of the result's frame):
-
-* :meth:`~AngularVelocityTrack.from_samples` -- arrays;
-* :meth:`~AngularVelocityTrack.from_imu_messages`, :meth:`~AngularVelocityTrack.from_bag_imu`
-  -- ``sensor_msgs/Imu`` ``angular_velocity`` (rosbags or rclpy message objects);
-* :meth:`~AngularVelocityTrack.from_poses`, :meth:`~AngularVelocityTrack.from_bag_poses`
-  (``geometry_msgs/PoseStamped``), :meth:`~AngularVelocityTrack.from_groundtruth_txt` --
+* :meth:`~AngularVelocitySamples.from_samples` -- arrays;
+* :meth:`~AngularVelocitySamples.from_imu_messages`,
+  :meth:`~AngularVelocitySamples.from_bag_imu` -- ``sensor_msgs/Imu`` ``angular_velocity``
+  (rosbags or rclpy message objects);
+* :meth:`~AngularVelocitySamples.from_bag_twist` -- ``geometry_msgs/TwistStamped``
+  ``twist.angular``;
+* :meth:`~AngularVelocitySamples.from_poses`, :meth:`~AngularVelocitySamples.from_bag_poses`
+  (``geometry_msgs/PoseStamped``), :meth:`~AngularVelocitySamples.from_groundtruth_txt` --
   from orientations ``R_i`` (body to world): ``omega = log(R_i^T R_{i+s}) / (t_{i+s} - t_i)``
   in the body frame, stamped at the midpoint ``(t_i + t_{i+s}) / 2``; ``step`` ``s = 1``
   differences consecutive poses, ``s = 2`` is the central difference over ``i-1 .. i+1``
   (10 ms at the dataset's 200 Hz: the form of the shared ``gt_omega_window.txt`` files);
-* :meth:`~AngularVelocityTrack.from_imu_txt` (ECD ``imu.txt`` gyro),
-  :meth:`~AngularVelocityTrack.from_omega_txt` (lines ``t wx wy wz``).
+* :meth:`~AngularVelocitySamples.from_imu_txt` (ECD ``imu.txt`` gyro),
+  :meth:`~AngularVelocitySamples.from_omega_txt` (lines ``t wx wy wz``).
 
 Builders sort samples by time and drop samples with a duplicate stamp (the first is kept)
-or non-finite values, counting them in ``n_dropped``.
+or non-finite values, counting them in ``n_dropped``. Builders construct the class they
+are called on: the samples as a function of time (interpolation, window means), which an
+evaluation asks for, are :class:`cm_bnb_ros.tools.scoring.AngularVelocityTrack`, a subclass.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import numpy.typing as npt
@@ -41,12 +43,14 @@ from cm_bnb_ros.errors import BagError, ConfigError, InputError
 from cm_bnb_ros.io.ecd import read_groundtruth_txt, read_imu_txt
 from cm_bnb_ros.io.text_tables import read_timed_table
 
-__all__ = ["AngularVelocityTrack", "IMU_TYPE", "POSE_TYPE"]
+__all__ = ["AngularVelocitySamples", "IMU_TYPE", "POSE_TYPE", "TWIST_STAMPED_TYPE"]
 
-#: Message type read by :meth:`AngularVelocityTrack.from_bag_imu`.
+#: Message type read by :meth:`AngularVelocitySamples.from_bag_imu`.
 IMU_TYPE = "sensor_msgs/msg/Imu"
-#: Message type read by :meth:`AngularVelocityTrack.from_bag_poses`.
+#: Message type read by :meth:`AngularVelocitySamples.from_bag_poses`.
 POSE_TYPE = "geometry_msgs/msg/PoseStamped"
+#: Message type read by :meth:`AngularVelocitySamples.from_bag_twist`.
+TWIST_STAMPED_TYPE = "geometry_msgs/msg/TwistStamped"
 
 
 def _check_rotation(R: npt.ArrayLike | None) -> np.ndarray | None:
@@ -96,8 +100,8 @@ def _quat_xyzw(q: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class AngularVelocityTrack:
-    """Angular velocity samples over time.
+class AngularVelocitySamples:
+    """Angular velocity samples over time (build them with the class methods).
 
     Attributes:
         t_ns: int64 (M,) strictly increasing stamps, ns (the events' clock, once offset).
@@ -118,93 +122,33 @@ class AngularVelocityTrack:
     def __post_init__(self) -> None:
         t, w = self.t_ns, self.omega
         if not isinstance(t, np.ndarray) or t.dtype != np.int64 or t.ndim != 1:
-            raise InputError("AngularVelocityTrack.t_ns must be a 1-D int64 array of ns; build "
-                             "it with AngularVelocityTrack.from_samples()")
+            name = type(self).__name__
+            raise InputError(f"{name}.t_ns must be a 1-D int64 array of ns; build it with "
+                             f"{name}.from_samples()")
         if not isinstance(w, np.ndarray) or w.dtype != np.float64 or w.shape != (t.size, 3):
-            raise InputError(f"AngularVelocityTrack.omega must be float64 ({t.size}, 3), got "
+            raise InputError(f"{type(self).__name__}.omega must be float64 ({t.size}, 3), got "
                              f"{getattr(w, 'dtype', type(w).__name__)} {getattr(w, 'shape', '')}")
         if t.size == 0:
-            raise InputError("an angular velocity track needs at least one sample; the source "
+            raise InputError("angular velocity samples need at least one sample; the source "
                              "held none")
         if t.size > 1 and not np.all(t[1:] > t[:-1]):
             i = int(np.flatnonzero(t[1:] <= t[:-1])[0])
-            raise InputError(f"track stamps must increase strictly; t[{i}]={int(t[i])} ns, "
+            raise InputError(f"sample stamps must increase strictly; t[{i}]={int(t[i])} ns, "
                              f"t[{i + 1}]={int(t[i + 1])} ns; build it with from_samples()")
         if not np.all(np.isfinite(w)):
-            raise InputError("track omega holds non-finite values; build it with from_samples()")
+            raise InputError("sample omega holds non-finite values; build it with from_samples()")
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
 
-    # --------------------------------------------------------------------- queries
     @property
     def span_ns(self) -> tuple[int, int]:
         """``(first stamp, last stamp)`` in ns."""
         return int(self.t_ns[0]), int(self.t_ns[-1])
 
-    def interpolate(self, t_ns: npt.ArrayLike, *, clamp: bool = False) -> np.ndarray:
-        """Linear interpolation of omega.
-
-        Args:
-            t_ns: int (K,) query stamps in ns (or one int).
-            clamp: hold the first/last sample outside the track's span instead of NaN.
-
-        Returns:
-            float64 (K, 3) rad/s (shape (3,) for a scalar query); NaN rows outside
-            ``[t_ns[0], t_ns[-1]]`` unless ``clamp``.
-
-        Raises:
-            InputError: non-integer query stamps.
-        """
-        q = _int_times("query t_ns", t_ns)
-        scalar = q.ndim == 0
-        q = q.reshape(-1)
-        t0 = self.t_ns[0]
-        x = (q - t0).astype(np.float64)
-        xp = (self.t_ns - t0).astype(np.float64)
-        out = np.empty((q.size, 3), np.float64)
-        for k in range(3):
-            out[:, k] = np.interp(x, xp, self.omega[:, k])
-        if not clamp:
-            out[(q < self.t_ns[0]) | (q > self.t_ns[-1])] = np.nan
-        return out[0] if scalar else out
-
-    def mean_over(self, start_ns: int, end_ns: int, *, clamp: bool = False) -> np.ndarray:
-        """Mean of the linearly interpolated omega over ``[start_ns, end_ns]`` (exact
-        trapezoid integral over the samples inside plus the interpolated ends).
-
-        Args:
-            start_ns, end_ns: the window, int ns (``end_ns >= start_ns``; equal: the value
-                at that time).
-            clamp: as in :meth:`interpolate`.
-
-        Returns:
-            float64 (3,) rad/s; NaN if the window leaves the track's span (without clamp).
-
-        Raises:
-            InputError: ``end_ns < start_ns`` or non-integer stamps.
-        """
-        for name, v in (("start_ns", start_ns), ("end_ns", end_ns)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                raise InputError(f"{name} must be integer nanoseconds, got {v!r}")
-        a, b = int(start_ns), int(end_ns)
-        if b < a:
-            raise InputError(f"mean_over: end_ns={b} is before start_ns={a}; pass the window "
-                             "start first")
-        if a == b:
-            return self.interpolate(np.int64(a), clamp=clamp)
-        inside = self.t_ns[(self.t_ns > a) & (self.t_ns < b)]
-        knots = np.concatenate([[a], inside, [b]]).astype(np.int64)
-        vals = self.interpolate(knots, clamp=clamp)
-        if np.any(np.isnan(vals)):
-            return np.full(3, np.nan)
-        dt = np.diff(knots).astype(np.float64)
-        integral = (0.5 * (vals[1:] + vals[:-1]) * dt[:, None]).sum(axis=0)
-        return integral / float(b - a)
-
     # ------------------------------------------------------------------ transforms
     def transformed(self, *, time_offset_s: float = 0.0, R_cam_gt: npt.ArrayLike | None = None,
-                    frame: str | None = None) -> AngularVelocityTrack:
+                    frame: str | None = None) -> Self:
         """A copy with ``time_offset_s`` added to the stamps and omega rotated by
         ``R_cam_gt`` (``omega' = R_cam_gt @ omega``); ``frame`` relabels it (default: kept,
         or ``"camera"`` when ``R_cam_gt`` is given).
@@ -216,13 +160,13 @@ class AngularVelocityTrack:
         R = _check_rotation(R_cam_gt)
         w = self.omega if R is None else np.ascontiguousarray(self.omega @ R.T)
         label = frame if frame is not None else ("camera" if R is not None else self.frame)
-        return AngularVelocityTrack(self.t_ns + np.int64(off), w, str(label), self.n_dropped)
+        return type(self)(self.t_ns + np.int64(off), w, str(label), self.n_dropped)
 
     # -------------------------------------------------------------------- builders
     @classmethod
     def from_samples(cls, t_ns: npt.ArrayLike, omega: npt.ArrayLike, *, frame: str | None = None,
                      time_offset_s: float = 0.0, R_cam_gt: npt.ArrayLike | None = None,
-                     n_dropped: int = 0) -> AngularVelocityTrack:
+                     n_dropped: int = 0) -> Self:
         """Build from arrays: sorts by time, drops duplicate stamps (keeps the first) and
         non-finite rows, then applies the offset and rotation.
 
@@ -266,7 +210,7 @@ class AngularVelocityTrack:
     @classmethod
     def from_imu_messages(cls, messages: Iterable[Any], *, frame: str | None = None,
                           time_offset_s: float = 0.0, R_cam_gt: npt.ArrayLike | None = None,
-                          stamps_ns: npt.ArrayLike | None = None) -> AngularVelocityTrack:
+                          stamps_ns: npt.ArrayLike | None = None) -> Self:
         """Build from ``sensor_msgs/Imu`` messages (rosbags or rclpy objects).
 
         Args:
@@ -323,7 +267,7 @@ class AngularVelocityTrack:
     @classmethod
     def from_bag_imu(cls, path: str | Path, topic: str, *, stamp: str = "header",
                      frame: str | None = None, time_offset_s: float = 0.0,
-                     R_cam_gt: npt.ArrayLike | None = None) -> AngularVelocityTrack:
+                     R_cam_gt: npt.ArrayLike | None = None) -> Self:
         """Build from a bag's ``sensor_msgs/msg/Imu`` topic.
 
         Args:
@@ -344,9 +288,37 @@ class AngularVelocityTrack:
                                      stamps_ns=stamps)
 
     @classmethod
+    def from_bag_twist(cls, path: str | Path, topic: str, *, stamp: str = "header",
+                       frame: str | None = None, time_offset_s: float = 0.0,
+                       R_cam_gt: npt.ArrayLike | None = None) -> Self:
+        """Build from a bag's ``geometry_msgs/msg/TwistStamped`` topic (``twist.angular``).
+
+        Args:
+            path, topic, stamp: as in :meth:`from_bag_imu`.
+            frame: label of the result; default ``"camera"`` with ``R_cam_gt``, else the
+                first non-empty ``header.frame_id`` (``"camera"`` if none).
+            time_offset_s, R_cam_gt: see the module docstring.
+
+        Raises:
+            BagError: unreadable bag, missing topic, wrong type, no messages.
+            ConfigError: ``stamp`` not ``"header"``/``"bag"``.
+        """
+        if stamp not in ("header", "bag"):
+            raise ConfigError(f"stamp must be 'header' or 'bag', got {stamp!r}")
+        items = cls._bag_messages(path, topic, TWIST_STAMPED_TYPE)
+        t = np.array([ts if stamp == "bag" else _stamp_ns(m.header.stamp) for ts, m in items],
+                     np.int64)
+        w = np.array([(m.twist.angular.x, m.twist.angular.y, m.twist.angular.z)
+                      for _, m in items], np.float64)
+        if frame is None:
+            first = next((str(m.header.frame_id) for _, m in items if str(m.header.frame_id)), "")
+            frame = "camera" if R_cam_gt is not None else (first or "camera")
+        return cls.from_samples(t, w, frame=frame, time_offset_s=time_offset_s, R_cam_gt=R_cam_gt)
+
+    @classmethod
     def from_poses(cls, t_ns: npt.ArrayLike, quaternions_xyzw: npt.ArrayLike, *, step: int = 1,
                    frame: str | None = None, time_offset_s: float = 0.0,
-                   R_cam_gt: npt.ArrayLike | None = None) -> AngularVelocityTrack:
+                   R_cam_gt: npt.ArrayLike | None = None) -> Self:
         """Angular velocity from orientations (body to world, Hamilton ``x y z w``).
 
         ``omega_j = log(R_j^T R_{j+step}) / (t_{j+step} - t_j)`` (body frame, rad/s),
@@ -410,7 +382,7 @@ class AngularVelocityTrack:
     @classmethod
     def from_bag_poses(cls, path: str | Path, topic: str, *, step: int = 1,
                        stamp: str = "header", frame: str | None = None, time_offset_s: float = 0.0,
-                       R_cam_gt: npt.ArrayLike | None = None) -> AngularVelocityTrack:
+                       R_cam_gt: npt.ArrayLike | None = None) -> Self:
         """Build from a bag's ``geometry_msgs/msg/PoseStamped`` topic (see
         :meth:`from_poses`; ``stamp`` as in :meth:`from_bag_imu`).
 
@@ -430,7 +402,7 @@ class AngularVelocityTrack:
 
     @classmethod
     def from_imu_txt(cls, path: str | Path, *, frame: str = "camera", time_offset_s: float = 0.0,
-                     R_cam_gt: npt.ArrayLike | None = None) -> AngularVelocityTrack:
+                     R_cam_gt: npt.ArrayLike | None = None) -> Self:
         """Build from an ECD ``imu.txt`` (gyro columns ``gx gy gz``; the DAVIS driver gives
         them in the camera's axes, hence the default ``frame``).
 
@@ -444,7 +416,7 @@ class AngularVelocityTrack:
     @classmethod
     def from_groundtruth_txt(cls, path: str | Path, *, step: int = 1, frame: str = "camera",
                              time_offset_s: float = 0.0, R_cam_gt: npt.ArrayLike | None = None
-                             ) -> AngularVelocityTrack:
+                             ) -> Self:
         """Build from an ECD ``groundtruth.txt`` (camera poses) via :meth:`from_poses`;
         ``step=2`` reproduces the shared ``gt_omega_window.txt`` samples.
 
@@ -457,7 +429,7 @@ class AngularVelocityTrack:
 
     @classmethod
     def from_omega_txt(cls, path: str | Path, *, frame: str = "camera", time_offset_s: float = 0.0,
-                       R_cam_gt: npt.ArrayLike | None = None) -> AngularVelocityTrack:
+                       R_cam_gt: npt.ArrayLike | None = None) -> Self:
         """Build from lines ``t wx wy wz`` (seconds, rad/s; ``#`` comments), the form of the
         shared ``gt_omega_window.txt`` and ``rotation_ground_truth/*.txt``.
 

@@ -1,5 +1,6 @@
 """Tests of cm_bnb_ros.io.ecd (Event Camera Dataset text files), cm_bnb_ros.io.text_tables
-and cm_bnb_ros.io.groundtruth (angular velocity tracks), with every error path."""
+and cm_bnb_ros.io.groundtruth (angular velocity samples and their readers), with every
+error path (the samples as a function of time: test/tools/test_scoring.py)."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from cm_bnb_ros.io.ecd import (
     read_groundtruth_txt,
     read_imu_txt,
 )
-from cm_bnb_ros.io.groundtruth import AngularVelocityTrack as Track
+from cm_bnb_ros.io.groundtruth import AngularVelocitySamples as Samples
 from cm_bnb_ros.io.text_tables import read_timed_table
 
 
@@ -196,67 +197,34 @@ def test_read_real_groundtruth() -> None:
     np.testing.assert_allclose(np.linalg.norm(gt.quaternion, axis=1), 1.0, atol=1e-12)
 
 
-# ======================================================================= the track itself
-def track(t, w, **kw) -> Track:
-    return Track(np.asarray(t, np.int64), np.asarray(w, np.float64), **kw)
+# ============================================================== the samples themselves
+def samples(t, w, **kw) -> Samples:
+    return Samples(np.asarray(t, np.int64), np.asarray(w, np.float64), **kw)
 
 
 def test_track_validation() -> None:
     with pytest.raises(InputError, match="at least one sample"):
-        track(np.empty(0), np.empty((0, 3)))
+        samples(np.empty(0), np.empty((0, 3)))
     with pytest.raises(InputError, match="int64"):
-        Track(np.array([1.0]), np.zeros((1, 3)))
+        Samples(np.array([1.0]), np.zeros((1, 3)))
     with pytest.raises(InputError, match=r"float64 \(2, 3\)"):
-        track([1, 2], np.zeros((2, 2)))
+        samples([1, 2], np.zeros((2, 2)))
     with pytest.raises(InputError, match="increase strictly; t\\[1\\]=5"):
-        track([1, 5, 5], np.zeros((3, 3)))
+        samples([1, 5, 5], np.zeros((3, 3)))
     with pytest.raises(InputError, match="non-finite"):
-        track([1, 2], [[0, 0, 0], [np.nan, 0, 0]])
-
-
-def test_interpolate_linear_nan_outside_and_clamp() -> None:
-    tr = track([0, 10, 30], [[0, 0, 0], [1, 2, 3], [3, 2, 1]])
-    got = tr.interpolate(np.array([0, 5, 10, 20, 30]))
-    np.testing.assert_allclose(got, [[0, 0, 0], [0.5, 1, 1.5], [1, 2, 3], [2, 2, 2], [3, 2, 1]])
-    out = tr.interpolate([-1, 31])
-    assert np.all(np.isnan(out))
-    np.testing.assert_array_equal(tr.interpolate([-1, 31], clamp=True), [[0, 0, 0], [3, 2, 1]])
-    assert tr.interpolate(5).shape == (3,)
-    with pytest.raises(InputError, match="integer nanoseconds"):
-        tr.interpolate(np.array([0.5]))
-    assert tr.span_ns == (0, 30) and len(tr) == 3
-
-
-def test_interpolation_keeps_nanosecond_precision_at_large_stamps() -> None:
-    t0 = 1_700_000_000_000_000_000
-    tr = track([t0, t0 + 2], [[0, 0, 0], [2, 0, 0]])
-    assert tr.interpolate(t0 + 1)[0] == 1.0   # float64 seconds would blur 1 ns away
-
-
-def test_mean_over_is_the_exact_integral_of_the_interpolant() -> None:
-    tr = track([0, 10, 30], [[0, 0, 0], [10, 0, 0], [-10, 4, 0]])
-    # integral over [5, 20]: 5..10 from 5 to 10 (avg 7.5, 5 ns), 10..20 from 10 to 0 (avg 5)
-    # wy: 0 until 10, then 0 -> 2 at 20 (avg 1 over 10 ns)
-    np.testing.assert_allclose(tr.mean_over(5, 20), [(7.5 * 5 + 5 * 10) / 15, 10 / 15, 0])
-    np.testing.assert_allclose(tr.mean_over(0, 30), [(50 + 0) / 30, 40 / 30, 0])
-    np.testing.assert_allclose(tr.mean_over(10, 10), [10, 0, 0])
-    assert np.all(np.isnan(tr.mean_over(-5, 10)))
-    np.testing.assert_allclose(tr.mean_over(-10, 0, clamp=True), [0, 0, 0])
-    np.testing.assert_allclose(tr.mean_over(30, 40, clamp=True), [-10, 4, 0])
-    with pytest.raises(InputError, match="before start_ns"):
-        tr.mean_over(20, 10)
-    with pytest.raises(InputError, match="integer nanoseconds"):
-        tr.mean_over(0.5, 10)  # type: ignore[arg-type]
+        samples([1, 2], [[0, 0, 0], [np.nan, 0, 0]])
+    s = samples([0, 10, 30], np.zeros((3, 3)))
+    assert s.span_ns == (0, 30) and len(s) == 3
 
 
 def test_from_samples_sorts_drops_and_transforms() -> None:
     t = np.array([30, 10, 10, 20, 40], np.int64)
     w = np.array([[3, 0, 0], [1, 0, 0], [9, 9, 9], [2, 0, 0], [np.nan, 0, 0]])
-    tr = Track.from_samples(t, w)
+    tr = Samples.from_samples(t, w)
     assert tr.t_ns.tolist() == [10, 20, 30] and tr.omega[:, 0].tolist() == [1, 2, 3]
     assert tr.n_dropped == 2 and tr.frame == "camera"
     Rz = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], float)  # +90 deg about z
-    tr2 = Track.from_samples(t, w, time_offset_s=0.0024, R_cam_gt=Rz, frame="cam_optical")
+    tr2 = Samples.from_samples(t, w, time_offset_s=0.0024, R_cam_gt=Rz, frame="cam_optical")
     assert tr2.t_ns.tolist() == [2_400_010, 2_400_020, 2_400_030]
     np.testing.assert_allclose(tr2.omega[0], [0, 1, 0])  # x axis -> y axis
     assert tr2.frame == "cam_optical"
@@ -275,18 +243,18 @@ def test_from_samples_sorts_drops_and_transforms() -> None:
 ])
 def test_bad_transform_options(kw: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
-        Track.from_samples([1, 2], np.zeros((2, 3)), **kw)
+        Samples.from_samples([1, 2], np.zeros((2, 3)), **kw)
 
 
 def test_from_samples_input_errors() -> None:
     with pytest.raises(InputError, match="integer nanoseconds"):
-        Track.from_samples([0.5, 1.0], np.zeros((2, 3)))
+        Samples.from_samples([0.5, 1.0], np.zeros((2, 3)))
     with pytest.raises(InputError, match=r"shape \(2, 3\)"):
-        Track.from_samples([1, 2], np.zeros((3, 3)))
+        Samples.from_samples([1, 2], np.zeros((3, 3)))
     with pytest.raises(InputError, match="no usable"):
-        Track.from_samples([1], [[np.inf, 0, 0]])
+        Samples.from_samples([1], [[np.inf, 0, 0]])
     with pytest.raises(InputError, match="numeric"):
-        Track.from_samples([1], "fast")
+        Samples.from_samples([1], "fast")
 
 
 # =================================================================================== poses
@@ -313,10 +281,10 @@ def test_from_poses_recovers_a_constant_body_rate() -> None:
     t = (np.arange(12) * 5_000_000 + 123).astype(np.int64)   # 200 Hz
     q = np.array([quat_of(R0 @ expm(w * ti * 1e-9)) for ti in t])
     q[3] *= -1                                       # sign flips must not matter
-    tr = Track.from_poses(t, q)
+    tr = Samples.from_poses(t, q)
     np.testing.assert_allclose(tr.omega, np.tile(w, (11, 1)), atol=1e-9)
     assert tr.t_ns.tolist() == (t[:-1] + 2_500_000).tolist() and tr.frame == "body"
-    tr2 = Track.from_poses(t, q, step=2)
+    tr2 = Samples.from_poses(t, q, step=2)
     np.testing.assert_allclose(tr2.omega, np.tile(w, (10, 1)), atol=1e-9)
     assert tr2.t_ns.tolist() == t[1:-1].tolist()
     # a world-frame difference (R_{i+1} R_i^T) would give R0 w instead: make sure it is not
@@ -324,26 +292,26 @@ def test_from_poses_recovers_a_constant_body_rate() -> None:
     # fast rotation: 2.5 rad per step still recovered (log map, not small-angle)
     wf = np.array([0.0, 0.0, 500.0])
     qf = np.array([quat_of(expm(wf * ti * 1e-9)) for ti in t[:3]])
-    np.testing.assert_allclose(Track.from_poses(t[:3], qf).omega[:, 2], 500.0, rtol=1e-9)
+    np.testing.assert_allclose(Samples.from_poses(t[:3], qf).omega[:, 2], 500.0, rtol=1e-9)
 
 
 def test_from_poses_errors() -> None:
     t = np.array([0, 10, 20], np.int64)
     q = np.tile([0, 0, 0, 1.0], (3, 1))
     with pytest.raises(ConfigError, match="step"):
-        Track.from_poses(t, q, step=0)
+        Samples.from_poses(t, q, step=0)
     with pytest.raises(InputError, match="at least 4 are needed"):
-        Track.from_poses(t, q, step=3)
+        Samples.from_poses(t, q, step=3)
     with pytest.raises(InputError, match=r"shape \(3, 4\)"):
-        Track.from_poses(t, q[:, :3])
+        Samples.from_poses(t, q[:, :3])
     with pytest.raises(InputError, match="numeric"):
-        Track.from_poses(t, [["a", "b", "c", "d"]] * 3)
+        Samples.from_poses(t, [["a", "b", "c", "d"]] * 3)
     q0 = q.copy()
     q0[1] = 0
     with pytest.raises(InputError, match="quaternion 1 .* zero"):
-        Track.from_poses(t, q0)
+        Samples.from_poses(t, q0)
     with pytest.raises(InputError, match="2 pose.* at least 3"):
-        Track.from_poses(np.array([0, 10, 10]), q, step=2)   # the duplicate stamp is dropped
+        Samples.from_poses(np.array([0, 10, 10]), q, step=2)   # the duplicate stamp is dropped
 
 
 @requires_shared
@@ -351,13 +319,15 @@ def test_from_poses_errors() -> None:
 def test_groundtruth_reproduces_gt_omega_window(seq: str) -> None:
     """The shared gt_omega_window.txt is the 10 ms central difference (step=2: poses i-1 and
     i+1 at 200 Hz), stamped at the midpoint of those poses and printed with 9 decimals."""
-    ref = Track.from_omega_txt(real(seq, "gt_omega_window.txt"))
-    gt = Track.from_groundtruth_txt(real(seq, "groundtruth.txt"), step=2)
+    ref = Samples.from_omega_txt(real(seq, "gt_omega_window.txt"))
+    gt = Samples.from_groundtruth_txt(real(seq, "groundtruth.txt"), step=2)
     i = np.searchsorted(gt.t_ns, ref.t_ns - 1)
     assert np.all(np.abs(gt.t_ns[i] - ref.t_ns) <= 1)          # 0.5 ns rounding of the print
     np.testing.assert_allclose(gt.omega[i], ref.omega, rtol=0, atol=1e-8)
     # consecutive differences (step=1) are other samples: they do not reproduce the file
-    g1 = Track.from_groundtruth_txt(real(seq, "groundtruth.txt"), step=1)
+    from cm_bnb_ros.tools.scoring import AngularVelocityTrack
+
+    g1 = AngularVelocityTrack.from_groundtruth_txt(real(seq, "groundtruth.txt"), step=1)
     j = np.searchsorted(g1.t_ns, ref.t_ns)
     assert np.all(np.abs(g1.t_ns[j] - ref.t_ns) > 2_000_000)   # stamps half a period away
     assert np.max(np.abs(g1.interpolate(ref.t_ns) - ref.omega)) > 1e-4
@@ -365,8 +335,8 @@ def test_groundtruth_reproduces_gt_omega_window(seq: str) -> None:
 
 @requires_shared
 def test_from_omega_txt_real_rotation_ground_truth() -> None:
-    tr = Track.from_omega_txt(real("rotation_ground_truth",
-                                   "poster_rotation_omega_body_reconstructed.txt"))
+    tr = Samples.from_omega_txt(real("rotation_ground_truth",
+                                     "poster_rotation_omega_body_reconstructed.txt"))
     assert len(tr) > 10_000 and tr.frame == "camera" and tr.n_dropped == 0
     assert int(tr.t_ns[0]) == 51_970_250
     np.testing.assert_allclose(tr.omega[0], [0.017519055, -0.000291563, 0.070065344])
@@ -374,20 +344,20 @@ def test_from_omega_txt_real_rotation_ground_truth() -> None:
 
 def test_from_txt_builders(tmp_path: Path) -> None:
     p = write(tmp_path, "# t wx wy wz\n0.5 1 2 3\n0.6 4 5 6\n", "omega.txt")
-    tr = Track.from_omega_txt(p, time_offset_s=0.1)
+    tr = Samples.from_omega_txt(p, time_offset_s=0.1)
     assert tr.t_ns.tolist() == [600_000_000, 700_000_000]
     p = write(tmp_path, "0.001 0 0 9.81 0.1 0.2 0.3\n0.002 1 2 3 4 5 6\n", "imu.txt")
-    tr = Track.from_imu_txt(p)
+    tr = Samples.from_imu_txt(p)
     assert tr.frame == "camera" and tr.omega.tolist() == [[0.1, 0.2, 0.3], [4, 5, 6]]
     p = write(tmp_path, "0 0 0 0 0 0 0 1\n"
                         "0.01 0 0 0 0 0 0.004999979166692708 0.9999875000260416\n", "gt.txt")
-    tr = Track.from_groundtruth_txt(p)
+    tr = Samples.from_groundtruth_txt(p)
     np.testing.assert_allclose(tr.omega, [[0, 0, 1.0]], atol=1e-6)
     assert tr.t_ns.tolist() == [5_000_000]
     with pytest.raises(InputError, match="line 2: expected 4 columns"):
-        Track.from_omega_txt(write(tmp_path, "0.5 1 2 3\n0.6 4 5\n", "bad.txt"))
+        Samples.from_omega_txt(write(tmp_path, "0.5 1 2 3\n0.6 4 5\n", "bad.txt"))
     with pytest.raises(InputError, match="no data"):
-        Track.from_omega_txt(write(tmp_path, "# header only\n", "empty.txt"))
+        Samples.from_omega_txt(write(tmp_path, "# header only\n", "empty.txt"))
 
 
 # ========================================================================== IMU messages
@@ -399,19 +369,19 @@ def imu_msg(sec: int, nsec: int, w, frame: str = "imu_link") -> SimpleNamespace:
 
 def test_from_imu_messages() -> None:
     msgs = [imu_msg(1, 5, (1, 2, 3)), imu_msg(1, 0, (0, 0, 0)), imu_msg(2, 0, (np.nan, 0, 0))]
-    tr = Track.from_imu_messages(msgs)
+    tr = Samples.from_imu_messages(msgs)
     assert tr.t_ns.tolist() == [10**9, 10**9 + 5] and tr.frame == "imu_link"
     assert tr.n_dropped == 1
-    tr = Track.from_imu_messages(msgs, R_cam_gt=np.eye(3))
+    tr = Samples.from_imu_messages(msgs, R_cam_gt=np.eye(3))
     assert tr.frame == "camera"
-    tr = Track.from_imu_messages(msgs[:2], stamps_ns=[7, 8], frame="x")
+    tr = Samples.from_imu_messages(msgs[:2], stamps_ns=[7, 8], frame="x")
     assert tr.t_ns.tolist() == [7, 8] and tr.omega[0].tolist() == [1, 2, 3]
     with pytest.raises(InputError, match="no IMU messages"):
-        Track.from_imu_messages([])
+        Samples.from_imu_messages([])
     with pytest.raises(InputError, match="IMU message 1 is not a sensor_msgs/Imu"):
-        Track.from_imu_messages([msgs[0], SimpleNamespace(header=msgs[0].header)])
+        Samples.from_imu_messages([msgs[0], SimpleNamespace(header=msgs[0].header)])
     with pytest.raises(InputError, match="2 stamps for 3 messages"):
-        Track.from_imu_messages(msgs, stamps_ns=[1, 2])
+        Samples.from_imu_messages(msgs, stamps_ns=[1, 2])
 
 
 # ==================================================================================== bags
@@ -454,26 +424,26 @@ def test_from_bag_imu(tmp_path: Path, storage: str) -> None:
     msgs = [(5_000_000_000 + k * 1000, _ros_imu(ts, 1_000_000_000 + k * 1_000_000,
                                                 (0.1 * k, -0.2, 0.3))) for k in range(5)]
     bag = _write_bag(tmp_path / "imu_bag", "/dvs/imu", "sensor_msgs/msg/Imu", msgs, storage)
-    tr = Track.from_bag_imu(bag, "/dvs/imu")
+    tr = Samples.from_bag_imu(bag, "/dvs/imu")
     assert tr.t_ns.tolist() == [1_000_000_000 + k * 1_000_000 for k in range(5)]
     np.testing.assert_allclose(tr.omega[:, 0], [0, 0.1, 0.2, 0.3, 0.4])
     assert tr.frame == "davis"
-    tr = Track.from_bag_imu(bag, "dvs/imu", stamp="bag", time_offset_s=-5.0)
+    tr = Samples.from_bag_imu(bag, "dvs/imu", stamp="bag", time_offset_s=-5.0)
     assert tr.t_ns.tolist() == [k * 1000 for k in range(5)]
     with pytest.raises(BagError, match="topic '/nope' is not in"):
-        Track.from_bag_imu(bag, "/nope")
+        Samples.from_bag_imu(bag, "/nope")
     with pytest.raises(BagError, match="has type std_msgs/msg/String, not sensor_msgs/msg/Imu"):
-        Track.from_bag_imu(bag, "/chatter")
+        Samples.from_bag_imu(bag, "/chatter")
     with pytest.raises(ConfigError, match="stamp must be"):
-        Track.from_bag_imu(bag, "/dvs/imu", stamp="receive")
+        Samples.from_bag_imu(bag, "/dvs/imu", stamp="receive")
     with pytest.raises(BagError, match="no such bag"):
-        Track.from_bag_imu(tmp_path / "missing", "/dvs/imu")
+        Samples.from_bag_imu(tmp_path / "missing", "/dvs/imu")
 
 
 def test_from_bag_imu_topic_without_messages(tmp_path: Path) -> None:
     bag = _write_bag(tmp_path / "empty_imu", "/dvs/imu", "sensor_msgs/msg/Imu", [])
     with pytest.raises(BagError, match="has no messages"):
-        Track.from_bag_imu(bag, "/dvs/imu")
+        Samples.from_bag_imu(bag, "/dvs/imu")
 
 
 def test_from_bag_poses(tmp_path: Path) -> None:
@@ -494,10 +464,40 @@ def test_from_bag_poses(tmp_path: Path) -> None:
         msgs.append((t_ns, T["geometry_msgs/msg/PoseStamped"](header=hdr, pose=pose)))
     bag = _write_bag(tmp_path / "poses", "/optitrack/davis", "geometry_msgs/msg/PoseStamped",
                      msgs)
-    tr = Track.from_bag_poses(bag, "/optitrack/davis", step=2)
+    tr = Samples.from_bag_poses(bag, "/optitrack/davis", step=2)
     np.testing.assert_allclose(tr.omega, np.tile(w, (4, 1)), atol=1e-9)
     assert tr.frame == "body" and tr.t_ns[0] == 2_005_000_000
     with pytest.raises(BagError, match="not geometry_msgs/msg/PoseStamped"):
-        Track.from_bag_poses(bag, "/chatter")
+        Samples.from_bag_poses(bag, "/chatter")
     with pytest.raises(ConfigError, match="stamp must be"):
-        Track.from_bag_poses(bag, "/optitrack/davis", stamp="x")
+        Samples.from_bag_poses(bag, "/optitrack/davis", stamp="x")
+
+
+def test_from_bag_twist(tmp_path: Path) -> None:
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    T = ts.types
+    msgs = []
+    for k in range(4):
+        t_ns = 3_000_000_000 + k * 1_000_000
+        hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
+            sec=t_ns // 10**9, nanosec=t_ns % 10**9), frame_id="" if k == 0 else "cam")
+        V = T["geometry_msgs/msg/Vector3"]
+        tw = T["geometry_msgs/msg/Twist"](linear=V(x=0.0, y=0.0, z=0.0),
+                                          angular=V(x=0.5 * k, y=-1.0, z=2.0))
+        msgs.append((7_000_000_000 + k, T["geometry_msgs/msg/TwistStamped"](header=hdr, twist=tw)))
+    bag = _write_bag(tmp_path / "twist", "/gt/twist", "geometry_msgs/msg/TwistStamped", msgs)
+    tr = Samples.from_bag_twist(bag, "/gt/twist")
+    assert tr.t_ns.tolist() == [3_000_000_000 + k * 1_000_000 for k in range(4)]
+    np.testing.assert_array_equal(tr.omega, [[0.5 * k, -1.0, 2.0] for k in range(4)])
+    assert tr.frame == "cam"   # the first non-empty frame id
+    tr = Samples.from_bag_twist(bag, "gt/twist", stamp="bag", R_cam_gt=np.eye(3))
+    assert tr.t_ns.tolist() == [7_000_000_000 + k for k in range(4)] and tr.frame == "camera"
+    with pytest.raises(BagError, match="not geometry_msgs/msg/TwistStamped"):
+        Samples.from_bag_twist(bag, "/chatter")
+    with pytest.raises(ConfigError, match="stamp must be"):
+        Samples.from_bag_twist(bag, "/gt/twist", stamp="x")
+    empty = _write_bag(tmp_path / "no_twist", "/gt/twist", "geometry_msgs/msg/TwistStamped", [])
+    with pytest.raises(BagError, match="has no messages"):
+        Samples.from_bag_twist(empty, "/gt/twist")

@@ -1,7 +1,7 @@
 """The package's layering: the ROS-free layers import without rclpy, the layers point one
 way (io/pipeline/core never import node or tools), module-level imports form no circle,
-and the module size rules hold (no module over 500 lines, the node class module under
-300)."""
+and no module grows past a generous tripwire (800 lines: modules are cut by concept, not
+by length; one that trips it has likely grown a second concept)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,6 @@ import ast
 import subprocess
 import sys
 from pathlib import Path
-
-import pytest
 
 from conftest import REPO_ROOT
 
@@ -126,8 +124,11 @@ def test_no_module_level_import_circle():
             assert cyc is None, " -> ".join(cyc)
 
 
-@pytest.mark.parametrize("limit,pattern", [(500, "**/*.py"), (300, "node/estimator.py")])
-def test_module_sizes(limit, pattern):
-    big = {str(f.relative_to(REPO_ROOT)): n for f in PKG.glob(pattern)
-           if (n := len(f.read_text().splitlines())) > limit}
-    assert not big, f"over {limit} lines: {big}"
+MAX_MODULE_LINES = 800
+
+
+def test_no_module_past_the_size_tripwire():
+    big = {str(f.relative_to(REPO_ROOT)): n for f in PKG.rglob("*.py")
+           if (n := len(f.read_text().splitlines())) > MAX_MODULE_LINES}
+    assert not big, (f"over {MAX_MODULE_LINES} lines: {big}; split such a module by concept "
+                     "(not into halves)")

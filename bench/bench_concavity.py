@@ -28,21 +28,18 @@ Writes ``bench/results/concavity.md`` and ``bench/results/concavity.json``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "bench"))
+from _harness import heading, parser, use_this_tree, write_results
 
-from _results import heading, write_results  # noqa: E402
+use_this_tree()
+
 from bench_bounds import windows  # noqa: E402
 from bench_pairs import STARTS  # noqa: E402
 
@@ -154,10 +151,9 @@ def pair_triangle(p, U, J, Hs, c3, ok) -> tuple[float, int, float]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "concavity")
     ap.add_argument("--windows", default="stppp_dynamic_rotation,synthetic")
     ap.add_argument("--t-refs", default="start,middle")
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "concavity"))
     args = ap.parse_args()
     rows = []
     for t_ref in args.t_refs.split(","):

@@ -25,18 +25,16 @@ Writes ``bench/results/dask.md`` and ``bench/results/dask.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
-import platform
-import sys
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from _harness import machine, parser, use_this_tree, write_report
+
+REPO = use_this_tree()
 os.environ.setdefault("CM_BNB_NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
 
 from cm_bnb_ros.io.results import read_results_mcap  # noqa: E402
@@ -99,14 +97,13 @@ def estimate_wall(args: argparse.Namespace, workers: int, address: str | None,
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "dask")
     ap.add_argument("--method", default="gd")
     ap.add_argument("--max-events", type=int, default=2000)
     ap.add_argument("--max-iterations", type=int, default=1_000_000,
                     help="BnB box budget per window (for --method bnb; default 1000000)")
     ap.add_argument("--passes", type=int, default=8, help="times over the bag's windows (pool)")
     ap.add_argument("--repeats", type=int, default=1)
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "dask"))
     args = ap.parse_args()
     import distributed
 
@@ -116,9 +113,10 @@ def main() -> None:
                              max_events=args.max_events, seed=0)
     base = [WindowJob.from_window(w) for w in windows]
     jobs = [replace(j, index=k * len(base) + j.index) for k in range(args.passes) for j in base]
-    settings = SolveSettings(tol=1e-3, rel_tol=0.0, method=args.method, r_max=None if args.method in ("gd", "rw")
-                             else 10.0, time_limit_s=math.inf, max_iterations=args.max_iterations)
-    load0 = os.getloadavg()
+    settings = SolveSettings(tol=1e-3, rel_tol=0.0, method=args.method,
+                             r_max=None if args.method in ("gd", "rw") else 10.0,
+                             time_limit_s=math.inf, max_iterations=args.max_iterations)
+    m0 = machine()
     rows: list[dict] = []
     reference: dict[str, list] = {}
     with tempfile.TemporaryDirectory() as tmpdir:
@@ -146,14 +144,12 @@ def main() -> None:
                                   f"windows in {dt:6.2f} s = {len(out) / dt:6.2f} windows/s "
                                   f"(mean solve {rows[-1]['mean_solve_s']:.3f} s; same "
                                   f"records: {same})", flush=True)
-    meta = {"machine": f"{platform.machine()}, {available_cores()} cores available, python "
-                       f"{platform.python_version()}, distributed {distributed.__version__}",
-            "date": time.strftime("%Y-%m-%d %H:%M"), "bag": str(BAG.relative_to(REPO)),
+    meta = {"machine": f"{m0['arch']}, {m0['cores']} cores available, python "
+                       f"{m0['python']}, distributed {distributed.__version__}",
+            "date": m0["date"], "bag": str(BAG.relative_to(REPO)),
             "windows": len(base), "passes": args.passes, "method": args.method,
             "max_iterations": args.max_iterations, "max_events": args.max_events,
-            "load_average_before": [round(v, 2) for v in load0],
-            "load_average_after": [round(v, 2) for v in os.getloadavg()]}
-    Path(args.out + ".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+            "load_average_before": m0["load"], "load_average_after": machine()["load"]}
     lines = ["# Dask backend benchmark", "",
              f"Machine: {meta['machine']}; {meta['date']}. `{meta['bag']}`: {len(base)} windows "
              f"of 10 ms, --method {args.method} --max-events {args.max_events} --start zero"
@@ -189,7 +185,7 @@ def main() -> None:
         lines.append(f"| {r['backend']} | {r['workers']} | {r['kind']} | {r['windows']} | "
                      f"{r['seconds']:.2f} | {r['windows_per_s']:.2f} | {r['mean_solve_s']:.3f} | "
                      f"{'same' if r['same_records'] else 'DIFFERENT'} |")
-    Path(args.out + ".md").write_text("\n".join(lines) + "\n")
+    write_report(args.out, "\n".join(lines), {"meta": meta, "rows": rows})
     print(f"wrote {args.out}.md and {args.out}.json")
 
 

@@ -15,16 +15,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from _harness import machine, parser, use_this_tree, write_report
+
+REPO = use_this_tree()
 
 from cm_bnb_ros.io.results import read_results_mcap  # noqa: E402
 from cm_bnb_ros.tools.cli import run_captured  # noqa: E402
@@ -73,9 +72,10 @@ def run_bag(bag: Path, r_max: float, args: argparse.Namespace, work: Path) -> di
 
 
 def markdown(results: list[dict], args: argparse.Namespace) -> str:
+    m = machine()
     lines = ["# CMBnB2 vs the local baselines on simulated bags (Table 1 form)", "",
-             f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} "
-             f"({platform.python_version()}), 2 shared cores, by "
+             f"Measured {m['date'][:10]} on {m['arch']} "
+             f"({m['python']}), {m['cores']} shared cores, by "
              "`.venv/bin/python bench/bench_global_vs_local.py"
              + (f" --t-ref {args.t_ref}" if args.t_ref != "middle" else "") + "`.",
              f"10 ms windows, at most {args.max_events} events each, t_ref {args.t_ref}; "
@@ -99,13 +99,11 @@ def markdown(results: list[dict], args: argparse.Namespace) -> str:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "global_vs_local")
     ap.add_argument("bags", nargs="*", default=list(DEFAULT_BAGS), metavar="BAG:RMAX")
     ap.add_argument("--t-ref", choices=("start", "middle"), default="middle")
     ap.add_argument("--max-events", type=int, default=5000)
     ap.add_argument("--max-iterations", type=int, default=20)
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "global_vs_local"),
-                    help="results stem (.md and .json are written)")
     args = ap.parse_args()
     results = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -115,10 +113,7 @@ def main() -> int:
             res = run_bag(bag, float(r), args, Path(tmp))
             results.append(res)
             print(markdown([res], args).split("\n", 6)[-1], flush=True)
-    md = markdown(results, args)
-    Path(args.out + ".md").write_text(md + "\n")
-    Path(args.out + ".json").write_text(json.dumps(
-        {"args": vars(args), "results": results}, indent=1, default=float) + "\n")
+    write_report(args.out, markdown(results, args), {"args": vars(args), "results": results})
     print(f"wrote {args.out}.md and .json")
     return 0
 

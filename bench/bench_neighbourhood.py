@@ -20,21 +20,18 @@ Writes ``bench/results/neighbourhood.md`` and ``bench/results/neighbourhood.json
 
 from __future__ import annotations
 
-import argparse
 import heapq
 import json
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "bench"))
+from _harness import heading, parser, use_this_tree, write_results
 
-from _results import heading, write_results  # noqa: E402
+use_this_tree()
+
 from bench_bounds import windows  # noqa: E402
 from cm_bnb_ros.core.search.bnb import _OFFSETS, BnBConfig, _ContinuousEngine  # noqa: E402
 from cm_bnb_ros.core.model.images import continuous_contrast  # noqa: E402
@@ -71,12 +68,11 @@ def certify_cube(problem, centre: np.ndarray, rho: float, limit: float,
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "neighbourhood")
     ap.add_argument("--windows", default="stppp_dynamic_rotation,synthetic")
     ap.add_argument("--radii", default="0.1,0.25,0.5,1.0", help="cube half-widths, rad/s")
     ap.add_argument("--time-limit", type=float, default=60.0, help="per cube, s")
     ap.add_argument("--t-ref", choices=("start", "middle"), default="middle")
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "neighbourhood"))
     args = ap.parse_args()
     rows = []
     for name, p in windows(set(args.windows.split(",")), args.t_ref):

@@ -54,11 +54,9 @@ from __future__ import annotations
 
 import argparse
 import csv
-import datetime as _dt
 import json
 import math
 import os
-import platform
 import resource
 import shutil
 import signal
@@ -71,9 +69,9 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "test"))
+from _harness import machine, parser, use_this_tree, write_report
+
+REPO = use_this_tree("test")
 
 from ros_procs import Proc  # noqa: E402
 from ros_procs import ros_env as make_ros_env  # noqa: E402
@@ -476,15 +474,12 @@ def table(results: list[RunResult]) -> str:
 
 
 def write_results(results: list[RunResult], out: Path, meta: dict) -> str:
-    out.parent.mkdir(parents=True, exist_ok=True)
     jr = []
     for r in results:
         dd = asdict(r)
         dd["twists"] = [list(map(float, t)) for t in r.twists]
         dd["targets"] = r.targets()
         jr.append(dd)
-    out.with_suffix(".json").write_text(json.dumps({"meta": meta, "runs": jr}, indent=1,
-                                                   default=float) + "\n")
     notes = [f"- {r.bag} round {r.round}: {r.error}" for r in results if r.error]
     others = [f"- {r.bag} round {r.round}: " + "; ".join(f"`{p}`" for p in r.others)
               for r in results if r.others]
@@ -515,7 +510,7 @@ def write_results(results: list[RunResult], out: Path, meta: dict) -> str:
         *[line for note in meta.get("notes", []) for line in (note, "")],
     ]
     text = "\n".join(lines)
-    out.with_suffix(".md").write_text(text)
+    write_report(out, text, {"meta": meta, "runs": jr})
     return text
 
 
@@ -550,12 +545,10 @@ def plot_run(r: RunResult, info: BagInfo, path: Path) -> None:
 
 # -------------------------------------------------------------------------------- main
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser(__doc__, "node", description=__doc__.split("\n\n")[0],
+                formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bags", nargs="+", default=list(BAGS))
     ap.add_argument("--rounds", type=int, default=2, help="runs per bag (interleaved)")
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "node"),
-                    help="results path without suffix (.md and .json are written)")
     ap.add_argument("--plot", default=str(REPO / "docs" / "node_vs_gt.png"),
                     help="plot of the first run of the first bag ('' for none)")
     ap.add_argument("--keep", action="store_true", help="keep the run folders (logs, recordings)")
@@ -567,10 +560,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     t0 = time.monotonic()
-    meta = {"machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-            "cores": len(os.sched_getaffinity(0)), "python": platform.python_version(),
-            "date": _dt.datetime.now().strftime("%Y-%m-%d %H:%M"),
-            "load_start": list(os.getloadavg()), "others_start": other_processes()}
+    m = machine()
+    meta = {"machine": m["cpu"], "cores": m["cores"], "python": m["python"], "date": m["date"],
+            "load_start": m["load"], "others_start": other_processes()}
     env = make_ros_env()
     # a domain the test suite's (1..101, from the pid) never uses: another run's node on
     # the same domain would mix its estimates into the recording
@@ -603,7 +595,7 @@ def main(argv=None) -> int:
         else:
             shutil.rmtree(root, ignore_errors=True)
     meta["total_s"] = time.monotonic() - t0
-    meta["load_end"] = list(os.getloadavg())
+    meta["load_end"] = machine()["load"]
     first = next((r for r in results if r.ok), None)
     if args.plot and first is not None:
         plot_run(first, infos[next(b for b in args.bags if Path(b).stem == first.bag)],

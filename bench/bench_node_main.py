@@ -50,18 +50,19 @@ inflated by whatever else runs (the load is printed with them).
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import hashlib
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from _harness import REPO, machine, parser, write_report
+
+#: This tree; it is not put first on sys.path: a child measures the tree it is given.
+ROOT = REPO
 BAGS = ["bags/sim_slow_dense.mcap", "bags/sim_fast_dense.mcap"]
 EVENTS_TOPIC = "/event_camera/events"
 STAGES = ("intake", "job", "publish")
@@ -342,13 +343,13 @@ def _stat(passes: list[dict], key: str) -> tuple[float, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "node_main",
+                out_help="results path without suffix (.md is written; a .md suffix is accepted)")
     ap.add_argument("--baseline", default="3cad4f8",
                     help="the commit to compare with (default 3cad4f8, before issue 11's "
                          "main-thread work)")
     ap.add_argument("--bags", nargs="+", default=BAGS)
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "node_main.md"))
     ap.add_argument("--live", type=int, default=2, metavar="N",
                     help="also run each tree's node on real DDS, replaying each bag N times "
                          "at 1x (0: offline only; default 2)")
@@ -380,12 +381,13 @@ def main(argv: list[str] | None = None) -> int:
                     r["live"] = live(tree, bag_path, a.live, env,
                                      Path(tmp).parent / f"cm_bnb_node_main_{name}.log")
             rows.append((bag, before, after, same_jobs, same_msgs, load0, os.getloadavg()[0]))
+    m = machine()
     lines = [
         "# The node's main-thread data path per window (bench/bench_node_main.py)",
         "",
-        f"Run {_dt.datetime.now().isoformat(timespec='seconds')} on {platform.node()} "
-        f"({os.cpu_count()} CPUs, shared: figures inflated by the other users; load average "
-        f"before each bag in the table), Python {platform.python_version()}. ",
+        f"Run {m['date']} on {m['host']} "
+        f"({m['nproc']} CPUs, shared: figures inflated by the other users; load average "
+        f"before each bag in the table), Python {m['python']}. ",
         f"Before: the package at {commit[:10]} (`git archive`); after: the working tree. "
         f"Per complete 10 ms window, ms: best / median of 2 x {a.repeats} passes over the "
         "bag (two processes per tree, alternating with the other tree's), each after a "
@@ -431,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
               "```", ""]
     text = "\n".join(lines)
     print(text)
-    Path(a.out).write_text(text)
+    write_report(a.out, text)
     if not ok:
         print("the two trees gave different windows or messages", file=sys.stderr)
         return 1

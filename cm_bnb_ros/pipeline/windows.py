@@ -51,6 +51,7 @@ from cm_bnb_ros.core.checks import check_count, check_seconds
 from cm_bnb_ros.core.model.problem import subsample_indices
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
+from cm_bnb_ros.pipeline.settings import default
 from cm_bnb_ros.pipeline._cut_kernel import (_C_END, _C_EPOCH, _C_FLAGS, _C_START, _END,
                                              _EPOCH, _FLAG_BITS, _HAVE, _I_KIND, _I_T,
                                              _I_TPREV, _LABELS, _NOPEN, _OPEN, _OUT_ROWS,
@@ -218,7 +219,7 @@ class WindowCutter:
         ConfigError: a parameter out of range.
     """
 
-    def __init__(self, duration_s: float = 0.01, *, count: int | None = None,
+    def __init__(self, duration_s: float = default("window_s"), *, count: int | None = None,
                  max_events: int | None = None, seed: int = 0, max_gap_s: float | None = 1.0,
                  reset_s: float | None = None) -> None:
         self.duration_s = check_seconds(duration_s, "duration_s", finite=True)
@@ -381,7 +382,7 @@ def _gather(parts: list[Events], keep: np.ndarray) -> Events:
     return Events(x, y, t, p)
 
 
-def cut_windows(events: Events | Iterable[Events], duration_s: float = 0.01, *,
+def cut_windows(events: Events | Iterable[Events], duration_s: float = default("window_s"), *,
                 frame_id: str = "", **options: object) -> tuple[list[Window], WindowReport]:
     """Cut events read in one go (or an iterable of packets) into windows.
 

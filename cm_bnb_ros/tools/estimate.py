@@ -62,6 +62,7 @@ from cm_bnb_ros.errors import BagError, ConfigError, InputError, SolverError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.dask_pool import make_pool
 from cm_bnb_ros.pipeline.pool import PoolConfig, available_cores
+from cm_bnb_ros.pipeline.settings import default
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
 from cm_bnb_ros.tools.options import (SETTING_OPTIONS, SOLVER_OPTIONS, WINDOW_TIME_LIMIT_S,
                                       add_camera_arguments, add_command, add_setting_options,
@@ -332,14 +333,14 @@ def window_options(args: Any) -> tuple[float, int | None, int]:
     Raises:
         ConfigError: a bad value (named by its option).
     """
-    window = opt(args, "window", 0.01)
+    window = opt(args, "window", default("window_s"))
     if not (isinstance(window, (int, float)) and math.isfinite(window) and window > 0):
         raise ConfigError(f"--window must be a positive number of seconds; got {window!r}")
     max_events = getattr(args, "max_events", None)
     if max_events is not None and (isinstance(max_events, bool) or int(max_events) != max_events
                                    or max_events < 1):
         raise ConfigError(f"--max-events must be an integer >= 1; got {max_events!r}")
-    seed = opt(args, "seed", 0)
+    seed = opt(args, "seed", default("seed"))
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ConfigError(f"--seed must be an integer >= 0; got {seed!r}")
     return float(window), (None if max_events is None else int(max_events)), int(seed)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import sys
 import time
@@ -40,6 +41,25 @@ from cm_bnb_ros.core.model.images import continuous_contrast  # noqa: E402
 from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
 from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
 from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
+
+
+#: What BnBConfig's (now required) front-end settings defaulted to; the runs below give the
+#: ones they set.
+BNB_SETTINGS = dict(tol=1e-3, rel_tol=0.0, objective="discrete", taylor_radius=2.0, pair_radius=0.0,
+                    pair_tile=16, local_incumbent=True, multistart=True)
+
+
+def bnb_config(**kw) -> BnBConfig:
+    return BnBConfig(**{**BNB_SETTINGS, **kw})
+
+
+#: Likewise LocalConfig's.
+LOCAL_SETTINGS = dict(r_max=None, max_iterations=60, time_limit=math.inf, xtol=1e-6)
+
+
+def local_config(**kw) -> LocalConfig:
+    return LocalConfig(**{**LOCAL_SETTINGS, **kw})
+
 
 DEG = 180.0 / np.pi
 #: (events, truth rad/s) of the six windows.
@@ -62,10 +82,10 @@ def small_rows(rng: np.random.Generator, time_limit: float) -> list[dict]:
         near = truth + rng.uniform(-0.3, 0.3, 3)
         bnb = dict(r_max=6.0, tol=0.0, rel_tol=0.01, time_limit=time_limit)
         runs = {
-            "CMBnB1 (H_c)": solve_bnb(p, BnBConfig(objective="continuous", **bnb)),
-            "CMBnB2 (H_d)": solve_bnb(p, BnBConfig(objective="discrete", **bnb)),
-            "CMGD from 0": solve_local(p, LocalConfig(method="gd", r_max=6.0)),
-            "CMGD from truth+-0.3": solve_local(p, LocalConfig(method="gd", r_max=6.0), start=near),
+            "CMBnB1 (H_c)": solve_bnb(p, bnb_config(objective="continuous", **bnb)),
+            "CMBnB2 (H_d)": solve_bnb(p, bnb_config(objective="discrete", **bnb)),
+            "CMGD from 0": solve_local(p, local_config(method="gd", r_max=6.0)),
+            "CMGD from truth+-0.3": solve_local(p, local_config(method="gd", r_max=6.0), start=near),
         }
         for label, r in runs.items():
             row = dict(window=f"small{k}", n=400, truth=list(w), method=label, status=str(r.status),
@@ -89,8 +109,8 @@ def main() -> int:
     rng = np.random.default_rng(0)
     t, x, y, _ = synthetic_events(DAVIS240C, [1, 0, 0], 500, 0.01, seed=1)  # warm-up
     wp = Problem.from_events(t, x, y, DAVIS240C)
-    solve_bnb(wp, BnBConfig(r_max=2.0, tol=0, rel_tol=0.05, objective="continuous", max_iterations=5))
-    solve_local(wp, LocalConfig(method="gd"))
+    solve_bnb(wp, bnb_config(r_max=2.0, tol=0, rel_tol=0.05, objective="continuous", max_iterations=5))
+    solve_local(wp, local_config(method="gd"))
     rows = []
     for k, (n, w) in enumerate(CASES):
         truth = np.asarray(w, np.float64)
@@ -100,10 +120,10 @@ def main() -> int:
         c_truth = continuous_contrast(p, truth)
         near = truth + rng.uniform(-0.3, 0.3, 3)
         runs = {
-            "CMBnB1": solve_bnb(p, BnBConfig(r_max=args.rmax, tol=0.0, rel_tol=0.01,
-                                             objective="continuous", time_limit=args.time_limit)),
-            "CMGD from 0": solve_local(p, LocalConfig(method="gd", r_max=args.rmax)),
-            "CMGD from truth+-0.3": solve_local(p, LocalConfig(method="gd", r_max=args.rmax), start=near),
+            "CMBnB1": solve_bnb(p, bnb_config(r_max=args.rmax, tol=0.0, rel_tol=0.01,
+                                              objective="continuous", time_limit=args.time_limit)),
+            "CMGD from 0": solve_local(p, local_config(method="gd", r_max=args.rmax)),
+            "CMGD from truth+-0.3": solve_local(p, local_config(method="gd", r_max=args.rmax), start=near),
         }
         for label, r in runs.items():
             err = float(np.linalg.norm(r.omega - truth)) * DEG

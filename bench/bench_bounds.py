@@ -34,6 +34,17 @@ from cm_bnb_ros.core.model.camera import DAVIS240C  # noqa: E402
 from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
 from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 
+
+#: What BnBConfig's (now required) front-end settings defaulted to; the runs below give the
+#: ones they set.
+BNB_SETTINGS = dict(tol=1e-3, rel_tol=0.0, objective="discrete", taylor_radius=2.0, pair_radius=0.0,
+                    pair_tile=16, local_incumbent=True, multistart=True)
+
+
+def bnb_config(**kw) -> BnBConfig:
+    return BnBConfig(**{**BNB_SETTINGS, **kw})
+
+
 SHARED = REPO.parent / "shared" / "data" / "real"
 REAL = ("stppp_dynamic_rotation", "stppp_shapes_rotation", "eventemin_poster_6dof",
         "eventemin_poster_translation")
@@ -76,13 +87,13 @@ def main() -> int:
     variants = args.variants.split(",")
     for v in variants:
         solve_bnb(Problem.from_events(t, x, y, DAVIS240C),
-                  BnBConfig(r_max=2.0, tol=0, rel_tol=0.05, objective="continuous",
-                            max_iterations=5, **VARIANTS[v]))
+                  bnb_config(r_max=2.0, tol=0, rel_tol=0.05, objective="continuous",
+                             max_iterations=5, **VARIANTS[v]))
     rows = []
     for name, p in windows(names, args.t_ref):
         for v in variants:
-            cfg = BnBConfig(r_max=args.rmax, tol=0.0, rel_tol=args.rel_tol, objective="continuous",
-                            time_limit=args.time_limit, **VARIANTS[v])
+            cfg = bnb_config(r_max=args.rmax, tol=0.0, rel_tol=args.rel_tol, objective="continuous",
+                             time_limit=args.time_limit, **VARIANTS[v])
             r = solve_bnb(p, cfg)
             row = dict(window=name, n=p.n_events, bound=v,
                        status=str(r.status), seconds=round(r.seconds, 2), boxes=r.iterations,

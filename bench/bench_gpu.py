@@ -30,6 +30,7 @@ import platform
 import statistics
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # the CPU side is one core
@@ -46,6 +47,17 @@ from cm_bnb_ros.core.bounds.device import cuda_device_name, simulated  # noqa: E
 from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
 from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 from cm_bnb_ros.errors import ConfigError  # noqa: E402
+
+
+#: What BnBConfig's (now required) front-end settings defaulted to; the runs below give the
+#: ones they set.
+BNB_SETTINGS = dict(tol=1e-3, rel_tol=0.0, objective="discrete", taylor_radius=2.0, pair_radius=0.0,
+                    pair_tile=16, local_incumbent=True, multistart=True)
+
+
+def bnb_config(**kw) -> BnBConfig:
+    return BnBConfig(**{**BNB_SETTINGS, **kw})
+
 
 TRUTH = (1.0, -2.0, 1.5)  # rad/s, as bench/bench_solver.py
 
@@ -68,7 +80,9 @@ def cpu_name() -> str:
 
 
 def solve_rows(args, cuda_config) -> list[dict]:
-    from cm_bnb_ros.core.bounds.cuda import solve_bnb_cuda
+    from cm_bnb_ros.core.bounds.cuda import CudaEngine
+
+    on_gpu = partial(CudaEngine, cuda_config=cuda_config)
 
     rows = []
     for n in [int(s) for s in args.sizes.split(",")]:
@@ -76,11 +90,10 @@ def solve_rows(args, cuda_config) -> list[dict]:
             p = window(n, k, args.t_ref)
             for dev in args.devices.split(","):
                 limit = args.gpu_time if dev == "cuda" else args.cpu_time
-                cfg = BnBConfig(r_max=args.rmax, tol=0.0, rel_tol=args.rel_tol, objective="continuous",
-                                time_limit=limit, local_incumbent=not args.no_local,
-                                multistart=args.multistart)
-                r = (solve_bnb_cuda(p, cfg, cuda_config=cuda_config) if dev == "cuda"
-                     else solve_bnb(p, cfg))
+                cfg = bnb_config(r_max=args.rmax, tol=0.0, rel_tol=args.rel_tol, objective="continuous",
+                                 time_limit=limit, local_incumbent=not args.no_local,
+                                 multistart=args.multistart)
+                r = solve_bnb(p, cfg, engine=on_gpu) if dev == "cuda" else solve_bnb(p, cfg)
                 row = dict(device=dev, n=p.n_events, window=k, status=str(r.status),
                            ms=round(1e3 * r.seconds, 2),
                            heuristic_ms=round(1e3 * r.extra.get("heuristic_seconds", 0.0), 2),
@@ -180,7 +193,7 @@ def main() -> int:
         return 2
     print(f"GPU: {card}; CPU: {cpu_name()} (one core)", flush=True)
     wp = window(500, 0, args.t_ref)
-    solve_bnb(wp, BnBConfig(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=5, objective="continuous"))
+    solve_bnb(wp, bnb_config(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=5, objective="continuous"))
     rows = solve_rows(args, cuda_config)
     brows = bound_rows(args, cuda_config)
     summ = summary(rows)

@@ -19,9 +19,9 @@ Starts: ``zero``; ``warm`` = for single windows, OLD's optimum from zero moved b
 along (1, -1, 1)/sqrt(3) (the same start for OLD and NEW); for the bag, the previous
 window's estimate of the same solver (window 0 from zero; its row covers windows 1...).
 
-NEW runs twice: ``mode="exact"`` (the C1 cut Gaussian) and, side by side, the APPROXIMATE
-``mode="blurred"`` (a quadratic B-spline splat then a separable Gaussian blur: another
-objective, reported with its distance to the exact optimum and the C1 contrast it loses).
+NEW is the C1 cut Gaussian's ascent. (The APPROXIMATE ``mode="blurred"`` that earlier runs
+reported beside it left the package in issue 22; the blurred rows of
+``bench/results/local.md`` are from those runs, and the table code for them stays unused.)
 
 Timings are medians over repeats (``--repeats`` NEW, ``--old-repeats`` OLD; a bag sequence
 is repeated as a whole) because the machine's cores are shared. Contrasts reported at each
@@ -236,11 +236,11 @@ def run_new(static: list[dict], seqs: list[list[dict]], old: dict | None, method
     from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.core.objective.smooth import smooth_ascent, warm_up
 
-    warm_up(modes)
+    warm_up()
     res = {m: {"static": [], "sequences": []} for m in modes}
 
     def solve(p, start, w, mode):
-        r, secs = _timed(lambda: smooth_ascent(p, start, method=method, r_max=w["r_max"], mode=mode), 1)
+        r, secs = _timed(lambda: smooth_ascent(p, start, method=method, r_max=w["r_max"]), 1)
         return r, secs[0]
 
     for i, w in enumerate(static):
@@ -537,7 +537,6 @@ def main() -> int:
     ap.add_argument("--bag-sizes", default="15000,50000")
     ap.add_argument("--old-commit", default="046c6b5")
     ap.add_argument("--no-old", action="store_true", help="skip OLD's solves (NEW alone)")
-    ap.add_argument("--no-blurred", action="store_true", help="skip the approximate blurred mode")
     ap.add_argument("--out", default=str(REPO / "bench" / "results" / "local"))
     ap.add_argument("--old-runner", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -567,8 +566,7 @@ def main() -> int:
             old = run_old(wt, tmp, {"method": args.method, "repeats": args.old_repeats,
                                     "static": static, "sequences": seqs})
         print("NEW ...", file=sys.stderr, flush=True)
-        modes = ("exact",) if args.no_blurred else ("exact", "blurred")
-        news = run_new(static, seqs, old, args.method, args.repeats, modes)
+        news = run_new(static, seqs, old, args.method, args.repeats, ("exact",))
         new, blur = news["exact"], news.get("blurred")
         if have_wt:
             old_contrasts(wt, tmp, omegas_to_score(static, seqs, [r for r in (new, old, blur) if r]))

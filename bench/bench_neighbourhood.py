@@ -7,7 +7,8 @@ each window, the local optimum ``w*`` of the smooth contrast (CMGD, C1 cut Gauss
 sigma 1 px, ``LocalConfig(xtol=1e-6)`` from the window's start point), then a best-first
 branch-and-bound over the cube ``w* + [-rho, rho]^3`` with CMBnB1's default bounds (the
 mass-coupled per-event bound, and the second-order bound on small boxes, exactly as
-:func:`cm_bnb_ros.core.search.bnb.solve_bnb` applies them: ``_ContinuousEngine.child_upper``),
+:func:`cm_bnb_ros.core.search.bnb.solve_bnb` applies them: ``ContinuousEngine.upper`` of
+:mod:`cm_bnb_ros.core.search.engine`),
 boxes valued at their centres, stopped at a relative gap of 1 % or the time limit. A box
 is pruned when its bound is within 1 % of the incumbent, so "certified" means: no point of
 the cube has a contrast more than 1 % above the incumbent. It is a statement about the
@@ -33,7 +34,8 @@ from _harness import heading, parser, use_this_tree, write_results
 use_this_tree()
 
 from bench_bounds import windows  # noqa: E402
-from cm_bnb_ros.core.search.bnb import _OFFSETS, BnBConfig, _ContinuousEngine  # noqa: E402
+from cm_bnb_ros.core.search.bnb import _OFFSETS, BnBConfig  # noqa: E402
+from cm_bnb_ros.core.search.engine import ContinuousEngine, Deadline  # noqa: E402
 from cm_bnb_ros.core.model.images import continuous_contrast  # noqa: E402
 from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
 
@@ -41,12 +43,14 @@ from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
 def certify_cube(problem, centre: np.ndarray, rho: float, limit: float,
                  rel: float = 0.01) -> dict:
     """Best-first BnB over ``centre + [-rho, rho]^3`` (rad/s) to a relative gap ``rel``."""
-    engine = _ContinuousEngine(problem, BnBConfig(r_max=15.0, tol=0.0, rel_tol=rel,
-                                                  objective="continuous"))
+    engine = ContinuousEngine(problem, BnBConfig(r_max=15.0, tol=0.0, rel_tol=rel,
+                                                 objective="continuous", taylor_radius=2.0,
+                                                 pair_radius=0.0, pair_tile=16,
+                                                 local_incumbent=True, multistart=True))
     best = continuous_contrast(problem, centre)
     t0 = time.perf_counter()
-    engine.deadline = t0 + limit
-    heap = [(-engine.child_upper(None, centre, rho, best * (1 + rel)), 0, rho, centre.copy())]
+    deadline = Deadline(time.perf_counter, t0, limit)
+    heap = [(-engine.upper(None, centre, rho, best * (1 + rel), deadline), 0, rho, centre.copy())]
     count = iterations = 0
     pruned = -math.inf
     while heap and -heap[0][0] - best > rel * best and time.perf_counter() - t0 <= limit:
@@ -55,7 +59,7 @@ def certify_cube(problem, centre: np.ndarray, rho: float, limit: float,
         best = max(best, continuous_contrast(problem, c))
         for k in range(8):
             cc = c + _OFFSETS[k] * (h / 2)
-            ub = min(engine.child_upper(None, cc, h / 2, best * (1 + rel)), -neg)
+            ub = min(engine.upper(None, cc, h / 2, best * (1 + rel), deadline), -neg)
             if ub - best <= rel * best:
                 pruned = max(pruned, ub)
             else:
@@ -76,7 +80,9 @@ def main() -> int:
     args = ap.parse_args()
     rows = []
     for name, p in windows(set(args.windows.split(",")), args.t_ref):
-        w = np.asarray(solve_local(p, LocalConfig(method="gd", xtol=1e-6)).omega, np.float64)
+        w = np.asarray(solve_local(p, LocalConfig(method="gd", r_max=None, max_iterations=60,
+                                                  time_limit=math.inf, xtol=1e-6)).omega,
+                       np.float64)
         certify_cube(p, w, 0.01, 5.0)  # compile the engine's kernels outside the timing
         for rho in (float(r) for r in args.radii.split(",")):
             row = dict(window=name, n=p.n_events, t_ref=args.t_ref, omega=w.tolist(), rho=rho,

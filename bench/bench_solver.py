@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import sys
 import time
@@ -29,6 +30,25 @@ from cm_bnb_ros.core.model.images import discrete_contrast  # noqa: E402
 from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
 from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
 from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
+
+
+#: What BnBConfig's (now required) front-end settings defaulted to; the runs below give the
+#: ones they set.
+BNB_SETTINGS = dict(tol=1e-3, rel_tol=0.0, objective="discrete", taylor_radius=2.0, pair_radius=0.0,
+                    pair_tile=16, local_incumbent=True, multistart=True)
+
+
+def bnb_config(**kw) -> BnBConfig:
+    return BnBConfig(**{**BNB_SETTINGS, **kw})
+
+
+#: Likewise LocalConfig's.
+LOCAL_SETTINGS = dict(r_max=None, max_iterations=60, time_limit=math.inf, xtol=1e-6)
+
+
+def local_config(**kw) -> LocalConfig:
+    return LocalConfig(**{**LOCAL_SETTINGS, **kw})
+
 
 SHARED = REPO.parent / "shared" / "data" / "real"
 DEG = np.pi / 180.0
@@ -75,24 +95,24 @@ def main() -> int:
     # warm-up (compilation is not timed)
     t, x, y, _ = synthetic_events(DAVIS240C, [1, 0, 0], 500, 0.01, seed=1)
     wp = Problem.from_events(t, x, y, DAVIS240C)
-    solve_bnb(wp, BnBConfig(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=30))
-    solve_bnb(wp, BnBConfig(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=5,
-                            objective="continuous"))
-    solve_local(wp, LocalConfig(method="gd"))
-    solve_local(wp, LocalConfig(method="rw"))
+    solve_bnb(wp, bnb_config(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=30))
+    solve_bnb(wp, bnb_config(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=5,
+                             objective="continuous"))
+    solve_local(wp, local_config(method="gd"))
+    solve_local(wp, local_config(method="rw"))
     rows = []
     wanted = set(args.methods.split(","))
     for name, n, p in windows(sizes, args.t_ref):
         r_max = R_MAX[name]
         runs = [
-            ("CMBnB2", lambda: solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=args.rel_tol,
-                                                      time_limit=args.bnb_time))),
-            ("CMBnB1", lambda: solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=args.rel_tol,
-                                                      objective="continuous",
-                                                      time_limit=args.cont_time,
-                                                      local_incumbent=False))),
-            ("CMGD1", lambda: solve_local(p, LocalConfig(method="gd", r_max=r_max))),
-            ("CMRW1", lambda: solve_local(p, LocalConfig(method="rw", r_max=r_max))),
+            ("CMBnB2", lambda: solve_bnb(p, bnb_config(r_max=r_max, tol=0.0, rel_tol=args.rel_tol,
+                                                       time_limit=args.bnb_time))),
+            ("CMBnB1", lambda: solve_bnb(p, bnb_config(r_max=r_max, tol=0.0, rel_tol=args.rel_tol,
+                                                       objective="continuous",
+                                                       time_limit=args.cont_time,
+                                                       local_incumbent=False))),
+            ("CMGD1", lambda: solve_local(p, local_config(method="gd", r_max=r_max))),
+            ("CMRW1", lambda: solve_local(p, local_config(method="rw", r_max=r_max))),
         ]
         for label, fn in runs:
             if label not in wanted:

@@ -1,7 +1,10 @@
 """Shared cases of the bound property tests (test_bounds_*.py): random windows, boxes and
-points sampled in a box (hypothesis strategies and plain helpers)."""
+points sampled in a box (hypothesis strategies and plain helpers); and the settings the
+core's tests give the solvers' configs (:func:`bnb_config`, :func:`local_config`)."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from hypothesis import HealthCheck, settings
@@ -39,3 +42,31 @@ def sample_box(rng: np.random.Generator, c: np.ndarray, h: float, k: int = 40) -
     and its centre (rad/s)."""
     pts = c + rng.uniform(-h, h, (k, 3))
     return np.vstack([pts, c + h * OFFSETS, c[None]])
+
+
+#: The front-end settings of BnBConfig (required there) as the core's tests give them: the
+#: values its defaults held before they became required.
+BNB_SETTINGS = dict(tol=1e-3, rel_tol=0.0, objective="discrete", taylor_radius=2.0,
+                    pair_radius=0.0, pair_tile=16, local_incumbent=True, multistart=True)
+#: Likewise for LocalConfig (``r_max`` None: no clipping).
+LOCAL_SETTINGS = dict(method="gd", r_max=None, max_iterations=60, time_limit=math.inf,
+                      xtol=1e-6)
+
+
+def bnb_config(**kw):
+    """A :class:`~cm_bnb_ros.core.search.bnb.BnBConfig` of :data:`BNB_SETTINGS` and ``kw``."""
+    from cm_bnb_ros.core.search.bnb import BnBConfig
+
+    return BnBConfig(**{**BNB_SETTINGS, **kw})
+
+
+def local_settings(**kw) -> dict:
+    """:data:`LOCAL_SETTINGS` updated by ``kw`` (for ``solve_local(p, **local_settings())``)."""
+    return {**LOCAL_SETTINGS, **kw}
+
+
+def local_config(**kw):
+    """A :class:`~cm_bnb_ros.core.local.LocalConfig` of :data:`LOCAL_SETTINGS` and ``kw``."""
+    from cm_bnb_ros.core.local import LocalConfig
+
+    return LocalConfig(**local_settings(**kw))

@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike
 
 from cm_bnb_ros.core.checks import check_count, check_nonnegative, check_rate, check_seconds
 from cm_bnb_ros.core.model.images import (DEFAULT_TRUNCATE, check_kernel, continuous_contrast,
-                                    discrete_contrast)
+                                          discrete_contrast)
 from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.errors import ConfigError, InputError
@@ -71,7 +71,8 @@ def jackknife_covariance(grads: Any, hesses: Any) -> np.ndarray | None:
 
 def _check_problem(problem) -> Problem:
     if not isinstance(problem, Problem):
-        raise InputError(f"problem must be a cm_bnb_ros.core.model.problem.Problem; got {type(problem).__name__}")
+        raise InputError(f"problem must be a cm_bnb_ros.core.model.problem.Problem; got "
+                         f"{type(problem).__name__}")
     return problem
 
 
@@ -90,40 +91,43 @@ def _check_kernel(sigma, truncate, error: type[Exception] = InputError) -> tuple
     return s, tr
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class LocalConfig:
-    """Settings of :func:`solve_local` (checked here; numbers are stored as float / int).
+    """Settings of :func:`solve_local` (keyword arguments, checked here; numbers are stored
+    as float / int). The front ends' settings are required; the kernel and ``gtol`` have
+    defaults.
 
     Attributes:
         method: ``"gd"`` (maximise the contrast, CMGD) or ``"rw"`` (the reward, CMRW); see
             :data:`LOCAL_METHODS`.
-        sigma: kernel bandwidth, pixels (> 0, finite; at most 50).
-        truncate: the kernel's cut, sigmas: 3 (the C1 cut Gaussian's).
-        r_max: if given (> 0, finite), the final omega is clipped radially onto the ball
+        r_max: None, or (> 0, finite) the final omega is clipped radially onto the ball
             ``|omega| <= r_max``, rad/s (the search itself is unconstrained).
-        time_limit: seconds (> 0); when it runs out the best point evaluated so far is
-            returned with status ``"not_converged"``.
         max_iterations: objective evaluations on all events at most (>= 1).
-        gtol: converged when the largest gradient component is below this (on the
-            objective's own scale; >= 0, finite; 0: only the step test).
+        time_limit: seconds (> 0, may be inf); when it runs out the best point evaluated so
+            far is returned with status ``"not_converged"``.
         xtol: converged when the Newton step (or the trust radius) is below this, rad/s
             (>= 0, finite); the estimate then lies within about xtol of the local maximum
             (the last Newton step's length). The pipeline's local methods
-            (:func:`cm_bnb_ros.pipeline.solving.solve_problem`) use 1e-4 rad/s.
+            (:func:`cm_bnb_ros.pipeline.solving.solve_problem`) use 1e-4 rad/s, the
+            branch-and-bound's ascents 1e-6.
+        sigma: kernel bandwidth, pixels (> 0, finite; at most 50).
+        truncate: the kernel's cut, sigmas: 3 (the C1 cut Gaussian's).
+        gtol: converged when the largest gradient component is below this (on the
+            objective's own scale; >= 0, finite; 0: only the step test).
 
     Raises:
         ConfigError: the first bad value, ``key`` its field name (the shared checks:
             :mod:`cm_bnb_ros.core.checks`; a bad kernel has no key, its message names it).
     """
 
-    method: str = "gd"
+    method: str
+    r_max: float | None
+    max_iterations: int
+    time_limit: float
+    xtol: float
     sigma: float = 1.0
     truncate: float = DEFAULT_TRUNCATE
-    r_max: float | None = None
-    time_limit: float = math.inf
-    max_iterations: int = 60
     gtol: float = 0.0
-    xtol: float = 1e-6
 
     def __post_init__(self) -> None:
         method = self.method
@@ -189,7 +193,8 @@ def solve_local(problem: Problem, config: LocalConfig | None = None,
     Args:
         problem: the window of events.
         config: a :class:`LocalConfig`; or leave it out and give its fields as keywords
-            (``solve_local(p, method="rw", r_max=6.0)``), not both.
+            (``solve_local(p, method="rw", r_max=6.0, max_iterations=60,
+            time_limit=math.inf, xtol=1e-6)``), not both.
         start: (3,) initial omega, rad/s; default zeros (CMGD1 / CMRW1; pass the previous
             window's estimate for CMGD2 / CMRW2).
         covariance_groups: ``K >= 2``: also return, at the final omega, the contrast's
@@ -269,4 +274,4 @@ def warm_up() -> None:
     """Compile / load the local path's numba kernels on a tiny problem."""
     from cm_bnb_ros.core.objective.smooth import warm_up as smooth_warm_up
 
-    smooth_warm_up(("exact",))
+    smooth_warm_up()

@@ -17,6 +17,7 @@ from cm_bnb_ros.core.model import images, warp
 
 from cm_bnb_ros.core import local
 from cm_bnb_ros.core.local import LocalConfig
+from bound_cases import LOCAL_SETTINGS, local_config, local_settings
 from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.core.model.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.model.problem import Problem
@@ -177,7 +178,7 @@ def test_constant_objective_when_all_events_at_time_zero():
         v, g = fn(p, [10.0, -3.0, 2.0])
         assert np.all(g == 0.0)
         assert v == pytest.approx(fn(p, np.zeros(3))[0], rel=1e-14)
-    r = local.solve_local(p, start=[1.0, 2.0, 3.0])
+    r = local.solve_local(p, **LOCAL_SETTINGS, start=[1.0, 2.0, 3.0])
     assert r.status == Status.CONVERGED
     np.testing.assert_array_equal(r.omega, [1.0, 2.0, 3.0])
 
@@ -186,7 +187,7 @@ def test_constant_objective_when_all_events_at_time_zero():
 @pytest.mark.parametrize("method", ["gd", "rw"])
 @pytest.mark.parametrize("start", [None, [4.0, -6.0, 9.0]])
 def test_solve_local_increases_objective(prob, method, start):
-    r = local.solve_local(prob, method=method, start=start)
+    r = local.solve_local(prob, **local_settings(method=method), start=start)
     fn = local.continuous_contrast_and_grad if method == "gd" else local.reward_and_grad
     w0 = np.zeros(3) if start is None else np.asarray(start, float)
     f0 = fn(prob, w0)[0]
@@ -212,7 +213,7 @@ def test_gd_started_near_truth_converges_to_it(quantise):
     w_true = np.array([10.0, -15.0, 20.0])
     p = rotated_problem(w_true, quantise=quantise)
     assert images.continuous_contrast(p, w_true) > 2 * images.continuous_contrast(p, np.zeros(3))
-    r = local.solve_local(p, LocalConfig(method="gd"), start=w_true + [0.8, -0.8, 0.8])
+    r = local.solve_local(p, local_config(method="gd"), start=w_true + [0.8, -0.8, 0.8])
     assert r.status == Status.CONVERGED
     assert np.linalg.norm(r.omega - w_true) < 0.2, r.omega
 
@@ -222,27 +223,27 @@ def test_gd_from_zero_on_pixel_centred_events_leaves_the_start():
     # pixel centres; the smooth objective has no spike there and the ascent leaves it
     w_true = np.array([-8.0, 12.0, -25.0])
     p = rotated_problem(w_true, n=2000, seed=2, quantise=True)
-    r = local.solve_local(p, LocalConfig(method="gd"))
+    r = local.solve_local(p, local_config(method="gd"))
     assert np.linalg.norm(r.omega - w_true) < 0.5, r.omega
 
 
 def test_r_max_clips_the_result(prob):
-    free = local.solve_local(prob, LocalConfig(), start=[4.0, -6.0, 9.0])
+    free = local.solve_local(prob, local_config(), start=[4.0, -6.0, 9.0])
     r_max = 0.5 * float(np.linalg.norm(free.omega))
-    r = local.solve_local(prob, LocalConfig(r_max=r_max), start=[4.0, -6.0, 9.0])
+    r = local.solve_local(prob, local_config(r_max=r_max), start=[4.0, -6.0, 9.0])
     assert r.extra["clipped"] is True
     assert np.linalg.norm(r.omega) == pytest.approx(r_max, rel=1e-12)
     np.testing.assert_allclose(r.omega / r_max, free.omega / np.linalg.norm(free.omega), rtol=1e-12)
     assert r.contrast == pytest.approx(images.continuous_contrast(prob, r.omega), rel=1e-10)
     assert r.extra["objective_value"] == pytest.approx(
         local.continuous_contrast_and_grad(prob, r.omega)[0], rel=1e-12)
-    big = local.solve_local(prob, LocalConfig(r_max=1e6), start=[4.0, -6.0, 9.0])
+    big = local.solve_local(prob, local_config(r_max=1e6), start=[4.0, -6.0, 9.0])
     assert big.extra["clipped"] is False
     np.testing.assert_array_equal(big.omega, free.omega)
 
 
 def test_max_iterations_is_respected(prob):
-    r = local.solve_local(prob, LocalConfig(max_iterations=1), start=[30.0, 20.0, -10.0])
+    r = local.solve_local(prob, local_config(max_iterations=1), start=[30.0, 20.0, -10.0])
     assert r.iterations <= 1
 
 
@@ -269,7 +270,7 @@ KERNEL = "sigma and truncate must be positive and finite"
 def test_solve_local_rejects_bad_input(prob, kwargs, error, match):
     """Bad settings are ConfigErrors (LocalConfig's), a bad start an InputError."""
     with pytest.raises(error, match=match):
-        local.solve_local(prob, **kwargs)
+        local.solve_local(prob, **local_settings(**kwargs))
 
 
 def test_objective_functions_reject_bad_input(prob):
@@ -298,7 +299,7 @@ def test_real_window_with_distortion(shared):
     f = lambda w: local.continuous_contrast_and_grad(p, w, 1.0, 3.0)[0]  # noqa: E731
     _, g8 = local.continuous_contrast_and_grad(p, w, 1.0, 3.0)
     np.testing.assert_allclose(g8, _central_fd(f, w, 1e-5), rtol=1e-5, atol=1e-6 * np.abs(g8).max())
-    r = local.solve_local(p, LocalConfig(method="gd"))
+    r = local.solve_local(p, local_config(method="gd"))
     assert r.extra["objective_value"] > r.extra["start_objective_value"]
     assert r.contrast > images.continuous_contrast(p, np.zeros(3))
     assert r.extra["contrast_discrete"] > images.discrete_contrast(p, np.zeros(3))
@@ -315,14 +316,14 @@ def test_time_limit_stops_early_with_best_point():
     cam = CameraModel(80.0, 80.0, 40.0, 30.0, 80, 60)
     t, x, y, _ = synthetic_events(cam, [2.0, -1.0, 1.0], 800, 0.02, seed=4)
     p = Problem.from_events(t, x, y, cam)
-    full = solve_local(p, LocalConfig(method="gd"))
-    quick = solve_local(p, LocalConfig(method="gd", time_limit=1e-9))
+    full = solve_local(p, local_config(method="gd"))
+    quick = solve_local(p, local_config(method="gd", time_limit=1e-9))
     assert quick.status == "not_converged" and "time" in quick.extra["message"]
     assert quick.bound_evaluations < full.bound_evaluations
     v0, _ = continuous_contrast_and_grad(p, [0.0, 0.0, 0.0])
     assert quick.extra["objective_value"] >= v0 - 1e-12
     with pytest.raises(ConfigError, match="time_limit must be > 0"):
-        LocalConfig(method="gd", time_limit=0.0)
+        local_config(method="gd", time_limit=0.0)
 
 
 # ----------------------------------------------------------------------------- LocalConfig
@@ -347,7 +348,7 @@ def test_time_limit_stops_early_with_best_point():
 def test_local_config_checks(kwargs, key, match):
     """Each bad setting is a ConfigError keyed by its field (the kernel's names both)."""
     with pytest.raises(ConfigError, match=match) as exc:
-        LocalConfig(**kwargs)
+        local_config(**kwargs)
     assert exc.value.key == key
 
 
@@ -359,10 +360,21 @@ def test_local_config_normalises_numbers():
                                           cfg.gtol))
     assert cfg.max_iterations == 7 and type(cfg.max_iterations) is int
     assert type(cfg.xtol) is float
-    d = LocalConfig()
+    d = LocalConfig(method="gd", r_max=None, max_iterations=60, time_limit=math.inf, xtol=1e-6)
     assert (d.method, d.sigma, d.truncate, d.r_max, d.max_iterations, d.gtol, d.xtol) == (
         "gd", 1.0, 3.0, None, 60, 0.0, 1e-6)
     assert math.isinf(d.time_limit)
+
+
+def test_local_config_requires_the_front_end_settings():
+    """LocalConfig holds no front-end defaults: method, r_max, max_iterations, time_limit
+    and xtol are required keywords; the kernel and gtol keep theirs."""
+    assert set(LOCAL_SETTINGS) == {"method", "r_max", "max_iterations", "time_limit", "xtol"}
+    for name in LOCAL_SETTINGS:
+        with pytest.raises(TypeError, match=name):
+            LocalConfig(**{k: v for k, v in LOCAL_SETTINGS.items() if k != name})
+    with pytest.raises(TypeError):
+        LocalConfig("gd", None, 60, math.inf, 1e-6)  # keywords only
 
 
 def test_coarse_xtol_stops_within_it_of_the_fine_optimum():
@@ -371,8 +383,8 @@ def test_coarse_xtol_stops_within_it_of_the_fine_optimum():
     w_true = np.array([10.0, -15.0, 20.0])
     p = rotated_problem(w_true)
     for start in (w_true + [0.8, -0.8, 0.8], w_true + [0.05, 0.02, -0.03]):
-        coarse = local.solve_local(p, start=start, xtol=1e-4)
-        fine = local.solve_local(p, start=start, xtol=1e-9)
+        coarse = local.solve_local(p, **local_settings(xtol=1e-4), start=start)
+        fine = local.solve_local(p, **local_settings(xtol=1e-9), start=start)
         assert coarse.status == Status.CONVERGED and fine.status == Status.CONVERGED
         assert np.linalg.norm(coarse.omega - fine.omega) < 2e-4  # rad/s
         assert coarse.bound_evaluations <= fine.bound_evaluations
@@ -382,8 +394,9 @@ def test_coarse_xtol_stops_within_it_of_the_fine_optimum():
 def test_solve_local_config_and_keywords_agree(prob):
     """A LocalConfig and the same settings by keyword give the same numbers."""
     start = [4.0, -6.0, 9.0]
-    a = local.solve_local(prob, LocalConfig(method="rw", r_max=3.0, max_iterations=20), start=start)
-    b = local.solve_local(prob, method="rw", r_max=3.0, max_iterations=20, start=start)
+    a = local.solve_local(prob, local_config(method="rw", r_max=3.0, max_iterations=20), start=start)
+    b = local.solve_local(prob, **local_settings(method="rw", r_max=3.0, max_iterations=20),
+                          start=start)
     np.testing.assert_array_equal(a.omega, b.omega)
     assert (a.contrast, a.iterations, a.bound_evaluations, a.status) == (
         b.contrast, b.iterations, b.bound_evaluations, b.status)
@@ -395,7 +408,7 @@ def test_solve_local_rejects_a_non_config():
     with pytest.raises(TypeError, match="config must be a LocalConfig"):
         local.solve_local(p, "gd")
     with pytest.raises(TypeError, match="not both"):
-        local.solve_local(p, LocalConfig(), method="rw")
+        local.solve_local(p, local_config(), method="rw")
 
 
 @pytest.mark.parametrize("method", ["gd", "rw"])
@@ -405,8 +418,8 @@ def test_covariance_groups_come_back_exact_and_change_nothing(prob, method):
     from cm_bnb_ros.core.objective.smooth import smooth_group_terms
 
     start = np.array([0.3, -0.2, 0.4])
-    plain = local.solve_local(prob, method=method, start=start)
-    r = local.solve_local(prob, method=method, start=start, covariance_groups=3)
+    plain = local.solve_local(prob, **local_settings(method=method), start=start)
+    r = local.solve_local(prob, **local_settings(method=method), start=start, covariance_groups=3)
     np.testing.assert_array_equal(r.omega, plain.omega)
     assert r.contrast == plain.contrast and "group_hessians" not in plain.extra
     _v, grads, hesses = smooth_group_terms(prob, r.omega, 3)
@@ -416,7 +429,7 @@ def test_covariance_groups_come_back_exact_and_change_nothing(prob, method):
     assert isinstance(r.extra["group_hessians"][0][0][0], float)  # JSON-ready
     assert isinstance(r.extra["group_warp_reused"], bool)
     with pytest.raises(InputError, match="groups"):
-        local.solve_local(prob, method=method, covariance_groups=1)
+        local.solve_local(prob, **local_settings(method=method), covariance_groups=1)
 
 
 def test_jackknife_covariance_checks_its_terms():

@@ -84,10 +84,10 @@ import math
 import numpy as np
 
 from cm_bnb_ros._numba import kernel
-from cm_bnb_ros.core.bounds.geometry import (_SQRT3, BoundParts, _auto_block, _check_block, _check_box,
-                                      _discs_kernel, _discs_partial_kernel)
-from cm_bnb_ros.core.model.images import (DEFAULT_TRUNCATE, _cut_gaussian, check_kernel, cut_gaussian,
-                                    cut_gaussian_constants)
+from cm_bnb_ros.core.bounds.geometry import (_SQRT3, BoundParts, _auto_block, _check_block,
+                                             _check_box, _discs_kernel, _discs_partial_kernel)
+from cm_bnb_ros.core.model.images import (DEFAULT_TRUNCATE, _cut_gaussian, check_kernel,
+                                          cut_gaussian, cut_gaussian_constants)
 from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.errors import InputError
 

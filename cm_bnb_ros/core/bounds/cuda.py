@@ -1,4 +1,4 @@
-"""CMBnB1 on a GPU: the continuous bound of many boxes per launch, and a breadth-first BnB.
+"""CMBnB1 on a GPU: the continuous bound of many boxes per launch, and the search's engine.
 
 The bound is the plain per-event one of
 :class:`~cm_bnb_ros.core.bounds.continuous.ContinuousBounder` (``mass=False``; read its proof
@@ -30,35 +30,31 @@ device the same way (warp, splat the exact image, two-pass variance) to screen t
 incumbent is always valued on the CPU. The device buffers are kept between windows of the
 same size (one solve at a time per process).
 
-:func:`solve_bnb_cuda` is the search of :func:`cm_bnb_ros.core.search.bnb.solve_bnb` (same
-tolerances, limits, primal heuristics, ball handling, ``min(child, parent)`` bounds and
-final upper bound), expanding up to ``batch / 8`` best boxes per step instead of one.
+:class:`CudaEngine` is the engine (:mod:`cm_bnb_ros.core.search.engine`) that makes
+:func:`cm_bnb_ros.core.search.bnb.solve_bnb` (the one driver: same tolerances, limits,
+primal heuristics, ball handling, ``min(child, parent)`` bounds and final upper bound)
+run on the device, expanding up to ``batch / 8`` best boxes per step instead of one.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-import time
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from cm_bnb_ros.core.bounds._cuda_kernels import (_EV_CHUNK, _MAX_BRACKETS, _block_thresholds, _g,
-                                           _kernels, _profile_args)
-from cm_bnb_ros.core.search.bnb import BnBConfig, _rel_gap
+from cm_bnb_ros.core.bounds._cuda_kernels import (_EV_CHUNK, _MAX_BRACKETS, _block_thresholds,
+                                                  _g, _kernels, _profile_args)
 from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.core.bounds.geometry import _SQRT3, _check_block
 from cm_bnb_ros.core.model.images import DEFAULT_TRUNCATE, check_kernel, continuous_contrast
-from cm_bnb_ros.core.search.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.core.model.problem import Problem
-from cm_bnb_ros.core.result import SolveResult, Status
 from cm_bnb_ros.errors import ConfigError, InputError, SolverError
 
-__all__ = ["PROFILES", "CudaConfig", "CudaContinuousBounder", "kernel_profile", "solve_bnb_cuda",
+__all__ = ["PROFILES", "CudaConfig", "CudaContinuousBounder", "CudaEngine", "kernel_profile",
            "warm_up"]
 
 #: Kernel profiles of the continuous image (see the module docstring).
@@ -302,137 +298,71 @@ class CudaContinuousBounder:
         return out
 
 
-class _CpuValue:
-    """The engine interface the primal heuristics use: the objective on the CPU."""
+class CudaEngine:
+    """CMBnB1's engine on a GPU: the :class:`~cm_bnb_ros.core.search.engine.Engine` of
+    :func:`cm_bnb_ros.core.search.bnb.solve_bnb` with the bounds of
+    :class:`CudaContinuousBounder` (``solve_bnb(problem, config, engine=CudaEngine)``).
 
-    def __init__(self, problem: Problem, config: BnBConfig) -> None:
-        self.problem, self.config = problem, config
-
-    def value(self, node, w: np.ndarray, in_box: bool) -> float:
-        return continuous_contrast(self.problem, w, self.config.sigma, self.config.truncate)
-
-
-def _ball_points(c: np.ndarray, r_max: float) -> np.ndarray:
-    """Rows of ``c`` (K, 3), each projected onto the ball as the CPU search does."""
-    w = c.copy()
-    for i in np.flatnonzero(np.einsum("ij,ij->i", c, c) > r_max * r_max):
-        w[i] = _to_ball(c[i], r_max)
-    return w
-
-
-def solve_bnb_cuda(problem: Problem, config: BnBConfig, init: ArrayLike | None = None, *,
-                   cuda_config: CudaConfig = CudaConfig(),
-                   callback: Callable[[int, float, float], None] | None = None) -> SolveResult:
-    """Globally maximise the continuous contrast over ``|omega| <= r_max`` (CMBnB1) with the
-    bounds on the GPU: :func:`~cm_bnb_ros.core.search.bnb.solve_bnb` breadth-first in batches.
-
-    Each step expands the ``cuda_config.batch // 8`` boxes of highest upper bound whose
-    bound still exceeds the incumbent by more than the tolerance (fewer near the iteration
-    budget): their centres (projected onto the ball) are valued on the device in one launch,
-    the incumbent is updated, and their children that meet the ball are bounded in one
-    launch (each bound capped by its parent's) and kept unless they cannot beat the
-    incumbent by more than the tolerance. The search stops as ``solve_bnb`` does; limits are
-    checked between steps. Candidates are screened by their device values; an incumbent is
-    only ever a point valued on the CPU (:func:`~cm_bnb_ros.core.model.images.continuous_contrast`),
-    so the contrast returned and the certificate are the CPU's. The device bound is the
-    plain per-event one: ``config.mass_bound``, ``config.taylor_radius`` and
+    Each step of the search expands the ``cuda_config.batch // 8`` boxes of highest upper
+    bound (:attr:`batch`): their centres are valued on the device in one launch and the
+    best of them, if its device value beats the incumbent, is valued on the CPU
+    (:func:`~cm_bnb_ros.core.model.images.continuous_contrast`), so an incumbent, the
+    contrast returned and the certificate are always the CPU's; their children are bounded
+    in one launch (the clock is read between steps, never inside one). The device bound is
+    the plain per-event one: ``config.mass_bound``, ``config.taylor_radius`` and
     ``config.pair_radius`` (the CPU's coupled bounds) are not used here, so the CPU search
-    is the tighter one.
+    is the tighter one. ``extra``: ``device`` ("cuda"), ``launches`` (kernel launches),
+    ``steps`` (batched expansions), ``profile``.
 
     Args:
         problem: the window.
         config: :class:`~cm_bnb_ros.core.search.bnb.BnBConfig` with ``objective="continuous"``.
-        init: optional (3,) initial incumbent, rad/s; projected onto the ball.
         cuda_config: :class:`CudaConfig`.
-        callback: called as ``callback(iterations, lower, upper)`` after each step.
-
-    Returns:
-        :class:`~cm_bnb_ros.core.result.SolveResult`, ``method="bnb-continuous"``; ``extra``
-        holds ``solve_bnb``'s keys (``objective_evaluations``, ``queue_size``,
-        ``root_upper_bound``, ``heuristic_seconds``, ``rel_gap``) and ``device`` ("cuda"),
-        ``launches`` (kernel launches), ``steps`` (batched expansions), ``profile``.
 
     Raises:
-        InputError: a discrete objective, or a bad ``init``.
+        InputError: a discrete objective.
         ConfigError: no usable CUDA device.
     """
-    t_start = time.perf_counter()
-    if config.objective != "continuous":
-        raise InputError(f"the CUDA path bounds the continuous objective only (CMBnB1, "
-                         f"objective='continuous'); got objective={config.objective!r}")
-    r_max = float(config.r_max)
-    bounder = CudaContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate,
-                                    config=cuda_config)
-    engine = _CpuValue(problem, config)
-    best_w, best, n_obj = seed_incumbent(problem, config, engine, None, init, t_start)
 
-    heuristic_s = time.perf_counter() - t_start
+    def __init__(self, problem: Problem, config, *, cuda_config: CudaConfig = CudaConfig()) -> None:
+        if config.objective != "continuous":
+            raise InputError(f"the CUDA path bounds the continuous objective only (CMBnB1, "
+                             f"objective='continuous'); got objective={config.objective!r}")
+        self.problem, self.config = problem, config
+        self.bounder = CudaContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate,
+                                             config=cuda_config)
+        #: boxes expanded per step: their children fill one launch
+        self.batch = max(1, int(cuda_config.batch) // 8)
+        self.steps = 0
 
-    def tol_now() -> float:
-        return max(config.tol, config.rel_tol * abs(best))
+    @property
+    def evaluations(self) -> int:
+        return self.bounder.evaluations
 
-    root_ub = float(bounder.upper_many(np.zeros((1, 3)), [r_max])[0])
-    cen, half, ub = np.zeros((1, 3)), np.array([r_max]), np.array([root_ub])
-    pruned_ub = -math.inf
-    iterations = steps = 0
-    status = Status.OPTIMAL
-    per_step = max(1, int(cuda_config.batch) // 8)
-    while True:
-        live = ub - best > tol_now()
-        if not np.all(live):  # boxes that cannot beat the incumbent are done with
-            pruned_ub = max(pruned_ub, float(ub[~live].max()))
-            cen, half, ub = cen[live], half[live], ub[live]
-        if ub.size == 0:
-            break
-        if iterations >= config.max_iterations:
-            status = Status.ITERATION_LIMIT
-            break
-        if time.perf_counter() - t_start > config.time_limit:
-            status = Status.TIME_LIMIT
-            break
-        k = min(per_step, ub.size, int(config.max_iterations) - iterations)
-        pick = np.argpartition(-ub, k - 1)[:k] if k < ub.size else np.arange(ub.size)
-        keep = np.ones(ub.size, bool)
-        keep[pick] = False
-        pc, ph, pu = cen[pick], half[pick], ub[pick]
-        cen, half, ub = cen[keep], half[keep], ub[keep]
-        iterations += k
-        steps += 1
-        wc = _ball_points(pc, r_max)
-        vals = bounder.contrast_many(wc)  # the device screens, the CPU values the incumbent
-        n_obj += k
-        j = int(np.argmax(vals))
-        if vals[j] > best:
-            v = engine.value(None, wc[j], True)
-            n_obj += 1
-            if v > best:
-                best, best_w = v, wc[j].copy()
-        h2 = np.repeat(ph * 0.5, 8)
-        cc = (pc[:, None, :] + _OFFSETS[None, :, :] * (ph * 0.5)[:, None, None]).reshape(-1, 3)
-        cu = np.repeat(pu, 8)
-        gap_out = np.maximum(np.abs(cc) - h2[:, None], 0.0)
-        meets = np.einsum("ij,ij->i", gap_out, gap_out) <= r_max * r_max
-        cc, h2, cu = cc[meets], h2[meets], cu[meets]
-        if cc.shape[0]:
-            cub = np.minimum(bounder.upper_many(cc, h2), cu)  # never above the parent's bound
-            grow = cub - best > tol_now()
-            if not np.all(grow):
-                pruned_ub = max(pruned_ub, float(cub[~grow].max()))
-            cen = np.concatenate([cen, cc[grow]])
-            half = np.concatenate([half, h2[grow]])
-            ub = np.concatenate([ub, cub[grow]])
-        if callback is not None:
-            callback(iterations, best, float(ub.max()) if ub.size else best)
-    upper = max(float(ub.max()) if ub.size else -math.inf, pruned_ub, best)
-    return SolveResult(
-        omega=np.asarray(best_w, np.float64).copy(), contrast=float(best), upper_bound=float(upper),
-        gap=float(upper - best), status=status, iterations=iterations,
-        bound_evaluations=bounder.evaluations, n_events=problem.n_events, n_total=problem.n_total,
-        seconds=time.perf_counter() - t_start, method="bnb-continuous", objective="continuous",
-        extra={"objective_evaluations": n_obj, "queue_size": int(ub.size),
-               "root_upper_bound": root_ub, "heuristic_seconds": heuristic_s,
-               "rel_gap": _rel_gap(best, upper), "device": "cuda", "launches": bounder.launches,
-               "steps": steps, "profile": bounder.profile})
+    def root(self):
+        return None
+
+    def expand(self, parent, centre: np.ndarray, half: float):
+        return None
+
+    def value(self, node, w: np.ndarray, in_box: bool) -> float:
+        return continuous_contrast(self.problem, w, self.config.sigma, self.config.truncate)
+
+    def best_point(self, nodes, points: np.ndarray, inside, best: float) -> tuple[int, float, int]:
+        self.steps += 1
+        vals = self.bounder.contrast_many(points)  # the device screens, the CPU values
+        k = int(np.argmax(vals))
+        if vals[k] > best:
+            return k, self.value(None, points[k], True), len(nodes) + 1
+        return k, -math.inf, len(nodes)
+
+    def children_upper(self, nodes, centres: np.ndarray, halves: np.ndarray, target: float,
+                       deadline, timed: bool = True) -> np.ndarray:
+        return self.bounder.upper_many(centres, halves)  # one launch: no clock inside
+
+    def extra(self) -> dict:
+        return {"device": "cuda", "launches": self.bounder.launches, "steps": self.steps,
+                "profile": self.bounder.profile}
 
 
 def warm_up(cuda_config: CudaConfig = CudaConfig()) -> None:

@@ -1,8 +1,8 @@
 """Where can a warped event go over a box of angular velocities? (Sec. 3, eqs. 18-22.)
 
 A box ``B`` is the cube ``centre + [-half, half]^3`` (rad/s). The bounds of
-:mod:`cm_bnb_ros.core.bounds.discrete`, :mod:`cm_bnb_ros.core.bounds.incremental` and
-:mod:`cm_bnb_ros.core.bounds.continuous` all start from the disc computed here, which holds
+:mod:`cm_bnb_ros.core.bounds.discrete` and :mod:`cm_bnb_ros.core.bounds.continuous` all
+start from the disc computed here, which holds
 every position an event can be warped to by an ``omega`` of ``B``, and from the pixel
 squares such a disc meets. This module also holds what those bounds share: the box check,
 the pixel-block size rule and :class:`BoundParts`.
@@ -215,7 +215,7 @@ def _auto_block(typical_radius: float, auto_radius: float) -> int:
 
     ``s = 1`` (single pixels) when ``typical_radius <= auto_radius`` (or is NaN), else the
     largest power of two ``<= typical_radius``. The plain bounders pass the median radius
-    of all discs of the box, the incremental one the mean radius of its maybe discs.
+    of all discs of the box, the incremental discrete one the mean radius of its maybe discs.
     """
     s = 1
     if typical_radius > auto_radius:

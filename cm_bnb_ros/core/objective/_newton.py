@@ -1,10 +1,10 @@
 """The trust-region saddle-free Newton run of :func:`cm_bnb_ros.core.objective.smooth.smooth_ascent`.
 
 Python over a workspace of the objective (``value_grad(w)`` and ``full(w)``, each one
-fused kernel call, and their ``evaluations`` count: :class:`cm_bnb_ros.core.objective.smooth._Workspace`
-or :class:`cm_bnb_ros.core.objective._smooth_blur.BlurWorkspace`), with the step's 3x3 algebra in one
+fused kernel call, and their ``evaluations`` count:
+:class:`cm_bnb_ros.core.objective.smooth._Workspace`), with the step's 3x3 algebra in one
 small compiled kernel (:func:`_trust_step`; a numpy reference of it is in
-test/core/test_smooth.py); the method is documented in
+test/core/objective/test_smooth.py); the method is documented in
 :func:`~cm_bnb_ros.core.objective.smooth.smooth_ascent`.
 """
 

@@ -33,10 +33,11 @@ import math
 import numpy as np
 
 from cm_bnb_ros._numba import kernel
-from cm_bnb_ros.core.objective._smooth_kernels import (_C0, _C2, _C3, _EY, _J0X, _J0Y, _J0Z, _J1X, _J1Y,
-                                             _J1Z, _RY, _VX, _VY, _VZ, _X, _Y, _box, _chain,
-                                             _columns, _image_total, _norm, _row_setup,
-                                             _start_exps, _warp_event)
+from cm_bnb_ros.core.objective._smooth_kernels import (_C0, _C2, _C3, _EY, _J0X, _J0Y, _J0Z,
+                                                       _J1X, _J1Y, _J1Z, _RY, _VX, _VY, _VZ, _X,
+                                                       _Y, _box, _chain, _columns, _image_total,
+                                                       _norm, _row_setup, _start_exps,
+                                                       _warp_event)
 
 
 @kernel

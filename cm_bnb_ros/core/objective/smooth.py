@@ -43,11 +43,6 @@ test/core/test_smooth.py holds a plain numpy reference of the image and objectiv
 interleaved subsets of the events (the inputs of
 :func:`cm_bnb_ros.pipeline.solving.curvature_covariance`); ``smooth_ascent(groups=K)``
 returns them at its end point, from the warp of its last evaluation when that was there.
-
-``mode="blurred"`` swaps in an APPROXIMATE objective (:mod:`._smooth_blur`: a quadratic
-B-spline splat, then a separable Gaussian blur): a different, cheaper kernel of about the
-same width, whose optimum lies ~0.2-0.9 deg/s from the exact one on 15k-50k-event windows
-(bench/results/local.md). It is never the exact objective; ``mode`` is in every result.
 """
 
 from __future__ import annotations
@@ -66,16 +61,13 @@ from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.errors import InputError
 
 __all__ = [
-    "SMOOTH_METHODS", "SMOOTH_MODES", "cut_gaussian", "smooth_image", "smooth_objective",
+    "SMOOTH_METHODS", "cut_gaussian", "smooth_image", "smooth_objective",
     "smooth_objective_and_grad", "smooth_objective_grad_hess", "smooth_group_terms",
     "omega_scale", "smooth_ascent", "warm_up",
 ]
 
 #: ``"gd"``: the contrast (CMGD); ``"rw"``: the reward (CMRW).
 SMOOTH_METHODS = ("gd", "rw")
-#: ``"exact"``: the C1 cut Gaussian; ``"blurred"``: the APPROXIMATE spline-splat-then-blur
-#: objective of :mod:`._smooth_blur` (another, cheaper kernel; its optimum differs slightly).
-SMOOTH_MODES = ("exact", "blurred")
 _E45 = math.exp(-4.5)
 _SIGMA_MAX = 50.0
 
@@ -83,7 +75,8 @@ _SIGMA_MAX = 50.0
 # ----------------------------------------------------------------------------- checks
 def _check_problem(problem: Any) -> Problem:
     if not isinstance(problem, Problem):
-        raise InputError(f"problem must be a cm_bnb_ros.core.model.problem.Problem; got {type(problem).__name__}")
+        raise InputError(f"problem must be a cm_bnb_ros.core.model.problem.Problem; got "
+                         f"{type(problem).__name__}")
     return problem
 
 
@@ -104,22 +97,10 @@ def _check_method(method: Any) -> bool:
     return method == "rw"
 
 
-def _workspace(problem: Any, sigma: Any, method: Any, mode: Any, shared: bool = False):
+def _workspace(problem: Any, sigma: Any, method: Any, shared: bool = False) -> _Workspace:
     """A validated evaluator (``value``, ``value_grad``, ``full``) of the objective."""
-    problem = _check_problem(problem)
-    reward = _check_method(method)
-    s = _check_sigma(sigma)
-    if mode == "exact":
-        return _Workspace(problem, s, reward, shared=shared)
-    if mode != "blurred":
-        raise InputError(f"mode must be one of {', '.join(SMOOTH_MODES)} (exact: the C1 cut Gaussian; "
-                         f"blurred: an approximation of it); got {mode!r}")
-    if not s > 0.5:
-        raise InputError(f"mode 'blurred' needs sigma > 0.5 px (its spline alone has variance 1/4); "
-                         f"got {sigma!r}")
-    from cm_bnb_ros.core.objective._smooth_blur import BlurWorkspace
-
-    return BlurWorkspace(problem, s, reward)
+    return _Workspace(_check_problem(problem), _check_sigma(sigma), _check_method(method),
+                      shared=shared)
 
 
 def _check_vec3(name: str, value: Any) -> np.ndarray:
@@ -255,36 +236,34 @@ def smooth_image(problem: Problem, omega: Any, sigma: float = 1.0) -> np.ndarray
     return ws.img
 
 
-def smooth_objective(problem: Problem, omega: Any, *, method: str = "gd", sigma: float = 1.0,
-                     mode: str = "exact") -> float:
+def smooth_objective(problem: Problem, omega: Any, *, method: str = "gd", sigma: float = 1.0
+                     ) -> float:
     """The contrast (``method="gd"``) or the reward (``"rw"``) of the C1 image at ``omega``
-    ((3,) rad/s; kernel ``sigma`` pixels, ``mode="exact"``), or of the approximate blurred
-    image (``"blurred"``).
+    ((3,) rad/s; kernel ``sigma`` pixels).
 
     Raises:
-        InputError: not a Problem, an unknown method or mode, a non-finite omega or a bad
-            sigma (``"blurred"`` needs sigma > 0.5).
+        InputError: not a Problem, an unknown method, a non-finite omega or a bad sigma.
     """
-    return _workspace(problem, sigma, method, mode).value(_check_vec3("omega", omega))
+    return _workspace(problem, sigma, method).value(_check_vec3("omega", omega))
 
 
 def smooth_objective_and_grad(problem: Problem, omega: Any, *, method: str = "gd",
-                              sigma: float = 1.0, mode: str = "exact") -> tuple[float, np.ndarray]:
+                              sigma: float = 1.0) -> tuple[float, np.ndarray]:
     """Objective and its exact gradient at ``omega`` ((3,) rad/s): ``(float, float64
     (3,))``, the gradient per rad/s.
 
     Same arguments and errors as :func:`smooth_objective`.
     """
-    return _workspace(problem, sigma, method, mode).value_grad(_check_vec3("omega", omega))
+    return _workspace(problem, sigma, method).value_grad(_check_vec3("omega", omega))
 
 
-def smooth_objective_grad_hess(problem: Problem, omega: Any, *, method: str = "gd", sigma: float = 1.0,
-                               mode: str = "exact") -> tuple[float, np.ndarray, np.ndarray]:
+def smooth_objective_grad_hess(problem: Problem, omega: Any, *, method: str = "gd", sigma: float = 1.0
+                               ) -> tuple[float, np.ndarray, np.ndarray]:
     """Objective, exact gradient float64 (3,) (per rad/s) and the Newton Hessian float64
     (3, 3) (per (rad/s)^2; exact but for the warp-curvature term, see the module docstring)
     at ``omega`` ((3,) rad/s). Same arguments and errors as
     :func:`smooth_objective`."""
-    return _workspace(problem, sigma, method, mode).full(_check_vec3("omega", omega))
+    return _workspace(problem, sigma, method).full(_check_vec3("omega", omega))
 
 
 def _check_groups(groups: Any, allow_zero: bool = False) -> int:
@@ -338,8 +317,7 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
                   max_evaluations: int = 60, gtol: float = 0.0, xtol: float = 1e-6,
                   time_limit: float = math.inf, r_max: float | None = None,
                   initial_radius: float | None = None, hessian_reuse: float = 0.02,
-                  presolve_events: int | None = None, mode: str = "exact", groups: int = 0
-                  ) -> dict:
+                  presolve_events: int | None = None, groups: int = 0) -> dict:
     """Maximise the C1 objective locally from ``start`` (trust-region saddle-free Newton).
 
     Each trial point costs one fused evaluation (with the Hessian, except for chord steps,
@@ -353,10 +331,8 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
     Presolve (cold starts): with ``presolve_events = m > 0`` and more than ``2 m`` events,
     the same ascent first runs on every ``N // m``-th event, to ``xtol = 0.05 sigma /
     (max(fx, fy) max|t|)``, and the run on all events starts from its result: the long,
-    non-concave way from a far start is then walked with cheap evaluations. The presolve
-    uses the exact kernel in either mode (on few events the blur's fixed per-image cost
-    dominates). The result is a local maximum of the full objective all the same (the final
-    run's tests decide).
+    non-concave way from a far start is then walked with cheap evaluations. The result is a
+    local maximum of the full objective all the same (the final run's tests decide).
 
     Args:
         problem: the window.
@@ -385,9 +361,6 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
             distance); >= 0, 0: a fresh Hessian at every trial.
         presolve_events: events of the presolve (an integer >= 0, 0: none); default None =
             2000 when ``start`` is None (a cold start), else 0.
-        mode: ``"exact"`` (the C1 cut Gaussian) or ``"blurred"`` (the APPROXIMATE objective
-            of :mod:`._smooth_blur`: spline splat then blur; cheaper per event, a slightly
-            different optimum; sigma > 0.5).
         groups: ``K >= 2``: also return :func:`smooth_group_terms` (K interleaved subsets,
             the contrast with the exact kernel at ``sigma``) at the final omega: what
             :func:`cm_bnb_ros.pipeline.solving.curvature_covariance` needs. The warp of
@@ -403,19 +376,19 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
         Hessian), ``presolve_evaluations`` (kernel calls on the presolve's subsample, 0
         without one; each costs about ``m / N`` of a full one), ``iterations`` (accepted
         steps), ``converged`` (bool), ``message``, ``clipped`` (bool), ``objective``
-        (``"contrast"``/``"reward"``), ``mode``, ``sigma``, ``seconds`` (all of it, the
+        (``"contrast"``/``"reward"``), ``sigma``, ``seconds`` (all of it, the
         groups' terms included), and ``group_values``, ``group_gradients``,
         ``group_hessians`` (float64 (K,), (K, 3), (K, 3, 3); None without ``groups``) with
         ``group_warp_reused`` (whether the last evaluation's warp served them).
 
     Raises:
-        InputError: a bad problem, start, method, mode, sigma, max_evaluations, gtol, xtol,
+        InputError: a bad problem, start, method, sigma, max_evaluations, gtol, xtol,
             time_limit, r_max, initial_radius, hessian_reuse, presolve_events or groups.
         SolverError: the objective is not finite at the start (the reward's exp(H)
             overflowing).
     """
     t_start = time.perf_counter()
-    ws = _workspace(problem, sigma, method, mode, shared=True)
+    ws = _workspace(problem, sigma, method, shared=True)
     reward, s = _check_method(method), _check_sigma(sigma)
     w0 = np.zeros(3) if start is None else _check_vec3("start", start)
     if (isinstance(max_evaluations, bool) or not isinstance(max_evaluations, (int, np.integer))
@@ -444,10 +417,10 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
     n_pre = 0
     w_run = w0
     if m > 0 and problem.n_events > 2 * m:
-        sub = _workspace(_subsample(problem, m), s, method, "exact", shared=True)
+        sub = _workspace(_subsample(problem, m), s, method, shared=True)
         pre = _Run(sub, w0, xtol=max(xt, 0.05 * h), **opts).run()
         n_pre, w_run = sub.evaluations, pre.w
-        ws = _workspace(problem, s, method, mode, shared=True)  # the shared scratch again
+        ws = _workspace(problem, s, method, shared=True)  # the shared scratch again
     r = _Run(ws, w_run, xtol=xt, **opts).run()
     w, f, g = r.w, r.f, r.g
     clipped = False
@@ -459,8 +432,7 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
             f, g = ws.value_grad(w)
     terms, reused = (None, None, None), False
     if n_groups:
-        gws = ws if isinstance(ws, _Workspace) else _Workspace(problem, s, False, shared=True)
-        *terms, reused = gws.groups(w, n_groups)
+        *terms, reused = ws.groups(w, n_groups)
     return {
         "omega": w, "value": float(f), "gradient": np.asarray(g, np.float64),
         "gradient_norm": float(np.linalg.norm(g)), "start": w0,
@@ -468,14 +440,14 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
         "evaluations": int(ws.evaluations), "hessian_evaluations": int(r.n_hess),
         "presolve_evaluations": int(n_pre), "iterations": int(r.iterations),
         "converged": bool(r.converged), "message": r.message, "clipped": clipped,
-        "objective": "reward" if reward else "contrast", "mode": mode, "sigma": s,
+        "objective": "reward" if reward else "contrast", "sigma": s,
         "group_values": terms[0], "group_gradients": terms[1], "group_hessians": terms[2],
         "group_warp_reused": bool(reused), "seconds": time.perf_counter() - t_start,
     }
 
 
-def warm_up(modes: tuple[str, ...] = SMOOTH_MODES) -> None:
-    """Compile (or load from numba's on-disk cache) the kernels of ``modes`` on a tiny problem."""
+def warm_up() -> None:
+    """Compile (or load from numba's on-disk cache) the kernels on a tiny problem."""
     from cm_bnb_ros.core.model.camera import CameraModel
 
     cam = CameraModel(10.0, 10.0, 4.5, 4.5, 10, 10)
@@ -483,14 +455,12 @@ def warm_up(modes: tuple[str, ...] = SMOOTH_MODES) -> None:
     b /= np.linalg.norm(b, axis=1, keepdims=True)
     p = Problem(camera=cam, bearings=b, t=np.array([0.0, 0.01]), n_total=2)
     w = np.array([0.1, 0.2, 0.3])
-    for mode in modes:
-        for method in SMOOTH_METHODS:
-            ws = _workspace(p, 1.0, method, mode)
-            ws.value(w)
-            ws.value_grad(w)
-            ws.full(w)
-            if isinstance(ws, _Workspace):
-                ws.groups(w, 2)
-    _Run(_workspace(p, 1.0, "gd", "exact"), w, xtol=1e-6, gtol=0.0, max_evaluations=2,
+    for method in SMOOTH_METHODS:
+        ws = _workspace(p, 1.0, method)
+        ws.value(w)
+        ws.value_grad(w)
+        ws.full(w)
+        ws.groups(w, 2)
+    _Run(_workspace(p, 1.0, "gd"), w, xtol=1e-6, gtol=0.0, max_evaluations=2,
          deadline=math.inf, time_limit=math.inf, radius=0.1, reuse=0.0, h=1.0,
          reward=False).run()  # the step's kernels

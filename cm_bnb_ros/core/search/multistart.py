@@ -136,7 +136,8 @@ def _ascend(p: Problem, start: np.ndarray, config: _Settings, engine, root_node,
     if left <= 0:
         return None
     local = LocalConfig(method="gd", sigma=config.sigma, truncate=config.truncate,
-                        r_max=float(config.r_max), max_iterations=50, time_limit=left)
+                        r_max=float(config.r_max), max_iterations=50, time_limit=left,
+                        xtol=1e-6)
     loc = solve_local(p, local, start=start)
     w = _to_ball(np.asarray(loc.omega, np.float64), float(config.r_max))
     return w, engine.value(root_node, w, True)

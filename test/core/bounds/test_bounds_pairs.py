@@ -13,13 +13,13 @@ import math
 
 import numpy as np
 import pytest
-from bound_cases import SETTINGS, centres, make_problem, sample_box, windows
+from bound_cases import SETTINGS, bnb_config, centres, make_problem, sample_box, windows
 from hypothesis import given
 from hypothesis import strategies as st
 from test_bounds_taylor import _derivative_bounds
 from test_warp_hessian import _hessians, _motion, _third_order
 
-from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb
+from cm_bnb_ros.core.search.bnb import solve_bnb
 from cm_bnb_ros.core.bounds.continuous import ContinuousBounder, self_energy_max
 from cm_bnb_ros.core.bounds.pairs import _Q_MIN, PairBounder
 from cm_bnb_ros.core.model.images import continuous_contrast, continuous_image
@@ -179,17 +179,17 @@ def test_cone_reaching_ninety_degrees_gives_inf_and_bad_settings_are_refused():
     with pytest.raises(InputError, match="budget must be"):
         PairBounder(p, budget=0)
     with pytest.raises(ConfigError, match="pair_radius"):
-        BnBConfig(r_max=1.0, pair_radius=math.inf)
+        bnb_config(r_max=1.0, pair_radius=math.inf)
     with pytest.raises(ConfigError, match="pair_tile"):
-        BnBConfig(r_max=1.0, pair_tile=3)
+        bnb_config(r_max=1.0, pair_tile=3)
 
 
 def test_bnb_with_the_pair_bound_keeps_a_valid_certificate():
     p = make_problem(3, 150, (1.0, -2.0, 0.5), t_ref="middle")
     r_max = 3.0
     cfg = dict(r_max=r_max, tol=0.0, rel_tol=0.01, objective="continuous", max_iterations=400)
-    with_pairs = solve_bnb(p, BnBConfig(pair_radius=4.0, **cfg))
-    without = solve_bnb(p, BnBConfig(**cfg))
+    with_pairs = solve_bnb(p, bnb_config(pair_radius=4.0, **cfg))
+    without = solve_bnb(p, bnb_config(**cfg))
     assert with_pairs.extra["pair_bounds"] > 0 and without.extra["pair_bounds"] == 0
     rng = np.random.default_rng(0)
     pts = rng.uniform(-r_max, r_max, (3000, 3))
@@ -230,8 +230,8 @@ def test_bnb_time_limit_stops_a_pair_bound_after_one_tile(monkeypatch):
     monkeypatch.setattr(bnb, "_clock", lambda: 1e6 if tiles else 0.0)
     p = make_problem(3, 150, (1.0, -2.0, 0.5), t_ref="middle")
     r_max = 3.0
-    res = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=0.01, objective="continuous",
-                                 pair_radius=4.0, time_limit=100.0, max_iterations=400))
+    res = solve_bnb(p, bnb_config(r_max=r_max, tol=0.0, rel_tol=0.01, objective="continuous",
+                                  pair_radius=4.0, time_limit=100.0, max_iterations=400))
     assert res.status is Status.TIME_LIMIT
     assert tiles == [(0, 1)]  # one tile, then the bound was given up
     assert res.extra["pair_bounds"] == 1 and res.extra["pair_bounds_abandoned"] == 1

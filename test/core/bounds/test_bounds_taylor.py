@@ -11,11 +11,11 @@ import math
 
 import numpy as np
 import pytest
-from bound_cases import CAM, SETTINGS, centres, make_problem, sample_box, windows
+from bound_cases import CAM, SETTINGS, bnb_config, centres, make_problem, sample_box, windows
 from hypothesis import given
 from hypothesis import strategies as st
 
-from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb
+from cm_bnb_ros.core.search.bnb import solve_bnb
 from cm_bnb_ros.core.bounds.taylor import TaylorBounder, derivative_envelopes
 from cm_bnb_ros.core.model.images import continuous_contrast, continuous_image, cut_gaussian
 from cm_bnb_ros.core.model.problem import Problem
@@ -151,7 +151,7 @@ def test_cone_reaching_ninety_degrees_gives_inf_and_bad_boxes_are_refused():
     with pytest.raises(InputError, match="sigma and truncate"):
         TaylorBounder(p, sigma=0.0)
     with pytest.raises(ConfigError, match="taylor_radius"):
-        BnBConfig(r_max=1.0, taylor_radius=-1.0)
+        bnb_config(r_max=1.0, taylor_radius=-1.0)
 
 
 @pytest.mark.parametrize("n,r_max", [(100, 3.0), (200, 3.0)])
@@ -160,8 +160,8 @@ def test_bnb_certifies_small_windows_only_with_the_taylor_bound(n, r_max):
                                   seed=3)
     p = Problem.from_events(t, x, y, CAM, t_ref="middle")
     cfg = dict(r_max=r_max, tol=0.0, rel_tol=0.01, objective="continuous", max_iterations=3000)
-    with_taylor = solve_bnb(p, BnBConfig(**cfg))
-    without = solve_bnb(p, BnBConfig(taylor_radius=0.0, **cfg))
+    with_taylor = solve_bnb(p, bnb_config(**cfg))
+    without = solve_bnb(p, bnb_config(taylor_radius=0.0, **cfg))
     assert with_taylor.status == "optimal" and without.status == "iteration_limit"
     assert with_taylor.upper_bound - with_taylor.contrast <= 0.01 * with_taylor.contrast
     # the certificate holds against an independent dense search of the ball

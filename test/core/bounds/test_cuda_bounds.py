@@ -5,9 +5,9 @@ imported: those tests (marked slow) run this file as a script in a subprocess wi
 ``NUMBA_ENABLE_CUDASIM=1`` (``python test_cuda_bounds.py MODE OUT.npz``), which saves the
 device's results; the test compares them in this process with the CPU's
 (:class:`~cm_bnb_ros.core.bounds.continuous.ContinuousBounder`,
-:func:`~cm_bnb_ros.core.search.bnb.solve_bnb`) on the same small windows (32x24 pixels, 40-150
-events). The other tests run without the simulator: the device checks, the settings' checks
-and the kernel profile.
+:func:`~cm_bnb_ros.core.search.bnb.solve_bnb` with its CPU engine) on the same small windows
+(32x24 pixels, 40-150 events). The other tests run without the simulator: the device
+checks, the settings' checks and the kernel profile.
 """
 
 from __future__ import annotations
@@ -21,12 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # test/: bound_cases
 
-from bound_cases import CAM, make_problem  # noqa: E402
+from bound_cases import CAM, bnb_config, make_problem  # noqa: E402
 
 from cm_bnb_ros.core.bounds import device  # noqa: E402
-from cm_bnb_ros.core.search.bnb import BnBConfig  # noqa: E402
 from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
 from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 from cm_bnb_ros.errors import ConfigError, InputError  # noqa: E402
@@ -114,14 +113,18 @@ def _sim_bounds(out: str) -> None:
 
 
 def _sim_bnb(out: str) -> None:
-    from cm_bnb_ros.core.bounds.cuda import CudaConfig, solve_bnb_cuda
+    from functools import partial
 
-    r = solve_bnb_cuda(_bnb_window(), BnBConfig(**BNB_CONFIG),
-                       cuda_config=CudaConfig(batch=128, threads=1, max_blocks=1))
+    from cm_bnb_ros.core.bounds.cuda import CudaConfig, CudaEngine
+    from cm_bnb_ros.core.search.bnb import solve_bnb
+
+    cuda = CudaConfig(batch=128, threads=1, max_blocks=1)
+    r = solve_bnb(_bnb_window(), bnb_config(**BNB_CONFIG), engine=partial(CudaEngine, cuda_config=cuda))
     np.savez(out, omega=r.omega, contrast=r.contrast, upper=r.upper_bound, gap=r.gap,
              status=str(r.status), iterations=r.iterations, evaluations=r.bound_evaluations,
              method=r.method, objective=r.objective, steps=r.extra["steps"],
-             profile=r.extra["profile"], device_name=device.cuda_device_name())
+             profile=r.extra["profile"], device_name=device.cuda_device_name(),
+             extra_keys=np.array(sorted(r.extra)))
 
 
 def _run_sim(mode: str, tmp_path: Path) -> dict:
@@ -178,7 +181,7 @@ def test_simulated_bnb_certifies_the_cpu_optimum(tmp_path):
     from cm_bnb_ros.core.model.images import continuous_contrast
 
     p = _bnb_window()
-    cfg = BnBConfig(**BNB_CONFIG)
+    cfg = bnb_config(**BNB_CONFIG)
     cpu = solve_bnb(p, cfg)
     gpu = _run_sim("bnb", tmp_path)
     assert str(gpu["device_name"]) == "simulator"
@@ -198,6 +201,10 @@ def test_simulated_bnb_certifies_the_cpu_optimum(tmp_path):
     assert int(gpu["evaluations"]) == cpu.bound_evaluations
     assert ub == pytest.approx(cpu.upper_bound, rel=1e-9)
     assert int(gpu["steps"]) < cpu.iterations  # several boxes per launch
+    # the driver's keys and the device's own
+    assert set(gpu["extra_keys"]) == {"objective_evaluations", "queue_size", "root_upper_bound",
+                                      "heuristic_seconds", "rel_gap", "unbounded_children",
+                                      "device", "launches", "steps", "profile"}
 
 
 # --------------------------------------------------------------- tests without the device
@@ -257,7 +264,8 @@ def test_resolve_device_names_what_is_missing(monkeypatch):
 
 @pytest.mark.skipif(device.simulated(), reason="the simulator is always available")
 def test_cuda_solver_without_a_device_says_so(monkeypatch):
-    from cm_bnb_ros.core.bounds.cuda import CudaContinuousBounder, solve_bnb_cuda
+    from cm_bnb_ros.core.bounds.cuda import CudaContinuousBounder, CudaEngine
+    from cm_bnb_ros.core.search.bnb import solve_bnb
 
     monkeypatch.setattr(device, "_have_numba_cuda", lambda: True)
     monkeypatch.setattr(device, "_driver_error", lambda: "libcuda.so.1 cannot be loaded (x)")
@@ -265,9 +273,9 @@ def test_cuda_solver_without_a_device_says_so(monkeypatch):
     with pytest.raises(ConfigError, match="device is cuda but no NVIDIA driver"):
         CudaContinuousBounder(p)
     with pytest.raises(ConfigError, match="device is cuda but no NVIDIA driver"):
-        solve_bnb_cuda(p, BnBConfig(r_max=1.0, objective="continuous"))
+        solve_bnb(p, bnb_config(r_max=1.0, objective="continuous"), engine=CudaEngine)
     with pytest.raises(InputError, match="continuous objective only"):
-        solve_bnb_cuda(p, BnBConfig(r_max=1.0))
+        solve_bnb(p, bnb_config(r_max=1.0), engine=CudaEngine)
 
 
 def test_cuda_config_checks():

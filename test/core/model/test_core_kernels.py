@@ -10,8 +10,8 @@ import pytest
 
 from cm_bnb_ros.core.model.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.model.images import (binned_sums_of_squares, continuous_contrast,
-                                    continuous_image, discrete_contrast, discrete_image,
-                                    image_contrast)
+                                          continuous_image, discrete_contrast, discrete_image,
+                                          image_contrast)
 from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.core.model.synthetic import synthetic_events
 from cm_bnb_ros.core.model.warp import rotate_bearings, rotation_matrix, warp_points

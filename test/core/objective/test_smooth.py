@@ -60,32 +60,6 @@ def reference_objective(p: Problem, omega, method: str = "gd", sigma: float = 1.
     return c + float(np.mean(np.exp(-img) + np.exp(img))) if method == "rw" else c
 
 
-def blurred_reference_image(p: Problem, omega, sigma: float = 1.0) -> np.ndarray:
-    """Plain numpy image of the blurred mode's kernel phi(d) = prod_axes sum_m k_m beta(d - m)
-    (quadratic B-spline beta, k = the normalised samples of a Gaussian of sqrt(s^2 - 1/4))."""
-    sb = math.sqrt(sigma ** 2 - 0.25)
-    r = math.ceil(3 * sb)
-    m = np.arange(-r, r + 1)
-    k = np.exp(-0.5 * (m / sb) ** 2)
-    k /= k.sum()
-
-    def beta(s):
-        a = np.abs(s)
-        return np.where(a <= 0.5, 0.75 - a ** 2, np.where(a <= 1.5, 0.5 * (a - 1.5) ** 2, 0.0))
-
-    def phi(d):  # d: (n,) -> (n,)
-        return (k[None, :] * beta(d[:, None] - m[None, :])).sum(axis=1)
-
-    cam = p.camera
-    xy = warp_points(p.bearings, p.t, np.asarray(omega, float), cam.fx, cam.fy, cam.cx, cam.cy)
-    img = np.zeros((cam.height, cam.width))
-    cols, rows = np.arange(cam.width, dtype=float), np.arange(cam.height, dtype=float)
-    for x, y in xy:
-        if np.isfinite(x) and np.isfinite(y) and abs(x) < 1e6 and abs(y) < 1e6:
-            img += np.outer(phi(rows - y), phi(cols - x))
-    return img
-
-
 def window(cam: CameraModel, omega, n: int, seed: int, duration: float = 0.01, **kw) -> Problem:
     t, x, y, _ = synthetic_events(cam, omega, n, duration, seed=seed, **kw)
     return Problem.from_events(t, x, y, cam)
@@ -172,52 +146,32 @@ def test_events_leaving_the_image_count_nowhere(wide):
     np.testing.assert_allclose(img, reference_image(wide, w), atol=1e-12)
 
 
-def test_blurred_mode_matches_its_numpy_reference(small, wide):
-    rng = np.random.default_rng(12)
-    for p, scale in ((small, 4.0), (wide, 30.0)):
-        for sigma in (0.8, 1.0, 1.6):
-            for w in rng.normal(0.0, scale, (2, 3)):
-                ref = blurred_reference_image(p, w, sigma)
-                c = float(np.mean((ref - ref.mean()) ** 2))
-                v = smooth.smooth_objective(p, w, sigma=sigma, mode="blurred")
-                assert v == pytest.approx(c, rel=1e-11)
-                rw = c + float(np.mean(np.exp(-ref) + np.exp(ref)))
-                assert smooth.smooth_objective(p, w, method="rw", sigma=sigma, mode="blurred") == \
-                    pytest.approx(rw, rel=1e-12)
-    # an approximation of the C1 objective, not the same function
-    v_exact = smooth.smooth_objective(small, [1.5, -2.0, 3.0])
-    v_blur = smooth.smooth_objective(small, [1.5, -2.0, 3.0], mode="blurred")
-    assert 0.5 * v_exact < v_blur < v_exact
-
-
 # ----------------------------------------------------------------------------- derivatives
 @pytest.mark.parametrize("method", ["gd", "rw"])
-@pytest.mark.parametrize("mode", ["exact", "blurred"])
-def test_gradient_matches_central_differences(small, wide, method, mode):
+def test_gradient_matches_central_differences(small, wide, method):
     rng = np.random.default_rng(5)
     for p, scale in ((small, 3.0), (wide, 20.0)):
         h = smooth.omega_scale(p, 1.0)
         for w in rng.normal(0.0, scale, (4, 3)):
-            f, g = smooth.smooth_objective_and_grad(p, w, method=method, mode=mode)
+            f, g = smooth.smooth_objective_and_grad(p, w, method=method)
             eps = 1e-4 * h
-            fd = np.array([(smooth.smooth_objective(p, w + eps * e, method=method, mode=mode)
-                            - smooth.smooth_objective(p, w - eps * e, method=method, mode=mode))
+            fd = np.array([(smooth.smooth_objective(p, w + eps * e, method=method)
+                            - smooth.smooth_objective(p, w - eps * e, method=method))
                            / (2 * eps) for e in np.eye(3)])
             # C1 kernel: the central difference error is O(eps * jump of f'') ~ 1e-4 of f / h
             assert np.max(np.abs(g - fd)) <= 1e-6 * np.max(np.abs(g)) + 1e-5 * (abs(f) + 1e-3) / h
 
 
 @pytest.mark.parametrize("method", ["gd", "rw"])
-@pytest.mark.parametrize("mode", ["exact", "blurred"])
-def test_newton_hessian_is_close_to_differences_of_the_gradient(small, method, mode):
+def test_newton_hessian_is_close_to_differences_of_the_gradient(small, method):
     h = smooth.omega_scale(small, 1.0)
 
     def grad(w):
-        return smooth.smooth_objective_and_grad(small, w, method=method, mode=mode)[1]
+        return smooth.smooth_objective_and_grad(small, w, method=method)[1]
 
     for w in ([1.5, -2.0, 3.0], [0.5, 0.0, 2.0]):
         w = np.asarray(w, float)
-        _, g, hess = smooth.smooth_objective_grad_hess(small, w, method=method, mode=mode)
+        _, g, hess = smooth.smooth_objective_grad_hess(small, w, method=method)
         g2 = grad(w)
         np.testing.assert_allclose(g, g2, rtol=1e-10, atol=1e-12 * np.abs(g2).max())
         eps = 1e-3 * h
@@ -228,9 +182,9 @@ def test_newton_hessian_is_close_to_differences_of_the_gradient(small, method, m
 
 
 # ----------------------------------------------------------------------------- optimiser
-def scipy_optimum(p: Problem, start, method="gd", mode="exact") -> np.ndarray:
+def scipy_optimum(p: Problem, start, method="gd") -> np.ndarray:
     def neg(w):
-        f, g = smooth.smooth_objective_and_grad(p, w, method=method, mode=mode)
+        f, g = smooth.smooth_objective_and_grad(p, w, method=method)
         return -f, -g
     res = minimize(neg, np.asarray(start, float), jac=True, method="BFGS",
                    options={"gtol": 1e-12, "maxiter": 500})
@@ -255,21 +209,6 @@ def test_ascent_finds_scipy_optimum_near_the_truth(omega, seed):
     assert np.linalg.norm(near["omega"] - r["omega"]) < 1e-5
     at = smooth.smooth_ascent(p, r["omega"])
     assert at["evaluations"] <= 2 and at["iterations"] <= 1
-
-
-def test_blurred_ascent_matches_scipy_and_stays_near_the_exact_optimum():
-    p = window(DAVIS240C, [1.0, -2.0, 1.5], 15000, seed=1, n_segments=40)
-    exact = smooth.smooth_ascent(p, None)
-    r = smooth.smooth_ascent(p, exact["omega"] + np.array([0.03, -0.03, 0.03]), mode="blurred")
-    assert r["converged"] and r["mode"] == "blurred" and r["evaluations"] <= 6
-    ref = scipy_optimum(p, exact["omega"], mode="blurred")
-    assert np.linalg.norm(r["omega"] - ref) < 2e-4
-    assert r["value"] == pytest.approx(smooth.smooth_objective(p, r["omega"], mode="blurred"), rel=1e-14)
-    # the approximation's optimum: within ~1 deg/s of the exact one, nearly as good for C1
-    assert np.degrees(np.linalg.norm(r["omega"] - exact["omega"])) < 1.5
-    assert smooth.smooth_objective(p, r["omega"]) > exact["value"] * (1 - 1e-4)
-    zero = smooth.smooth_ascent(p, None, mode="blurred")
-    assert np.linalg.norm(zero["omega"] - r["omega"]) < 1e-5
 
 
 def test_presolve_reaches_the_same_optimum():
@@ -329,7 +268,7 @@ def test_limits_and_clipping(small):
     {"method": "cg"}, {"method": None}, {"max_evaluations": 0}, {"max_evaluations": 2.5},
     {"xtol": -1.0}, {"gtol": float("nan")}, {"time_limit": 0.0}, {"r_max": -1.0},
     {"initial_radius": 0.0}, {"hessian_reuse": -0.1}, {"presolve_events": -1},
-    {"presolve_events": 1.5}, {"mode": "fast"}, {"mode": "blurred", "sigma": 0.5},
+    {"presolve_events": 1.5},
 ])
 def test_bad_inputs_raise_input_error(small, kwargs):
     with pytest.raises(InputError):
@@ -358,7 +297,6 @@ def test_reward_overflow_is_a_solver_error():
 
 def test_warm_up_runs():
     smooth.warm_up()
-    smooth.warm_up(("exact",))
 
 
 def test_hessian_scratch_is_left_zero_and_reused_exactly(small, wide):
@@ -437,7 +375,7 @@ def test_group_terms_are_each_subsets_own_evaluation(small, wide, groups, sigma)
 
 
 @pytest.mark.parametrize("kwargs", [dict(), dict(r_max=1.0), dict(method="rw"),
-                                    dict(mode="blurred"), dict(presolve_events=200)])
+                                    dict(presolve_events=200)])
 def test_ascent_returns_the_group_terms_at_its_end_point(small, kwargs):
     """With groups, the ascent's end point and values are unchanged, and its groups' terms
     are those at the end point (from the last evaluation's warp where that was there: the
@@ -450,9 +388,9 @@ def test_ascent_returns_the_group_terms_at_its_end_point(small, kwargs):
     ref = smooth.smooth_group_terms(small, r["omega"], 2)
     for got, want in zip((r["group_values"], r["group_gradients"], r["group_hessians"]), ref):
         np.testing.assert_array_equal(got, want)
-    # the warp is reused unless the last trial was rejected (or the blur's workspace ran)
+    # the warp is reused unless the last trial was rejected
     rejected = r["message"].startswith("no ascent") and not r["clipped"]
-    assert r["group_warp_reused"] == (kwargs.get("mode") != "blurred" and not rejected)
+    assert r["group_warp_reused"] == (not rejected)
 
 
 def test_group_terms_bad_inputs(small):

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from bound_cases import BNB_SETTINGS, bnb_config, local_config
 from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb
 from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.core.model.images import continuous_contrast, discrete_contrast
-from cm_bnb_ros.core.local import LocalConfig, solve_local
+from cm_bnb_ros.core.local import solve_local
 from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.core.model.synthetic import synthetic_events
 from cm_bnb_ros.errors import ConfigError, InputError
@@ -55,7 +56,7 @@ def brute_force(problem, objective, r_max, n_grid=17, n_refine=6, keep=6):
 def solved(request):
     seed, n, w, t_ref = request.param
     p = window(seed, n, w, t_ref)
-    res = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL))
+    res = solve_bnb(p, bnb_config(r_max=R_MAX, tol=TOL))
     return p, res
 
 
@@ -82,31 +83,22 @@ def test_bnb_not_below_local_baselines_from_any_start(solved):
     starts = [np.zeros(3)] + list(rng.uniform(-R_MAX / 2, R_MAX / 2, (3, 3)))
     for method in ("gd", "rw"):
         for s in starts:
-            loc = solve_local(p, LocalConfig(method=method, r_max=R_MAX), start=s)
+            loc = solve_local(p, local_config(method=method, r_max=R_MAX), start=s)
             assert loc.contrast <= res.contrast + TOL + 1e-12
 
 
 def test_initial_incumbent_keeps_global_optimum(solved):
     p, res = solved
     for init in ([0.0, 0.0, 0.0], [3.0, -3.0, 3.0], list(res.omega)):
-        r2 = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL, local_incumbent=False), init=init)
+        r2 = solve_bnb(p, bnb_config(r_max=R_MAX, tol=TOL, local_incumbent=False), init=init)
         assert r2.status == Status.OPTIMAL
         assert abs(r2.contrast - res.contrast) <= TOL + 1e-12
-
-
-@pytest.mark.parametrize("sos", ["riqp", "disc_max"])
-def test_plain_bound_variants_agree(sos):
-    p = window(14, 80, (1.0, 1.0, -1.0))
-    ref = solve_bnb(p, BnBConfig(r_max=3.0, tol=TOL))
-    r = solve_bnb(p, BnBConfig(r_max=3.0, tol=TOL, sos=sos, local_incumbent=False))
-    assert r.status == Status.OPTIMAL
-    assert abs(r.contrast - ref.contrast) <= TOL + 1e-12
 
 
 def test_continuous_bnb_against_brute_force():
     p = window(15, 60, (1.0, -1.0, 1.5))
     tol = 2e-3
-    r = solve_bnb(p, BnBConfig(r_max=3.0, tol=tol, objective="continuous"))
+    r = solve_bnb(p, bnb_config(r_max=3.0, tol=tol, objective="continuous"))
     assert r.status == Status.OPTIMAL and r.method == "bnb-continuous"
     assert r.contrast == pytest.approx(continuous_contrast(p, r.omega), rel=1e-9)
     best = brute_force(p, lambda w: continuous_contrast(p, w), 3.0, n_grid=11, n_refine=4, keep=4)
@@ -115,7 +107,7 @@ def test_continuous_bnb_against_brute_force():
 
 def test_iteration_limit_reports_gap():
     p = window(16, 300, (2.0, 1.0, 0.0))
-    r = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=1e-9, max_iterations=5, local_incumbent=False))
+    r = solve_bnb(p, bnb_config(r_max=R_MAX, tol=1e-9, max_iterations=5, local_incumbent=False))
     assert r.status == Status.ITERATION_LIMIT
     assert r.iterations == 5
     assert r.gap > 0 and r.upper_bound > r.contrast
@@ -130,7 +122,6 @@ def test_iteration_limit_reports_gap():
     (dict(r_max=1.0, tol=0.0), "tol", "tol and rel_tol cannot both be 0"),
     (dict(r_max=1.0, rel_tol=math.inf), "rel_tol", "rel_tol must be a finite number >= 0"),
     (dict(r_max=1.0, objective="x"), "objective", "objective must be 'discrete' or"),
-    (dict(r_max=1.0, sos="best"), "sos", "sos must be one of sure_maybe, disc_max, riqp, min"),
     (dict(r_max=1.0, sigma=0.0), None, "sigma and truncate must be positive and finite"),
     (dict(r_max=1.0, truncate="3"), None, "sigma and truncate must be numbers"),
     (dict(r_max=1.0, sigma="x"), None, "sigma and truncate must be numbers"),
@@ -150,13 +141,35 @@ def test_config_validation(kwargs, key, text):
     """Each bad setting is a ConfigError keyed by its field, worded as SolveSettings words it
     (the shared checks of cm_bnb_ros.core.checks)."""
     with pytest.raises(ConfigError) as exc:
-        BnBConfig(**kwargs)
+        bnb_config(**kwargs)
     assert exc.value.key == key and str(exc.value).startswith(text), str(exc.value)
 
 
+def test_config_requires_the_front_end_settings():
+    """BnBConfig holds no front-end defaults: each of them is a required keyword; the
+    algorithm's constants keep theirs, and the limits default to none."""
+    from cm_bnb_ros.core.search.bnb import NO_LIMIT
+
+    required = dict(r_max=1.0, **BNB_SETTINGS)
+    assert set(BNB_SETTINGS) == {"tol", "rel_tol", "objective", "taylor_radius", "pair_radius",
+                                 "pair_tile", "local_incumbent", "multistart"}
+    BnBConfig(**required)
+    for name in required:
+        with pytest.raises(TypeError, match=name):
+            BnBConfig(**{k: v for k, v in required.items() if k != name})
+    with pytest.raises(TypeError):
+        BnBConfig(1.0, 1e-3, 0.0, "discrete", 2.0, 0.0, 16, True, True)  # keywords only
+    cfg = bnb_config(r_max=1.0)
+    assert (cfg.max_iterations, cfg.time_limit) == (NO_LIMIT, math.inf)
+    assert (cfg.sigma, cfg.truncate, cfg.mass_bound, cfg.heuristic_share) == (1.0, 3.0, True, 0.25)
+    assert (cfg.multistart_events, cfg.multistart_starts, cfg.multistart_grid) == (1500, 4, 20_000)
+    tol = bnb_config(r_max=1.0, tol=0.01, rel_tol=0.1).tolerance
+    assert (tol.tol, tol.rel_tol) == (0.01, 0.1) and tol.allowance(-2.0) == 0.2
+
+
 def test_config_stores_numbers_as_float_and_int():
-    cfg = BnBConfig(r_max=np.float32(2), tol=0, rel_tol=np.float64(0.01), max_iterations=7.0,
-                    time_limit=5, multistart_events=np.int64(100))
+    cfg = bnb_config(r_max=np.float32(2), tol=0, rel_tol=np.float64(0.01), max_iterations=7.0,
+                     time_limit=5, multistart_events=np.int64(100))
     assert (cfg.r_max, cfg.tol, cfg.rel_tol, cfg.time_limit) == (2.0, 0.0, 0.01, 5.0)
     assert all(type(v) is float for v in (cfg.r_max, cfg.tol, cfg.rel_tol, cfg.time_limit))
     assert (cfg.max_iterations, cfg.multistart_events) == (7, 100)
@@ -166,14 +179,14 @@ def test_config_stores_numbers_as_float_and_int():
 def test_bad_init_rejected():
     p = window(17, 30, (0.0, 0.0, 0.0))
     with pytest.raises(InputError, match="init"):
-        solve_bnb(p, BnBConfig(r_max=1.0), init=[1.0, float("inf"), 0.0])
+        solve_bnb(p, bnb_config(r_max=1.0), init=[1.0, float("inf"), 0.0])
 
 
 def test_middle_reference_time():
     """t_ref='middle' centres the times on the window (|t| <= T/2); the search stays exact."""
     p = window(18, 150, (1.0, -1.0, 2.0), "middle")
     assert p.t.min() == pytest.approx(-p.t.max()) and p.t_offset > 0
-    r = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL))
+    r = solve_bnb(p, bnb_config(r_max=R_MAX, tol=TOL))
     assert r.status == Status.OPTIMAL
     best = brute_force(p, lambda w: discrete_contrast(p, w), R_MAX, n_grid=13, n_refine=4)
     assert best <= r.contrast + TOL + 1e-12
@@ -186,16 +199,16 @@ def test_multistart_only_raises_the_incumbent_and_keeps_the_certificate():
     guarantee: optimal runs agree within tol with and without it, a budgeted run with it
     is never worse than the same budget without it, and its point is valued correctly."""
     p = window(19, 250, (3.0, -2.0, 1.0), "middle")
-    on = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL))
-    off = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=TOL, multistart=False))
+    on = solve_bnb(p, bnb_config(r_max=R_MAX, tol=TOL))
+    off = solve_bnb(p, bnb_config(r_max=R_MAX, tol=TOL, multistart=False))
     assert on.status == off.status == Status.OPTIMAL
     assert abs(on.contrast - off.contrast) <= TOL + 1e-12
     assert on.upper_bound >= off.contrast and off.upper_bound >= on.contrast
     for budget in (1, 3):
-        b_on = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=1e-9, max_iterations=budget,
-                                      multistart_events=100))
-        b_off = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=1e-9, max_iterations=budget,
-                                       multistart=False))
+        b_on = solve_bnb(p, bnb_config(r_max=R_MAX, tol=1e-9, max_iterations=budget,
+                                       multistart_events=100))
+        b_off = solve_bnb(p, bnb_config(r_max=R_MAX, tol=1e-9, max_iterations=budget,
+                                        multistart=False))
         assert b_on.contrast >= b_off.contrast - 1e-12
         assert b_on.contrast == pytest.approx(discrete_contrast(p, b_on.omega), rel=1e-12)
         assert np.linalg.norm(b_on.omega) <= R_MAX + 1e-12
@@ -211,15 +224,15 @@ def test_heuristics_never_consume_the_time_limit():
     t, x, y, _ = synthetic_events(DAVIS240C, [1.0, -2.0, 1.5], 20000, 0.01, n_segments=40,
                                   noise_fraction=0.05, seed=3)
     p = Problem.from_events(t, x, y, DAVIS240C)
-    solve_bnb(p, BnBConfig(r_max=8.0, rel_tol=0.5, max_iterations=1, multistart=False))  # compile
+    solve_bnb(p, bnb_config(r_max=8.0, rel_tol=0.5, max_iterations=1, multistart=False))  # compile
     limit = 0.4
-    cfg = BnBConfig(r_max=8.0, rel_tol=0.01, tol=0.0, time_limit=limit, heuristic_share=0.25)
+    cfg = bnb_config(r_max=8.0, rel_tol=0.01, tol=0.0, time_limit=limit, heuristic_share=0.25)
     r = solve_bnb(p, cfg)
     assert r.extra["heuristic_seconds"] <= 0.25 * limit + 0.3  # one evaluation may overrun
     assert r.iterations >= 1 and r.status is Status.TIME_LIMIT
     assert r.extra["rel_gap"] == pytest.approx(r.gap / r.contrast)
     with pytest.raises(ConfigError, match="heuristic_share"):
-        BnBConfig(r_max=1.0, heuristic_share=0.0)
+        bnb_config(r_max=1.0, heuristic_share=0.0)
 
 
 # ----------------------------------------------------------------------------- the time limit
@@ -229,14 +242,14 @@ def _fake_clock(monkeypatch, engine_cls):
     from cm_bnb_ros.core.search import bnb
 
     now, starts = [0.0], []
-    orig = engine_cls.child_upper
+    orig = engine_cls.upper
 
-    def child_upper(self, node, centre, half, target=-math.inf):
+    def upper(self, node, centre, half, target=-math.inf, deadline=None):
         starts.append(now[0])
         now[0] += 1.0
-        return orig(self, node, centre, half, target)
+        return orig(self, node, centre, half, target, deadline)
 
-    monkeypatch.setattr(engine_cls, "child_upper", child_upper)
+    monkeypatch.setattr(engine_cls, "upper", upper)
     monkeypatch.setattr(bnb, "_clock", lambda: now[0])
     return starts
 
@@ -247,16 +260,16 @@ def test_time_limit_is_checked_before_each_child_bound(monkeypatch, objective):
     root's 8 children at 1..8, the next box's children from 9 on): no bound starts after
     it, the search ends within one bound of it, and the children left unbounded carry their
     parent's bound, so the upper bound stays valid (against a brute-force search)."""
-    from cm_bnb_ros.core.search import bnb
+    from cm_bnb_ros.core.search import engine
 
     p = window(16, 300, (2.0, 1.0, 0.0))
     value = discrete_contrast if objective == "discrete" else continuous_contrast
     best = brute_force(p, lambda w: value(p, w), R_MAX, n_grid=11, n_refine=4, keep=4)
-    cls = bnb._ContinuousEngine if objective == "continuous" else bnb._DiscreteEngine
+    cls = engine.ContinuousEngine if objective == "continuous" else engine.DiscreteEngine
     starts = _fake_clock(monkeypatch, cls)
     limit = 11.5
-    r = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=1e-9, time_limit=limit, objective=objective,
-                               local_incumbent=False))
+    r = solve_bnb(p, bnb_config(r_max=R_MAX, tol=1e-9, time_limit=limit, objective=objective,
+                                local_incumbent=False))
     assert r.status is Status.TIME_LIMIT and r.iterations == 2
     assert starts == [float(k) for k in range(12)]  # nothing started after the limit
     assert r.seconds <= limit + 1.0  # one bound (1 s on this clock) past it at most
@@ -277,7 +290,7 @@ def test_time_limit_mid_expansion_keeps_the_bound_valid_on_a_real_size_window(
     """A DAVIS240C window of 3000 events (the node's cap), stopped by a tiny limit in the
     middle of an expansion: the upper bound is above the objective at random points of the
     ball, near the true motion, and above a 40-box run's incumbent."""
-    from cm_bnb_ros.core.search import bnb
+    from cm_bnb_ros.core.search import engine
     from cm_bnb_ros.core.model.camera import DAVIS240C
 
     truth = np.array([1.0, -2.0, 1.5])
@@ -287,21 +300,21 @@ def test_time_limit_mid_expansion_keeps_the_bound_valid_on_a_real_size_window(
     r_max = 6.0
     value = ((lambda w: discrete_contrast(p, w)) if objective == "discrete"
              else (lambda w: continuous_contrast(p, w)))
-    longer = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
-                                    max_iterations=40, multistart=False), init=truth)
+    longer = solve_bnb(p, bnb_config(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
+                                     max_iterations=40, multistart=False), init=truth)
     rng = np.random.default_rng(5)
     pts = np.vstack([_ball_points(rng, r_max, 150), truth + rng.normal(0, 0.05, (50, 3))])
     best_seen = max(max(value(w) for w in pts), longer.contrast)
     # real clock, a limit far below one expansion: valid, and stopped
-    quick = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
-                                   time_limit=1e-4, local_incumbent=False), init=truth)
+    quick = solve_bnb(p, bnb_config(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
+                                    time_limit=1e-4, local_incumbent=False), init=truth)
     assert quick.status is Status.TIME_LIMIT and quick.iterations <= 1
     assert quick.upper_bound >= best_seen - 1e-12
     # a clock of bounds: the limit passes after the 3rd child of the 2nd expansion
-    cls = bnb._ContinuousEngine if objective == "continuous" else bnb._DiscreteEngine
+    cls = engine.ContinuousEngine if objective == "continuous" else engine.DiscreteEngine
     starts = _fake_clock(monkeypatch, cls)
-    r = solve_bnb(p, BnBConfig(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
-                               time_limit=11.5, local_incumbent=False), init=truth)
+    r = solve_bnb(p, bnb_config(r_max=r_max, tol=0.0, rel_tol=1e-3, objective=objective,
+                                time_limit=11.5, local_incumbent=False), init=truth)
     assert r.status is Status.TIME_LIMIT and r.iterations == 2 and len(starts) == 12
     assert r.extra["unbounded_children"] >= 1 and r.seconds <= 11.5 + 1.0
     assert r.upper_bound >= best_seen - 1e-12

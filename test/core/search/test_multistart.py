@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cm_bnb_ros.core.search.bnb import BnBConfig
+from bound_cases import bnb_config
 from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.core.model.images import binned_sums_of_squares
 from cm_bnb_ros.core.search.multistart import MULTISTART_CELL, _ball_grid, _grid_starts, _to_ball
@@ -37,7 +37,7 @@ def test_grid_starts_are_spaced_and_best_first():
     r_max, n_grid = 20.0, 1000
     t, x, y, _ = synthetic_events(CAM, [1.0, -2.0, 1.5], 300, 0.05, seed=2)
     p = Problem.from_events(t, x, y, CAM, t_ref="middle")
-    cfg = BnBConfig(r_max=r_max, multistart_starts=4, multistart_grid=n_grid)
+    cfg = bnb_config(r_max=r_max, multistart_starts=4, multistart_grid=n_grid)
     starts = _grid_starts(p, cfg, p.n_events)
     assert starts.shape == (4, 3)
     assert np.all(np.linalg.norm(starts, axis=1) <= r_max + 1e-12)
@@ -59,7 +59,7 @@ def test_grid_starts_are_spaced_and_best_first():
 
 def test_no_starts_without_time_spread():
     p = Problem(camera=CAM, bearings=np.array([[0.0, 0.0, 1.0]]), t=np.zeros(1), n_total=1)
-    assert _grid_starts(p, BnBConfig(r_max=1.0), 1).shape == (0, 3)
+    assert _grid_starts(p, bnb_config(r_max=1.0), 1).shape == (0, 3)
 
 
 def test_grid_ranking_stops_between_chunks_when_the_time_is_spent():
@@ -69,7 +69,7 @@ def test_grid_ranking_stops_between_chunks_when_the_time_is_spent():
 
     t, x, y, _ = synthetic_events(CAM, [1.0, -2.0, 1.5], 300, 0.05, seed=2)
     p = Problem.from_events(t, x, y, CAM, t_ref="middle")
-    cfg = BnBConfig(r_max=60.0, multistart_starts=4, multistart_grid=3 * multistart._GRID_CHUNK)
+    cfg = bnb_config(r_max=60.0, multistart_starts=4, multistart_grid=3 * multistart._GRID_CHUNK)
     whole = _grid_starts(p, cfg, p.n_events)
     calls = []
 
@@ -90,14 +90,14 @@ def test_grid_ranking_stops_between_chunks_when_the_time_is_spent():
 def test_spent_heuristic_share_runs_no_heuristic():
     """seed_incumbent on a clock past ``heuristic_share * time_limit``: no ascent, no grid,
     only the values at 0 and at init; with time left the heuristics run."""
-    from cm_bnb_ros.core.search.bnb import _DiscreteEngine
+    from cm_bnb_ros.core.search.engine import DiscreteEngine
     from cm_bnb_ros.core.model.images import discrete_contrast
     from cm_bnb_ros.core.search.multistart import seed_incumbent
 
     t, x, y, _ = synthetic_events(CAM, [1.0, -2.0, 1.5], 300, 0.01, seed=4)
     p = Problem.from_events(t, x, y, CAM, t_ref="middle")
-    cfg = BnBConfig(r_max=4.0, time_limit=1.0, heuristic_share=0.25)
-    eng = _DiscreteEngine(p, cfg)
+    cfg = bnb_config(r_max=4.0, time_limit=1.0, heuristic_share=0.25)
+    eng = DiscreteEngine(p, cfg)
     root = eng.expand(eng.root(), np.zeros(3), cfg.r_max)
     init = [0.5, -0.5, 0.5]
     w, v, n = seed_incumbent(p, cfg, eng, root, init, t_start=0.0, clock=lambda: 0.2501)

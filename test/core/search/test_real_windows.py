@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 from conftest import requires_shared, shared_dir
 
-from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb
+from bound_cases import bnb_config, local_config
+from cm_bnb_ros.core.search.bnb import solve_bnb
 from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.core.model.camera import DAVIS240C, CameraModel
 from cm_bnb_ros.core.model.images import discrete_contrast, discrete_image
-from cm_bnb_ros.core.local import LocalConfig, solve_local
+from cm_bnb_ros.core.local import solve_local
 from cm_bnb_ros.core.model.problem import Problem
 
 X0, Y0, W, H, T = 80, 50, 64, 48, 0.01
@@ -37,13 +38,13 @@ def crop():
 def test_bnb_on_real_crop_beats_zero_and_local_baselines(crop):
     p = crop
     assert p.n_events > 300
-    res = solve_bnb(p, BnBConfig(r_max=R_MAX, tol=0.0, rel_tol=REL_TOL, local_incumbent=False))
+    res = solve_bnb(p, bnb_config(r_max=R_MAX, tol=0.0, rel_tol=REL_TOL, local_incumbent=False))
     assert res.status == Status.OPTIMAL
     tol = REL_TOL * res.contrast
     c0 = discrete_contrast(p, [0, 0, 0])
     assert res.contrast > 1.2 * c0  # motion compensation is much sharper than none
     for method in ("gd", "rw"):
-        loc = solve_local(p, LocalConfig(method=method, r_max=R_MAX))
+        loc = solve_local(p, local_config(method=method, r_max=R_MAX))
         assert loc.contrast <= res.contrast + tol
     # sharper image: the same events fall on fewer pixels than without compensation
     img_bnb = discrete_image(p, res.omega)

@@ -2,7 +2,7 @@
 
 Each decoder is checked against a plain-Python reference decoder written here from the
 format description (shared/notes/event-formats.md), on packets made by a tiny test encoder
-and on random word streams. The upstream bag checksums are in test_bags_io.py.
+and on random word streams. The upstream bag checksums are in bags/test_reading.py.
 """
 
 from __future__ import annotations

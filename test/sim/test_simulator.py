@@ -334,7 +334,8 @@ def test_sign_convention_recovered_by_the_solver(profile: str, axis: int) -> Non
     m = (ev.t >= t0) & (ev.t < t0 + 10_000_000)
     w = ev[m]
     prob = Problem.from_events((w.t - t0) * 1e-9, w.x, w.y, cam)
-    est = solve_local(prob, method="gd").omega
+    est = solve_local(prob, method="gd", r_max=None, max_iterations=60, time_limit=math.inf,
+                      xtol=1e-6).omega
     gt = r.omega_at([t0 + 5_000_000])[0]
     assert gt[axis] > 1.7
     assert est[axis] > 0 and abs(est[axis] - gt[axis]) < 0.15 * gt[axis]

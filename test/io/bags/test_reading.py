@@ -306,7 +306,7 @@ def test_truncated_bags(tmp_path: Path) -> None:
         read_events(tmp_path / "t.bag", TOPIC)
     gm = _write_bag(tmp_path / "m", "mcap", [(k, _evt3_words(k)) for k in range(1, 40)])
     mcap = next(gm.glob("*.mcap"))
-    # issue 12: an MCAP cut in its summary keeps every message (see test_damaged_bags.py)
+    # issue 12: an MCAP cut in its summary keeps every message (see test_salvage.py)
     (tmp_path / "t.mcap").write_bytes(mcap.read_bytes()[:-100])
     ev, rep = read_events(tmp_path / "t.mcap", TOPIC)
     assert _tuples(ev) == _expected(list(range(1, 40)))

@@ -3,8 +3,9 @@
 Windows: synthetic DAVIS240C windows as bench/bench_solver.py builds them
 (``synthetic_events(DAVIS240C, (1, -2, 1.5), N, 0.01, n_segments=40, noise_fraction=0.05,
 seed=N + k)`` for window ``k``), N = 50k by default. Each is solved by
-:func:`cm_bnb_ros.core.bounds.cuda.solve_bnb_cuda` (GPU) and by
-:func:`cm_bnb_ros.core.search.bnb.solve_bnb` (CPU, numba on one thread), same
+:func:`cm_bnb_ros.core.search.bnb.solve_bnb` with the engine
+:class:`~cm_bnb_ros.core.bounds.cuda.CudaEngine` (GPU) and with its CPU engine (numba on one
+thread), same
 :class:`~cm_bnb_ros.core.search.bnb.BnBConfig` (continuous objective, ``--rel-tol`` 0.01, tol 0,
 ``--rmax`` 15 rad/s, the per-window time limits ``--gpu-time`` / ``--cpu-time``). A window
 counts as certified when its status is ``optimal``; "certified windows/s" is certified

@@ -432,7 +432,7 @@ def warm_up(settings: SolveSettings, camera: Any = None) -> None:
     if settings.covariance:
         from cm_bnb_ros.core.objective.smooth import warm_up as smooth_warm_up
 
-        smooth_warm_up(("exact",))
+        smooth_warm_up()
     cams = [CameraModel(40.0, 40.0, 15.5, 11.5, 32, 24)]
     if isinstance(camera, CameraModel):
         cams.append(camera)

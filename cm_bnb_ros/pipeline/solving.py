@@ -103,7 +103,7 @@ class SolveSettings:
             :func:`~cm_bnb_ros.core.bounds.settings.check_coupled_bounds`); the other methods
             and the cuda bounds do not use them.
         device: where the BnB's bounds run: ``"cpu"`` or ``"cuda"`` (``bnb-continuous``
-            only: :func:`cm_bnb_ros.core.bounds.cuda.solve_bnb_cuda`; checked here, with
+            only: :class:`cm_bnb_ros.core.bounds.cuda.CudaEngine`; checked here, with
             what is missing when cuda cannot run: :func:`cm_bnb_ros.core.bounds.device.resolve_device`).
 
     Raises:
@@ -212,13 +212,12 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
     init_arr = None if init is None else np.asarray(init, np.float64)
     if settings.is_bnb:
         from cm_bnb_ros.core.search.bnb import solve_bnb
+        from cm_bnb_ros.core.search.engine import cpu_engine
 
-        if settings.device == "cuda":
-            from cm_bnb_ros.core.bounds.cuda import solve_bnb_cuda
-
-            res = solve_bnb_cuda(problem, _bnb_config(settings), init=init_arr)
-        else:
-            res = solve_bnb(problem, _bnb_config(settings), init=init_arr)
+        engine = cpu_engine
+        if settings.device == "cuda":  # the same search; the bounds run on the GPU
+            from cm_bnb_ros.core.bounds.cuda import CudaEngine as engine
+        res = solve_bnb(problem, _bnb_config(settings), init=init_arr, engine=engine)
     else:
         from cm_bnb_ros.core.local import LocalConfig, solve_local
 

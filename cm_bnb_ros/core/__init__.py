@@ -14,12 +14,13 @@ may use the objective's kernels):
   ``_newton``).
 * :mod:`~cm_bnb_ros.core.bounds` -- upper bounds of the contrast over a box of angular
   velocities, each with its proof: the disc geometry they share (``geometry``, eqs.
-  18-22), the discrete sure/maybe bound (``discrete``, ``incremental``), the continuous
+  18-22), the discrete sure/maybe bound and its incremental form (``discrete``), the continuous
   mass-coupled bound (``continuous``), the second-order bound (``taylor``), the
   pair-coupled bound (``pairs``, ``pair_envelope``, ``_warp_hessian``), their settings
   (``settings``), and the device twin of the continuous bound (``cuda``, ``device``).
-* :mod:`~cm_bnb_ros.core.search` -- branch-and-bound (``bnb``, Algorithm 1) and its
-  primal heuristics (``multistart``).
+* :mod:`~cm_bnb_ros.core.search` -- branch-and-bound (``bnb``, Algorithm 1: one driver
+  for every device), the engine interface it drives and the CPU engines (``engine``; the
+  CUDA engine is ``bounds.cuda``'s), and its primal heuristics (``multistart``).
 * :mod:`~cm_bnb_ros.core.local` -- ``LocalConfig`` and ``solve_local``: the CMGD / CMRW
   local baselines, by the smooth Newton ascent.
 

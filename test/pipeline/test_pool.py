@@ -240,7 +240,8 @@ def test_bad_pool_configuration():
     with pytest.raises(ConfigError, match="PoolConfig"):
         SolverPool(GD, {"pool_size": 1})
     with pytest.raises(ConfigError, match="SolveSettings"):
-        SolverPool(PoolConfig(max_in_flight=4, global_workers=0), PoolConfig(max_in_flight=4, global_workers=0))
+        cfg = PoolConfig(max_in_flight=4, global_workers=0)
+        SolverPool(cfg, cfg)
 
 
 # ------------------------------------------------------------------ global search
@@ -315,7 +316,8 @@ def test_auto_global_workers_take_the_cores_the_first_solves_leave():
         assert cfg.global_workers == want, (cores, n, k)
         assert (cfg.pool_size + cfg.global_workers) * k <= cores
     # resolved once: the config equals the one with the explicit count
-    assert PoolConfig(max_in_flight=4, global_workers=-1, cores=2) == PoolConfig(max_in_flight=4, global_workers=1, cores=2)
+    assert PoolConfig(max_in_flight=4, global_workers=-1, cores=2) == \
+        PoolConfig(max_in_flight=4, global_workers=1, cores=2)
     assert PoolConfig(max_in_flight=4, global_workers=-1).global_workers == max(0, available_cores() - 1)
     # auto never makes the first solves fit: too many of them is still the pool_size error
     with pytest.raises(ConfigError, match=r"pool_size \* numba_threads = 3 \* 1 = 3 exceeds "

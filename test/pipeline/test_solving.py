@@ -67,7 +67,8 @@ def test_settings_checks_carry_the_field_as_key(values, key, text):
 def test_coupled_bound_settings_reach_the_bnb_config():
     from cm_bnb_ros.pipeline.solving import _bnb_config
 
-    cfg = _bnb_config(SolveSettings(tol=1e-3, rel_tol=0.0, method="bnb-continuous", pair_radius=1.5, pair_tile=32,
+    cfg = _bnb_config(SolveSettings(tol=1e-3, rel_tol=0.0, method="bnb-continuous",
+                                    pair_radius=1.5, pair_tile=32,
                                     taylor_radius=0.0))
     assert (cfg.pair_radius, cfg.pair_tile, cfg.taylor_radius) == (1.5, 32, 0.0)
     default = _bnb_config(SolveSettings(method="bnb-continuous"))
@@ -76,7 +77,7 @@ def test_coupled_bound_settings_reach_the_bnb_config():
 
 def test_local_methods_need_no_radius_and_zero_tolerances_are_fine_for_them():
     assert SolveSettings(method="gd", r_max=None, tol=0.0, rel_tol=0.0).r_max is None
-    assert not SolveSettings(method="rw").is_bnb and SolveSettings(tol=1e-3, rel_tol=0.0, method="bnb-continuous").is_bnb
+    assert not SolveSettings(method="rw").is_bnb and SolveSettings(method="bnb-continuous").is_bnb
 
 
 def test_solve_job_solved_skipped_and_error_results():
@@ -238,7 +239,8 @@ def test_covariance_from_the_ascent_equals_the_recomputed_one(groups):
 
     for seed, start in ((0, None), (1, [2.1, -2.9, 1.4]), (2, [1.0, -1.0, 1.0])):
         prob = _window(3000, seed)
-        r = solve_local(prob, method="gd", start=start, covariance_groups=groups)
+        r = solve_local(prob, method="gd", r_max=None, max_iterations=60, time_limit=math.inf,
+                        xtol=1e-6, start=start, covariance_groups=groups)
         terms = (r.extra["group_gradients"], r.extra["group_hessians"])
         got = curvature_covariance(prob, r.omega, groups=groups, terms=terms)
         ref = old_covariance(prob, r.omega, groups)
@@ -314,8 +316,9 @@ def test_local_methods_converge_to_the_pipeline_xtol():
     for method in ("gd", "rw"):
         s = SolveSettings(tol=1e-3, rel_tol=0.0, method=method, r_max=10.0, t_ref="middle", min_events=1)
         res, _c = solve_problem(s, prob, start)
-        same = solve_local(prob, method=method, r_max=10.0, start=start, xtol=LOCAL_XTOL)
-        fine = solve_local(prob, method=method, r_max=10.0, start=start, xtol=1e-9)
+        budget = dict(max_iterations=60, time_limit=math.inf)  # the settings' gd/rw budget
+        same = solve_local(prob, method=method, r_max=10.0, start=start, xtol=LOCAL_XTOL, **budget)
+        fine = solve_local(prob, method=method, r_max=10.0, start=start, xtol=1e-9, **budget)
         np.testing.assert_array_equal(res.omega, same.omega)
         assert np.linalg.norm(res.omega - fine.omega) < 2 * LOCAL_XTOL
         assert res.bound_evaluations <= fine.bound_evaluations

@@ -61,7 +61,7 @@ def bnb_config(**kw):
 
 
 def local_settings(**kw) -> dict:
-    """:data:`LOCAL_SETTINGS` updated by ``kw`` (for ``solve_local(p, **local_settings())``)."""
+    """Give :data:`LOCAL_SETTINGS` updated by ``kw``, as solve_local's keywords."""
     return {**LOCAL_SETTINGS, **kw}
 
 

@@ -97,7 +97,7 @@ _ARGPARSE_CHOICES = ("method", "t_ref")
 
 
 def _dest(s: Setting) -> str:
-    """argparse's attribute of a setting's option (``--rel-tol`` -> ``rel_tol``)."""
+    """The argparse attribute of a setting's option (``--rel-tol`` -> ``rel_tol``)."""
     return s.option[2:].replace("-", "_")
 
 

@@ -367,7 +367,7 @@ def test_local_config_normalises_numbers():
 
 
 def test_local_config_requires_the_front_end_settings():
-    """LocalConfig holds no front-end defaults: method, r_max, max_iterations, time_limit
+    """The LocalConfig holds no front-end defaults: method, r_max, max_iterations, time_limit
     and xtol are required keywords; the kernel and gtol keep theirs."""
     assert set(LOCAL_SETTINGS) == {"method", "r_max", "max_iterations", "time_limit", "xtol"}
     for name in LOCAL_SETTINGS:

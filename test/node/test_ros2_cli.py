@@ -189,9 +189,11 @@ def test_ros2_launch_starts_the_node_and_stops_it_cleanly(tmp_path, override):
         edits = [("method", "gd"), ("max_events", "1500"), ("r_max", "8.0")]
         if override == "file":
             edits.append(("events_topic", f'"{topic}"'))
-        for key, value in edits:
+        for key, value in edits:  # replaced where the file sets it, else added at its end
             lines = [ln if not ln.strip().startswith(f"{key}:") else
                      f"    {key}: {value}" for ln in text.splitlines()]
+            if not any(ln.strip().startswith(f"{key}:") for ln in lines):
+                lines.append(f"    {key}: {value}")  # the file ends in ros__parameters
             text = "\n".join(lines) + "\n"
         assert f"events_topic: \"{topic}\"" in text or override == "overridden"
         cfg.write_text(text)

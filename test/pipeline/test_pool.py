@@ -54,6 +54,7 @@ def _gone(pid: int) -> bool:
 def pool_of(settings: SolveSettings = GD, **config) -> SolverPool:
     on = {k: config.pop(k) for k in ("camera", "on_drop", "on_event", "global_settings")
           if k in config}
+    config = {"max_in_flight": 4, "global_workers": 0, **config}  # the tests' small pool
     return SolverPool(settings, PoolConfig(**config), **on)
 
 

@@ -221,8 +221,8 @@ def test_coupled_bound_options_reach_the_search(window, capsys, monkeypatch):
     seen = []
     solve_bnb = bnb.solve_bnb
 
-    def spy(problem, config, init=None):
-        seen.append(res := solve_bnb(problem, config, init=init))
+    def spy(problem, config, init=None, **kw):
+        seen.append(res := solve_bnb(problem, config, init=init, **kw))
         seen.append(config)
         return res
 

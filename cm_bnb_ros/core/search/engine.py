@@ -54,7 +54,7 @@ class Deadline:
     limit: float
 
     def passed(self) -> bool:
-        """Whether the limit has passed (reads the clock once)."""
+        """Tell whether the limit has passed, reading the clock once."""
         return self.clock() - self.start > self.limit
 
     @property

@@ -146,7 +146,7 @@ def test_config_validation(kwargs, key, text):
 
 
 def test_config_requires_the_front_end_settings():
-    """BnBConfig holds no front-end defaults: each of them is a required keyword; the
+    """The BnBConfig holds no front-end defaults: each of them is a required keyword; the
     algorithm's constants keep theirs, and the limits default to none."""
     from cm_bnb_ros.core.search.bnb import NO_LIMIT
 

@@ -35,7 +35,7 @@ from cm_bnb_ros.pipeline.solving import SolveSettings
 
 __all__ = [
     "SETTING_OPTIONS", "SOLVE_TIME_LIMIT_S", "WINDOW_TIME_LIMIT_S", "SOLVER_OPTIONS", "Handler",
-    "add_command", "add_camera_arguments", "add_setting_options", "settings_from_args",
+    "add_command", "add_camera_arguments", "add_intrinsics", "add_setting_options", "settings_from_args",
     "add_window_arguments", "parse_floats", "check_number", "opt", "value_options",
     "join_negative_values",
 ]
@@ -77,14 +77,23 @@ def add_camera_arguments(p: argparse.ArgumentParser) -> None:
     cam.add_argument("--calib", metavar="CALIB_TXT", default=None,
                      help="Event Camera Dataset calib.txt: 'fx fy cx cy k1 k2 p1 p2 k3' "
                           "[+ 'width height', default 240 180]")
-    cam.add_argument("--fx", type=float, default=None, metavar="F", help="focal length x, pixels")
-    cam.add_argument("--fy", type=float, default=None, metavar="F", help="focal length y, pixels")
-    cam.add_argument("--cx", type=float, default=None, metavar="F", help="principal point x")
-    cam.add_argument("--cy", type=float, default=None, metavar="F", help="principal point y")
-    cam.add_argument("--width", type=int, default=None, metavar="W", help="image width, pixels")
-    cam.add_argument("--height", type=int, default=None, metavar="H", help="image height, pixels")
-    cam.add_argument("--dist", metavar="k1,k2,p1,p2,k3", default=None,
-                     help="plumb_bob distortion of the raw pixels (default: none)")
+    add_intrinsics(cam, required=False)
+
+
+def add_intrinsics(g: argparse._ArgumentGroup, *, required: bool) -> None:
+    """The pinhole + plumb_bob options ``--fx --fy --cx --cy --width --height`` (pixels) and
+    ``--dist``; ``required``: the command needs them (``solve``), else they default to None
+    (a calibration may come from elsewhere)."""
+    for name, kind, metavar, what in (("--fx", float, "F", "focal length x"),
+                                      ("--fy", float, "F", "focal length y"),
+                                      ("--cx", float, "F", "principal point x"),
+                                      ("--cy", float, "F", "principal point y"),
+                                      ("--width", int, "W", "image width"),
+                                      ("--height", int, "H", "image height")):
+        g.add_argument(name, type=kind, metavar=metavar, help=f"{what}, pixels",
+                       **({"required": True} if required else {"default": None}))
+    g.add_argument("--dist", metavar="k1,k2,p1,p2,k3", default=None,
+                   help="plumb_bob distortion of the raw pixels (default: none)")
 
 
 #: The solver options of ``solve`` and the window commands, in the order ``--help`` lists

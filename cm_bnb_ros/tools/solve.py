@@ -42,7 +42,7 @@ import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.tools.options import (SOLVE_TIME_LIMIT_S, SOLVER_OPTIONS, add_command,
-                                      add_setting_options, opt, parse_floats,
+                                      add_intrinsics, add_setting_options, opt, parse_floats,
                                       settings_from_args)
 
 __all__ = ["RESULT_KEYS", "add_parser", "handle", "run_solve", "format_summary"]
@@ -117,14 +117,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     cam.add_argument("--undistorted", action="store_true",
                      help="x, y are float pixels of an already undistorted (pinhole) image: "
                           "no distortion is applied (not with --dist)")
-    cam.add_argument("--fx", type=float, required=True, metavar="F", help="focal length x")
-    cam.add_argument("--fy", type=float, required=True, metavar="F", help="focal length y")
-    cam.add_argument("--cx", type=float, required=True, metavar="F", help="principal point x")
-    cam.add_argument("--cy", type=float, required=True, metavar="F", help="principal point y")
-    cam.add_argument("--width", type=int, required=True, metavar="W", help="image width")
-    cam.add_argument("--height", type=int, required=True, metavar="H", help="image height")
-    cam.add_argument("--dist", metavar="k1,k2,p1,p2,k3", default=None,
-                     help="plumb_bob distortion of the raw pixels (default: none)")
+    add_intrinsics(cam, required=True)
     sol = p.add_argument_group("solver")
     add_setting_options(sol, ("method", "r_max"), required=("r_max",))
     sol.add_argument("--init", metavar="wx,wy,wz", default=None,

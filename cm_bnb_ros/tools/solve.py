@@ -51,7 +51,7 @@ __all__ = ["RESULT_KEYS", "add_parser", "handle", "run_solve", "format_summary"]
 RESULT_KEYS = ("omega", "contrast", "upper_bound", "gap", "rel_gap", "certified", "status",
                "iterations", "bound_evaluations", "n_events", "n_total", "seconds", "method",
                "objective", "contrast_discrete", "contrast_continuous", "pair_bounds",
-               "pair_bounds_abandoned")
+               "pair_bounds_abandoned", "certified_radius")
 
 # ----------------------------------------------------------------------------- parser
 _DESCRIPTION = """\
@@ -95,7 +95,8 @@ output (--json): one JSON object with the keys
   (solver time); method; objective; contrast_discrete, contrast_continuous (both
   contrasts at omega); pair_bounds, pair_bounds_abandoned: pair-coupled bounds computed
   (--pair-radius) and given up at the time limit (0 for a BnB without them, null for
-  gd/rw).
+  gd/rw); certified_radius (rad/s): no omega farther than it from the estimate beats it
+  by more than the tolerance (0 when certified, null for gd/rw).
 
 exit status: 0 solved (also when a limit stopped the search: see status), 2 bad input
 or options (one line on stderr), 1 the solver could not run.
@@ -243,6 +244,8 @@ def run_solve(args: Any) -> dict:
         "contrast_continuous": float(contrast_c),
         "pair_bounds": _json_count(res.extra.get("pair_bounds")),
         "pair_bounds_abandoned": _json_count(res.extra.get("pair_bounds_abandoned")),
+        "certified_radius": (_json_float(res.extra["certified_radius"])
+                             if "certified_radius" in res.extra else None),
     }
 
 
@@ -306,6 +309,10 @@ def format_summary(result: dict) -> str:
                      f"relative {'n/a' if rel is None else f'{100 * rel:.3g} %'}, "
                      f"{result['objective']} objective; "
                      f"{'certified' if result['certified'] else 'NOT certified'})")
+    radius = result.get("certified_radius")
+    if radius is not None:
+        lines.append(f"radius     {radius:.4g} rad/s: no omega farther than this from the "
+                     "estimate beats it by more than the tolerance")
     lines.append(f"status     {result['status']}: {result['iterations']} iterations, "
                  f"{result['bound_evaluations']} bound evaluations, {result['seconds']:.3f} s")
     if result.get("pair_bounds"):

@@ -51,7 +51,7 @@ from cm_bnb_ros.core.search.engine import Deadline, Engine, cpu_engine
 from cm_bnb_ros.core.search.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.errors import ConfigError
 
-__all__ = ["BnBConfig", "NO_LIMIT", "solve_bnb"]
+__all__ = ["BnBConfig", "NO_LIMIT", "solve_bnb", "certified_radius"]
 
 #: ``max_iterations`` without a limit (the default).
 NO_LIMIT = sys.maxsize
@@ -168,6 +168,39 @@ class BnBConfig:
 _OFFSETS = np.array([[(k >> 0) & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], np.float64) * 2.0 - 1.0
 
 
+def certified_radius(best_w: np.ndarray, r_max: float,
+                     boxes: list[tuple[float, np.ndarray, float]]) -> float:
+    """How far from the estimate a better angular velocity may still be, rad/s.
+
+    Args:
+        best_w: (3,) float64, the estimate, rad/s (a point of the ball).
+        r_max: the ball's radius, rad/s.
+        boxes: the open boxes ``(bound, centre (3,), half-width)`` whose bound exceeds the
+            estimate's value by more than the tolerance (rad/s).
+
+    Returns:
+        ``rho >= 0``: every point of the ball farther than ``rho`` from ``best_w`` has a
+        value within the tolerance of the estimate's (0 when no box is open: certified).
+
+    Proof: every point ``w`` of the ball lies in a box that was discarded or is still
+    queued (the search's boxes cover the cube, and a discarded child missed the ball). A
+    discarded box, and a queued one whose bound certifies, has a bound ``b <= C' + a(C')``
+    for the incumbent ``C'`` of its time, and the incumbent and ``a(C) = max(tol, rel_tol
+    * |C|)`` only grow (``C >= 0``), so ``value(w) <= C + a(C)`` for the final ``C``. So a
+    ``w`` that beats the estimate by more than the tolerance lies in one of ``boxes``,
+    at most the distance of its farthest corner from ``best_w``, and at most ``|best_w| +
+    r_max`` (both points are in the ball).
+    """
+    if not boxes:
+        return 0.0
+    cap = float(np.linalg.norm(best_w)) + r_max
+    far = 0.0
+    for _b, centre, half in boxes:
+        corner = np.abs(np.asarray(centre, np.float64) - best_w) + half
+        far = max(far, float(np.sqrt(np.dot(corner, corner))))
+    return min(far, cap)
+
+
 def _rel_gap(value: float, upper: float) -> float:
     """``(upper - value) / |value|`` (inf when ``value`` is 0 and the gap is not)."""
     gap = upper - value
@@ -220,7 +253,9 @@ def solve_bnb(problem: Problem, config: BnBConfig, init: ArrayLike | None = None
     Returns:
         :class:`SolveResult` with ``method`` ``"bnb"`` (discrete) or ``"bnb-continuous"``;
         ``extra`` holds ``objective_evaluations``, ``queue_size``, ``root_upper_bound``,
-        ``heuristic_seconds``, ``rel_gap``, ``unbounded_children`` and the engine's keys
+        ``heuristic_seconds``, ``rel_gap``, ``unbounded_children``, ``certified_radius``
+        (rad/s: no angular velocity farther than it from ``omega`` beats it by more than
+        the tolerance; 0 when certified; :func:`certified_radius`) and the engine's keys
         (CPU: ``pair_bounds``, ``pair_bounds_abandoned``; CUDA: ``device``, ``launches``,
         ``steps``, ``profile``).
 
@@ -304,6 +339,9 @@ def solve_bnb(problem: Problem, config: BnBConfig, init: ArrayLike | None = None
             callback(iterations, best, -heap[0][0] if heap else best)
     top = -heap[0][0] if heap else -math.inf
     upper = max(top, pruned_ub, best)
+    best_w = np.asarray(best_w, np.float64)
+    radius = certified_radius(best_w, r_max, [(-nb, c, h) for nb, _, h, c, _ in heap
+                                              if not tol.certifies(best, -nb)])
     return SolveResult(
         omega=np.asarray(best_w, np.float64).copy(), contrast=float(best), upper_bound=float(upper),
         gap=float(upper - best), status=status, iterations=iterations,
@@ -314,5 +352,5 @@ def solve_bnb(problem: Problem, config: BnBConfig, init: ArrayLike | None = None
         extra={"objective_evaluations": n_obj, "queue_size": len(heap),
                "root_upper_bound": root_ub, "heuristic_seconds": heuristic_s,
                "rel_gap": _rel_gap(best, upper), "unbounded_children": unbounded,
-               **eng.extra()},
+               "certified_radius": radius, **eng.extra()},
     )

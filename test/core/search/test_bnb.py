@@ -319,3 +319,49 @@ def test_time_limit_mid_expansion_keeps_the_bound_valid_on_a_real_size_window(
     assert r.extra["unbounded_children"] >= 1 and r.seconds <= 11.5 + 1.0
     assert r.upper_bound >= best_seen - 1e-12
     assert r.upper_bound >= r.contrast >= value(truth) - 1e-12  # init is the incumbent at least
+
+
+@pytest.mark.parametrize("objective, budget", [("continuous", 40), ("continuous", 400),
+                                               ("discrete", 60)])
+def test_certified_radius_against_brute_force(objective, budget):
+    """``extra["certified_radius"]`` at any stop: no point of the ball farther than it from
+    the estimate beats the estimate by more than the tolerance (dense random samples of
+    the ball, valued exactly: with the radius 0 of a certified search, every sample); 0
+    exactly when certified; it never exceeds ``|omega| + r_max`` and shrinks with a larger
+    budget. (Best first, the far boxes stay open until the end: the radius is ``|omega| +
+    r_max`` until the search certifies, on these windows.)"""
+    from cm_bnb_ros.core.result import Tolerance
+
+    p = window(14, 150, (1.5, -1.0, 2.0), "middle")
+    cfg = bnb_config(r_max=R_MAX, tol=TOL, objective=objective, max_iterations=budget)
+    res = solve_bnb(p, cfg)
+    rho = res.extra["certified_radius"]
+    assert 0.0 <= rho <= float(np.linalg.norm(res.omega)) + R_MAX + 1e-12
+    assert (rho == 0.0) == (res.status is Status.OPTIMAL)
+    if objective == "continuous":
+        value = lambda w: continuous_contrast(p, w, cfg.sigma, cfg.truncate)  # noqa: E731
+    else:
+        value = lambda w: discrete_contrast(p, w)  # noqa: E731
+    rng = np.random.default_rng(5)
+    pts = rng.normal(size=(4000, 3))
+    pts *= (R_MAX * rng.random(4000) ** (1 / 3) / np.linalg.norm(pts, axis=1))[:, None]
+    far = pts[np.linalg.norm(pts - res.omega, axis=1) > rho]
+    bar = res.contrast + Tolerance(cfg.tol, cfg.rel_tol).allowance(res.contrast)
+    assert all(value(w) <= bar for w in far)
+    if budget == 40:  # a bigger budget proves more: the radius never grows
+        more = solve_bnb(p, bnb_config(r_max=R_MAX, tol=TOL, objective=objective,
+                                       max_iterations=400))
+        assert more.extra["certified_radius"] <= rho
+
+
+def test_certified_radius_of_open_boxes():
+    """The radius is the farthest corner of an open box from the estimate, capped by
+    ``|omega| + r_max``; no open box: 0."""
+    from cm_bnb_ros.core.search.bnb import certified_radius
+
+    w = np.array([1.0, 0.0, 0.0])
+    assert certified_radius(w, 4.0, []) == 0.0
+    box = (1.0, np.array([1.0, 0.0, 0.0]), 0.5)  # corners at distance sqrt(3) * 0.5
+    assert certified_radius(w, 4.0, [box]) == pytest.approx(math.sqrt(3) * 0.5)
+    wide = (1.0, np.array([-3.0, 0.0, 0.0]), 3.0)
+    assert certified_radius(w, 4.0, [box, wide]) == pytest.approx(5.0)  # capped: |w| + r_max

@@ -22,43 +22,17 @@ Writes ``bench/results/accuracy.md`` and ``bench/results/accuracy.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
-import platform
-import sys
-import time
-from pathlib import Path
-
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from _harness import add_row, machine_line, parser, use_this_tree, write_report
+from _windows import bnb_config, local_config, synthetic_window, warm_up_problem
 
-from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb  # noqa: E402
-from cm_bnb_ros.core.model.camera import DAVIS240C, CameraModel  # noqa: E402
+use_this_tree()
+
+from cm_bnb_ros.core.search.bnb import solve_bnb  # noqa: E402
+from cm_bnb_ros.core.model.camera import CameraModel  # noqa: E402
 from cm_bnb_ros.core.model.images import continuous_contrast  # noqa: E402
-from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
-from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
-from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
-
-
-#: What BnBConfig's (now required) front-end settings defaulted to; the runs below give the
-#: ones they set.
-BNB_SETTINGS = dict(tol=1e-3, rel_tol=0.0, objective="discrete", taylor_radius=2.0, pair_radius=0.0,
-                    pair_tile=16, local_incumbent=True, multistart=True)
-
-
-def bnb_config(**kw) -> BnBConfig:
-    return BnBConfig(**{**BNB_SETTINGS, **kw})
-
-
-#: Likewise LocalConfig's.
-LOCAL_SETTINGS = dict(r_max=None, max_iterations=60, time_limit=math.inf, xtol=1e-6)
-
-
-def local_config(**kw) -> LocalConfig:
-    return LocalConfig(**{**LOCAL_SETTINGS, **kw})
+from cm_bnb_ros.core.local import solve_local  # noqa: E402
 
 
 DEG = 180.0 / np.pi
@@ -76,9 +50,8 @@ def small_rows(rng: np.random.Generator, time_limit: float) -> list[dict]:
     rows = []
     for k, w in enumerate(SMALL):
         truth = np.asarray(w, np.float64)
-        t, x, y, _ = synthetic_events(SMALL_CAM, truth, 400, 0.02, n_segments=6, noise_fraction=0.05,
-                                      seed=300 + k)
-        p = Problem.from_events(t, x, y, SMALL_CAM, t_ref="middle")
+        p = synthetic_window(400, 300 + k, truth=truth, t_ref="middle", camera=SMALL_CAM, duration=0.02,
+                             n_segments=6)
         near = truth + rng.uniform(-0.3, 0.3, 3)
         bnb = dict(r_max=6.0, tol=0.0, rel_tol=0.01, time_limit=time_limit)
         runs = {
@@ -88,35 +61,29 @@ def small_rows(rng: np.random.Generator, time_limit: float) -> list[dict]:
             "CMGD from truth+-0.3": solve_local(p, local_config(method="gd", r_max=6.0), start=near),
         }
         for label, r in runs.items():
-            row = dict(window=f"small{k}", n=400, truth=list(w), method=label, status=str(r.status),
-                       seconds=round(r.seconds, 2),
-                       error_deg_s=round(float(np.linalg.norm(r.omega - truth)) * DEG, 2),
-                       rel_gap=float(r.extra.get("rel_gap", float("nan"))),
-                       omega=[round(float(v), 4) for v in r.omega])
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+            add_row(rows, dict(window=f"small{k}", n=400, truth=list(w), method=label, status=str(r.status),
+                               seconds=round(r.seconds, 2),
+                               error_deg_s=round(float(np.linalg.norm(r.omega - truth)) * DEG, 2),
+                               rel_gap=float(r.extra.get("rel_gap", float("nan"))),
+                               omega=[round(float(v), 4) for v in r.omega]))
     return rows
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "accuracy")
     ap.add_argument("--time-limit", type=float, default=10.0, help="CMBnB1 per window, s")
     ap.add_argument("--rmax", type=float, default=15.0)
     ap.add_argument("--small-time-limit", type=float, default=120.0,
                     help="CMBnB1/CMBnB2 per small window, s")
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "accuracy"))
     args = ap.parse_args()
     rng = np.random.default_rng(0)
-    t, x, y, _ = synthetic_events(DAVIS240C, [1, 0, 0], 500, 0.01, seed=1)  # warm-up
-    wp = Problem.from_events(t, x, y, DAVIS240C)
+    wp = warm_up_problem()
     solve_bnb(wp, bnb_config(r_max=2.0, tol=0, rel_tol=0.05, objective="continuous", max_iterations=5))
     solve_local(wp, local_config(method="gd"))
     rows = []
     for k, (n, w) in enumerate(CASES):
         truth = np.asarray(w, np.float64)
-        t, x, y, _ = synthetic_events(DAVIS240C, truth, n, 0.01, n_segments=40, noise_fraction=0.05,
-                                      seed=100 + k)
-        p = Problem.from_events(t, x, y, DAVIS240C)
+        p = synthetic_window(n, 100 + k, truth=truth)
         c_truth = continuous_contrast(p, truth)
         near = truth + rng.uniform(-0.3, 0.3, 3)
         runs = {
@@ -127,13 +94,11 @@ def main() -> int:
         }
         for label, r in runs.items():
             err = float(np.linalg.norm(r.omega - truth)) * DEG
-            row = dict(window=f"sim{k}", n=n, truth=list(w), method=label, status=str(r.status),
-                       seconds=round(r.seconds, 2), error_deg_s=round(err, 2),
-                       contrast=float(r.contrast), contrast_truth=float(c_truth),
-                       rel_gap=float(r.extra.get("rel_gap", float("nan"))),
-                       omega=[round(float(v), 4) for v in r.omega])
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+            add_row(rows, dict(window=f"sim{k}", n=n, truth=list(w), method=label, status=str(r.status),
+                               seconds=round(r.seconds, 2), error_deg_s=round(err, 2),
+                               contrast=float(r.contrast), contrast_truth=float(c_truth),
+                               rel_gap=float(r.extra.get("rel_gap", float("nan"))),
+                               omega=[round(float(v), 4) for v in r.omega]))
     head = ("| window | N | truth rad/s | method | status | s | error deg/s | H_c(est) / H_c(truth) "
             "| rel gap |\n|---|---|---|---|---|---|---|---|---|")
     lines = [head]
@@ -145,10 +110,9 @@ def main() -> int:
     for label in ("CMBnB1", "CMGD from 0", "CMGD from truth+-0.3"):
         errs = [r["error_deg_s"] for r in rows if r["method"] == label]
         lines.append(f"| median | | | {label} | | | {np.median(errs):.2f} | | |")
-    meta = (f"Machine: {platform.processor() or platform.machine()}, 1 core, python "
-            f"{platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; CMBnB1 time limit "
-            f"{args.time_limit} s, r_max {args.rmax} rad/s, tol 0, rel_tol 0.01; errors are "
-            "|omega - truth| in deg/s.")
+    meta = machine_line(cores="1 core", then=(
+        f"CMBnB1 time limit {args.time_limit} s, r_max {args.rmax} rad/s, tol 0, rel_tol 0.01; errors "
+        "are |omega - truth| in deg/s."))
     table = "\n".join(lines)
     small = small_rows(rng, args.small_time_limit)
     lines = ["| window | truth rad/s | method | status | s | error deg/s | rel gap |",
@@ -165,12 +129,11 @@ def main() -> int:
     print(meta)
     print(table)
     print(small_table)
-    Path(args.out + ".md").write_text(
-        "# Accuracy on simulated windows (exact truth)\n\n" + meta + "\n\n" + table + "\n\n"
-        "## Small windows where the optimum is certified (128x96, f = 100 px, 400 events, 20 ms, "
-        f"t_ref middle, r_max 6 rad/s, 1 % gap, time limit {args.small_time_limit} s)\n\n"
-        + small_table + "\n")
-    Path(args.out + ".json").write_text(json.dumps(rows + small, indent=1))
+    write_report(args.out,
+                 "# Accuracy on simulated windows (exact truth)\n\n" + meta + "\n\n" + table + "\n\n"
+                 "## Small windows where the optimum is certified (128x96, f = 100 px, 400 events, "
+                 f"20 ms, t_ref middle, r_max 6 rad/s, 1 % gap, time limit {args.small_time_limit} s)"
+                 "\n\n" + small_table + "\n", rows + small)
     return 0
 
 

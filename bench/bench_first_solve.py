@@ -36,11 +36,8 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import os
-import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -48,8 +45,9 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from _harness import machine, parser, use_this_tree  # noqa: E402
+
+REPO = use_this_tree()
 
 
 def load(bag: str, config: str, n_windows: int | None):
@@ -218,7 +216,7 @@ def accuracy(bags: list[str], config: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = parser(__doc__, None)  # it prints, writes nothing: no --out
     ap.add_argument("--bag", default=str(REPO / "bags" / "sim_slow_dense.mcap"))
     ap.add_argument("--config", default=str(REPO / "config" / "rotation_estimator.yaml"))
     ap.add_argument("--windows", type=int, default=0, help="first N windows (0: all)")
@@ -249,14 +247,13 @@ def main(argv: list[str] | None = None) -> int:
         cpus.append(c)
     wall = [statistics.median(v) for v in zip(*walls)]
     cpu = [statistics.median(v) for v in zip(*cpus)]
-    load1 = os.getloadavg()[0]
+    m = machine()
     n_ev = [j.n_events for j in jobs]
     print(f"{Path(a.bag).name}: {len(jobs)} windows, events per window median "
           f"{int(np.median(totals))} -> {int(np.median(n_ev))} after the cap; method "
           f"{settings.method}, max_evaluations {settings.max_evaluations}, t_ref "
           f"{settings.t_ref}, covariance {settings.covariance}; {a.repeats} passes, per-window "
-          f"median; {platform.processor() or platform.machine()}, nproc {os.cpu_count()}, "
-          f"load average {load1:.1f}")
+          f"median; {m['cpu']}, nproc {m['nproc']}, load average {m['load'][0]:.1f}")
     print(f"  first solve wall: {stats(wall)}")
     print(f"  first solve CPU:  {stats(cpu)}")
     ok = [r for r in results if r.ok]

@@ -24,10 +24,7 @@ Run on a machine with a GPU (numba-cuda installed):
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -38,46 +35,20 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # the CPU side is one core
 
 import numpy as np  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from _harness import add_row, cpu_model, machine, parser, use_this_tree, write_report  # noqa: E402
+from _windows import SYN_TRUTH, bnb_config, synthetic_window  # noqa: E402
 
-from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb  # noqa: E402
+use_this_tree()
+
+from cm_bnb_ros.core.search.bnb import solve_bnb  # noqa: E402
 from cm_bnb_ros.core.bounds.continuous import ContinuousBounder  # noqa: E402
-from cm_bnb_ros.core.model.camera import DAVIS240C  # noqa: E402
 from cm_bnb_ros.core.bounds.device import cuda_device_name, simulated  # noqa: E402
-from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
-from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
 from cm_bnb_ros.errors import ConfigError  # noqa: E402
 
 
-#: What BnBConfig's (now required) front-end settings defaulted to; the runs below give the
-#: ones they set.
-BNB_SETTINGS = dict(tol=1e-3, rel_tol=0.0, objective="discrete", taylor_radius=2.0, pair_radius=0.0,
-                    pair_tile=16, local_incumbent=True, multistart=True)
-
-
-def bnb_config(**kw) -> BnBConfig:
-    return BnBConfig(**{**BNB_SETTINGS, **kw})
-
-
-TRUTH = (1.0, -2.0, 1.5)  # rad/s, as bench/bench_solver.py
-
-
-def window(n: int, k: int, t_ref: str) -> Problem:
+def window(n: int, k: int, t_ref: str):
     """Synthetic DAVIS240C window ``k`` of ``n`` events (bench_solver's, seed ``n + k``)."""
-    t, x, y, _ = synthetic_events(DAVIS240C, TRUTH, n, 0.01, n_segments=40, noise_fraction=0.05,
-                                  seed=n + k)
-    return Problem.from_events(t, x, y, DAVIS240C, t_ref=t_ref)
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    return synthetic_window(n, n + k, t_ref=t_ref)
 
 
 def solve_rows(args, cuda_config) -> list[dict]:
@@ -95,16 +66,14 @@ def solve_rows(args, cuda_config) -> list[dict]:
                                  time_limit=limit, local_incumbent=not args.no_local,
                                  multistart=args.multistart)
                 r = solve_bnb(p, cfg, engine=on_gpu) if dev == "cuda" else solve_bnb(p, cfg)
-                row = dict(device=dev, n=p.n_events, window=k, status=str(r.status),
-                           ms=round(1e3 * r.seconds, 2),
-                           heuristic_ms=round(1e3 * r.extra.get("heuristic_seconds", 0.0), 2),
-                           iterations=r.iterations, bound_evaluations=r.bound_evaluations,
-                           boxes_per_s=round(r.bound_evaluations / max(r.seconds, 1e-9)),
-                           rel_gap=r.extra.get("rel_gap"), contrast=r.contrast,
-                           upper_bound=r.upper_bound, omega=[round(float(v), 4) for v in r.omega],
-                           steps=r.extra.get("steps"))
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+                add_row(rows, dict(device=dev, n=p.n_events, window=k, status=str(r.status),
+                                   ms=round(1e3 * r.seconds, 2),
+                                   heuristic_ms=round(1e3 * r.extra.get("heuristic_seconds", 0.0), 2),
+                                   iterations=r.iterations, bound_evaluations=r.bound_evaluations,
+                                   boxes_per_s=round(r.bound_evaluations / max(r.seconds, 1e-9)),
+                                   rel_gap=r.extra.get("rel_gap"), contrast=r.contrast,
+                                   upper_bound=r.upper_bound, omega=[round(float(v), 4) for v in r.omega],
+                                   steps=r.extra.get("steps")))
     return rows
 
 
@@ -119,7 +88,7 @@ def bound_rows(args, cuda_config) -> list[dict]:
     rng = np.random.default_rng(0)
     rows = []
     for half in (0.01, 0.1, 0.5, 2.0):
-        c = np.asarray(TRUTH) + rng.uniform(-1.0, 1.0, (args.boxes, 3))
+        c = np.asarray(SYN_TRUTH) + rng.uniform(-1.0, 1.0, (args.boxes, 3))
         h = np.full(args.boxes, half)
         t0 = time.perf_counter()
         up = gpu.upper_many(c, h)
@@ -129,11 +98,9 @@ def bound_rows(args, cuda_config) -> list[dict]:
         ref = [cpu.upper(c[i], half) for i in range(m)]
         c_s = time.perf_counter() - t0
         worst = float(np.max(np.abs(up[:m] - ref) / np.maximum(1.0, np.abs(ref))))
-        row = dict(n=p.n_events, half=half, boxes=args.boxes, gpu_boxes_per_s=round(args.boxes / g_s),
-                   cpu_boxes_per_s=round(m / c_s), speedup=round((args.boxes / g_s) / (m / c_s), 1),
-                   max_rel_diff=worst)
-        rows.append(row)
-        print(json.dumps(row), flush=True)
+        add_row(rows, dict(n=p.n_events, half=half, boxes=args.boxes, gpu_boxes_per_s=round(args.boxes / g_s),
+                           cpu_boxes_per_s=round(m / c_s), speedup=round((args.boxes / g_s) / (m / c_s), 1),
+                           max_rel_diff=worst))
     return rows
 
 
@@ -163,7 +130,7 @@ def table(rows: list[dict]) -> str:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "gpu")
     ap.add_argument("--sizes", default="50000", help="events per window, comma-separated")
     ap.add_argument("--windows", type=int, default=3, help="windows per size")
     ap.add_argument("--devices", default="cuda,cpu", help="cuda and/or cpu")
@@ -179,7 +146,6 @@ def main() -> int:
     ap.add_argument("--batch", type=int, default=2048, help="CudaConfig.batch")
     ap.add_argument("--threads", type=int, default=128, help="CudaConfig.threads")
     ap.add_argument("--max-blocks", type=int, default=8192, help="CudaConfig.max_blocks")
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "gpu"))
     args = ap.parse_args()
 
     from cm_bnb_ros.core.bounds.cuda import CudaConfig, warm_up
@@ -192,15 +158,16 @@ def main() -> int:
         names = {"batch": "--batch", "threads": "--threads", "max_blocks": "--max-blocks"}
         print(f"bench_gpu: {e.renamed(names)}", file=sys.stderr)
         return 2
-    print(f"GPU: {card}; CPU: {cpu_name()} (one core)", flush=True)
+    print(f"GPU: {card}; CPU: {cpu_model()} (one core)", flush=True)
     wp = window(500, 0, args.t_ref)
     solve_bnb(wp, bnb_config(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=5, objective="continuous"))
     rows = solve_rows(args, cuda_config)
     brows = bound_rows(args, cuda_config)
     summ = summary(rows)
-    meta = (f"GPU: {card}. CPU: {cpu_name()}, one core (NUMBA_NUM_THREADS="
-            f"{os.environ.get('NUMBA_NUM_THREADS')}). python {platform.python_version()}; "
-            f"{time.strftime('%Y-%m-%d %H:%M')}. CMBnB1 (continuous objective, C1 cut Gaussian, "
+    m = machine()
+    meta = (f"GPU: {card}. CPU: {cpu_model()}, one core (NUMBA_NUM_THREADS="
+            f"{os.environ.get('NUMBA_NUM_THREADS')}). python {m['python']}; "
+            f"{m['date']}. CMBnB1 (continuous objective, C1 cut Gaussian, "
             f"sigma 1 px), r_max {args.rmax} rad/s, rel_tol {args.rel_tol}, tol 0, t_ref {args.t_ref}, "
             f"time limits GPU {args.gpu_time} s / CPU {args.cpu_time} s per window, local incumbent "
             f"{not args.no_local}, multistart {args.multistart}; CudaConfig(batch={args.batch}, "
@@ -213,9 +180,7 @@ def main() -> int:
     if simulated():
         print("(simulator: nothing written)")
         return 0
-    Path(args.out + ".md").write_text(text)
-    Path(args.out + ".json").write_text(json.dumps(dict(meta=meta, summary=summ, windows=rows,
-                                                        bounds=brows), indent=1))
+    write_report(args.out, text, dict(meta=meta, summary=summ, windows=rows, bounds=brows))
     return 0
 
 

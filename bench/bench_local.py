@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import subprocess
 import sys
@@ -49,13 +48,11 @@ os.environ["NUMBA_NUM_THREADS"] = "1"
 
 import numpy as np  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared" / "data" / "real"
-DEG = np.pi / 180.0
+# Neither imports the package: the OLD runner imports its own tree's.
+from _harness import REPO, cpu_model, machine, parser, use_this_tree, write_report  # noqa: E402
+from _windows import DEG, REAL_R_MAX, SYN_TRUTH, real_events, real_problem, synthetic_window  # noqa: E402
+
 PERTURB = 0.05 * np.array([1.0, -1.0, 1.0]) / np.sqrt(3.0)  # rad/s
-REAL = {"stppp_dynamic_rotation": 500 * DEG, "stppp_shapes_rotation": 1000 * DEG,
-        "eventemin_poster_6dof": 1000 * DEG, "eventemin_poster_translation": 1000 * DEG}
-SYN_OMEGA = [1.0, -2.0, 1.5]
 BAG_R_MAX = 8.0
 
 
@@ -78,25 +75,16 @@ def _load(path: str, problem_cls, camera_cls):
 
 def static_windows(sizes: list[int], out: Path) -> list[dict]:
     """Synthetic and real windows (this checkout's Problem; arrays saved to ``out``)."""
-    from cm_bnb_ros.core.model.camera import DAVIS240C
-    from cm_bnb_ros.core.model.problem import Problem
-    from cm_bnb_ros.core.model.synthetic import synthetic_events
-
     wins = []
     for n in sizes:
-        t, x, y, _ = synthetic_events(DAVIS240C, SYN_OMEGA, n, 0.01, n_segments=40,
-                                      noise_fraction=0.05, seed=n)
-        p = Problem.from_events(t, x, y, DAVIS240C)
-        wins.append(_save(out / f"syn_{n}.npz", p, SYN_OMEGA, 500 * DEG, "synthetic"))
-    for name, r_max in REAL.items():
-        f = SHARED / name / "events.txt"
-        if not f.exists():
+        p = synthetic_window(n, n)
+        wins.append(_save(out / f"syn_{n}.npz", p, SYN_TRUTH, 500 * DEG, "synthetic"))
+    for name, r_max in REAL_R_MAX.items():
+        d = real_events(name)
+        if d is None:
             continue
-        d = np.loadtxt(f)
         for n in [s for s in sizes if s < len(d)] + [len(d)]:
-            p = Problem.from_events(d[:, 0], d[:, 1].astype(np.int64), d[:, 2].astype(np.int64),
-                                    DAVIS240C, max_events=n, seed=0)
-            wins.append(_save(out / f"{name}_{n}.npz", p, None, r_max, name))
+            wins.append(_save(out / f"{name}_{n}.npz", real_problem(d, max_events=n), None, r_max, name))
     return wins
 
 
@@ -107,19 +95,21 @@ def _old_import(worktree: str):
 
     if not Path(cm_bnb_ros.__file__).resolve().is_relative_to(Path(worktree).resolve()):
         raise SystemExit(f"OLD runner imported {cm_bnb_ros.__file__}, not the worktree {worktree}")
-    from cm_bnb_ros.core.model.camera import CameraModel
+    # the OLD tree's module paths (046c6b5: core/ before its rooms), not this checkout's
+    from cm_bnb_ros.core.camera import CameraModel
     from cm_bnb_ros.core.local import solve_local
-    from cm_bnb_ros.core.model.problem import Problem
+    from cm_bnb_ros.core.problem import Problem
 
     return CameraModel, Problem, solve_local
 
 
 def _old_dump_bag(bag: str, n_windows: int, sizes: list[int], out: Path) -> list[dict]:
     """Consecutive 10 ms windows of ``bag`` (decoded by the OLD package), one list per size."""
-    from cm_bnb_ros.core.model.problem import Problem
+    # the OLD tree's module paths (046c6b5), as in _old_import
+    from cm_bnb_ros.core.problem import Problem
     from cm_bnb_ros.io.bags import open_bag, read_events
+    from cm_bnb_ros.io.groundtruth import AngularVelocityTrack
     from cm_bnb_ros.tools.estimate import _bag_camera
-    from cm_bnb_ros.tools.scoring import AngularVelocityTrack
 
     events, _ = read_events(bag)
     with open_bag(bag) as b:
@@ -177,7 +167,7 @@ def old_runner(task_file: str, out_file: str) -> None:
         Path(out_file).write_text(json.dumps(seqs))
         return
     if task.get("contrasts"):  # the truncated Gaussian's contrast (OLD objective) at given omegas
-        from cm_bnb_ros.core.model.images import continuous_contrast
+        from cm_bnb_ros.core.images import continuous_contrast  # the OLD tree's path
 
         out = [[continuous_contrast(_load(f, Problem, CameraModel), w) for w in oms]
                for f, oms in task["contrasts"]]
@@ -513,21 +503,15 @@ def targets(rows_s: list[dict], rows_q: list[dict]) -> list[str]:
     return lines
 
 
-def machine() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"nproc": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
-            "loadavg": list(os.getloadavg())}
+def local_machine() -> dict:
+    """The machine as this report gives it: ``nproc``, ``cpu`` (the model name), ``python``,
+    ``loadavg``."""
+    m = machine()
+    return {"nproc": m["nproc"], "cpu": cpu_model("unknown"), "python": m["python"], "loadavg": m["load"]}
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "local")
     ap.add_argument("--sizes", default="5000,15000,50000")
     ap.add_argument("--method", choices=("gd", "rw"), default="gd")
     ap.add_argument("--repeats", type=int, default=7, help="NEW repeats per window (median)")
@@ -537,16 +521,15 @@ def main() -> int:
     ap.add_argument("--bag-sizes", default="15000,50000")
     ap.add_argument("--old-commit", default="046c6b5")
     ap.add_argument("--no-old", action="store_true", help="skip OLD's solves (NEW alone)")
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "local"))
     ap.add_argument("--old-runner", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.old_runner:
         old_runner(*args.old_runner)
         return 0
-    sys.path.insert(0, str(REPO))
+    use_this_tree()
     sizes = [int(s) for s in args.sizes.split(",")]
     bag_sizes = [int(s) for s in args.bag_sizes.split(",")] if args.bag_sizes else []
-    m0 = machine()
+    m0 = local_machine()
     tmp = Path(tempfile.mkdtemp(prefix="bench_local_"))
     wt = tmp / "old"
     have_wt = False
@@ -576,7 +559,7 @@ def main() -> int:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(wt)],
                            check=False, capture_output=True)
         shutil.rmtree(tmp, ignore_errors=True)
-    m1 = machine()
+    m1 = local_machine()
     text = (f"Measured {time.strftime('%Y-%m-%d %H:%M')} by `.venv/bin/python bench/bench_local.py"
             f"{' ' + ' '.join(sys.argv[1:]) if sys.argv[1:] else ''}` "
             f"({time.time() - t_start:.0f} s): "
@@ -598,10 +581,8 @@ def main() -> int:
     meta = {"text": text, "targets": targets(rs, rq)}
     md = markdown(rs, rq, meta)
     print(md)
-    Path(args.out + ".md").write_text(md)
-    Path(args.out + ".json").write_text(json.dumps(
-        {"machine": m0, "machine_end": m1, "args": vars(args), "static": rs, "sequences": rq,
-         "targets": meta["targets"]}, indent=1))
+    write_report(args.out, md, {"machine": m0, "machine_end": m1, "args": vars(args), "static": rs,
+                                "sequences": rq, "targets": meta["targets"]})
     return 0
 
 

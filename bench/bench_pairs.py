@@ -16,20 +16,14 @@ Writes ``bench/results/pairs.md`` and ``bench/results/pairs.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
-import platform
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "bench"))
+from _harness import add_row, machine_line, parser, use_this_tree, write_table
+from _windows import bound_windows
 
-from bench_bounds import windows  # noqa: E402
+use_this_tree()
 
 from cm_bnb_ros.core.bounds.continuous import ContinuousBounder  # noqa: E402
 from cm_bnb_ros.core.bounds.pairs import PairBounder  # noqa: E402
@@ -52,19 +46,18 @@ def timed(fn, *args):
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "pairs")
     ap.add_argument("--windows", default="stppp_dynamic_rotation,synthetic")
     ap.add_argument("--halves", default="0.125,0.25,0.5")
     ap.add_argument("--dists", default="0,1,2,4")
     ap.add_argument("--directions", type=int, default=3)
     ap.add_argument("--tile", type=int, default=16)
     ap.add_argument("--t-ref", choices=("start", "middle"), default="start")
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "pairs"))
     args = ap.parse_args()
     halves = [float(v) for v in args.halves.split(",")]
     dists = [float(v) for v in args.dists.split(",")]
     rows = []
-    for name, p in windows(set(args.windows.split(",")), args.t_ref):
+    for name, p in bound_windows(set(args.windows.split(",")), args.t_ref):
         w = np.asarray(smooth_ascent(p, STARTS[name])["omega"])
         c_star = continuous_contrast(p, w)
         mass, taylor, pairs = ContinuousBounder(p), TaylorBounder(p), PairBounder(p, tile=args.tile)
@@ -84,11 +77,9 @@ def main() -> int:
                     pair_ub = min(sos, parts.sos) / P - parts.mean_lo ** 2
                     pts = c + h * rng.uniform(-1, 1, (20, 3))
                     true = max(continuous_contrast(p, x) for x in np.vstack([pts, c[None]]))
-                    row = dict(window=name, n=p.n_events, c_star=c_star, dist=dist, direction=k,
-                               half=h, sampled_max=true, mass=parts.upper, taylor=t_ub,
-                               pairs=pair_ub, s_mass=t_mass, s_taylor=t_taylor, s_pairs=t_pairs)
-                    rows.append(row)
-                    print(json.dumps(row), flush=True)
+                    add_row(rows, dict(window=name, n=p.n_events, c_star=c_star, dist=dist, direction=k,
+                                       half=h, sampled_max=true, mass=parts.upper, taylor=t_ub,
+                                       pairs=pair_ub, s_mass=t_mass, s_taylor=t_taylor, s_pairs=t_pairs))
     lines = ["| window | dist from w* (rad/s) | h (rad/s) | boxes | sampled max / C* | mass UB / C* "
              "| Taylor UB / C* | pair UB / C* | pruned at 1 %: mass / Taylor / pairs "
              "| s per bound: mass / Taylor / pairs |",
@@ -112,16 +103,11 @@ def main() -> int:
                 lines.append(f"| {name} | {dist:g} | {h:g} | {len(g)} | {rng_of('sampled_max')} "
                              f"| {rng_of('mass')} | {rng_of('taylor')} | {rng_of('pairs')} "
                              f"| {pruned} | {secs} |")
-    meta = (f"Machine: {platform.processor() or platform.machine()}, 1 core (numba serial), python "
-            f"{platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; CMBnB1 (C1 cut Gaussian, "
-            f"sigma 1 px), t_ref {args.t_ref}, all events; pair bound: tile {args.tile} px, best-first flow "
-            f"search of {pairs.budget} cells per tile (the default), {pairs.levels} levels deep at most.")
-    table = "\n".join(lines)
-    print(meta)
-    print(table)
-    Path(args.out + ".md").write_text("# Box benchmark: how wide a box each CMBnB1 bound prunes\n\n"
-                                      + meta + "\n\n" + table + "\n")
-    Path(args.out + ".json").write_text(json.dumps(rows, indent=1))
+    meta = machine_line(cores="1 core (numba serial)", then=(
+        f"CMBnB1 (C1 cut Gaussian, sigma 1 px), t_ref {args.t_ref}, all events; pair bound: tile "
+        f"{args.tile} px, best-first flow search of {pairs.budget} cells per tile (the default), "
+        f"{pairs.levels} levels deep at most."))
+    write_table(args.out, "Box benchmark: how wide a box each CMBnB1 bound prunes", meta, lines, rows)
     return 0
 
 

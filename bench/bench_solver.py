@@ -11,75 +11,41 @@ Writes ``bench/results/solver.md`` and ``bench/results/solver.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
-import platform
-import sys
-import time
-from pathlib import Path
-
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from _harness import add_row, machine_line, parser, use_this_tree, write_table
+from _windows import (DEG, REAL, REAL_R_MAX, bnb_config, local_config, real_events, real_problem,
+                      synthetic_window, warm_up_problem)
 
-from cm_bnb_ros.core.search.bnb import BnBConfig, solve_bnb  # noqa: E402
-from cm_bnb_ros.core.model.camera import DAVIS240C  # noqa: E402
+use_this_tree()
+
+from cm_bnb_ros.core.search.bnb import solve_bnb  # noqa: E402
 from cm_bnb_ros.core.model.images import discrete_contrast  # noqa: E402
-from cm_bnb_ros.core.local import LocalConfig, solve_local  # noqa: E402
-from cm_bnb_ros.core.model.problem import Problem  # noqa: E402
-from cm_bnb_ros.core.model.synthetic import synthetic_events  # noqa: E402
+from cm_bnb_ros.core.local import solve_local  # noqa: E402
 
-
-#: What BnBConfig's (now required) front-end settings defaulted to; the runs below give the
-#: ones they set.
-BNB_SETTINGS = dict(tol=1e-3, rel_tol=0.0, objective="discrete", taylor_radius=2.0, pair_radius=0.0,
-                    pair_tile=16, local_incumbent=True, multistart=True)
-
-
-def bnb_config(**kw) -> BnBConfig:
-    return BnBConfig(**{**BNB_SETTINGS, **kw})
-
-
-#: Likewise LocalConfig's.
-LOCAL_SETTINGS = dict(r_max=None, max_iterations=60, time_limit=math.inf, xtol=1e-6)
-
-
-def local_config(**kw) -> LocalConfig:
-    return LocalConfig(**{**LOCAL_SETTINGS, **kw})
-
-
-SHARED = REPO.parent / "shared" / "data" / "real"
-DEG = np.pi / 180.0
-#: r_max per sequence: the maximum angular rates the paper quotes (Sec. 4.3.1); shapes is
-#: not in the paper and gets poster's 1000 deg/s.
-R_MAX = {"stppp_dynamic_rotation": 500 * DEG, "stppp_shapes_rotation": 1000 * DEG,
-         "eventemin_poster_6dof": 1000 * DEG, "synthetic": 500 * DEG}
+#: the real sequences of this benchmark (not poster_translation)
+SEQUENCES = REAL[:3]
+#: r_max per window: the paper's (Sec. 4.3.1, see _windows.REAL_R_MAX); synthetic 500 deg/s.
+R_MAX = {**{name: REAL_R_MAX[name] for name in SEQUENCES}, "synthetic": 500 * DEG}
 PAPER_BNB_S = 300.0  # ~300 s for 50k events (CMBnB, Sec. 3.4 / 4.3.1)
 PAPER_LOCAL_S = 30.0  # ~30 s for the local solver (fmincon CG)
 
 
 def windows(sizes: list[int], t_ref: str = "start"):
     """``(name, N, Problem)`` of every benchmark window (real ones where the data exist)."""
-    for name in ("stppp_dynamic_rotation", "stppp_shapes_rotation", "eventemin_poster_6dof"):
-        f = SHARED / name / "events.txt"
-        if not f.exists():
+    for name in SEQUENCES:
+        d = real_events(name)
+        if d is None:
             continue
-        d = np.loadtxt(f)
         for n in sizes:
             if n <= len(d):
-                yield name, n, Problem.from_events(d[:, 0], d[:, 1].astype(np.int64),
-                                                   d[:, 2].astype(np.int64), DAVIS240C,
-                                                   max_events=n, seed=0, t_ref=t_ref)
+                yield name, n, real_problem(d, max_events=n, t_ref=t_ref)
     for n in sizes:
-        t, x, y, _ = synthetic_events(DAVIS240C, [1.0, -2.0, 1.5], n, 0.01, n_segments=40,
-                                      noise_fraction=0.05, seed=n)
-        yield "synthetic", n, Problem.from_events(t, x, y, DAVIS240C, t_ref=t_ref)
+        yield "synthetic", n, synthetic_window(n, n, t_ref=t_ref)
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = parser(__doc__, "solver")
     ap.add_argument("--bnb-time", type=float, default=20.0,
                     help="time limit of each CMBnB2 run, s")
     ap.add_argument("--cont-time", type=float, default=10.0,
@@ -89,12 +55,10 @@ def main() -> int:
     ap.add_argument("--t-ref", choices=("start", "middle"), default="start",
                     help="warp reference time (see Problem.from_events)")
     ap.add_argument("--methods", default="CMBnB2,CMBnB1,CMGD1,CMRW1")
-    ap.add_argument("--out", default=str(REPO / "bench" / "results" / "solver"))
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
     # warm-up (compilation is not timed)
-    t, x, y, _ = synthetic_events(DAVIS240C, [1, 0, 0], 500, 0.01, seed=1)
-    wp = Problem.from_events(t, x, y, DAVIS240C)
+    wp = warm_up_problem()
     solve_bnb(wp, bnb_config(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=30))
     solve_bnb(wp, bnb_config(r_max=2.0, rel_tol=0.05, tol=0, max_iterations=5,
                              objective="continuous"))
@@ -122,37 +86,29 @@ def main() -> int:
             objective = (r.contrast if r.objective == "discrete"
                          else r.extra.get("objective_value", r.contrast))
             paper_s = PAPER_BNB_S if label.startswith("CMBnB") else PAPER_LOCAL_S
-            row = dict(window=name, n=p.n_events, r_max=round(r_max, 3), method=label,
-                       status=str(r.status), seconds=round(r.seconds, 3),
-                       iterations=r.iterations, bound_evaluations=r.bound_evaluations,
-                       contrast_discrete=round(c_disc, 5), objective=round(objective, 5),
-                       upper_bound=None if np.isnan(r.upper_bound) else round(r.upper_bound, 5),
-                       rel_gap=(None if np.isnan(r.gap)
-                                else round(r.gap / max(abs(r.contrast), 1e-12), 4)),
-                       omega=[round(float(v), 3) for v in r.omega],
-                       paper_ratio=(round(paper_s / max(r.seconds, 1e-9), 1)
-                                    if r.status in ("optimal", "converged") else None))
-            rows.append(row)
-            print(json.dumps(row), flush=True)
-    head = ("| window | N | r_max rad/s | method | status | s | iters | bound evals | C_d(omega) "
-            "| rel gap | omega rad/s | paper s / ours |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|")
-    lines = [head]
+            add_row(rows, dict(
+                window=name, n=p.n_events, r_max=round(r_max, 3), method=label,
+                status=str(r.status), seconds=round(r.seconds, 3),
+                iterations=r.iterations, bound_evaluations=r.bound_evaluations,
+                contrast_discrete=round(c_disc, 5), objective=round(objective, 5),
+                upper_bound=None if np.isnan(r.upper_bound) else round(r.upper_bound, 5),
+                rel_gap=(None if np.isnan(r.gap) else round(r.gap / max(abs(r.contrast), 1e-12), 4)),
+                omega=[round(float(v), 3) for v in r.omega],
+                paper_ratio=(round(paper_s / max(r.seconds, 1e-9), 1)
+                             if r.status in ("optimal", "converged") else None)))
+    lines = ["| window | N | r_max rad/s | method | status | s | iters | bound evals | C_d(omega) "
+             "| rel gap | omega rad/s | paper s / ours |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['window']} | {r['n']} | {r['r_max']} | {r['method']} | {r['status']} "
                      f"| {r['seconds']} | {r['iterations']} | {r['bound_evaluations']} "
                      f"| {r['contrast_discrete']} | {r['rel_gap']} | {r['omega']} "
                      f"| {r['paper_ratio']} |")
-    meta = (f"Machine: {platform.processor() or platform.machine()}, 1 core used (numba serial), "
-            f"python {platform.python_version()}; {time.strftime('%Y-%m-%d %H:%M')}; "
-            f"t_ref={args.t_ref}; BnB rel_tol={args.rel_tol}, CMBnB2 time limit {args.bnb_time} s, "
-            f"CMBnB1 {args.cont_time} s. 'paper s / ours' compares with ~300 s (CMBnB, 50k events) "
-            "or ~30 s (local); a BnB that stopped on its time limit is NOT exact: read its gap.")
-    table = "\n".join(lines)
-    print(meta)
-    print(table)
-    Path(args.out + ".md").write_text("# Solver benchmark\n\n" + meta + "\n\n" + table + "\n")
-    Path(args.out + ".json").write_text(json.dumps(rows, indent=1))
+    meta = machine_line(cores="1 core used (numba serial)", then=(
+        f"t_ref={args.t_ref}; BnB rel_tol={args.rel_tol}, CMBnB2 time limit {args.bnb_time} s, "
+        f"CMBnB1 {args.cont_time} s. 'paper s / ours' compares with ~300 s (CMBnB, 50k events) "
+        "or ~30 s (local); a BnB that stopped on its time limit is NOT exact: read its gap."))
+    write_table(args.out, "Solver benchmark", meta, lines, rows)
     return 0
 
 

@@ -204,7 +204,8 @@ def test_simulated_bnb_certifies_the_cpu_optimum(tmp_path):
     # the driver's keys and the device's own
     assert set(gpu["extra_keys"]) == {"objective_evaluations", "queue_size", "root_upper_bound",
                                       "heuristic_seconds", "rel_gap", "unbounded_children",
-                                      "device", "launches", "steps", "profile"}
+                                      "certified_radius", "device", "launches", "steps",
+                                      "profile"}
 
 
 # --------------------------------------------------------------- tests without the device

@@ -23,6 +23,5 @@ rotation_estimator:
     max_events: 3000                  # cap per window (uniform random subset); default: none
     method: gd                        # the first solve: local (default: bnb-continuous)
     max_evaluations: 20               # gd: objective evaluations per window (default 60)
-    t_ref: middle                     # warp reference time (default start): a faster BnB
     multistart: false                 # BnB grid-started ascents: too slow for real time
     global_method: bnb-continuous     # the global search after each first solve (default none)

@@ -131,7 +131,7 @@ SOLVER_SETTINGS: tuple[Setting, ...] = (
             "the ball (~0.04 s per 5000-event window); off: faster, same certificate, but "
             "under a small budget only the basin of the ascent from 0",
             option="--no-multistart", param="multistart", negated=True),
-    Setting("t_ref", "start",
+    Setting("t_ref", "middle",
             "reference time of the warp: 'start' (the window start, the paper's) or 'middle' "
             "(half the motion per box: a much faster BnB; the image and its optimum are those "
             "at the middle time)", choices=T_REFS, option="--t-ref", param="t_ref"),

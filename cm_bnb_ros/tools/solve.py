@@ -158,7 +158,7 @@ def run_solve(args: Any) -> dict:
             ``init`` ("wx,wy,wz" or 3 numbers), ``max_events``, ``time_limit`` (seconds;
             default :data:`~cm_bnb_ros.tools.options.SOLVE_TIME_LIMIT_S`, or none when
             ``max_iterations`` is given), ``max_iterations`` (BnB boxes, default 1000000),
-            ``no_multistart`` (False), ``t_ref`` (``"start"``), ``seed`` (0).
+            ``no_multistart`` (False), ``t_ref`` (``"middle"``), ``seed`` (0).
 
     Returns:
         A JSON-ready dict with exactly the keys :data:`RESULT_KEYS`: ``omega`` (3 floats,

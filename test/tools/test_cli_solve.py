@@ -27,6 +27,7 @@ from cm_bnb_ros.io.ecd import EventFileError, read_event_file
 from cm_bnb_ros.pipeline.solving import METHODS
 from cm_bnb_ros.tools import solve as solve_mod
 from cm_bnb_ros.tools.cli import PROG, build_parser, main
+from cm_bnb_ros.pipeline.settings import default
 from cm_bnb_ros.tools.options import SETTING_OPTIONS, join_negative_values, value_options
 from cm_bnb_ros.tools.solve import RESULT_KEYS
 
@@ -40,6 +41,9 @@ CAM_ARGS = ["--fx", "40", "--fy", "40", "--cx", "31.5", "--cy", "23.5",
 OLD_BNB = ["--method", "bnb", "--rel-tol", "0", "--time-limit", "inf"]
 SOLVE_ARGS = CAM_ARGS + ["--rmax", "3", "--tol", "1e-2", *OLD_BNB]
 ERR_PREFIX = "cm-bnb solve: error: "
+#: The command's reference time when --t-ref is not given (the settings table's): the
+#: in-process problems the outputs are checked against use it too.
+T_REF = default("t_ref")
 DETERMINISTIC = [k for k in RESULT_KEYS if k != "seconds"]
 
 
@@ -90,7 +94,7 @@ def window(tmp_path_factory):
     txt = write_txt(d / "events.txt", t, x, y, p)
     npz = d / "events.npz"
     np.savez(npz, t=t, x=x, y=y, p=p)
-    problem = Problem.from_events(t, x, y, CAMERA)
+    problem = Problem.from_events(t, x, y, CAMERA, t_ref=T_REF)
     return {"dir": d, "txt": txt, "npz": npz, "t": t, "x": x, "y": y, "p": p, "problem": problem}
 
 
@@ -200,7 +204,7 @@ def test_local_negative_init_and_subset(window, capsys):
     r = json.loads(out)
     assert r["n_events"] == 120 and r["n_total"] == 200
     t, x, y = window["t"], window["x"], window["y"]
-    sub = Problem.from_events(t, x, y, CAMERA, max_events=120, seed=3)
+    sub = Problem.from_events(t, x, y, CAMERA, t_ref=T_REF, max_events=120, seed=3)
     check_contrast(r, sub)
 
 
@@ -214,7 +218,8 @@ def test_bnb_continuous_reports_its_own_objective_and_both_contrasts(window, cap
     assert r["method"] == "bnb-continuous" and r["objective"] == "continuous"
     assert r["status"] in ("optimal", "time_limit")
     assert r["n_events"] == 60
-    sub = Problem.from_events(window["t"], window["x"], window["y"], CAMERA, max_events=60)
+    sub = Problem.from_events(window["t"], window["x"], window["y"], CAMERA, t_ref=T_REF,
+                              max_events=60)
     check_contrast(r, sub)
 
 
@@ -276,7 +281,8 @@ def test_iteration_budget_stops_the_search_the_same_way_every_time(window, capsy
     assert r["gap"] > 1e-6 and r["upper_bound"] >= r["contrast"]
     assert {k: v for k, v in runs[1].items() if k != "seconds"} == \
         {k: v for k, v in r.items() if k != "seconds"}
-    check_contrast(r, Problem.from_events(window["t"], window["x"], window["y"], CAMERA))
+    check_contrast(r, Problem.from_events(window["t"], window["x"], window["y"], CAMERA,
+                                          t_ref=T_REF))
     # the same budget without the multistart heuristic: never a better point
     rc, out, err = run_main(argv[:-1] + ["--no-multistart", "--json"], capsys)
     assert rc == 0, err

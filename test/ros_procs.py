@@ -28,11 +28,15 @@ def ros_env(domain_offset: int = 0) -> dict:
 class Proc:
     """A child process with its output in a file (read on demand)."""
 
-    def __init__(self, args, env, log: Path):
+    #: start the child in a process group of its own (see :class:`GroupProc`)
+    _new_session = False
+
+    def __init__(self, args, env, log: Path, cwd: Path = REPO):
         self.log = log
         self._f = open(log, "wb")
         self.p = subprocess.Popen(args, env=env, stdout=self._f, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, cwd=REPO)
+                                  stdin=subprocess.DEVNULL, cwd=cwd,
+                                  start_new_session=self._new_session)
 
     def text(self) -> str:
         return self.log.read_text(errors="replace")
@@ -53,7 +57,7 @@ class Proc:
         """Send ``sig`` and return the exit status; kill and raise AssertionError if it does
         not exit within ``timeout`` seconds."""
         if self.p.poll() is None:
-            self.p.send_signal(sig)
+            self._signal(sig)
         try:
             return self.p.wait(timeout)
         except subprocess.TimeoutExpired:
@@ -65,7 +69,21 @@ class Proc:
 
     def kill(self) -> None:
         if self.p.poll() is None:
-            self.p.kill()
+            self._signal(signal.SIGKILL)
             self.p.wait(5)
         if not self._f.closed:
             self._f.close()
+
+    def _signal(self, sig: int) -> None:
+        self.p.send_signal(sig)
+
+
+class GroupProc(Proc):
+    """A child in its own process group; :meth:`stop` and :meth:`kill` signal the whole
+    group, as a terminal's Ctrl-C does (``ros2 run`` leaves forwarding SIGINT to the
+    terminal)."""
+
+    _new_session = True
+
+    def _signal(self, sig: int) -> None:
+        os.killpg(self.p.pid, sig)

@@ -27,7 +27,6 @@ import os
 import re
 import shlex
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -166,47 +165,6 @@ def _sandbox(tmp: Path) -> Path:
     return tmp
 
 
-class _Proc:
-    """A recipe's command in its own process group (Ctrl-C in a terminal signals the group:
-    ``ros2 run`` leaves forwarding it to the terminal), its output in a file."""
-
-    def __init__(self, args: list[str], cwd: Path, env: dict, log: Path):
-        self.log = log
-        self._f = open(log, "wb")
-        self.p = subprocess.Popen(args, cwd=cwd, env=env, stdout=self._f, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, start_new_session=True)
-
-    def text(self) -> str:
-        return self.log.read_text(errors="replace")
-
-    def wait_for(self, needle: str, timeout: float) -> None:
-        deadline = time.monotonic() + timeout
-        while needle not in self.text():
-            assert self.p.poll() is None, f"{self.log.name} exited before {needle!r}:\n{self.text()}"
-            assert time.monotonic() < deadline, f"{self.log.name}: no {needle!r}:\n{self.text()}"
-            time.sleep(0.1)
-
-    def interrupt(self, timeout: float = 60.0) -> int:
-        """Ctrl-C: SIGINT to the group; the exit status (killed, and an AssertionError, if it
-        does not exit within ``timeout``)."""
-        if self.p.poll() is None:
-            os.killpg(self.p.pid, signal.SIGINT)
-        try:
-            return self.p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"{self.log.name}: still running {timeout} s after SIGINT:\n"
-                                 f"{self.text()}") from None
-        finally:
-            self.kill()
-
-    def kill(self) -> None:
-        if self.p.poll() is None:
-            os.killpg(self.p.pid, signal.SIGKILL)
-            self.p.wait(10)
-        if not self._f.closed:
-            self._f.close()
-
-
 _CAMERA_INFO_DRIVER = """
 import json, sys
 import rclpy
@@ -249,9 +207,11 @@ def _run_node_recipe(node_cmd: str, box: Path, env: dict, driver: list[str] | No
     the node and the recorder are ready, as a user does; Ctrl-C the node and then the
     recorder, check what the README's evaluate recipe says of the recording, and return
     the node's output. ``driver``: a stand-in driver's command, run beside the node."""
-    node = _Proc(shlex.split(node_cmd), box, env, box / "node.log")
-    rec = _Proc(shlex.split(RECORD), box, env, box / "record.log")
-    drv = _Proc(driver, box, env, box / "driver.log") if driver else None
+    from ros_procs import GroupProc  # each recipe command in its own process group
+
+    node = GroupProc(shlex.split(node_cmd), env, box / "node.log", cwd=box)
+    rec = GroupProc(shlex.split(RECORD), env, box / "record.log", cwd=box)
+    drv = GroupProc(driver, env, box / "driver.log", cwd=box) if driver else None
     try:
         node.wait_for("ready:", 180)
         for topic in RECORD.split("--topics", 1)[1].split():
@@ -260,9 +220,9 @@ def _run_node_recipe(node_cmd: str, box: Path, env: dict, driver: list[str] | No
                            timeout=180)
         assert r.returncode == 0, r.stdout + r.stderr
         time.sleep(1.0)  # the last windows' deadlines and certificates
-        assert node.interrupt() == 0, node.text()
+        assert node.stop(60) == 0, node.text()  # Ctrl-C
         time.sleep(1.0)
-        assert rec.interrupt() == 0, rec.text()
+        assert rec.stop(60) == 0, rec.text()
     finally:
         for p in (node, rec, drv):
             if p is not None:

@@ -25,7 +25,7 @@ pytest.importorskip("rclpy")
 pytest.importorskip("event_camera_msgs.msg")
 
 from conftest import SHARED_REASON, have_shared  # noqa: E402
-from ros_procs import Proc, ros_env  # noqa: E402
+from ros_procs import GroupProc, Proc, ros_env  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -41,35 +41,6 @@ if ROS2 is None:
         + ("" if have_shared() else f" ({SHARED_REASON})"))
 else:
     pytestmark = pytest.mark.timeout(240)
-
-
-class GroupProc(Proc):
-    """A child in its own process group; :meth:`stop` signals the whole group, as a
-    terminal's Ctrl-C does (``ros2 run`` leaves forwarding SIGINT to the terminal)."""
-
-    def __init__(self, args, env, log: Path):
-        self.log = log
-        self._f = open(log, "wb")
-        self.p = subprocess.Popen(args, env=env, stdout=self._f, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, cwd=REPO, start_new_session=True)
-
-    def stop(self, timeout: float = 30.0, sig: int = signal.SIGINT) -> int:
-        if self.p.poll() is None:
-            os.killpg(self.p.pid, sig)
-        try:
-            return self.p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"{self.log.name}: did not stop on signal {sig} within "
-                                 f"{timeout} s:\n{self.text()}") from None
-        finally:
-            self.kill()
-
-    def kill(self) -> None:
-        if self.p.poll() is None:
-            os.killpg(self.p.pid, signal.SIGKILL)
-            self.p.wait(5)
-        if not self._f.closed:
-            self._f.close()
 
 
 def _env(offset: int) -> dict:

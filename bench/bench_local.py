@@ -21,7 +21,7 @@ window's estimate of the same solver (window 0 from zero; its row covers windows
 
 NEW is the C1 cut Gaussian's ascent. (The APPROXIMATE ``mode="blurred"`` that earlier runs
 reported beside it left the package in issue 22; the blurred rows of
-``bench/results/local.md`` are from those runs, and the table code for them stays unused.)
+``bench/results/local.md`` are from those runs, and a new run writes none.)
 
 Timings are medians over repeats (``--repeats`` NEW, ``--old-repeats`` OLD; a bag sequence
 is repeated as a whole) because the machine's cores are shared. Contrasts reported at each
@@ -219,49 +219,45 @@ def _new_record(r, secs) -> dict:
             "converged": r["converged"], "message": r["message"]}
 
 
-def run_new(static: list[dict], seqs: list[list[dict]], old: dict | None, method: str, rep: int,
-            modes: tuple[str, ...]) -> dict:
-    """NEW runs, per mode; the modes alternate inside every repeat (same machine load)."""
+def run_new(static: list[dict], seqs: list[list[dict]], old: dict | None, method: str,
+            rep: int) -> dict:
+    """NEW runs: every window from zero and from the warm start, ``rep`` times."""
     from cm_bnb_ros.core.model.camera import CameraModel
     from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.core.objective.smooth import smooth_ascent, warm_up
 
     warm_up()
-    res = {m: {"static": [], "sequences": []} for m in modes}
+    res: dict = {"static": [], "sequences": []}
 
-    def solve(p, start, w, mode):
+    def solve(p, start, w):
         r, secs = _timed(lambda: smooth_ascent(p, start, method=method, r_max=w["r_max"]), 1)
         return r, secs[0]
 
     for i, w in enumerate(static):
         p = _load(w["file"], Problem, CameraModel)
-        got = {(m, k): [] for m in modes for k in ("zero", "warm")}
-        starts = {}
+        got: dict = {"zero": [], "warm": []}
+        start = None
         for _ in range(rep):
-            for m in modes:
-                got[m, "zero"].append(solve(p, None, w, m))
-                starts[m] = (np.asarray(old["static"][i]["warm"]["start"]) if old
-                             else np.asarray(got[modes[0], "zero"][0][0]["omega"]) + PERTURB)
-                got[m, "warm"].append(solve(p, starts[m], w, m))
-        for m in modes:
-            rec = {k: _new_record(got[m, k][-1][0], [s for _, s in got[m, k]]) for k in ("zero", "warm")}
-            rec["warm"]["start"] = starts[m].tolist()
-            res[m]["static"].append(rec)
+            got["zero"].append(solve(p, None, w))
+            start = (np.asarray(old["static"][i]["warm"]["start"]) if old
+                     else np.asarray(got["zero"][0][0]["omega"]) + PERTURB)
+            got["warm"].append(solve(p, start, w))
+        rec = {k: _new_record(got[k][-1][0], [s for _, s in got[k]]) for k in ("zero", "warm")}
+        rec["warm"]["start"] = start.tolist()
+        res["static"].append(rec)
     for seq in seqs:
         ps = [_load(w["file"], Problem, CameraModel) for w in seq]
-        zero = {m: [[] for _ in seq] for m in modes}
-        warm = {m: [[] for _ in seq] for m in modes}
+        zero: list[list] = [[] for _ in seq]
+        warm: list[list] = [[] for _ in seq]
         for _ in range(rep):
-            for m in modes:
-                prev = None
-                for k, (p, w) in enumerate(zip(ps, seq)):
-                    zero[m][k].append(solve(p, None, w, m))
-                    warm[m][k].append(solve(p, prev, w, m))
-                    prev = warm[m][k][-1][0]["omega"]
-        for m in modes:
-            res[m]["sequences"].append({
-                key: [_new_record(runs[-1][0], [s for _, s in runs]) for runs in d[m]]
-                for key, d in (("zero", zero), ("warm", warm))})
+            prev = None
+            for k, (p, w) in enumerate(zip(ps, seq)):
+                zero[k].append(solve(p, None, w))
+                warm[k].append(solve(p, prev, w))
+                prev = warm[k][-1][0]["omega"]
+        res["sequences"].append({
+            key: [_new_record(runs[-1][0], [s for _, s in runs]) for runs in d]
+            for key, d in (("zero", zero), ("warm", warm))})
     return res
 
 
@@ -318,21 +314,7 @@ def _err(w: dict, om) -> float | None:
     return None if w["truth"] is None else float(np.linalg.norm(np.subtract(om, w["truth"])) / DEG)
 
 
-def _blur_fields(w: dict, br: dict | None, nr: dict, c1_new: float) -> dict:
-    if br is None:
-        return {}
-    c1b = contrasts(w, [br["omega"]])[0][0]
-    return {"blur_ms": float(np.median(br["ms"])), "blur_ms_min": float(min(br["ms"])),
-            "blur_cpu_ms": float(np.median(br["cpu_ms"])),
-            "blur_evals": br["evaluations"],
-            "blur_hess": br["hessian_evaluations"], "blur_pre": br["presolve_evaluations"],
-            "blur_converged": br["converged"],
-            "d_blur_deg": float(np.linalg.norm(np.subtract(br["omega"], nr["omega"])) / DEG),
-            "c1_blur_rel": (c1b - c1_new) / abs(c1_new), "err_blur_deg": _err(w, br["omega"]),
-            "omega_blur": br["omega"]}
-
-
-def rows_static(static: list[dict], new: dict, old: dict | None, blur: dict | None) -> list[dict]:
+def rows_static(static: list[dict], new: dict, old: dict | None) -> list[dict]:
     rows = []
     for i, w in enumerate(static):
         for start in ("zero", "warm"):
@@ -340,9 +322,7 @@ def rows_static(static: list[dict], new: dict, old: dict | None, blur: dict | No
             orr = old["static"][i][start] if old else None
             oms = [nr["omega"]] + ([orr["omega"]] if orr else [])
             cs = contrasts(w, oms)
-            br = blur["static"][i][start] if blur else None
             rows.append({
-                **_blur_fields(w, br, nr, cs[0][0]),
                 "window": w["label"], "n": w["n"], "start": start,
                 "old_ms": float(np.median(orr["ms"])) if orr else None,
                 "old_cpu_ms": float(np.median(orr["cpu_ms"])) if orr else None,
@@ -361,30 +341,12 @@ def rows_static(static: list[dict], new: dict, old: dict | None, blur: dict | No
     return rows
 
 
-def _blur_seq(seq: list[dict], ks: range, nr: list[dict], br: list[dict] | None) -> dict:
-    if br is None:
-        return {}
-    f = [_blur_fields(seq[k], b, a, contrasts(seq[k], [a["omega"]])[0][0]) for k, a, b in zip(ks, nr, br)]
-    return {"blur_ms": float(np.median([x["blur_ms"] for x in f])),
-            "blur_ms_min": float(np.median([x["blur_ms_min"] for x in f])),
-            "blur_cpu_ms": float(np.median([x["blur_cpu_ms"] for x in f])),
-            "blur_ms_max": float(max(x["blur_ms"] for x in f)),
-            "blur_evals": float(np.mean([x["blur_evals"] for x in f])),
-            "blur_hess": float(np.mean([x["blur_hess"] for x in f])),
-            "blur_pre": float(np.mean([x["blur_pre"] for x in f])),
-            "blur_converged": all(x["blur_converged"] for x in f),
-            "d_blur_deg": float(np.median([x["d_blur_deg"] for x in f])),
-            "c1_blur_rel": float(np.median([x["c1_blur_rel"] for x in f])),
-            "err_blur_deg": float(np.mean([x["err_blur_deg"] for x in f]))}
-
-
-def rows_seq(seqs: list[list[dict]], new: dict, old: dict | None, blur: dict | None) -> list[dict]:
+def rows_seq(seqs: list[list[dict]], new: dict, old: dict | None) -> list[dict]:
     rows = []
     for j, seq in enumerate(seqs):
         for start in ("zero", "warm"):
             ks = range(1, len(seq)) if start == "warm" else range(len(seq))
             nr = [new["sequences"][j][start][k] for k in ks]
-            br = [blur["sequences"][j][start][k] for k in ks] if blur else None
             orr = [old["sequences"][j][start][k] for k in ks] if old else None
             d = [float(np.linalg.norm(np.subtract(a["omega"], b["omega"])) / DEG)
                  for a, b in zip(nr, orr)] if orr else None
@@ -396,7 +358,6 @@ def rows_seq(seqs: list[list[dict]], new: dict, old: dict | None, blur: dict | N
                 if orr:
                     c1o.append(cs[1][0])
             rows.append({
-                **_blur_seq(seq, ks, nr, br),
                 "window": f"{seq[0]['label']} x{len(list(ks))}", "n": seq[0]["n"], "start": start,
                 "old_ms": float(np.median([np.median(r["ms"]) for r in orr])) if orr else None,
                 "old_cpu_ms": float(np.median([np.median(r["cpu_ms"]) for r in orr])) if orr else None,
@@ -462,32 +423,13 @@ def markdown(rows_s: list[dict], rows_q: list[dict], meta: dict) -> str:
                 f"{_f(r['d_omega_deg'], '{:.3f}')} ({_f(r['d_omega_deg_max'], '{:.3f}')}) | "
                 f"{_f(r['c1_new_minus_old_rel_median'], '{:.2e}')} | {_f(r['err_old_deg'], '{:.2f}')} / "
                 f"{r['err_new_deg']:.2f} |")
-    blur = [r for r in rows_s + rows_q if "blur_ms" in r]
-    if blur:
-        out += ["", "## The APPROXIMATE blurred mode beside the exact one (`mode=\"blurred\"`: quadratic "
-                "B-spline splat, then a separable Gaussian blur; another objective)", "",
-                "| window | N | start | NEW exact ms (CPU) | BLURRED ms (CPU) | "
-                "BLURRED evals (Hessian; presolve) | "
-                "abs(w_blurred - w_exact) deg/s | C1(w_blurred) / C1(w_exact) - 1 | "
-                "err exact / blurred deg/s |",
-                "|---|---|---|---|---|---|---|---|---|"]
-        for r in blur:
-            conv = "" if r["blur_converged"] else " (not converged)"
-            out.append(
-                f"| {r['window']} | {r['n']} | {r['start']} | {r['new_ms']:.1f} ({r['new_cpu_ms']:.1f}) | "
-                f"{r['blur_ms']:.1f} ({r['blur_cpu_ms']:.1f}) | "
-                f"{_f(r['blur_evals'], '{:.3g}')} ({_f(r['blur_hess'], '{:.3g}')}; "
-                f"{_f(r['blur_pre'], '{:.3g}')})"
-                f"{conv} | {r['d_blur_deg']:.3f} | {r['c1_blur_rel']:.2e} | "
-                f"{_f(r['err_new_deg'], '{:.2f}')} / "
-                f"{_f(r['err_blur_deg'], '{:.2f}')} |")
     out += ["", "## Targets (issue 9; ms per window, one core)", ""] + meta["targets"]
     return "\n".join(out) + "\n"
 
 
 def targets(rows_s: list[dict], rows_q: list[dict]) -> list[str]:
     lines = []
-    for key, name in (("new_ms", "NEW exact"), ("blur_ms", "NEW blurred (approximate)")):
+    for key, name in (("new_ms", "NEW exact"),):
         for n, lim in ((15000, 10.0), (50000, 30.0)):
             for start, mult in (("warm", 1), ("zero", 3)):
                 rows = [r for r in rows_s + rows_q if r["start"] == start and r["n"] == n and key in r]
@@ -549,11 +491,10 @@ def main() -> int:
             old = run_old(wt, tmp, {"method": args.method, "repeats": args.old_repeats,
                                     "static": static, "sequences": seqs})
         print("NEW ...", file=sys.stderr, flush=True)
-        news = run_new(static, seqs, old, args.method, args.repeats, ("exact",))
-        new, blur = news["exact"], news.get("blurred")
+        new = run_new(static, seqs, old, args.method, args.repeats)
         if have_wt:
-            old_contrasts(wt, tmp, omegas_to_score(static, seqs, [r for r in (new, old, blur) if r]))
-        rs, rq = rows_static(static, new, old, blur), rows_seq(seqs, new, old, blur)
+            old_contrasts(wt, tmp, omegas_to_score(static, seqs, [r for r in (new, old) if r]))
+        rs, rq = rows_static(static, new, old), rows_seq(seqs, new, old)
     finally:
         if have_wt:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(wt)],

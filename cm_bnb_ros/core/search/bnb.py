@@ -51,10 +51,12 @@ from cm_bnb_ros.core.search.engine import Deadline, Engine, cpu_engine
 from cm_bnb_ros.core.search.multistart import _to_ball, seed_incumbent
 from cm_bnb_ros.errors import ConfigError
 
-__all__ = ["BnBConfig", "NO_LIMIT", "solve_bnb", "certified_radius"]
+__all__ = ["BnBConfig", "NO_LIMIT", "ORDERS", "solve_bnb", "certified_radius"]
 
 #: ``max_iterations`` without a limit (the default).
 NO_LIMIT = sys.maxsize
+#: The search orders of :attr:`BnBConfig.order`.
+ORDERS = ("best-first", "farthest-first")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -108,6 +110,13 @@ class BnBConfig:
         multistart_events: events of the multistart's subset (>= 10).
         multistart_starts: ascents started from its grid (>= 1).
         multistart_grid: its grid points at most (>= 8).
+        threads: threads a CPU engine bounds a step's boxes with, inside this process
+            (>= 1; default 1). Threads x processes must not exceed the cores.
+        order: which open box a step expands: ``"best-first"`` (default: the highest upper
+            bound, Algorithm 1; the gap falls fastest) or ``"farthest-first"`` (among the
+            boxes whose bound exceeds the tolerance, the one whose farthest point is
+            farthest from the incumbent: the certified radius falls fastest). The
+            certificate and the stop rule are the same for both.
 
     Numbers are stored as ``float`` / ``int``.
 
@@ -134,6 +143,8 @@ class BnBConfig:
     multistart_events: int = 1500
     multistart_starts: int = 4
     multistart_grid: int = 20_000
+    threads: int = 1
+    order: str = "best-first"
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -156,8 +167,11 @@ class BnBConfig:
         if isinstance(share, bool) or not (isinstance(share, Real) and 0.0 < share <= 1.0):
             raise ConfigError(f"must be in (0, 1]; got {share!r}", key="heuristic_share")
         for name, least in (("multistart_events", 10), ("multistart_starts", 1),
-                            ("multistart_grid", 8)):
+                            ("multistart_grid", 8), ("threads", 1)):
             put(self, name, check_count(getattr(self, name), name, least))
+        if self.order not in ORDERS:
+            raise ConfigError(f"must be one of {', '.join(ORDERS)}; got {self.order!r}",
+                              key="order")
 
     @property
     def tolerance(self) -> Tolerance:

@@ -40,6 +40,9 @@ class Status(StrEnum):
     ITERATION_LIMIT = "iteration_limit"
     #: BnB: stopped by its time limit; the best point so far and a valid upper bound.
     TIME_LIMIT = "time_limit"
+    #: BnB: stopped on request (a signal, a caller's stop); the best point so far and a
+    #: valid upper bound (a checkpoint, where one was asked for, resumes it).
+    INTERRUPTED = "interrupted"
     #: Local method: met its convergence test (certifies nothing global).
     CONVERGED = "converged"
     #: Local method: stopped before its convergence test held.

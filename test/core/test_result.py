@@ -15,6 +15,7 @@ from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
 from cm_bnb_ros.errors import InputError
 
 VALUES = {"OPTIMAL": "optimal", "ITERATION_LIMIT": "iteration_limit", "TIME_LIMIT": "time_limit",
+          "INTERRUPTED": "interrupted",
           "CONVERGED": "converged", "NOT_CONVERGED": "not_converged", "SKIPPED": "skipped",
           "ERROR": "error"}
 

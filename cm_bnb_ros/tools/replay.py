@@ -10,6 +10,15 @@ in bag order, at its original spacing (bag time stamps) divided by ``--rate``.
   other type field by field into the rclpy message class (the ROS 1 Header's ``seq`` is
   dropped; ``D``/``K``/... fields map to ROS 2's lower-case names).
 
+Before the first message the replay waits (unless ``--no-wait``) until every *events
+topic* has ``--wait-subscribers`` subscribers (default 1), then ``--settle`` seconds more
+for discovery to settle (the subscriber's side of a BEST_EFFORT match can come a moment
+after the publisher sees it, and anything published before is lost). The events topics
+are the replayed topics of an event type (:data:`EVENT_MSG_TYPES`); without one, the
+topics named by ``--topics``; ``--wait-topic`` names one instead. Nobody subscribing
+within ``--wait-timeout`` is a :class:`NoSubscriberError` (exit status 1) naming the
+topic and what to check.
+
 QoS: a rosbag2 bag's recorded ``offered_qos_profiles`` where present; otherwise the
 drivers' profile for event topics (BEST_EFFORT, KeepLast(1000), VOLATILE) and RELIABLE
 KeepLast(100) VOLATILE for the rest (a RELIABLE publisher serves RELIABLE and BEST_EFFORT
@@ -34,28 +43,40 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cm_bnb_ros.core.checks import check_count, check_nonnegative
-from cm_bnb_ros.errors import BagError, ConfigError
+from cm_bnb_ros.errors import BagError, CmBnbError, ConfigError
 from cm_bnb_ros.tools.options import add_command
 
-__all__ = ["ReplayOptions", "ReplayReport", "run_replay", "message_class", "EVENT_MSG_TYPES",
-           "parse_remaps", "ros_session", "add_parser", "handle"]
+__all__ = ["ReplayOptions", "ReplayReport", "NoSubscriberError", "run_replay", "message_class",
+           "EVENT_MSG_TYPES", "wait_topics", "parse_remaps", "ros_session", "add_parser", "handle"]
 
 #: Types published with the drivers' event QoS.
 EVENT_MSG_TYPES = ("event_camera_msgs/msg/EventPacket", "event_array_msgs/msg/EventArray",
                    "dvs_msgs/msg/EventArray")
 
 
+class NoSubscriberError(CmBnbError):
+    """Nobody subscribed to an events topic within ``--wait-timeout`` (exit status 1)."""
+
+
 @dataclass(frozen=True)
 class ReplayOptions:
-    """Options of :func:`run_replay` (see ``cm-bnb replay --help``)."""
+    """Options of :func:`run_replay` (see ``cm-bnb replay --help``).
+
+    ``wait`` False (``--no-wait``) or ``wait_subscribers`` 0 publishes at once; otherwise
+    the replay first waits for ``wait_subscribers`` subscribers on each topic of
+    :func:`wait_topics` (``wait_topic``: that one), at most ``wait_timeout_s`` seconds,
+    then ``settle_s`` seconds more.
+    """
 
     bag: str
     topics: tuple[str, ...] = ()
     rate: float = 1.0
     start_delay_s: float = 0.0
-    wait_subscribers: int = 0
+    wait_subscribers: int = 1
     wait_topic: str = ""
     wait_timeout_s: float = 30.0
+    wait: bool = True
+    settle_s: float = 1.0
     remap: tuple[tuple[str, str], ...] = ()
     limit: int = 0
     quiet: bool = False
@@ -175,6 +196,68 @@ def _converter(bag, msgtype: str, cls):
 
 
 # ------------------------------------------------------------------------- replay
+def wait_topics(msgtypes: dict[str, str], told: Sequence[str] = ()) -> list[str]:
+    """The topics a replay waits on for subscribers: those of ``msgtypes`` (replayed topic
+    -> message type) of an event type (:data:`EVENT_MSG_TYPES`); without one, the topics
+    ``told`` (the bag's names of ``--topics``); else none."""
+    events = [t for t, typ in msgtypes.items() if typ in EVENT_MSG_TYPES]
+    if events:
+        return events
+    return [t for t in told if t in msgtypes]
+
+
+def _resolve_wait_topic(wt: str, pubs: dict[str, Any], remap: dict[str, str]) -> str:
+    """The bag topic of ``--wait-topic`` (a bag name or a published, remapped one).
+
+    Raises:
+        ConfigError: not a replayed topic.
+    """
+    if wt not in pubs:
+        wt = next((k for k, v in remap.items() if v == wt), wt)
+    if wt not in pubs and ("/" + wt.lstrip("/")) in pubs:
+        wt = "/" + wt.lstrip("/")
+    if wt not in pubs:
+        raise ConfigError(f"--wait-topic {wt!r} is not a replayed topic; replayed: "
+                          f"{', '.join(sorted(remap.get(k, k) for k in pubs))}")
+    return wt
+
+
+def _wait_for_subscribers(node: Any, pubs: list[Any], opts: ReplayOptions, stop: dict) -> bool:
+    """Spin ``node`` until each publisher of ``pubs`` has ``opts.wait_subscribers``
+    subscribers, then ``opts.settle_s`` seconds more; False if interrupted.
+
+    Raises:
+        NoSubscriberError: ``opts.wait_timeout_s`` passed first (the message names the
+            topics short of subscribers and what to check).
+    """
+    import rclpy
+
+    need = opts.wait_subscribers
+    deadline = time.monotonic() + opts.wait_timeout_s
+    while True:
+        short = [p for p in pubs if p.get_subscription_count() < need]
+        if not short:
+            break
+        if stop["n"]:
+            return False
+        if time.monotonic() > deadline:
+            names = ", ".join(f"{p.topic_name} ({p.get_subscription_count()})" for p in short)
+            raise NoSubscriberError(
+                f"fewer than {need} subscriber(s) on {names} after {opts.wait_timeout_s:g} s "
+                "(--wait-subscribers, --wait-timeout): is the node running and ready, on the "
+                "same ROS_DOMAIN_ID, subscribed to that topic (--remap OLD:=NEW publishes it "
+                "under another name)? --no-wait publishes at once")
+        rclpy.spin_once(node, timeout_sec=0.05)
+    _log(opts, ", ".join(f"{p.get_subscription_count()} subscriber(s) on {p.topic_name}"
+                         for p in pubs) + f"; publishing in {opts.settle_s:g} s")
+    end = time.monotonic() + opts.settle_s
+    while time.monotonic() < end:
+        if stop["n"]:
+            return False
+        rclpy.spin_once(node, timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+    return True
+
+
 def _log(opts: ReplayOptions, text: str) -> None:
     if not opts.quiet:
         print(f"[replay] {text}", file=sys.stderr, flush=True)
@@ -215,6 +298,7 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
         raise ConfigError(f"--rate must be a finite number > 0; got {opts.rate!r}")
     check_nonnegative(opts.start_delay_s, "--start-delay", " seconds")
     check_nonnegative(opts.wait_timeout_s, "--wait-timeout", " seconds")
+    check_nonnegative(opts.settle_s, "--settle", " seconds")
     check_count(opts.wait_subscribers, "--wait-subscribers", 0, " (0: do not wait)")
     check_count(opts.limit, "--limit", 0, " (0: every message)")
     if opts.timing:
@@ -246,26 +330,18 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
                     best_effort = pub.qos_profile.reliability.name == "BEST_EFFORT"
                     _log(opts, f"{name} -> {out} ({info.msgtype}, {info.count} msgs, "
                                f"{'best effort' if best_effort else 'reliable'})")
-                if opts.wait_subscribers > 0:
-                    wt = opts.wait_topic or names[0]
-                    if wt not in pubs:
-                        wt = next((k for k, v in remap.items() if v == wt), wt)
-                    if wt not in pubs and ("/" + wt.lstrip("/")) in pubs:
-                        wt = "/" + wt.lstrip("/")
-                    if wt not in pubs:
-                        raise ConfigError(f"--wait-topic {wt!r} is not a replayed topic")
-                    pub = pubs[wt][0]
-                    deadline = time.monotonic() + opts.wait_timeout_s
-                    while pub.get_subscription_count() < opts.wait_subscribers:
-                        if time.monotonic() > deadline:
-                            raise BagError(f"only {pub.get_subscription_count()} of "
-                                           f"{opts.wait_subscribers} subscriber(s) on "
-                                           f"{pub.topic_name} after {opts.wait_timeout_s:g} s")
-                        if stop["n"]:
-                            report.interrupted = True
-                            return report
-                        rclpy.spin_once(node, timeout_sec=0.05)
-                    _log(opts, f"{pub.get_subscription_count()} subscriber(s) on {pub.topic_name}")
+                if opts.wait and opts.wait_subscribers > 0:
+                    if opts.wait_topic:
+                        waits = [_resolve_wait_topic(opts.wait_topic, pubs, remap)]
+                    else:
+                        told = names if opts.topics else []
+                        waits = wait_topics({n: bag.topics[n].msgtype for n in names}, told)
+                    if not waits:
+                        _log(opts, "no event topic to wait for subscribers on: publishing at "
+                                   "once (--wait-topic TOPIC names one)")
+                    elif not _wait_for_subscribers(node, [pubs[w][0] for w in waits], opts, stop):
+                        report.interrupted = True
+                        return report
                 if opts.start_delay_s:
                     time.sleep(opts.start_delay_s)
                 t_wall0 = time.perf_counter()
@@ -354,14 +430,18 @@ Publish the messages of BAG (rosbag2 folder, .mcap, .db3 or ROS 1 .bag) on live 
 topics, with their original types, in bag order, at their original spacing divided by
 --rate. rosbag2/MCAP messages are published as their serialised bytes (nothing is
 converted); ROS 1 messages are converted to ROS 2. QoS: the bag's recorded profile, else
-BEST_EFFORT KeepLast(1000) for event topics (like the drivers) and RELIABLE for others."""
+BEST_EFFORT KeepLast(1000) for event topics (like the drivers) and RELIABLE for others.
+Before the first message it waits until the events topics (the replayed topics of an
+event type; without one, those of --topics) have a subscriber, then --settle seconds
+more: start the node first, then the replay (--no-wait publishes at once)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """The ``replay`` subcommand: publish a bag on live topics."""
     p = add_command(subparsers, "replay", help="publish a bag's messages on live ROS 2 topics",
                     description=_DESCRIPTION, handler=handle,
-                    epilog="exit status: 0 done (or interrupted), 2 bad options or bag, 1 other failure")
+                    epilog="exit status: 0 done (or interrupted), 2 bad options or bag, 1 no "
+                           "subscriber within --wait-timeout, or another failure")
     p.add_argument("bag", metavar="BAG", help="the recording")
     p.add_argument("--topics", nargs="+", default=[], metavar="TOPIC",
                    help="topics to publish (default: all)")
@@ -369,12 +449,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="speed factor: 2 plays twice as fast (default 1)")
     p.add_argument("--start-delay", type=float, default=0.0, metavar="S",
                    help="seconds to wait before the first message (default 0)")
-    p.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
-                   help="first wait until N subscribers match the --wait-topic (default 0)")
+    p.add_argument("--no-wait", action="store_true",
+                   help="publish at once, without waiting for subscribers")
+    p.add_argument("--wait-subscribers", type=int, default=1, metavar="N",
+                   help="first wait until each events topic has N subscribers (default 1; "
+                        "0: do not wait)")
     p.add_argument("--wait-topic", default="", metavar="TOPIC",
-                   help="topic of --wait-subscribers (default: the first replayed topic)")
+                   help="wait for subscribers on TOPIC instead (default: the replayed topics "
+                        "of an event type, else those of --topics)")
     p.add_argument("--wait-timeout", type=float, default=30.0, metavar="S",
-                   help="give up waiting for subscribers after S seconds (default 30)")
+                   help="give up waiting for subscribers after S seconds (default 30; exit "
+                        "status 1)")
+    p.add_argument("--settle", type=float, default=1.0, metavar="S",
+                   help="once subscribed, wait S seconds more for discovery to settle "
+                        "(default 1)")
     p.add_argument("--remap", nargs="+", default=[], metavar="OLD:=NEW",
                    help="publish topic OLD as NEW")
     p.add_argument("--limit", type=int, default=0, metavar="N",
@@ -393,7 +481,8 @@ def handle(args: argparse.Namespace) -> int:
     rep = run_replay(ReplayOptions(
         bag=args.bag, topics=tuple(args.topics), rate=args.rate, start_delay_s=args.start_delay,
         wait_subscribers=args.wait_subscribers, wait_topic=args.wait_topic,
-        wait_timeout_s=args.wait_timeout, remap=parse_remaps(args.remap), limit=args.limit,
+        wait_timeout_s=args.wait_timeout, wait=not args.no_wait, settle_s=args.settle,
+        remap=parse_remaps(args.remap), limit=args.limit,
         quiet=args.quiet, timing=args.timing))
     if args.json:
         print(json.dumps({"counts": rep.counts, "total": rep.total, "seconds": rep.seconds,

@@ -20,7 +20,7 @@ def test_subcommands_listed(capsys):
     _, subs = build_parser()
     assert "replay" in subs and "record" in subs
     rc, out, _ = run(["replay", "--help"], capsys)
-    assert rc == 0 and "--rate" in out and "--wait-subscribers" in out
+    assert rc == 0 and "--rate" in out and "--wait-subscribers" in out and "--no-wait" in out
     rc, out, _ = run(["record", "--help"], capsys)
     assert rc == 0 and "--topics" in out and "--duration" in out
 
@@ -34,6 +34,8 @@ def test_subcommands_listed(capsys):
      "--wait-timeout must be a finite number >= 0 seconds; got -1.0"),
     (["replay", "/nonexistent/bag.mcap", "--wait-subscribers", "-2"],
      "--wait-subscribers must be an integer >= 0 (0: do not wait); got -2"),
+    (["replay", "/nonexistent/bag.mcap", "--settle", "-0.5"],
+     "--settle must be a finite number >= 0 seconds; got -0.5"),
     (["replay", "/nonexistent/bag.mcap", "--limit", "-1"],
      "--limit must be an integer >= 0 (0: every message); got -1"),
     (["replay", "x.mcap", "--remap", "a-b"], "--remap expects OLD:=NEW"),

@@ -148,7 +148,8 @@ class SolveResult:
 _INT_FIELDS = ("index", "start_ns", "end_ns", "stamp_ns", "iterations", "bound_evaluations",
                "n_events", "n_total")
 _COUNT_FIELDS = ("index", "iterations", "bound_evaluations", "n_events", "n_total")
-_FLOAT_FIELDS = ("contrast", "upper_bound", "gap", "seconds", "objective", "init_objective")
+_FLOAT_FIELDS = ("contrast", "upper_bound", "gap", "certified_radius", "seconds", "objective",
+                 "init_objective")
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
@@ -167,6 +168,10 @@ class WindowResult:
         contrast: the discrete contrast at ``omega`` (whatever the method).
         upper_bound, gap: the BnB certificate of the method's objective (NaN for local
             methods and unsolved windows): ``gap = upper_bound - objective``.
+        certified_radius: the BnB certificate in rad/s (>= 0, or NaN for local methods and
+            unsolved windows): no angular velocity of the searched ball farther than it
+            from ``omega`` beats the estimate's objective by more than the tolerance; 0 iff
+            certified (:func:`cm_bnb_ros.core.search.bnb.certified_radius`, proof there).
         objective: the value at ``omega`` of the method's own objective: the discrete
             contrast for ``bnb`` (equal to ``contrast``), the C1 cut-Gaussian contrast for
             ``bnb-continuous`` and ``gd``, the reward ``Rw`` for ``rw``; the contrasts are
@@ -202,8 +207,8 @@ class WindowResult:
 
     Raises:
         InputError: a field of the wrong type, ``omega`` not 3 numbers, ``covariance``
-            not None or a (3, 3) matrix, negative counts, ``end_ns < start_ns``, an
-            unknown status.
+            not None or a (3, 3) matrix, negative counts, a negative ``certified_radius``,
+            ``end_ns < start_ns``, an unknown status.
     """
 
     index: int
@@ -216,6 +221,7 @@ class WindowResult:
     contrast: float = math.nan
     upper_bound: float = math.nan
     gap: float = math.nan
+    certified_radius: float = math.nan
     objective: float = math.nan
     init_objective: float = math.nan
     iterations: int = 0
@@ -252,6 +258,9 @@ class WindowResult:
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
                 raise InputError(f"WindowResult.{name} must be a number, got {v!r}")
             object.__setattr__(self, name, float(v))
+        if self.certified_radius < 0:
+            raise InputError(f"WindowResult.certified_radius must be >= 0 rad/s or NaN, got "
+                             f"{self.certified_radius!r}")
         for name in ("frame_id", "method"):
             if not isinstance(getattr(self, name), str):
                 raise InputError(f"WindowResult.{name} must be a string, "
@@ -296,9 +305,11 @@ class WindowResult:
             result: the solver's :class:`SolveResult`.
             contrast: the discrete contrast at ``result.omega``.
             n_total: events in the window before the cap.
-            kw: ``objective``, ``init_objective``, ``covariance``, ``stamp_ns``,
-                ``capped``, ``latency_s``, ``init``, ``worker_pid``, ``image``.
+            kw: ``certified_radius`` (default: ``result.extra["certified_radius"]``, NaN
+                without one), ``objective``, ``init_objective``, ``covariance``,
+                ``stamp_ns``, ``capped``, ``latency_s``, ``init``, ``worker_pid``, ``image``.
         """
+        kw.setdefault("certified_radius", float(result.extra.get("certified_radius", math.nan)))
         return cls(index=index, start_ns=start_ns, end_ns=end_ns, frame_id=frame_id,
                    method=result.method, status=result.status, omega=result.omega,
                    contrast=float(contrast), upper_bound=float(result.upper_bound),
@@ -325,8 +336,9 @@ class WindowResult:
 
     # ---------------------------------------------------------------- conversions
     RECORD_FIELDS = ("index", "start_ns", "end_ns", "stamp_ns", "frame_id", "omega",
-                     "contrast", "upper_bound", "gap", "status", "iterations",
-                     "bound_evaluations", "n_events", "n_total", "seconds", "method")
+                     "contrast", "upper_bound", "gap", "certified_radius", "status",
+                     "iterations", "bound_evaluations", "n_events", "n_total", "seconds",
+                     "method")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict of the record fields (``omega`` 3 floats, ``status`` a string)."""

@@ -43,6 +43,7 @@ from cm_bnb_ros.errors import BagError, InputError
 
 __all__ = [
     "CSV_COLUMNS",
+    "OPTIONAL_COLUMNS",
     "REPORT_KEYS",
     "DEFAULT_TOPIC",
     "DEFAULT_REPORT_TOPIC",
@@ -57,18 +58,22 @@ DEFAULT_TOPIC = "/cm_bnb/twist"
 DEFAULT_REPORT_TOPIC = "/cm_bnb/report"
 TWIST_TYPE = "geometry_msgs/msg/TwistStamped"
 REPORT_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
-#: Format version written in every report (key ``format``).
-FORMAT_VERSION = "1"
+#: Format version written in every report (key ``format``): ``"2"`` added the
+#: :data:`OPTIONAL_COLUMNS`; format ``"1"`` files (without them) are still read.
+FORMAT_VERSION = "2"
 
 _INT_COLUMNS = ("index", "start_ns", "end_ns", "stamp_ns", "iterations", "bound_evaluations",
                 "n_events", "n_total")
-_FLOAT_COLUMNS = ("contrast", "upper_bound", "gap", "seconds")
+_FLOAT_COLUMNS = ("contrast", "upper_bound", "gap", "certified_radius", "seconds")
 
 #: CSV header (and column order): the record fields, ``omega`` as three columns.
 CSV_COLUMNS: tuple[str, ...] = (
     "index", "start_ns", "end_ns", "stamp_ns", "frame_id", "omega_x", "omega_y", "omega_z",
-    "contrast", "upper_bound", "gap", "status", "iterations", "bound_evaluations", "n_events",
-    "n_total", "seconds", "method")
+    "contrast", "upper_bound", "gap", "certified_radius", "status", "iterations",
+    "bound_evaluations", "n_events", "n_total", "seconds", "method")
+#: Columns that older results files lack, with the value a record read from such a file
+#: gets (``certified_radius``: NaN, none known).
+OPTIONAL_COLUMNS: dict[str, str] = {"certified_radius": "nan"}
 #: Keys of the report's ``values`` (``format`` first, then the CSV columns).
 REPORT_KEYS: tuple[str, ...] = ("format",) + CSV_COLUMNS
 
@@ -93,7 +98,8 @@ def to_row(result: WindowResult) -> dict[str, str]:
 
 def from_row(row: dict[str, str]) -> WindowResult:
     """The :class:`WindowResult` of a row (inverse of :func:`to_row`; fields no file keeps
-    get their defaults).
+    get their defaults, and a column of :data:`OPTIONAL_COLUMNS` that an older file lacks
+    its value there).
 
     Raises:
         InputError: a missing column or a value that does not parse (the message names
@@ -103,9 +109,11 @@ def from_row(row: dict[str, str]) -> WindowResult:
     kw: dict[str, Any] = {}
     omega = [0.0, 0.0, 0.0]
     for col in CSV_COLUMNS:
-        if col not in row or row[col] is None:
-            raise InputError(f"column {col!r} is missing")
-        s = row[col]
+        s = row.get(col)
+        if s is None:
+            s = OPTIONAL_COLUMNS.get(col)
+            if s is None:
+                raise InputError(f"column {col!r} is missing")
         try:
             if col.startswith("omega_"):
                 omega["xyz".index(col[-1])] = float(s)

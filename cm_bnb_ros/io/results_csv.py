@@ -19,7 +19,7 @@ from pathlib import Path
 
 from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.errors import InputError
-from cm_bnb_ros.io.results import CSV_COLUMNS, from_row, to_row
+from cm_bnb_ros.io.results import CSV_COLUMNS, OPTIONAL_COLUMNS, from_row, to_row
 
 __all__ = ["ResultsCsvWriter", "write_results_csv", "read_results_csv"]
 
@@ -85,6 +85,19 @@ def write_results_csv(path: str | Path, records: Iterable[WindowResult]) -> Path
     return w.path
 
 
+def _columns(p: Path, header: list[str] | None) -> tuple[str, ...]:
+    """The columns of a results CSV's ``header``: :data:`CSV_COLUMNS`, or those of an older
+    format, which lacks some of :data:`~cm_bnb_ros.io.results.OPTIONAL_COLUMNS` (read as
+    their defaults). Raises InputError for any other header."""
+    cols = tuple(header or ())
+    if cols != CSV_COLUMNS and cols != tuple(c for c in CSV_COLUMNS if c in cols
+                                             or c not in OPTIONAL_COLUMNS):
+        got = ",".join(cols)[:80]
+        raise InputError(f"{p}: line 1 is not the results header (expected "
+                         f"{','.join(CSV_COLUMNS)}; got {got!r})")
+    return cols
+
+
 def read_results_csv(path: str | Path, *, allow_partial: bool = False) -> list[WindowResult]:
     """Read a CSV written by :class:`ResultsCsvWriter` / :func:`write_results_csv`.
 
@@ -95,6 +108,10 @@ def read_results_csv(path: str | Path, *, allow_partial: bool = False) -> list[W
 
     Returns:
         The records in file order.
+
+    A file of an older format, without some of the
+    :data:`~cm_bnb_ros.io.results.OPTIONAL_COLUMNS` (e.g. ``certified_radius``), is read
+    with their defaults (NaN).
 
     Raises:
         InputError: missing file, no header or a different header, a row with the wrong
@@ -118,17 +135,14 @@ def read_results_csv(path: str | Path, *, allow_partial: bool = False) -> list[W
     body, tail = text[:cut], text[cut:]
     reader = csv.reader(io.StringIO(body))
     header = next(reader, None) if body else next(csv.reader([tail]))
-    if header is None or tuple(header) != CSV_COLUMNS:
-        got = ",".join(header or [])[:80]
-        raise InputError(f"{p}: line 1 is not the results header (expected "
-                         f"{','.join(CSV_COLUMNS)}; got {got!r})")
+    columns = _columns(p, header)
     out: list[WindowResult] = []
 
     def parse(row: list[str], lineno: int, hint: str = "") -> None:
         try:
-            if len(row) != len(CSV_COLUMNS):
-                raise InputError(f"expected {len(CSV_COLUMNS)} fields, got {len(row)}")
-            out.append(from_row(dict(zip(CSV_COLUMNS, row))))
+            if len(row) != len(columns):
+                raise InputError(f"expected {len(columns)} fields, got {len(row)}")
+            out.append(from_row(dict(zip(columns, row))))
         except InputError as e:
             raise InputError(f"{p}: line {lineno}: {e}{hint}") from None
 

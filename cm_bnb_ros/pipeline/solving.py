@@ -335,8 +335,8 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
            ) -> tuple[SolveResult, dict[str, Any]]:
     """``(result, fields)`` of ``job``: the solve's result and the
     :class:`~cm_bnb_ros.core.result.WindowResult` fields beyond its numbers (``contrast``,
-    the discrete one; ``image``, uint8 or None; ``objective``, ``init_objective``,
-    ``covariance``); raises on failure."""
+    the discrete one; ``image``, uint8 or None; ``certified_radius``, rad/s, NaN for the
+    local methods; ``objective``, ``init_objective``, ``covariance``); raises on failure."""
     from cm_bnb_ros.core.model.problem import Problem
 
     problem = Problem.from_events(job.t, job.x, job.y, camera, t0=0.0, t_ref=settings.t_ref)
@@ -356,7 +356,10 @@ def _solve(settings: SolveSettings, camera: Any, job: WindowJob, init: Any
         terms = ((ex.pop("group_gradients"), ex.pop("group_hessians"))
                  if "group_hessians" in ex else None)  # the local solve's (not sent on)
         cov = curvature_covariance(problem, res.omega, terms=terms)
-    return res, {"contrast": contrast, "image": image,
+    # the BnB's certificate in rad/s about res.omega (core.search.bnb.certified_radius);
+    # the local methods certify nothing: NaN
+    radius = float(res.extra.get("certified_radius", math.nan)) if settings.is_bnb else math.nan
+    return res, {"contrast": contrast, "image": image, "certified_radius": radius,
                  "objective": float(res.extra.get("objective_value", res.contrast)),
                  "init_objective": _init_objective(settings, problem, res, init),
                  "covariance": cov}
@@ -381,12 +384,12 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
     Returns:
         the :class:`~cm_bnb_ros.core.result.WindowResult` (``n_total`` at least the events
         given, ``init`` as given, ``latency_s`` and ``worker_pid`` unset): solved, with
-        ``objective``, ``init_objective`` and (with ``settings.covariance``, where defined)
+        ``certified_radius`` (BnB; NaN for gd/rw), ``objective``, ``init_objective`` and (with ``settings.covariance``, where defined)
         ``covariance``; or :attr:`~cm_bnb_ros.core.result.Status.SKIPPED` with fewer than
         ``settings.min_events`` events; or :attr:`~cm_bnb_ros.core.result.Status.ERROR`
         (bad events, e.g. outside the image, or a solver failure), the reason in
         ``error``. Unsolved windows have omega, ``objective`` and ``init_objective`` NaN
-        and no covariance.
+        and no covariance, ``certified_radius`` NaN.
     """
     n = job.n_events
     init_t = None if init is None else tuple(float(v) for v in init)

@@ -85,7 +85,7 @@ def test_unsolved_window_carries_no_estimate():
     assert not w.ok and not w.certified and w.error == "boom"
     assert np.all(np.isnan(w.omega)) and math.isnan(w.contrast) and math.isnan(w.gap)
     assert math.isnan(w.objective) and math.isnan(w.init_objective) and w.covariance is None
-    assert w.status is Status.ERROR
+    assert w.status is Status.ERROR and math.isnan(w.certified_radius)
 
 
 @pytest.mark.parametrize("kw,match", [
@@ -105,6 +105,8 @@ def test_unsolved_window_carries_no_estimate():
     ({"omega": "abc"}, "omega must be 3 numbers"),
     ({"objective": "0.5"}, "objective must be a number"),
     ({"init_objective": None}, "init_objective must be a number"),
+    ({"certified_radius": -1e-9}, "certified_radius must be >= 0 rad/s or NaN, got -1e-09"),
+    ({"certified_radius": "0"}, "certified_radius must be a number"),
     ({"covariance": np.eye(2)}, r"covariance must be None or a \(3, 3\) matrix, got shape \(2, 2\)"),
     ({"covariance": np.zeros(9)}, r"covariance must be None or a \(3, 3\) matrix, got shape \(9,\)"),
     ({"covariance": "abc"}, r"covariance must be None or a \(3, 3\) matrix, got 'abc'"),
@@ -166,6 +168,22 @@ def test_solved_constructor_copies_the_solve_result():
                                 contrast=0.3, n_total=800)
     assert local.ok and not local.certified and local.status.level == 1
     assert math.isnan(local.upper_bound) and local.method == "gd"
+    assert math.isnan(w.certified_radius) and math.isnan(local.certified_radius)  # none given
+
+
+def test_solved_takes_the_certified_radius_of_the_search():
+    """``certified_radius`` (rad/s) comes from the search's ``extra``, a record field (files
+    keep it, equality compares it); a value given explicitly wins."""
+    kw = dict(index=0, start_ns=0, end_ns=10, frame_id="c", contrast=0.4, n_total=900)
+    open_ = WindowResult.solved(result=solve_result(status="time_limit", upper_bound=0.9, gap=0.4,
+                                                    extra={"certified_radius": 2.5}), **kw)
+    assert open_.certified_radius == 2.5 and type(open_.certified_radius) is float
+    assert open_.to_dict()["certified_radius"] == 2.5
+    assert open_ != replace(open_, certified_radius=0.0)
+    done = WindowResult.solved(result=solve_result(extra={"certified_radius": 0.0}), **kw)
+    assert done.certified and done.certified_radius == 0.0
+    assert WindowResult.solved(result=solve_result(extra={"certified_radius": 2.5}),
+                               certified_radius=1.0, **kw).certified_radius == 1.0
 
 
 def test_objective_values_and_covariance_survive_pickling_and_replace():

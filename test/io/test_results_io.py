@@ -45,7 +45,8 @@ def rec(i: int, **kw) -> WindowResult:
     return WindowResult(**base)
 
 
-RECORDS = [rec(0), rec(1, status="time_limit", gap=0.75), rec(2, upper_bound=NAN, gap=NAN,
+RECORDS = [rec(0, certified_radius=0.0), rec(1, status="time_limit", gap=0.75,
+                                             certified_radius=3.25), rec(2, upper_bound=NAN, gap=NAN,
            status="converged", method="gd", omega=np.array([NAN, 1.0, -1.0])),
            rec(3, status="error", contrast=float("inf"), frame_id="a,b \"quoted\"")]
 
@@ -58,6 +59,8 @@ RECORDS = [rec(0), rec(1, status="time_limit", gap=0.75), rec(2, upper_bound=NAN
     (dict(contrast="1"), "contrast must be a number"), (dict(status=3), "status 3 is not one of"),
     (dict(status="failed"), "status 'failed' is not one of"),
     (dict(frame_id=None), "frame_id must be a string"),
+    (dict(certified_radius=-0.5), "certified_radius must be >= 0 rad/s or NaN"),
+    (dict(certified_radius="0"), "certified_radius must be a number"),
 ])
 def test_record_validation(kw: dict, match: str) -> None:
     with pytest.raises(InputError, match=match):
@@ -93,6 +96,8 @@ def test_rows() -> None:
     assert (row["status"], row["gap"], row["omega_y"], row["omega_z"], row["stamp_ns"]) == (
         "time_limit", "0.75", "-0.6666666666666666", "1e-300", "1015000000")
     assert to_row(RECORDS[2])["upper_bound"] == "nan" and to_row(RECORDS[3])["contrast"] == "inf"
+    assert (to_row(RECORDS[0])["certified_radius"], row["certified_radius"],
+            to_row(RECORDS[2])["certified_radius"]) == ("0.0", "3.25", "nan")
     for r in RECORDS:
         back = from_row(to_row(r))
         assert back == r and isinstance(back, WindowResult) and back.status is r.status
@@ -100,6 +105,9 @@ def test_rows() -> None:
         from_row({**to_row(RECORDS[0]), "status": "failed"})
     with pytest.raises(InputError, match="column 'method' is missing"):
         from_row({k: v for k, v in to_row(RECORDS[0]).items() if k != "method"})
+    # an older row, without certified_radius: NaN (nothing known), the rest as written
+    old = from_row({k: v for k, v in to_row(RECORDS[1]).items() if k != "certified_radius"})
+    assert np.isnan(old.certified_radius) and old == replace(RECORDS[1], certified_radius=NAN)
 
 
 # =================================================================================== MCAP
@@ -353,8 +361,9 @@ def test_csv_round_trip_and_header(tmp_path: Path) -> None:
         read_results_csv(tmp_path / "empty.csv") == []
 
 
-# The bytes written before results were WindowResult (the old EstimateRecord's CSV).
-GOLDEN_CSV = (
+# The bytes written before results had certified_radius (format 1; the same as the old
+# EstimateRecord's CSV before results were WindowResult).
+GOLDEN_CSV_V1 = (
     b"index,start_ns,end_ns,stamp_ns,frame_id,omega_x,omega_y,omega_z,contrast,upper_bound,gap,"
     b"status,iterations,bound_evaluations,n_events,n_total,seconds,method\n"
     b"0,1000000000,1010000000,1005000000,davis_optical,0.0,-0.6666666666666666,1e-300,12.5,13.0,"
@@ -367,8 +376,46 @@ GOLDEN_CSV = (
     b"-0.6666666666666666,1e-300,inf,16.0,0.5,error,43,300,5000,7000,1.25,bnb\n")
 
 
+# The bytes written now: the same with certified_radius after gap.
+GOLDEN_CSV = (
+    b"index,start_ns,end_ns,stamp_ns,frame_id,omega_x,omega_y,omega_z,contrast,upper_bound,gap,"
+    b"certified_radius,status,iterations,bound_evaluations,n_events,n_total,seconds,method\n"
+    b"0,1000000000,1010000000,1005000000,davis_optical,0.0,-0.6666666666666666,1e-300,12.5,13.0,"
+    b"0.5,0.0,optimal,40,300,5000,7000,1.25,bnb\n"
+    b"1,1010000000,1020000000,1015000000,davis_optical,0.1,-0.6666666666666666,1e-300,13.5,14.0,"
+    b"0.75,3.25,time_limit,41,300,5000,7000,1.25,bnb\n"
+    b"2,1020000000,1030000000,1025000000,davis_optical,nan,1.0,-1.0,14.5,nan,nan,nan,converged,"
+    b"42,300,5000,7000,1.25,gd\n"
+    b'3,1030000000,1040000000,1035000000,"a,b ""quoted""",0.30000000000000004,'
+    b"-0.6666666666666666,1e-300,inf,16.0,0.5,nan,error,43,300,5000,7000,1.25,bnb\n")
+
+
 def test_csv_bytes_are_unchanged(tmp_path: Path) -> None:
     assert write_results_csv(tmp_path / "r.csv", RECORDS).read_bytes() == GOLDEN_CSV
+
+
+def test_older_results_files_without_certified_radius_are_read(tmp_path: Path) -> None:
+    """A format-1 CSV (no certified_radius column) and a format-1 results bag (reports
+    without the key) read back with the radius NaN; a header with the optional column
+    elsewhere, or another column missing, is still refused."""
+    old = [replace(r, certified_radius=NAN) for r in RECORDS]
+    p = tmp_path / "v1.csv"
+    p.write_bytes(GOLDEN_CSV_V1)
+    back = read_results_csv(p)
+    assert back == old and all(np.isnan(r.certified_radius) for r in back)
+    lines = GOLDEN_CSV.decode().splitlines()
+    cols = lines[0].split(",")
+    moved = cols[:11] + cols[12:] + ["certified_radius"]
+    p.write_text(",".join(moved) + "\n")
+    with pytest.raises(InputError, match="line 1 is not the results header"):
+        read_results_csv(p)
+    p.write_text(",".join(c for c in cols if c != "seconds") + "\n")
+    with pytest.raises(InputError, match="line 1 is not the results header"):
+        read_results_csv(p)
+    reports = [{"format": "1", **{k: v for k, v in to_row(r).items() if k != "certified_radius"}}
+               for r in RECORDS[:2]]
+    bag = _bag_with(tmp_path / "v1", RECORDS[:2], reports)
+    assert read_results_mcap(bag) == old[:2]
 
 
 def test_objective_values_and_covariance_are_not_written(tmp_path: Path) -> None:
@@ -432,7 +479,7 @@ def test_csv_errors(tmp_path: Path) -> None:
         read_results_csv(put(""))
     with pytest.raises(InputError, match="line 1 is not the results header"):
         read_results_csv(put("a,b,c\n" + row + "\n"))
-    with pytest.raises(InputError, match="line 3: expected 18 fields, got 3"):
+    with pytest.raises(InputError, match="line 3: expected 19 fields, got 3"):
         read_results_csv(put(f"{header}\n{row}\n1,2,3\n"))
     with pytest.raises(InputError, match="line 2: column 'seconds' is 'soon', not a number"):
         read_results_csv(put(f"{header}\n{row.replace(',1.25,', ',soon,')}\n"))

@@ -118,6 +118,30 @@ def test_solve_job_image_and_bnb():
     warm_up(bnb)  # raises on failure
 
 
+def test_solve_job_carries_the_certified_radius():
+    """The BnB's certificate in rad/s reaches the window's result: the search's own
+    ``extra["certified_radius"]`` (0 iff certified, else within |omega| + r_max); the local
+    methods and unsolved windows have none (NaN)."""
+    from cm_bnb_ros.pipeline.solving import solve_problem
+
+    tight = SolveSettings(method="bnb-continuous", r_max=6.0, tol=0.0, rel_tol=1e-6,
+                          max_iterations=4, multistart=False, min_events=1, t_ref="middle",
+                          time_limit_s=3600.0)  # the same search on any machine, compiling or not
+    r = solve_job(tight, CAM, job())
+    assert r.status is Status.ITERATION_LIMIT and not r.certified
+    assert 0 < r.certified_radius <= np.linalg.norm(r.omega) + 6.0
+    prob = Problem.from_events(job().t, job().x, job().y, CAM, t0=0.0, t_ref="middle")
+    res, _c = solve_problem(tight, prob)
+    assert r.certified_radius == res.extra["certified_radius"]
+    loose = replace(tight, tol=1e6, rel_tol=0.0)  # any gap certifies
+    c = solve_job(loose, CAM, job())
+    assert c.certified and c.certified_radius == 0.0
+    gd = solve_job(SolveSettings(method="gd", r_max=6.0), CAM, job())
+    assert gd.ok and math.isnan(gd.certified_radius)
+    skipped = solve_job(replace(tight, min_events=1000), CAM, job())
+    assert skipped.status is Status.SKIPPED and math.isnan(skipped.certified_radius)
+
+
 def test_from_window_ends_partial_windows_at_their_latest_event():
     t = START + np.array([0, 3_000_000, 12_000_000, 14_000_000], np.int64)
     ev = Events.from_arrays([1, 2, 3, 4], [5, 6, 7, 8], t, [0, 1, 0, 1])

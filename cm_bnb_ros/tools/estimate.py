@@ -157,6 +157,7 @@ class CertificateTally:
         certified: of those, the certified ones.
         rel_gaps: the finite or infinite :func:`relative_gap` of every solved window that
             has one, in the order added.
+        radii: the ``certified_radius`` (rad/s) of every solved window that has one.
     """
 
     tol: float
@@ -164,6 +165,7 @@ class CertificateTally:
     solved: int = 0
     certified: int = 0
     rel_gaps: list[float] = field(default_factory=list)
+    radii: list[float] = field(default_factory=list)
 
     def add(self, record: WindowResult) -> None:
         """Count ``record`` (unsolved windows are not counted)."""
@@ -174,19 +176,26 @@ class CertificateTally:
         g = relative_gap(record)
         if not math.isnan(g):
             self.rel_gaps.append(g)
+        if not math.isnan(record.certified_radius):
+            self.radii.append(float(record.certified_radius))
 
     def summary(self) -> dict:
         """JSON-ready: ``solved``, ``certified``, ``tol``, ``rel_tol``, ``with_gap`` (windows
         with a gap), ``rel_gap_median`` and ``rel_gap_max`` (None where there is no gap or
-        the value is not finite)."""
+        the value is not finite), ``with_radius`` (windows with a certified radius),
+        ``certified_radius_median`` and ``certified_radius_max`` (rad/s; None without)."""
         def finite(v: float) -> float | None:
             return v if math.isfinite(v) else None
 
         g = np.asarray(self.rel_gaps, np.float64)
+        r = np.asarray(self.radii, np.float64)
         return {"solved": self.solved, "certified": self.certified, "tol": self.tol,
                 "rel_tol": self.rel_tol, "with_gap": int(g.size),
                 "rel_gap_median": finite(float(np.median(g))) if g.size else None,
-                "rel_gap_max": finite(float(g.max())) if g.size else None}
+                "rel_gap_max": finite(float(g.max())) if g.size else None,
+                "with_radius": int(r.size),
+                "certified_radius_median": float(np.median(r)) if r.size else None,
+                "certified_radius_max": float(r.max()) if r.size else None}
 
 
 def _percent(v: float | None) -> str:
@@ -198,7 +207,9 @@ def _percent(v: float | None) -> str:
 
 def format_certificate(cert: dict | None, method: str) -> str:
     """What the summary's ``certified`` line says, e.g. ``3 of 120 windows at rel gap <= 1
-    %; median rel gap 45 %, max 130 %``; ``cert`` is :meth:`CertificateTally.summary`
+    %; median rel gap 45 %, max 130 %; certified radius median 4.2 rad/s, max 9.1`` (no
+    angular velocity farther than the radius from a window's estimate beats it beyond the
+    tolerance); ``cert`` is :meth:`CertificateTally.summary`
     (None: ``method`` is a local one, without a certificate)."""
     if cert is None:
         return f"none ({method} is a local method: no certificate)"
@@ -213,8 +224,12 @@ def format_certificate(cert: dict | None, method: str) -> str:
     if cert["with_gap"] == 0:
         return line + "; no gaps"
     med, top = cert["rel_gap_median"], cert["rel_gap_max"]
-    return (line + f"; median rel gap {'inf' if med is None else _percent(med)}, "
-            f"max {'inf' if top is None else _percent(top)}")
+    line += (f"; median rel gap {'inf' if med is None else _percent(med)}, "
+             f"max {'inf' if top is None else _percent(top)}")
+    if cert.get("with_radius"):
+        line += (f"; certified radius median {cert['certified_radius_median']:.3g} rad/s, "
+                 f"max {cert['certified_radius_max']:.3g}")
+    return line
 
 
 class EstimateOutput:
@@ -699,13 +714,16 @@ methods:
 output: OUT.mcap is one MCAP file (ros2 bag play / info read it) with the topics
   /cm_bnb/twist   geometry_msgs/TwistStamped: omega at the window centre
   /cm_bnb/report  diagnostic_msgs/DiagnosticStatus: every field of the record (window
-                  span, contrast, upper_bound, gap, status, iterations, events, seconds)
+                  span, contrast, upper_bound, gap, certified_radius, status, iterations,
+                  events, seconds)
   (any other OUT is a rosbag2 folder). Records are written in window order as they are
   done: after Ctrl-C OUT holds every finished window; a run killed outright leaves the
   folder OUT.partial ('cm-bnb evaluate --allow-partial' reads it). --csv writes the
   same records as CSV. The end-of-run report (stdout; --json: one JSON object) gives
-  the counts, how many solved windows are certified and the median and max relative
-  gap (upper_bound - contrast) / |contrast| of the method's objective, the windowing
+  the counts, how many solved windows are certified, the median and max relative
+  gap (upper_bound - contrast) / |contrast| of the method's objective and of the
+  certified radius (rad/s: no omega farther than it from the estimate is better than
+  it beyond the tolerance; 0 when certified; also in each record), the windowing
   report (gaps, time resets, late events, capped windows) and the bag read report (bad
   packets skipped, lost packets).
 

@@ -26,13 +26,15 @@ from cm_bnb_ros.tools.estimate import CertificateTally, format_certificate, rela
 
 
 def rec(status: Status, ub: float = math.nan, gap: float = math.nan, contrast: float = 0.5,
-        index: int = 0, objective: float | None = None) -> WindowResult:
+        index: int = 0, objective: float | None = None, radius: float = math.nan
+        ) -> WindowResult:
     """A record of ``status`` whose objective is ``objective`` (None: ``ub - gap``;
     ``contrast`` is another objective's, as a bnb-continuous record's discrete contrast is)."""
     omega = (math.nan,) * 3 if status in (Status.SKIPPED, Status.ERROR) else (0.1, 0.2, 0.3)
     return WindowResult(index=index, start_ns=0, end_ns=10, frame_id="c", method="bnb-continuous",
                         status=status, omega=omega, contrast=contrast, upper_bound=ub, gap=gap,
-                        objective=ub - gap if objective is None else objective)
+                        objective=ub - gap if objective is None else objective,
+                        certified_radius=radius)
 
 
 def test_relative_gap_is_of_the_methods_own_objective():
@@ -62,6 +64,24 @@ def test_tally_counts_solved_and_certified_windows_and_their_gaps():
     json.dumps(s, allow_nan=False)
     assert format_certificate(s, "bnb-continuous") == (
         "1 of 4 windows at rel gap <= 1 %; median rel gap 125 %, max 400 %")
+    assert s["with_radius"] == 0 and s["certified_radius_median"] is None  # none known
+
+
+def test_tally_reports_the_certified_radius():
+    """The median and max certified radius (rad/s) over the windows that have one (records
+    of older files have none: NaN, not counted)."""
+    tally = CertificateTally(tol=0.0, rel_tol=0.01)
+    for r in (rec(Status.OPTIMAL, ub=2.02, gap=0.02, radius=0.0),
+              rec(Status.TIME_LIMIT, ub=1.5, gap=0.5, radius=3.0),
+              rec(Status.TIME_LIMIT, ub=1.5, gap=0.5, radius=9.5),
+              rec(Status.TIME_LIMIT, ub=1.5, gap=0.5), rec(Status.SKIPPED)):
+        tally.add(r)
+    s = tally.summary()
+    assert (s["solved"], s["certified"], s["with_radius"]) == (4, 1, 3)
+    assert (s["certified_radius_median"], s["certified_radius_max"]) == (3.0, 9.5)
+    json.dumps(s, allow_nan=False)
+    assert format_certificate(s, "bnb").endswith(
+        "; certified radius median 3 rad/s, max 9.5")
 
 
 def test_format_certificate_tolerances_and_edge_cases():
@@ -102,9 +122,16 @@ def test_default_estimate_reports_its_certificate(tmp_path):
     assert cert["rel_gap_max"] == pytest.approx(max(gaps), rel=1e-12)
     for r in recs:  # certified exactly when the gap is within 1 % of the objective
         assert (r.status == Status.OPTIMAL) == (r.gap <= 0.01 * abs(r.upper_bound - r.gap))
+        # ... and exactly when no better omega may lie away from the estimate (rad/s)
+        assert 0 <= r.certified_radius <= np.linalg.norm(r.omega) + 4.0
+        assert (r.certified_radius == 0) == (r.status == Status.OPTIMAL)
+    radii = [r.certified_radius for r in recs]
+    assert cert["with_radius"] == 4 and cert["certified_radius_max"] == max(radii)
+    assert cert["certified_radius_median"] == pytest.approx(float(np.median(radii)), rel=1e-12)
     line = next(x for x in format_summary(s).splitlines() if x.startswith("certified"))
     assert line.startswith(f"certified  {cert['certified']} of 4 windows at rel gap <= 1 %; "
                            "median rel gap ")
+    assert f"; certified radius median {cert['certified_radius_median']:.3g} rad/s" in line
     # the human summary (no --json) prints the same line
     rc, text, err = run_captured([*argv, "--overwrite"])
     assert rc == 0, err

@@ -49,12 +49,13 @@ LIVE = ("ros2 run cm_bnb_ros rotation_estimator --ros-args --params-file "
 NODE = ".venv/bin/rotation_estimator --ros-args --params-file config/rotation_estimator.yaml"
 RECORD = (".venv/bin/cm-bnb record out/node.mcap --topics /rotation_estimator/angular_velocity "
           "/rotation_estimator/certificate /diagnostics")
-REPLAY = (".venv/bin/cm-bnb replay bags/sim_slow_dense.mcap --topics /event_camera/events "
-          "--wait-subscribers 1")
+REPLAY = ".venv/bin/cm-bnb replay bags/sim_slow_dense.mcap"
 EVALUATE = ".venv/bin/cm-bnb evaluate out/node.mcap --ground-truth bags/sim_slow_dense.mcap"
 RECIPES = {*QUICK_START, DEMO, LIVE, NODE, RECORD, REPLAY, EVALUATE}
 #: Complete 10 ms windows of bags/sim_slow_dense.mcap (the last, partial one is not solved).
 SLOW_DENSE_WINDOWS = 99
+#: Event packets of bags/sim_slow_dense.mcap: the plain replay delivers every one.
+SLOW_DENSE_PACKETS = 250
 
 
 def _blocks(text: str, lang: str) -> list[list[str]]:
@@ -237,6 +238,8 @@ def _run_node_recipe(node_cmd: str, box: Path, env: dict, driver: list[str] | No
     # every complete window is published on a quiet machine; allow for a busy one
     assert SLOW_DENSE_WINDOWS // 2 <= n <= SLOW_DENSE_WINDOWS, ev.stdout
     assert avg_eps < 30.0, ev.stdout  # deg/s; ~11 on this bag
+    packets = re.findall(r"; (\d+) packets \(", node.text())
+    assert packets == [str(SLOW_DENSE_PACKETS)], node.text()  # every packet received
     return node.text()
 
 

@@ -75,7 +75,8 @@ if TYPE_CHECKING:
 
 __all__ = ["GT_TYPES", "TWIST_TYPE", "GroundTruth", "PublishedWindow", "LoadedEstimates",
            "MethodEvaluation", "load_ground_truth", "load_results", "load_estimates",
-           "evaluate_records", "run_evaluate", "format_table", "recording_notes", "write_plots"]
+           "certificate_summary", "evaluate_records", "run_evaluate", "format_table",
+           "recording_notes", "write_plots"]
 
 #: Values of ``--gt-type``.
 GT_TYPES = ("twist", "imu", "pose", "omega-txt", "imu-txt", "groundtruth-txt")
@@ -474,7 +475,8 @@ class MethodEvaluation:
 
     Attributes (arrays over the K evaluated windows): index; t_ns window centres; omega
     and gt (K, 3) rad/s; eps, phi (K,) rad/s; seconds (K,) solver time; start_ns (K,)
-    window starts.
+    window starts; certificates: :func:`certificate_summary` of the solved records (None
+    where none has a certificate: a local method).
     """
 
     label: str
@@ -493,6 +495,7 @@ class MethodEvaluation:
     start_ns: np.ndarray
     statuses: dict = field(default_factory=dict)
     source: dict = field(default_factory=dict)
+    certificates: dict | None = None
 
     @property
     def n(self) -> int:
@@ -514,7 +517,25 @@ class MethodEvaluation:
                 "windows_eps_over_100": int(np.count_nonzero(e > 100.0)),
                 "mean_seconds": float(timed.mean()) if timed.size else None,
                 "left_out": {"unsolved": self.n_unsolved, "outside_ground_truth": self.n_outside},
-                "records": self.n_records, "statuses": self.statuses, "source": self.source}
+                "records": self.n_records, "statuses": self.statuses,
+                "certificates": self.certificates, "source": self.source}
+
+
+def certificate_summary(records: list) -> dict | None:
+    """The certificates of the solved ``records``: ``solved``, ``certified`` (status
+    ``optimal``), ``with_radius`` (records with a ``certified_radius``; older results
+    files keep none), ``certified_radius_median`` and ``certified_radius_max`` (rad/s: no
+    omega farther than it from a window's estimate beats it beyond the tolerance; None
+    without); None when no record has a BnB certificate (a finite upper bound or a radius)."""
+    solved = [r for r in records if isinstance(r.status, Status) and r.status.solved]
+    if not any(math.isfinite(r.upper_bound) or not math.isnan(r.certified_radius)
+               for r in solved):
+        return None
+    radii = np.array([r.certified_radius for r in solved if not math.isnan(r.certified_radius)])
+    return {"solved": len(solved), "certified": sum(int(r.certified) for r in solved),
+            "with_radius": int(radii.size),
+            "certified_radius_median": float(np.median(radii)) if radii.size else None,
+            "certified_radius_max": float(radii.max()) if radii.size else None}
 
 
 def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> MethodEvaluation:
@@ -567,7 +588,8 @@ def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> M
     methods = sorted({r.method for r in records})
     return MethodEvaluation(label, str(path), "/".join(methods), len(records), n_unsolved,
                             n_outside, idx, t, w, g, eps, phi, secs, starts,
-                            dict(sorted(statuses.items())))
+                            dict(sorted(statuses.items())),
+                            certificates=certificate_summary(records))
 
 
 def _labels(paths: list[str], records: list[list], given: list[str] | None) -> list[str]:
@@ -616,6 +638,14 @@ def format_table(rows: list[dict], gt: dict) -> str:
         if lo["unsolved"] or lo["outside_ground_truth"]:
             notes.append(f"{r['label']}: {lo['unsolved']} window(s) skipped or failed, "
                          f"{lo['outside_ground_truth']} not inside the ground truth's span")
+    for r in rows:
+        c = r.get("certificates")
+        if c:
+            notes.append(f"{r['label']}: {c['certified']} of {c['solved']} solved window(s) "
+                         "certified" + (f"; certified radius median "
+                                        f"{c['certified_radius_median']:.3g} rad/s, max "
+                                        f"{c['certified_radius_max']:.3g}" if c["with_radius"]
+                                        else ""))
     for r in rows:
         notes.extend(recording_notes(r))
     if notes:

@@ -347,6 +347,16 @@ def test_evaluate_table_json_and_plots(runs, bag, work):
     assert bnb["n"] == gd["n"] == 4 and bnb["method"] == "bnb"
     assert bnb["avg_eps"] < 8.0 and bnb["avg_phi"] < 8.0  # deg/s, near 0 on clean data
     assert gd["avg_eps"] < 10.0
+    # the certificates: bnb's windows (certified or not, with their radius in rad/s), none
+    # for gd
+    recs = runs["bnb1"]["records"]
+    radii = [r.certified_radius for r in recs]
+    assert bnb["certificates"] == {
+        "solved": 4, "certified": sum(r.certified for r in recs), "with_radius": 4,
+        "certified_radius_median": pytest.approx(float(np.median(radii))),
+        "certified_radius_max": max(radii)}
+    assert all((r.certified_radius == 0) == r.certified for r in recs)
+    assert gd["certificates"] is None
     # eps and phi recomputed from the records agree with the table
     eps = [np.linalg.norm(r.omega - OMEGAS[k]) * DEG for k, r in enumerate(runs["bnb1"]["records"])]
     assert bnb["avg_eps"] == pytest.approx(np.mean(eps), abs=0.05)
@@ -358,6 +368,10 @@ def test_evaluate_table_json_and_plots(runs, bag, work):
     for col in ("Method", "AVG(eps)", "AVG(phi)", "SD(eps)", "SD(phi)"):
         assert col in out
     assert "bnb" in out and "gd" in out
+    c = bnb["certificates"]
+    assert (f"bnb: {c['certified']} of 4 solved window(s) certified; certified radius median "
+            f"{c['certified_radius_median']:.3g} rad/s") in out
+    assert "gd: " not in out  # a local method: no certificate line
     for name in ("omega.png", "eps.png"):
         assert (plots / name).stat().st_size > 5000
         assert (plots / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -30,8 +30,9 @@ from typing import Any
 
 from cm_bnb_ros.core.bounds.device import DEVICES  # numba-free: "cpu", "cuda"
 from cm_bnb_ros.core.bounds.settings import PAIR_TILES  # numba-free: 4 ... 64 px
+from cm_bnb_ros.core.search import ORDERS  # numba-free: best-first, farthest-first
 
-__all__ = ["Setting", "METHODS", "T_REFS", "DEVICES", "DROP_POLICIES", "AUTO_GLOBAL_WORKERS",
+__all__ = ["Setting", "METHODS", "T_REFS", "ORDERS", "DEVICES", "DROP_POLICIES", "AUTO_GLOBAL_WORKERS",
            "PAIR_TILES", "SOLVE_TIME_LIMIT_S", "SOLVER_SETTINGS", "POOL_SETTINGS",
            "WINDOW_SETTINGS", "SETTINGS", "setting", "default", "OPTION_NAMES", "PARAMETER_NAMES",
            "format_default"]
@@ -149,6 +150,14 @@ SOLVER_SETTINGS: tuple[Setting, ...] = (
             "but ~30-150 per-event bounds each, seconds on 30k events; e.g. 1.5)",
             unit="sigmas", lo=0.0, hi=1e3, option="--pair-radius", param="pair_radius",
             metavar="R"),
+    Setting("order", "best-first",
+            "BnB search order: 'best-first' (the box of highest bound: the gap falls fastest) "
+            "or 'farthest-first' (among the boxes not yet within the tolerance, the one "
+            "farthest from the estimate: the certified radius falls fastest); the same "
+            "certificate at the end", choices=ORDERS, option="--order", metavar="O"),
+    Setting("threads", 1,
+            "BnB bound threads in each solving process (threads x processes must not exceed "
+            "the cores)", lo=1, hi=256, option="--threads", metavar="N"),
     Setting("pair_tile", 16, "the pair-coupled bound's image tile side: "
             f"{', '.join(map(str, PAIR_TILES))}",
             unit="px", lo=4, hi=64, option="--pair-tile", param="pair_tile", metavar="PX"),

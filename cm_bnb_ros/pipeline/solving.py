@@ -105,6 +105,8 @@ class SolveSettings:
         device: where the BnB's bounds run: ``"cpu"`` or ``"cuda"`` (``bnb-continuous``
             only: :class:`cm_bnb_ros.core.bounds.cuda.CudaEngine`; checked here, with
             what is missing when cuda cannot run: :func:`cm_bnb_ros.core.bounds.device.resolve_device`).
+        order, threads: the BnB's search order and its bound threads per process
+            (:class:`~cm_bnb_ros.core.search.bnb.BnBConfig`, which checks them).
 
     Raises:
         ConfigError: the first bad value, ``key`` its field name (front ends name it their
@@ -130,6 +132,8 @@ class SolveSettings:
     pair_radius: float = default("pair_radius")
     pair_tile: int = default("pair_tile")
     device: str = default("device")
+    order: str = default("order")
+    threads: int = default("threads")
 
     def __post_init__(self) -> None:
         method, r_max = self.method, self.r_max
@@ -187,17 +191,22 @@ def _bnb_config(settings: SolveSettings) -> Any:
                      max_iterations=int(settings.max_iterations),
                      multistart=settings.multistart, local_incumbent=settings.local_incumbent,
                      taylor_radius=settings.taylor_radius, pair_radius=settings.pair_radius,
-                     pair_tile=settings.pair_tile)
+                     pair_tile=settings.pair_tile, order=settings.order,
+                     threads=int(settings.threads))
 
 
-def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
-                  ) -> tuple[SolveResult, float]:
+def solve_problem(settings: SolveSettings, problem: Any, init: Any = None, *,
+                  engine: Any = None, control: Any = None) -> tuple[SolveResult, float]:
     """Solve ``problem`` by ``settings.method``.
 
     Args:
         settings: the solver settings (``min_events`` is not applied here).
         problem: a :class:`~cm_bnb_ros.core.model.problem.Problem`.
         init: (3,) rad/s: BnB's initial incumbent, the local methods' start; None: zero.
+        engine: BnB only: the bounds' engine factory (e.g. a search farm's, one window's
+            search on many workers); None: ``settings.device``'s.
+        control: BnB only: a :class:`~cm_bnb_ros.core.search.bnb.SearchControl`
+            (progress, checkpoints, resuming, stop).
 
     Returns:
         ``(result, contrast)``: the :class:`~cm_bnb_ros.core.result.SolveResult` and the
@@ -214,10 +223,12 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None
         from cm_bnb_ros.core.search.bnb import solve_bnb
         from cm_bnb_ros.core.search.engine import cpu_engine
 
-        engine = cpu_engine
-        if settings.device == "cuda":  # the same search; the bounds run on the GPU
-            from cm_bnb_ros.core.bounds.cuda import CudaEngine as engine
-        res = solve_bnb(problem, _bnb_config(settings), init=init_arr, engine=engine)
+        if engine is None:
+            engine = cpu_engine
+            if settings.device == "cuda":  # the same search; the bounds run on the GPU
+                from cm_bnb_ros.core.bounds.cuda import CudaEngine as engine
+        res = solve_bnb(problem, _bnb_config(settings), init=init_arr, engine=engine,
+                        control=control)
     else:
         from cm_bnb_ros.core.local import LocalConfig, solve_local
 

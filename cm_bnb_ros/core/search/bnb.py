@@ -48,6 +48,7 @@ from cm_bnb_ros.core.checks import (check_count, check_flag, check_rate, check_s
 from cm_bnb_ros.core.model.images import DEFAULT_TRUNCATE, check_kernel
 from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.core.result import SolveResult, Status, Tolerance
+from cm_bnb_ros.core.search import ORDERS
 from cm_bnb_ros.core.search.checkpoint import SearchState, save_checkpoint, search_key
 from cm_bnb_ros.core.search.engine import Deadline, Engine, cpu_engine
 from cm_bnb_ros.core.search.multistart import _to_ball, seed_incumbent
@@ -58,8 +59,6 @@ __all__ = ["BnBConfig", "NO_LIMIT", "ORDERS", "Progress", "SearchControl", "solv
 
 #: ``max_iterations`` without a limit (the default).
 NO_LIMIT = sys.maxsize
-#: The search orders of :attr:`BnBConfig.order`.
-ORDERS = ("best-first", "farthest-first")
 
 
 @dataclass(frozen=True, kw_only=True)

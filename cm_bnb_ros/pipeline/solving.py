@@ -41,7 +41,7 @@ from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.settings import DEVICES, METHODS, T_REFS, default
 
-__all__ = ["METHODS", "SolveSettings", "solve_problem", "solve_job", "curvature_covariance",
+__all__ = ["METHODS", "SolveSettings", "bnb_config", "solve_problem", "solve_job", "curvature_covariance",
            "warm_up"]
 
 #: ``LocalConfig.xtol`` of the local methods here, rad/s: 1e-4 (0.006 deg/s, ~1/1000 of a
@@ -182,7 +182,9 @@ class SolveSettings:
         return self.method.startswith("bnb")
 
 
-def _bnb_config(settings: SolveSettings) -> Any:
+def bnb_config(settings: SolveSettings) -> Any:
+    """The :class:`~cm_bnb_ros.core.search.bnb.BnBConfig` of a BnB method's ``settings``
+    (what :func:`solve_problem` searches with; a checkpoint is checked against it)."""
     from cm_bnb_ros.core.search.bnb import BnBConfig
 
     return BnBConfig(r_max=float(settings.r_max), tol=settings.tol, rel_tol=settings.rel_tol,
@@ -227,7 +229,7 @@ def solve_problem(settings: SolveSettings, problem: Any, init: Any = None, *,
             engine = cpu_engine
             if settings.device == "cuda":  # the same search; the bounds run on the GPU
                 from cm_bnb_ros.core.bounds.cuda import CudaEngine as engine
-        res = solve_bnb(problem, _bnb_config(settings), init=init_arr, engine=engine,
+        res = solve_bnb(problem, bnb_config(settings), init=init_arr, engine=engine,
                         control=control)
     else:
         from cm_bnb_ros.core.local import LocalConfig, solve_local
@@ -264,7 +266,7 @@ def _init_objective(settings: SolveSettings, problem: Any, res: SolveResult, ini
 
     if settings.method == "bnb":
         return float(images.discrete_contrast(problem, w))
-    cfg = _bnb_config(settings)
+    cfg = bnb_config(settings)
     return float(images.continuous_contrast(problem, w, cfg.sigma, cfg.truncate))
 
 

@@ -65,13 +65,13 @@ def test_settings_checks_carry_the_field_as_key(values, key, text):
 
 
 def test_coupled_bound_settings_reach_the_bnb_config():
-    from cm_bnb_ros.pipeline.solving import _bnb_config
+    from cm_bnb_ros.pipeline.solving import bnb_config
 
-    cfg = _bnb_config(SolveSettings(tol=1e-3, rel_tol=0.0, method="bnb-continuous",
+    cfg = bnb_config(SolveSettings(tol=1e-3, rel_tol=0.0, method="bnb-continuous",
                                     pair_radius=1.5, pair_tile=32,
                                     taylor_radius=0.0))
     assert (cfg.pair_radius, cfg.pair_tile, cfg.taylor_radius) == (1.5, 32, 0.0)
-    default = _bnb_config(SolveSettings(method="bnb-continuous"))
+    default = bnb_config(SolveSettings(method="bnb-continuous"))
     assert (default.pair_radius, default.pair_tile, default.taylor_radius) == (0.0, 16, 2.0)
 
 

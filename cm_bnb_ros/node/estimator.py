@@ -29,6 +29,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 
+from cm_bnb_ros._numba import CacheState, warm_up_note
 from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.camera_info import camera_from_info
@@ -89,7 +90,7 @@ class RotationEstimator(Node):
         g = cfg.global_search
         self.book = WindowBook(cfg.deadline_s, cfg.solver.tol, cfg.solver.rel_tol,
                                search_limit_s=g.time_limit_s if g else 0.0,
-                               tick_s=_POLL_PERIOD_S)
+                               tick_s=_POLL_PERIOD_S, r_max=cfg.solver.r_max)
         self.pool = self._make_pool()
         self.out = Outputs(self, cfg, self.stats)
         self._events_sub = self._info_sub = self._poll_timer = None
@@ -111,15 +112,16 @@ class RotationEstimator(Node):
         """Start the solver pool (waits for the workers' warm-up), then subscribe."""
         cfg = self.config
         log = self.get_logger()
-        t0 = time.monotonic()
+        t0, cache = time.monotonic(), CacheState.now()
         EventIntake.warm_up()
         self.pool.start()
-        g = cfg.global_search
+        g, took = cfg.global_search, time.monotonic() - t0
         log.info(f"solver pool ready: {cfg.pool.pool_size} worker(s) x {cfg.pool.numba_threads} "
                  f"numba thread(s), method {cfg.solver.method}, r_max {cfg.solver.r_max:g} rad/s, "
                  + (f"global search {g.method} ({g.time_limit_s:g} s) in {cfg.pool.global_workers}"
                     " low-priority worker(s)" if g else "no global search")
-                 + f", in {time.monotonic() - t0:.1f} s")
+                 + f", in {took:.1f} s"
+                 + ("" if cfg.scheduler_address else f" ({warm_up_note(cache, CacheState.now(), took)})"))
         if self.camera is None:
             self._info_sub = self.create_subscription(CameraInfo, cfg.camera_info_topic,
                                                       self._on_camera_info, _CAMERA_INFO_QOS)

@@ -122,7 +122,7 @@ class CacheState:
 
     @classmethod
     def now(cls) -> CacheState:
-        """Read the cache as it is now (an absent directory: no indexes)."""
+        """Read the cache at this moment; an absent directory has no indexes."""
         directory = Path(numba.config.CACHE_DIR)
         found: dict[str, tuple[int, int]] = {}
         root = directory / PACKAGE

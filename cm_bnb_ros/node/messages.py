@@ -105,8 +105,11 @@ def _omega(prefix: str, r: WindowResult | None) -> dict[str, str]:
 def certificate_values(cert: Any) -> dict[str, str]:
     """The certificate's key/values: ``format`` and the results report's columns of the
     published record (:func:`cm_bnb_ros.io.results.to_row`: omega, upper_bound, gap,
-    status, ...), then ``certified``, ``objective``, ``rel_gap``, the first (``local_*``)
-    and the global search's (``global_*``) status, omega, gap and seconds, ``changed``,
+    certified_radius -- rad/s, about the published omega, see
+    :mod:`cm_bnb_ros.node.schedule` --, status, ...), then ``certified``, ``objective``,
+    ``rel_gap``, the first (``local_*``) and the global search's (``global_*``) status,
+    omega, gap, ``global_certified_radius`` (about the search's own estimate) and seconds,
+    ``changed``,
     ``by_deadline``, ``deadline_missed``, ``latency_ms`` and ``caught_up`` (the first solve
     skipped the covariance to catch up). Floats as ``repr``."""
     v = {"format": FORMAT_VERSION, **to_row(cert.record)}
@@ -117,6 +120,8 @@ def certificate_values(cert: Any) -> dict[str, str]:
               "global_status": "none" if s is None else str(s.status),
               "global_method": "" if s is None else s.method, **_omega("global", s),
               "global_gap": repr(float(s.gap)) if s is not None else "nan",
+              "global_certified_radius": repr(float(s.certified_radius)) if s is not None
+              else "nan",
               "global_seconds": repr(float(s.seconds)) if s is not None else "nan",
               "global_error": "" if s is None else s.error,
               "changed": _bool(cert.changed), "by_deadline": _bool(cert.by_deadline),

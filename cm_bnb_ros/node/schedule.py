@@ -30,6 +30,22 @@ carries both objective values: ``objective`` at its own estimate, ``init_objecti
 its seed, the first estimate); it is certified when ``gap <= max(tol, rel_tol *
 objective)`` (the settings' tolerances).
 
+The certified radius of a published estimate (rad/s, the record's ``certified_radius``;
+NaN without a search): no angular velocity of the ball farther than it from the published
+omega ``w`` beats it by more than the tolerance. The search's own radius ``rho_s`` is about
+its estimate ``w_s`` of value ``C_s`` (:func:`~cm_bnb_ros.core.search.bnb.certified_radius`:
+every point beating ``C_s + a(C_s)``, ``a`` the allowance, lies within ``rho_s`` of
+``w_s``). For the published ``w`` of value ``C`` (the search's objective there):
+
+* certified (``U <= C + a(C)``, ``U`` the bound over the whole ball): 0, nothing beats it;
+* ``w = w_s``: ``rho_s``;
+* otherwise (the seed ``w`` was published and the search moved), if ``C_s + a(C_s) <= C +
+  a(C)``: a point beating ``C + a(C)`` beats ``C_s + a(C_s)``, so it lies within ``rho_s``
+  of ``w_s``, hence within ``rho_s + |w_s - w|`` of ``w``; and every point of the ball lies
+  within ``|w| + r_max`` of ``w``, so the smaller of the two. Else the search says nothing
+  about the seed's neighbourhood (its better point may be anywhere it looked): ``|w| +
+  r_max``, the whole ball.
+
 The time a search takes: the branch-and-bound stops within one child bound of its time
 limit (:func:`~cm_bnb_ros.core.search.bnb.solve_bnb` reads the clock before each bound), so a
 search that runs to its limit takes ``search_limit_s`` plus a small *overrun*: that last
@@ -54,6 +70,8 @@ import math
 from collections import deque
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from cm_bnb_ros.core.result import Status, Tolerance, WindowResult
 from cm_bnb_ros.pipeline.jobs import WindowJob
 
@@ -73,7 +91,8 @@ class Certificate:
 
     Attributes:
         record: the published estimate as a result record: its omega; ``upper_bound``,
-            ``gap``, ``objective`` and ``status`` those of the certificate of that omega
+            ``gap``, ``certified_radius`` (module docstring), ``objective`` and ``status``
+            those of the certificate of that omega
             (:attr:`~cm_bnb_ros.core.result.Status.OPTIMAL` when certified, else the
             search's stop status, or the first solve's status without a search).
         objective: the certified objective (the bounding BnB's) at the published omega;
@@ -143,11 +162,16 @@ class WindowBook:
         tick_s: the period of the caller's :meth:`ready` ticks, s (>= 0): a deadline is
             taken ``tick_s`` early, so that the tick that publishes a window comes by
             ``deadline_s`` and not up to one period after it.
+        r_max: the searches' radius, rad/s (> 0; inf where unknown): the cap of a
+            published seed's certified radius (module docstring).
     """
 
     def __init__(self, deadline_s: float, tol: float, rel_tol: float,
                  search_wall_s: float | None = None, *, search_limit_s: float = 0.0,
-                 tick_s: float = 0.0) -> None:
+                 tick_s: float = 0.0, r_max: float = math.inf) -> None:
+        self.r_max = float(r_max)
+        if not self.r_max > 0:
+            raise ValueError(f"r_max must be > 0 rad/s; got {r_max!r}")
         self.deadline_s = float(deadline_s)
         self.tick_s = float(tick_s)
         if not (self.tick_s >= 0 and math.isfinite(self.tick_s)):
@@ -286,6 +310,21 @@ class WindowBook:
         return out
 
     # ---------------------------------------------------------------- internals
+    def _radius(self, omega: np.ndarray, objective: float, certified: bool,
+                found: WindowResult) -> float:
+        """The certified radius (rad/s) of the published ``omega`` of value ``objective``
+        given the search's result ``found`` (module docstring, where it is proved)."""
+        if certified:
+            return 0.0
+        rho = found.certified_radius
+        if np.array_equal(omega, found.omega):
+            return rho
+        cap = float(np.linalg.norm(omega)) + self.r_max
+        a = self.tolerance.allowance
+        if not math.isnan(rho) and found.objective + a(found.objective) <= objective + a(objective):
+            return min(rho + float(np.linalg.norm(found.omega - omega)), cap)
+        return cap
+
     def _finalise(self, index: int) -> None:
         e = self._entries.pop(index)
         pub = e.published
@@ -302,7 +341,9 @@ class WindowBook:
             status = Status.OPTIMAL if certified else (
                 found.status if found.status is not Status.OPTIMAL else local.status)
             record = replace(record, upper_bound=found.upper_bound, gap=gap, status=status,
-                             objective=objective)
+                             objective=objective,
+                             certified_radius=self._radius(record.omega, objective, certified,
+                                                           found))
             rel = gap / abs(objective) if objective else math.inf
         elif math.isfinite(record.gap) and math.isfinite(record.upper_bound):
             objective = record.objective

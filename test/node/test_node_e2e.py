@@ -329,6 +329,16 @@ def test_covariance_and_certificate_messages():
     st = certificate_status(cert)
     assert [(kv.key, kv.value) for kv in st.values] == list(certificate_values(cert).items())
     assert (st.name, st.hardware_id) == ("gd", "cam")
+    v = certificate_values(cert)  # no search: no radius
+    assert (v["format"], v["certified_radius"], v["global_certified_radius"]) == ("2", "nan",
+                                                                                  "nan")
+    # the radius about the published omega (the record's) and about the search's own
+    from dataclasses import replace
+
+    search = replace(r, method="bnb-continuous", status="time_limit", certified_radius=1.5)
+    v = certificate_values(replace(cert, record=replace(r, certified_radius=2.25),
+                                   search=search))
+    assert (v["certified_radius"], v["global_certified_radius"]) == ("2.25", "1.5")
 
 
 @pytest.mark.parametrize("frame_len", range(9))  # every padding of the strings

@@ -31,8 +31,8 @@ from cm_bnb_ros.io.events import Events  # noqa: E402
 from cm_bnb_ros.io.results import CSV_COLUMNS, from_row  # noqa: E402
 from cm_bnb_ros.pipeline.pool import available_cores  # noqa: E402
 from cm_bnb_ros.pipeline.windows import WindowCutter  # noqa: E402
-from test_node_e2e import (EVENTS_TOPIC, PY, REPO, TWIST_TOPIC, WINDOW_S, packets_of,  # noqa: E402
-                           run_pipeline, start_node, synth_stream, write_bag)
+from test_node_e2e import (EVENTS_TOPIC, PY, R_MAX, REPO, TWIST_TOPIC, WINDOW_S,  # noqa: E402
+                           packets_of, run_pipeline, start_node, synth_stream, write_bag)
 
 COV_TOPIC = "/rotation_estimator/angular_velocity_cov"
 CERT_TOPIC = "/rotation_estimator/certificate"
@@ -111,7 +111,7 @@ def test_every_window_published_in_order_with_covariance_and_certificate(tmp_pat
     by_stamp = {}
     for msg, v in certs:
         rec = from_row(v)
-        assert v["format"] == "1" and set(CSV_COLUMNS) <= set(v)
+        assert v["format"] == "2" and set(CSV_COLUMNS) <= set(v)
         assert msg.name == rec.method and msg.message == str(rec.status)
         assert v["certified"] in ("true", "false") and v["by_deadline"] in ("true", "false")
         assert v["global_status"] in ("none", "time_limit", "iteration_limit", "optimal",
@@ -121,6 +121,17 @@ def test_every_window_published_in_order_with_covariance_and_certificate(tmp_pat
             assert ub >= obj > 0 and float(v["gap"]) == pytest.approx(ub - obj)
             assert float(v["rel_gap"]) == pytest.approx((ub - obj) / obj)
             assert (v["certified"] == "true") == (ub - obj <= 0.01 * obj)
+            # the certificate in rad/s about the published omega: 0 iff certified, within
+            # the ball (r_max 6 around it); the search's own about its estimate
+            rho, own = rec.certified_radius, float(v["global_certified_radius"])
+            assert (rho == 0) == (v["certified"] == "true"), v
+            assert 0 <= rho <= np.linalg.norm(rec.omega) + R_MAX + 1e-9, v
+            assert 0 <= own <= np.linalg.norm([float(v[f"global_omega_{a}"]) for a in "xyz"]) \
+                + R_MAX + 1e-9, v
+            if np.array_equal(rec.omega, [float(v[f"global_omega_{a}"]) for a in "xyz"]):
+                assert rho == (0.0 if v["certified"] == "true" else own), v
+        else:  # the local first solve alone certifies nothing
+            assert v["certified_radius"] == "nan" and v["global_certified_radius"] == "nan", v
         by_stamp[rec.stamp_ns] = rec
     assert sorted(by_stamp) == want
     for stamp, w, _ in twists:

@@ -31,12 +31,13 @@ def first(i: int, omega=(1.0, 2.0, 3.0), status=Status.CONVERGED, covariance=Non
 
 
 def found(i: int, omega, ub: float, value: float, status=Status.TIME_LIMIT,
-          init_value: float = math.nan) -> WindowResult:
-    """A search's result: its objective ``value`` at ``omega``, ``init_value`` at its seed."""
+          init_value: float = math.nan, radius: float = math.nan) -> WindowResult:
+    """A search's result: its objective ``value`` at ``omega``, ``init_value`` at its seed,
+    ``radius`` its certified radius about ``omega`` (rad/s)."""
     return WindowResult(index=i, start_ns=i * W, end_ns=(i + 1) * W, frame_id="cam",
                         method="bnb-continuous", status=status, omega=omega, contrast=0.4,
                         upper_bound=ub, gap=ub - value, objective=value,
-                        init_objective=init_value, seconds=0.02)
+                        init_objective=init_value, seconds=0.02, certified_radius=radius)
 
 
 def book_with(n: int, deadline: float = 0.1) -> WindowBook:
@@ -257,3 +258,62 @@ def test_the_publication_says_whether_the_first_solve_caught_up():
     pubs = b.ready(0.03)
     assert [p.caught_up for p in pubs] == [False, True]
     assert pubs[1].certificate.local.caught_up
+
+
+def _certificate_after(search_result: WindowResult, *, publish_first: bool,
+                       r_max: float = 6.0):
+    """The certificate of window 0 whose first estimate is ``first(0)`` (omega (1, 2, 3))
+    and whose search returns ``search_result``; ``publish_first``: the deadline passes
+    before the search ends (the seed is published)."""
+    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, r_max=r_max)
+    b.add(job(0), last_event_at=0.0, completed_at=0.0)
+    b.first_done(first(0), now=0.01)
+    b.search_started(0, 0.015)
+    if publish_first:
+        (p,) = b.ready(0.2)
+        assert p.result.method == "gd"
+        b.search_done(search_result, now=0.3)
+    else:
+        b.search_done(search_result, now=0.05)
+        (p,) = b.ready(0.05)
+        assert p.result is search_result
+    (cert,) = b.take_certificates()
+    return cert
+
+
+def test_the_certified_radius_is_about_the_published_omega():
+    """rad/s, see the schedule's docstring: the search's own radius when its estimate is
+    published; 0 when certified; for a published seed, the search's radius plus the
+    distance moved when the seed is as good within the tolerance, else the whole ball's
+    |w| + r_max; NaN without a search."""
+    seed = np.array([1.0, 2.0, 3.0])
+    own = found(0, (1.1, 2.0, 3.0), ub=2.0, value=1.5, init_value=1.4, radius=0.75)
+    cert = _certificate_after(own, publish_first=False)
+    assert not cert.certified and cert.record.certified_radius == 0.75
+    done = found(0, (1.1, 2.0, 3.0), ub=1.0, value=0.995, init_value=0.99, radius=0.0,
+                 status=Status.OPTIMAL)
+    assert _certificate_after(done, publish_first=False).record.certified_radius == 0.0
+    # the seed published, the search moved to a point no better than it: rho + |moved|
+    same = found(0, (1.0, 2.0, 3.4), ub=2.0, value=1.0, init_value=1.0, radius=0.5)
+    cert = _certificate_after(same, publish_first=True)
+    assert cert.changed and cert.record.omega.tolist() == seed.tolist()
+    assert cert.record.certified_radius == pytest.approx(0.5 + 0.4)
+    # ... capped by the ball: every point is within |seed| + r_max of it
+    wide = replace(same, certified_radius=12.0)
+    cert = _certificate_after(wide, publish_first=True)
+    assert cert.record.certified_radius == pytest.approx(np.linalg.norm(seed) + 6.0)
+    # a search that found better than the seed proves nothing near the seed: the ball
+    better = found(0, (5.0, 0.0, 0.0), ub=2.0, value=1.5, init_value=1.0, radius=0.1)
+    cert = _certificate_after(better, publish_first=True)
+    assert cert.record.certified_radius == pytest.approx(np.linalg.norm(seed) + 6.0)
+    # the seed certified by the search's bound: 0, whatever the search's own radius
+    tight = found(0, (1.0, 2.0, 3.1), ub=1.005, value=1.0, init_value=1.0, radius=0.3)
+    cert = _certificate_after(tight, publish_first=True)
+    assert cert.certified and cert.record.certified_radius == 0.0
+    # no search: none
+    b = book_with(1)
+    b.first_done(first(0), now=0.01)
+    (p,) = b.ready(0.01)
+    assert math.isnan(p.certificate.record.certified_radius)
+    with pytest.raises(ValueError, match="r_max must be > 0"):
+        WindowBook(0.1, tol=0.0, rel_tol=0.01, r_max=0.0)

@@ -99,10 +99,11 @@ def add_intrinsics(g: argparse._ArgumentGroup, *, required: bool) -> None:
 #: The solver options of ``solve`` and the window commands, in the order ``--help`` lists
 #: them (``--method`` first; ``--min-events`` for the window commands only).
 SOLVER_OPTIONS = ("method", "r_max", "tol", "rel_tol", "time_limit_s", "max_iterations",
-                  "multistart", "t_ref", "device", "taylor_radius", "pair_radius", "pair_tile")
+                  "multistart", "t_ref", "device", "taylor_radius", "pair_radius", "pair_tile",
+                  "order", "threads")
 #: Options whose argparse ``choices`` are the table's (the others are checked by the
 #: settings, whose message says more: ``--device cuda`` says what is missing).
-_ARGPARSE_CHOICES = ("method", "t_ref")
+_ARGPARSE_CHOICES = ("method", "t_ref", "order")
 
 
 def _dest(s: Setting) -> str:

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from cm_bnb_ros.errors import ConfigError, InputError
+from cm_bnb_ros.tools.long_search import LongSearch, add_search_options
 from cm_bnb_ros.tools.options import (SOLVE_TIME_LIMIT_S, SOLVER_OPTIONS, add_command,
                                       add_intrinsics, add_setting_options, opt, parse_floats,
                                       settings_from_args)
@@ -51,7 +52,7 @@ __all__ = ["RESULT_KEYS", "add_parser", "handle", "run_solve", "format_summary"]
 RESULT_KEYS = ("omega", "contrast", "upper_bound", "gap", "rel_gap", "certified", "status",
                "iterations", "bound_evaluations", "n_events", "n_total", "seconds", "method",
                "objective", "contrast_discrete", "contrast_continuous", "pair_bounds",
-               "pair_bounds_abandoned", "certified_radius")
+               "pair_bounds_abandoned", "certified_radius", "order", "runs")
 
 # ----------------------------------------------------------------------------- parser
 _DESCRIPTION = """\
@@ -96,10 +97,21 @@ output (--json): one JSON object with the keys
   contrasts at omega); pair_bounds, pair_bounds_abandoned: pair-coupled bounds computed
   (--pair-radius) and given up at the time limit (0 for a BnB without them, null for
   gd/rw); certified_radius (rad/s): no omega farther than it from the estimate beats it
-  by more than the tolerance (0 when certified, null for gd/rw).
+  by more than the tolerance (0 when certified, null for gd/rw); order (the BnB's search
+  order, null for gd/rw); runs (how many runs a resumed search took, null for gd/rw).
+
+long searches: --checkpoint FILE saves the search every --checkpoint-every seconds, at
+  the end and on SIGINT/SIGTERM (which end the search: status interrupted); --resume FILE
+  continues it (same events, camera and settings, or it is refused saying what differs);
+  --progress FILE writes JSON lines (seconds, boxes, bounds, lower, upper, rel_gap,
+  certified_radius), and a terminal gets a progress line on stderr; --workers N or
+  --scheduler tcp://HOST:PORT bound the boxes on local worker processes or a Dask
+  cluster (the same certificate as one process); --order farthest-first shrinks the
+  certified radius first.
 
 exit status: 0 solved (also when a limit stopped the search: see status), 2 bad input
-or options (one line on stderr), 1 the solver could not run.
+or options (one line on stderr), 1 the solver could not run, 130 interrupted by a signal
+(the result so far is printed).
 
 example:
   cm-bnb solve events.txt --fx 199.09 --fy 198.83 --cx 132.19 --cy 110.71 \\
@@ -128,15 +140,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     sol.add_argument("--seed", type=int, default=0, metavar="N",
                      help="seed of the --max-events subset (default 0)")
     add_setting_options(sol, SOLVER_OPTIONS[2:], time_limit_s=SOLVE_TIME_LIMIT_S)
+    add_search_options(p.add_argument_group("long searches (bnb, bnb-continuous)"))
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return p
 
 
+#: Exit status of a search ended by SIGINT/SIGTERM (its result is printed all the same).
+EXIT_INTERRUPTED = 130
+
+
 def handle(args: argparse.Namespace) -> int:
     """Run ``cm-bnb solve``: print the result (one JSON object with ``--json``)."""
-    result = run_solve(args)
+    with LongSearch.from_args(args) as search:
+        result = run_solve(args, search)
     print(json.dumps(result, allow_nan=False) if args.json else format_summary(result))
-    return 0
+    return EXIT_INTERRUPTED if result["status"] == "interrupted" else 0
 
 
 def _json_float(v: float) -> float | None:
@@ -145,7 +163,7 @@ def _json_float(v: float) -> float | None:
 
 
 # ----------------------------------------------------------------------------- solving
-def run_solve(args: Any) -> dict:
+def run_solve(args: Any, search: LongSearch | None = None) -> dict:
     """Solve one window read from ``args.events``.
 
     Args:
@@ -158,7 +176,11 @@ def run_solve(args: Any) -> dict:
             ``init`` ("wx,wy,wz" or 3 numbers), ``max_events``, ``time_limit`` (seconds;
             default :data:`~cm_bnb_ros.tools.options.SOLVE_TIME_LIMIT_S`, or none when
             ``max_iterations`` is given), ``max_iterations`` (BnB boxes, default 1000000),
-            ``no_multistart`` (False), ``t_ref`` (``"middle"``), ``seed`` (0).
+            ``no_multistart`` (False), ``t_ref`` (``"middle"``), ``seed`` (0), ``order``,
+            ``threads``.
+        search: the long-search options (checkpoint, resume, progress, workers:
+            :class:`~cm_bnb_ros.tools.long_search.LongSearch`, entered); None: none (a
+            ``--resume``/``--checkpoint``/``--workers`` given with a local method is refused).
 
     Returns:
         A JSON-ready dict with exactly the keys :data:`RESULT_KEYS`: ``omega`` (3 floats,
@@ -184,7 +206,7 @@ def run_solve(args: Any) -> dict:
     from cm_bnb_ros.core.model.images import continuous_contrast
     from cm_bnb_ros.core.model.problem import Problem
     from cm_bnb_ros.io.ecd import read_event_file
-    from cm_bnb_ros.pipeline.solving import solve_problem
+    from cm_bnb_ros.pipeline.solving import bnb_config, solve_problem
 
     # The whole file is one window: min_events 1 (nothing is skipped).
     settings = settings_from_args(args, time_limit_s=SOLVE_TIME_LIMIT_S, min_events=1)
@@ -213,7 +235,15 @@ def run_solve(args: Any) -> dict:
     _check_in_image(path, x, y, camera, undistorted)
     problem = Problem.from_events(t, x, y, camera, max_events=max_events, seed=int(seed),
                                   t_ref=t_ref)
-    res, contrast_d = solve_problem(settings, problem, init)
+    engine = control = None
+    if search is not None and settings.is_bnb:
+        config = bnb_config(settings)
+        control = search.control(problem, config)
+        engine = search.engine(problem, config)
+    elif search is not None and (search.checkpoint or search.workers or search.scheduler):
+        raise ConfigError(f"--checkpoint, --resume, --workers and --scheduler apply to the "
+                          f"branch-and-bound methods, not --method {settings.method}")
+    res, contrast_d = solve_problem(settings, problem, init, engine=engine, control=control)
     omega = np.asarray(res.omega, np.float64)
     # ``contrast`` and the certificate are of the objective the method optimises (named by
     # ``objective``); both contrasts are given under their own keys as well.
@@ -246,6 +276,8 @@ def run_solve(args: Any) -> dict:
         "pair_bounds_abandoned": _json_count(res.extra.get("pair_bounds_abandoned")),
         "certified_radius": (_json_float(res.extra["certified_radius"])
                              if "certified_radius" in res.extra else None),
+        "order": res.extra.get("order"),
+        "runs": _json_count(res.extra.get("runs")),
     }
 
 

@@ -115,7 +115,7 @@ def check_result_schema(r: dict, local: bool) -> None:
         "omega", "contrast", "upper_bound", "gap", "rel_gap", "certified", "status", "iterations",
         "bound_evaluations", "n_events", "seconds", "method", "n_total", "objective",
         "contrast_discrete", "contrast_continuous", "pair_bounds", "pair_bounds_abandoned",
-        "certified_radius"}
+        "certified_radius", "order", "runs"}
     assert isinstance(r["omega"], list) and len(r["omega"]) == 3
     assert all(isinstance(v, float) and math.isfinite(v) for v in r["omega"])
     assert isinstance(r["contrast"], float)
@@ -129,8 +129,9 @@ def check_result_schema(r: dict, local: bool) -> None:
         assert r["gap"] >= 0
         assert isinstance(r["certified_radius"], float) and r["certified_radius"] >= 0
         assert (r["certified_radius"] == 0) == r["certified"]
+        assert r["order"] == "best-first" and r["runs"] == 1
     else:
-        assert r["certified_radius"] is None
+        assert r["certified_radius"] is None and r["order"] is None and r["runs"] is None
     for k in ("iterations", "bound_evaluations", "n_events", "n_total"):
         assert isinstance(r[k], int) and not isinstance(r[k], bool) and r[k] >= 0
     assert isinstance(r["seconds"], float) and r["seconds"] >= 0

@@ -44,7 +44,7 @@ class _Captured(Exception):
 
 @pytest.fixture()
 def capture_settings(monkeypatch):
-    def stub(settings, problem, init=None):
+    def stub(settings, problem, init=None, **kw):
         raise _Captured(settings)
 
     monkeypatch.setattr(solving, "solve_problem", stub)

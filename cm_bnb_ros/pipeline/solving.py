@@ -397,8 +397,9 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
     Returns:
         the :class:`~cm_bnb_ros.core.result.WindowResult` (``n_total`` at least the events
         given, ``init`` as given, ``latency_s`` and ``worker_pid`` unset): solved, with
-        ``certified_radius`` (BnB; NaN for gd/rw), ``objective``, ``init_objective`` and (with ``settings.covariance``, where defined)
-        ``covariance``; or :attr:`~cm_bnb_ros.core.result.Status.SKIPPED` with fewer than
+        ``certified_radius`` (BnB; NaN for gd/rw), ``objective``, ``init_objective``
+        and (with ``settings.covariance``, where defined) ``covariance``; or
+        :attr:`~cm_bnb_ros.core.result.Status.SKIPPED` with fewer than
         ``settings.min_events`` events; or :attr:`~cm_bnb_ros.core.result.Status.ERROR`
         (bad events, e.g. outside the image, or a solver failure), the reason in
         ``error``. Unsolved windows have omega, ``objective`` and ``init_objective`` NaN

@@ -68,8 +68,7 @@ def test_coupled_bound_settings_reach_the_bnb_config():
     from cm_bnb_ros.pipeline.solving import bnb_config
 
     cfg = bnb_config(SolveSettings(tol=1e-3, rel_tol=0.0, method="bnb-continuous",
-                                    pair_radius=1.5, pair_tile=32,
-                                    taylor_radius=0.0))
+                                   pair_radius=1.5, pair_tile=32, taylor_radius=0.0))
     assert (cfg.pair_radius, cfg.pair_tile, cfg.taylor_radius) == (1.5, 32, 0.0)
     default = bnb_config(SolveSettings(method="bnb-continuous"))
     assert (default.pair_radius, default.pair_tile, default.taylor_radius) == (0.0, 16, 2.0)

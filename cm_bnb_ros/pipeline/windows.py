@@ -35,6 +35,19 @@ or a count window with fewer than ``N`` events) carries the flag ``"partial"``.
 (``numpy.random.default_rng(seed + window.index)``, kept in arrival order);
 ``Window.n_total`` and ``Window.capped`` report it.
 
+**Loss.** The cutter is told where events were lost (or may have been): ``push(...,
+lost_before=k)`` says that ``k`` packets were lost just before this one (an
+``EventPacket.seq`` gap, packets that could not be decoded), so their events lay between
+the latest event the cutter accepted and this packet's earliest one;
+:meth:`WindowCutter.mark_loss` gives a span directly (a bag's damaged chunk, in the events'
+clock). Each emitted window carries the loss that overlaps its span: ``lost_ns``, the
+length of the union of the loss spans within ``[start_ns, end_ns)``, and ``lost_packets``,
+the packets of every span that overlaps it (a span over several windows counts its packets
+in each: each may have lost them); such a window has the flag ``"lost"``. A loss before
+the first accepted event has no span (its packets go to the first window, ``lost_ns``
+0). What a window's loss means for its estimate (the ``max_loss`` setting) is the
+solver's (:func:`cm_bnb_ros.pipeline.solving.solve_job`).
+
 The per-event rules run in a numba kernel (:mod:`cm_bnb_ros.pipeline._cut_kernel`, compiled
 at the first ``push``); a window becomes a solver job with
 :meth:`cm_bnb_ros.pipeline.jobs.WindowJob.from_window`.
@@ -55,13 +68,13 @@ from cm_bnb_ros.pipeline.settings import default
 from cm_bnb_ros.pipeline._cut_kernel import (_C_END, _C_EPOCH, _C_FLAGS, _C_START, _END,
                                              _EPOCH, _FLAG_BITS, _HAVE, _I_KIND, _I_T,
                                              _I_TPREV, _LABELS, _NOPEN, _OPEN, _OUT_ROWS,
-                                             _PARTIAL, _START, _STATE_SIZE, _WFLAGS,
+                                             _PARTIAL, _START, _STATE_SIZE, _TLAST, _WFLAGS,
                                              _cut_kernel, _gather_part)
 
 __all__ = ["FLAGS", "Window", "WindowReport", "WindowCutter", "cut_windows"]
 
 #: Flags a :class:`Window` may carry.
-FLAGS: tuple[str, ...] = ("gap_before", "after_gap", "after_time_reset", "partial")
+FLAGS: tuple[str, ...] = ("gap_before", "after_gap", "after_time_reset", "partial", "lost")
 
 _MAX_NOTES = 50
 
@@ -84,6 +97,8 @@ class Window:
         flags: a subset of :data:`FLAGS`.
         epoch: the epoch the window belongs to (1 for the first; a forward gap or a time
             reset starts a new one).
+        lost_packets: packets lost (or that may have been) in or next to its span (module
+            docstring, "Loss"); lost_ns: the time of its span they covered, int ns.
     """
 
     index: int
@@ -95,6 +110,8 @@ class Window:
     capped: bool
     flags: frozenset[str] = frozenset()
     epoch: int = 1
+    lost_packets: int = 0
+    lost_ns: int = 0
 
     @property
     def n_events(self) -> int:
@@ -122,7 +139,8 @@ class Window:
                 and self.start_ns == other.start_ns and self.end_ns == other.end_ns
                 and self.frame_id == other.frame_id and self.n_total == other.n_total
                 and self.capped == other.capped and self.flags == other.flags
-                and self.epoch == other.epoch and self.events.equals(other.events))
+                and self.epoch == other.epoch and self.lost_packets == other.lost_packets
+                and self.lost_ns == other.lost_ns and self.events.equals(other.events))
 
     def __repr__(self) -> str:
         fl = f", flags={sorted(self.flags)}" if self.flags else ""
@@ -145,6 +163,8 @@ class WindowReport:
         late_dropped: events dropped as late / out of order (rule 3).
         time_resets: epochs started because time went backwards (rule 2).
         forward_gaps: epochs started after a gap longer than ``max_gap_s`` (rule 1).
+        lost_packets: packets reported lost (``push``'s ``lost_before``, ``mark_loss``).
+        lossy: windows emitted with a loss (flag ``"lost"``).
         notes: one line per incident (time resets, gaps, late events), the first 50.
         notes_left_out: incidents beyond those 50.
 
@@ -161,6 +181,8 @@ class WindowReport:
     late_dropped: int = 0
     time_resets: int = 0
     forward_gaps: int = 0
+    lost_packets: int = 0
+    lossy: int = 0
     notes: list[str] = field(default_factory=list)
     notes_left_out: int = 0
 
@@ -180,7 +202,9 @@ class WindowReport:
                         (self.late_dropped, "late/out-of-order events dropped"),
                         (self.time_resets, "time resets (time went backwards)"),
                         (self.forward_gaps, "gaps longer than max_gap_s"),
-                        (self.partial, "partial windows")):
+                        (self.partial, "partial windows"),
+                        (self.lost_packets, "packets lost"),
+                        (self.lossy, "windows with lost events")):
             if n:
                 s += f", {n} {what}"
         return s
@@ -240,6 +264,8 @@ class WindowCutter:
         self._buffer_frame = ""
         self._next_index = 0
         self._n_push = 0
+        self._losses: list[tuple[int, int, int]] = []  # (start_ns, end_ns, packets)
+        self._lost_before = 0  # packets lost before the next packet with events
         self.report = WindowReport()
 
     # ----------------------------------------------------------------- properties
@@ -249,25 +275,58 @@ class WindowCutter:
         return int(sum(len(e) for e in self._buffer))
 
     # ------------------------------------------------------------------- streaming
-    def push(self, events: Events, frame_id: str = "") -> list[Window]:
+    def mark_loss(self, start_ns: int, end_ns: int, packets: int = 0) -> None:
+        """Events in ``[start_ns, end_ns)`` (the events' clock, int ns) were lost, or may
+        have been (``packets`` of them, >= 0; 0: not known): the windows this span
+        overlaps carry it (module docstring, "Loss"). Give it before the windows it
+        overlaps are emitted (before the packets after it are pushed).
+
+        Raises:
+            InputError: not integers, ``end_ns < start_ns`` or ``packets < 0``.
+        """
+        for name, v in (("start_ns", start_ns), ("end_ns", end_ns), ("packets", packets)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise InputError(f"WindowCutter.mark_loss: {name} must be an integer, got {v!r}")
+        if end_ns < start_ns or packets < 0:
+            raise InputError(f"WindowCutter.mark_loss: needs start_ns <= end_ns and packets >= 0"
+                             f"; got [{start_ns}, {end_ns}) ns, {packets} packet(s)")
+        self._losses.append((int(start_ns), int(end_ns), int(packets)))
+        self.report.lost_packets += int(packets)
+
+    def push(self, events: Events, frame_id: str = "", *, lost_before: int = 0) -> list[Window]:
         """Add a packet; return the windows it completed (possibly none).
 
         Args:
             events: the packet (any order; ``t`` int64 ns).
             frame_id: the camera frame of the packet (stored on the windows it opens).
+            lost_before: packets lost just before this one (>= 0): their span runs from
+                the latest accepted event to this packet's earliest (module docstring).
+                An empty packet keeps it for the next one that has events.
 
         Raises:
-            InputError: ``events`` is not an :class:`Events` or ``frame_id`` not a string.
+            InputError: ``events`` is not an :class:`Events`, ``frame_id`` not a string,
+                ``lost_before`` not an integer >= 0.
         """
         if not isinstance(events, Events):
             raise InputError(f"WindowCutter.push expects Events, got {type(events).__name__}; "
                              "decode the packet first (cm_bnb_ros.io.decoders)")
         if not isinstance(frame_id, str):
             raise InputError(f"frame_id must be a string, got {type(frame_id).__name__}")
+        if lost_before:
+            if (isinstance(lost_before, bool) or not isinstance(lost_before, (int, np.integer))
+                    or lost_before < 0):
+                raise InputError(f"lost_before must be an integer >= 0, got {lost_before!r}")
+            self._lost_before += int(lost_before)
         self._n_push += 1
         n = len(events)
         if n == 0:
             return []
+        if self._lost_before:
+            first = int(events.t.min())
+            st = self._state
+            after = int(st[_TLAST]) if st[_HAVE] and int(st[_TLAST]) < first else first
+            self.mark_loss(after, first, self._lost_before)
+            self._lost_before = 0
         rep = self.report
         rep.events_in += n
         carried = bool(self._buffer)
@@ -354,15 +413,44 @@ class WindowCutter:
             ev = _gather(parts, subsample_indices(n_total, self.max_events, self.seed + index))
         else:
             ev = Events.concatenate(parts)
-        flags = frozenset(name for bit, name in _FLAG_BITS if flag_bits & bit)
+        lost_packets, lost_ns = self._loss_in(start, end)
+        flags = frozenset([name for bit, name in _FLAG_BITS if flag_bits & bit]
+                          + (["lost"] if lost_packets or lost_ns else []))
         rep = self.report
+        rep.lossy += int("lost" in flags)
         rep.windows += 1
         rep.events_windowed += n_total
         rep.events_used += len(ev)
         rep.capped += int(capped)
         rep.partial += int("partial" in flags)
         return Window(index=index, start_ns=start, end_ns=end, frame_id=frame_id, events=ev,
-                      n_total=n_total, capped=capped, flags=flags, epoch=epoch)
+                      n_total=n_total, capped=capped, flags=flags, epoch=epoch,
+                      lost_packets=lost_packets, lost_ns=lost_ns)
+
+    def _loss_in(self, start: int, end: int) -> tuple[int, int]:
+        """``(packets, ns)`` of the loss spans overlapping ``[start, end)`` (a span without
+        length counts where it lies, or, before any window, in the first); forgets the
+        spans that end by ``end`` (the windows come in time order within an epoch)."""
+        if not self._losses:
+            return 0, 0
+        packets = 0
+        cuts: list[tuple[int, int]] = []
+        keep = []
+        for a, b, k in self._losses:
+            lo, hi = max(a, start), min(b, end)
+            if lo < hi or (a == b and (a < end)):
+                packets += k
+                if lo < hi:
+                    cuts.append((lo, hi))
+            if b > end or (a == b and a >= end):
+                keep.append((a, b, k))
+        self._losses = keep
+        covered, reach = 0, start
+        for lo, hi in sorted(cuts):
+            if hi > reach:
+                covered += hi - max(lo, reach)
+                reach = hi
+        return packets, covered
 
 
 def _gather(parts: list[Events], keep: np.ndarray) -> Events:

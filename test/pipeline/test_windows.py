@@ -370,3 +370,74 @@ def test_report_summary_and_note_limit() -> None:
     s = rep.summary()
     assert s.startswith(f"{len(wins)} windows, 40 of 40 events windowed")
     assert "1 time resets" in s and "windows capped" in s
+
+
+# =================================================================================== loss
+def test_packets_lost_before_a_packet_mark_the_span_between_its_neighbours():
+    """``lost_before``: the lost packets' events lay between the latest accepted event and
+    the packet's earliest; every window that span overlaps carries it (its packets, the
+    time it covers of the window), flag "lost"; the others carry nothing."""
+    c = WindowCutter(0.01)
+    wins = c.push(ev([0, 2 * MS, 4 * MS]))
+    wins += c.push(ev([23 * MS, 25 * MS, 31 * MS]), lost_before=3)  # 4 .. 23 ms lost
+    wins += c.push(ev([45 * MS]))
+    wins += c.flush()
+    by = {(w.start_ns // MS): w for w in wins}
+    assert sorted(by) == [0, 20, 30, 40]  # the 10-20 ms slot had no events left
+    assert (by[0].lost_packets, by[0].lost_ns) == (3, 6 * MS)  # 4 .. 10 ms
+    assert (by[20].lost_packets, by[20].lost_ns) == (3, 3 * MS)  # 20 .. 23 ms
+    assert "lost" in by[0].flags and "lost" in by[20].flags
+    for k in (30, 40):
+        assert (by[k].lost_packets, by[k].lost_ns) == (0, 0) and "lost" not in by[k].flags
+    rep = c.report
+    assert (rep.lost_packets, rep.lossy) == (3, 2)
+    assert "3 packets lost, 2 windows with lost events" in rep.summary()
+    check_invariants(wins, rep)
+
+
+def test_a_loss_reported_with_an_empty_packet_waits_for_the_next_events():
+    c = WindowCutter(0.01)
+    c.push(ev([MS, 2 * MS]))
+    assert c.push(Events.empty(), lost_before=2) == []  # a skipped (undecodable) packet
+    wins = c.push(ev([5 * MS, 12 * MS]), lost_before=1) + c.flush()
+    assert (wins[0].lost_packets, wins[0].lost_ns) == (3, 3 * MS)  # 2 .. 5 ms
+    assert wins[1].lost_packets == 0
+
+
+def test_mark_loss_spans_union_and_a_loss_before_the_first_event():
+    c = WindowCutter(0.01)
+    c.mark_loss(3 * MS, 6 * MS, 2)
+    c.mark_loss(5 * MS, 8 * MS, 1)   # overlapping: the union, 3 .. 8 ms, counted once
+    c.mark_loss(15 * MS, 15 * MS, 4)  # no length: where it lies
+    wins = c.push(ev([0, 9 * MS, 11 * MS, 19 * MS, 21 * MS])) + c.flush()
+    assert [(w.lost_packets, w.lost_ns) for w in wins] == [(3, 5 * MS), (4, 0), (0, 0)]
+    assert "lost" in wins[1].flags  # packets, though no time is known
+    # lost before the first event: no span, the packets go to the first window
+    first = WindowCutter(0.01)
+    wins = first.push(ev([MS, 2 * MS]), lost_before=5) + first.flush()
+    assert (wins[0].lost_packets, wins[0].lost_ns) == (5, 0)
+
+
+def test_the_same_loss_gives_the_same_windows_however_the_stream_is_split():
+    """Loss marked by a span gives the windows what ``lost_before`` at the packet after
+    it gives (the span between its neighbours), in one go or in packets."""
+    e = ev(np.array([0, 3, 6, 9, 30, 33, 41, 52]) * MS)
+    whole = WindowCutter(0.01)
+    whole.mark_loss(9 * MS, 30 * MS, 2)
+    a = whole.push(e) + whole.flush()
+    parts = WindowCutter(0.01)
+    b = parts.push(e[:4]) + parts.push(e[4:], lost_before=2) + parts.flush()
+    assert (a[0].lost_packets, a[0].lost_ns) == (2, MS) and a[1].lost_packets == 0
+    assert len(a) == len(b) and all(x.equals(y) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda c: c.mark_loss(5, 4, 1), "start_ns <= end_ns"),
+    (lambda c: c.mark_loss(1, 4, -1), "packets >= 0"),
+    (lambda c: c.mark_loss(1.0, 4, 1), "start_ns must be an integer"),
+    (lambda c: c.push(ev([1]), lost_before=-2), "lost_before must be an integer >= 0"),
+    (lambda c: c.push(ev([1]), lost_before=1.5), "lost_before must be an integer >= 0"),
+])
+def test_loss_input_errors(call, match):
+    with pytest.raises(InputError, match=match):
+        call(WindowCutter(0.01))

@@ -13,6 +13,8 @@ and handler are in this module), its parser (``add_parser(subparsers)``) and its
 * ``record`` -- record live topics into MCAP (:mod:`cm_bnb_ros.tools.record`).
 * ``estimate`` -- estimate omega in every window of a bag or events.txt
   (:mod:`cm_bnb_ros.tools.estimate`).
+* ``certify`` -- certify windows of a recording offline, one long search each, resumable
+  (:mod:`cm_bnb_ros.tools.certify`).
 * ``evaluate`` -- compare estimates with ground truth, Table 1 / Fig. 5
   (:mod:`cm_bnb_ros.tools.evaluate`).
 * ``render`` -- draw one window's motion-compensated event image
@@ -46,7 +48,8 @@ from typing import Callable, NoReturn, Sequence
 
 from cm_bnb_ros import __version__
 from cm_bnb_ros.errors import CmBnbError, ConfigError, InputError
-from cm_bnb_ros.tools import convert, estimate, evaluate, record, render, replay, simulate, solve
+from cm_bnb_ros.tools import (certify, convert, estimate, evaluate, record, render, replay,
+                              simulate, solve)
 from cm_bnb_ros.tools.options import (SETTING_OPTIONS, add_command, join_negative_values,
                                       value_options)
 
@@ -185,6 +188,7 @@ _SUBCOMMANDS: tuple[tuple[str, Callable[[argparse._SubParsersAction], argparse.A
     ("replay", replay.add_parser),
     ("record", record.add_parser),
     ("estimate", estimate.add_parser),
+    ("certify", certify.add_parser),
     ("evaluate", _add_evaluate),
     ("render", render.add_parser),
 )

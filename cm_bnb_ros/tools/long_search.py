@@ -44,10 +44,14 @@ def add_search_options(g: argparse._ArgumentGroup, *, per_window: bool = False) 
                               "seconds, at the end and on SIGINT/SIGTERM"))
     g.add_argument("--checkpoint-every", type=float, default=60.0, metavar="S",
                    help="seconds between checkpoints (default 60)")
-    g.add_argument("--resume", metavar=what, default=None,
-                   help=("continue the searches checkpointed in DIR" if per_window
-                         else "continue the search saved in FILE (same events, camera and "
-                              "settings; it keeps saving there unless --checkpoint is given)"))
+    if per_window:
+        g.add_argument("--resume", action="store_true",
+                       help="continue an interrupted run: skip the windows already in --out, "
+                            "continue the interrupted one from --checkpoint DIR")
+    else:
+        g.add_argument("--resume", metavar="FILE", default=None,
+                       help="continue the search saved in FILE (same events, camera and "
+                            "settings; it keeps saving there unless --checkpoint is given)")
     g.add_argument("--progress", metavar="FILE", default=None,
                    help="write a JSON line of progress (seconds, boxes, bounds, lower, upper, "
                         "rel_gap, certified_radius) every --progress-every seconds to FILE "
@@ -102,11 +106,14 @@ class LongSearch:
 
     @classmethod
     def from_args(cls, args: Any) -> LongSearch:
-        """From the parsed options of :func:`add_search_options` (missing ones: unset)."""
+        """From the parsed options of :func:`add_search_options` (missing ones: unset; with
+        ``per_window`` options, ``--checkpoint DIR`` and ``--resume`` are the command's to
+        apply per search: :meth:`control`'s arguments)."""
         err = sys.stderr
-        return cls(checkpoint=getattr(args, "checkpoint", None),
+        per_window = isinstance(getattr(args, "resume", None), bool)
+        return cls(checkpoint=None if per_window else getattr(args, "checkpoint", None),
                    checkpoint_every=getattr(args, "checkpoint_every", 60.0),
-                   resume=getattr(args, "resume", None),
+                   resume=None if per_window else getattr(args, "resume", None),
                    progress=getattr(args, "progress", None),
                    progress_every=getattr(args, "progress_every", 1.0),
                    workers=getattr(args, "workers", None),

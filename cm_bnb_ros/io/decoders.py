@@ -44,6 +44,7 @@ __all__ = [
     "decode_event_packet",
     "warm_up",
     "SKIP_HINT",
+    "PYTHON_SKIP_HINT",
     "message_where",
     "inside_sensor",
     "check_event_times",
@@ -67,8 +68,12 @@ _NO_TRIGGERS = Triggers.empty()  # shared by the packets without triggers (array
 
 _WORD_BYTES = {"evt3": 2, "libcaer_cmp": 2, "libcaer": 8, "mono": 8}
 #: The advice that ends the message of a damaged packet (shared with the dvs_msgs decoders).
-SKIP_HINT = ("the packet is damaged: skip it (read_events(..., skip_bad=True) / "
-             "PacketDecoder(skip_bad=True)) or re-record the data")
+#: The command line and the node always skip (and report) such packets; a Python caller
+#: that raises on them is told how to skip by PacketDecoder (``PYTHON_SKIP_HINT``).
+SKIP_HINT = "the packet is damaged; re-record the data if its loss matters"
+#: Added to a DecodeError that a ``PacketDecoder(skip_bad=False)`` raises.
+PYTHON_SKIP_HINT = ("PacketDecoder(skip_bad=True) / read_events(..., skip_bad=True) skip "
+                    "and report such packets")
 #: The largest int64 (ns): decoded times beyond it would wrap.
 INT64_MAX = 2**63 - 1
 _MAX_TIME_BASE = INT64_MAX

@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from cm_bnb_ros.errors import DecodeError
-from cm_bnb_ros.io.decoders import SKIP_HINT, Evt3State, check_event_times, decode_packet, message_where
+from cm_bnb_ros.io.decoders import (PYTHON_SKIP_HINT, SKIP_HINT, Evt3State, check_event_times, decode_packet,
+                                    message_where)
 from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes, decode_dvs_message
 from cm_bnb_ros.io.events import Events, Triggers
 
@@ -239,7 +240,7 @@ class PacketDecoder:
         except DecodeError as e:
             self.record_error(seq, str(e))  # recorded in both modes
             if not self.skip_bad:
-                raise
+                raise DecodeError(f"{e} ({PYTHON_SKIP_HINT})") from None
             return Events.empty()
         self.n_messages += 1
         self.n_events += len(ev)
@@ -264,7 +265,7 @@ class PacketDecoder:
         except DecodeError as e:
             self.record_error(seq, str(e))
             if not self.skip_bad:
-                raise
+                raise DecodeError(f"{e} ({PYTHON_SKIP_HINT})") from None
             return Events.empty()
         self.n_messages += 1
         self.n_events += len(res.events)
@@ -286,7 +287,7 @@ class PacketDecoder:
         except DecodeError as e:
             self.record_error(-1, str(e))
             if not self.skip_bad:
-                raise
+                raise DecodeError(f"{e} ({PYTHON_SKIP_HINT})") from None
             return Events.empty()
         return self.decode(packet)
 

@@ -7,7 +7,8 @@ closes); any other OUT is the rosbag2 bag folder itself (like
 subscribed once its first publisher is discovered, with its published type and a QoS
 adapted to the publishers (RELIABLE only if every publisher is reliable, TRANSIENT_LOCAL
 only if every one is; KeepLast(1000)), and the serialised messages are written as they
-arrive (no deserialisation), stamped with the receive time.
+arrive (no deserialisation), stamped with the receive time; when the bag closes, each
+MCAP chunk gets the CRC of its records (:func:`~cm_bnb_ros.io.bags.writing.write_chunk_crcs`).
 
 Recording stops on SIGINT/SIGTERM, after ``--duration`` seconds, or after
 ``--max-messages`` messages; the bag is then closed (its metadata written) and a summary
@@ -242,6 +243,9 @@ def run_record(opts: RecordOptions) -> RecordReport:
         finally:
             try:
                 writer.close()
+                from cm_bnb_ros.io.bags.writing import write_chunk_crcs
+
+                write_chunk_crcs(folder / f"{folder.name}.mcap")
                 if single:
                     (folder / f"{folder.name}.mcap").replace(out)
                     (folder / "metadata.yaml").unlink(missing_ok=True)

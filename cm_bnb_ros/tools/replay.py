@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cm_bnb_ros.core.checks import check_count, check_nonnegative
-from cm_bnb_ros.errors import BagError, CmBnbError, ConfigError
+from cm_bnb_ros.errors import BagError, CmBnbError, ConfigError, DecodeError
 from cm_bnb_ros.tools.options import add_command
 
 __all__ = ["ReplayOptions", "ReplayReport", "NoSubscriberError", "run_replay", "message_class",
@@ -94,6 +94,8 @@ class ReplayReport:
     interrupted: bool = False
     late_max_s: float = 0.0
     late_p95_s: float = 0.0
+    skipped: int = 0          # damaged messages that could not be converted (ROS 1 bags)
+    first_skipped: str = ""   # why the first one could not
 
     @property
     def total(self) -> int:
@@ -362,7 +364,12 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
                             break
                         time.sleep(min(left, 0.05))
                     pub, conv = pubs[m.topic]
-                    data = conv(m.data)
+                    try:
+                        data = conv(m.data)
+                    except (BagError, DecodeError) as e:  # a damaged message: skip it
+                        report.skipped += 1
+                        report.first_skipped = report.first_skipped or f"{m.topic}: {e}"
+                        continue
                     late.append(time.perf_counter() - due)
                     if opts.timing:
                         timing.append((m.timestamp_ns, time.time_ns(), m.topic))
@@ -384,6 +391,11 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
                     rclpy.spin_once(node, timeout_sec=0.05)
                 _log(opts, f"published {report.total} messages in {report.seconds:.2f} s"
                            f"{' (interrupted)' if report.interrupted else ''}")
+                if report.skipped:
+                    _log(opts, f"skipped {report.skipped} damaged message(s) (first: "
+                               f"{report.first_skipped})")
+                if bag.damage:
+                    _log(opts, f"the bag is damaged, replayed as far as readable: {bag.damage}")
                 return report
         finally:
             if node is not None:
@@ -487,5 +499,5 @@ def handle(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"counts": rep.counts, "total": rep.total, "seconds": rep.seconds,
                           "interrupted": rep.interrupted, "late_max_s": rep.late_max_s,
-                          "late_p95_s": rep.late_p95_s}))
+                          "late_p95_s": rep.late_p95_s, "skipped": rep.skipped}))
     return 0

@@ -411,7 +411,8 @@ def test_evt3_invalid_word_type(code: int) -> None:
         decode_packet("evt3", w, 10, 10, 0, topic="/cam/events", seq=42, state=state)
     msg = str(ei.value)
     assert "/cam/events" in msg and "seq 42" in msg and "byte offset 6" in msg
-    assert f"0x{code:X}" in msg and "skip" in msg
+    assert f"0x{code:X}" in msg and "the packet is damaged" in msg
+    assert "skip_bad" not in msg  # the command line reads these messages too
     assert state == Evt3State()  # the state is not touched by a rejected packet
 
 
@@ -604,6 +605,7 @@ def test_packet_decoder_stream_state_and_errors() -> None:
     bad = np.array([0x9000], np.uint16)
     assert len(d.decode(_packet(bad, 107))) == 0
     assert d.errors[0].seq == 107 and d.errors[0].index == 7 and "0x9" in d.errors[0].reason
+    assert "skip_bad" not in d.errors[0].reason  # reported to command-line users as it is
     assert not d.state.have_time  # resynchronised after the bad packet
     d.decode(_packet(enc_evt3([(10**6, 1, 1, 1)]), 110))
     assert d.n_lost == 2
@@ -612,8 +614,9 @@ def test_packet_decoder_stream_state_and_errors() -> None:
     with pytest.raises(DecodeError, match="not an event message"):
         PacketDecoder("/ev").decode(SimpleNamespace(header=None))
     strict = PacketDecoder("/ev", skip_bad=False)
-    with pytest.raises(DecodeError, match="/ev seq 5"):
+    with pytest.raises(DecodeError, match="/ev seq 5") as ei:
         strict.decode(_packet(bad, 5))
+    assert "PacketDecoder(skip_bad=True)" in str(ei.value)  # a Python caller: how to skip
     assert len(strict.errors) == 1
 
 

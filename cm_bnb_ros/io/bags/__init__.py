@@ -5,7 +5,8 @@ can still be read of a damaged one.
   mcap) and ``.mcap`` files; a :class:`Bag`'s topics and messages (:func:`iter_messages`
   for a one-off pass).
 * :mod:`cm_bnb_ros.io.bags.events` -- :func:`read_events`: a bag's event topic as events,
-  with a :class:`ReadReport` of what was read.
+  with a :class:`ReadReport` of what was read (``lost``: the
+  :class:`~cm_bnb_ros.io.bags.mcap_scan.LostSpan` of each damaged chunk of the topic).
 * :mod:`cm_bnb_ros.io.bags.typestore` -- the message types a bag is deserialised with (its
   embedded definitions, completed by the event types of :mod:`cm_bnb_ros.io.msgs` and the
   ROS standard types).
@@ -21,8 +22,8 @@ modules. Modules of this package import each other by module, never through here
 """
 
 from cm_bnb_ros.io.bags.events import ReadReport, read_events
-from cm_bnb_ros.io.bags.reading import (EVENT_TYPES, Bag, BagMessage, RawMessage, TopicInfo,
-                                        iter_messages, open_bag)
+from cm_bnb_ros.io.bags.reading import (EVENT_TYPES, Bag, BagMessage, LostSpan, RawMessage,
+                                        TopicInfo, iter_messages, open_bag)
 
-__all__ = ["EVENT_TYPES", "Bag", "BagMessage", "RawMessage", "TopicInfo", "open_bag",
+__all__ = ["EVENT_TYPES", "Bag", "BagMessage", "LostSpan", "RawMessage", "TopicInfo", "open_bag",
            "iter_messages", "ReadReport", "read_events"]

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cm_bnb_ros.errors import BagError
-from cm_bnb_ros.io.bags.reading import EVENT_TYPES, open_bag
+from cm_bnb_ros.io.bags.reading import EVENT_TYPES, LostSpan, open_bag
 from cm_bnb_ros.io.dvs import DVS_ARRAY_TYPES
 from cm_bnb_ros.io.events import Events, Triggers
 from cm_bnb_ros.io.stream import PacketDecoder, PacketError
@@ -42,9 +42,15 @@ class ReadReport:
         encodings: encodings seen (``"dvs"`` for dvs_msgs).
         width, height: sensor size from the messages (0 if unknown).
         t_first_ns, t_last_ns: bag time stamps of the first and last message read.
-        damage: one line saying where the bag file's damage starts, when it is damaged
-            (the messages read are those before it, or of its intact chunks / rows;
-            :attr:`cm_bnb_ros.io.bags.reading.Bag.damage`), else ``""``.
+        damage: one line saying where the bag file's damage is, when it is damaged
+            (every damaged chunk with its byte offset, bag times and messages lost, and the
+            total; the messages read are those before a damage that stops the read, or of
+            the intact chunks / rows; :attr:`cm_bnb_ros.io.bags.reading.Bag.damage`), else
+            ``""``.
+        lost: the damaged chunks that held messages of ``topic``, in file order: a
+            :class:`~cm_bnb_ros.io.bags.mcap_scan.LostSpan` each (``start_ns``,
+            ``end_ns``: bag times of the first and last lost message of the topic;
+            ``messages``: how many, -1 unknown; ``offset``: the chunk's byte offset).
     """
 
     path: str
@@ -62,6 +68,12 @@ class ReadReport:
     t_first_ns: int | None = None
     t_last_ns: int | None = None
     damage: str = ""
+    lost: list[LostSpan] = field(default_factory=list)
+
+    @property
+    def n_lost_in_chunks(self) -> int:
+        """Messages of the topic lost in damaged chunks (those of unknown count left out)."""
+        return sum(sp.messages for sp in self.lost if sp.messages > 0)
 
     @property
     def n_bad(self) -> int:
@@ -76,6 +88,10 @@ class ReadReport:
             s += f", {self.n_dropped} outside the sensor dropped"
         if self.n_lost:
             s += f", {self.n_lost} packets lost (seq gaps)"
+        if self.lost:
+            unknown = "+" if any(sp.messages < 0 for sp in self.lost) else ""
+            s += (f", {self.n_lost_in_chunks}{unknown} messages lost in {len(self.lost)} "
+                  "damaged chunk(s)")
         if self.bad_packets:
             first = self.bad_packets[0]
             s += f", {self.n_bad} bad packets skipped (first: seq {first.seq}: {first.reason})"
@@ -154,4 +170,5 @@ def read_events(path: str | Path, topic: str | None = None, *, skip_bad: bool = 
         report.encodings = tuple(sorted(decoder.encodings))
         report.width, report.height = decoder.width, decoder.height
         report.damage = bag.damage
+        report.lost = bag.lost_spans([info.name])
         return events, report

@@ -15,8 +15,9 @@ Supported inputs:
 A damaged ``.mcap`` or ``.db3`` (truncated, bytes appended, a bad summary or tail; in a
 rosbag2 folder too) is read as far as it is readable (:mod:`cm_bnb_ros.io.bags.salvage`: every
 message of its intact chunks, every readable row), whether ``rosbags`` refuses it at
-opening or fails on it while reading; :attr:`Bag.damage` then says in one line where the
-damage starts.
+opening or fails on it while reading (a chunk's CRC is checked where it has one);
+:attr:`Bag.damage` then says in one line where the damage is (every damaged chunk, and
+the messages lost in all), :meth:`Bag.lost_spans` gives the damaged chunks' time ranges.
 
 Message definitions come from the bag where it embeds them; the event-camera types
 (:mod:`cm_bnb_ros.io.msgs`) and the ROS 1 Noetic / ROS 2 Jazzy standard types fill in
@@ -34,6 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from cm_bnb_ros.errors import BagError, CmBnbError
+from cm_bnb_ros.io.bags.mcap_scan import LostSpan
 from cm_bnb_ros.io.bags.typestore import build_typestore
 from cm_bnb_ros.io.decoders import EVENT_PACKET_TYPES
 from cm_bnb_ros.io.dvs import DVS_ARRAY_TYPES
@@ -45,6 +47,7 @@ if TYPE_CHECKING:
 __all__ = [
     "EVENT_TYPES",
     "Bag",
+    "LostSpan",
     "BagMessage",
     "RawMessage",
     "TopicInfo",
@@ -267,6 +270,17 @@ class Bag:
             reader.close()
         except Exception:  # noqa: BLE001,S110  (the failed reader is dropped anyway)
             pass
+
+    def lost_spans(self, topics: Collection[str] | None = None) -> list[LostSpan]:
+        """The damaged chunks met so far (at opening, or by a read that ran into one) that
+        held messages of ``topics`` (None: any): one
+        :class:`~cm_bnb_ros.io.bags.mcap_scan.LostSpan` each (bag times and number of
+        the lost messages of those topics, the chunk's byte offset), in file order; ``[]``
+        for an intact bag, or one whose damage has no time range (a sqlite3 file)."""
+        names = None if topics is None else {self.resolve_topic(t).name for t in
+                                             ([topics] if isinstance(topics, str) else topics)}
+        return [sp for r in self._readers if hasattr(r, "lost_spans")
+                for sp in r.lost_spans(names)]
 
     def deserialize(self, data: bytes | memoryview, msgtype: str, topic: str = "") -> Any:
         """Deserialise one message (ROS 1 or CDR, as the bag).

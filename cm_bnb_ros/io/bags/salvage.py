@@ -13,8 +13,11 @@ saying where the damage starts.
   content; :func:`cm_bnb_ros.io.bags.mcap_scan.scan_mcap`), without the summary and footer:
   every message of every intact chunk (and of unchunked message records) is kept; the
   scan stops at the first record that runs past the end of the file or is not an MCAP
-  record, and a chunk that does not decompress or fails its CRC is left out (the scan
-  goes on past it). The damage line gives the byte offset and what was expected there.
+  record (then, with an intact summary, it goes on from its chunk index), and a chunk
+  that does not decompress or fails its CRC is left out (the scan goes on past it). The
+  damage line names every damaged chunk (byte offset, bag times, messages lost) and the
+  total; :meth:`SalvagedReader.lost_spans` gives them as
+  :class:`~cm_bnb_ros.io.bags.mcap_scan.LostSpan` s.
 * **sqlite3**: a truncated file is read from a temporary copy padded to the size its
   header gives; the ``messages`` rows are read in id order up to the first unreadable
   page, then the read resumes past it where the table's index still leads further.
@@ -35,7 +38,8 @@ from collections.abc import Collection, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from cm_bnb_ros.io.bags.mcap_scan import Block, decompress, iter_records, message_record, scan_mcap
+from cm_bnb_ros.io.bags.mcap_scan import (Block, LostSpan, decompress, iter_records, message_record,
+                                          scan_mcap)
 
 __all__ = ["SalvagedReader", "salvage"]
 
@@ -304,6 +308,18 @@ class SalvagedReader:
         for t, _k, _off, i, conn, data in heapq.merge(*its, key=lambda m: m[:4]):
             if conn is not None:  # not a block's sentinel
                 yield conn, t, data
+
+    def lost_spans(self, topics: Collection[str] | None = None) -> list[LostSpan]:
+        """The :class:`~cm_bnb_ros.io.bags.mcap_scan.LostSpan` of every damaged MCAP chunk
+        holding messages of ``topics`` (None: any), by file, in file order (sqlite3 files
+        have none: their lost rows have no time range)."""
+        out: list[LostSpan] = []
+        for f in self._files:
+            if isinstance(f, _McapFile):
+                cids = None if topics is None else [
+                    cid for cid, ch in f.scan.channels.items() if ch[1] in topics]
+                out.extend(f.scan.lost_spans(cids))
+        return out
 
     def close(self) -> None:
         """Release the files (idempotent)."""

@@ -18,7 +18,9 @@ The one bag writer of the package's recordings (``cm-bnb simulate``'s
 Conventions (those of ``bags/sim_*.mcap``): every message is stamped in the events' clock,
 ``header.stamp`` = bag time; an event packet is stamped with its first event, ``seq``
 counts 0, 1, 2, ... and evt3 packets carry ``time_base`` (ns; decoded time = time_base +
-the encoded microseconds). MCAP chunks are zstd-compressed unless asked otherwise.
+the encoded microseconds). MCAP chunks are zstd-compressed unless asked otherwise, and
+carry the CRC-32 of their records (:func:`write_chunk_crcs`), so that a reader detects
+damage inside a chunk.
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ from __future__ import annotations
 import heapq
 import os
 import shutil
+import struct
 import tempfile
+import zlib
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +57,7 @@ __all__ = [
     "camera_info",
     "check_output",
     "write_streams",
+    "write_chunk_crcs",
     "size_on_disk",
 ]
 
@@ -214,6 +219,56 @@ def size_on_disk(path: Path) -> int:
     return int(sum(f.stat().st_size for f in path.rglob("*") if f.is_file()))
 
 
+def write_chunk_crcs(path: Path) -> int:
+    """Write the CRC-32 of each chunk's records into its Chunk record (``uncompressed_crc``;
+    rosbags' MCAP writer leaves it 0, which means "none", so damage inside a chunk would
+    reach the decoders unchecked). Readers check it: rosbags, ``mcap``, and
+    :mod:`cm_bnb_ros.io.bags.mcap_scan`. The file is patched in place, nothing else of it
+    changes; the scan stops at the end of the data section.
+
+    Args:
+        path: an ``.mcap`` file as rosbags writes it (chunks, each followed by its
+            message index).
+
+    Returns:
+        The number of chunks.
+
+    Raises:
+        BagError: the file is not a readable MCAP data section.
+    """
+    from cm_bnb_ros.io.bags.mcap_scan import decompress
+
+    n = 0
+    size = path.stat().st_size
+    with open(path, "r+b") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise BagError(f"{path} is not an MCAP file; cannot write its chunk CRCs")
+        off = 8
+        while off + 9 <= size:
+            f.seek(off)
+            op, length = struct.unpack("<BQ", f.read(9))
+            if op in (0x0F, 0x02):  # DataEnd, Footer: the data section is over
+                return n
+            if op == 0x06:
+                body = f.read(length)
+                _start, _end, raw_size, crc = struct.unpack_from("<QQQI", body, 0)
+                (clen,) = struct.unpack_from("<I", body, 28)
+                comp = body[32:32 + clen].decode()
+                (dsize,) = struct.unpack_from("<Q", body, 32 + clen)
+                data = body[40 + clen:40 + clen + dsize]
+                try:
+                    raw = decompress(data, comp, raw_size, 0)
+                except Exception as e:  # noqa: BLE001  (zstd/lz4 errors, sizes)
+                    raise BagError(f"{path}: the chunk at byte {off} cannot be read "
+                                   f"({type(e).__name__}: {e}); cannot write its CRC") from None
+                f.seek(off + 9 + 24)
+                f.write(struct.pack("<I", zlib.crc32(raw)))
+                n += 1
+            off += 9 + length
+    raise BagError(f"{path}: the data section ends at byte {off} without a DataEnd record; "
+                   "cannot write its chunk CRCs")
+
+
 def write_streams(out: Path, streams: Sequence[Stream], *, compress: bool = True
                   ) -> dict[str, int]:
     """Write ``streams`` as a rosbag2 recording with MCAP storage, replacing ``out``.
@@ -271,6 +326,7 @@ def write_streams(out: Path, streams: Sequence[Stream], *, compress: bool = True
                 counts[streams[i].topic] += 1
         finally:
             writer.close()
+        write_chunk_crcs(bag_dir / f"{bag_dir.name}.mcap")
         if out.exists():
             if out.is_dir():
                 shutil.rmtree(out)

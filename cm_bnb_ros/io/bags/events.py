@@ -89,8 +89,8 @@ class ReadReport:
         if self.n_lost:
             s += f", {self.n_lost} packets lost (seq gaps)"
         if self.lost:
-            unknown = "+" if any(sp.messages < 0 for sp in self.lost) else ""
-            s += (f", {self.n_lost_in_chunks}{unknown} messages lost in {len(self.lost)} "
+            some = "at least " if any(sp.messages < 0 for sp in self.lost) else ""
+            s += (f", {some}{self.n_lost_in_chunks} messages lost in {len(self.lost)} "
                   "damaged chunk(s)")
         if self.bad_packets:
             first = self.bad_packets[0]

@@ -391,7 +391,8 @@ def _damage_line(path: Path, scan: McapScan, stopped: str) -> str:
         known = [c.span() for c in scan.lost]
         n = sum(sp.messages for sp in known if sp is not None and sp.messages > 0)
         unknown = any(sp is None or sp.messages < 0 for sp in known)
-        total = f"{n}{'+' if unknown else ''} messages lost"
+        total = (f"{n} messages lost" if not unknown else f"at least {n} messages lost" if n
+                 else "messages lost (how many is unknown)")
         parts.append(f"{len(scan.lost)} damaged chunk(s), {total}: "
                      + "; ".join(c.describe() for c in scan.lost))
     if stopped:
@@ -447,12 +448,9 @@ def scan_mcap(path: Path) -> McapScan:
                 stopped = (f"byte {off}: a {name or 'private'} record of {length} bytes runs "
                            f"past the end of the file at byte {size} (truncated){lost()}")
                 framing = True
-                if op == 0x06:  # its head still gives the times of the messages lost
-                    try:
-                        start, stop, *_ = _chunk_head(memoryview(f.read(min(length, 4096))))
-                    except _Bad:
-                        start = stop = -1
-                    if start >= 0:
+                if op == 0x06 and size - off >= 9 + 16:  # its head: the times of the lost
+                    start, stop = struct.unpack("<QQ", f.read(16))
+                    if start <= stop <= _MAX_RANGE:
                         scan.lost.append(LostChunk(off, "cut by the end of the file", start, stop))
                 break
             if op == 0x0F:

@@ -21,7 +21,7 @@ import pytest
 from conftest import REPO_ROOT
 
 from cm_bnb_ros.errors import BagError
-from cm_bnb_ros.io.bags import open_bag, read_events
+from cm_bnb_ros.io.bags import LostSpan, open_bag, read_events
 from cm_bnb_ros.io.bags.mcap_scan import scan_mcap
 from cm_bnb_ros.io.bags.salvage import salvage
 
@@ -86,18 +86,26 @@ def test_truncated_mcap_keeps_every_message_of_its_intact_chunks(tmp_path: Path,
     assert _by_time(got) == _by_time(want) == _by_time(_mcap_stream_messages(p))
     assert len(got) == len(want) > 0
     with open_bag(p) as bag:
-        assert bag.damage.count("\n") == 0 and f"{p}: byte " in bag.damage
+        assert bag.damage.count("\n") == 0 and f"{p}: " in bag.damage
         assert ("truncated" in bag.damage) or ("runs past" in bag.damage)
         # the damage line names the record the file ends in: a chunk, or the message
         # index written after each chunk
         inside = [c for c in chunks if c.chunk_start_offset < cut < c.chunk_start_offset
                   + c.chunk_length]
         if inside:
-            assert f"byte {inside[0].chunk_start_offset}: a Chunk record of" in bag.damage
-        elif cut < ends[-1]:
-            assert f"byte {ends[whole[-1]]}: a MessageIndex record of" in bag.damage
+            c = inside[0]
+            assert f"byte {c.chunk_start_offset}: a Chunk record of" in bag.damage
+            # the cut chunk is a lost span: its head's times, the count unknown
+            assert bag.damage.startswith(f"{p}: 1 damaged chunk(s), messages lost (how many "
+                                         f"is unknown): byte {c.chunk_start_offset}: ")
+            assert bag.lost_spans() == [LostSpan(c.message_start_time, c.message_end_time, -1,
+                                                 c.chunk_start_offset)]
         else:
-            assert "the data section is complete (every message is read)" in bag.damage
+            assert bag.damage.startswith(f"{p}: byte ") and bag.lost_spans() == []
+            if cut < ends[-1]:
+                assert f"byte {ends[whole[-1]]}: a MessageIndex record of" in bag.damage
+            else:
+                assert "the data section is complete (every message is read)" in bag.damage
     # decoded events: exactly the first packets of the intact recording
     ev, rep = read_events(p)
     n_packets = sum(1 for m in want if m[0] == EVENTS)

@@ -10,17 +10,29 @@
   <maintainer email="cm_bnb_ros@example.com">cm_bnb_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every runtime import of the package and its launch file, as its rosdep key
+       (test/test_packaging.py checks the list against the imports). The Python libraries
+       with no rosdep key for Jazzy (mcap, distributed, lz4, zstandard) are setup.py's
+       install_requires only; dvs_msgs (input_type dvs) is not released for Jazzy. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>event_camera_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-ruamel.yaml</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

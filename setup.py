@@ -54,13 +54,19 @@ setup(
     include_package_data=False,
     data_files=data_files,
     zip_safe=False,
+    # Every third-party library the package imports (test/test_packaging.py checks it; the
+    # ROS ones, rclpy and the messages, come from ROS 2 or the ros-jazzy-* wheels).
     install_requires=[
         "numpy",
         "numba",
         "scipy",
         "rosbags",
+        "ruamel.yaml",  # a dependency of rosbags, read directly (rosbag2 metadata)
         "mcap",
+        "lz4",  # compressed MCAP chunks (dependencies of mcap and rosbags too)
+        "zstandard",
         "matplotlib",
+        "pyyaml",  # the node's parameters files (python -m cm_bnb_ros.node.precompile)
         "distributed",  # the Dask backend of the worker pool (cm-bnb estimate --scheduler)
     ],
     extras_require={

@@ -51,11 +51,14 @@ class Status(StrEnum):
     SKIPPED = "skipped"
     #: Window not solved: the solver or its worker failed (no estimate; see ``error``).
     ERROR = "error"
+    #: Window not solved: it lost events over more than ``max_loss`` of its span (no
+    #: estimate; ``lost_packets`` / ``lost_ns`` say how much, ``error`` why).
+    INCOMPLETE = "incomplete"
 
     @property
     def solved(self) -> bool:
         """Whether a result with this status carries an estimate."""
-        return self not in (Status.SKIPPED, Status.ERROR)
+        return self not in (Status.SKIPPED, Status.ERROR, Status.INCOMPLETE)
 
     @property
     def certified(self) -> bool:
@@ -146,8 +149,9 @@ class SolveResult:
 
 
 _INT_FIELDS = ("index", "start_ns", "end_ns", "stamp_ns", "iterations", "bound_evaluations",
-               "n_events", "n_total")
-_COUNT_FIELDS = ("index", "iterations", "bound_evaluations", "n_events", "n_total")
+               "n_events", "n_total", "lost_packets", "lost_ns")
+_COUNT_FIELDS = ("index", "iterations", "bound_evaluations", "n_events", "n_total",
+                 "lost_packets", "lost_ns")
 _FLOAT_FIELDS = ("contrast", "upper_bound", "gap", "certified_radius", "seconds", "objective",
                  "init_objective")
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -194,6 +198,12 @@ class WindowResult:
         covariance: float64 (3, 3) covariance of ``omega``, (rad/s)^2 (read-only;
             :func:`~cm_bnb_ros.pipeline.solving.curvature_covariance`), when asked for and
             defined; else None.
+        lost_packets: packets the window lost (or may have: seq gaps, undecodable packets,
+            damaged bag chunks in or next to its span;
+            :class:`~cm_bnb_ros.pipeline.windows.WindowCutter`); lost_ns: the time of its
+            span they covered, int ns (:attr:`loss_fraction`). A window that lost more than
+            ``max_loss`` is :attr:`Status.INCOMPLETE`; one below it is solved, flagged by
+            these, its covariance inflated.
         caught_up: solved in catch-up mode: its solve started later than the settings'
             ``catch_up_s`` after the window was complete, so no covariance was computed
             (:class:`~cm_bnb_ros.pipeline.solving.SolveSettings`).
@@ -238,6 +248,8 @@ class WindowResult:
     image: np.ndarray | None = None
     covariance: np.ndarray | None = None
     caught_up: bool = False
+    lost_packets: int = 0
+    lost_ns: int = 0
 
     def __post_init__(self) -> None:
         if self.stamp_ns is None:
@@ -330,6 +342,17 @@ class WindowResult:
         return self.status.certified
 
     @property
+    def lost(self) -> bool:
+        """Whether the window lost events, or may have (``lost_packets`` or ``lost_ns``)."""
+        return bool(self.lost_packets or self.lost_ns)
+
+    @property
+    def loss_fraction(self) -> float:
+        """``lost_ns`` over the window's span (0 .. 1; 0 for a span of no length)."""
+        span = int(self.end_ns) - int(self.start_ns)
+        return min(1.0, self.lost_ns / span) if span > 0 else 0.0
+
+    @property
     def centre_ns(self) -> int:
         """The window's centre in the events' clock, ns."""
         return int(self.start_ns) + (int(self.end_ns) - int(self.start_ns)) // 2
@@ -338,7 +361,7 @@ class WindowResult:
     RECORD_FIELDS = ("index", "start_ns", "end_ns", "stamp_ns", "frame_id", "omega",
                      "contrast", "upper_bound", "gap", "certified_radius", "status",
                      "iterations", "bound_evaluations", "n_events", "n_total", "seconds",
-                     "method")
+                     "method", "lost_packets", "lost_ns")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict of the record fields (``omega`` 3 floats, ``status`` a string)."""

@@ -63,17 +63,19 @@ REPORT_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
 FORMAT_VERSION = "2"
 
 _INT_COLUMNS = ("index", "start_ns", "end_ns", "stamp_ns", "iterations", "bound_evaluations",
-                "n_events", "n_total")
+                "n_events", "n_total", "lost_packets", "lost_ns")
 _FLOAT_COLUMNS = ("contrast", "upper_bound", "gap", "certified_radius", "seconds")
 
 #: CSV header (and column order): the record fields, ``omega`` as three columns.
 CSV_COLUMNS: tuple[str, ...] = (
     "index", "start_ns", "end_ns", "stamp_ns", "frame_id", "omega_x", "omega_y", "omega_z",
     "contrast", "upper_bound", "gap", "certified_radius", "status", "iterations",
-    "bound_evaluations", "n_events", "n_total", "seconds", "method")
+    "bound_evaluations", "n_events", "n_total", "seconds", "method", "lost_packets", "lost_ns")
 #: Columns that older results files lack, with the value a record read from such a file
-#: gets (``certified_radius``: NaN, none known).
-OPTIONAL_COLUMNS: dict[str, str] = {"certified_radius": "nan"}
+#: gets (``certified_radius``: NaN, none known; ``lost_packets``, ``lost_ns``: 0, no loss
+#: known).
+OPTIONAL_COLUMNS: dict[str, str] = {"certified_radius": "nan", "lost_packets": "0",
+                                    "lost_ns": "0"}
 #: Keys of the report's ``values`` (``format`` first, then the CSV columns).
 REPORT_KEYS: tuple[str, ...] = ("format",) + CSV_COLUMNS
 

@@ -339,7 +339,7 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
                        catch_up_s=0.5 * v["deadline_s"] if v["deadline_s"] > 0 else math.inf,
                        device=v["device"] if v["method"] == "bnb-continuous" else "cpu",
                        taylor_radius=v["taylor_radius"], pair_radius=v["pair_radius"],
-                       pair_tile=v["pair_tile"])
+                       pair_tile=v["pair_tile"], max_loss=v["max_loss"])
     search = None
     if searching:
         try:

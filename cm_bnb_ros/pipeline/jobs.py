@@ -37,6 +37,8 @@ class WindowJob:
             where the solver is given the camera otherwise (the pool's ``camera``).
         received_at: ``time.monotonic()`` when the window was complete, s (for the
             latency; 0: not measured).
+        lost_packets, lost_ns: the window's loss (packets, and the time of its span they
+            covered, int ns: :class:`~cm_bnb_ros.pipeline.windows.Window`).
     """
 
     index: int
@@ -50,6 +52,8 @@ class WindowJob:
     capped: bool = False
     camera: Any = None
     received_at: float = 0.0
+    lost_packets: int = 0
+    lost_ns: int = 0
 
     @property
     def n_events(self) -> int:
@@ -73,7 +77,8 @@ class WindowJob:
                             frame_id=self.frame_id, method=method, status=status, n_events=n,
                             n_total=max(int(self.n_total), n), seconds=seconds,
                             capped=bool(self.capped), error=" ".join(str(error).split()),
-                            init=init, worker_pid=worker_pid)
+                            init=init, worker_pid=worker_pid, lost_packets=self.lost_packets,
+                            lost_ns=self.lost_ns)
 
     @classmethod
     def from_window(cls, window: Any, camera: Any = None, received_at: float = 0.0) -> WindowJob:
@@ -81,7 +86,8 @@ class WindowJob:
 
         A window with the ``"partial"`` flag (the stream ended, or a new epoch began,
         before its slot did) ends at its latest event + 1 ns rather than at its slot's
-        end; times stay relative to ``window.start_ns``.
+        end; times stay relative to ``window.start_ns``. The window's loss comes along
+        (``lost_ns`` at most the job's span).
 
         Args:
             window: the window (its events after the cap).
@@ -96,4 +102,5 @@ class WindowJob:
                    frame_id=str(window.frame_id), t=np.ascontiguousarray(window.t_rel_s()),
                    x=np.ascontiguousarray(ev.x), y=np.ascontiguousarray(ev.y),
                    n_total=int(window.n_total), capped=bool(window.capped), camera=camera,
-                   received_at=float(received_at))
+                   received_at=float(received_at), lost_packets=int(window.lost_packets),
+                   lost_ns=min(int(window.lost_ns), end - int(window.start_ns)))

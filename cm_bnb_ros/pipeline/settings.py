@@ -161,6 +161,12 @@ SOLVER_SETTINGS: tuple[Setting, ...] = (
     Setting("pair_tile", 16, "the pair-coupled bound's image tile side: "
             f"{', '.join(map(str, PAIR_TILES))}",
             unit="px", lo=4, hi=64, option="--pair-tile", param="pair_tile", metavar="PX"),
+    Setting("max_loss", 0.1,
+            "a window that lost events (packets lost: seq gaps, undecodable packets, damaged "
+            "bag chunks) over more than this fraction of its span is not solved: status "
+            "incomplete, never published; below it, it is solved and flagged, its covariance "
+            "inflated by 1 / (1 - fraction)", unit="of the window's span", lo=0.0, hi=1.0,
+            option="--max-loss", param="max_loss", metavar="F"),
     Setting("min_events", 10,
             "windows with fewer events are not solved: status skipped (the node solves every "
             "window)", unit="events", lo=1, hi=2**31 - 1, option="--min-events", metavar="N"),

@@ -16,6 +16,7 @@ and ``cm-bnb solve``:
   the objective at the start and, when asked for, the curvature covariance of omega);
   never raises for a window (too few events: ``skipped``; a failure: ``error`` with the
   reason);
+* :func:`loss_reason` -- why a window that lost too much of its span is ``incomplete``;
 * :func:`curvature_covariance` -- the covariance of an estimate from the curvature of the
   smooth contrast and a jackknife scale (documented there; the node publishes it);
 * :func:`warm_up` -- compile / load the numba kernels of a settings' path on a tiny window.
@@ -34,15 +35,15 @@ from typing import Any
 import numpy as np
 
 from cm_bnb_ros.core.bounds.settings import check_coupled_bounds
-from cm_bnb_ros.core.checks import (check_count, check_flag, check_rate, check_seconds,
-                                    check_tolerances)
+from cm_bnb_ros.core.checks import (check_count, check_flag, check_nonnegative, check_rate,
+                                    check_seconds, check_tolerances)
 from cm_bnb_ros.core.result import SolveResult, Status, WindowResult
 from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.settings import DEVICES, METHODS, T_REFS, default
 
-__all__ = ["METHODS", "SolveSettings", "bnb_config", "solve_problem", "solve_job", "curvature_covariance",
-           "warm_up"]
+__all__ = ["METHODS", "SolveSettings", "bnb_config", "solve_problem", "solve_job", "loss_reason",
+           "curvature_covariance", "warm_up"]
 
 #: ``LocalConfig.xtol`` of the local methods here, rad/s: 1e-4 (0.006 deg/s, ~1/1000 of a
 #: 10 ms window's statistical error) saves the evaluation that would only confirm a finer
@@ -102,6 +103,10 @@ class SolveSettings:
             (:class:`~cm_bnb_ros.core.search.bnb.BnBConfig`, which documents and checks them:
             :func:`~cm_bnb_ros.core.bounds.settings.check_coupled_bounds`); the other methods
             and the cuda bounds do not use them.
+        max_loss: a window whose loss (``WindowJob.lost_ns``: packets lost in or next to
+            its span) covers more than this fraction of its span (0 .. 1) is not solved:
+            :attr:`~cm_bnb_ros.core.result.Status.INCOMPLETE`; below it, it is solved and
+            its covariance inflated (:func:`solve_job`).
         device: where the BnB's bounds run: ``"cpu"`` or ``"cuda"`` (``bnb-continuous``
             only: :class:`cm_bnb_ros.core.bounds.cuda.CudaEngine`; checked here, with
             what is missing when cuda cannot run: :func:`cm_bnb_ros.core.bounds.device.resolve_device`).
@@ -134,6 +139,7 @@ class SolveSettings:
     device: str = default("device")
     order: str = default("order")
     threads: int = default("threads")
+    max_loss: float = default("max_loss")
 
     def __post_init__(self) -> None:
         method, r_max = self.method, self.r_max
@@ -153,6 +159,11 @@ class SolveSettings:
         if self.t_ref not in T_REFS:
             raise ConfigError(f"must be 'start' or 'middle'; got {self.t_ref!r}", key="t_ref")
         put(self, "min_events", check_count(self.min_events, "min_events"))
+        put(self, "max_loss", check_nonnegative(self.max_loss, "max_loss",
+                                                " (a fraction of the window's span)"))
+        if self.max_loss > 1:
+            raise ConfigError(f"must be at most 1 (a fraction of the window's span); got "
+                              f"{self.max_loss!r}", key="max_loss")
         put(self, "max_iterations", check_count(self.max_iterations, "max_iterations", 1,
                                                 " (boxes expanded per window)"))
         for key in ("make_image", "multistart", "local_incumbent", "local_time_limit",
@@ -399,14 +410,31 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
         given, ``init`` as given, ``latency_s`` and ``worker_pid`` unset): solved, with
         ``certified_radius`` (BnB; NaN for gd/rw), ``objective``, ``init_objective``
         and (with ``settings.covariance``, where defined) ``covariance``; or
+        :attr:`~cm_bnb_ros.core.result.Status.INCOMPLETE` when the job's loss covers
+        more than ``settings.max_loss`` of its span (:func:`loss_reason`); or
         :attr:`~cm_bnb_ros.core.result.Status.SKIPPED` with fewer than
         ``settings.min_events`` events; or :attr:`~cm_bnb_ros.core.result.Status.ERROR`
         (bad events, e.g. outside the image, or a solver failure), the reason in
         ``error``. Unsolved windows have omega, ``objective`` and ``init_objective`` NaN
-        and no covariance, ``certified_radius`` NaN.
+        and no covariance, ``certified_radius`` NaN. Every result carries the job's
+        ``lost_packets`` and ``lost_ns``.
+
+    A solved window that lost a fraction ``f`` of its span (``0 < f <= max_loss``) has its
+    covariance multiplied by ``1 / (1 - f)``: the curvature covariance scales as ``1/N``
+    with the events (:func:`curvature_covariance`), and the window is taken to have lost
+    that fraction of its events -- which the events it kept do not show when the cap
+    subsampled them (the solver then sees as many events as an intact window), nor does
+    the estimate, which averages omega over the time it saw, not the lost part of the
+    span. It is a first-order allowance, not a bound: the inflation a loss needs depends
+    on how the motion changes over the lost time, which the window cannot tell.
     """
     n = job.n_events
     init_t = None if init is None else tuple(float(v) for v in init)
+    span = job.end_ns - job.start_ns
+    lost = min(1.0, job.lost_ns / span) if span > 0 else 0.0
+    if lost > settings.max_loss:
+        return job.unsolved(settings.method, Status.INCOMPLETE, loss_reason(job, settings),
+                            init=init_t)
     if n < settings.min_events:
         return job.unsolved(settings.method, Status.SKIPPED,
                             f"{n} event(s), fewer than min_events {settings.min_events}",
@@ -422,13 +450,26 @@ def solve_job(settings: SolveSettings, camera: Any, job: WindowJob,
             raise ConfigError("no camera calibration was given for the window")
         res, fields = _solve(settings, cam, job, init)
         fields["caught_up"] = caught_up
+        if lost > 0 and fields["covariance"] is not None:
+            fields["covariance"] = (fields["covariance"] / (1.0 - lost) if lost < 1.0
+                                    else None)
     except Exception as e:  # noqa: BLE001 - a failed window is a result, not a failed run
         return job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
                             seconds=time.perf_counter() - t0, init=init_t)
     return WindowResult.solved(index=job.index, start_ns=job.start_ns, end_ns=job.end_ns,
                                frame_id=job.frame_id, result=res,
                                n_total=max(int(job.n_total), n), capped=bool(job.capped),
-                               init=init_t, **fields)
+                               init=init_t, lost_packets=job.lost_packets, lost_ns=job.lost_ns,
+                               **fields)
+
+
+def loss_reason(job: WindowJob, settings: SolveSettings) -> str:
+    """Why a window that lost events over more than ``settings.max_loss`` of its span is
+    :attr:`~cm_bnb_ros.core.result.Status.INCOMPLETE` (the result's ``error``)."""
+    span = job.end_ns - job.start_ns
+    return (f"lost {job.lost_packets} packet(s) over {job.lost_ns / 1e6:.3g} ms of its "
+            f"{span / 1e6:.3g} ms span ({100.0 * job.lost_ns / span:.3g} %, more than max_loss "
+            f"{settings.max_loss:g} of it): not solved, not published")
 
 
 def warm_up(settings: SolveSettings, camera: Any = None) -> None:

@@ -756,7 +756,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     win = p.add_argument_group("windows")
     add_window_arguments(win)
     sol = p.add_argument_group("solver")
-    add_setting_options(sol, SOLVER_OPTIONS + ("min_events",))
+    add_setting_options(sol, SOLVER_OPTIONS + ("min_events", "max_loss"))
     sol.add_argument("--start", choices=("zero", "previous"), default=None,
                      help="warm start from the previous window, or from zero (see below)")
     run = p.add_argument_group("run and output")

@@ -17,7 +17,7 @@ from cm_bnb_ros.errors import InputError
 VALUES = {"OPTIMAL": "optimal", "ITERATION_LIMIT": "iteration_limit", "TIME_LIMIT": "time_limit",
           "INTERRUPTED": "interrupted",
           "CONVERGED": "converged", "NOT_CONVERGED": "not_converged", "SKIPPED": "skipped",
-          "ERROR": "error"}
+          "ERROR": "error", "INCOMPLETE": "incomplete"}
 
 
 def unsolved(**kw) -> WindowResult:
@@ -49,7 +49,7 @@ def test_status_values_are_the_output_strings():
     (Status.OPTIMAL, True, True, 0), (Status.CONVERGED, True, False, 0),
     (Status.ITERATION_LIMIT, True, False, 1), (Status.TIME_LIMIT, True, False, 1),
     (Status.NOT_CONVERGED, True, False, 1), (Status.SKIPPED, False, False, 1),
-    (Status.ERROR, False, False, 2),
+    (Status.ERROR, False, False, 2), (Status.INCOMPLETE, False, False, 1),
 ])
 def test_status_properties(status, solved, certified, level):
     assert status.solved is solved
@@ -199,3 +199,20 @@ def test_objective_values_and_covariance_survive_pickling_and_replace():
     assert np.array_equal(later.covariance, cov) and not later.covariance.flags.writeable
     assert later.objective == 0.61 and later.latency_s == 0.02
     assert replace(later, covariance=None).covariance is None
+
+
+def test_the_loss_of_a_window_is_carried_and_checked():
+    """``lost_packets`` / ``lost_ns`` (record fields, >= 0) and what they give: ``lost``,
+    ``loss_fraction`` of the span (capped at 1)."""
+    w = unsolved(lost_packets=3, lost_ns=250)  # a 1001 ns span
+    assert w.lost and w.loss_fraction == pytest.approx(250 / 1001)
+    assert not unsolved().lost and unsolved().loss_fraction == 0.0
+    assert unsolved(lost_ns=5000).loss_fraction == 1.0
+    assert unsolved(start_ns=7, end_ns=7, lost_packets=1).loss_fraction == 0.0
+    assert w != unsolved() and "lost_ns" in w.to_dict()
+    for kw, match in (({"lost_packets": -1}, "lost_packets must be >= 0"),
+                      ({"lost_ns": 1.5}, "lost_ns must be an integer")):
+        with pytest.raises(InputError, match=match):
+            unsolved(**kw)
+    inc = unsolved(status="incomplete", error="lost 3 packet(s)")
+    assert not inc.ok and inc.status.level == 1

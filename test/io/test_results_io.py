@@ -46,7 +46,8 @@ def rec(i: int, **kw) -> WindowResult:
 
 
 RECORDS = [rec(0, certified_radius=0.0), rec(1, status="time_limit", gap=0.75,
-                                             certified_radius=3.25), rec(2, upper_bound=NAN, gap=NAN,
+                                             certified_radius=3.25, lost_packets=2,
+                                             lost_ns=1_500_000), rec(2, upper_bound=NAN, gap=NAN,
            status="converged", method="gd", omega=np.array([NAN, 1.0, -1.0])),
            rec(3, status="error", contrast=float("inf"), frame_id="a,b \"quoted\"")]
 
@@ -108,6 +109,7 @@ def test_rows() -> None:
     # an older row, without certified_radius: NaN (nothing known), the rest as written
     old = from_row({k: v for k, v in to_row(RECORDS[1]).items() if k != "certified_radius"})
     assert np.isnan(old.certified_radius) and old == replace(RECORDS[1], certified_radius=NAN)
+    assert (old.lost_packets, old.lost_ns) == (2, 1_500_000)
 
 
 # =================================================================================== MCAP
@@ -376,18 +378,19 @@ GOLDEN_CSV_V1 = (
     b"-0.6666666666666666,1e-300,inf,16.0,0.5,error,43,300,5000,7000,1.25,bnb\n")
 
 
-# The bytes written now: the same with certified_radius after gap.
+# The bytes written now: the same with certified_radius after gap, and the loss.
 GOLDEN_CSV = (
     b"index,start_ns,end_ns,stamp_ns,frame_id,omega_x,omega_y,omega_z,contrast,upper_bound,gap,"
-    b"certified_radius,status,iterations,bound_evaluations,n_events,n_total,seconds,method\n"
+    b"certified_radius,status,iterations,bound_evaluations,n_events,n_total,seconds,method,"
+    b"lost_packets,lost_ns\n"
     b"0,1000000000,1010000000,1005000000,davis_optical,0.0,-0.6666666666666666,1e-300,12.5,13.0,"
-    b"0.5,0.0,optimal,40,300,5000,7000,1.25,bnb\n"
+    b"0.5,0.0,optimal,40,300,5000,7000,1.25,bnb,0,0\n"
     b"1,1010000000,1020000000,1015000000,davis_optical,0.1,-0.6666666666666666,1e-300,13.5,14.0,"
-    b"0.75,3.25,time_limit,41,300,5000,7000,1.25,bnb\n"
+    b"0.75,3.25,time_limit,41,300,5000,7000,1.25,bnb,2,1500000\n"
     b"2,1020000000,1030000000,1025000000,davis_optical,nan,1.0,-1.0,14.5,nan,nan,nan,converged,"
-    b"42,300,5000,7000,1.25,gd\n"
+    b"42,300,5000,7000,1.25,gd,0,0\n"
     b'3,1030000000,1040000000,1035000000,"a,b ""quoted""",0.30000000000000004,'
-    b"-0.6666666666666666,1e-300,inf,16.0,0.5,nan,error,43,300,5000,7000,1.25,bnb\n")
+    b"-0.6666666666666666,1e-300,inf,16.0,0.5,nan,error,43,300,5000,7000,1.25,bnb,0,0\n")
 
 
 def test_csv_bytes_are_unchanged(tmp_path: Path) -> None:
@@ -395,10 +398,11 @@ def test_csv_bytes_are_unchanged(tmp_path: Path) -> None:
 
 
 def test_older_results_files_without_certified_radius_are_read(tmp_path: Path) -> None:
-    """A format-1 CSV (no certified_radius column) and a format-1 results bag (reports
-    without the key) read back with the radius NaN; a header with the optional column
-    elsewhere, or another column missing, is still refused."""
-    old = [replace(r, certified_radius=NAN) for r in RECORDS]
+    """A format-1 CSV (no certified_radius, lost_packets, lost_ns columns) and a format-1
+    results bag (reports without those keys) read back with the radius NaN and no loss; a
+    header with an optional column elsewhere, or another column missing, is still
+    refused."""
+    old = [replace(r, certified_radius=NAN, lost_packets=0, lost_ns=0) for r in RECORDS]
     p = tmp_path / "v1.csv"
     p.write_bytes(GOLDEN_CSV_V1)
     back = read_results_csv(p)
@@ -412,7 +416,8 @@ def test_older_results_files_without_certified_radius_are_read(tmp_path: Path) -
     p.write_text(",".join(c for c in cols if c != "seconds") + "\n")
     with pytest.raises(InputError, match="line 1 is not the results header"):
         read_results_csv(p)
-    reports = [{"format": "1", **{k: v for k, v in to_row(r).items() if k != "certified_radius"}}
+    v2 = ("certified_radius", "lost_packets", "lost_ns")
+    reports = [{"format": "1", **{k: v for k, v in to_row(r).items() if k not in v2}}
                for r in RECORDS[:2]]
     bag = _bag_with(tmp_path / "v1", RECORDS[:2], reports)
     assert read_results_mcap(bag) == old[:2]
@@ -479,7 +484,7 @@ def test_csv_errors(tmp_path: Path) -> None:
         read_results_csv(put(""))
     with pytest.raises(InputError, match="line 1 is not the results header"):
         read_results_csv(put("a,b,c\n" + row + "\n"))
-    with pytest.raises(InputError, match="line 3: expected 19 fields, got 3"):
+    with pytest.raises(InputError, match="line 3: expected 21 fields, got 3"):
         read_results_csv(put(f"{header}\n{row}\n1,2,3\n"))
     with pytest.raises(InputError, match="line 2: column 'seconds' is 'soon', not a number"):
         read_results_csv(put(f"{header}\n{row.replace(',1.25,', ',soon,')}\n"))

@@ -366,3 +366,47 @@ def test_a_late_first_solve_catches_up_without_the_covariance():
     assert not solve_job(SMOOTH, CAM, job(n=400, received_at=1.0), init=(1.8, -2.8, 1.2)).caught_up
     bare = replace(s, covariance=False)
     assert not solve_job(bare, CAM, job(n=400, received_at=1.0), init=(1.8, -2.8, 1.2)).caught_up
+
+
+def test_a_window_that_lost_too_much_is_incomplete_and_below_it_flagged_and_inflated():
+    """``max_loss`` (a fraction of the span): above it the window is not solved (status
+    incomplete, the reason names the loss and the setting); at or below it, it is solved,
+    carries its loss, and its covariance is the intact one over (1 - fraction)."""
+    from cm_bnb_ros.pipeline.solving import loss_reason
+
+    s = SolveSettings(method="gd", r_max=6.0, min_events=1, covariance=True, t_ref="middle")
+    intact = solve_job(s, CAM, job(n=400))
+    heavy = solve_job(s, CAM, replace(job(n=400), lost_packets=4, lost_ns=2_500_000))
+    assert heavy.status is Status.INCOMPLETE and not heavy.ok
+    assert np.all(np.isnan(heavy.omega)) and heavy.covariance is None
+    assert (heavy.lost_packets, heavy.lost_ns) == (4, 2_500_000)
+    assert heavy.error == ("lost 4 packet(s) over 2.5 ms of its 10 ms span (25 %, more than "
+                           "max_loss 0.1 of it): not solved, not published")
+    assert heavy.error == loss_reason(replace(job(n=400), lost_packets=4, lost_ns=2_500_000), s)
+    light = solve_job(s, CAM, replace(job(n=400), lost_packets=1, lost_ns=500_000))
+    assert light.ok and light.lost and light.loss_fraction == 0.05
+    assert np.array_equal(light.omega, intact.omega)  # the same events, the same estimate
+    np.testing.assert_allclose(light.covariance, intact.covariance / 0.95, rtol=1e-12)
+    # a looser max_loss solves the heavy one too; packets without a span are only flagged
+    assert solve_job(replace(s, max_loss=0.3), CAM,
+                     replace(job(n=400), lost_packets=4, lost_ns=2_500_000)).ok
+    flagged = solve_job(s, CAM, replace(job(n=400), lost_packets=2))
+    assert flagged.ok and flagged.lost_packets == 2
+    np.testing.assert_array_equal(flagged.covariance, intact.covariance)
+    with pytest.raises(ConfigError, match="max_loss must be at most 1"):
+        SolveSettings(max_loss=1.5)
+    with pytest.raises(ConfigError, match="max_loss must be a finite number >= 0"):
+        SolveSettings(max_loss=-0.1)
+
+
+def test_a_windows_loss_reaches_its_job():
+    from cm_bnb_ros.pipeline.windows import WindowCutter
+
+    c = WindowCutter(0.01)
+    t = START + np.array([0, 2_000_000, 9_000_000, 13_000_000], np.int64)
+    e = Events.from_arrays([1, 2, 3, 4], [5, 6, 7, 8], t, [0, 1, 0, 1])
+    (w,) = c.push(e[:2]) + c.push(e[2:], lost_before=2)
+    j = WindowJob.from_window(w, CAM)
+    assert (j.lost_packets, j.lost_ns) == (2, 7_000_000)  # 2 .. 9 ms
+    u = j.unsolved("gd", Status.ERROR, "x")
+    assert (u.lost_packets, u.lost_ns) == (2, 7_000_000)

@@ -208,6 +208,7 @@ class LongSearch:
             try:
                 self._farm = farm.make_farm(self.workers, scheduler_address=self.scheduler,
                                             threads=int(config.threads))
+                self._farm.start()  # its errors name the options, before the search's time
             except ConfigError as e:
                 raise ConfigError(e.renamed({"workers": "--workers",
                                              "scheduler_address": "--scheduler"})) from None

@@ -128,3 +128,24 @@ def test_sigint_interrupts_with_the_result_and_a_checkpoint(events, tmp_path):
     again = json.loads(out)
     assert rc == 0 and again["runs"] == 2 and again["iterations"] == res["iterations"] + 1
     assert again["upper_bound"] <= res["upper_bound"]
+
+
+def test_workers_search_the_window_with_the_same_certificate(events):
+    """``--workers 2``: the boxes' bounds on two local processes; the search certifies the
+    same optimum as one process (within the tolerance) and its bound is valid."""
+    base = [str(events), *CAM_ARGS, "--rmax", "4", "--tol", "3e-3", "--json",
+            "--max-iterations", "100000"]
+    rc, out, err = solve(*base)
+    one = json.loads(out)
+    rc2, out2, err2 = solve(*base, "--workers", "2")
+    two = json.loads(out2)
+    assert rc == rc2 == 0, err2
+    assert one["status"] == two["status"] == "optimal" and two["certified_radius"] == 0.0
+    assert abs(two["contrast"] - one["contrast"]) <= 3e-3
+    assert two["upper_bound"] >= one["contrast"] - 1e-12
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(events):
+    rc, _, err = solve(str(events), *CAM_ARGS, "--rmax", "4", "--max-iterations", "5",
+                       "--scheduler", "tcp://127.0.0.1:9")
+    assert rc == 2 and err.startswith(ERR + "--scheduler 'tcp://127.0.0.1:9': cannot reach"), err

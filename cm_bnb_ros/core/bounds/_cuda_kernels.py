@@ -26,13 +26,18 @@ from types import SimpleNamespace
 import numpy as np
 
 from cm_bnb_ros._numba import kernel
-from cm_bnb_ros.core.bounds.geometry import _disc_of
+from cm_bnb_ros.core.bounds.continuous import _LO_SKIP_RADIUS
+from cm_bnb_ros.core.bounds.geometry import _SQRT3, _disc_of
 from cm_bnb_ros.core.model.images import _cut_gaussian, cut_gaussian_constants
 from cm_bnb_ros.core.model.warp import _rotate_one
+from cm_bnb_ros.core.objective._smooth_kernels import _chain, _rotate
 
 _SLACK = 1.0 - 1e-12  # block thresholds are lowered by this factor (ties -> larger block)
+_SQRT2 = math.sqrt(2.0)
 _EV_CHUNK = 32  # events per work item of the (box, event) kernels
 _MAX_BRACKETS = 32  # radius brackets at most (thresholds + 1)
+_KNAP_BINS = 512  # bins of one level of the device knapsack (cuda.py)
+_KNAP_LEVELS = 8  # its levels at most (512^7 > 2^53: the last bins hold one value)
 cuda = None  # numba.cuda, set by _kernels()
 
 
@@ -74,6 +79,37 @@ def _block_thresholds(block, auto_radius: float, width: int, height: int
     return (np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs], np.int64), 0)
 
 
+@kernel
+def _expansion_of(bx, by, bz, ti, wx, wy, wz, sq3h, fx, fy, cx, cy):
+    """:func:`cm_bnb_ros.core.bounds.taylor._event_expansion` of one event given by its
+    bearing ``(bx, by, bz)`` (the device cannot pass the bearings array to a CPU function):
+    the same operations in the same order, on the CPU's own ``_rotate`` and ``_chain``
+    (``test_cuda_bounds`` checks that both return the same bits). Returns ``(ok, x, y,
+    dx/dw (3), dy/dw (3), a_i, b_i, 1 + rho_i^2)``; ``ok`` False when the cone reaches pi/2."""
+    phx, phy, phz = wx * ti, wy * ti, wz * ti
+    vx, vy, vz, cc2, cc3 = _rotate(bx, by, bz, phx, phy, phz)
+    nrm = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if vz <= 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0
+    theta = math.atan2(math.sqrt(vx * vx + vy * vy), vz) + sq3h * abs(ti)
+    if theta >= 0.5 * math.pi - 1e-6:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0
+    fmax = max(fx, fy)
+    rmax = math.tan(theta) * (1.0 + 1e-12) + 1e-12
+    one = 1.0 + rmax * rmax
+    ai = abs(ti) * fmax * one
+    bi = ti * ti * fmax * one * (1.0 + _SQRT2 * (rmax + math.sqrt(one)))
+    vx /= nrm
+    vy /= nrm
+    vz /= nrm
+    iz = 1.0 / vz
+    x = fx * vx * iz + cx
+    y = fy * vy * iz + cy
+    j0x, j0y, j0z = _chain(ti, phx, phy, phz, cc2, cc3, fx * iz, 0.0, -fx * vx * iz * iz, vx, vy, vz)
+    j1x, j1y, j1z = _chain(ti, phx, phy, phz, cc2, cc3, 0.0, fy * iz, -fy * vy * iz * iz, vx, vy, vz)
+    return True, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi, one
+
+
 @functools.cache
 def _kernels(threads: int) -> SimpleNamespace:
     """The CUDA kernels for blocks of ``threads`` threads (a power of two: the reductions'
@@ -89,7 +125,7 @@ def _kernels(threads: int) -> SimpleNamespace:
     tpb = int(threads)
 
     @cuda.jit
-    def reset(nb, cnt, bmax, bmin, bad, lo):
+    def reset(nb, cnt, bmax, bmin, bad, lo, mlo, mhi, exc):
         for b in range(cuda.grid(1), nb, cuda.gridsize(1)):
             for j in range(cnt.shape[1]):
                 cnt[b, j] = 0
@@ -97,11 +133,15 @@ def _kernels(threads: int) -> SimpleNamespace:
                 bmin[b, j] = math.inf
             bad[b] = 0
             lo[b] = 0.0
+            mlo[b] = 0.0
+            mhi[b] = 0.0
+            exc[b] = 0.0
 
     @cuda.jit
     def radius_stats(bear, tt, cen, hd, nb, fx, fy, cx, cy, thr, cnt, bmax, bmin, bad):
-        # per box: bad if some cone reaches behind the camera; else, per bracket k (radii r
-        # with exactly k thresholds below r), the count, max and min of the disc radii
+        # per box: bad[b] counts the events whose cone reaches behind the camera; per
+        # bracket k (radii r with exactly k thresholds below r), the count, max and min of
+        # the other events' disc radii
         n = tt.shape[0]
         nbr = thr.shape[0] + 1
         c_l = cuda.local.array(_MAX_BRACKETS, int32)
@@ -114,12 +154,13 @@ def _kernels(threads: int) -> SimpleNamespace:
                 c_l[j] = 0
                 mx_l[j] = -math.inf
                 mn_l[j] = math.inf
-            ok = True
+            nbad = 0
             for i in range(i0, min(i0 + _EV_CHUNK, n)):
                 ok, _x, _y, r = _disc_of(bear[i, 0], bear[i, 1], bear[i, 2], tt[i], cen[b, 0],
                                          cen[b, 1], cen[b, 2], hd[b], fx, fy, cx, cy)
                 if not ok:
-                    break
+                    nbad += 1
+                    continue
                 k = 0
                 for j in range(nbr - 1):
                     if thr[j] < r:
@@ -127,9 +168,8 @@ def _kernels(threads: int) -> SimpleNamespace:
                 c_l[k] += 1
                 mx_l[k] = max(mx_l[k], r)
                 mn_l[k] = min(mn_l[k], r)
-            if not ok:
-                bad[b] = 1
-                continue
+            if nbad > 0:
+                cuda.atomic.add(bad, b, nbad)
             for j in range(nbr):
                 if c_l[j] > 0:
                     cuda.atomic.add(cnt, (b, j), c_l[j])
@@ -137,11 +177,14 @@ def _kernels(threads: int) -> SimpleNamespace:
                     cuda.atomic.min(bmin, (b, j), mn_l[j])
 
     @cuda.jit
-    def plan(nb, n, thr, pw, fixed, cnt, bmax, bmin, bad, sblk):
+    def plan(nb, n_all, mass, thr, pw, fixed, cnt, bmax, bmin, bad, sblk):
         # the block side of _auto_block(median radius): pw[j] > 0 marks an "m >= pw[j]"
-        # threshold, pw[j] == 0 the auto radius; "median > thr[j]" from the brackets
+        # threshold, pw[j] == 0 the auto radius; "median > thr[j]" from the brackets. The
+        # median is that of the good events' radii (mass != 0; 0: a box with a bad event
+        # is trivial); sblk 0: trivial (or, mass != 0, no good event)
         for b in range(cuda.grid(1), nb, cuda.gridsize(1)):
-            if bad[b] != 0:
+            n = n_all - bad[b]
+            if (mass == 0 and bad[b] != 0) or n == 0:
                 sblk[b] = 0
                 continue
             if fixed > 0:
@@ -175,8 +218,11 @@ def _kernels(threads: int) -> SimpleNamespace:
 
     @cuda.jit
     def splat(bear, tt, cen, hd, nb, fx, fy, cx, cy, radius, width, height, kind, ga, gb, gc, gd,
-              sblk, hbar, lo):
-        # Hbar of every (box, event) disc into the box's row; the lower-bound mass into lo
+              l_min, l_max, e_max, sblk, hbar, lo, mlo, mhi, exc):
+        # Hbar of every (box, good event) disc into the box's row; per box the plain
+        # lower-bound mass into lo and the mass-coupled tallies M_lo, M_hi and the self
+        # excess into mlo, mhi, exc (continuous._continuous_bound_kernel's, event by event;
+        # the plain bound passes l_min 0, l_max and e_max inf)
         n = tt.shape[0]
         npix = width * height
         for item in range(cuda.grid(1), nb * ((n + _EV_CHUNK - 1) // _EV_CHUNK), cuda.gridsize(1)):
@@ -188,9 +234,14 @@ def _kernels(threads: int) -> SimpleNamespace:
             base = b * npix
             bw = (width + s - 1) // s
             acc = 0.0
+            a_mlo = 0.0
+            a_mhi = 0.0
+            a_exc = 0.0
             for i in range(i0, min(i0 + _EV_CHUNK, n)):
                 ok, cxi, cyi, ri = _disc_of(bear[i, 0], bear[i, 1], bear[i, 2], tt[i], cen[b, 0],
                                             cen[b, 1], cen[b, 2], hd[b], fx, fy, cx, cy)
+                if not ok:
+                    continue  # bounded apart (mass-coupled), or the box is trivial (plain)
                 reach = ri + radius
                 x0 = max(0, int(math.ceil(cxi - reach)))
                 x1 = min(width - 1, int(math.floor(cxi + reach)))
@@ -198,6 +249,8 @@ def _kernels(threads: int) -> SimpleNamespace:
                 y1 = min(height - 1, int(math.floor(cyi + reach)))
                 if x0 > x1 or y0 > y1:
                     continue
+                up = 0.0
+                sq = 0.0
                 if s == 1:
                     for py in range(y0, y1 + 1):
                         ddy = py - cyi
@@ -207,8 +260,10 @@ def _kernels(threads: int) -> SimpleNamespace:
                             if e <= radius:
                                 if e < 0.0:
                                     e = 0.0
-                                cuda.atomic.add(hbar, base + py * width + px,
-                                                _g(e * e, kind, ga, gb, gc, gd))
+                                v = _g(e * e, kind, ga, gb, gc, gd)
+                                cuda.atomic.add(hbar, base + py * width + px, v)
+                                up += v
+                                sq += v * v
                 else:
                     for by in range(y0 // s, y1 // s + 1):
                         ya = by * s
@@ -222,9 +277,21 @@ def _kernels(threads: int) -> SimpleNamespace:
                             if e <= radius:
                                 if e < 0.0:
                                     e = 0.0
-                                cuda.atomic.add(hbar, base + by * bw + bx,
-                                                _g(e * e, kind, ga, gb, gc, gd))
-                if ri < radius:  # lower bound: pixels with d + r <= radius
+                                v = _g(e * e, kind, ga, gb, gc, gd)
+                                cuda.atomic.add(hbar, base + by * bw + bx, v)
+                                cells = (yb - ya + 1) * (xb - xa + 1)
+                                up += v * cells
+                                sq += v * v * cells
+                interior = (cxi - reach > -1.0 and cxi + reach < width and cyi - reach > -1.0
+                            and cyi + reach < height)
+                a_mhi += min(up, l_max)
+                if sq > e_max:
+                    a_exc += sq - e_max
+                if interior and l_min > 0.0 and ri > _LO_SKIP_RADIUS:
+                    a_mlo += l_min  # (39) is below L_min at such radii
+                    continue
+                lo_i = 0.0
+                if ri < radius:  # lower bound (39): pixels with d + r <= radius
                     inner = radius - ri
                     for py in range(max(0, int(math.ceil(cyi - inner))),
                                     min(height - 1, int(math.floor(cyi + inner))) + 1):
@@ -234,37 +301,268 @@ def _kernels(threads: int) -> SimpleNamespace:
                             ddx = px - cxi
                             e = math.sqrt(ddx * ddx + ddy * ddy) + ri
                             if e <= radius:
-                                acc += _g(e * e, kind, ga, gb, gc, gd)
+                                lo_i += _g(e * e, kind, ga, gb, gc, gd)
+                acc += lo_i
+                if interior:
+                    lo_i = max(lo_i, l_min)  # every lattice point the kernel reaches is a pixel
+                a_mlo += lo_i
             if acc != 0.0:
                 cuda.atomic.add(lo, b, acc)
+            if a_mlo != 0.0:
+                cuda.atomic.add(mlo, b, a_mlo)
+            if a_mhi != 0.0:
+                cuda.atomic.add(mhi, b, a_mhi)
+            if a_exc != 0.0:
+                cuda.atomic.add(exc, b, a_exc)
+
+    @cuda.jit(device=True)
+    def _block_sum(buf, tid, value):
+        # the sum (over the thread block) of every thread's value, returned to all threads
+        cuda.syncthreads()
+        buf[tid] = value
+        cuda.syncthreads()
+        step = tpb // 2
+        while step > 0:
+            if tid < step:
+                buf[tid] += buf[tid + step]
+            cuda.syncthreads()
+            step //= 2
+        return buf[0]
+
+    @cuda.jit(device=True)
+    def _block_max(buf, tid, value):
+        # as _block_sum, the maximum
+        cuda.syncthreads()
+        buf[tid] = value
+        cuda.syncthreads()
+        step = tpb // 2
+        while step > 0:
+            if tid < step:
+                buf[tid] = max(buf[tid], buf[tid + step])
+            cuda.syncthreads()
+            step //= 2
+        return buf[0]
 
     @cuda.jit
-    def reduce_sos(nb, width, height, sblk, hbar, sos):
-        # one thread block per box: sos[b] = sum_cells npix * Hbar^2; the row is cleared
+    def reduce_bound(nb, width, height, mass, sblk, hbar, mhi, sos, hmax, knap):
+        # one thread block per box: sos[b] = sum_cells npix Hbar^2, hmax[b] = max Hbar and
+        # (mass != 0) knap[b] the knapsack bound of the budget mhi[b] (1 + 1e-12) (module
+        # docstring of cuda.py: -1 where the budget does not bind); the row is cleared
         buf = cuda.shared.array(tpb, float64)
+        bm = cuda.shared.array(_KNAP_BINS, float64)  # per bin: mass, sum of mass x value,
+        bs = cuda.shared.array(_KNAP_BINS, float64)  # smallest and largest value
+        bl = cuda.shared.array(_KNAP_BINS, float64)
+        bu = cuda.shared.array(_KNAP_BINS, float64)
+        st = cuda.shared.array(5, float64)  # range low, high, value so far, mass left, going on
         tid = cuda.threadIdx.x
         npix = width * height
         for b in range(cuda.blockIdx.x, nb, cuda.gridDim.x):
             s = sblk[b]
-            acc = 0.0
-            if s != 0:
-                bw = (width + s - 1) // s
-                for k in range(tid, bw * ((height + s - 1) // s), tpb):
-                    v = hbar[b * npix + k]
-                    if v != 0.0:
-                        by = k // bw
-                        acc += min(s, width - (k - by * bw) * s) * min(s, height - by * s) * v * v
-                        hbar[b * npix + k] = 0.0
-            buf[tid] = acc
-            cuda.syncthreads()
-            step = tpb // 2
-            while step > 0:
-                if tid < step:
-                    buf[tid] += buf[tid + step]
-                cuda.syncthreads()
-                step //= 2
+            if s == 0:  # trivial: the host sets the bound
+                if tid == 0:
+                    sos[b] = 0.0
+                    hmax[b] = 0.0
+                    knap[b] = -1.0
+                continue
+            bw = (width + s - 1) // s
+            cells = bw * ((height + s - 1) // s)
+            row = b * npix
+            a_s = 0.0
+            a_t = 0.0
+            a_m = 0.0
+            for k in range(tid, cells, tpb):
+                v = hbar[row + k]
+                if v != 0.0:
+                    by = k // bw
+                    w = min(s, width - (k - by * bw) * s) * min(s, height - by * s) * v
+                    a_s += w * v
+                    a_t += w
+                    a_m = max(a_m, v)
+                    if mass == 0:
+                        hbar[row + k] = 0.0
+            a_s = _block_sum(buf, tid, a_s)
+            a_t = _block_sum(buf, tid, a_t)
+            a_m = _block_max(buf, tid, a_m)
+            budget = mhi[b] * (1.0 + 1e-12)
             if tid == 0:
-                sos[b] = buf[0]
+                st[0] = 0.0
+                st[1] = a_m
+                st[2] = 0.0
+                st[3] = budget
+                st[4] = 1.0 if (mass != 0 and a_m > 0.0 and a_t > budget) else 0.0
+            cuda.syncthreads()
+            for level in range(_KNAP_LEVELS):
+                if st[4] == 0.0:
+                    break
+                for q in range(tid, _KNAP_BINS, tpb):
+                    bm[q] = 0.0
+                    bs[q] = 0.0
+                    bl[q] = math.inf
+                    bu[q] = -math.inf
+                cuda.syncthreads()
+                low = st[0]
+                high = st[1]
+                scale = _KNAP_BINS / (high - low)
+                for k in range(tid, cells, tpb):
+                    v = hbar[row + k]
+                    if v > 0.0 and v >= low and v <= high:
+                        q = min(int((v - low) * scale), _KNAP_BINS - 1)
+                        by = k // bw
+                        w = min(s, width - (k - by * bw) * s) * min(s, height - by * s) * v
+                        cuda.atomic.add(bm, q, w)
+                        cuda.atomic.add(bs, q, w * v)
+                        cuda.atomic.min(bl, q, v)
+                        cuda.atomic.max(bu, q, v)
+                cuda.syncthreads()
+                if tid == 0:
+                    acc = st[2]
+                    left = st[3]
+                    cut = -1
+                    for q in range(_KNAP_BINS - 1, -1, -1):
+                        if bm[q] <= left:  # the bins above the cut go in whole
+                            acc += bs[q]
+                            left -= bm[q]
+                        else:
+                            cut = q
+                            break
+                    if cut < 0 or left <= 0.0:
+                        st[4] = 0.0
+                    elif bl[cut] == bu[cut] or level == _KNAP_LEVELS - 1:
+                        acc += left * bu[cut]  # at most the value of every item left
+                        st[4] = 0.0
+                    else:  # refine the cut bin: exactly the items valued in [bl, bu]
+                        st[0] = bl[cut]
+                        st[1] = bu[cut]
+                    st[2] = acc
+                    st[3] = left
+                cuda.syncthreads()
+            if mass != 0:
+                for k in range(tid, cells, tpb):
+                    if hbar[row + k] != 0.0:
+                        hbar[row + k] = 0.0
+            if tid == 0:
+                sos[b] = a_s
+                hmax[b] = a_m
+                if mass == 0:
+                    knap[b] = -1.0
+                elif a_m <= 0.0:
+                    knap[b] = 0.0
+                elif a_t <= budget:
+                    knap[b] = -1.0  # the budget does not bind
+                else:
+                    knap[b] = st[2]
+            cuda.syncthreads()
+
+    @cuda.jit
+    def taylor_splat(bear, tt, cen, hh, nb, fx, fy, cx, cy, sigma, radius, norm, tail, c2, phi1,
+                     phi2, step, width, height, ta, tg, tr, tbad):
+        # per (box, event chunk): A_j, G_j (3 per pixel) and sum_i K_ij of each box's pixels
+        # into its rows of ta, tg, tr (taylor._taylor_fields' sums, event by event); tbad[b]
+        # > 0: some cone of box b reaches pi/2 (its bound is inf)
+        n = tt.shape[0]
+        npix = width * height
+        inv_s2 = 1.0 / (sigma * sigma)
+        last = phi1.shape[0] - 1
+        for item in range(cuda.grid(1), nb * ((n + _EV_CHUNK - 1) // _EV_CHUNK), cuda.gridsize(1)):
+            b = item % nb
+            i0 = (item // nb) * _EV_CHUNK
+            if tbad[b] != 0:
+                continue
+            sq3h = _SQRT3 * hh[b]
+            base = b * npix
+            for i in range(i0, min(i0 + _EV_CHUNK, n)):
+                ok, x, y, j0x, j0y, j0z, j1x, j1y, j1z, ai, bi, _one = _expansion_of(
+                    bear[i, 0], bear[i, 1], bear[i, 2], tt[i], cen[b, 0], cen[b, 1], cen[b, 2],
+                    sq3h, fx, fy, cx, cy)
+                if not ok:
+                    cuda.atomic.add(tbad, b, 1)
+                    break
+                ri = ai * sq3h * (1.0 + 1e-12) + 1e-12
+                reach = radius + ri
+                x0 = max(0, int(math.ceil(x - reach)))
+                x1 = min(width - 1, int(math.floor(x + reach)))
+                y0 = max(0, int(math.ceil(y - reach)))
+                y1 = min(height - 1, int(math.floor(y + reach)))
+                for py in range(y0, y1 + 1):
+                    dy = py - y
+                    for px in range(x0, x1 + 1):
+                        dx = px - x
+                        d = math.sqrt(dx * dx + dy * dy)
+                        dmin = d - ri
+                        if dmin >= radius:
+                            continue
+                        if dmin < 0.0:
+                            dmin = 0.0
+                        k = min(int(dmin / step), last)
+                        j = base + py * width + px
+                        cuda.atomic.add(tr, j, phi2[k] * ai * ai + phi1[k] * bi)
+                        if d < radius:
+                            q = d * d * inv_s2
+                            e = math.exp(-0.5 * q)
+                            cuda.atomic.add(ta, j, norm * (e - tail * (1.0 + 0.5 * (c2 - q))))
+                            kk = norm * inv_s2 * (e - tail)
+                            cuda.atomic.add(tg, 3 * j, kk * (dx * j0x + dy * j1x))
+                            cuda.atomic.add(tg, 3 * j + 1, kk * (dx * j0y + dy * j1y))
+                            cuda.atomic.add(tg, 3 * j + 2, kk * (dx * j0z + dy * j1z))
+
+    @cuda.jit
+    def taylor_reduce(nb, npix, hh, ta, tg, tr, tbad, out):
+        # one thread block per box: out[b] = the largest F over the 8 corners, inflated by
+        # a relative 1e-12 (taylor._taylor_corners), inf where tbad[b] > 0; rows cleared
+        buf = cuda.shared.array(tpb, float64)
+        tot = cuda.shared.array(13, float64)
+        loc = cuda.local.array(13, float64)
+        tid = cuda.threadIdx.x
+        for b in range(cuda.blockIdx.x, nb, cuda.gridDim.x):
+            half = hh[b]
+            scale = 1.5 * half * half
+            for q in range(13):
+                loc[q] = 0.0
+            for j in range(b * npix + tid, (b + 1) * npix, tpb):
+                a = ta[j]
+                g0 = tg[3 * j]
+                g1 = tg[3 * j + 1]
+                g2 = tg[3 * j + 2]
+                r = tr[j]
+                if a == 0.0 and r == 0.0 and g0 == 0.0 and g1 == 0.0 and g2 == 0.0:
+                    continue  # an untouched pixel adds 0 to every sum
+                ga = g0 * half
+                gb = g1 * half
+                gc = g2 * half
+                rho = scale * r
+                loc[0] += a
+                loc[1] += ga
+                loc[2] += gb
+                loc[3] += gc
+                loc[4] += rho
+                for k in range(8):
+                    v = a + (ga if k & 1 else -ga) + (gb if k & 2 else -gb) + (gc if k & 4 else -gc)
+                    v = abs(v) + rho
+                    loc[5 + k] += v * v
+                ta[j] = 0.0
+                tg[3 * j] = 0.0
+                tg[3 * j + 1] = 0.0
+                tg[3 * j + 2] = 0.0
+                tr[j] = 0.0
+            for q in range(13):
+                v = _block_sum(buf, tid, loc[q])
+                if tid == 0:
+                    tot[q] = v
+            if tid == 0:
+                if tbad[b] != 0:
+                    out[b] = math.inf
+                else:
+                    p = float(npix)
+                    m0 = max((tot[0] - tot[4]) / p, 0.0)
+                    best = -math.inf
+                    for k in range(8):
+                        dmu = ((tot[1] if k & 1 else -tot[1]) + (tot[2] if k & 2 else -tot[2])
+                               + (tot[3] if k & 4 else -tot[3]))
+                        mlo = (tot[0] + dmu - tot[4]) / p
+                        f = tot[5 + k] / p + m0 * m0 - 2.0 * m0 * mlo
+                        if f > best:
+                            best = f
+                    out[b] = best + 1e-12 * abs(best)
             cuda.syncthreads()
 
     @cuda.jit
@@ -332,5 +630,6 @@ def _kernels(threads: int) -> SimpleNamespace:
             arr[j] = value
 
     return SimpleNamespace(cuda=cuda, reset=reset, radius_stats=radius_stats, plan=plan,
-                           splat=splat, reduce_sos=reduce_sos, value_splat=value_splat,
+                           splat=splat, reduce_bound=reduce_bound, taylor_splat=taylor_splat,
+                           taylor_reduce=taylor_reduce, value_splat=value_splat,
                            reduce_moment=reduce_moment, fill=fill)

@@ -4,10 +4,13 @@ The CUDA kernels run under numba's CUDA simulator, which must be switched on bef
 imported: those tests (marked slow) run this file as a script in a subprocess with
 ``NUMBA_ENABLE_CUDASIM=1`` (``python test_cuda_bounds.py MODE OUT.npz``), which saves the
 device's results; the test compares them in this process with the CPU's
-(:class:`~cm_bnb_ros.core.bounds.continuous.ContinuousBounder`,
+(:class:`~cm_bnb_ros.core.bounds.continuous.ContinuousBounder` plain and mass-coupled,
+:class:`~cm_bnb_ros.core.bounds.taylor.TaylorBounder`, the knapsack ``_knapsack_sos``,
+:class:`~cm_bnb_ros.core.search.engine.ContinuousEngine` and
 :func:`~cm_bnb_ros.core.search.bnb.solve_bnb` with its CPU engine) on the same small windows
 (32x24 pixels, 40-150 events). The other tests run without the simulator: the device
-checks, the settings' checks and the kernel profile.
+checks, the settings' checks, the kernel profile, the device's event expansion and the
+second-order threshold.
 """
 
 from __future__ import annotations
@@ -65,9 +68,57 @@ def _radius_sets(n: int) -> np.ndarray:
     return r
 
 
-# the device runs the plain per-event bound only: the CPU search it is compared with does too
+# the plain per-event bound alone (mass_bound=False, no second-order bound), on both devices
 BNB_CONFIG = dict(r_max=4.0, tol=0.0, rel_tol=0.3, objective="continuous", multistart=False,
                   mass_bound=False, taylor_radius=0.0)
+# the default bounds (mass-coupled, second-order with taylor_radius 2), on both devices
+BNB_DEFAULT = dict(r_max=4.0, tol=0.0, rel_tol=0.3, objective="continuous", multistart=False)
+
+
+def _coupled_windows() -> list[Problem]:
+    """The windows of the coupled bounds' comparison: 60 and 50 events, start and middle."""
+    return [make_problem(3, 60, (1.0, -2.0, 0.5)), make_problem(7, 50, (-4.0, 3.0, 8.0), "middle")]
+
+
+#: Half-widths (rad/s) of the mass-coupled comparison: a point, boxes with single pixels and
+#: blocks, cones behind the camera for some events (A1'') and, on the middle window, for all.
+MASS_HALVES = np.array([0.0, 0.01, 0.3, 2.0, 8.0, 20.0, 30.0, 300.0, 1e5])
+#: Half-widths (rad/s) of the second-order comparison; the last box's cones reach pi/2.
+TAYLOR_HALVES = np.array([0.0, 1e-4, 1e-3, 0.01, 0.05, 0.2, 300.0])
+#: Half-widths of the engine comparison, in units of its second-order threshold: the
+#: second-order bound alone (<= 0.25), both (<= 1) and the per-event bound alone.
+ENGINE_FRACTIONS = np.array([0.0, 0.1, 0.25, 0.2501, 0.6, 1.0, 1.0001, 3.0])
+
+
+def _engine_boxes(half: float) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes of the engine comparison (``half``: its threshold, rad/s): random centres, and
+    one far centre whose cones reach behind the camera (second-order bound inf) at 0.1."""
+    rng = np.random.default_rng(5)
+    c = rng.uniform(-6.0, 6.0, (ENGINE_FRACTIONS.size + 1, 3))
+    c[-1] = (400.0, 0.0, 0.0)
+    return c, np.append(ENGINE_FRACTIONS, 0.1) * half
+
+
+def _knapsack_rows() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell values (rows, 32 * 24), block sides and budgets of the knapsack comparison:
+    random values, ties, values a relative 1e-10 apart (several levels), one cell, a budget
+    that does not bind, an empty row and 4x4 blocks."""
+    rng = np.random.default_rng(9)
+    p = 32 * 24
+    rows = np.zeros((8, p))
+    rows[0] = rng.uniform(0.0, 1.0, p) * (rng.uniform(size=p) < 0.4)
+    rows[1] = rng.choice([0.0, 0.25, 0.5, 0.5, 1.0], p)
+    rows[2] = 1.0 + 1e-10 * rng.integers(0, 50, p)
+    rows[3, 100] = 2.0
+    rows[4] = rng.uniform(0.0, 1.0, p)
+    rows[6, :48] = rng.uniform(0.0, 3.0, 48)  # (8 x 6 blocks of 4 x 4)
+    rows[7, :48] = rng.choice([1.0, 2.0], 48)
+    sblk = np.array([1, 1, 1, 1, 1, 1, 4, 4])
+    npix = np.ones(p)
+    mass = np.array([np.sum(r * npix) for r in rows])
+    mass[6:] = [16.0 * np.sum(r[:48]) for r in rows[6:]]  # every 4 x 4 block is whole here
+    budget = mass * np.array([0.5, 0.3, 0.37, 0.4, 2.0, 1.0, 0.6, 0.45])
+    return rows, sblk, budget
 
 
 # ----------------------------------------------------------------- simulator side (script)
@@ -77,7 +128,7 @@ def _sim_bounds(out: str) -> None:
     res = {}
     for w, p in enumerate(_bound_windows()):
         for block in ("auto", 1, 4):
-            b = CudaContinuousBounder(p, block=block, config=CudaConfig(**SIM_LAUNCH))
+            b = CudaContinuousBounder(p, block=block, config=CudaConfig(**SIM_LAUNCH), mass=False)
             parts = b.parts_many(_boxes(w), HALVES)
             for name, a in zip(("upper", "sos", "mean_lo", "block"), parts):
                 res[f"{w}_{block}_{name}"] = a
@@ -104,11 +155,78 @@ def _sim_bounds(out: str) -> None:
                 cnt[m, j] += 1
                 bmax[m, j] = max(bmax[m, j], ri)
                 bmin[m, j] = min(bmin[m, j], ri)
-        sblk = k.cuda.device_array(r.shape[0], np.int64)
-        k.plan[1, 1](r.shape[0], n, k.cuda.to_device(thr), k.cuda.to_device(pw), 0, k.cuda.to_device(cnt),
-                     k.cuda.to_device(bmax), k.cuda.to_device(bmin),
-                     k.cuda.to_device(np.zeros(r.shape[0], np.int32)), sblk)
-        res[f"plan_{n}"] = sblk.copy_to_host()
+        # plain (no bad events), and mass-coupled with 0-2 more events bad (not bracketed)
+        nbad = np.arange(r.shape[0], dtype=np.int32) % 3
+        for mode, n_all, bad in (("plan", n, np.zeros_like(nbad)), ("mass_plan", n + nbad, nbad)):
+            sblk = k.cuda.device_array(r.shape[0], np.int64)
+            for m in range(r.shape[0]):  # one launch per row: n_all differs
+                k.plan[1, 1](1, int(np.broadcast_to(n_all, nbad.shape)[m]), int(mode != "plan"),
+                             k.cuda.to_device(thr), k.cuda.to_device(pw), 0, k.cuda.to_device(cnt[m:m + 1]),
+                             k.cuda.to_device(bmax[m:m + 1]), k.cuda.to_device(bmin[m:m + 1]),
+                             k.cuda.to_device(bad[m:m + 1]), sblk[m:m + 1])
+            res[f"{mode}_{n}"] = sblk.copy_to_host()
+    # a box whose events are all bad: trivial in both modes
+    sblk = k.cuda.device_array(2, np.int64)
+    for m, mass in enumerate((0, 1)):
+        k.plan[1, 1](1, 3, mass, k.cuda.to_device(thr), k.cuda.to_device(pw), 0,
+                     k.cuda.to_device(np.zeros((1, thr.size + 1), np.int32)),
+                     k.cuda.to_device(np.full((1, thr.size + 1), -np.inf)),
+                     k.cuda.to_device(np.full((1, thr.size + 1), np.inf)),
+                     k.cuda.to_device(np.array([3], np.int32)), sblk[m:m + 1])
+    res["plan_all_bad"] = sblk.copy_to_host()
+    np.savez(out, **res)
+
+
+def _sim_coupled(out: str) -> None:
+    from cm_bnb_ros.core.bounds._cuda_kernels import _kernels
+    from cm_bnb_ros.core.bounds.cuda import (CudaConfig, CudaContinuousBounder, CudaEngine,
+                                             CudaTaylorBounder)
+
+    launch = CudaConfig(**SIM_LAUNCH)
+    res = {}
+    for w, p in enumerate(_coupled_windows()):
+        rng = np.random.default_rng(w)
+        for block in ("auto", 4):
+            b = CudaContinuousBounder(p, block=block, config=launch)
+            parts = b.parts_many(rng.uniform(-6.0, 6.0, (MASS_HALVES.size, 3)), MASS_HALVES)
+            for name, a in zip(("upper", "sos", "mean_lo", "block"), parts):
+                res[f"{w}_{block}_{name}"] = a
+        t = CudaTaylorBounder(p, config=launch)
+        res[f"{w}_taylor"] = t.upper_many(rng.uniform(-6.0, 6.0, (TAYLOR_HALVES.size, 3)), TAYLOR_HALVES)
+        res[f"{w}_taylor_evaluations"] = np.array(t.evaluations)
+        e = CudaEngine(p, bnb_config(**BNB_DEFAULT), cuda_config=launch)
+        res[f"{w}_engine_half"] = np.array(e._taylor_half)
+        res[f"{w}_engine"] = e.upper_many(*_engine_boxes(e._taylor_half))
+        res[f"{w}_engine_evaluations"] = np.array(e.evaluations)
+    # bad input and settings, each refused with its own message
+    p = _coupled_windows()[0]
+    calls = {"flat": lambda: CudaTaylorBounder(p, config=launch).upper_many(np.zeros(3), [0.1]),
+             "negative": lambda: CudaEngine(p, bnb_config(**BNB_DEFAULT), cuda_config=launch).upper_many(
+                 np.zeros((1, 3)), [-0.1]),
+             "mass_truncated": lambda: CudaContinuousBounder(
+                 p, config=CudaConfig(**SIM_LAUNCH, profile="truncated")),
+             "taylor_truncated": lambda: CudaTaylorBounder(
+                 p, config=CudaConfig(**SIM_LAUNCH, profile="truncated"))}
+    for name, call in calls.items():
+        try:
+            call()
+            res[f"refused_{name}"] = np.array("accepted")
+        except (InputError, ConfigError) as e:
+            res[f"refused_{name}"] = np.array(f"{type(e).__name__}: {e}")
+    # the plain bound keeps the truncated profile
+    res["plain_truncated"] = CudaContinuousBounder(p, config=CudaConfig(**SIM_LAUNCH, profile="truncated"),
+                                                   mass=False).upper_many(np.zeros((1, 3)), [0.1])
+    # the per-box reduction alone (4 threads: shared bins and trees): sums, max, knapsack
+    rows, sblk, budget = _knapsack_rows()
+    k = _kernels(4)
+    nb = rows.shape[0]
+    sos, hmax, knap = (k.cuda.device_array(nb) for _ in range(3))
+    img = k.cuda.to_device(rows.reshape(-1).copy())
+    k.reduce_bound[2, 4](nb, 32, 24, 1, k.cuda.to_device(sblk), img, k.cuda.to_device(budget), sos, hmax,
+                         knap)
+    for name, arr in (("knap", knap), ("knap_sos", sos), ("knap_hmax", hmax)):
+        res[name] = arr.copy_to_host()
+    res["knap_cleared"] = img.copy_to_host()
     np.savez(out, **res)
 
 
@@ -119,12 +237,15 @@ def _sim_bnb(out: str) -> None:
     from cm_bnb_ros.core.search.bnb import solve_bnb
 
     cuda = CudaConfig(batch=128, threads=1, max_blocks=1)
-    r = solve_bnb(_bnb_window(), bnb_config(**BNB_CONFIG), engine=partial(CudaEngine, cuda_config=cuda))
-    np.savez(out, omega=r.omega, contrast=r.contrast, upper=r.upper_bound, gap=r.gap,
-             status=str(r.status), iterations=r.iterations, evaluations=r.bound_evaluations,
-             method=r.method, objective=r.objective, steps=r.extra["steps"],
-             profile=r.extra["profile"], device_name=device.cuda_device_name(),
-             extra_keys=np.array(sorted(r.extra)))
+    res = {}
+    for name, kw in (("plain", BNB_CONFIG), ("default", BNB_DEFAULT)):
+        r = solve_bnb(_bnb_window(), bnb_config(**kw), engine=partial(CudaEngine, cuda_config=cuda))
+        got = dict(omega=r.omega, contrast=r.contrast, upper=r.upper_bound, gap=r.gap,
+                   status=str(r.status), iterations=r.iterations, evaluations=r.bound_evaluations,
+                   method=r.method, objective=r.objective, steps=r.extra["steps"],
+                   profile=r.extra["profile"], extra_keys=np.array(sorted(r.extra)))
+        res.update({f"{name}_{key}": v for key, v in got.items()})
+    np.savez(out, device_name=device.cuda_device_name(), **res)
 
 
 def _run_sim(mode: str, tmp_path: Path) -> dict:
@@ -173,6 +294,83 @@ def test_simulated_bounds_equal_the_cpu_bounds_never_below(tmp_path):
     for n in range(1, 9):
         want = [min(_auto_block(float(np.median(r)), 1.5), 32) for r in _radius_sets(n)]
         assert list(got[f"plan_{n}"]) == want, n
+        assert list(got[f"mass_plan_{n}"]) == want, n  # the median of the good events' radii
+    assert list(got["plan_all_bad"]) == [0, 0]
+
+
+@pytest.mark.slow
+def test_simulated_coupled_bounds_equal_the_cpu_bounds(tmp_path):
+    from cm_bnb_ros.core.bounds.continuous import _KNAPSACK_BINS, ContinuousBounder, _knapsack_sos
+    from cm_bnb_ros.core.bounds.taylor import TaylorBounder
+    from cm_bnb_ros.core.search.engine import ContinuousEngine
+
+    got = _run_sim("coupled", tmp_path)
+    seen = set()
+    for w, p in enumerate(_coupled_windows()):
+        rng = np.random.default_rng(w)
+        # the mass-coupled bound (A1', A1''): the same pieces as the CPU's, box by box
+        for block in ("auto", 4):
+            cpu = ContinuousBounder(p, block=block)
+            boxes = rng.uniform(-6.0, 6.0, (MASS_HALVES.size, 3))
+            for m, (c, h) in enumerate(zip(boxes, MASS_HALVES)):
+                pc = cpu.parts(c, h)
+                scale = max(abs(pc.upper), pc.sos / CAM.n_pixels)
+                assert abs(got[f"{w}_{block}_upper"][m] - pc.upper) <= 1e-12 * scale, (w, block, h)
+                assert got[f"{w}_{block}_sos"][m] == pytest.approx(pc.sos, rel=1e-12, abs=1e-15)
+                assert got[f"{w}_{block}_mean_lo"][m] == pytest.approx(pc.mean_lo, rel=1e-12, abs=1e-15)
+                assert got[f"{w}_{block}_block"][m] == pc.block, (w, block, h)
+                n_bad = int(np.sum(cpu._r < 0))  # the CPU's discs of this box: -1 behind the camera
+                seen.add(("none" if n_bad == p.n_events else "some" if n_bad else "no") + "-bad")
+                # the plain bound of the same box is looser: the coupling is in effect
+                if 0 < h < 1e4:
+                    plain = ContinuousBounder(p, block=block, mass=False).upper(c, h)
+                    seen.add("tighter" if got[f"{w}_{block}_upper"][m] < plain - 1e-12 * scale else "")
+        # the second-order bound
+        cpu_t = TaylorBounder(p)
+        boxes = rng.uniform(-6.0, 6.0, (TAYLOR_HALVES.size, 3))
+        want = np.array([cpu_t.upper(c, h) for c, h in zip(boxes, TAYLOR_HALVES)])
+        assert np.all(np.isfinite(want[:-1])) and want[-1] == math.inf  # the last reaches pi/2
+        np.testing.assert_allclose(got[f"{w}_taylor"][:-1], want[:-1], rtol=1e-12, atol=0)
+        assert got[f"{w}_taylor"][-1] == math.inf
+        assert int(got[f"{w}_taylor_evaluations"]) == TAYLOR_HALVES.size
+        # the engine: ContinuousEngine.upper's combination, box by box
+        cfg = bnb_config(**BNB_DEFAULT)
+        eng = ContinuousEngine(p, cfg)
+        assert float(got[f"{w}_engine_half"]) == eng._taylor_half > 0
+        c, h = _engine_boxes(eng._taylor_half)
+        want = np.array([eng.upper(None, ci, float(hi)) for ci, hi in zip(c, h)])
+        assert np.all(np.isfinite(want))
+        np.testing.assert_allclose(got[f"{w}_engine"], want, rtol=1e-12, atol=0)
+        assert int(got[f"{w}_engine_evaluations"]) == eng.evaluations
+        # the regimes met: second-order alone, both, per-event alone, second-order inf
+        per_event_only = int(np.sum(h > eng._taylor_half))
+        both = eng.bounder.evaluations - per_event_only
+        assert eng.taylor.evaluations - both >= 3 and both >= 3 and per_event_only >= 2
+        assert eng.taylor.upper(c[-1], float(h[-1])) == math.inf
+    assert {"no-bad", "some-bad", "none-bad", "tighter"} <= seen
+    # bad input and settings
+    assert "finite centres (M, 3)" in str(got["refused_flat"])
+    assert "half-widths (M,) >= 0" in str(got["refused_negative"])
+    for name in ("mass", "taylor"):
+        text = str(got[f"refused_{name}_truncated"])
+        assert text.startswith("ConfigError") and "must be c1" in text and "'truncated'" in text, text
+    assert "mass-coupled" in str(got["refused_mass_truncated"])
+    assert "second-order" in str(got["refused_taylor_truncated"])
+    assert np.isfinite(got["plain_truncated"][0])
+    # the per-box reduction: the CPU's plain sum, maximum and knapsack, rows cleared
+    rows, sblk, budget = _knapsack_rows()
+    bins = (np.empty(_KNAPSACK_BINS), np.empty(_KNAPSACK_BINS))
+    for m, (r, s, b) in enumerate(zip(rows, sblk, budget)):
+        cells = r[:((32 + s - 1) // s) * ((24 + s - 1) // s)]
+        npix = np.ones(cells.size) if s == 1 else np.full(cells.size, 16.0)
+        want = _knapsack_sos(r.copy(), 32, 24, int(s), b * (1.0 + 1e-12), *bins, np.empty(r.size),
+                             np.empty(r.size))
+        assert got["knap"][m] == pytest.approx(want, rel=1e-12, abs=1e-15), m
+        assert got["knap_sos"][m] == pytest.approx(np.sum(npix * cells ** 2), rel=1e-12, abs=0)
+        assert got["knap_hmax"][m] == np.max(r)
+    assert list(got["knap"][4:6]) == [-1.0, 0.0]  # a budget that does not bind; an empty row
+    assert np.all(got["knap"][[0, 1, 2, 3, 6, 7]] > 0)
+    assert not np.any(got["knap_cleared"])
 
 
 @pytest.mark.slow
@@ -181,10 +379,18 @@ def test_simulated_bnb_certifies_the_cpu_optimum(tmp_path):
     from cm_bnb_ros.core.model.images import continuous_contrast
 
     p = _bnb_window()
-    cfg = bnb_config(**BNB_CONFIG)
-    cpu = solve_bnb(p, cfg)
-    gpu = _run_sim("bnb", tmp_path)
-    assert str(gpu["device_name"]) == "simulator"
+    sim = _run_sim("bnb", tmp_path)
+    assert str(sim["device_name"]) == "simulator"
+    for name, kw in (("plain", BNB_CONFIG), ("default", BNB_DEFAULT)):
+        cfg = bnb_config(**kw)
+        cpu = solve_bnb(p, cfg)
+        gpu = {key[len(name) + 1:]: v for key, v in sim.items() if key.startswith(name + "_")}
+        _check_same_search(p, cfg, cpu, gpu, continuous_contrast)
+
+
+def _check_same_search(p, cfg, cpu, gpu: dict, continuous_contrast) -> None:
+    """The device's search (``gpu``: its saved result) and the CPU's ``cpu`` certify the
+    same optimum; on this window they expand the same boxes (the same bounds)."""
     assert str(gpu["status"]) == "optimal" == str(cpu.status)
     assert str(gpu["method"]) == "bnb-continuous" and str(gpu["objective"]) == "continuous"
     assert str(gpu["profile"]) == "c1"
@@ -199,13 +405,11 @@ def test_simulated_bnb_certifies_the_cpu_optimum(tmp_path):
     np.testing.assert_allclose(gpu["omega"], cpu.omega, atol=1e-12)
     assert int(gpu["iterations"]) == cpu.iterations
     assert int(gpu["evaluations"]) == cpu.bound_evaluations
-    assert ub == pytest.approx(cpu.upper_bound, rel=1e-9)
+    assert ub == pytest.approx(cpu.upper_bound, rel=1e-12)
     assert int(gpu["steps"]) < cpu.iterations  # several boxes per launch
-    # the driver's keys and the device's own
-    assert set(gpu["extra_keys"]) == {"objective_evaluations", "queue_size", "root_upper_bound",
-                                      "heuristic_seconds", "rel_gap", "unbounded_children",
-                                      "certified_radius", "device", "launches", "steps",
-                                      "profile"}
+    # the driver's keys (the CPU engine's less its pair-bound counters) and the device's own
+    driver = set(cpu.extra) - {"pair_bounds", "pair_bounds_abandoned"}
+    assert set(gpu["extra_keys"]) == driver | {"device", "launches", "steps", "profile"}
 
 
 # --------------------------------------------------------------- tests without the device
@@ -310,6 +514,45 @@ def test_kernel_profiles_and_the_cpu_kernel():
     assert kernel_profile(1.5, 3.0) == "c1"
 
 
+def test_device_event_expansion_is_the_cpus():
+    from cm_bnb_ros.core.bounds._cuda_kernels import _expansion_of
+    from cm_bnb_ros.core.bounds.taylor import _event_expansion
+
+    rng = np.random.default_rng(2)
+    p = make_problem(4, 60, (2.0, 1.0, -3.0), "middle")
+    cam = CAM
+    outcomes = set()
+    for centre, half in ((rng.uniform(-8, 8, 3), 0.01), (rng.uniform(-8, 8, 3), 1.0), (np.zeros(3), 0.0),
+                         (np.array([400.0, 0.0, 0.0]), 0.1), (np.zeros(3), 60.0)):
+        sq3h = math.sqrt(3.0) * half
+        for i in range(p.n_events):
+            b = p.bearings[i]
+            want = _event_expansion(p.bearings, i, p.t[i], *centre, sq3h, cam.fx, cam.fy, cam.cx, cam.cy)
+            got = _expansion_of(b[0], b[1], b[2], p.t[i], *centre, sq3h, cam.fx, cam.fy, cam.cx, cam.cy)
+            assert got == want, (i, centre, half)  # the same bits
+            outcomes.add(bool(want[0]))
+    assert outcomes == {True, False}  # cones in front and reaching pi/2 both compared
+
+
+def test_taylor_half_is_the_cpu_engines():
+    from cm_bnb_ros.core.bounds.cuda import taylor_half
+    from cm_bnb_ros.core.search.engine import ContinuousEngine
+
+    for p in (make_problem(3, 60, (1.0, -2.0, 0.5)), make_problem(7, 50, (-4.0, 3.0, 8.0), "middle")):
+        for radius, sigma in ((2.0, 1.0), (0.5, 1.5), (0.0, 1.0)):
+            cfg = bnb_config(objective="continuous", r_max=4.0, taylor_radius=radius, sigma=sigma)
+            want = ContinuousEngine(p, cfg)._taylor_half
+            assert taylor_half(p, radius, sigma) == want
+            assert (want > 0) == (radius > 0)
+
+
+def test_device_bounder_refuses_a_bad_mass_flag():
+    from cm_bnb_ros.core.bounds.cuda import CudaContinuousBounder
+
+    with pytest.raises(InputError, match="mass must be True or False; got 'yes'"):
+        CudaContinuousBounder(make_problem(1, 30, (0, 0, 0)), mass="yes")
+
+
 # --------------------------------------------------------------------- script entry
 if __name__ == "__main__":
-    {"bounds": _sim_bounds, "bnb": _sim_bnb}[sys.argv[1]](sys.argv[2])
+    {"bounds": _sim_bounds, "coupled": _sim_coupled, "bnb": _sim_bnb}[sys.argv[1]](sys.argv[2])

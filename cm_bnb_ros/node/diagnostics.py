@@ -4,8 +4,9 @@
 published estimates. :meth:`Stats.values` gives the status's key/values (strings; the
 keys, their order and their formats are the node's interface, which tools and tests read),
 :meth:`Stats.status` the ``diagnostic_msgs/DiagnosticStatus``: WARN when windows were
-dropped or failed or packets were malformed since the previous report, or while the
-calibration is missing; OK otherwise.
+dropped or failed or packets were malformed since the previous report, while the
+calibration is missing, or while the events topic has publishers of another type and no
+event arrived (``input_problem``); OK otherwise.
 
 Latencies (``latency_ms_*``) run from the arrival of the event packet holding a window's
 last event to the publication of its estimate (node's monotonic clock); the p95 is over
@@ -75,6 +76,7 @@ class Stats:
         self.changed = 0
         self.no_covariance = 0
         self.caught_up = 0
+        self.input_problem = ""   # why no events arrive (the intake's; WARN while set)
 
     def add_published(self, r: WindowResult, latency_s: float = math.nan) -> None:
         """Count the published estimate of a solved window (latency from its last event
@@ -166,6 +168,8 @@ class Stats:
             problems.append(f"{self.malformed - self.reported_malformed} malformed packet(s)")
         if not calibrated:
             problems.append("waiting for the calibration")
+        if self.input_problem:
+            problems.append(self.input_problem)
         if problems:
             level, message = DiagnosticStatus.WARN, "; ".join(problems) + " since the last report"
         self.reported_drops = dropped

@@ -5,7 +5,12 @@
 few, then every 100th -- and skipped), cuts the events into windows with a
 :class:`~cm_bnb_ros.pipeline.windows.WindowCutter`, and remembers when each recent packet
 arrived, so that every complete window comes with the arrival time of the packet that
-held its last event (the start of its latency).
+held its last event (the start of its latency). It tells the cutter of every packet lost
+before a decoded one -- ``EventPacket.seq`` gaps (the decoder's ``n_lost``) and the
+malformed packets skipped since the last packet with events -- so that the windows that
+may have lost their events carry it (:class:`~cm_bnb_ros.pipeline.windows.WindowCutter`,
+``lost_before``; a malformed message whose ``seq`` could not be read may also be in the
+next gap, so a loss can be counted once too often, never missed).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ class EventIntake:
         decoder: the packet decoder (``skip_bad=True``).
         cutter: the window cutter.
         stats: the node's :class:`~cm_bnb_ros.node.diagnostics.Stats` (``packets``,
-            ``malformed``, ``events`` are counted here).
+            ``malformed``, ``events`` are counted here, ``input_problem`` set).
         warn: logs one warning line.
     """
 
@@ -40,11 +45,17 @@ class EventIntake:
         self.decoder, self.cutter, self.stats, self.warn = decoder, cutter, stats, warn
         self._packets: deque[tuple[int, float]] = deque(maxlen=_PACKETS_KEPT)
         self._size_warned = self._type_warned = False
+        self._lost = 0  # packets lost since the last packet with events
 
     def check_publishers(self, publishers: Any, topic: str, want: str, input_type: str) -> None:
         """Warn once when ``publishers`` (the ROS graph's endpoint infos of ``topic``, with
-        ``topic_type``) have another type than ``want`` (the node's ``input_type``)."""
+        ``topic_type``) have another type than ``want`` (the node's ``input_type``); until
+        events arrive, ``stats.input_problem`` says so (``/diagnostics`` is WARN while it
+        is set)."""
         other = sorted({i.topic_type for i in publishers} - {want})
+        if other and not self.stats.events:
+            self.stats.input_problem = (f"no events: the publishers of {topic} have type "
+                                        f"{', '.join(other)}, not {want}")
         if other and not self._type_warned:
             self._type_warned = True
             self.warn(f"the publishers of {topic} have type {', '.join(other)}, but the node "
@@ -92,7 +103,7 @@ class EventIntake:
         time of the packet holding its last event."""
         s = self.stats
         s.packets += 1
-        n_err = len(self.decoder.errors)
+        n_err, gaps = len(self.decoder.errors), self.decoder.n_lost
         try:
             events = decode()
         except Exception as e:  # noqa: BLE001 - the node keeps going whatever the packet
@@ -102,13 +113,16 @@ class EventIntake:
             s.malformed += 1
             if s.malformed <= _LOG_FIRST or s.malformed % _LOG_EVERY == 0:
                 self.warn(f"malformed packet skipped ({s.malformed} so far): {err.reason}")
+        self._lost += self.decoder.n_lost - gaps + len(self.decoder.errors) - n_err
         self.decoder.errors.clear()
         if events is None or len(events) == 0:
             return []
         s.events += len(events)
+        s.input_problem = ""  # events arrive: whatever else publishes there, the input works
         self._packets.append((int(events.t[0]), now))
         out = []
-        for w in self.cutter.push(events, frame_id):
+        lost, self._lost = self._lost, 0
+        for w in self.cutter.push(events, frame_id, lost_before=lost):
             # the window's last event came in the latest packet that began before its end
             last = next((at for t0, at in reversed(self._packets) if t0 < w.end_ns), now)
             out.append((w, last))

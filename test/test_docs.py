@@ -13,7 +13,9 @@ recipes below, and each recipe below must be in the README verbatim:
   evaluate``) and its live-driver recipe (``ros2 run``, a stand-in driver publishing a
   bundled bag's events and a CameraInfo), run here over DDS on loopback in a sandbox
   folder that holds links to the checkout's ``.venv``, ``config`` and ``bags`` and the
-  ``out`` folder the main job creates.
+  ``out`` folder the main job creates;
+* the workspace recipe (``colcon build``, ``ros2 run`` and ``ros2 launch`` from the install
+  space): test/test_workspace.py runs it (its ``WORKSPACE_RECIPES``).
 
 Command synopses (``text`` blocks starting with ``cm-bnb COMMAND``) may name only options
 that the command's ``--help`` lists.
@@ -35,6 +37,7 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO_ROOT
+from test_workspace import WORKSPACE_RECIPES
 
 README = REPO_ROOT / "README.md"
 MAX_README_LINES = 250
@@ -51,7 +54,7 @@ RECORD = (".venv/bin/cm-bnb record out/node.mcap --topics /rotation_estimator/an
           "/rotation_estimator/certificate /diagnostics")
 REPLAY = ".venv/bin/cm-bnb replay bags/sim_slow_dense.mcap"
 EVALUATE = ".venv/bin/cm-bnb evaluate out/node.mcap --ground-truth bags/sim_slow_dense.mcap"
-RECIPES = {*QUICK_START, DEMO, LIVE, NODE, RECORD, REPLAY, EVALUATE}
+RECIPES = {*QUICK_START, DEMO, LIVE, NODE, RECORD, REPLAY, EVALUATE, *WORKSPACE_RECIPES}
 #: Complete 10 ms windows of bags/sim_slow_dense.mcap (the last, partial one is not solved).
 SLOW_DENSE_WINDOWS = 99
 #: Event packets of bags/sim_slow_dense.mcap: the plain replay delivers every one.

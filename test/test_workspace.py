@@ -52,7 +52,7 @@ WORKSPACE_RECIPES = (ACTIVATE, MAKE_WS, BUILD, RUN, LAUNCH)
 PREFIX = (ACTIVATE, MAKE_WS, BUILD)
 
 BAG = "bags/sim_slow_dense.mcap"
-REPLAY = f".venv/bin/cm-bnb replay {BAG} --topics /event_camera/events --wait-subscribers 1"
+REPLAY = f".venv/bin/cm-bnb replay {BAG}"  # the README's replay recipe (it waits for the node)
 TWIST = "/rotation_estimator/angular_velocity"
 #: Complete 10 ms windows of the bag (the last, partial one is not solved).
 SLOW_DENSE_WINDOWS = 99

@@ -4,9 +4,14 @@
 published estimates. :meth:`Stats.values` gives the status's key/values (strings; the
 keys, their order and their formats are the node's interface, which tools and tests read),
 :meth:`Stats.status` the ``diagnostic_msgs/DiagnosticStatus``: WARN when windows were
-dropped or failed or packets were malformed since the previous report, while the
-calibration is missing, or while the events topic has publishers of another type and no
-event arrived (``input_problem``); OK otherwise.
+dropped, failed or incomplete, or packets were malformed or lost, since the previous
+report, while the calibration is missing, or while the events topic has publishers of
+another type and no event arrived (``input_problem``); OK otherwise.
+
+Loss: ``packets_lost`` counts the packets missing by ``EventPacket.seq`` gaps,
+``windows_incomplete`` the windows not solved nor published because they lost events over
+more than ``max_loss`` of their span, ``windows_published_with_loss`` those published with
+a smaller loss (flagged in their certificates, their covariance inflated).
 
 Latencies (``latency_ms_*``) run from the arrival of the event packet holding a window's
 last event to the publication of its estimate (node's monotonic clock); the p95 is over
@@ -76,6 +81,10 @@ class Stats:
         self.changed = 0
         self.no_covariance = 0
         self.caught_up = 0
+        self.incomplete = 0
+        self.lossy = 0
+        self.reported_incomplete = 0
+        self.reported_lost = 0
         self.input_problem = ""   # why no events arrive (the intake's; WARN while set)
 
     def add_published(self, r: WindowResult, latency_s: float = math.nan) -> None:
@@ -92,6 +101,7 @@ class Stats:
         self.max_solve = max(self.max_solve, r.seconds)
         self.last_gap = r.gap
         self.last_status = str(r.status)
+        self.lossy += int(r.lost)
         if r.status is Status.TIME_LIMIT:
             self.time_limited += 1
 
@@ -149,14 +159,17 @@ class Stats:
             "certificates_changed": str(self.changed),
             "covariance_undefined": str(self.no_covariance),
             "windows_caught_up": str(self.caught_up),
+            "windows_incomplete": str(self.incomplete),
+            "windows_published_with_loss": str(self.lossy),
         }
 
     def status(self, values: dict[str, str], *, pool_dropped: int, calibrated: bool,
                name: str, hardware_id: str) -> DiagnosticStatus:
         """The ``DiagnosticStatus`` with ``values``; WARN (the message lists what) when
         windows were dropped (``pool_dropped`` by the pool, plus those without calibration)
-        or failed, or packets were malformed, since the previous call, or while not
-        ``calibrated``; OK (``"ok"``) otherwise. Marks those counts as reported."""
+        or failed or incomplete, or packets were malformed or lost (``values``'
+        ``packets_lost``), since the previous call, or while not ``calibrated``; OK
+        (``"ok"``) otherwise. Marks those counts as reported."""
         dropped = pool_dropped + self.no_calibration
         level, message = DiagnosticStatus.OK, "ok"
         problems = []
@@ -166,6 +179,12 @@ class Stats:
             problems.append(f"{self.failed - self.reported_failed} window(s) failed")
         if self.malformed > self.reported_malformed:
             problems.append(f"{self.malformed - self.reported_malformed} malformed packet(s)")
+        lost = int(values.get("packets_lost", "0"))
+        if lost > self.reported_lost:
+            problems.append(f"{lost - self.reported_lost} packet(s) lost")
+        if self.incomplete > self.reported_incomplete:
+            problems.append(f"{self.incomplete - self.reported_incomplete} window(s) "
+                            "incomplete (lost events, not published)")
         if not calibrated:
             problems.append("waiting for the calibration")
         if self.input_problem:
@@ -175,6 +194,7 @@ class Stats:
         self.reported_drops = dropped
         self.reported_failed = self.failed
         self.reported_malformed = self.malformed
+        self.reported_lost, self.reported_incomplete = lost, self.incomplete
         st = DiagnosticStatus()
         st.level = level
         st.name = name

@@ -31,6 +31,7 @@ from sensor_msgs.msg import CameraInfo
 
 from cm_bnb_ros._numba import CacheState, warm_up_note
 from cm_bnb_ros.core.model.camera import CameraModel
+from cm_bnb_ros.core.result import Status
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.camera_info import camera_from_info
 from cm_bnb_ros.io.stream import PacketDecoder
@@ -266,7 +267,12 @@ class RotationEstimator(Node):
         s, pool, book = self.stats, self.pool, self.book
         now = time.monotonic()
         for r in results:
-            if not r.ok:
+            if r.status is Status.INCOMPLETE:  # lost too much: a certificate, no estimate
+                s.incomplete += 1
+                if s.incomplete <= _LOG_FIRST or s.incomplete % _LOG_EVERY == 0:
+                    self.get_logger().warning(f"window {r.index} incomplete ({s.incomplete} "
+                                              f"so far): {r.error}")
+            elif not r.ok:
                 s.failed += 1
                 if s.failed <= _LOG_FIRST or s.failed % _LOG_EVERY == 0:
                     self.get_logger().error(f"window {r.index} failed ({s.failed} so far): "

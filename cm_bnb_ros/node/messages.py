@@ -33,7 +33,8 @@ from cm_bnb_ros.core.result import WindowResult
 from cm_bnb_ros.io.results import FORMAT_VERSION, to_row
 
 __all__ = ["cdr_frame_id", "describe_camera", "twist_message",
-           "twist_covariance_message", "certificate_values", "certificate_status",
+           "twist_covariance_message", "certificate_values", "certificate_level",
+           "certificate_status",
            "twist_cdr", "twist_covariance_cdr", "certificate_cdr",
            "image_message", "diagnostic_array", "NOT_ESTIMATED"]
 
@@ -109,9 +110,10 @@ def certificate_values(cert: Any) -> dict[str, str]:
     :mod:`cm_bnb_ros.node.schedule` --, status, ...), then ``certified``, ``objective``,
     ``rel_gap``, the first (``local_*``) and the global search's (``global_*``) status,
     omega, gap, ``global_certified_radius`` (about the search's own estimate) and seconds,
-    ``changed``,
-    ``by_deadline``, ``deadline_missed``, ``latency_ms`` and ``caught_up`` (the first solve
-    skipped the covariance to catch up). Floats as ``repr``."""
+    ``changed``, ``by_deadline``, ``deadline_missed``, ``latency_ms``, ``caught_up`` (the
+    first solve skipped the covariance to catch up), ``lost`` (the window lost events, or
+    may have: its ``lost_packets`` / ``lost_ns`` columns say how much) and
+    ``lost_fraction`` (of its span). Floats as ``repr``."""
     v = {"format": FORMAT_VERSION, **to_row(cert.record)}
     s = cert.search
     v.update({"certified": _bool(cert.certified), "objective": repr(float(cert.objective)),
@@ -127,17 +129,27 @@ def certificate_values(cert: Any) -> dict[str, str]:
               "changed": _bool(cert.changed), "by_deadline": _bool(cert.by_deadline),
               "deadline_missed": _bool(cert.deadline_missed),
               "latency_ms": repr(float(cert.latency_s) * 1e3),
-              "caught_up": _bool(cert.local.caught_up)})
+              "caught_up": _bool(cert.local.caught_up),
+              "lost": _bool(cert.record.lost),
+              "lost_fraction": repr(float(cert.record.loss_fraction))})
     return v
+
+
+def certificate_level(cert: Any) -> int:
+    """The certificate's diagnostic level: its status's (:attr:`Status.level`), at least
+    WARN when the window lost events (``lost``: published flagged, or ``incomplete``)."""
+    r = cert.record
+    return max(r.status.level, 1) if r.lost else r.status.level
 
 
 def certificate_status(cert: Any) -> DiagnosticStatus:
     """A window's :class:`~cm_bnb_ros.node.schedule.Certificate` as the results report
     of :mod:`cm_bnb_ros.io.results` (``name`` the method, ``message`` the status,
-    ``hardware_id`` the frame, ``level`` the status's) with :func:`certificate_values`."""
+    ``hardware_id`` the frame, ``level`` :func:`certificate_level`) with
+    :func:`certificate_values`."""
     r = cert.record
     st = DiagnosticStatus()
-    st.level = bytes([r.status.level])
+    st.level = bytes([certificate_level(cert)])
     st.name = r.method
     st.message = str(r.status)
     st.hardware_id = r.frame_id
@@ -233,7 +245,7 @@ def certificate_cdr(cert: Any) -> bytes:
     bytes)."""
     r = cert.record
     values = certificate_values(cert)
-    parts = [_ENCAPSULATION, bytes((r.status.level, 0, 0, 0)), _cdr_string(r.method),
+    parts = [_ENCAPSULATION, bytes((certificate_level(cert), 0, 0, 0)), _cdr_string(r.method),
              _cdr_string(str(r.status)), _cdr_string(r.frame_id),
              len(values).to_bytes(4, "little")]
     for i, (k, v) in enumerate(values.items(), 1 - len(values)):

@@ -18,7 +18,12 @@ keeps the windows between the two and decides, on each :meth:`WindowBook.ready` 
   search's if it has finished (its incumbent is at least as good as its seed), else the
   first solve's. A window whose first solve is not back by its deadline is published
   when it comes back (a *deadline miss*); a window whose first solve failed is never
-  published (no guess as a measurement) -- it is counted, and the next ones go on.
+  published (no guess as a measurement) -- it is counted, and the next ones go on. Nor
+  is a window that lost too much of its span (status ``incomplete``: it was not solved,
+  :func:`~cm_bnb_ros.pipeline.solving.solve_job`); its certificate (status
+  ``incomplete``, level WARN, with ``lost_packets`` / ``lost_ns``) is final at once and
+  says so. A window that lost less is published as any other, its certificate carrying
+  the loss.
 * its :class:`Certificate` is final once no search is pending for it: at once, or when a
   search that outlived the deadline ends. A later certificate whose global estimate
   differs from the published one says so (``changed``); it is never republished as a
@@ -216,12 +221,18 @@ class WindowBook:
         self._entries.pop(index, None)
 
     def first_done(self, result: WindowResult, now: float) -> None:
-        """The first solve of a window is back (failed ones are forgotten: no estimate)."""
+        """The first solve of a window is back (failed ones are forgotten: no estimate;
+        an ``incomplete`` one gets its certificate at once, and no publication)."""
         e = self._entries.get(result.index)
         if e is None:
             return
         if not result.ok:
             del self._entries[result.index]
+            if result.status is Status.INCOMPLETE:
+                self._certificates.append(Certificate(
+                    record=result, objective=math.nan, certified=False, rel_gap=math.nan,
+                    local=result, search=None, changed=False, by_deadline=False,
+                    deadline_missed=False, latency_s=now - e.last_event_at))
             return
         e.first, e.first_at = result, now
 

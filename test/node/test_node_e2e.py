@@ -339,6 +339,15 @@ def test_covariance_and_certificate_messages():
     v = certificate_values(replace(cert, record=replace(r, certified_radius=2.25),
                                    search=search))
     assert (v["certified_radius"], v["global_certified_radius"]) == ("2.25", "1.5")
+    # the loss: flagged, and at least WARN (the window converged: OK otherwise)
+    from cm_bnb_ros.node.messages import certificate_level
+
+    assert (v["lost"], v["lost_fraction"], certificate_level(cert)) == ("false", "0.0", 0)
+    lossy = replace(cert, record=replace(r, lost_packets=2, lost_ns=1_000_000))
+    v = certificate_values(lossy)
+    assert (v["lost"], v["lost_packets"], v["lost_ns"]) == ("true", "2", "1000000")
+    assert float(v["lost_fraction"]) == pytest.approx(1e6 / (2_010_000_000 - 1_999_999_999))
+    assert certificate_level(lossy) == 1 and certificate_status(lossy).level == bytes([1])
 
 
 @pytest.mark.parametrize("frame_len", range(9))  # every padding of the strings
@@ -414,7 +423,7 @@ def test_diagnostics_values_and_level():
     assert v["omega_last"] == "nan,nan,nan" and v["calibrated"] == "false"
     st = s.status(v, pool_dropped=0, calibrated=False, name="n", hardware_id="/ev")
     assert st.level == DiagnosticStatus.WARN and st.message == \
-        "waiting for the calibration since the last report"
+        "3 packet(s) lost; waiting for the calibration since the last report"
     # latencies (issue 11): from the window's last event to its publication, given apart
     s.add_published(_solved(0, 0, 10, status="time_limit", seconds=0.25), 0.5)
     s.add_published(_solved(1, 10, 20, seconds=0.75), float("nan"))
@@ -430,7 +439,8 @@ def test_diagnostics_values_and_level():
         "method", "calibrated", "latency_ms_p95", "deadline_misses",
         "windows_published_at_deadline", "windows_searched", "windows_search_failed",
         "windows_certified", "certificates_published", "certificates_changed",
-        "covariance_undefined", "windows_caught_up"]
+        "covariance_undefined", "windows_caught_up", "windows_incomplete",
+        "windows_published_with_loss"]
     assert v["latency_ms_p95"] == "500.000" and v["deadline_misses"] == "0"
     assert (v["windows_solved"], v["windows_time_limited"], v["queue_depth"]) == ("2", "1", "2")
     assert (v["packets_lost"], v["events_outside_sensor"], v["events_late_dropped"]) == \
@@ -447,6 +457,21 @@ def test_diagnostics_values_and_level():
     st = s.status(v, pool_dropped=2, calibrated=True, name="n", hardware_id="/ev")
     assert (st.level, st.message) == (DiagnosticStatus.OK, "ok")  # nothing new since
     assert (st.name, st.hardware_id) == ("n", "/ev")
+    # loss: a window published with a loss is counted; an incomplete one, or packets lost
+    # since the last report, make it WARN
+    from dataclasses import replace
+
+    s.add_published(replace(_solved(2, 20, 30), lost_packets=1, lost_ns=2), 0.01)
+    s.incomplete = 1
+    decoder.n_lost = 5
+    v = s.values(**kw, calibrated=True)
+    assert (v["windows_incomplete"], v["windows_published_with_loss"]) == ("1", "1")
+    st = s.status(v, pool_dropped=2, calibrated=True, name="n", hardware_id="/ev")
+    assert st.level == DiagnosticStatus.WARN and st.message == (
+        "2 packet(s) lost; 1 window(s) incomplete (lost events, not published) since the last "
+        "report")
+    assert s.status(v, pool_dropped=2, calibrated=True, name="n",
+                    hardware_id="/ev").level == DiagnosticStatus.OK
 
 
 # ------------------------------------------------------------------------------- tests

@@ -317,3 +317,23 @@ def test_the_certified_radius_is_about_the_published_omega():
     assert math.isnan(p.certificate.record.certified_radius)
     with pytest.raises(ValueError, match="r_max must be > 0"):
         WindowBook(0.1, tol=0.0, rel_tol=0.01, r_max=0.0)
+
+
+def test_an_incomplete_window_is_not_published_and_its_certificate_says_why():
+    """A window that lost too much (status incomplete, no estimate) is never published and
+    does not hold the later ones; its certificate is final at once, with its loss."""
+    b = book_with(3)
+    b.first_done(first(0), now=0.01)
+    inc = WindowResult(index=1, start_ns=W, end_ns=2 * W, frame_id="cam", method="gd",
+                       status=Status.INCOMPLETE, lost_packets=3, lost_ns=4_000_000,
+                       error="lost 3 packet(s)")
+    b.first_done(inc, now=0.02)
+    b.first_done(replace(first(2), lost_packets=1, lost_ns=500_000), now=0.03)
+    pubs = b.ready(0.03)
+    assert [p.result.index for p in pubs] == [0, 2]
+    assert pubs[1].result.lost and pubs[1].certificate.record.lost_ns == 500_000
+    certs = b.take_certificates()
+    assert [c.record.index for c in certs] == [1, 0, 2]
+    c = certs[0]
+    assert c.record is inc and not c.certified and c.search is None
+    assert c.latency_s == pytest.approx(0.02 - 0.01) and len(b) == 0

@@ -20,8 +20,9 @@ renamed into parameter names by :data:`SETTING_PARAMETERS`.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from cm_bnb_ros.core.model.camera import CameraModel
@@ -32,7 +33,8 @@ from cm_bnb_ros.pipeline.settings import (PARAMETER_NAMES, POOL_SETTINGS, SOLVER
 from cm_bnb_ros.pipeline.solving import SolveSettings
 
 __all__ = ["INPUT_TYPES", "GLOBAL_METHODS", "ParamSpec", "PARAMETERS", "SETTING_PARAMETERS", "NodeConfig",
-           "config_from_values", "declare_and_load", "NODE_NAME"]
+           "config_from_values", "declare_and_load", "NODE_NAME", "nearest_parameter",
+           "ros_arg_sources", "check_parameter_sources"]
 
 NODE_NAME = "rotation_estimator"
 INPUT_TYPES = ("event_packet", "dvs")
@@ -163,6 +165,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "a Dask scheduler (e.g. tcp://10.0.0.5:8786) to solve the first solves on its "
               "cluster instead of the embedded pool (with their covariances); the global "
               "search then stays off; empty: the embedded spawn pool"),
+    ParamSpec("strict_parameters", True,
+              "a key of this node's own section of a params file (or a -p override) that is "
+              "not one of its parameters stops the node (exit status 2, naming the nearest "
+              "parameter), as does a params file without a section for this node; false: "
+              "both are warnings. Keys of wildcard sections (/**) are always warnings"),
     ParamSpec("shutdown_timeout_s", 1.0,
               "on SIGINT/SIGTERM (packets are no longer taken): seconds to finish the windows "
               "in flight and their global searches before they are reported", lo=0.0, hi=3600.0),
@@ -283,7 +290,8 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
     """
     unknown = sorted(set(values) - set(_BY_NAME))
     if unknown:
-        raise ConfigError(f"unknown parameter(s) {', '.join(unknown)}; known: "
+        raise ConfigError(f"unknown parameter(s) {', '.join(unknown)} (nearest: "
+                          f"{', '.join(nearest_parameter(n) for n in unknown)}); known: "
                           f"{', '.join(_BY_NAME)}")
     v = {p.name: _convert(p, values[p.name] if p.name in values else p.default)
          for p in PARAMETERS}
@@ -365,6 +373,120 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
         shutdown_timeout_s=v["shutdown_timeout_s"])
 
 
+# ------------------------------------------------------------------- parameter sources
+#: Parameters every rclpy node has.
+_NODE_BUILTINS = ("use_sim_time", "start_type_description_service")
+
+
+def nearest_parameter(name: str) -> str:
+    """The declared parameter whose name is nearest to ``name`` (difflib's ratio)."""
+    import difflib
+
+    names = [p.name for p in PARAMETERS]
+    return max(names, key=lambda n: difflib.SequenceMatcher(None, name, n).ratio())
+
+
+def ros_arg_sources(args: Sequence[str]) -> tuple[list[str], list[str]]:
+    """The ``--params-file`` paths and the ``-p``/``--param`` names given in the
+    ``--ros-args`` parts of ``args`` (a node's command line), in order."""
+    files: list[str] = []
+    names: list[str] = []
+    inside = False
+    it = iter(args)
+    for a in it:
+        if a == "--ros-args":
+            inside = True
+        elif a == "--":
+            inside = False
+        elif inside and a == "--params-file":
+            files.append(next(it, ""))
+        elif inside and a in ("-p", "--param"):
+            item = next(it, "")
+            if ":=" in item:
+                names.append(item.split(":=", 1)[0])
+    return files, names
+
+
+def _sections(tree: Any, path: tuple[str, ...] = ()) -> Iterator[tuple[str, dict]]:
+    """``(node key, ros__parameters)`` of a params file's YAML, nested namespaces joined
+    (``/ns/node``)."""
+    if not isinstance(tree, dict):
+        return
+    for k, v in tree.items():
+        if k == "ros__parameters":
+            yield "/" + "/".join(x.strip("/") for x in path), v if isinstance(v, dict) else {}
+        elif isinstance(v, dict):
+            yield from _sections(v, (*path, str(k)))
+
+
+def _flat(params: dict, prefix: str = "") -> list[str]:
+    """The parameter names of a ros__parameters mapping (nested names joined by '.')."""
+    out = []
+    for k, v in params.items():
+        name = f"{prefix}{k}"
+        out.extend(_flat(v, name + ".") if isinstance(v, dict) else [name])
+    return out
+
+
+def _matches(pattern: str, fqn: str) -> bool:
+    """Whether a wildcard node key (``/**``, ``/ns/*``) matches the node ``fqn``."""
+    import re
+
+    rx = "".join(".*" if part == "**" else "[^/]*" if part == "*" else re.escape(part)
+                 for part in re.split(r"(\*\*|\*)", pattern))
+    return re.fullmatch(rx, fqn) is not None
+
+
+def check_parameter_sources(files: Sequence[str], cli_names: Sequence[str], fqn: str
+                            ) -> tuple[list[str], list[str]]:
+    """What is wrong with the parameters given to the node ``fqn`` (``/rotation_estimator``).
+
+    Args:
+        files: its ``--params-file`` paths (rclpy has read them already).
+        cli_names: its ``-p NAME:=VALUE`` names.
+        fqn: the node's fully qualified name.
+
+    Returns:
+        ``(mistakes, notes)``: one line each. Mistakes (an error with ``strict_parameters``,
+        else a warning): a key of the node's own section (or a ``-p`` name) that is not a
+        parameter of the node, naming the nearest one; a file with no section for the node
+        (neither its name nor a wildcard), listing the names it has. Notes (warnings): a key
+        of a wildcard section that matches the node (``/**``: files shared by several nodes)
+        that is not one of its parameters.
+    """
+    import yaml
+
+    known = {p.name for p in PARAMETERS} | set(_NODE_BUILTINS)
+    mistakes: list[str] = []
+    notes: list[str] = []
+
+    def unknown(name: str, where: str) -> str:
+        return (f"{where}: '{name}' is not a parameter of {NODE_NAME} (the nearest is "
+                f"'{nearest_parameter(name)}')")
+
+    for path in files:
+        try:
+            tree = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+        except (OSError, yaml.YAMLError):
+            continue  # rclpy read it already; it reports what it cannot
+        sections = list(_sections(tree))
+        own = [(k, v) for k, v in sections if k == fqn]
+        wild = [(k, v) for k, v in sections if "*" in k and _matches(k, fqn)]
+        if not own and not wild:
+            names = ", ".join(k.lstrip("/") for k, _ in sections) or "none"
+            mistakes.append(f"params file {path} has no section for this node ({fqn}); its "
+                            f"node names: {names}: correct the name at the top of its section "
+                            "(or add a /** section)")
+        for k, v in own:
+            mistakes += [unknown(n, f"params file {path}, section {k.lstrip('/')}")
+                         for n in _flat(v) if n not in known]
+        for k, v in wild:
+            notes += [unknown(n, f"params file {path}, section {k}") + " (ignored)"
+                      for n in _flat(v) if n not in known]
+    mistakes += [unknown(n, f"-p {n}:=...") for n in cli_names if n not in known]
+    return mistakes, notes
+
+
 # ------------------------------------------------------------------------------ rclpy
 def _descriptor(spec: ParamSpec):
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
@@ -389,15 +511,22 @@ def _descriptor(spec: ParamSpec):
     return d
 
 
-def declare_and_load(node) -> NodeConfig:
+def declare_and_load(node, args: Sequence[str] | None = None) -> NodeConfig:
     """Declare every parameter on ``node`` (an rclpy Node) and build the config.
 
-    Overrides for parameters the node does not have are reported with a warning (a typo
-    in a parameters file would otherwise go unnoticed).
+    The parameters given on ``args`` (the node's command line; None: ``sys.argv``) are
+    checked by :func:`check_parameter_sources`: with ``strict_parameters`` (the default)
+    a key of the node's own params-file section or a ``-p`` name that is not a parameter,
+    or a params file without a section for the node, is an error; otherwise, and for the
+    keys of wildcard sections, a warning. Other overrides of names the node does not have
+    are warned about.
 
     Raises:
-        ConfigError: a parameter has a wrong type or value (one line, naming it).
+        ConfigError: a parameter has a wrong type or value, or a mistake above (one line,
+            naming it).
     """
+    import sys
+
     from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
     from rclpy.parameter import Parameter
 
@@ -424,11 +553,22 @@ def declare_and_load(node) -> NodeConfig:
         elif spec.kind == "double_array":
             value = list(value)
         values[spec.name] = value
+    files, cli_names = ros_arg_sources(sys.argv if args is None else args)
+    mistakes, notes = check_parameter_sources(files, cli_names, node.get_fully_qualified_name())
+    if mistakes and values["strict_parameters"]:
+        more = f" (and {len(mistakes) - 1} more)" if len(mistakes) > 1 else ""
+        raise ConfigError(f"{mistakes[0]}{more}; strict_parameters: false makes this a "
+                          "warning")
+    log = node.get_logger()
+    for line in mistakes + notes:
+        log.warning(line)
     overrides = getattr(node, "_parameter_overrides", {}) or {}
-    known = set(_BY_NAME) | {"use_sim_time", "start_type_description_service"}
+    known = set(_BY_NAME) | set(_NODE_BUILTINS)
+    told = " ".join(mistakes + notes)
     for name in sorted(set(overrides) - known):
-        node.get_logger().warning(f"ignoring unknown parameter '{name}' (not a parameter of "
-                                  f"{NODE_NAME}; a typo?)")
+        if f"'{name}' is not a parameter" not in told:
+            log.warning(f"ignoring unknown parameter '{name}' (not a parameter of {NODE_NAME}; "
+                        f"the nearest is '{nearest_parameter(name)}')")
     return config_from_values(values)
 
 

@@ -132,33 +132,45 @@ def test_not_strict_warns_and_wildcard_keys_warn_and_a_wrong_type_is_a_warn_stat
         tmp_path, ros_env):
     """``strict_parameters: false``: the misspelt key is a warning and the node runs; a
     ``/**`` key is a warning; events_topic carrying another type (a String publisher):
-    /diagnostics is WARN, saying so."""
+    /diagnostics is WARN, saying so, until events arrive there (a replay remapped onto it)."""
+    from bag_factory import make_bag
     from ros_procs import Proc
 
     pf = _shipped_with(tmp_path, {"windw_s": 0.02, "strict_parameters": False,
                                   "events_topic": "/not_events", "diagnostics_period_s": 0.2},
                        wild={"shared_knob": 1})
+    bag = make_bag(tmp_path / "bag")
     node = Proc([PY, "-m", "cm_bnb_ros.node.rotation_estimator", "--ros-args", "--params-file",
                  str(pf)], ros_env, tmp_path / "node.log")
+    listener = None
     try:
         node.wait_for("ready:", 120)
-        listener = subprocess.run([PY, "-c", _WRONG_TYPE_AND_LISTEN], env=ros_env, cwd=REPO,
-                                  capture_output=True, text=True, timeout=90)
+        listener = Proc([PY, "-c", _WRONG_TYPE_AND_LISTEN], ros_env, tmp_path / "listener.log")
+        listener.wait_for("WARN_SEEN", 90)
+        r = subprocess.run([PY, "-m", "cm_bnb_ros.tools.cli", "replay", str(bag.path), "--topics",
+                            "/events", "--remap", "/events:=/not_events"], env=ros_env,
+                           cwd=REPO, capture_output=True, text=True, timeout=90)
+        assert r.returncode == 0, r.stderr
+        assert listener.p.wait(60) == 0, listener.text()
         assert node.stop(60) == 0, node.text()
     finally:
         node.kill()
+        if listener is not None:
+            listener.kill()
     log = node.text()
     assert "'windw_s' is not a parameter of rotation_estimator (the nearest is 'window_s')" in log
     assert "section /**: 'shared_knob' is not a parameter" in log and "(ignored)" in log
-    assert listener.returncode == 0, listener.stdout + listener.stderr
-    level, message = listener.stdout.strip().splitlines()[-1].split(" ", 1)
-    assert level == "1", listener.stdout  # WARN
+    lines = listener.text().strip().splitlines()
+    level, message = lines[0].split(" ", 2)[1:]
+    assert level == "1", lines  # WARN
     assert "no events: the publishers of /not_events have type std_msgs/msg/String, not " \
            "event_camera_msgs/msg/EventPacket" in message, message
+    assert lines[-1].startswith("CLEARED "), lines  # events arrived: no longer said
 
 
-#: Publishes std_msgs/String on /not_events and prints the level and message of the node's
-#: first /diagnostics status that mentions it (within 60 s).
+#: Publishes std_msgs/String on /not_events; prints ``WARN_SEEN level message`` of the
+#: node's first /diagnostics status that mentions /not_events, then ``CLEARED level`` of
+#: the first one with events received that no longer does (within 60 s each).
 _WRONG_TYPE_AND_LISTEN = """
 import time, rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -166,16 +178,24 @@ from std_msgs.msg import String
 rclpy.init()
 n = rclpy.create_node("wrong_type_driver")
 pub = n.create_publisher(String, "/not_events", 10)
-got = []
+seen, cleared = [], []
+def level(st):
+    return int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level)
 def on_diag(msg):
     for st in msg.status:
-        if "/not_events" in st.message:
-            got.append((st.level, st.message))
+        values = {kv.key: kv.value for kv in st.values}
+        if "/not_events" in st.message and not seen:
+            seen.append(st)
+            print("WARN_SEEN", level(st), st.message, flush=True)
+        elif seen and "/not_events" not in st.message and int(values.get("events_received", 0)):
+            cleared.append(st)
 n.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
-end = time.monotonic() + 60
-while not got and time.monotonic() < end:
-    pub.publish(String(data="x"))
-    rclpy.spin_once(n, timeout_sec=0.1)
-lv = got[0][0] if got else -1
-print(int.from_bytes(lv, "little") if isinstance(lv, bytes) else int(lv), got[0][1] if got else "none")
+for phase in (seen, cleared):
+    end = time.monotonic() + 60
+    while not phase and time.monotonic() < end:
+        pub.publish(String(data="x"))
+        rclpy.spin_once(n, timeout_sec=0.1)
+if cleared:
+    print("CLEARED", level(cleared[0]), flush=True)
+raise SystemExit(0 if cleared else 1)
 """

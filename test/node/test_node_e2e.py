@@ -74,9 +74,11 @@ def packets_of(ev: Events, packet_s: float = 0.0025) -> list[Events]:
 
 def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozenset(),
               bad_cdr_after: set[int] = frozenset(), camera_info: bool = False,
-              dvs: bool = False, sensor: tuple[int, int] | None = None) -> int:
+              dvs: bool = False, sensor: tuple[int, int] | None = None,
+              skip: set[int] = frozenset()) -> int:
     """A rosbag2 MCAP with EventPacket messages (evt3) on EVENTS_TOPIC; returns #bad.
 
+    ``skip``: packet indices left out (lost: their ``seq`` numbers are not written, a gap).
     ``bad_after``: packet indices after which a malformed packet (truncated evt3) follows;
     ``bad_cdr_after``: the same with a malformed message (its CDR cut in the events).
     ``dvs``: dvs_msgs/EventArray messages instead. ``camera_info``: also a CameraInfo on
@@ -111,7 +113,10 @@ def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozen
                                                             stamp_ns=stamp, frame_id="cam_optical"))
                 data = None
             else:
-                data = encode_evt3(ev, state=state)
+                data = encode_evt3(ev, state=state)  # each packet starts with its time
+            if i in skip:
+                seq += 1
+                continue
             msgs = [] if dvs else [data]
             if i in bad_after and not dvs:
                 msgs.append(data[:-1] if len(data) > 2 else b"\x00")  # odd length: truncated

@@ -604,28 +604,27 @@ class DaskFarm(SearchFarm):
         Raises:
             SolverError: a task failed, or its worker left the cluster.
         """
-        from distributed import wait as dwait
+        import asyncio
+        import concurrent.futures
 
-        while True:
-            try:
-                dwait(futs, timeout=0.5)
-            except TimeoutError:
-                pass
-            for f, a in zip(futs, addrs):
-                if f.status == "error":
-                    e = f.exception()
-                    raise SolverError(f"Dask worker {a} failed while {what}: "
-                                      f"{type(e).__name__}: {e}")
-                if f.status == "cancelled":
+        out = []
+        for f, a in zip(futs, addrs):
+            while True:
+                try:
+                    out.append(f.result(timeout=0.5))
+                    break
+                except TimeoutError:
+                    if f.status == "pending" and \
+                            a not in self._client.scheduler_info(n_workers=-1)["workers"]:
+                        raise SolverError(f"Dask worker {a} left the cluster while {what}; the "
+                                          "search farm is closed") from None
+                except (asyncio.CancelledError, concurrent.futures.CancelledError):
                     raise SolverError(f"Dask worker {a}: its task was cancelled while {what} "
-                                      "(the scheduler lost it)")
-            if all(f.status == "finished" for f in futs):
-                return self._client.gather(futs)
-            alive = set(self._client.scheduler_info(n_workers=-1)["workers"])
-            for f, a in zip(futs, addrs):
-                if f.status == "pending" and a not in alive:
-                    raise SolverError(f"Dask worker {a} left the cluster while {what}; the "
-                                      "search farm is closed")
+                                      "(the scheduler lost it); the search farm is closed") from None
+                except Exception as e:  # noqa: BLE001 - the task raised: named and reported
+                    raise SolverError(f"Dask worker {a} failed while {what}: "
+                                      f"{type(e).__name__}: {e}; the search farm is closed") from None
+        return out
 
     def _setup(self, solve: str, problem: Problem, config: BnBConfig) -> None:
         from cm_bnb_ros.pipeline._farm_worker import dask_forget

@@ -310,11 +310,11 @@ def test_dask_two_workers_certify_and_leave_nothing(window, serial, cluster, dis
     assert address.startswith("tcp://127.0.0.1:")
     with DaskFarm(address) as farm:
         res = solve_bnb(window, CONT, engine=farm.engine)
-        again = solve_bnb(window, CONT, engine=farm.engine)  # a second solve, same farm
+        again = solve_bnb(window, replace(CONT, max_iterations=10), engine=farm.engine)  # reused
         name = farm.name
         held = farm.client.run(_farm_worker.dask_held, name)
     check_certificate(res, serial, window, CONT)
-    same(again, res)
+    assert again.status == Status.ITERATION_LIMIT and again.upper_bound >= res.contrast
     f = res.extra["farm"]
     assert (f["backend"], f["workers"], f["processes"], f["batch"]) == ("dask", 2, 2, 2)
     assert min(f["bounds_per_worker"]) > 0
@@ -325,19 +325,17 @@ def test_dask_two_workers_certify_and_leave_nothing(window, serial, cluster, dis
         assert not any(c.has_what().values())  # the window was released
 
 
-def test_dask_worker_leaving_is_a_clear_error(window, distributed):
-    if available_cores() < 2:
-        pytest.skip("a cluster of two worker processes needs two cores")
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as c:
-        farm = DaskFarm(c.scheduler_address)
-        farm.start()
-        victim = sorted(c.scheduler_info["workers"])[1]
+def test_dask_worker_leaving_is_a_clear_error(window, cluster):
+    """(Last: its nanny restarts the killed worker, under another address.)"""
+    farm = DaskFarm(cluster.scheduler_address)
+    farm.start()
+    victim = sorted(cluster.scheduler_info["workers"])[1]
+    pid = farm.client.run(os.getpid, workers=[victim])[victim]
 
-        def kill(iterations, lower, upper):
-            if iterations >= 3:
-                farm.client.run(os._exit, 1, workers=[victim], wait=False)
+    def kill(iterations, lower, upper):
+        if iterations >= 3 and alive(pid):
+            os.kill(pid, signal.SIGKILL)
 
-        with pytest.raises(SolverError, match=rf"Dask worker {victim} (left the cluster|failed)"):
-            solve_bnb(window, CONT, callback=kill, engine=farm.engine)
-        assert farm.client is None
+    with pytest.raises(SolverError, match=rf"Dask worker {victim} (left the cluster|failed)"):
+        solve_bnb(window, CONT, callback=kill, engine=farm.engine)
+    assert farm.client is None

@@ -2,19 +2,25 @@
 
 * :func:`_g` -- the kernel profile (truncated or C1 cut Gaussian) at a squared distance: a
   numba ``njit`` function, so the CPU probe and the device kernels share it.
+* :func:`_expansion_of` -- one event's warp and derivative bounds at a box centre, the
+  operations of ``taylor._event_expansion`` on a bearing given as three numbers.
 * :func:`_block_thresholds` -- the radius thresholds that decide the pixel-block side.
 * :func:`_kernels` -- the device kernels, built (and ``numba.cuda`` imported) at the first
   call. Every kernel grid-strides over its work items (so any launch size is correct, and
   the simulator can run with a handful of threads); the float operations of the disc, the
-  bound and the image are those of the CPU kernels (the CPU's own ``njit`` functions
-  :func:`~cm_bnb_ros.core.bounds.geometry._disc_of`, :func:`~cm_bnb_ros.core.model.warp._rotate_one` and
-  ``cm_bnb_ros.core.model.images._cut_gaussian`` are called from the device code), so the results
-  differ only in the order in which the atomics and reductions sum them.
+  bounds and the image are those of the CPU kernels (the CPU's own ``njit`` functions
+  :func:`~cm_bnb_ros.core.bounds.geometry._disc_of`, :func:`~cm_bnb_ros.core.model.warp._rotate_one`,
+  ``cm_bnb_ros.core.model.images._cut_gaussian`` and ``_rotate`` / ``_chain`` of
+  ``cm_bnb_ros.core.objective._smooth_kernels`` are called from the device code), so the
+  results differ only in the order in which the atomics and reductions sum them.
 
 Buffers: ``img`` float64 (rows * P,) one image row per box or candidate, all zero between
 launches (the reductions clear what they read); per-box ``cnt`` int32 / ``bmax``, ``bmin``
-float64 (rows, L + 1) radius brackets, ``bad`` int32, ``sblk`` int64 (block side, 0 trivial),
-``sos``, ``lo`` float64 (rows,).
+float64 (rows, L + 1) radius brackets, ``bad`` int32 (events whose cone reaches behind the
+camera), ``sblk`` int64 (block side, 0 trivial), ``sos``, ``lo``, ``mlo``, ``mhi``, ``exc``,
+``hmax``, ``knap`` float64 (rows,). The second-order bound's: ``ta``, ``tr`` float64 (rows *
+P,), ``tg`` (rows * P * 3,), likewise all zero between launches, per-box ``tbad`` int32 and
+the bound float64 (rows,).
 """
 
 from __future__ import annotations

@@ -123,7 +123,8 @@ class CudaConfig:
         batch: boxes bounded (and candidates valued) per launch, >= 8; the device holds a
             (batch, width * height) float64 image (240x180: 345 kB per box), and five more
             for the second-order bound when the engine uses it (1.7 MB per box).
-        threads: threads per block, a power of two in [1, 1024].
+        threads: threads per block, a power of two in [1, 1024] (the bounds' reductions
+            use ~110 registers per thread on sm_90: at most 512 fit one block).
         max_blocks: blocks per launch at most (work items are grid-strided), >= 1.
         profile: ``"auto"`` or one of :data:`PROFILES`.
 

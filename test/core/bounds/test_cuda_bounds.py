@@ -99,6 +99,15 @@ def _engine_boxes(half: float) -> tuple[np.ndarray, np.ndarray]:
     return c, np.append(ENGINE_FRACTIONS, 0.1) * half
 
 
+def _n_bad(p: Problem, c: np.ndarray, h: float) -> int:
+    """How many events' cones reach behind the camera over the box ``c + [-h, h]^3``."""
+    from cm_bnb_ros.core.bounds.geometry import _disc_of
+
+    cam = p.camera
+    return sum(not _disc_of(*b, t, *c, math.sqrt(3.0) * h, cam.fx, cam.fy, cam.cx, cam.cy)[0]
+               for b, t in zip(p.bearings, p.t))
+
+
 def _knapsack_rows() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cell values (rows, 32 * 24), block sides and budgets of the knapsack comparison:
     random values, ties, values a relative 1e-10 apart (several levels), one cell, a budget
@@ -319,7 +328,7 @@ def test_simulated_coupled_bounds_equal_the_cpu_bounds(tmp_path):
                 assert got[f"{w}_{block}_sos"][m] == pytest.approx(pc.sos, rel=1e-12, abs=1e-15)
                 assert got[f"{w}_{block}_mean_lo"][m] == pytest.approx(pc.mean_lo, rel=1e-12, abs=1e-15)
                 assert got[f"{w}_{block}_block"][m] == pc.block, (w, block, h)
-                n_bad = int(np.sum(cpu._r < 0))  # the CPU's discs of this box: -1 behind the camera
+                n_bad = _n_bad(p, c, h)
                 seen.add(("none" if n_bad == p.n_events else "some" if n_bad else "no") + "-bad")
                 # the plain bound of the same box is looser: the coupling is in effect
                 if 0 < h < 1e4:

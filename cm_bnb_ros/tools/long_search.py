@@ -25,9 +25,8 @@ import json
 import math
 import signal
 import sys
-from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any
 
 from cm_bnb_ros.errors import ConfigError
 
@@ -213,10 +212,3 @@ class LongSearch:
                 raise ConfigError(e.renamed({"workers": "--workers",
                                              "scheduler_address": "--scheduler"})) from None
         return self._farm.engine
-
-
-@contextmanager
-def long_search(args: Any) -> Iterator[LongSearch]:
-    """``with long_search(args) as ls:`` -- :meth:`LongSearch.from_args` entered."""
-    with LongSearch.from_args(args) as ls:
-        yield ls

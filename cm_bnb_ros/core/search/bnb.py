@@ -269,14 +269,17 @@ class _BestFirst:
     def moved(self, best_w: np.ndarray) -> None:
         """The incumbent moved to ``best_w`` (the order does not depend on it)."""
 
+    #: where an item holds (-bound, counter, half, centre)
+    _AT = (0, 1, 2, 3)
+
     def boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The open boxes: ``bound (K,), half (K,), centre (K, 3)`` float64 and their
         queue counters (K,) int64."""
-        k = len(self.heap)
-        bound = np.fromiter((-it[0] for it in self.heap), np.float64, k)
-        half = np.fromiter((it[2] for it in self.heap), np.float64, k)
-        centre = np.array([it[3] for it in self.heap], np.float64).reshape(k, 3)
-        order = np.fromiter((it[1] for it in self.heap), np.int64, k)
+        k, (b, o, h, c) = len(self.heap), self._AT
+        bound = np.fromiter((-it[b] for it in self.heap), np.float64, k)
+        half = np.fromiter((it[h] for it in self.heap), np.float64, k)
+        centre = np.array([it[c] for it in self.heap], np.float64).reshape(k, 3)
+        order = np.fromiter((it[o] for it in self.heap), np.int64, k)
         return bound, half, centre, order
 
 
@@ -286,6 +289,8 @@ class _FarthestFirst(_BestFirst):
     recomputed when the incumbent moves; the largest bound is kept in a second heap
     (entries of boxes already expanded are dropped lazily), so :meth:`top` stays the
     largest bound of an open box, as the stop rule needs."""
+
+    _AT = (1, 2, 3, 4)  # items: (-far, -bound, counter, half, centre, record)
 
     def __init__(self, best_w: np.ndarray) -> None:
         super().__init__()
@@ -319,14 +324,6 @@ class _FarthestFirst(_BestFirst):
         self.best_w = np.asarray(best_w, np.float64).copy()
         self.heap = [(-self._far(it[3], it[4]),) + it[1:] for it in self.heap]
         heapq.heapify(self.heap)
-
-    def boxes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        k = len(self.heap)
-        bound = np.fromiter((-it[1] for it in self.heap), np.float64, k)
-        half = np.fromiter((it[3] for it in self.heap), np.float64, k)
-        centre = np.array([it[4] for it in self.heap], np.float64).reshape(k, 3)
-        order = np.fromiter((it[2] for it in self.heap), np.int64, k)
-        return bound, half, centre, order
 
 
 # ----------------------------------------------------------------------------- control

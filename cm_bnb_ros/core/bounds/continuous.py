@@ -80,12 +80,15 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import Callable
 
 import numpy as np
 
 from cm_bnb_ros._numba import kernel
-from cm_bnb_ros.core.bounds.geometry import (_SQRT3, BoundParts, _auto_block, _check_block,
-                                             _check_box, _discs_kernel, _discs_partial_kernel)
+from cm_bnb_ros.core.bounds.geometry import (_SQRT3, BatchParts, BoundParts, _auto_block,
+                                             _check_block, _check_box, _check_boxes,
+                                             _check_threads, _cone_table, _discs_table_kernel,
+                                             _map_boxes)
 from cm_bnb_ros.core.model.images import (DEFAULT_TRUNCATE, _cut_gaussian, check_kernel,
                                           cut_gaussian, cut_gaussian_constants)
 from cm_bnb_ros.core.model.problem import Problem
@@ -349,8 +352,46 @@ def _lattice_ranges(sigma: float, truncate: float, samples: int
 _KNAPSACK_BINS = 4096
 
 
+class _Scratch:
+    """One thread's working arrays of :class:`ContinuousBounder`: the discs (float64 (N,)
+    centres and radii, pixels), the block values ``Hbar`` (float64 (P,)) and the knapsack's
+    bins and buffers."""
+
+    def __init__(self, n_events: int, n_pixels: int) -> None:
+        self.x, self.y, self.r = np.empty(n_events), np.empty(n_events), np.empty(n_events)
+        self.hbar = np.zeros(n_pixels, np.float64)
+        self.bins = (np.empty(_KNAPSACK_BINS), np.empty(_KNAPSACK_BINS))
+        self.buf = (np.empty(n_pixels), np.empty(n_pixels))
+
+
+class _Cones:
+    """The cone tables (:func:`~cm_bnb_ros.core.bounds.geometry._cone_table`) of a batch's
+    half-widths, each computed once and shared (read-only) by the batch's boxes and threads."""
+
+    def __init__(self, t: np.ndarray, halves) -> None:
+        self._t = t
+        self.tables: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        for h in halves:
+            self.get(float(h))
+
+    def get(self, half: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(alpha, tan alpha)``, float64 (N,), of the boxes of half-width ``half`` (rad/s)."""
+        tab = self.tables.get(half)
+        if tab is None:
+            n = self._t.shape[0]
+            tab = (np.empty(n), np.empty(n))
+            _cone_table(self._t, _SQRT3 * half, tab[0], tab[1])
+            self.tables[half] = tab
+        return tab
+
+
 class ContinuousBounder:
     """Upper bounds of the continuous-image contrast over boxes (CMBnB1, eqs. 23, 39-40).
+
+    One box (:meth:`parts`, :meth:`upper`) or a batch (:meth:`parts_batch`,
+    :meth:`upper_batch`: the cone tables of each half-width computed once for the batch,
+    the boxes shared among threads, each with its own scratch); a box's bound is the same
+    to the bit either way.
 
     Args:
         problem: the window.
@@ -380,13 +421,16 @@ class ContinuousBounder:
         self._kernel = cut_gaussian_constants(self.sigma, float(truncate))
         self.block = block
         self.auto_radius = float(auto_radius)
-        n = problem.n_events
-        self._x, self._y, self._r = np.empty(n), np.empty(n), np.empty(n)
-        self._hbar = np.zeros(problem.camera.n_pixels, np.float64)
         self._P = float(problem.camera.n_pixels)
-        self._bins = (np.empty(_KNAPSACK_BINS), np.empty(_KNAPSACK_BINS))
-        self._buf = (np.empty(problem.camera.n_pixels), np.empty(problem.camera.n_pixels))
+        self._lanes: list[_Scratch] = []
+        self._lane(0)
         self.evaluations = 0
+
+    def _lane(self, k: int) -> _Scratch:
+        """Thread ``k``'s scratch (made on first use; call from the calling thread only)."""
+        while len(self._lanes) <= k:
+            self._lanes.append(_Scratch(self.problem.n_events, self.problem.camera.n_pixels))
+        return self._lanes[k]
 
     def contrast_bound(self, sos: float, mean_lo: float) -> float:
         """The contrast bound from a bound ``sos`` of ``S = sum_j H_j^2`` over a box and a
@@ -397,34 +441,71 @@ class ContinuousBounder:
     def parts(self, centre, half: float) -> BoundParts:
         """Bound pieces of the cube ``centre + [-half, half]^3`` (rad/s)."""
         c, h = _check_box(centre, half)
+        self.evaluations += 1
+        return self._parts_on(self._lanes[0], c, h, _Cones(self.problem.t, (h,)))
+
+    def upper(self, centre, half: float) -> float:
+        """The continuous-contrast upper bound of the cube."""
+        return self.parts(centre, half).upper
+
+    def parts_batch(self, centres, halves, threads: int = 1,
+                    stop: Callable[[], bool] | None = None) -> BatchParts:
+        """Bound pieces of the boxes ``centres[m] + [-halves[m], halves[m]]^3`` (centres
+        (M, 3), halves (M,), rad/s), the same as :meth:`parts` of each, on ``threads``
+        threads of this process (:func:`~cm_bnb_ros.core.bounds.geometry._map_boxes`;
+        ``stop``: read before each box, once True the boxes not started are left NaN,
+        block -1).
+
+        Raises:
+            InputError: bad boxes or threads.
+        """
+        c, h = _check_boxes(centres, halves)
+        threads = _check_threads(threads)
+        m = c.shape[0]
+        out = BatchParts(np.full(m, np.nan), np.full(m, np.nan), np.full(m, np.nan),
+                         np.full(m, -1, np.int64))
+        cones = _Cones(self.problem.t, np.unique(h))
+        lanes = [self._lane(k) for k in range(max(1, min(threads, m)))]
+
+        def work(lane: int, k: int) -> None:
+            bp = self._parts_on(lanes[lane], c[k], float(h[k]), cones)
+            out.upper[k], out.sos[k], out.mean_lo[k], out.block[k] = bp.upper, bp.sos, bp.mean_lo, bp.block
+
+        self.evaluations += _map_boxes(m, threads, work, stop)
+        return out
+
+    def upper_batch(self, centres, halves, threads: int = 1,
+                    stop: Callable[[], bool] | None = None) -> np.ndarray:
+        """float64 (M,): :meth:`upper` of each box (see :meth:`parts_batch`)."""
+        return self.parts_batch(centres, halves, threads, stop).upper
+
+    def _parts_on(self, sc: _Scratch, c: np.ndarray, h: float, cones: _Cones) -> BoundParts:
+        """:meth:`parts` of one checked box with thread scratch ``sc`` (no counting)."""
         p = self.problem
         cam = p.camera
-        self.evaluations += 1
         norm, tail, c2 = self._kernel
         g0 = norm * (1.0 - tail * (1.0 + 0.5 * c2))  # g(0), the kernel's maximum
         n = p.n_events
         trivial = self._P * (n * g0) ** 2  # every pixel value is at most N g(0); mu >= 0
-        if self.mass:
-            n_bad = _discs_partial_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h,
-                                          cam.fx, cam.fy, cam.cx, cam.cy, self._x, self._y,
-                                          self._r)
-            if n_bad:
-                return self._partial_parts(n_bad, trivial)
-        elif not _discs_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h,
-                               cam.fx, cam.fy, cam.cx, cam.cy, self._x, self._y, self._r):
+        alpha, ta = cones.get(h)
+        n_bad = _discs_table_kernel(p.bearings, p.t, alpha, ta, c[0], c[1], c[2], cam.fx, cam.fy,
+                                    cam.cx, cam.cy, sc.x, sc.y, sc.r, self.mass)
+        if n_bad and self.mass:
+            return self._partial_parts(sc, n_bad, trivial)
+        if n_bad:
             return BoundParts(trivial / self._P, trivial, 0.0, 0)
-        sos, lo_sum, s = self._sum_of_squares(0)
+        sos, lo_sum, s = self._sum_of_squares(sc, 0)
         if self.mass:
             sos = min(sos, n * n * self._e_max * (1.0 + 1e-12))  # (A1''), all pairs
         mean_lo = lo_sum / self._P
         return BoundParts(self.contrast_bound(sos, mean_lo), sos, mean_lo, s)
 
-    def _sum_of_squares(self, n_bad: int) -> tuple[float, float, int]:
+    def _sum_of_squares(self, sc: _Scratch, n_bad: int) -> tuple[float, float, int]:
         """``(S bound, lower bound of sum_j H_j, block)`` of the events with a disc in the
-        filled disc arrays (all but the ``n_bad`` of radius -1; (A1) or (A1'))."""
+        filled disc arrays of ``sc`` (all but the ``n_bad`` of radius -1; (A1) or (A1'))."""
         cam = self.problem.camera
         norm, tail, c2 = self._kernel
-        radii = self._r
+        radii = sc.r
         if self.block == "auto":
             good = radii[radii >= 0.0] if n_bad else radii
             r_median = float(np.median(good)) if good.size else 0.0
@@ -433,36 +514,32 @@ class ContinuousBounder:
             s = int(self.block)
         l_min, l_max = self._l_range
         sos, lo_sum, m_lo, m_hi, excess = _continuous_bound_kernel(
-            self._x, self._y, radii, self.sigma, self.radius, norm, tail, c2, cam.width,
-            cam.height, s, self._hbar, l_min, l_max, self._e_max)
+            sc.x, sc.y, radii, self.sigma, self.radius, norm, tail, c2, cam.width,
+            cam.height, s, sc.hbar, l_min, l_max, self._e_max)
         if self.mass:
             plain = sos
             sos = plain - excess
-            knap = _knapsack_sos(self._hbar, cam.width, cam.height, s, m_hi * (1.0 + 1e-12),
-                                 self._bins[0], self._bins[1], self._buf[0], self._buf[1])
+            knap = _knapsack_sos(sc.hbar, cam.width, cam.height, s, m_hi * (1.0 + 1e-12),
+                                 sc.bins[0], sc.bins[1], sc.buf[0], sc.buf[1])
             if knap >= 0.0:
                 sos = min(sos, knap)
             sos = min(max(sos, 0.0), plain)
             lo_sum = m_lo  # >= the plain sum of Hlo: every term is max(lo_i, ...)
         return sos, lo_sum, s
 
-    def _partial_parts(self, n_bad: int, trivial: float) -> BoundParts:
+    def _partial_parts(self, sc: _Scratch, n_bad: int, trivial: float) -> BoundParts:
         """(A1'') of the module docstring: ``n_bad`` events' cones reach behind the camera
-        (radius -1 in the disc arrays), the others' bound is (A1')."""
+        (radius -1 in the disc arrays of ``sc``), the others' bound is (A1')."""
         cam = self.problem.camera
         n = self.problem.n_events
         e_max, l_max = self._e_max, self._l_range[1]
         cap = min(trivial, n * n * e_max * (1.0 + 1e-12))
         if n_bad == n:
             return BoundParts(cap / self._P, cap, 0.0, 0)
-        s_g, m_lo, s = self._sum_of_squares(n_bad)
+        s_g, m_lo, s = self._sum_of_squares(sc, n_bad)
         blocks = ((cam.width + s - 1) // s) * ((cam.height + s - 1) // s)
-        h_max = float(self._hbar[:blocks].max())
+        h_max = float(sc.hbar[:blocks].max())
         cross = n_bad * min(l_max * h_max, math.sqrt(max(s_g, 0.0) * e_max))
         sos = min(cap, (s_g + n_bad * n_bad * e_max + 2.0 * cross) * (1.0 + 1e-12))
         mean_lo = m_lo / self._P
         return BoundParts(self.contrast_bound(sos, mean_lo), sos, mean_lo, s)
-
-    def upper(self, centre, half: float) -> float:
-        """The continuous-contrast upper bound of the cube."""
-        return self.parts(centre, half).upper

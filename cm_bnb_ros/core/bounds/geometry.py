@@ -57,7 +57,10 @@ disc radius, and gives ``s = 1`` at small boxes, so (A2) is kept.
 from __future__ import annotations
 
 import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -67,7 +70,7 @@ from cm_bnb_ros.core.model.problem import Problem
 from cm_bnb_ros.core.model.warp import _rotate_one
 from cm_bnb_ros.errors import InputError
 
-__all__ = ["Discs", "compute_discs", "BoundParts"]
+__all__ = ["Discs", "compute_discs", "BoundParts", "BatchParts"]
 
 _SQRT3 = math.sqrt(3.0)
 _REL_INFLATE = 1e-9
@@ -100,6 +103,69 @@ def _disc_of(bx, by, bz, ti, wx, wy, wz, half_diag, fx, fy, cx, cy):
     uy = vy / rho if rho > 0.0 else 0.0
     return (True, fx * rc * ux + cx, fy * rc * uy + cy,
             max(fx, fy) * a * (1.0 + _REL_INFLATE) + _ABS_INFLATE)
+
+
+@kernel
+def _disc_at(bx, by, bz, ti, alpha, ta, wx, wy, wz, fx, fy, cx, cy):
+    """:func:`_disc_of` with the cone's half-angle ``alpha = half_diag |t_i|`` and ``ta =
+    tan(alpha)`` given (from :func:`_cone_table`; ``ta`` unused when ``alpha >= 1.5``): the
+    same operations on the same values, so the same disc to the bit."""
+    vx, vy, vz = _rotate_one(bx, by, bz, wx * ti, wy * ti, wz * ti)
+    nrm = math.sqrt(vx * vx + vy * vy + vz * vz)
+    vx /= nrm
+    vy /= nrm
+    vz /= nrm
+    if vz <= 0.0 or alpha >= 1.5:
+        return False, 0.0, 0.0, 0.0
+    rho = math.sqrt(vx * vx + vy * vy)
+    t0 = rho / vz
+    den = 1.0 - t0 * t0 * ta * ta
+    if den <= 1e-9:
+        return False, 0.0, 0.0, 0.0
+    rc = t0 * (1.0 + ta * ta) / den
+    a = ta * (1.0 + t0 * t0) / den
+    ux = vx / rho if rho > 0.0 else 0.0
+    uy = vy / rho if rho > 0.0 else 0.0
+    return (True, fx * rc * ux + cx, fy * rc * uy + cy,
+            max(fx, fy) * a * (1.0 + _REL_INFLATE) + _ABS_INFLATE)
+
+
+@kernel
+def _cone_table(t, half_diag, alpha, ta):
+    """The part of every event's disc that a box gives only through its size: the cone's
+    half-angle ``alpha_i = half_diag |t_i|`` (rad) and ``tan(alpha_i)`` (0 where ``alpha_i
+    >= 1.5``, where the disc is refused), into float64 (N,) ``alpha`` and ``ta``. Shared by
+    all the boxes of one half-width in a batch (the children of a parent have one)."""
+    for i in range(t.shape[0]):
+        a = half_diag * abs(t[i])
+        alpha[i] = a
+        ta[i] = math.tan(a) if a < 1.5 else 0.0
+
+
+@kernel
+def _discs_table_kernel(bearings, t, alpha, ta, wx, wy, wz, fx, fy, cx, cy, out_x, out_y, out_r,
+                        partial):
+    """Fill the discs (pixels) of the box with centre ``(wx, wy, wz)`` whose cone table is
+    ``alpha``, ``ta`` (:func:`_cone_table`). ``partial`` False: as :func:`_discs_kernel`
+    (returns 0 if every cone is in front of the camera, else 1, leaving the rest unset);
+    True: as :func:`_discs_partial_kernel` (radius -1 for a crossing cone; returns their
+    number)."""
+    n_bad = 0
+    for i in range(t.shape[0]):
+        ok, dxi, dyi, dri = _disc_at(bearings[i, 0], bearings[i, 1], bearings[i, 2], t[i],
+                                     alpha[i], ta[i], wx, wy, wz, fx, fy, cx, cy)
+        if ok:
+            out_x[i] = dxi
+            out_y[i] = dyi
+            out_r[i] = dri
+        else:
+            n_bad += 1
+            if not partial:
+                return n_bad
+            out_x[i] = 0.0
+            out_y[i] = 0.0
+            out_r[i] = -1.0
+    return n_bad
 
 
 @kernel
@@ -202,6 +268,112 @@ def _check_box(centre, half) -> tuple[np.ndarray, float]:
     if not (h >= 0 and math.isfinite(h)):
         raise InputError(f"box half-width must be finite and >= 0 (rad/s); got {half!r}")
     return c, h
+
+
+@dataclass(frozen=True)
+class BatchParts:
+    """:class:`BoundParts` of a batch of ``M`` boxes, as arrays (NaN / -1 for a box left
+    unbounded: see :func:`_map_boxes`).
+
+    Attributes:
+        upper, sos, mean_lo: float64 (M,), as in :class:`BoundParts`.
+        block: int64 (M,), block size used (pixels), 0 for the trivial bound.
+    """
+
+    upper: np.ndarray
+    sos: np.ndarray
+    mean_lo: np.ndarray
+    block: np.ndarray
+
+    def __getitem__(self, m: int) -> BoundParts:
+        """Box ``m``'s :class:`BoundParts`."""
+        return BoundParts(float(self.upper[m]), float(self.sos[m]), float(self.mean_lo[m]),
+                          int(self.block[m]))
+
+
+def _check_boxes(centres, halves) -> tuple[np.ndarray, np.ndarray]:
+    """A batch of boxes ``centres[m] + [-halves[m], halves[m]]^3`` as (float64 (M, 3)
+    C-contiguous centres, float64 (M,) halves), rad/s.
+
+    Raises:
+        InputError: the centres are not an (M, 3) array of finite numbers, the halves not
+            M finite numbers >= 0 (naming the first bad box).
+    """
+    c = np.ascontiguousarray(np.asarray(centres, np.float64))
+    h = np.ascontiguousarray(np.asarray(halves, np.float64)).reshape(-1)
+    if c.ndim != 2 or c.shape[1] != 3:
+        raise InputError(f"box centres must be an (M, 3) array (rad/s); got shape {c.shape}")
+    if h.shape[0] != c.shape[0]:
+        raise InputError(f"box half-widths must be one per centre ({c.shape[0]}); got {h.shape[0]}")
+    bad = np.flatnonzero(~np.all(np.isfinite(c), axis=1))
+    if bad.size:
+        raise InputError(f"box centre {int(bad[0])} must be 3 finite numbers (rad/s); got {c[bad[0]]!r}")
+    bad = np.flatnonzero(~(np.isfinite(h) & (h >= 0)))
+    if bad.size:
+        raise InputError(f"box half-width {int(bad[0])} must be finite and >= 0 (rad/s); got "
+                         f"{h[bad[0]]!r}")
+    return c, h
+
+
+def _check_threads(threads) -> int:
+    """``threads`` as an int >= 1 (InputError otherwise)."""
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise InputError(f"threads must be an integer >= 1; got {threads!r}")
+    return int(threads)
+
+
+def _map_boxes(count: int, threads: int, work: Callable[[int, int], None],
+               stop: Callable[[], bool] | None = None) -> int:
+    """Run ``work(lane, m)`` for the boxes ``m = 0 .. count - 1`` on ``min(threads, count)``
+    threads of this process (``lane``: the thread's index, so that ``work`` uses that
+    thread's scratch; the kernels release the GIL). Each thread takes the next box not yet
+    taken and, if ``stop`` is given, calls ``stop()`` before it: once it returns True no
+    box is started any more (those already started finish), so the call returns at most
+    one box bound per thread after ``stop`` turns True. One thread: the boxes in order,
+    ``stop()`` read once before each (no thread is started).
+
+    Returns:
+        The number of boxes done (each ``work`` call that returned); an exception of a
+        ``work`` call stops the others and is raised here.
+    """
+    lanes = max(1, min(int(threads), count))
+    if count <= 0:
+        return 0
+    if lanes == 1:
+        done = 0
+        for m in range(count):
+            if stop is not None and stop():
+                break
+            work(0, m)
+            done += 1
+        return done
+    lock = threading.Lock()
+    state = {"next": 0, "halt": False}
+    done = [0] * lanes
+
+    def run(lane: int) -> None:
+        while True:
+            with lock:
+                m = state["next"]
+                if state["halt"] or m >= count:
+                    return
+                if stop is not None and stop():
+                    state["halt"] = True
+                    return
+                state["next"] = m + 1
+            try:
+                work(lane, m)
+            except BaseException:
+                with lock:
+                    state["halt"] = True
+                raise
+            done[lane] += 1
+
+    with ThreadPoolExecutor(max_workers=lanes, thread_name_prefix="cm-bnb-bound") as pool:
+        futures = [pool.submit(run, k) for k in range(lanes)]
+    for f in futures:
+        f.result()
+    return sum(done)
 
 
 def _check_block(block) -> None:

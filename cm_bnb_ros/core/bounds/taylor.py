@@ -66,12 +66,13 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import Callable
 
 import numpy as np
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.objective._smooth_kernels import _chain, _rotate
-from cm_bnb_ros.core.bounds.geometry import _check_box
+from cm_bnb_ros.core.bounds.geometry import _check_box, _check_boxes, _check_threads, _map_boxes
 from cm_bnb_ros.core.model.images import DEFAULT_TRUNCATE, check_kernel, cut_gaussian_constants
 from cm_bnb_ros.core.model.problem import Problem
 
@@ -258,8 +259,25 @@ def _taylor_corners(a_img, g_img, r_img, touched, half):
     return best
 
 
+class _Fields:
+    """One thread's working arrays of :class:`TaylorBounder`: per pixel ``A`` (float64
+    (P,)), ``G`` (float64 (P, 3)) and ``sum_i K`` (float64 (P,)), the touched-pixel list
+    (int64 (P + 1,)) and its marks (bool (P,)); see :func:`_taylor_fields`."""
+
+    def __init__(self, n_pix: int) -> None:
+        self.a = np.zeros(n_pix)
+        self.g = np.zeros((n_pix, 3))
+        self.r = np.zeros(n_pix)
+        self.touched = np.zeros(n_pix + 1, np.int64)
+        self.mark = np.zeros(n_pix, np.bool_)
+
+
 class TaylorBounder:
     """Second-order upper bounds of the continuous-image contrast over boxes (module docstring).
+
+    One box (:meth:`upper`) or a batch (:meth:`upper_batch`: the boxes shared among
+    threads of this process, each with its own fields); a box's bound is the same to the
+    bit either way.
 
     Args:
         problem: the window.
@@ -275,32 +293,58 @@ class TaylorBounder:
         self.sigma = float(sigma)
         self.radius = float(truncate) * self.sigma
         self._kernel = cut_gaussian_constants(self.sigma, float(truncate))
-        n_pix = problem.camera.n_pixels
-        self._a = np.zeros(n_pix)
-        self._g = np.zeros((n_pix, 3))
-        self._r = np.zeros(n_pix)
-        self._touched = np.zeros(n_pix + 1, np.int64)
-        self._mark = np.zeros(n_pix, np.bool_)
+        self._lanes: list[_Fields] = []
+        self._lane(0)
         self.evaluations = 0
+
+    def _lane(self, k: int) -> _Fields:
+        """Thread ``k``'s fields (made on first use; call from the calling thread only)."""
+        while len(self._lanes) <= k:
+            self._lanes.append(_Fields(self.problem.camera.n_pixels))
+        return self._lanes[k]
 
     def upper(self, centre, half: float) -> float:
         """The bound of the cube ``centre + [-half, half]^3`` (rad/s); ``inf`` when some
         event's cone reaches 90 degrees from the optical axis."""
         c, h = _check_box(centre, half)
+        self.evaluations += 1
+        return self._upper_on(self._lanes[0], c, h)
+
+    def upper_batch(self, centres, halves, threads: int = 1,
+                    stop: Callable[[], bool] | None = None) -> np.ndarray:
+        """float64 (M,): :meth:`upper` of the boxes ``centres[m] + [-halves[m], halves[m]]^3``
+        (centres (M, 3), halves (M,), rad/s) on ``threads`` threads of this process
+        (:func:`~cm_bnb_ros.core.bounds.geometry._map_boxes`; ``stop``: read before each
+        box, once True the boxes not started are left NaN).
+
+        Raises:
+            InputError: bad boxes or threads.
+        """
+        c, h = _check_boxes(centres, halves)
+        threads = _check_threads(threads)
+        out = np.full(c.shape[0], np.nan)
+        lanes = [self._lane(k) for k in range(max(1, min(threads, c.shape[0])))]
+
+        def work(lane: int, k: int) -> None:
+            out[k] = self._upper_on(lanes[lane], c[k], float(h[k]))
+
+        self.evaluations += _map_boxes(c.shape[0], threads, work, stop)
+        return out
+
+    def _upper_on(self, f: _Fields, c: np.ndarray, h: float) -> float:
+        """:meth:`upper` of one checked box with thread fields ``f`` (no counting)."""
         p = self.problem
         cam = p.camera
         norm, tail, c2 = self._kernel
-        self.evaluations += 1
         ok = _taylor_fields(p.bearings, p.t, c[0], c[1], c[2], h, cam.fx, cam.fy, cam.cx, cam.cy,
                             self.sigma, self.radius, norm, tail, c2, self._phi1, self._phi2,
-                            self._step, cam.width, cam.height, self._a, self._g, self._r,
-                            self._touched, self._mark)
+                            self._step, cam.width, cam.height, f.a, f.g, f.r, f.touched, f.mark)
         if not ok:
-            self._touched[-1] = self._touched.shape[0] - 1  # clear everything next time
-            self._touched[:-1] = np.arange(self._touched.shape[0] - 1)
+            f.touched[-1] = f.touched.shape[0] - 1  # clear everything next time
+            f.touched[:-1] = np.arange(f.touched.shape[0] - 1)
             return math.inf
-        f = _taylor_corners(self._a, self._g, self._r, self._touched, h)
-        return f + 1e-12 * abs(f)
+        v = _taylor_corners(f.a, f.g, f.r, f.touched, h)
+        return v + 1e-12 * abs(v)
 
     def fields(self, centre, half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Copies of ``(A, G, sum_i K)`` at the box: float64 (H, W), (H, W, 3), (H, W)."""
@@ -308,5 +352,6 @@ class TaylorBounder:
         self.upper(c, h)
         cam = self.problem.camera
         shape = (cam.height, cam.width)
-        return (self._a.reshape(shape).copy(), self._g.reshape(shape + (3,)).copy(),
-                self._r.reshape(shape).copy())
+        f = self._lanes[0]
+        return (f.a.reshape(shape).copy(), f.g.reshape(shape + (3,)).copy(),
+                f.r.reshape(shape).copy())

@@ -8,8 +8,15 @@ all their children that meet the ball in one call (:meth:`Engine.children_upper`
 the bounds are computed, and how many at once, is the engine's concern:
 
 * the CPU engines here expand one box per step (``batch = 1``: best first, exactly
-  Algorithm 1) and bound its children one after the other, reading the clock before each
-  (so a search ends at most one bound after its time limit);
+  Algorithm 1) and bound its children as one batch: on ``BnBConfig.threads`` threads of
+  this process (the kernels release the GIL; each thread has its own scratch, and the
+  batch's shared per-event set-up -- the cone tables of its half-widths -- is computed
+  once), each box's bound the same to the bit as alone. The clock is read before each box
+  is started (:func:`~cm_bnb_ros.core.bounds.geometry._map_boxes`); once the limit has
+  passed no box is started and the batch returns when the boxes already started finish.
+  So a search ends at most one box bound after its time limit: one bound with one thread,
+  and with ``T`` threads the ``T`` bounds in flight, which run side by side (about one
+  bound's time, at most the slowest of them);
 * :class:`~cm_bnb_ros.core.bounds.cuda.CudaEngine` expands ``batch / 8`` boxes per step
   and bounds all their children in one device launch (the clock is read between steps).
 
@@ -27,13 +34,15 @@ elsewhere); the driver only hands records back to the engine.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable, Protocol, Sequence
 
 import numpy as np
 
-from cm_bnb_ros.core.bounds.continuous import ContinuousBounder
+from cm_bnb_ros.core.bounds.continuous import ContinuousBounder, _Cones
 from cm_bnb_ros.core.bounds.discrete import IncrementalDiscreteBounder
+from cm_bnb_ros.core.bounds.geometry import _check_box, _check_boxes, _map_boxes
 from cm_bnb_ros.core.bounds.pairs import PairBounder
 from cm_bnb_ros.core.bounds.taylor import TaylorBounder
 from cm_bnb_ros.core.model.images import continuous_contrast, discrete_contrast
@@ -105,10 +114,40 @@ class Engine(Protocol):
 
 
 class _CpuEngine:
-    """One box per step; its children bounded one by one, the clock read before each."""
+    """One box per step; its children bounded as one batch on ``config.threads`` threads
+    (module docstring), the clock read before each box is started.
+
+    A subclass gives :meth:`upper` (one box's bound on the calling thread's lane:
+    :meth:`_lane_index`), :meth:`_make_lane` (lane ``k``'s own bounders or scratch, made in
+    the calling thread before a batch starts) and may give :meth:`_prepare` (the batch's
+    shared set-up)."""
 
     batch = 1
     evaluations: int
+
+    def __init__(self, threads: int) -> None:
+        self.threads = int(threads)
+        self._tls = threading.local()
+        self._lanes: list = []
+
+    def _lane_index(self) -> int:
+        """The lane of the calling thread (0 outside a batch's threads)."""
+        return getattr(self._tls, "lane", 0)
+
+    def _lane(self, k: int):
+        """Lane ``k`` (made on first use, in the calling thread)."""
+        while len(self._lanes) <= k:
+            self._lanes.append(self._make_lane(len(self._lanes)))
+        return self._lanes[k]
+
+    def _make_lane(self, k: int):
+        raise NotImplementedError
+
+    def _prepare(self, halves: np.ndarray) -> None:
+        """Compute what the batch's boxes share (nothing by default)."""
+
+    def _done(self) -> None:
+        """Drop what :meth:`_prepare` made."""
 
     def upper(self, node, centre: np.ndarray, half: float, target: float,
               deadline: Deadline) -> float:
@@ -126,26 +165,60 @@ class _CpuEngine:
         return k, best_v, len(nodes)
 
     def children_upper(self, nodes, centres, halves, target, deadline, timed=True):
-        out = np.full(len(nodes), np.nan)
-        for m, node in enumerate(nodes):
-            if timed and deadline.passed():
-                break  # no time for this box's bound (nor the rest)
-            out[m] = self.upper(node, centres[m], float(halves[m]), target, deadline)
+        """The children's bounds as one batch (see :meth:`Engine.children_upper`): each box
+        by :meth:`upper` on a thread of this process, its own lane; NaN for a box not
+        started once ``deadline`` has passed (``timed``)."""
+        m = len(nodes)
+        out = np.full(m, np.nan)
+        if m == 0:
+            return out
+        centres, halves = _check_boxes(centres, halves)
+        lanes = max(1, min(self.threads, m))
+        for k in range(lanes):
+            self._lane(k)
+        self._prepare(halves)
+
+        def work(lane: int, k: int) -> None:
+            self._tls.lane = lane
+            try:
+                out[k] = self.upper(nodes[k], centres[k], float(halves[k]), target, deadline)
+            finally:
+                self._tls.lane = 0
+
+        try:
+            _map_boxes(m, lanes, work, deadline.passed if timed else None)
+        finally:
+            self._done()
         return out
+
+
+class _ContinuousLane:
+    """One thread's share of the continuous engine: the scratch of the mass-coupled and
+    second-order bounders (``index`` into their lanes), its own pair bounder, and counts."""
+
+    __slots__ = ("index", "pairs", "n_parts", "n_taylor")
+
+    def __init__(self, index: int, pairs: PairBounder | None) -> None:
+        self.index = index
+        self.pairs = pairs
+        self.n_parts = 0
+        self.n_taylor = 0
 
 
 class ContinuousEngine(_CpuEngine):
     """CMBnB1 on the CPU: per box the mass-coupled (or, ``mass_bound=False``, the paper's
     plain) per-event bound of :mod:`~cm_bnb_ros.core.bounds.continuous`; on small boxes
     also the second-order bound (``taylor_radius``); and (``pair_radius``) the pair-coupled
-    sum of squares where the others do not prune; the smallest is kept."""
+    sum of squares where the others do not prune; the smallest is kept. A step's children
+    are bounded on ``config.threads`` threads (:class:`_CpuEngine`)."""
 
     taylor: TaylorBounder | None = None  # the second-order bound
     _taylor_half = 0.0  # boxes up to this half-width (rad/s) also get it
-    pairs: PairBounder | None = None  # the pair-coupled sum of squares
+    pairs: PairBounder | None = None  # the pair-coupled sum of squares (lane 0's)
     _pair_half = 0.0  # boxes up to this half-width (rad/s) also get it
 
     def __init__(self, problem: Problem, config: BnBConfig) -> None:
+        super().__init__(config.threads)
         self.problem = problem
         self.config = config
         self.bounder = ContinuousBounder(problem, sigma=config.sigma, truncate=config.truncate,
@@ -157,14 +230,32 @@ class ContinuousEngine(_CpuEngine):
             self.taylor = TaylorBounder(problem, sigma=config.sigma, truncate=config.truncate)
             self._taylor_half = config.taylor_radius * config.sigma / typical
         if config.pair_radius > 0 and typical > 0:
-            self.pairs = PairBounder(problem, sigma=config.sigma, truncate=config.truncate,
-                                     tile=config.pair_tile)
+            self.pairs = self._new_pairs()
             self._pair_half = config.pair_radius * config.sigma / typical
+        self._cones: _Cones | None = None
+        self._lane(0)
+
+    def _new_pairs(self) -> PairBounder:
+        c = self.config
+        return PairBounder(self.problem, sigma=c.sigma, truncate=c.truncate, tile=c.pair_tile)
+
+    def _make_lane(self, k: int) -> _ContinuousLane:
+        self.bounder._lane(k)
+        if self.taylor is not None:
+            self.taylor._lane(k)
+        pairs = self.pairs if k == 0 else (self._new_pairs() if self.pairs is not None else None)
+        return _ContinuousLane(k, pairs)
+
+    def _prepare(self, halves: np.ndarray) -> None:
+        self._cones = _Cones(self.problem.t, np.unique(halves))
+
+    def _done(self) -> None:
+        self._cones = None
 
     @property
     def evaluations(self) -> int:
-        return (self.bounder.evaluations + (self.taylor.evaluations if self.taylor else 0)
-                + (self.pairs.evaluations if self.pairs else 0))
+        return sum(ln.n_parts + ln.n_taylor + (ln.pairs.evaluations if ln.pairs is not None else 0)
+                   for ln in self._lanes)
 
     def root(self):
         return None
@@ -175,17 +266,22 @@ class ContinuousEngine(_CpuEngine):
     def upper(self, node, centre: np.ndarray, half: float, target: float = -math.inf,
               deadline: Deadline | None = None) -> float:
         """One box's bound (the costly pair-coupled bound is skipped once the others reach
-        ``target``, and abandoned past ``deadline``)."""
+        ``target``, and abandoned past ``deadline``), on the calling thread's lane."""
+        c, half = _check_box(centre, half)
+        lane = self._lanes[self._lane_index()]
         ub = math.inf
         if self.taylor is not None and half <= self._taylor_half:
-            ub = self.taylor.upper(centre, half)
+            lane.n_taylor += 1
+            ub = self.taylor._upper_on(self.taylor._lanes[lane.index], c, half)
             if half <= 0.25 * self._taylor_half and math.isfinite(ub):
                 return ub  # on the smallest boxes the second-order bound alone (far tighter)
-        parts = self.bounder.parts(centre, half)
+        cones = self._cones if self._cones is not None else _Cones(self.problem.t, (half,))
+        lane.n_parts += 1
+        parts = self.bounder._parts_on(self.bounder._lanes[lane.index], c, half, cones)
         ub = min(ub, parts.upper)
-        if self.pairs is not None and half <= self._pair_half and ub > target:
-            sos = (self.pairs.sos(centre, half) if deadline is None  # inf if abandoned
-                   else self.pairs.sos(centre, half, deadline.at, deadline.clock))
+        if lane.pairs is not None and half <= self._pair_half and ub > target:
+            sos = (lane.pairs.sos(c, half) if deadline is None  # inf if abandoned
+                   else lane.pairs.sos(c, half, deadline.at, deadline.clock))
             if sos < parts.sos:  # both bound S over the box; mean_lo bounds the mean
                 ub = min(ub, self.bounder.contrast_bound(sos, parts.mean_lo))
         return ub
@@ -194,21 +290,30 @@ class ContinuousEngine(_CpuEngine):
         return continuous_contrast(self.problem, w, self.config.sigma, self.config.truncate)
 
     def extra(self) -> dict:
-        return {"pair_bounds": self.pairs.evaluations if self.pairs is not None else 0,
-                "pair_bounds_abandoned": self.pairs.abandoned if self.pairs is not None else 0}
+        pairs = [ln.pairs for ln in self._lanes if ln.pairs is not None]
+        return {"pair_bounds": sum(pb.evaluations for pb in pairs),
+                "pair_bounds_abandoned": sum(pb.abandoned for pb in pairs)}
 
 
 class DiscreteEngine(_CpuEngine):
     """CMBnB2 on the CPU: the sure/maybe bound with each box's classification inherited by
-    its children (:class:`~cm_bnb_ros.core.bounds.discrete.IncrementalDiscreteBounder`)."""
+    its children (:class:`~cm_bnb_ros.core.bounds.discrete.IncrementalDiscreteBounder`).
+    A step's children are bounded on ``config.threads`` threads, each with its own bounder
+    (lane 0's is :attr:`bounder`, which also expands the boxes and values the centres; a
+    record is only read by the children's bounds)."""
 
     def __init__(self, problem: Problem, config: BnBConfig) -> None:
+        super().__init__(config.threads)
         self.problem = problem
         self.bounder = IncrementalDiscreteBounder(problem)
+        self._lane(0)
+
+    def _make_lane(self, k: int) -> IncrementalDiscreteBounder:
+        return self.bounder if k == 0 else IncrementalDiscreteBounder(self.problem)
 
     @property
     def evaluations(self) -> int:
-        return self.bounder.evaluations
+        return sum(b.evaluations for b in self._lanes)
 
     def root(self):
         return self.bounder.root_record()
@@ -218,7 +323,7 @@ class DiscreteEngine(_CpuEngine):
 
     def upper(self, node, centre: np.ndarray, half: float, target: float = -math.inf,
               deadline: Deadline | None = None) -> float:
-        return self.bounder.child_upper(node, centre, half)
+        return self._lanes[self._lane_index()].child_upper(node, centre, half)
 
     def value(self, node, w: np.ndarray, in_box: bool) -> float:
         if in_box:

@@ -5,8 +5,8 @@ worker process and the pool's handle of one (private to :mod:`cm_bnb_ros.pipelin
   workers run, with how many threads, against the available cores
   (:func:`available_cores`; ``global_workers`` :data:`AUTO_GLOBAL_WORKERS` takes the
   cores the first solves leave), and the pool's queue limits.
-* :func:`worker_main` -- what a spawned worker runs: its priority (global-search workers
-  run at a lower one), numba threads, warm-up, ``ready``, then ``(job, init, init_index,
+* :func:`worker_main` -- what a spawned worker runs: numba threads, warm-up, its priority
+  (global-search workers then run at a lower one), ``ready``, then ``(job, init, init_index,
   chain)`` messages in, ``("result", WindowResult)`` messages out. With
   ``chain`` the worker starts from its own latest estimate when that is of a later window
   than ``init_index`` (the pool's latest when it sent the job): a job queued behind
@@ -121,17 +121,17 @@ class PoolConfig:
 # --------------------------------------------------------------------------- worker
 def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, warm: bool,
                 camera: Any, nice: int = 0) -> None:
-    """Worker process: lower its priority by ``nice``, warm up, say ready, then solve jobs
-    until told to stop (None/EOF)."""
+    """Worker process: warm up, lower its priority by ``nice``, say ready (with the seconds
+    its warm-up took), then solve jobs until told to stop (None/EOF).
+
+    The warm-up runs at the parent's priority: the pool (and the node, which subscribes to
+    nothing before it) waits for every worker, and a global-search worker warming up at
+    +:data:`GLOBAL_NICE` on a busy machine would hold the start-up back for as long as
+    other work keeps the cores (the first start's "ready" within seconds, issue 24)."""
     # Ctrl-C in a terminal reaches the whole process group: the parent decides when the
     # workers stop (it finishes or reports the windows in flight first).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     pid = os.getpid()
-    if nice:
-        try:
-            os.nice(nice)
-        except OSError:  # pragma: no cover - a platform without nice
-            pass
     try:
         from cm_bnb_ros._numba import set_num_threads
 
@@ -139,7 +139,10 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
         t0 = time.perf_counter()
         if warm:
             warm_up(settings, camera)
-        conn.send(("ready", pid, time.perf_counter() - t0))
+        took = time.perf_counter() - t0
+        if nice:
+            _lower_priority(nice)
+        conn.send(("ready", pid, took))
     except Exception as e:  # noqa: BLE001 - reported to the parent, which gives up
         try:
             conn.send(("startup_error", pid, f"{type(e).__name__}: {e}"))
@@ -175,6 +178,26 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
             conn.send(("result", res))
         except (OSError, BrokenPipeError):
             return
+
+
+def _lower_priority(nice: int) -> None:
+    """Add ``nice`` to the niceness of every thread of this process (Linux keeps one per
+    thread: the threads a warm-up started, numba's among them, would keep the old one), and
+    so of the threads started later, which inherit it."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:  # pragma: no cover - not Linux: the process's niceness
+        tids = []
+    try:
+        if not tids:
+            os.nice(nice)  # pragma: no cover
+        for tid in tids:
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+            except ProcessLookupError:  # a thread that ended meanwhile
+                pass
+    except OSError:  # pragma: no cover - a platform without priorities
+        pass
 
 
 def _exit_now(conn: Connection) -> None:

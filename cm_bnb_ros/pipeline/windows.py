@@ -471,7 +471,8 @@ def _gather(parts: list[Events], keep: np.ndarray) -> Events:
 
 
 def cut_windows(events: Events | Iterable[Events], duration_s: float = default("window_s"), *,
-                frame_id: str = "", **options: object) -> tuple[list[Window], WindowReport]:
+                frame_id: str = "", losses: Iterable[tuple[int, int, int]] = (),
+                **options: object) -> tuple[list[Window], WindowReport]:
     """Cut events read in one go (or an iterable of packets) into windows.
 
     Args:
@@ -479,6 +480,9 @@ def cut_windows(events: Events | Iterable[Events], duration_s: float = default("
         duration_s, options: as for :class:`WindowCutter` (``count``, ``max_events``,
             ``seed``, ``max_gap_s``, ``reset_s``).
         frame_id: stored on every window.
+        losses: ``(start_ns, end_ns, packets)`` spans where events were lost, in the
+            events' clock (:meth:`WindowCutter.mark_loss`; a bag's:
+            :func:`cm_bnb_ros.pipeline.loss.bag_losses`).
 
     Returns:
         (windows, report): every window (the last one flushed) and the cutter's report.
@@ -487,6 +491,8 @@ def cut_windows(events: Events | Iterable[Events], duration_s: float = default("
         ConfigError: bad options; InputError: an item that is not :class:`Events`.
     """
     cutter = WindowCutter(duration_s, **options)  # type: ignore[arg-type]
+    for start, end, packets in losses:
+        cutter.mark_loss(start, end, packets)
     packets = [events] if isinstance(events, Events) else events
     out: list[Window] = []
     for ev in packets:

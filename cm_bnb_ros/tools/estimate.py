@@ -36,7 +36,8 @@ line turns them into one line on stderr and exit status 2.
 This module holds the command whole: its parser and handler (:func:`add_parser`,
 :func:`handle`), the run (:func:`run_estimate`), its outputs (:class:`EstimateOutput`,
 the results bag and CSV written window by window; :class:`Progress`, the progress bar)
-and its report (:class:`CertificateTally`, :func:`format_summary`).
+and its report (:func:`format_summary`; the certificates' tally,
+:class:`~cm_bnb_ros.tools.certificates.CertificateTally`, is re-exported here).
 """
 
 from __future__ import annotations
@@ -50,7 +51,6 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -64,6 +64,7 @@ from cm_bnb_ros.pipeline.dask_pool import make_pool
 from cm_bnb_ros.pipeline.pool import PoolConfig, available_cores
 from cm_bnb_ros.pipeline.settings import default
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
+from cm_bnb_ros.tools.certificates import CertificateTally, format_certificate, relative_gap
 from cm_bnb_ros.tools.options import (SETTING_OPTIONS, SOLVER_OPTIONS, WINDOW_TIME_LIMIT_S,
                                       add_camera_arguments, add_command, add_setting_options,
                                       add_window_arguments, opt, settings_from_args)
@@ -130,106 +131,6 @@ class Progress:
             self.stream.write("\n")
             self.stream.flush()
             self._shown = False
-
-
-def relative_gap(record: WindowResult) -> float:
-    """The relative gap ``gap / |C|`` of a window's certificate, ``C`` the value of the
-    method's objective at its omega (the record's ``objective``; the record's ``contrast``
-    may be another objective's); 0 for ``gap == 0``, inf for ``C == 0 < gap``, NaN
-    without a certificate (local methods, unsolved windows) or without ``objective`` (a
-    record read back from a results file, which keeps no objective)."""
-    gap, ub, objective = float(record.gap), float(record.upper_bound), float(record.objective)
-    if not (math.isfinite(gap) and math.isfinite(ub) and math.isfinite(objective)):
-        return math.nan
-    if gap == 0.0:
-        return 0.0
-    return math.inf if objective == 0.0 else gap / abs(objective)
-
-
-@dataclass
-class CertificateTally:
-    """The certificates of a BnB run's windows, added one by one (:meth:`add`).
-
-    Attributes:
-        tol, rel_tol: the run's tolerances (a window is certified, status ``optimal``,
-            when ``upper_bound <= C + max(tol, rel_tol * C)``).
-        solved: windows with an estimate (not skipped / error).
-        certified: of those, the certified ones.
-        rel_gaps: the finite or infinite :func:`relative_gap` of every solved window that
-            has one, in the order added.
-        radii: the ``certified_radius`` (rad/s) of every solved window that has one.
-    """
-
-    tol: float
-    rel_tol: float
-    solved: int = 0
-    certified: int = 0
-    rel_gaps: list[float] = field(default_factory=list)
-    radii: list[float] = field(default_factory=list)
-
-    def add(self, record: WindowResult) -> None:
-        """Count ``record`` (unsolved windows are not counted)."""
-        if not record.ok:
-            return
-        self.solved += 1
-        self.certified += int(record.certified)
-        g = relative_gap(record)
-        if not math.isnan(g):
-            self.rel_gaps.append(g)
-        if not math.isnan(record.certified_radius):
-            self.radii.append(float(record.certified_radius))
-
-    def summary(self) -> dict:
-        """JSON-ready: ``solved``, ``certified``, ``tol``, ``rel_tol``, ``with_gap`` (windows
-        with a gap), ``rel_gap_median`` and ``rel_gap_max`` (None where there is no gap or
-        the value is not finite), ``with_radius`` (windows with a certified radius),
-        ``certified_radius_median`` and ``certified_radius_max`` (rad/s; None without)."""
-        def finite(v: float) -> float | None:
-            return v if math.isfinite(v) else None
-
-        g = np.asarray(self.rel_gaps, np.float64)
-        r = np.asarray(self.radii, np.float64)
-        return {"solved": self.solved, "certified": self.certified, "tol": self.tol,
-                "rel_tol": self.rel_tol, "with_gap": int(g.size),
-                "rel_gap_median": finite(float(np.median(g))) if g.size else None,
-                "rel_gap_max": finite(float(g.max())) if g.size else None,
-                "with_radius": int(r.size),
-                "certified_radius_median": float(np.median(r)) if r.size else None,
-                "certified_radius_max": float(r.max()) if r.size else None}
-
-
-def _percent(v: float | None) -> str:
-    if v is None:
-        return "n/a"
-    p = 100.0 * v
-    return f"{p:.3g} %" if p < 100.0 else f"{p:,.0f} %"
-
-
-def format_certificate(cert: dict | None, method: str) -> str:
-    """What the summary's ``certified`` line says, e.g. ``3 of 120 windows at rel gap <= 1
-    %; median rel gap 45 %, max 130 %; certified radius median 4.2 rad/s, max 9.1`` (no
-    angular velocity farther than the radius from a window's estimate beats it beyond the
-    tolerance); ``cert`` is :meth:`CertificateTally.summary`
-    (None: ``method`` is a local one, without a certificate)."""
-    if cert is None:
-        return f"none ({method} is a local method: no certificate)"
-    tol, rel = cert["tol"], cert["rel_tol"]
-    if tol == 0:
-        at = f"rel gap <= {_percent(rel)}"
-    elif rel == 0:
-        at = f"gap <= {tol:g}"
-    else:
-        at = f"gap <= max({tol:g}, {_percent(rel)} of the contrast)"
-    line = f"{cert['certified']} of {cert['solved']} windows at {at}"
-    if cert["with_gap"] == 0:
-        return line + "; no gaps"
-    med, top = cert["rel_gap_median"], cert["rel_gap_max"]
-    line += (f"; median rel gap {'inf' if med is None else _percent(med)}, "
-             f"max {'inf' if top is None else _percent(top)}")
-    if cert.get("with_radius"):
-        line += (f"; certified radius median {cert['certified_radius_median']:.3g} rad/s, "
-                 f"max {cert['certified_radius_max']:.3g}")
-    return line
 
 
 class EstimateOutput:
@@ -405,8 +306,13 @@ def run_estimate(args: Any) -> dict:
                             overwrite=bool(getattr(args, "overwrite", False)))
 
     inp = load_input(args)
+    losses, unplaced = [], 0  # a bag's lost chunks and bad packets, in the events' clock
+    if inp.read_report is not None:
+        from cm_bnb_ros.pipeline.loss import bag_losses
+
+        losses, unplaced = bag_losses(inp.events.t, inp.read_report)
     windows, wreport = cut_windows(inp.events, window_s, frame_id=inp.frame_id,
-                                   max_events=max_events, seed=seed)
+                                   max_events=max_events, seed=seed, losses=losses)
     n_win = len(windows)
     if n_win == 0:  # pragma: no cover - load_input refuses an input without events
         raise InputError(f"{inp.path}: no windows (no events)")
@@ -442,10 +348,12 @@ def run_estimate(args: Any) -> dict:
     tally = CertificateTally(settings.tol, settings.rel_tol)
     solver_s = 0.0
     interrupted = False
+    lossy = 0
 
     def emit(rec: WindowResult) -> None:
-        nonlocal solver_s
+        nonlocal solver_s, lossy
         output.append(rec)
+        lossy += int(rec.ok and rec.lost)
         status = str(rec.status)
         statuses[status] = statuses.get(status, 0) + 1
         tally.add(rec)
@@ -473,6 +381,10 @@ def run_estimate(args: Any) -> dict:
                        max_events=max_events, workers=workers, n_win=n_win, statuses=statuses,
                        problems=problems, solver_s=solver_s, interrupted=interrupted)
     summary["certificate"] = tally.summary() if settings.is_bnb else None
+    summary["loss"] = {"spans": len(losses), "packets": sum(k for _, _, k in losses),
+                       "unplaced_packets": unplaced,
+                       "incomplete": statuses.get(str(Status.INCOMPLETE), 0),
+                       "solved_with_loss": lossy, "max_loss": settings.max_loss}
     summary["scheduler"] = None if pool is None else pool.address
     summary["seconds"] = time.perf_counter() - t_wall
     if interrupted:
@@ -487,7 +399,7 @@ def _summary(inp: Any, settings: SolveSettings, wreport: Any, output: EstimateOu
              statuses: dict[str, int], problems: list[dict], solver_s: float,
              interrupted: bool) -> dict:
     """The JSON-ready summary of a run (``seconds`` is set by the caller)."""
-    unsolved = (str(Status.SKIPPED), str(Status.ERROR))
+    unsolved = (str(Status.SKIPPED), str(Status.ERROR), str(Status.INCOMPLETE))
     return {
         "input": str(inp.path), "kind": inp.kind,
         "events_file": None if inp.events_file is None else str(inp.events_file),
@@ -504,6 +416,7 @@ def _summary(inp: Any, settings: SolveSettings, wreport: Any, output: EstimateOu
         "windows": n_win, "written": output.count,
         "solved": sum(v for k, v in statuses.items() if k not in unsolved),
         "skipped": statuses.get(unsolved[0], 0), "errors": statuses.get(unsolved[1], 0),
+        "incomplete": statuses.get(unsolved[2], 0),
         "statuses": dict(sorted(statuses.items())), "problems": problems,
         "solver_seconds": solver_s, "seconds": None,
         "interrupted": interrupted,
@@ -518,6 +431,18 @@ def _summary(inp: Any, settings: SolveSettings, wreport: Any, output: EstimateOu
         | {"summary": inp.text_report.summary()},
         "notes": inp.notes,
     }
+
+
+def loss_line(loss: dict) -> str:
+    """The summary's ``loss`` line of the summary's ``loss`` dict."""
+    text = (f"{loss['packets']} lost packet(s) placed in {loss['spans']} span(s): "
+            f"{loss['incomplete']} window(s) incomplete (lost more than --max-loss "
+            f"{loss['max_loss']:g} of their span: not solved), {loss['solved_with_loss']} solved "
+            "with a smaller loss (flagged in their records: lost_packets, lost_ns)")
+    if loss["unplaced_packets"]:
+        text += (f"; {loss['unplaced_packets']} packet(s) lost to seq gaps cannot be placed "
+                 "in time: the windows they fell in are not flagged")
+    return text
 
 
 def unsolved_reason(rec: WindowResult, settings: SolveSettings) -> str:
@@ -650,7 +575,8 @@ def format_summary(s: dict) -> str:
         + f"; {s['workers']} worker{'s' if s['workers'] != 1 else ''}"
         + (f" (threads of the Dask cluster {s['scheduler']})" if s.get("scheduler") else ""),
         f"windows    {s['written']} of {s['windows']} written: {s['solved']} solved, "
-        f"{s['skipped']} skipped, {s['errors']} errors; statuses "
+        f"{s['skipped']} skipped, {s['errors']} errors"
+        + (f", {s['incomplete']} incomplete" if s.get("incomplete") else "") + "; statuses "
         + (", ".join(f"{k} {v}" for k, v in s["statuses"].items()) or "none"),
         f"certified  {format_certificate(s.get('certificate'), s['method'])}",
         f"time       {s['seconds']:.1f} s wall, {s['solver_seconds']:.1f} s in the solver",
@@ -661,6 +587,9 @@ def format_summary(s: dict) -> str:
         lines.append(f"           {n}")
     if s["read_report"] is not None:
         lines.append(f"bag read   {s['read_report']['summary']}")
+    loss = s.get("loss") or {}
+    if loss.get("spans") or loss.get("unplaced_packets"):
+        lines.append(f"loss       {loss_line(loss)}")
     if (s.get("text_report") or {}).get("n_bad"):
         lines.append(f"text read  {s['text_report']['summary']}")
     for p in s["problems"][:_MAX_PROBLEMS_SHOWN]:

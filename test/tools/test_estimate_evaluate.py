@@ -582,12 +582,19 @@ def test_a_truncated_bag_is_estimated_up_to_its_damage(work):
             w.write(conns[topic], t, d)
     rc, out, err = cli("estimate", cut, *WIN, *GD, "--out", work / "cut_est.mcap", "--json")
     assert rc == 0, err
-    assert err.count(f"{cut}: byte ") == 1 and "Traceback" not in err
+    assert err.count(f"{cut}: ") == 1 and "byte " in err and "Traceback" not in err
     s = json.loads(out)
     assert "runs past the end of the file" in s["read_report"]["damage"]
     assert 3 <= s["windows"] < 12
-    assert without_seconds(read_results_mcap(work / "cut_est.mcap")) == \
-        _records_of(ref, *WIN, *GD, work / "kept_est.mcap")
+    got = without_seconds(read_results_mcap(work / "cut_est.mcap"))
+    # the chunk cut by the end may have held events after the last one read: the last
+    # window is flagged (one packet at least, no hole in the events to time it), the
+    # others are the intact bag's
+    assert [(r["lost_packets"], r["lost_ns"]) for r in got] == [(0, 0)] * (len(got) - 1) + [(1, 0)]
+    assert s["loss"] == {"spans": 1, "packets": 1, "unplaced_packets": 0, "incomplete": 0,
+                         "solved_with_loss": 1, "max_loss": 0.1}
+    got[-1].update(lost_packets=0)
+    assert got == _records_of(ref, *WIN, *GD, work / "kept_est.mcap")
 
 
 def test_mean_solver_time_is_nan_where_nothing_was_measured(runs, bag):

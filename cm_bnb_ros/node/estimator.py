@@ -75,9 +75,11 @@ class RotationEstimator(Node):
         ConfigError: a bad parameter (the message names it).
     """
 
-    def __init__(self, **node_kwargs) -> None:
+    def __init__(self, args: list[str] | None = None, **node_kwargs) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        self.config: NodeConfig = declare_and_load(self)
+        # args: the command line rclpy was initialised with (its parameter sources are
+        # checked; None: sys.argv)
+        self.config: NodeConfig = declare_and_load(self, args)
         cfg = self.config
         self.exit_code: int | None = None  # set to request the main loop to stop
         self.stats = Stats()

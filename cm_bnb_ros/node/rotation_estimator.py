@@ -56,7 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from cm_bnb_ros.node.estimator import RotationEstimator
 
         try:
-            node = RotationEstimator()
+            node = RotationEstimator(args)
         except ConfigError as e:
             import rclpy.logging
 

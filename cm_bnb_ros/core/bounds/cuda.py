@@ -92,6 +92,7 @@ import functools
 import math
 from dataclasses import dataclass
 from types import SimpleNamespace
+from typing import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -99,7 +100,7 @@ from numpy.typing import ArrayLike
 from cm_bnb_ros.core.bounds._cuda_kernels import (_EV_CHUNK, _MAX_BRACKETS, _block_thresholds,
                                                   _g, _kernels, _profile_args)
 from cm_bnb_ros.core.bounds.continuous import lattice_mass_range, self_energy_max
-from cm_bnb_ros.core.bounds.geometry import _SQRT3, _check_block
+from cm_bnb_ros.core.bounds.geometry import _SQRT3, BatchParts, _check_block, _check_threads
 from cm_bnb_ros.core.bounds.taylor import derivative_envelopes
 from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.core.model.images import (DEFAULT_TRUNCATE, check_kernel, continuous_contrast,
@@ -346,18 +347,43 @@ class CudaContinuousBounder(_DeviceBounder):
         Raises:
             InputError: centres not finite (M, 3), halves not finite >= 0 (M,).
         """
-        c, h = _check_boxes(centres, halves)
-        out = [np.empty(c.shape[0]) for _ in range(3)] + [np.empty(c.shape[0], np.int64)]
-        step = int(self.config.batch)
-        for a in range(0, c.shape[0], step):
-            for o, g in zip(out, self._bound_batch(c[a:a + step], h[a:a + step])):
-                o[a:a + g.shape[0]] = g
-        return tuple(out)
+        b = self.parts_batch(centres, halves)
+        return b.upper, b.sos, b.mean_lo, b.block
 
     def upper_many(self, centres: ArrayLike, halves: ArrayLike) -> np.ndarray:
         """float64 (M,): the continuous-contrast upper bound of each cube (see
         :meth:`parts_many`)."""
-        return self.parts_many(centres, halves)[0]
+        return self.parts_batch(centres, halves).upper
+
+    def parts_batch(self, centres: ArrayLike, halves: ArrayLike, threads: int = 1,
+                    stop: Callable[[], bool] | None = None) -> BatchParts:
+        """The batch interface of the CPU's
+        :meth:`~cm_bnb_ros.core.bounds.continuous.ContinuousBounder.parts_batch`: the pieces of
+        :meth:`parts_many`, one launch per ``config.batch`` boxes. ``threads`` (an int >= 1)
+        is the CPU's and unused here (the device's are ``config.threads``); ``stop`` is read
+        before each launch: once True the boxes not yet bounded are left NaN, block -1.
+
+        Raises:
+            InputError: bad boxes or threads.
+        """
+        c, h = _check_boxes(centres, halves)
+        _check_threads(threads)
+        m = c.shape[0]
+        out = BatchParts(np.full(m, np.nan), np.full(m, np.nan), np.full(m, np.nan),
+                         np.full(m, -1, np.int64))
+        step = int(self.config.batch)
+        for a in range(0, m, step):
+            if stop is not None and stop():
+                break
+            for o, g in zip((out.upper, out.sos, out.mean_lo, out.block),
+                            self._bound_batch(c[a:a + step], h[a:a + step])):
+                o[a:a + g.shape[0]] = g
+        return out
+
+    def upper_batch(self, centres: ArrayLike, halves: ArrayLike, threads: int = 1,
+                    stop: Callable[[], bool] | None = None) -> np.ndarray:
+        """float64 (M,): the bounds of :meth:`parts_batch` (NaN: not bounded)."""
+        return self.parts_batch(centres, halves, threads, stop).upper
 
     def _bound_batch(self, c: np.ndarray, h: np.ndarray):
         k, ws, nb, n = self._k, self._ws, c.shape[0], self.problem.n_events
@@ -501,12 +527,29 @@ class CudaTaylorBounder(_DeviceBounder):
         Raises:
             InputError: centres not finite (M, 3), halves not finite >= 0 (M,).
         """
+        return self.upper_batch(centres, halves)
+
+    def upper_batch(self, centres: ArrayLike, halves: ArrayLike, threads: int = 1,
+                    stop: Callable[[], bool] | None = None) -> np.ndarray:
+        """The batch interface of the CPU's
+        :meth:`~cm_bnb_ros.core.bounds.taylor.TaylorBounder.upper_batch`: float64 (M,), the
+        bounds of :meth:`upper_many`, one launch per ``config.batch`` boxes; ``threads``
+        (an int >= 1) is unused here; ``stop`` is read before each launch: once True the
+        boxes not yet bounded are left NaN.
+
+        Raises:
+            InputError: bad boxes or threads.
+        """
         c, h = _check_boxes(centres, halves)
-        out = np.empty(c.shape[0])
+        _check_threads(threads)
+        out = np.full(c.shape[0], np.nan)
         k, ws, n = self._k, self._ws, self.problem.n_events
         norm, tail, c2 = self._kernel
         step = int(self.config.batch)
+        done = 0
         for a in range(0, c.shape[0], step):
+            if stop is not None and stop():
+                break
             nb = min(step, c.shape[0] - a)
             ws.clean = False
             dc, dh = ws.cen[:nb], ws.hh[:nb]
@@ -519,7 +562,8 @@ class CudaTaylorBounder(_DeviceBounder):
             self._launch(k.taylor_reduce, nb, True)(nb, self._P, dh, ws.a, ws.g, ws.r, ws.bad, ws.out)
             out[a:a + nb] = ws.out[:nb].copy_to_host()
             ws.clean = True  # the reduction has cleared the rows
-        self.evaluations += c.shape[0]
+            done += nb
+        self.evaluations += done
         return out
 
 

@@ -99,6 +99,12 @@ def _engine_boxes(half: float) -> tuple[np.ndarray, np.ndarray]:
     return c, np.append(ENGINE_FRACTIONS, 0.1) * half
 
 
+def _batch_boxes() -> tuple[np.ndarray, np.ndarray]:
+    """20 boxes (centres (20, 3), halves (20,), rad/s) of the batch-interface check."""
+    rng = np.random.default_rng(4)
+    return rng.uniform(-3.0, 3.0, (20, 3)), rng.choice([0.001, 0.01, 0.3], 20)
+
+
 def _n_bad(p: Problem, c: np.ndarray, h: float) -> int:
     """How many events' cones reach behind the camera over the box ``c + [-h, h]^3``."""
     from cm_bnb_ros.core.bounds.geometry import _disc_of
@@ -207,9 +213,19 @@ def _sim_coupled(out: str) -> None:
         res[f"{w}_engine_half"] = np.array(e._taylor_half)
         res[f"{w}_engine"] = e.upper_many(*_engine_boxes(e._taylor_half))
         res[f"{w}_engine_evaluations"] = np.array(e.evaluations)
-    # bad input and settings, each refused with its own message
+    # the CPU's batch interface: one launch per 16 boxes, stop read before each
     p = _coupled_windows()[0]
+    boxes, halves = _batch_boxes()
+    for name, bounder in (("mass", CudaContinuousBounder(p, config=launch)),
+                          ("taylor", CudaTaylorBounder(p, config=launch))):
+        answers = iter([False, True])
+        res[f"batch_{name}"] = bounder.upper_batch(boxes, halves, threads=2, stop=lambda: next(answers))
+    res["batch_block"] = CudaContinuousBounder(p, config=launch).parts_batch(
+        boxes, halves, stop=iter([False, True]).__next__).block
+    # bad input and settings, each refused with its own message
     calls = {"flat": lambda: CudaTaylorBounder(p, config=launch).upper_many(np.zeros(3), [0.1]),
+             "threads": lambda: CudaContinuousBounder(p, config=launch).parts_batch(np.zeros((1, 3)), [0.1],
+                                                                                    threads=0),
              "negative": lambda: CudaEngine(p, bnb_config(**BNB_DEFAULT), cuda_config=launch).upper_many(
                  np.zeros((1, 3)), [-0.1]),
              "mass_truncated": lambda: CudaContinuousBounder(
@@ -351,13 +367,25 @@ def test_simulated_coupled_bounds_equal_the_cpu_bounds(tmp_path):
         assert np.all(np.isfinite(want))
         np.testing.assert_allclose(got[f"{w}_engine"], want, rtol=1e-12, atol=0)
         assert int(got[f"{w}_engine_evaluations"]) == eng.evaluations
-        # the regimes met: second-order alone, both, per-event alone, second-order inf
-        per_event_only = int(np.sum(h > eng._taylor_half))
-        both = eng.bounder.evaluations - per_event_only
-        assert eng.taylor.evaluations - both >= 3 and both >= 3 and per_event_only >= 2
-        assert eng.taylor.upper(c[-1], float(h[-1])) == math.inf
+        # the regimes met: second-order alone, both (one where it is inf), per-event alone
+        th = eng._taylor_half
+        finite = np.array([math.isfinite(cpu_t.upper(ci, float(hi))) for ci, hi in zip(c, h)])
+        alone = (h <= 0.25 * th) & finite
+        both = (h <= th) & ~alone
+        assert np.sum(alone) >= 3 and np.sum(both) >= 3 and np.sum(h > th) >= 2
+        assert not finite[-1] and both[-1]
+        assert int(got[f"{w}_engine_evaluations"]) == np.sum(h <= th) + np.sum(~alone)
     assert {"no-bad", "some-bad", "none-bad", "tighter"} <= seen
+    # the batch interface: the first launch's 16 boxes bounded, the other 4 not (stop)
+    p = _coupled_windows()[0]
+    boxes, halves = _batch_boxes()
+    for name, cpu in (("mass", ContinuousBounder(p)), ("taylor", TaylorBounder(p))):
+        want = cpu.upper_batch(boxes[:16], halves[:16])
+        np.testing.assert_allclose(got[f"batch_{name}"][:16], want, rtol=1e-12, atol=0)
+        assert np.all(np.isnan(got[f"batch_{name}"][16:]))
+    assert np.all(got["batch_block"][:16] >= 1) and list(got["batch_block"][16:]) == [-1] * 4
     # bad input and settings
+    assert "threads must be an integer >= 1; got 0" in str(got["refused_threads"])
     assert "finite centres (M, 3)" in str(got["refused_flat"])
     assert "half-widths (M,) >= 0" in str(got["refused_negative"])
     for name in ("mass", "taylor"):

@@ -100,3 +100,44 @@ def test_auto_block_rule(radius, expected):
 def test_auto_block_threshold():
     assert _auto_block(2.5, 3.0) == 1
     assert _auto_block(3.5, 3.0) == 2
+
+
+def test_cone_table_discs_are_the_discs_to_the_bit():
+    """The discs from a half-width's cone table (one tan per event for all the boxes of
+    that size) are those of _discs_kernel / _discs_partial_kernel exactly, crossing cones
+    included; the plain variant stops at the first crossing cone as _discs_kernel does."""
+    import math
+
+    from cm_bnb_ros.core.bounds.geometry import (_SQRT3, _cone_table, _discs_kernel,
+                                                 _discs_partial_kernel, _discs_table_kernel)
+
+    cam = CameraModel(60.0, 62.0, 31.5, 23.2, 64, 48)
+    t, x, y, _ = synthetic_events(cam, [0.5, -1.0, 2.0], 300, 0.25, seed=4)
+    p = Problem.from_events(t, x, y, cam, t_ref="middle")
+    n = p.n_events
+    rng = np.random.default_rng(7)
+    crossed = 0
+    for h in (0.0, 0.01, 0.7, 3.0, 9.0):
+        alpha, ta = np.empty(n), np.empty(n)
+        _cone_table(p.t, _SQRT3 * h, alpha, ta)
+        assert np.array_equal(alpha, _SQRT3 * h * np.abs(p.t))
+        assert np.allclose(ta[alpha < 1.5], np.tan(alpha[alpha < 1.5]), rtol=1e-14, atol=0)  # numpy's tan
+        for c in rng.uniform(-12, 12, (4, 3)):
+            want = [np.empty(n) for _ in range(3)]
+            got = [np.full(n, 7.0) for _ in range(3)]
+            n_bad = _discs_partial_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h, cam.fx, cam.fy,
+                                          cam.cx, cam.cy, *want)
+            assert _discs_table_kernel(p.bearings, p.t, alpha, ta, c[0], c[1], c[2], cam.fx, cam.fy,
+                                       cam.cx, cam.cy, *got, True) == n_bad
+            for a, b in zip(want, got):
+                assert np.array_equal(a, b)
+            plain = [np.empty(n) for _ in range(3)]
+            ok = _discs_kernel(p.bearings, p.t, c[0], c[1], c[2], _SQRT3 * h, cam.fx, cam.fy, cam.cx,
+                               cam.cy, *plain)
+            first = _discs_table_kernel(p.bearings, p.t, alpha, ta, c[0], c[1], c[2], cam.fx, cam.fy,
+                                        cam.cx, cam.cy, *got, False)
+            assert (first == 0) == ok and first <= 1
+            crossed += n_bad > 0
+            if ok:
+                assert all(np.array_equal(a, b) for a, b in zip(plain, got))
+    assert crossed > 0 and math.isfinite(float(np.sum(got[2])))

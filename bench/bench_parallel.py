@@ -109,6 +109,13 @@ def project(one: dict, two: dict, dask: dict | None) -> list[dict]:
     return out
 
 
+def farm_share(r: dict) -> float:
+    """What the farm adds to a step, as a share of the step: two requests' overhead and
+    imbalance, and the coordinator's time for the step's boxes."""
+    add = 2 * (r["overhead_ms"] + r["imbalance_ms"]) + r["coordinator_ms_per_box"] * r["batch"]
+    return add / r["step_ms"]
+
+
 def load_now() -> list[float]:
     """The load average now (1, 5, 15 min)."""
     return [round(v, 2) for v in os.getloadavg()]
@@ -163,6 +170,7 @@ def main() -> None:
     eff = two["bounds_per_s"] / (2 * one["bounds_per_s"])
     for r in rows[1:]:
         r["step_ms"] = 1e3 * r["search_s"] / r["steps"]
+        r["farm_share"] = farm_share(r)
     proj = project(one, two, best.get("dask 2"))
     m1 = machine()
     text = report(args.window, problem.n_events, boxes, args.batch, args.repeats, rows, eff, proj,
@@ -190,16 +198,24 @@ def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1) -> 
              "children); overhead = a request's wall time less its slowest worker's engine "
              "time; imbalance = slowest less mean.", "",
              "| run | workers | boxes | bounds | search s | bounds/s | ms/step | overhead "
-             "ms/request | imbalance ms/request | coordinator ms/box |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "ms/request | imbalance ms/request | coordinator ms/box | farm's share of a step |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         tail = (f"{r['step_ms']:.1f} | {r['overhead_ms']:.2f} | {r['imbalance_ms']:.2f} | "
-                f"{r['coordinator_ms_per_box']:.2f} |" if "batch" in r else "- | - | - | - |")
+                f"{r['coordinator_ms_per_box']:.2f} | {100 * farm_share(r):.1f} % |" if "batch" in r
+                else "- | - | - | - | - |")
         lines.append(f"| {r['run']} | {r['workers']} | {r['boxes']} | {r['bounds']} | "
                      f"{r['search_s']:.2f} | {r['bounds_per_s']:.1f} | " + tail)
     has_dask = "dask" in proj[0]
+    busy = m0["load"][0] > m0["cores"] / 2 or m1["load"][0] > m0["cores"] / 2
     lines += ["", f"Parallel efficiency 1 -> 2 local workers: **{100 * eff:.0f} %** (target >= "
-              "90 %): bounds/s with 2 / (2 x bounds/s with 1).", "",
+              "90 %): bounds/s with 2 / (2 x bounds/s with 1). The farm's share of a step is "
+              "what it adds to the workers' engine time: two requests' overhead and imbalance "
+              "and the coordinator's time for the step's boxes."
+              + (f" The machine was busy (load average {m0['load'][0]}-{m1['load'][0]} on "
+                 f"{m0['cores']} cores): the 2-worker run shared its cores with other work, so "
+                 "its efficiency measures that load more than the farm; rerun on a quiet machine."
+                 if busy else ""), "",
               "## Projection to 16-256 workers", "",
               "One box (8 children) per worker per step. Step time `T(W) = c W + 2 o(W) + 2 i + w` "
               "from the 2-worker run: `w` the engine time per worker and step, `c` the "

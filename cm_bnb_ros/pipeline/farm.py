@@ -178,7 +178,7 @@ class SearchFarm:
         per = self.boxes_per_worker if self.boxes_per_worker is not None else max(
             1, int(getattr(local, "batch", 1)))
         batch = self.batch if self.batch is not None else self.workers * per
-        return FarmEngine(self, local, self._solve, batch)
+        return FarmEngine(self, local, self._solve, batch, discrete=config.objective == "discrete")
 
     def run(self, kind: str, parts: list[tuple[int, tuple]]) -> list[tuple]:
         """Send each ``(slot, payload)`` of ``parts`` as one request of ``kind`` and wait for
@@ -264,14 +264,16 @@ class FarmEngine:
     """The engine of one farmed solve (made by :meth:`SearchFarm.engine`): the
     :class:`~cm_bnb_ros.core.search.engine.Engine` interface, its ``children_upper`` and
     ``best_point`` computed by the farm's workers, the rest by ``local`` (this process's
-    CPU engine of the same problem and config)."""
+    CPU engine of the same problem and config). ``discrete``: CMBnB2, whose records travel
+    with the children."""
 
-    def __init__(self, farm: SearchFarm, local: Any, solve: str, batch: int) -> None:
+    def __init__(self, farm: SearchFarm, local: Any, solve: str, batch: int, *,
+                 discrete: bool) -> None:
         self.farm = farm
         self.local = local
         self.solve = solve
         self.batch = int(batch)
-        self._discrete = not hasattr(local, "taylor")  # records travel with the children
+        self._discrete = bool(discrete)
 
     @property
     def evaluations(self) -> int:

@@ -308,7 +308,7 @@ def test_dask_unreachable_scheduler_is_a_config_error(distributed):
 def test_dask_two_workers_certify_and_leave_nothing(window, serial, cluster, distributed):
     address = cluster.scheduler_address
     assert address.startswith("tcp://127.0.0.1:")
-    with DaskFarm(address) as farm:
+    with DaskFarm(address, boxes_per_worker=4) as farm:  # fewer steps: Dask's are slower
         res = solve_bnb(window, CONT, engine=farm.engine)
         again = solve_bnb(window, replace(CONT, max_iterations=10), engine=farm.engine)  # reused
         name = farm.name
@@ -316,7 +316,7 @@ def test_dask_two_workers_certify_and_leave_nothing(window, serial, cluster, dis
     check_certificate(res, serial, window, CONT)
     assert again.status == Status.ITERATION_LIMIT and again.upper_bound >= res.contrast
     f = res.extra["farm"]
-    assert (f["backend"], f["workers"], f["processes"], f["batch"]) == ("dask", 2, 2, 2)
+    assert (f["backend"], f["workers"], f["processes"], f["batch"]) == ("dask", 2, 2, 8)
     assert min(f["bounds_per_worker"]) > 0
     assert sorted(held.values()) == [1, 1]  # one engine per worker, the older solve's dropped
     assert farm.client is None

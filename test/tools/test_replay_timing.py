@@ -102,6 +102,18 @@ def test_replay_waits_for_a_subscriber_on_the_events_topic(tmp_path, ros_env):
             rec.kill()
     summary = json.loads(rec.text().strip().splitlines()[-1])
     assert summary["counts"] == {"/events": n_events}, rec.text()
+    # the recording's chunks carry their CRC (cm-bnb record writes them)
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    with open(out, "rb") as f:
+        crcs = [r.uncompressed_crc for r in StreamReader(f, emit_chunks=True).records
+                if isinstance(r, Chunk)]
+    assert crcs and all(crcs), crcs
+    with open(out, "rb") as f:  # and they hold: the mcap reader validates them
+        from mcap.reader import make_reader
+
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == n_events
 
 
 def test_replay_without_subscriber_names_the_events_topic(tmp_path, ros_env):

@@ -51,7 +51,9 @@ def _sections(doc: Any, path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str,
 def parameters_from_yaml(path: Path, node_name: str | None = None) -> dict[str, Any]:
     """The parameters a ROS 2 parameters file gives the node ``node_name`` (default: the
     node's, ``rotation_estimator``): its own ``ros__parameters`` and those of the
-    wildcards ``/**`` and ``*``, in file order, later ones winning.
+    wildcards ``/**`` and ``*``, in file order, later ones winning; only the node's
+    parameters (:data:`~cm_bnb_ros.node.params.PARAMETERS`): other keys (``use_sim_time``,
+    a misspelt name) change nothing the node compiles, and the node reports them itself.
 
     Raises:
         ConfigError: the file is missing or unreadable, is not YAML, or gives the node no
@@ -59,9 +61,10 @@ def parameters_from_yaml(path: Path, node_name: str | None = None) -> dict[str, 
     """
     import yaml
 
-    from cm_bnb_ros.node.params import NODE_NAME
+    from cm_bnb_ros.node.params import NODE_NAME, PARAMETERS
 
     name = node_name or NODE_NAME
+    known = {p.name for p in PARAMETERS}
     try:
         doc = yaml.safe_load(Path(path).read_text())
     except OSError as e:
@@ -77,7 +80,7 @@ def parameters_from_yaml(path: Path, node_name: str | None = None) -> dict[str, 
             raise ConfigError(f"parameters file {path}: {'/'.join(node_path)}: ros__parameters "
                               f"must be a mapping; got {type(section).__name__}")
         found = True
-        values.update(section)
+        values.update({k: v for k, v in section.items() if k in known})
     if not found:
         raise ConfigError(f"parameters file {path}: no ros__parameters for the node {name!r} "
                           "(nor for /**)")

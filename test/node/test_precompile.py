@@ -1,6 +1,7 @@
 """``python -m cm_bnb_ros.node.precompile``: the node's parameters read from ROS 2 parameters
-files (the node's own section and the wildcards, later ones winning), every bad file or
-parameter one line naming it (exit 2), and the warm-ups run without rclpy."""
+files (the node's own section and the wildcards, later ones winning, the node's parameters
+only), every bad file or parameter one line naming it (exit 2), and the warm-ups run
+without rclpy."""
 
 from __future__ import annotations
 
@@ -25,10 +26,12 @@ def test_the_shipped_file_gives_the_node_its_parameters():
 
 def test_wildcards_and_namespaces_apply_in_file_order(tmp_path):
     f = tmp_path / "p.yaml"
-    f.write_text("/**:\n  ros__parameters:\n    method: rw\n    r_max: 3.0\n"
+    f.write_text("/**:\n  ros__parameters:\n    method: rw\n    r_max: 3.0\n    use_sim_time: false\n"
                  "other_node:\n  ros__parameters:\n    method: bnb\n"
                  "/robot/rotation_estimator:\n  ros__parameters:\n    method: gd\n"
-                 "cam:\n  rotation_estimator:\n    ros__parameters:\n      max_events: 100\n")
+                 "cam:\n  rotation_estimator:\n    ros__parameters:\n      max_events: 100\n"
+                 "      no_such_parameter: 1\n")
+    # only the node's parameters: other keys are the node's to report when it starts
     assert parameters_from_yaml(f) == {"method": "gd", "r_max": 3.0, "max_events": 100}
     assert parameters_from_yaml(f, "other_node") == {"method": "bnb", "r_max": 3.0}
 
@@ -50,7 +53,7 @@ def test_a_bad_file_is_named(tmp_path, text, why):
 
 @pytest.mark.parametrize("body, name", [
     ("    method: newton\n", "'method'"),
-    ("    no_such_parameter: 1\n", "no_such_parameter"),
+    ("    max_events: many\n", "'max_events'"),
 ])
 def test_a_bad_parameter_exits_2_with_one_line(tmp_path, capsys, body, name):
     f = tmp_path / "p.yaml"
@@ -81,7 +84,8 @@ runpy.run_module("cm_bnb_ros.node.precompile", run_name="__main__")
 def test_it_runs_the_node_warm_ups_without_rclpy():
     """The shipped file's warm-ups, rclpy unimportable; a second run compiles nothing (the
     first left every kernel it needs in the cache)."""
-    env = dict(os.environ)
+    # NUMBA_CACHE_DIR would win: this process's cm_bnb_ros._numba has set it to its own
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env.setdefault("CM_BNB_NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
     for _ in range(2):
         out = subprocess.run([sys.executable, "-c", BLOCK_RCLPY, str(SHIPPED)], capture_output=True,

@@ -154,7 +154,8 @@ SOLVER_SETTINGS: tuple[Setting, ...] = (
             "BnB search order: 'best-first' (the box of highest bound: the gap falls fastest) "
             "or 'farthest-first' (among the boxes not yet within the tolerance, the one "
             "farthest from the estimate: the certified radius falls fastest); the same "
-            "certificate at the end", choices=ORDERS, option="--order", metavar="O"),
+            "certificate at the end", choices=ORDERS, option="--order", param="search_order",
+            metavar="O"),
     Setting("threads", 1,
             "BnB bound threads in each solving process (threads x processes must not exceed "
             "the cores)", lo=1, hi=256, option="--threads", metavar="N"),

@@ -155,7 +155,7 @@ def test_setting_names_are_parameters():
     # every SolveSettings / PoolConfig field the node sets from a parameter is mapped
     assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores",
                                                 "local_time_limit", "covariance",
-                                                "local_incumbent", "catch_up_s"}
+                                                "local_incumbent", "catch_up_s", "threads"}
 
 
 @pytest.mark.parametrize("values, match", [

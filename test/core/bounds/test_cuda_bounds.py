@@ -551,6 +551,35 @@ def test_kernel_profiles_and_the_cpu_kernel():
     assert kernel_profile(1.5, 3.0) == "c1"
 
 
+def _cuda_toolkit() -> str | None:
+    """A CUDA toolkit folder with NVVM and ptxas (``CUDA_HOME``, else ``/usr/local/cuda*``),
+    or None."""
+    for home in [os.environ.get("CUDA_HOME")] + sorted(str(p) for p in Path("/usr/local").glob("cuda*")):
+        if not home:
+            continue
+        root = Path(home)
+        nvvm = [f for d in ("lib", "lib64", "nvvm/lib64") for f in (root / d).glob("libnvvm.so*")]
+        if nvvm and (root / "bin" / "ptxas").exists():
+            return home
+    return None
+
+
+@pytest.mark.skipif(_cuda_toolkit() is None, reason="no CUDA toolkit with NVVM and ptxas here")
+def test_kernels_compile_to_ptx_and_assemble():
+    # the simulator runs the kernels as Python: only NVVM types them as the GPU will
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_ENABLE_CUDASIM"}
+    env["CUDA_HOME"] = _cuda_toolkit()
+    script = Path(__file__).resolve().parents[3] / "bench" / "bench_gpu.py"
+    done = subprocess.run([sys.executable, str(script), "--ptx", "90"], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    last = done.stdout.strip().splitlines()[-1]
+    count = int(last.split()[0])
+    assert count >= 10 and last.startswith(f"{count} of {count} compiled for sm_90"), last
+    assert "FAILED" not in done.stdout and "without example arguments" not in done.stdout
+    assert done.stdout.count("ptxas: Used") == count  # every kernel assembled
+
+
 def test_device_event_expansion_is_the_cpus():
     from cm_bnb_ros.core.bounds._cuda_kernels import _expansion_of
     from cm_bnb_ros.core.bounds.taylor import _event_expansion

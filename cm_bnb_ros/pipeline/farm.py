@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import queue
 import time
 import uuid
 from dataclasses import dataclass, field, replace
@@ -606,27 +607,29 @@ class DaskFarm(SearchFarm):
         Raises:
             SolverError: a task failed, or its worker left the cluster.
         """
-        import asyncio
-        import concurrent.futures
-
-        out = []
-        for f, a in zip(futs, addrs):
-            while True:
-                try:
-                    out.append(f.result(timeout=0.5))
-                    break
-                except TimeoutError:
-                    if f.status == "pending" and \
-                            a not in self._client.scheduler_info(n_workers=-1)["workers"]:
+        finished: queue.SimpleQueue = queue.SimpleQueue()
+        for f in futs:
+            f.add_done_callback(finished.put)  # called in the client's thread
+        left = len(futs)
+        while left:
+            try:
+                finished.get(timeout=0.5)
+                left -= 1
+            except queue.Empty:
+                alive = set(self._client.scheduler_info(n_workers=-1)["workers"])
+                for f, a in zip(futs, addrs):
+                    if not f.done() and a not in alive:
                         raise SolverError(f"Dask worker {a} left the cluster while {what}; the "
                                           "search farm is closed") from None
-                except (asyncio.CancelledError, concurrent.futures.CancelledError):
-                    raise SolverError(f"Dask worker {a}: its task was cancelled while {what} "
-                                      "(the scheduler lost it); the search farm is closed") from None
-                except Exception as e:  # noqa: BLE001 - the task raised: named and reported
-                    raise SolverError(f"Dask worker {a} failed while {what}: "
-                                      f"{type(e).__name__}: {e}; the search farm is closed") from None
-        return out
+        for f, a in zip(futs, addrs):
+            if f.status == "error":
+                e = f.exception()
+                raise SolverError(f"Dask worker {a} failed while {what}: {type(e).__name__}: {e}; "
+                                  "the search farm is closed")
+            if f.status != "finished":
+                raise SolverError(f"Dask worker {a}: its task was {f.status} while {what} (the "
+                                  "scheduler lost it); the search farm is closed")
+        return self._client.gather(futs)  # one round trip for all
 
     def _setup(self, solve: str, problem: Problem, config: BnBConfig) -> None:
         from cm_bnb_ros.pipeline._farm_worker import dask_forget

@@ -325,6 +325,16 @@ def test_dask_two_workers_certify_and_leave_nothing(window, serial, cluster, dis
         assert not any(c.has_what().values())  # the window was released
 
 
+def test_dask_failing_task_is_a_clear_error(window, cluster):
+    farm = DaskFarm(cluster.scheduler_address)
+    eng = farm.engine(window, CONT)
+    now = Deadline(time.perf_counter, time.perf_counter(), math.inf)
+    with pytest.raises(SolverError, match=r"Dask worker tcp://127\.0\.0\.1:\d+ failed while "
+                                          r"bounding: InputError"):
+        eng.children_upper([None], np.array([[0.0, 0.0, np.nan]]), np.array([1.0]), 0.0, now)
+    assert farm.client is None
+
+
 def test_dask_worker_leaving_is_a_clear_error(window, cluster):
     """(Last: its nanny restarts the killed worker, under another address.)"""
     farm = DaskFarm(cluster.scheduler_address)

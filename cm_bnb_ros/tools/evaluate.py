@@ -76,7 +76,7 @@ if TYPE_CHECKING:
 __all__ = ["GT_TYPES", "TWIST_TYPE", "GroundTruth", "PublishedWindow", "LoadedEstimates",
            "MethodEvaluation", "load_ground_truth", "load_results", "load_estimates",
            "certificate_summary", "evaluate_records", "run_evaluate", "format_table",
-           "recording_notes", "write_plots"]
+           "recording_notes"]
 
 #: Values of ``--gt-type``.
 GT_TYPES = ("twist", "imu", "pose", "omega-txt", "imu-txt", "groundtruth-txt")
@@ -443,8 +443,11 @@ def _load_recording(p: Path, where: str, topics: dict, estimate_topic: str | Non
                               f"{twist} (one estimate, no report); pass --window")
         start = stamp - d_ns // 2
         out.records.append(PublishedWindow(i, start, start + d_ns, stamp, frame, omega, method))
-    if reports:
-        out.notes.append(f"{len(reports)} report(s) on {report} match no published estimate")
+    lost = [r for r in reports.values() if r.status == Status.INCOMPLETE]
+    out.records.extend(lost)  # not published (lost events): left out, and said so
+    if len(reports) > len(lost):
+        out.notes.append(f"{len(reports) - len(lost)} report(s) on {report} match no "
+                         "published estimate")
     return out
 
 
@@ -476,7 +479,9 @@ class MethodEvaluation:
     Attributes (arrays over the K evaluated windows): index; t_ns window centres; omega
     and gt (K, 3) rad/s; eps, phi (K,) rad/s; seconds (K,) solver time; start_ns (K,)
     window starts; certificates: :func:`certificate_summary` of the solved records (None
-    where none has a certificate: a local method).
+    where none has a certificate: a local method); n_incomplete: records not solved because
+    they lost events; coverage: the ground truth's windows and which have no estimate and
+    why (:func:`~cm_bnb_ros.tools.scoring.window_coverage`).
     """
 
     label: str
@@ -496,6 +501,8 @@ class MethodEvaluation:
     statuses: dict = field(default_factory=dict)
     source: dict = field(default_factory=dict)
     certificates: dict | None = None
+    n_incomplete: int = 0
+    coverage: dict = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -516,7 +523,9 @@ class MethodEvaluation:
                 "median_eps": float(np.median(e)), "max_eps": float(e.max()),
                 "windows_eps_over_100": int(np.count_nonzero(e > 100.0)),
                 "mean_seconds": float(timed.mean()) if timed.size else None,
-                "left_out": {"unsolved": self.n_unsolved, "outside_ground_truth": self.n_outside},
+                "left_out": {"unsolved": self.n_unsolved, "incomplete": self.n_incomplete,
+                             "outside_ground_truth": self.n_outside},
+                "ground_truth_windows": self.coverage,
                 "records": self.n_records, "statuses": self.statuses,
                 "certificates": self.certificates, "source": self.source}
 
@@ -553,11 +562,14 @@ def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> M
 
     track = gt.track
     rows = []
-    n_unsolved = n_outside = 0
+    n_unsolved = n_outside = n_incomplete = 0
     statuses: dict[str, int] = {}
     for r in records:
         statuses[str(r.status)] = statuses.get(str(r.status), 0) + 1
         solved = r.status.solved if isinstance(r.status, Status) else True  # "published"
+        if r.status == Status.INCOMPLETE:
+            n_incomplete += 1
+            continue
         if not solved or not np.all(np.isfinite(r.omega)):
             n_unsolved += 1
             continue
@@ -568,7 +580,7 @@ def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> M
         rows.append((r.index, r.stamp_ns, np.asarray(r.omega, np.float64), g, r.seconds,
                      r.start_ns))
     if not rows:
-        if n_unsolved == len(records):
+        if n_unsolved + n_incomplete == len(records):
             raise InputError(f"{path}: none of its {len(records)} windows was solved "
                              f"(statuses: {', '.join(f'{k} {v}' for k, v in statuses.items())}); "
                              "nothing to evaluate")
@@ -586,10 +598,14 @@ def evaluate_records(records: list, gt: GroundTruth, label: str, path: str) -> M
     starts = np.array([r[5] for r in rows], np.int64)
     eps, phi = angular_errors(g, w)
     methods = sorted({r.method for r in records})
+    from cm_bnb_ros.tools.scoring import window_coverage
+
+    d_ns = Counter(int(r.end_ns) - int(r.start_ns) for r in records).most_common(1)[0][0]
     return MethodEvaluation(label, str(path), "/".join(methods), len(records), n_unsolved,
                             n_outside, idx, t, w, g, eps, phi, secs, starts,
                             dict(sorted(statuses.items())),
-                            certificates=certificate_summary(records))
+                            certificates=certificate_summary(records), n_incomplete=n_incomplete,
+                            coverage=window_coverage(records, track.span_ns, d_ns))
 
 
 def _labels(paths: list[str], records: list[list], given: list[str] | None) -> list[str]:
@@ -628,16 +644,25 @@ def format_table(rows: list[dict], gt: dict) -> str:
             f"{'SD(phi)':>9}  {'s/window':>9}  {'left out':>8}")
     lines += [head, "-" * len(head)]
     for r in rows:
-        lo = r["left_out"]["unsolved"] + r["left_out"]["outside_ground_truth"]
+        lo = sum(r["left_out"].values())
         lines.append(f"{r['label']:<{wl}}  {r['n']:>5}  {r['avg_eps']:>9.2f}  {r['avg_phi']:>9.2f}  "
                      f"{r['sd_eps']:>9.2f}  {r['sd_phi']:>9.2f}  {_seconds(r['mean_seconds']):>9}  "
                      f"{lo:>8}")
     notes = []
     for r in rows:
         lo = r["left_out"]
-        if lo["unsolved"] or lo["outside_ground_truth"]:
+        if lo["unsolved"] or lo["outside_ground_truth"] or lo.get("incomplete"):
             notes.append(f"{r['label']}: {lo['unsolved']} window(s) skipped or failed, "
-                         f"{lo['outside_ground_truth']} not inside the ground truth's span")
+                         + (f"{lo['incomplete']} incomplete (lost events), "
+                            if lo.get("incomplete") else "")
+                         + f"{lo['outside_ground_truth']} not inside the ground truth's span")
+        cov = r.get("ground_truth_windows") or {}
+        if cov.get("windows", 0) > cov.get("estimated", 0):
+            notes.append(f"{r['label']}: {cov['windows'] - cov['estimated']} of the "
+                         f"{cov['windows']} ground-truth windows have no estimate: "
+                         f"{cov['incomplete']} incomplete (lost events), {cov['skipped']} "
+                         f"skipped, {cov['error']} failed, {cov['missing']} without a record "
+                         "(no events, events lost whole, or dropped / not received by the node)")
     for r in rows:
         c = r.get("certificates")
         if c:
@@ -672,70 +697,6 @@ def recording_notes(row: dict) -> list[str]:
                      + ", ".join(f"{k} {d[k]}" for k in keys if k in d))
     lines += [f"{row['label']}: {n}" for n in src.get("notes", [])]
     return lines
-
-
-def write_plots(evals: list[MethodEvaluation], gt: GroundTruth, out_dir: str | Path) -> list[str]:
-    """Write ``omega.png`` (the three components of omega of every method against the
-    ground truth, over time) and ``eps.png`` (eps per window over time, Fig. 5 style) into
-    ``out_dir`` (created if missing); returns the paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    d = Path(out_dir).expanduser()
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(f"cannot create --plots folder {d}: {e.strerror or e}") from None
-    t0 = min(int(e.start_ns.min()) for e in evals)
-    t1 = max(int(e.t_ns.max()) for e in evals)
-    pad = max((t1 - t0) // 20, 5_000_000)
-    tr = gt.track
-    sel = (tr.t_ns >= t0 - pad) & (tr.t_ns <= t1 + pad)
-    if np.count_nonzero(sel) < 2:
-        gt_t = np.linspace(t0 - pad, t1 + pad, 200).astype(np.int64)
-        gt_w = tr.interpolate(gt_t)
-    else:
-        gt_t, gt_w = tr.t_ns[sel], tr.omega[sel]
-    step = max(1, gt_t.size // 5000)
-    gt_t, gt_w = gt_t[::step], gt_w[::step]
-
-    def rel(t):
-        return (np.asarray(t, np.float64) - t0) / 1e9
-
-    xlabel = f"time - {t0 / 1e9:.3f} s [s]"
-    paths = []
-    fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True, constrained_layout=True)
-    for k, ax in enumerate(axes):
-        ax.plot(rel(gt_t), gt_w[:, k] * DEG, color="black", lw=1.5, label="ground truth")
-        for e in evals:
-            ax.plot(rel(e.t_ns), e.omega[:, k] * DEG, marker="o", ms=3, lw=0.8, label=e.label)
-        ax.set_ylabel(f"$\\omega_{'xyz'[k]}$ [deg/s]")
-        ax.grid(True, alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8)
-    axes[0].set_title("angular velocity (camera frame): estimates vs ground truth")
-    axes[-1].set_xlabel(xlabel)
-    p = d / "omega.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
-
-    fig, ax = plt.subplots(figsize=(10, 3.8), constrained_layout=True)
-    for e in evals:
-        ax.plot(rel(e.t_ns), e.eps * DEG, marker="o", ms=3, lw=0.8,
-                label=f"{e.label} (AVG {e.eps.mean() * DEG:.2f})")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(r"$\epsilon = \|\bar\omega - \hat\omega\|$ [deg/s]")
-    ax.set_title(r"error $\epsilon$ of every window")
-    ax.set_ylim(bottom=0)
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    p = d / "eps.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
-    return paths
 
 
 # ==================================================================================== run
@@ -778,5 +739,7 @@ def run_evaluate(args: Any) -> dict:
            "methods": [e.row() for e in evals], "plots": []}
     plots = getattr(args, "plots", None)
     if plots:
+        from cm_bnb_ros.tools.plots import write_plots
+
         out["plots"] = write_plots(evals, gt, plots)
     return out

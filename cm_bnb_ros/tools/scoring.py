@@ -8,7 +8,9 @@ the paper's two errors.
   and the mean over a window (:meth:`~AngularVelocityTrack.mean_over`, the exact integral
   of the linear interpolant), which is what an estimate of that window is compared with;
 * :func:`angular_errors` -- eqs. 42, 43: ``eps = |w_gt - w|`` (the error of the vector)
-  and ``phi = ||w_gt| - |w||`` (the error of the angular rate).
+  and ``phi = ||w_gt| - |w||`` (the error of the angular rate);
+* :func:`window_coverage` -- the ground truth's windows, and which have no estimate and
+  why.
 
 Used by ``cm-bnb evaluate`` (:mod:`cm_bnb_ros.tools.evaluate`) and the benchmarks.
 """
@@ -21,7 +23,7 @@ import numpy.typing as npt
 from cm_bnb_ros.errors import InputError
 from cm_bnb_ros.io.groundtruth import AngularVelocitySamples
 
-__all__ = ["AngularVelocityTrack", "angular_errors"]
+__all__ = ["AngularVelocityTrack", "angular_errors", "window_coverage"]
 
 
 def _query_ns(t_ns: npt.ArrayLike) -> np.ndarray:
@@ -107,3 +109,49 @@ def angular_errors(gt: npt.ArrayLike, omega: npt.ArrayLike) -> tuple[np.ndarray,
     eps = np.linalg.norm(g - w, axis=1)
     phi = np.abs(np.linalg.norm(g, axis=1) - np.linalg.norm(w, axis=1))
     return eps, phi
+
+
+def window_coverage(records: list, span_ns: tuple[int, int], window_ns: int) -> dict[str, int]:
+    """The windows of the ground truth and what the records say of each.
+
+    The windows are the slots of ``window_ns`` aligned to the first record's start, from
+    there to the last record's end, that lie wholly inside the ground truth's
+    ``span_ns``; a record belongs to the slot holding its stamp (a recording whose time
+    jumped re-aligns its windows, so near a jump a slot may be counted as missing).
+
+    Args:
+        records: per-window records with ``start_ns``, ``end_ns``, ``stamp_ns``, ``omega``
+            and ``status`` (a :class:`~cm_bnb_ros.core.result.Status`, or a string for an
+            estimate without its report).
+        span_ns: the ground truth's ``(first, last)`` sample times, ns.
+        window_ns: the window length, ns (> 0).
+
+    Returns:
+        ``windows`` (slots), ``estimated`` (a record with a finite omega), ``incomplete``
+        (not solved: it lost events), ``skipped``, ``error`` (not solved for those
+        reasons), ``missing`` (no record: no events, events lost whole, or a window the
+        node dropped or never received).
+    """
+    out = {"windows": 0, "estimated": 0, "incomplete": 0, "skipped": 0, "error": 0,
+           "missing": 0}
+    if not records or window_ns <= 0:
+        return out
+    t0 = min(int(r.start_ns) for r in records)
+    t1 = max(int(r.end_ns) for r in records)
+    a, b = int(span_ns[0]), int(span_ns[1])
+    first = max(0, -(-(a - t0) // window_ns))  # the first slot starting at or after a
+    last = (min(b, t1) - t0) // window_ns       # slots [t0 + k d, t0 + (k + 1) d] <= b
+    best: dict[int, str] = {}
+    rank = {"estimated": 3, "incomplete": 2, "error": 1, "skipped": 0}
+    for r in records:
+        k = (int(r.stamp_ns) - t0) // window_ns
+        status = str(r.status)
+        kind = ("estimated" if status not in ("incomplete", "error", "skipped")
+                and np.all(np.isfinite(np.asarray(r.omega, np.float64))) else
+                status if status in rank else "error")
+        if rank[kind] > rank.get(best.get(k, ""), -1):
+            best[k] = kind
+    for k in range(first, last):
+        out["windows"] += 1
+        out[best.get(k, "missing")] += 1
+    return out

@@ -81,6 +81,11 @@ def without_seconds(records: list[WindowResult]) -> list[dict]:
     return out
 
 
+def without_loss(records: list[WindowResult]) -> list[dict]:
+    """:func:`without_seconds` with the loss fields zeroed (the estimates compared alone)."""
+    return [d | {"lost_packets": 0, "lost_ns": 0} for d in without_seconds(records)]
+
+
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("estimate")
@@ -536,8 +541,13 @@ def test_a_packet_whose_times_do_not_fit_a_ros_time_is_skipped_not_fatal(bag, ru
     s = estimate_json(dst, *WIN, *GD, "--out", work / "bad_tb.mcap")
     assert s["read_report"]["n_bad"] == 2 and s["windows"] == len(OMEGAS)
     assert all("seq 77" in r and "time_base" in r for r in s["read_report"]["bad_packets"])
-    assert without_seconds(read_results_mcap(work / "bad_tb.mcap")) == \
-        without_seconds(runs["gd"]["records"])
+    # the same estimates; the window the skipped packets came in (message 20: 40 ms into
+    # window 0) is flagged: they may have held its events (2 packets, at most a packet's
+    # 2 ms of its 100 ms)
+    got = read_results_mcap(work / "bad_tb.mcap")
+    assert [r.lost_packets for r in got] == [2, 0, 0, 0] and 0 <= got[0].lost_ns <= 2_000_000
+    assert s["loss"]["packets"] == 2 and s["loss"]["solved_with_loss"] == 1
+    assert without_loss(got) == without_seconds(runs["gd"]["records"])
 
 
 def test_a_truncated_bag_is_estimated_up_to_its_damage(work):
@@ -629,8 +639,9 @@ def test_an_unreadable_first_packet_does_not_lose_the_frame_id(bag, runs, work):
     dst = _copy_bag(bag.path, work / "garbage_first", [(first - 1, garbage)])
     s = estimate_json(dst, *WIN, *GD, "--out", work / "garbage_first.mcap")
     assert s["read_report"]["n_bad"] == 1 and not any("frame_id" in n for n in s["notes"])
-    assert without_seconds(read_results_mcap(work / "garbage_first.mcap")) == \
-        without_seconds(runs["gd"]["records"])
+    got = read_results_mcap(work / "garbage_first.mcap")  # window 0 may have lost a packet
+    assert [(r.lost_packets, r.lost_ns) for r in got] == [(1, 0)] + [(0, 0)] * 3
+    assert without_loss(got) == without_seconds(runs["gd"]["records"])
     with open_bag(dst) as b:
         assert estimate_input._first_frame_id(b, "/events") == ("syn_optical", None)
         frame, why = estimate_input._first_frame_id(b, "/nowhere")

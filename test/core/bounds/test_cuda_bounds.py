@@ -114,13 +114,21 @@ def _n_bad(p: Problem, c: np.ndarray, h: float) -> int:
                for b, t in zip(p.bearings, p.t))
 
 
+def _cell_pixels(s: int) -> np.ndarray:
+    """float64 (cells,): the pixels of each ``s x s`` block of the 32 x 24 image, row-major
+    (the edge blocks are cut by the image)."""
+    bx = np.minimum(s, 32 - s * np.arange((32 + s - 1) // s))
+    by = np.minimum(s, 24 - s * np.arange((24 + s - 1) // s))
+    return np.outer(by, bx).reshape(-1).astype(np.float64)
+
+
 def _knapsack_rows() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cell values (rows, 32 * 24), block sides and budgets of the knapsack comparison:
     random values, ties, values a relative 1e-10 apart (several levels), one cell, a budget
-    that does not bind, an empty row and 4x4 blocks."""
+    that does not bind, an empty row, 4x4 blocks and 5x5 blocks (cut at the edges)."""
     rng = np.random.default_rng(9)
     p = 32 * 24
-    rows = np.zeros((8, p))
+    rows = np.zeros((9, p))
     rows[0] = rng.uniform(0.0, 1.0, p) * (rng.uniform(size=p) < 0.4)
     rows[1] = rng.choice([0.0, 0.25, 0.5, 0.5, 1.0], p)
     rows[2] = 1.0 + 1e-10 * rng.integers(0, 50, p)
@@ -128,11 +136,10 @@ def _knapsack_rows() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rows[4] = rng.uniform(0.0, 1.0, p)
     rows[6, :48] = rng.uniform(0.0, 3.0, 48)  # (8 x 6 blocks of 4 x 4)
     rows[7, :48] = rng.choice([1.0, 2.0], 48)
-    sblk = np.array([1, 1, 1, 1, 1, 1, 4, 4])
-    npix = np.ones(p)
-    mass = np.array([np.sum(r * npix) for r in rows])
-    mass[6:] = [16.0 * np.sum(r[:48]) for r in rows[6:]]  # every 4 x 4 block is whole here
-    budget = mass * np.array([0.5, 0.3, 0.37, 0.4, 2.0, 1.0, 0.6, 0.45])
+    rows[8, :35] = rng.uniform(0.0, 3.0, 35)  # (7 x 5 blocks of up to 5 x 5)
+    sblk = np.array([1, 1, 1, 1, 1, 1, 4, 4, 5])
+    mass = np.array([np.sum(_cell_pixels(s) * r[:_cell_pixels(s).size]) for r, s in zip(rows, sblk)])
+    budget = mass * np.array([0.5, 0.3, 0.37, 0.4, 2.0, 1.0, 0.6, 0.45, 0.5])
     return rows, sblk, budget
 
 
@@ -398,15 +405,15 @@ def test_simulated_coupled_bounds_equal_the_cpu_bounds(tmp_path):
     rows, sblk, budget = _knapsack_rows()
     bins = (np.empty(_KNAPSACK_BINS), np.empty(_KNAPSACK_BINS))
     for m, (r, s, b) in enumerate(zip(rows, sblk, budget)):
-        cells = r[:((32 + s - 1) // s) * ((24 + s - 1) // s)]
-        npix = np.ones(cells.size) if s == 1 else np.full(cells.size, 16.0)
+        npix = _cell_pixels(int(s))
+        cells = r[:npix.size]
         want = _knapsack_sos(r.copy(), 32, 24, int(s), b * (1.0 + 1e-12), *bins, np.empty(r.size),
                              np.empty(r.size))
         assert got["knap"][m] == pytest.approx(want, rel=1e-12, abs=1e-15), m
         assert got["knap_sos"][m] == pytest.approx(np.sum(npix * cells ** 2), rel=1e-12, abs=0)
         assert got["knap_hmax"][m] == np.max(r)
     assert list(got["knap"][4:6]) == [-1.0, 0.0]  # a budget that does not bind; an empty row
-    assert np.all(got["knap"][[0, 1, 2, 3, 6, 7]] > 0)
+    assert np.all(got["knap"][[0, 1, 2, 3, 6, 7, 8]] > 0)
     assert not np.any(got["knap_cleared"])
 
 

@@ -138,7 +138,16 @@ class CacheState:
     def written_since(self, earlier: CacheState) -> int:
         """Kernels whose index is new or rewritten since ``earlier``: those compiled in
         between (by this process, or by another sharing the directory)."""
-        return sum(1 for k, v in self.indexes.items() if earlier.indexes.get(k) != v)
+        return len(self._rewritten(earlier))
+
+    def modules_written_since(self, earlier: CacheState) -> list[str]:
+        """The modules of the kernels :meth:`written_since` counts (``core.model.images``),
+        sorted."""
+        return sorted({".".join(Path(k).parts[1:-1] + (Path(k).name.split(".", 1)[0],))
+                       for k in self._rewritten(earlier)})
+
+    def _rewritten(self, earlier: CacheState) -> list[str]:
+        return [k for k, v in self.indexes.items() if earlier.indexes.get(k) != v]
 
 
 def warm_up_note(before: CacheState, after: CacheState, seconds: float,
@@ -146,9 +155,10 @@ def warm_up_note(before: CacheState, after: CacheState, seconds: float,
     """Why a warm-up from ``before`` to ``after`` took ``seconds``, in a few words.
 
     ``"kernels from the cache at DIR"`` when nothing was compiled (``"..., yet slow: load
-    average L"`` past ``slow_s``), else ``"compiling N kernel(s): no cache at DIR"`` or
-    ``"compiling N kernel(s): the cache at DIR lacked them (other sources, numba version,
-    CPU or settings)"``, with the command that compiles them ahead."""
+    average L"`` past ``slow_s``), else ``"compiling N kernel(s) of MODULES: no cache at
+    DIR"`` or ``"compiling N kernel(s) of MODULES: the cache at DIR lacked them (other
+    sources, numba version, CPU or settings)"`` (the first three modules named), with the
+    command that compiles them ahead."""
     n = after.written_since(before)
     where = str(after.directory)
     if n == 0:
@@ -161,5 +171,11 @@ def warm_up_note(before: CacheState, after: CacheState, seconds: float,
         return note
     why = (f"no cache at {where}" if not before.indexes else
            f"the cache at {where} lacked them (other sources, numba version, CPU or settings)")
-    return (f"compiling {n} kernel(s): {why}; python -m cm_bnb_ros.node.precompile "
+    mods = after.modules_written_since(before)
+    of = ", ".join(mods[:_NAMED]) + (f" and {len(mods) - _NAMED} more" if len(mods) > _NAMED else "")
+    return (f"compiling {n} kernel(s) of {of}: {why}; python -m cm_bnb_ros.node.precompile "
             "compiles them ahead")
+
+
+#: Modules a note names at most.
+_NAMED = 3

@@ -134,5 +134,9 @@ def test_warm_up_note_says_why(tmp_path):
     assert warm_up_note(one, one, 1.0) == f"kernels from the cache at {d}"
     assert warm_up_note(one, one, 9.0).startswith(f"kernels from the cache at {d}, yet slow")
     cold = warm_up_note(empty, one, 20.0)
-    assert cold.startswith(f"compiling 1 kernel(s): no cache at {d}; ") and "precompile" in cold
-    assert warm_up_note(one, two, 20.0).startswith(f"compiling 2 kernel(s): the cache at {d} lacked")
+    assert cold.startswith(f"compiling 1 kernel(s) of a: no cache at {d}; ") and "precompile" in cold
+    assert warm_up_note(one, two, 20.0).startswith(f"compiling 2 kernel(s) of a, b: the cache at {d} lacked")
+    many = CacheState(d, {f"cm_bnb_ros/io/m{k}.f-1.py311.nbi": (1, 1) for k in range(5)})
+    assert many.modules_written_since(empty) == [f"io.m{k}" for k in range(5)]
+    assert warm_up_note(empty, many, 20.0).startswith("compiling 5 kernel(s) of io.m0, io.m1, io.m2 "
+                                                      "and 2 more: no cache")

@@ -115,8 +115,8 @@ def window_coverage(records: list, span_ns: tuple[int, int], window_ns: int) -> 
     """The windows of the ground truth and what the records say of each.
 
     The windows are the slots of ``window_ns`` aligned to the first record's start, from
-    there to the last record's end, that lie wholly inside the ground truth's
-    ``span_ns``; a record belongs to the slot holding its stamp (a recording whose time
+    there to the last record's end (the last slot ends there), that lie wholly inside the
+    ground truth's ``span_ns``; a record belongs to the slot holding its stamp (a recording whose time
     jumped re-aligns its windows, so near a jump a slot may be counted as missing).
 
     Args:
@@ -139,8 +139,6 @@ def window_coverage(records: list, span_ns: tuple[int, int], window_ns: int) -> 
     t0 = min(int(r.start_ns) for r in records)
     t1 = max(int(r.end_ns) for r in records)
     a, b = int(span_ns[0]), int(span_ns[1])
-    first = max(0, -(-(a - t0) // window_ns))  # the first slot starting at or after a
-    last = (min(b, t1) - t0) // window_ns       # slots [t0 + k d, t0 + (k + 1) d] <= b
     best: dict[int, str] = {}
     rank = {"estimated": 3, "incomplete": 2, "error": 1, "skipped": 0}
     for r in records:
@@ -151,7 +149,9 @@ def window_coverage(records: list, span_ns: tuple[int, int], window_ns: int) -> 
                 status if status in rank else "error")
         if rank[kind] > rank.get(best.get(k, ""), -1):
             best[k] = kind
-    for k in range(first, last):
-        out["windows"] += 1
-        out[best.get(k, "missing")] += 1
+    for k in range(-(-(t1 - t0) // window_ns)):
+        start, end = t0 + k * window_ns, min(t0 + (k + 1) * window_ns, t1)
+        if a <= start and end <= b:  # the last slot ends with the records (a partial one)
+            out["windows"] += 1
+            out[best.get(k, "missing")] += 1
     return out

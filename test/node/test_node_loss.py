@@ -78,3 +78,19 @@ def test_seq_gaps_flag_the_windows_that_lost_events(tmp_path):
         msg, v = by[by_start[k].index]
         assert v["lost"] == "false" and v["lost_packets"] == "0" and msg.level == 0, v
     assert all(np.all(np.isfinite(t[2])) for t in twists)
+    # cm-bnb evaluate on the recording: the incomplete window (its certificate, no twist)
+    # is left out as such, and every ground-truth window is accounted for
+    import json
+
+    from cm_bnb_ros.tools.cli import run_captured
+
+    gt = tmp_path / "gt.txt"  # the synthetic truth: the stream's centre rate, all along
+    t = np.arange(t0 - 5_000_000, t0 + 80_000_000, 1_000_000) / 1e9
+    gt.write_text("".join(f"{x:.9f} 2.0 -3.0 1.5\n" for x in t))
+    rc, out, err = run_captured(["evaluate", tmp_path / "out.mcap", "--ground-truth", gt,
+                                 "--gt-type", "omega-txt", "--json"])
+    assert rc == 0, err
+    (row,) = json.loads(out)["methods"]
+    assert row["n"] == 5 and row["left_out"]["incomplete"] == 1, row
+    assert row["ground_truth_windows"] == {"windows": 6, "estimated": 5, "incomplete": 1,
+                                           "skipped": 0, "error": 0, "missing": 0}, row

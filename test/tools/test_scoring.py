@@ -67,3 +67,30 @@ def test_angular_errors_are_eqs_42_and_43() -> None:
     eps, phi = angular_errors(gt, w)
     np.testing.assert_allclose(eps, [5.0, 2.0])   # |gt - w|
     np.testing.assert_allclose(phi, [5.0, 0.0])   # ||gt| - |w||
+
+
+def test_window_coverage_says_which_windows_have_no_estimate_and_why():
+    """Slots of the window length from the first record's start, wholly inside the
+    ground truth; each slot's best record (an estimate over incomplete over error over
+    skipped), or missing."""
+    from types import SimpleNamespace
+
+    from cm_bnb_ros.core.result import Status
+    from cm_bnb_ros.tools.scoring import window_coverage
+
+    nan3 = (float("nan"),) * 3
+
+    def rec(k: int, status, omega=(1.0, 2.0, 3.0)):
+        s = 1_000 + 100 * k
+        return SimpleNamespace(start_ns=s, end_ns=s + 100, stamp_ns=s + 50, status=status,
+                               omega=omega)
+
+    recs = [rec(0, Status.CONVERGED), rec(1, Status.INCOMPLETE, nan3),
+            rec(2, Status.SKIPPED, nan3), rec(4, Status.ERROR, nan3), rec(5, "published"),
+            rec(6, Status.CONVERGED, nan3)]  # slot 3 has no record; 6's omega is not finite
+    cov = window_coverage(recs, (1_000, 1_700), 100)
+    assert cov == {"windows": 7, "estimated": 2, "incomplete": 1, "skipped": 1, "error": 2,
+                   "missing": 1}
+    # only the slots wholly inside the ground truth count
+    assert window_coverage(recs, (1_050, 1_400), 100)["windows"] == 3  # slots 1, 2, 3
+    assert window_coverage([], (0, 1), 100)["windows"] == 0

@@ -84,8 +84,8 @@ def test_a_damaged_chunk_flags_its_windows_and_leaves_the_others_as_they_were(ru
     s = runs["damaged"]["summary"]
     loss = s["loss"]
     assert (loss["spans"], loss["packets"]) == (1, span.messages)
-    assert loss["incomplete"] == s["incomplete"] == sum(r.status is Status.INCOMPLETE
-                                                       for r in damaged)
+    n_incomplete = sum(r.status is Status.INCOMPLETE for r in damaged)
+    assert loss["incomplete"] == s["incomplete"] == n_incomplete
     assert loss["solved_with_loss"] == sum(r.ok and r.lost for r in damaged)
     assert loss["incomplete"] >= 1  # this chunk cuts a window by more than 10 %
     for p in s["problems"]:
@@ -109,8 +109,8 @@ def test_the_summary_names_the_loss_and_max_loss_moves_the_line(runs):
     assert rc == 0, err
     recs = read_results_mcap(tmp / "all.mcap")
     assert json.loads(out)["incomplete"] == 0 and all(r.ok for r in recs)
-    assert [r.start_ns for r in recs if r.lost] == [r.start_ns for r in
-                                                   runs["damaged"]["records"] if r.lost]
+    flagged = [r.start_ns for r in runs["damaged"]["records"] if r.lost]
+    assert [r.start_ns for r in recs if r.lost] == flagged
     rc, out, err = run_captured(["estimate", runs["damaged"]["bag"], *ARGS, "--max-loss", "2",
                                  "--out", tmp / "bad.mcap"])
     assert rc == 2 and "--max-loss must be at most 1" in err, err

@@ -70,6 +70,9 @@ __all__ = [
 SMOOTH_METHODS = ("gd", "rw")
 _E45 = math.exp(-4.5)
 _SIGMA_MAX = 50.0
+#: chord steps within ``_LAST_STEP sqrt(xtol h)`` rad/s of the latest Hessian (smooth_ascent's
+#: ``hessian_reuse``: why)
+_LAST_STEP = 10.0
 
 
 # ----------------------------------------------------------------------------- checks
@@ -358,7 +361,16 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
             within ``hessian_reuse * sigma / (max(fx, fy) max|t|)`` rad/s of the point where
             the Hessian was last evaluated, the trial is evaluated without it and the next
             step uses the old one (a chord step: the Hessian barely changes over such a
-            distance); >= 0, 0: a fresh Hessian at every trial.
+            distance); >= 0, 0: a fresh Hessian at every trial. The radius is at least
+            ``10 sqrt(xtol h)`` (``h`` the scale above) while ``hessian_reuse > 0``: a
+            Newton step that short lands within about xtol of the maximum (the ascent's
+            error after a step of length ``d`` is ``C d^2`` with ``C h`` measured at
+            0.02-0.35 on the bundled bags' and the real windows' ascents, so
+            ``C (10 sqrt(xtol h))^2 = 100 C h xtol`` is at most ~35 xtol and mostly a few),
+            so the trial is most likely the last point and its Hessian would only confirm
+            (for the pipeline's xtol 1e-4 rad/s and ``h`` ~1 rad/s: 0.1 rad/s instead of
+            0.02; the branch-and-bound's 1e-6 keeps 0.02 ``h`` for ``h`` >= 0.25 rad/s).
+            A chord point is tested as any other (the step there uses the old Hessian).
         presolve_events: events of the presolve (an integer >= 0, 0: none); default None =
             2000 when ``start`` is None (a cold start), else 0.
         groups: ``K >= 2``: also return :func:`smooth_group_terms` (K interleaved subsets,
@@ -413,7 +425,8 @@ def smooth_ascent(problem: Problem, start: Any = None, *, method: str = "gd", si
         "initial_radius", initial_radius, unit=" (rad/s)")
     deadline = time.perf_counter() + tl
     opts = dict(gtol=gt, max_evaluations=int(max_evaluations), deadline=deadline, time_limit=tl,
-                radius=radius, reuse=hr * h, h=h, reward=reward)
+                radius=radius, reuse=hr * h if hr == 0 else max(hr * h, _LAST_STEP * math.sqrt(xt * h)),
+                h=h, reward=reward)
     n_pre = 0
     w_run = w0
     if m > 0 and problem.n_events > 2 * m:

@@ -224,6 +224,37 @@ def test_presolve_reaches_the_same_optimum():
     assert warm["presolve_evaluations"] == 0
 
 
+def test_last_short_step_reuses_the_hessian_and_keeps_the_optimum(monkeypatch):
+    """With the pipeline's xtol (1e-4 rad/s) a step within 10 sqrt(xtol h) of the latest
+    Hessian is evaluated without one (it lands within ~xtol: the trial only confirms);
+    the end point is the fresh-Hessian ascent's to within xtol, and the BnB's xtol 1e-6
+    keeps the 0.02 h radius (h ~ 1 rad/s here)."""
+    p = window(DAVIS240C, [1.0, -2.0, 1.5], 12000, seed=5, n_segments=40)
+    p = Problem(camera=p.camera, bearings=p.bearings, t=p.t - 0.005, n_total=p.n_total)  # middle
+    h = smooth.omega_scale(p, 1.0)
+    assert 0.9 < h < 1.1
+    opt = smooth.smooth_ascent(p, None, xtol=1e-8)["omega"]
+    starts = [opt + 0.03 * np.array([1.0, -1.0, 1.0]), opt + np.array([0.0, 0.05, -0.04])]
+    saved = 0
+    for start in starts:
+        fresh = smooth.smooth_ascent(p, start, xtol=1e-4, hessian_reuse=0.0)
+        short = smooth.smooth_ascent(p, start, xtol=1e-4)
+        assert fresh["converged"] and short["converged"]
+        assert fresh["hessian_evaluations"] == fresh["evaluations"]
+        assert short["evaluations"] <= fresh["evaluations"]
+        saved += fresh["hessian_evaluations"] - short["hessian_evaluations"]
+        assert np.linalg.norm(short["omega"] - opt) < 1e-4
+        assert np.linalg.norm(fresh["omega"] - opt) < 1e-4
+    assert saved >= 2  # a 0.05 rad/s step is a chord step at xtol 1e-4 (0.02 h without the rule)
+    # xtol 1e-6: 10 sqrt(1e-6 h) = 0.01 < 0.02 h, the ascent is the one without the rule
+    a = smooth.smooth_ascent(p, starts[1], xtol=1e-6)
+    monkeypatch.setattr(smooth, "_LAST_STEP", 0.0)
+    b = smooth.smooth_ascent(p, starts[1], xtol=1e-6)
+    assert a["hessian_evaluations"] == b["hessian_evaluations"] and np.array_equal(a["omega"], b["omega"])
+    c = smooth.smooth_ascent(p, starts[1], xtol=1e-4)
+    assert c["hessian_evaluations"] > short["hessian_evaluations"]  # the rule made the difference
+
+
 def test_reward_ascent_matches_scipy():
     p = window(DAVIS240C, [0.3, 1.2, -3.0], 8000, seed=3, n_segments=30)
     start = smooth.smooth_ascent(p, None)["omega"]  # the contrast's optimum

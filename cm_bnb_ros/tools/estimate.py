@@ -20,8 +20,10 @@ every window gives one
 every earlier window are done (:class:`EstimateOutput`:
 a results MCAP, and a CSV if asked), so an interrupted run keeps what it has. A window
 that cannot be solved is a record too: status ``skipped`` (fewer than ``--min-events``
-events) or ``error`` (the solver or its worker failed), with omega NaN; the reasons are
-in the summary (:func:`format_summary`).
+events), ``error`` (the solver or its worker failed) or ``incomplete`` (it lost events
+over more than ``--max-loss`` of its span: a bag's damaged chunks and undecodable packets,
+placed in time by :func:`cm_bnb_ros.pipeline.loss.bag_losses`), with omega NaN; the
+reasons are in the summary (:func:`format_summary`, its ``loss`` line).
 
 A damaged input is read as far as it is readable (the events before an events.txt's
 first bad line, or past every bad line with ``--skip-bad``; a damaged bag's intact
@@ -616,7 +618,10 @@ calibration is given). Packets that cannot be decoded are skipped and reported.
 The events are cut into windows of --window seconds (slots without events are skipped;
 the last, partial window ends at its latest event). Each window is solved by --method:
 a window with fewer than --min-events events, or one the solver fails on, is written as
-a record with status 'skipped' or 'error' (omega NaN) and listed in the report."""
+a record with status 'skipped' or 'error' (omega NaN) and listed in the report. A window
+that lost events (a damaged chunk, an undecodable packet of a bag) over more than
+--max-loss of its span is not solved: status 'incomplete'; one that lost less is solved
+and flagged (its record's lost_packets and lost_ns)."""
 
 _ESTIMATE_EPILOG = f"""\
 methods:

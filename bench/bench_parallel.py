@@ -32,11 +32,15 @@ scheduler's per-task cost). Efficiency ``E(W) = w / T(W)``; a search of ``S`` se
 core-seconds of bounds takes ``S / (W * E(W))``. Not modelled: the extra boxes a wider
 step expands that best-first one at a time would have pruned (search overhead).
 
+Search overhead (``--no-search-check`` skips it): a simulated 1000-event window certified
+in this process with 1 and with 256 boxes per step, boxes and bounds compared (the report
+gives the argument why they agree once the incumbent is final).
+
 Each kind of run is repeated ``--repeats`` times (default 2), interleaved, and the fastest
 kept (the least disturbed by other load; the load average is recorded with each row).
 
 Run:  .venv/bin/python bench/bench_parallel.py [--boxes 60] [--batch 2] [--repeats 2] [--dask]
-      [--quick]
+      [--no-search-check] [--quick]
 Writes ``bench/results/parallel.md`` and ``bench/results/parallel.json``.
 """
 
@@ -49,12 +53,43 @@ from _harness import machine, machine_line, parser, use_this_tree, write_report
 REPO = use_this_tree()
 os.environ.setdefault("CM_BNB_NUMBA_CACHE_DIR", str(REPO / ".cache" / "numba"))
 
-from _windows import REAL, bnb_config, real_events, real_problem  # noqa: E402
+from _windows import REAL, bnb_config, real_events, real_problem, synthetic_window  # noqa: E402
 
 #: Serial core-seconds of bounds projected for a 1 % certificate of a 30k real window
 #: (issue 25's extrapolation of the measured gap-vs-time curve, t^-0.66): low and high.
 CERTIFY_CORE_S = (1e4, 3e5)
 WORKERS = (16, 32, 64, 128, 256)
+#: Boxes per step of the search-overhead check.
+SEARCH_BATCHES = (1, 256)
+
+
+class _Wide:
+    """A CPU engine that has the driver expand ``batch`` boxes per step (in this process)."""
+
+    def __init__(self, engine, batch: int) -> None:
+        self._engine = engine
+        self.batch = batch
+
+    def __getattr__(self, name: str):
+        return getattr(self._engine, name)
+
+
+def search_check(solve_bnb) -> list[dict]:
+    """Boxes and bounds a certificate of a simulated 1000-event window (DAVIS240C, t_ref
+    middle, r_max 4) takes with :data:`SEARCH_BATCHES` boxes per step."""
+    from cm_bnb_ros.core.search.engine import cpu_engine
+
+    problem = synthetic_window(1000, 1, t_ref="middle")
+    cfg = bnb_config(r_max=4.0, objective="continuous", tol=0.0, rel_tol=0.01, taylor_radius=2.0,
+                     pair_radius=0.0, local_incumbent=True, multistart=False)
+    out = []
+    for b in SEARCH_BATCHES:
+        res = solve_bnb(problem, cfg, engine=lambda p, c, b=b: _Wide(cpu_engine(p, c), b))
+        out.append({"batch": b, "status": str(res.status), "boxes": res.iterations,
+                    "bounds": res.bound_evaluations, "contrast": res.contrast,
+                    "upper_bound": res.upper_bound, "seconds": res.seconds})
+        print(out[-1], flush=True)
+    return out
 
 
 def settings(boxes: int):
@@ -128,6 +163,9 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=2, help="boxes per step of the farm runs")
     ap.add_argument("--dask", action="store_true", help="also a Dask LocalCluster of 2 workers")
     ap.add_argument("--repeats", type=int, default=2, help="runs of each kind (the fastest is kept)")
+    ap.add_argument("--no-search-check", action="store_true",
+                    help="skip the search-overhead check (a simulated window certified with 1 "
+                         "and 256 boxes per step)")
     args = ap.parse_args()
     boxes = 20 if args.quick else args.boxes
     from cm_bnb_ros._numba import set_num_threads
@@ -172,18 +210,19 @@ def main() -> None:
         r["step_ms"] = 1e3 * r["search_s"] / r["steps"]
         r["farm_share"] = farm_share(r)
     proj = project(one, two, best.get("dask 2"))
+    check = [] if args.no_search_check or args.quick else search_check(solve_bnb)
     m1 = machine()
     text = report(args.window, problem.n_events, boxes, args.batch, args.repeats, rows, eff, proj,
-                  m0, m1)
+                  m0, m1, check)
     write_report(args.out, text, {"machine": m0, "machine_after": m1, "window": args.window,
                                   "events": problem.n_events, "boxes": boxes,
                                   "batch": args.batch, "repeats": args.repeats, "rows": rows,
                                   "efficiency_1_to_2": eff, "projection": proj,
-                                  "certify_core_s": CERTIFY_CORE_S})
+                                  "certify_core_s": CERTIFY_CORE_S, "search_check": check})
     print(text)
 
 
-def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1) -> str:
+def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1, check) -> str:
     """The markdown report."""
     then = (f"load average (1, 5, 15 min) before {m0['load']}, after {m1['load']} (a shared "
             "machine: other work ran too, so the 2-worker figures are a floor; rerun quiet with "
@@ -237,6 +276,22 @@ def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1) -> 
                      f"{100 * p['fit']['efficiency']:.0f} % | {100 * p['serial']['efficiency']:.0f} % | "
                      + (f"{100 * p['dask']['efficiency']:.0f} % | " if has_dask else "")
                      + f"{p['fit']['bounds_per_s']:.0f} | {lo:.2f}-{hi:.1f} |")
+    lines += ["", "## Search overhead of wider steps", "",
+              "A step of `W` boxes may expand boxes that one-at-a-time best-first would have "
+              "pruned, but only while the incumbent still improves: once it is final (here the "
+              "local ascent finds the optimum before the search starts, as on the real windows "
+              "of issue 25), a box is expanded exactly when its bound (capped by its parent's) "
+              "exceeds the final incumbent plus the tolerance, and its parent was expanded -- "
+              "the same set of boxes in any order or step width (the driver only pops boxes "
+              "whose bound beats the incumbent)."]
+    if check:
+        lines += ["", "A simulated 1000-event window (DAVIS240C, t_ref middle, r_max 4 rad/s, "
+                  "rel_tol 0.01) certified in this process with the CPU engine:", "",
+                  "| boxes per step | status | boxes | bounds | upper bound | s |",
+                  "|---|---|---|---|---|---|"]
+        for c in check:
+            lines.append(f"| {c['batch']} | {c['status']} | {c['boxes']} | {c['bounds']} | "
+                         f"{c['upper_bound']:.6g} | {c['seconds']:.1f} |")
     return "\n".join(lines)
 
 

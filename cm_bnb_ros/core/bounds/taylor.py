@@ -60,6 +60,33 @@ an affine one), so its maximum over the box is at one of the 8 corners: the boun
 ``h = 0``: ``rho = 0`` and ``F(0) = S / P - mu^2 = C`` (A2). A child's Taylor bound can exceed
 its parent's (it is expanded about another point); the search caps every child at its
 parent's bound. If some event's cone reaches ``pi/2`` the bound is ``inf``.
+
+A floor without the pixel loop (:meth:`TaylorBounder.floor`)
+------------------------------------------------------------
+On boxes a little wider than those it is made for, the bound grows as ``h^4`` and is far
+above the mass-coupled one (measured in ``bench/results/batched.md``); the search takes the
+smaller, so it is cheaper to show that the bound cannot be the smaller than to compute
+it. A lower bound of the bound ``max_k F(d_k)`` from the events' expansions alone:
+
+* ``max_k F(d_k) >= mean_k F(d_k)`` over the 8 corners ``d_k = h (+-1, +-1, +-1)``, and
+  ``sum_k d_k = 0``, so the corners' mean of ``mlo(d_k)`` is ``x = (sum_j A_j - sum_j
+  rho_j) / P``; with ``Sbar(d) >= sum_j rho_j^2`` (``|.| >= 0``, ``rho >= 0``) and ``m0 =
+  max(x, 0)``: ``F >= sum_j rho_j^2 / P + m0^2 - 2 m0 x = sum_j rho_j^2 / P - m0^2``.
+* ``m0 <= sum_j A_j / P`` and ``sum_j A_j = sum_i sum_j g_ij(c) <= N L_max`` (an event's
+  mass on the grid is at most the lattice maximum ``L_max`` of
+  :func:`~cm_bnb_ros.core.bounds.continuous.lattice_mass_range`).
+* ``sum_j rho_j^2 >= (sum_j rho_j)^2 / P`` (Cauchy-Schwarz), ``sum_j rho_j = 1.5 h^2
+  sum_i sum_j K_ij``.
+* Event ``i``'s share, layer by layer: for ``0 = delta_0 < delta_1 < ... < R`` every image
+  pixel within ``r_i + delta_l`` of ``u_i(c)`` has ``dmin_ij <= delta_l``, so it is one of
+  the kernel's pixels and (the tables are non-increasing) ``K_ij >= K_i(delta_l) =
+  phi2[k_l] a_i^2 + phi1[k_l] b_i`` with the kernel's index ``k_l`` of ``delta_l``. With
+  ``n_l`` a lower count of those pixels (each row's span shrunk by a relative and an
+  absolute 1e-9 against rounding): ``sum_j K_ij >= sum_l (n_l - n_{l-1}) K_i(delta_l)``.
+
+Hence ``floor = (1.5 h^2 sum_i sum_l (n_l - n_{l-1}) K_i(delta_l))^2 / P^2 - (N L_max /
+P)^2 <= max_k F(d_k)``, at the cost of the expansions and a few square roots per event
+(``inf`` where the bound is: a cone reaching ``pi/2``).
 """
 
 from __future__ import annotations
@@ -72,6 +99,7 @@ import numpy as np
 
 from cm_bnb_ros._numba import kernel
 from cm_bnb_ros.core.objective._smooth_kernels import _chain, _rotate
+from cm_bnb_ros.core.bounds.continuous import lattice_mass_range
 from cm_bnb_ros.core.bounds.geometry import _check_box, _check_boxes, _check_threads, _map_boxes
 from cm_bnb_ros.core.model.images import DEFAULT_TRUNCATE, check_kernel, cut_gaussian_constants
 from cm_bnb_ros.core.model.problem import Problem
@@ -259,6 +287,86 @@ def _taylor_corners(a_img, g_img, r_img, touched, half):
     return best
 
 
+#: The floor's layers (:meth:`TaylorBounder.floor`), in sigmas (those below the cut are used).
+_FLOOR_LAYERS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
+#: The floor's passes over the events (:func:`_taylor_floor`): the first one (an eighth)
+#: decides whether to go on.
+_FLOOR_STRIDE = 8
+
+
+@kernel
+def _lattice_count(x, y, rr, width, height):
+    """A lower count of the image pixels ``(px, py)`` within ``rr`` pixels of ``(x, y)``: each
+    row's span ``sqrt(rr^2 - dy^2)`` shrunk by a relative and an absolute 1e-9 (so every
+    pixel counted is within ``rr`` whatever the rounding of its distance)."""
+    cnt = 0
+    if rr < 0.0:
+        return cnt
+    for py in range(max(0, int(math.ceil(y - rr))), min(height - 1, int(math.floor(y + rr))) + 1):
+        dy = py - y
+        w2 = rr * rr - dy * dy
+        if w2 <= 0.0:
+            continue
+        w = math.sqrt(w2) * (1.0 - 1e-9) - 1e-9
+        if w < 0.0:
+            continue
+        a = max(0, int(math.ceil(x - w)))
+        b = min(width - 1, int(math.floor(x + w)))
+        if b >= a:
+            cnt += b - a + 1
+    return cnt
+
+
+@kernel
+def _event_share(bearings, i, ti, wx, wy, wz, sq3h, fx, fy, cx, cy, phi1, phi2, step, layers, width,
+                 height):
+    """Event ``i``'s floor of ``sum_j K_ij`` (module docstring, the floor), or -1 when its
+    cone reaches pi/2."""
+    ok, x, y, _a, _b, _c, _d, _e, _f, ai, bi, _ = _event_expansion(
+        bearings, i, ti, wx, wy, wz, sq3h, fx, fy, cx, cy)
+    if not ok:
+        return -1.0
+    ri = ai * sq3h * (1.0 + 1e-12) + 1e-12  # the radius of _taylor_fields
+    last = phi1.shape[0] - 1
+    prev = 0
+    share = 0.0
+    for m in range(layers.shape[0]):
+        dl = layers[m]
+        cnt = _lattice_count(x, y, ri + dl, width, height)
+        k = min(int(dl / step), last)
+        share += (cnt - prev) * (phi2[k] * ai * ai + phi1[k] * bi)
+        prev = cnt
+    return share
+
+
+@kernel
+def _taylor_floor(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, phi1, phi2, step, layers, width,
+                  height, goal, stride):
+    """``(status, total)``: ``total`` the sum over events of :func:`_event_share` for the box
+    (centre ``(wx, wy, wz)``, half-width ``half``), taken in ``stride`` passes (events ``i =
+    q mod stride`` in pass ``q``) and stopped early: status 1 once ``total`` reaches
+    ``goal``; -1 when after the first pass ``stride x total`` is below ``goal`` (the
+    first pass's extrapolation falls short: given up); 0 when every event is summed below
+    ``goal``;
+    2 when a cone reaches pi/2. ``layers``: float64 distances ``delta_l`` (pixels,
+    increasing from 0, below the cut)."""
+    sq3h = _SQRT3 * half
+    n = t.shape[0]
+    total = 0.0
+    for q in range(stride):
+        for i in range(q, n, stride):
+            share = _event_share(bearings, i, t[i], wx, wy, wz, sq3h, fx, fy, cx, cy, phi1, phi2,
+                                 step, layers, width, height)
+            if share < 0.0:
+                return 2, math.inf
+            total += share
+            if total * (1.0 - 1e-9) >= goal:
+                return 1, total
+        if q == 0 and stride > 1 and math.isfinite(goal) and stride * total < goal:
+            return -1, total
+    return 0, total
+
+
 class _Fields:
     """One thread's working arrays of :class:`TaylorBounder`: per pixel ``A`` (float64
     (P,)), ``G`` (float64 (P, 3)) and ``sum_i K`` (float64 (P,)), the touched-pixel list
@@ -296,6 +404,8 @@ class TaylorBounder:
         self._lanes: list[_Fields] = []
         self._lane(0)
         self.evaluations = 0
+        self._l_max = lattice_mass_range(self.sigma, float(truncate))[1]
+        self._layers = np.array([v * self.sigma for v in _FLOOR_LAYERS if v * self.sigma < self.radius])
 
     def _lane(self, k: int) -> _Fields:
         """Thread ``k``'s fields (made on first use; call from the calling thread only)."""
@@ -345,6 +455,55 @@ class TaylorBounder:
             return math.inf
         v = _taylor_corners(f.a, f.g, f.r, f.touched, h)
         return v + 1e-12 * abs(v)
+
+    def floor(self, centre, half: float) -> float:
+        """A lower bound of :meth:`upper` of the cube (module docstring, the floor), from
+        the events' expansions alone (no pixel loop): ``upper(centre, half) >= floor``,
+        rounding included (lowered by a relative 1e-9 of its terms); ``inf`` where the
+        bound is."""
+        c, h = _check_box(centre, half)
+        status, total = self._floor_sum(c, h, math.inf, 1)
+        if status == 2:
+            return math.inf
+        cam = self.problem.camera
+        cap = self._mass_cap()
+        rho = 1.5 * h * h * total * (1.0 - 1e-9)
+        v = rho * rho / (cam.n_pixels * cam.n_pixels) - cap * cap
+        return v - 1e-9 * (abs(v) + cap * cap)
+
+    def settles(self, centre, half: float, bound: float) -> bool:
+        """Whether the floor shows ``upper(centre, half) >= bound`` (so that ``min(upper,
+        bound) == bound`` without computing :meth:`upper`). False may also mean "not
+        shown": the floor is summed event by event and given up when a first eighth of the
+        events makes it unlikely (:func:`_taylor_floor`); True is always right."""
+        c, h = _check_box(centre, half)
+        return self._settles(c, h, float(bound))
+
+    def _mass_cap(self) -> float:
+        """``N L_max / P`` with a relative 1e-9 to spare: at least the mean pixel value
+        ``sum_j A_j / P`` at any box centre."""
+        p = self.problem
+        return p.n_events * self._l_max / p.camera.n_pixels * (1.0 + 1e-9)
+
+    def _floor_sum(self, c: np.ndarray, h: float, goal: float, stride: int) -> tuple[int, float]:
+        p = self.problem
+        cam = p.camera
+        return _taylor_floor(p.bearings, p.t, c[0], c[1], c[2], h, cam.fx, cam.fy, cam.cx, cam.cy,
+                             self._phi1, self._phi2, self._step, self._layers, cam.width, cam.height,
+                             goal, stride)
+
+    def _settles(self, c: np.ndarray, h: float, bound: float) -> bool:
+        """:meth:`settles` of a checked box (no scratch: any thread). The floor reaches
+        ``bound`` when ``1.5 h^2 total >= P sqrt(max(bound, 0) + cap^2)`` (module
+        docstring), asked here with a relative 1e-6 to spare against the rounding of the
+        bound itself."""
+        if h <= 0.0 or not math.isfinite(bound):
+            return False
+        cap = self._mass_cap()
+        p_n = float(self.problem.camera.n_pixels)
+        goal = p_n * math.sqrt((max(bound, 0.0) + cap * cap) * (1.0 + 1e-6)) / (1.5 * h * h)
+        status, _ = self._floor_sum(c, h, goal, _FLOOR_STRIDE)
+        return status in (1, 2)  # 2: the bound is inf
 
     def fields(self, centre, half: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Copies of ``(A, G, sum_i K)`` at the box: float64 (H, W), (H, W, 3), (H, W)."""

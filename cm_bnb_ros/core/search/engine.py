@@ -196,13 +196,14 @@ class _ContinuousLane:
     """One thread's share of the continuous engine: the scratch of the mass-coupled and
     second-order bounders (``index`` into their lanes), its own pair bounder, and counts."""
 
-    __slots__ = ("index", "pairs", "n_parts", "n_taylor")
+    __slots__ = ("index", "pairs", "n_parts", "n_taylor", "n_floored")
 
     def __init__(self, index: int, pairs: PairBounder | None) -> None:
         self.index = index
         self.pairs = pairs
         self.n_parts = 0
-        self.n_taylor = 0
+        self.n_taylor = 0  # second-order bounds, those settled by their floor included
+        self.n_floored = 0  # second-order bounds settled by their floor (no pixel loop)
 
 
 class ContinuousEngine(_CpuEngine):
@@ -210,7 +211,16 @@ class ContinuousEngine(_CpuEngine):
     plain) per-event bound of :mod:`~cm_bnb_ros.core.bounds.continuous`; on small boxes
     also the second-order bound (``taylor_radius``); and (``pair_radius``) the pair-coupled
     sum of squares where the others do not prune; the smallest is kept. A step's children
-    are bounded on ``config.threads`` threads (:class:`_CpuEngine`)."""
+    are bounded on ``config.threads`` threads (:class:`_CpuEngine`).
+
+    Where both the mass-coupled and the second-order bound are taken (half-widths in
+    ``(taylor_half / 4, taylor_half]``), the mass-coupled one comes first and the
+    second-order one is computed only if its floor
+    (:meth:`~cm_bnb_ros.core.bounds.taylor.TaylorBounder.floor`, a lower bound of it from
+    the events' expansions, no pixel loop) is below it: otherwise the second-order bound
+    cannot be the smaller, and the box's bound is the mass-coupled one, as it would be
+    after computing both. The same bound, to the bit; counted as both evaluations
+    (:attr:`floored`: how many second-order bounds their floor settled)."""
 
     taylor: TaylorBounder | None = None  # the second-order bound
     _taylor_half = 0.0  # boxes up to this half-width (rad/s) also get it
@@ -257,6 +267,11 @@ class ContinuousEngine(_CpuEngine):
         return sum(ln.n_parts + ln.n_taylor + (ln.pairs.evaluations if ln.pairs is not None else 0)
                    for ln in self._lanes)
 
+    @property
+    def floored(self) -> int:
+        """Second-order bounds settled by their floor (counted in :attr:`evaluations`)."""
+        return sum(ln.n_floored for ln in self._lanes)
+
     def root(self):
         return None
 
@@ -269,16 +284,23 @@ class ContinuousEngine(_CpuEngine):
         ``target``, and abandoned past ``deadline``), on the calling thread's lane."""
         c, half = _check_box(centre, half)
         lane = self._lanes[self._lane_index()]
-        ub = math.inf
-        if self.taylor is not None and half <= self._taylor_half:
+        taylor = self.taylor is not None and half <= self._taylor_half
+        if taylor and half <= 0.25 * self._taylor_half:
             lane.n_taylor += 1
             ub = self.taylor._upper_on(self.taylor._lanes[lane.index], c, half)
-            if half <= 0.25 * self._taylor_half and math.isfinite(ub):
+            if math.isfinite(ub):
                 return ub  # on the smallest boxes the second-order bound alone (far tighter)
+            taylor = False  # inf: the mass-coupled bound is the box's
         cones = self._cones if self._cones is not None else _Cones(self.problem.t, (half,))
         lane.n_parts += 1
         parts = self.bounder._parts_on(self.bounder._lanes[lane.index], c, half, cones)
-        ub = min(ub, parts.upper)
+        ub = parts.upper
+        if taylor:  # the smaller of both; the second-order one only where its floor allows
+            lane.n_taylor += 1
+            if self.taylor._settles(c, half, ub):
+                lane.n_floored += 1  # its bound >= its floor >= ub: the minimum is ub
+            else:
+                ub = min(self.taylor._upper_on(self.taylor._lanes[lane.index], c, half), ub)
         if lane.pairs is not None and half <= self._pair_half and ub > target:
             sos = (lane.pairs.sos(c, half) if deadline is None  # inf if abandoned
                    else lane.pairs.sos(c, half, deadline.at, deadline.clock))

@@ -170,3 +170,47 @@ def test_bnb_certifies_small_windows_only_with_the_taylor_bound(n, r_max):
     pts = pts[np.linalg.norm(pts, axis=1) <= r_max]
     assert max(continuous_contrast(p, w) for w in pts) <= with_taylor.upper_bound
     assert np.linalg.norm(with_taylor.omega) <= r_max + 1e-12
+
+
+@SETTINGS
+@given(p=windows, c=centres, h=st.floats(1e-3, 3.0))
+def test_floor_is_below_the_bound_and_settles_only_what_it_shows(p, c, h):
+    """The floor (no pixel loop) never exceeds the bound; ``settles(b)`` is True only when
+    the bound is at least ``b`` (so the engine's minimum is ``b`` without the bound)."""
+    tb = TaylorBounder(p)
+    ub = tb.upper(c, h)
+    floor = tb.floor(c, h)
+    assert floor <= ub or (math.isinf(floor) and math.isinf(ub))
+    for bound in (0.0, 0.5 * abs(floor), abs(floor), 2.0 * abs(floor) + 1e-9, ub):
+        if tb.settles(c, h, bound):
+            assert ub >= bound
+
+
+def test_floor_pieces_and_where_it_settles():
+    """Each layer of the floor: the lattice counts are lower counts of the pixels within a
+    radius (brute force), and on a real-size window the floor settles the wide boxes where
+    the second-order bound is far above the mass-coupled one, not the small ones."""
+    from cm_bnb_ros.core.bounds.continuous import ContinuousBounder
+    from cm_bnb_ros.core.bounds.taylor import _lattice_count
+    from cm_bnb_ros.core.model.camera import DAVIS240C
+
+    rng = np.random.default_rng(0)
+    for x, y, rr in zip(rng.uniform(-3, 35, 200), rng.uniform(-3, 27, 200), rng.uniform(0, 6, 200)):
+        px, py = np.meshgrid(np.arange(32), np.arange(24))
+        inside = int(np.sum(np.hypot(px - x, py - y) <= rr))
+        assert _lattice_count(x, y, rr, 32, 24) == inside  # no pixel within 1e-9 of the circle here
+    # pixels exactly on the circle may be left out (a lower count), never one outside it
+    assert _lattice_count(5.0, 5.0, 2.0, 32, 24) in (9, 13)
+    assert _lattice_count(5.0, 5.0, -1.0, 32, 24) == 0 and _lattice_count(-9.0, 5.0, 3.0, 32, 24) == 0
+    t, x, y, _ = synthetic_events(DAVIS240C, (1.0, -2.0, 1.5), 3000, 0.01, n_segments=40,
+                                  noise_fraction=0.05, seed=3)
+    p = Problem.from_events(t, x, y, DAVIS240C, t_ref="middle")
+    tb, mass = TaylorBounder(p), ContinuousBounder(p)
+    typical = 200 * float(np.median(np.abs(p.t))) * math.sqrt(3)  # px per rad/s of half-width
+    c = np.array([1.0, -2.0, 1.5])
+    wide, small = 2.0 / typical, 0.05 / typical  # displacements of 2 and 0.05 sigma
+    assert tb.settles(c, wide, mass.upper(c, wide)) and tb.upper(c, wide) > mass.upper(c, wide)
+    assert not tb.settles(c, small, mass.upper(c, small))
+    assert not tb.settles(c, 0.0, 0.0) and not tb.settles(c, wide, math.inf)
+    with pytest.raises(InputError, match="box half-width"):
+        tb.settles(c, -1.0, 0.0)

@@ -128,3 +128,27 @@ def test_a_search_is_the_same_on_two_threads(objective):
     assert np.array_equal(a.omega, b.omega)
     assert (a.contrast, a.upper_bound, a.iterations, a.bound_evaluations, a.extra["queue_size"]) == \
         (b.contrast, b.upper_bound, b.iterations, b.bound_evaluations, b.extra["queue_size"])
+
+
+def test_floor_settled_boxes_get_the_minimum_of_both_bounds():
+    """Where both bounds are taken, a second-order bound settled by its floor is not
+    computed, and each box's bound is still exactly min(second-order, mass-coupled)."""
+    from cm_bnb_ros.core.bounds.continuous import ContinuousBounder
+    from cm_bnb_ros.core.bounds.taylor import TaylorBounder
+    from cm_bnb_ros.core.model.camera import DAVIS240C
+    from cm_bnb_ros.core.model.problem import Problem
+    from cm_bnb_ros.core.model.synthetic import synthetic_events
+
+    t, x, y, _ = synthetic_events(DAVIS240C, (1.0, -2.0, 1.5), 2000, 0.01, n_segments=40,
+                                  noise_fraction=0.05, seed=5)
+    p = Problem.from_events(t, x, y, DAVIS240C, t_ref="middle")
+    eng = _engine("continuous", 2, p)
+    th = eng._taylor_half
+    rng = np.random.default_rng(3)
+    centres = np.vstack([[1.0, -2.0, 1.5] + rng.normal(0, 0.5, (6, 3)), rng.uniform(-5, 5, (6, 3))])
+    halves = np.repeat([0.3 * th, 0.6 * th, 0.95 * th], 4)
+    got = eng.children_upper([None] * 12, centres, halves, -math.inf, NEVER)
+    tb, mass = TaylorBounder(p), ContinuousBounder(p)
+    want = [min(tb.upper(c, h), mass.upper(c, h)) for c, h in zip(centres, halves)]
+    assert np.array_equal(got, want)
+    assert 0 < eng.floored <= 12 and eng.evaluations == 24

@@ -103,7 +103,9 @@ def test_evaluate_scores_the_recording_with_certificates(recordings):
     src = row["source"]
     assert (src["kind"], src["topic"], src["report_topic"]) == ("recording", TWIST, CERT)
     assert row["n"] == row["records"] == src["reports_matched"] == syn.n_windows - 1
-    assert row["left_out"] == {"unsolved": 0, "outside_ground_truth": 0}
+    assert row["left_out"] == {"unsolved": 0, "incomplete": 0, "outside_ground_truth": 0}
+    cov = row["ground_truth_windows"]  # the published windows, each with its estimate
+    assert cov["windows"] == cov["estimated"] == row["n"] and cov["missing"] == 0, cov
     assert math.isfinite(row["avg_eps"]) and math.isfinite(row["sd_eps"])
     assert row["avg_eps"] < 30.0  # deg/s: point scenes pin the optimum near the truth
     assert row["method"] == "gd" and sum(row["statuses"].values()) == row["n"]

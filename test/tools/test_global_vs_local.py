@@ -54,7 +54,8 @@ def table(tmp_path_factory) -> dict:
 
 def test_every_window_is_evaluated(table):
     for row in table["rows"].values():
-        assert row["n"] == 40 and row["left_out"] == {"unsolved": 0, "outside_ground_truth": 0}
+        assert row["n"] == 40 and row["left_out"] == {"unsolved": 0, "incomplete": 0,
+                                                      "outside_ground_truth": 0}
 
 
 def test_local_baselines_from_zero_fail_on_some_windows(table):

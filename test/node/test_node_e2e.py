@@ -407,6 +407,11 @@ def test_intake_counts_malformed_cdr_and_goes_on(tmp_path):
     assert len(warned) == 1 and "malformed EventPacket CDR" in warned[0], warned
     assert stats.events == sum(len(p) for p in pk)
     assert len(wins) == 2 and all(w.frame_id == "cam_optical" for w, _ in wins)
+    # the skipped packet may have held window 0's events: its span, between packet 1's
+    # last event and packet 2's first, is that window's loss (issue 23)
+    w0, w1 = (w for w, _ in wins)
+    assert (w0.lost_packets, w0.lost_ns) == (1, int(pk[2].t.min()) - int(pk[1].t.max()))
+    assert "lost" in w0.flags and (w1.lost_packets, w1.lost_ns) == (0, 0)
 
 
 def test_diagnostics_values_and_level():

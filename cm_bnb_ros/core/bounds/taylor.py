@@ -72,21 +72,28 @@ it. A lower bound of the bound ``max_k F(d_k)`` from the events' expansions alon
   ``sum_k d_k = 0``, so the corners' mean of ``mlo(d_k)`` is ``x = (sum_j A_j - sum_j
   rho_j) / P``; with ``Sbar(d) >= sum_j rho_j^2`` (``|.| >= 0``, ``rho >= 0``) and ``m0 =
   max(x, 0)``: ``F >= sum_j rho_j^2 / P + m0^2 - 2 m0 x = sum_j rho_j^2 / P - m0^2``.
-* ``m0 <= sum_j A_j / P`` and ``sum_j A_j = sum_i sum_j g_ij(c) <= N L_max`` (an event's
-  mass on the grid is at most the lattice maximum ``L_max`` of
-  :func:`~cm_bnb_ros.core.bounds.continuous.lattice_mass_range`).
-* ``sum_j rho_j^2 >= (sum_j rho_j)^2 / P`` (Cauchy-Schwarz), ``sum_j rho_j = 1.5 h^2
-  sum_i sum_j K_ij``.
-* Event ``i``'s share, layer by layer: for ``0 = delta_0 < delta_1 < ... < R`` every image
-  pixel within ``r_i + delta_l`` of ``u_i(c)`` has ``dmin_ij <= delta_l``, so it is one of
-  the kernel's pixels and (the tables are non-increasing) ``K_ij >= K_i(delta_l) =
-  phi2[k_l] a_i^2 + phi1[k_l] b_i`` with the kernel's index ``k_l`` of ``delta_l``. With
-  ``n_l`` a lower count of those pixels (each row's span shrunk by a relative and an
-  absolute 1e-9 against rounding): ``sum_j K_ij >= sum_l (n_l - n_{l-1}) K_i(delta_l)``.
+* ``m0 <= max((sum_j A_j - sum_j rho_j) / P, 0)`` with ``sum_j A_j = sum_i sum_j g_ij(c)
+  <= N L_max`` (an event's mass on the grid is at most the lattice maximum ``L_max`` of
+  :func:`~cm_bnb_ros.core.bounds.continuous.lattice_mass_range`) and ``sum_j rho_j >= 1.5
+  h^2 T`` for ``T`` below.
+* Over square tiles ``t`` of pixels (``|t|`` pixels each), ``sum_j rho_j^2 >= sum_t
+  (sum_{j in t} rho_j)^2 / |t|`` (Cauchy-Schwarz in each tile), and ``sum_{j in t} rho_j
+  = 1.5 h^2 sum_{j in t} sum_i K_ij >= 1.5 h^2 R_t`` for any lower sum ``R_t >= 0``.
+* ``R_t``: each event gives its share to one tile, that of (the pixel nearest) its centre
+  ``u_i(c)`` (the nearest tile if outside the image), layer by layer: for ``0 = delta_0 <
+  delta_1 < ... < R`` every pixel of the tile within ``r_i + delta_l`` of ``u_i(c)`` has
+  ``dmin_ij <= delta_l``, so it is one of the kernel's pixels and (the tables are
+  non-increasing) ``K_ij >= K_i(delta_l) = phi2[k_l] a_i^2 + phi1[k_l] b_i`` with the
+  kernel's index ``k_l`` of ``delta_l``. With ``n_l`` a lower count of those pixels (each
+  row's span shrunk by a relative and an absolute 1e-9 against rounding), the share
+  ``sum_l (n_l - n_{l-1}) K_i(delta_l)`` is at most event ``i``'s ``sum_{j in t} K_ij``
+  (all terms are >= 0).
 
-Hence ``floor = (1.5 h^2 sum_i sum_l (n_l - n_{l-1}) K_i(delta_l))^2 / P^2 - (N L_max /
-P)^2 <= max_k F(d_k)``, at the cost of the expansions and a few square roots per event
-(``inf`` where the bound is: a cone reaching ``pi/2``).
+Hence ``floor = (1.5 h^2)^2 S / P - m^2 <= max_k F(d_k)`` with ``S = sum_t R_t^2 / |t|``,
+``T = sum_t R_t`` and ``m = max((N L_max - 1.5 h^2 T) / P, 0)``, at the cost of the
+expansions and a few square roots per event (``inf`` where the bound is: a cone reaching
+``pi/2``). Every term only grows as events are added, so the sum may stop as soon as the
+floor reaches what it is asked to show.
 """
 
 from __future__ import annotations
@@ -288,21 +295,24 @@ def _taylor_corners(a_img, g_img, r_img, touched, half):
 
 
 #: The floor's layers (:meth:`TaylorBounder.floor`), in sigmas (those below the cut are used).
-_FLOOR_LAYERS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5)
+_FLOOR_LAYERS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.25, 2.5, 2.75)
 #: The floor's passes over the events (:func:`_taylor_floor`): the first one (an eighth)
 #: decides whether to go on.
 _FLOOR_STRIDE = 8
+#: The floor's pixel tiles (:func:`_taylor_floor`), pixels a side.
+_FLOOR_TILE = 16
 
 
 @kernel
-def _lattice_count(x, y, rr, width, height):
-    """A lower count of the image pixels ``(px, py)`` within ``rr`` pixels of ``(x, y)``: each
-    row's span ``sqrt(rr^2 - dy^2)`` shrunk by a relative and an absolute 1e-9 (so every
-    pixel counted is within ``rr`` whatever the rounding of its distance)."""
+def _lattice_count(x, y, rr, xa, xb, ya, yb):
+    """A lower count of the pixels ``(px, py)`` of the rectangle ``[xa, xb] x [ya, yb]``
+    (pixel indices, inclusive) within ``rr`` pixels of ``(x, y)``: each row's span
+    ``sqrt(rr^2 - dy^2)`` shrunk by a relative and an absolute 1e-9 (so every pixel counted
+    is within ``rr`` whatever the rounding of its distance)."""
     cnt = 0
     if rr < 0.0:
         return cnt
-    for py in range(max(0, int(math.ceil(y - rr))), min(height - 1, int(math.floor(y + rr))) + 1):
+    for py in range(max(ya, int(math.ceil(y - rr))), min(yb, int(math.floor(y + rr))) + 1):
         dy = py - y
         w2 = rr * rr - dy * dy
         if w2 <= 0.0:
@@ -310,61 +320,82 @@ def _lattice_count(x, y, rr, width, height):
         w = math.sqrt(w2) * (1.0 - 1e-9) - 1e-9
         if w < 0.0:
             continue
-        a = max(0, int(math.ceil(x - w)))
-        b = min(width - 1, int(math.floor(x + w)))
+        a = max(xa, int(math.ceil(x - w)))
+        b = min(xb, int(math.floor(x + w)))
         if b >= a:
             cnt += b - a + 1
     return cnt
 
 
 @kernel
-def _event_share(bearings, i, ti, wx, wy, wz, sq3h, fx, fy, cx, cy, phi1, phi2, step, layers, width,
-                 height):
-    """Event ``i``'s floor of ``sum_j K_ij`` (module docstring, the floor), or -1 when its
-    cone reaches pi/2."""
-    ok, x, y, _a, _b, _c, _d, _e, _f, ai, bi, _ = _event_expansion(
-        bearings, i, ti, wx, wy, wz, sq3h, fx, fy, cx, cy)
-    if not ok:
-        return -1.0
-    ri = ai * sq3h * (1.0 + 1e-12) + 1e-12  # the radius of _taylor_fields
-    last = phi1.shape[0] - 1
-    prev = 0
-    share = 0.0
-    for m in range(layers.shape[0]):
-        dl = layers[m]
-        cnt = _lattice_count(x, y, ri + dl, width, height)
-        k = min(int(dl / step), last)
-        share += (cnt - prev) * (phi2[k] * ai * ai + phi1[k] * bi)
-        prev = cnt
-    return share
+def _floor_value(big, total, half, n_pix, mass):
+    """The floor ``(1.5 h^2)^2 S / P - m^2`` with ``m = max((mass - 1.5 h^2 T) / P, 0)`` (module
+    docstring) from ``S = big`` and ``T = total``."""
+    scale = 1.5 * half * half
+    m = max((mass - scale * total) / n_pix, 0.0)
+    return scale * scale * big / n_pix - m * m
 
 
 @kernel
 def _taylor_floor(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, phi1, phi2, step, layers, width,
-                  height, goal, stride):
-    """``(status, total)``: ``total`` the sum over events of :func:`_event_share` for the box
-    (centre ``(wx, wy, wz)``, half-width ``half``), taken in ``stride`` passes (events ``i =
-    q mod stride`` in pass ``q``) and stopped early: status 1 once ``total`` reaches
-    ``goal``; -1 when after the first pass ``stride x total`` is below ``goal`` (the
-    first pass's extrapolation falls short: given up); 0 when every event is summed below
-    ``goal``;
-    2 when a cone reaches pi/2. ``layers``: float64 distances ``delta_l`` (pixels,
-    increasing from 0, below the cut)."""
+                  height, tile, mass, goal, stride):
+    """``(status, floor)`` (module docstring) of the box with centre ``(wx, wy, wz)`` and
+    half-width ``half``: ``S = sum_t R_t^2 / |t|`` over the ``tile x tile`` pixel tiles ``t``
+    (``|t|`` their pixels), ``R_t`` the sum over the events whose centre ``u_i(c)`` falls in
+    ``t`` (the nearest tile if outside the image) of their layered lower sum of ``K_ij``
+    over the pixels of ``t``, ``T = sum_t R_t``; ``mass >= N L_max``; ``layers``: float64
+    distances ``delta_l`` (pixels, increasing from 0, below the cut). The events are taken
+    in ``stride`` passes (``i = q mod stride`` in pass ``q``) and the sum stopped early:
+    status 1 once the floor reaches ``goal``; -1 when after the first pass the floor of
+    ``stride^2 S`` and ``stride T`` is below ``goal`` (the first pass's extrapolation falls
+    short: given up); 0 when every event is in and the floor is below ``goal``; 2 when a
+    cone reaches pi/2 (floor ``inf``)."""
     sq3h = _SQRT3 * half
+    last = phi1.shape[0] - 1
+    ntx = (width + tile - 1) // tile
+    nty = (height + tile - 1) // tile
+    n_pix = float(width * height)
+    acc = np.zeros(ntx * nty)
     n = t.shape[0]
+    big = 0.0
     total = 0.0
     for q in range(stride):
         for i in range(q, n, stride):
-            share = _event_share(bearings, i, t[i], wx, wy, wz, sq3h, fx, fy, cx, cy, phi1, phi2,
-                                 step, layers, width, height)
-            if share < 0.0:
+            ok, x, y, _a, _b, _c, _d, _e, _f, ai, bi, _ = _event_expansion(
+                bearings, i, t[i], wx, wy, wz, sq3h, fx, fy, cx, cy)
+            if not ok:
                 return 2, math.inf
-            total += share
-            if total * (1.0 - 1e-9) >= goal:
-                return 1, total
-        if q == 0 and stride > 1 and math.isfinite(goal) and stride * total < goal:
-            return -1, total
-    return 0, total
+            ri = ai * sq3h * (1.0 + 1e-12) + 1e-12  # the radius of _taylor_fields
+            tx = min(max(int(math.floor(x + 0.5)), 0), width - 1) // tile
+            ty = min(max(int(math.floor(y + 0.5)), 0), height - 1) // tile
+            xa, ya = tx * tile, ty * tile
+            xb, yb = min(xa + tile, width) - 1, min(ya + tile, height) - 1
+            prev = 0
+            share = 0.0
+            for m in range(layers.shape[0]):
+                dl = layers[m]
+                cnt = _lattice_count(x, y, ri + dl, xa, xb, ya, yb)
+                k = min(int(dl / step), last)
+                share += (cnt - prev) * (phi2[k] * ai * ai + phi1[k] * bi)
+                prev = cnt
+            if share > 0.0:
+                b = ty * ntx + tx
+                old = acc[b]
+                acc[b] = old + share
+                big += share * (2.0 * old + share) / ((xb - xa + 1) * (yb - ya + 1))
+                total += share
+                if _floor_value(big * (1.0 - 1e-9), total * (1.0 - 1e-9), half, n_pix, mass) >= goal:
+                    return 1, _floor_value(big * (1.0 - 1e-9), total * (1.0 - 1e-9), half, n_pix, mass)
+        if q == 0 and stride > 1 and math.isfinite(goal) and _floor_value(
+                stride * stride * big, stride * total, half, n_pix, mass) < goal:
+            return -1, -math.inf
+    big = 0.0  # S again, summed tile by tile (the running sum only guides the early stop)
+    for ty in range(nty):
+        for tx in range(ntx):
+            v = acc[ty * ntx + tx]
+            npix = (min(tx * tile + tile, width) - tx * tile) * (min(ty * tile + tile, height) - ty * tile)
+            big += v * v / npix
+    return 0, _floor_value(big * (1.0 - 1e-9), total * (1.0 - 1e-9), half, n_pix, mass)
 
 
 class _Fields:
@@ -459,17 +490,11 @@ class TaylorBounder:
     def floor(self, centre, half: float) -> float:
         """A lower bound of :meth:`upper` of the cube (module docstring, the floor), from
         the events' expansions alone (no pixel loop): ``upper(centre, half) >= floor``,
-        rounding included (lowered by a relative 1e-9 of its terms); ``inf`` where the
-        bound is."""
+        rounding included (its sums lowered by a relative 1e-9, and the floor by 1e-9 of
+        its terms); ``inf`` where the bound is."""
         c, h = _check_box(centre, half)
-        status, total = self._floor_sum(c, h, math.inf, 1)
-        if status == 2:
-            return math.inf
-        cam = self.problem.camera
-        cap = self._mass_cap()
-        rho = 1.5 * h * h * total * (1.0 - 1e-9)
-        v = rho * rho / (cam.n_pixels * cam.n_pixels) - cap * cap
-        return v - 1e-9 * (abs(v) + cap * cap)
+        status, v = self._floor_sum(c, h, math.inf, 1)
+        return v if status == 2 else v - 1e-9 * (abs(v) + self._mass_cap() ** 2)
 
     def settles(self, centre, half: float, bound: float) -> bool:
         """Whether the floor shows ``upper(centre, half) >= bound`` (so that ``min(upper,
@@ -490,18 +515,15 @@ class TaylorBounder:
         cam = p.camera
         return _taylor_floor(p.bearings, p.t, c[0], c[1], c[2], h, cam.fx, cam.fy, cam.cx, cam.cy,
                              self._phi1, self._phi2, self._step, self._layers, cam.width, cam.height,
-                             goal, stride)
+                             _FLOOR_TILE, self._mass_cap() * cam.n_pixels, goal, stride)
 
     def _settles(self, c: np.ndarray, h: float, bound: float) -> bool:
-        """:meth:`settles` of a checked box (no scratch: any thread). The floor reaches
-        ``bound`` when ``1.5 h^2 total >= P sqrt(max(bound, 0) + cap^2)`` (module
-        docstring), asked here with a relative 1e-6 to spare against the rounding of the
-        bound itself."""
+        """:meth:`settles` of a checked box (no scratch: any thread): the floor is asked to
+        reach ``bound`` plus a relative 1e-6 of ``|bound| + (N L_max / P)^2`` (against the
+        rounding of the bound itself)."""
         if h <= 0.0 or not math.isfinite(bound):
             return False
-        cap = self._mass_cap()
-        p_n = float(self.problem.camera.n_pixels)
-        goal = p_n * math.sqrt((max(bound, 0.0) + cap * cap) * (1.0 + 1e-6)) / (1.5 * h * h)
+        goal = bound + 1e-6 * (abs(bound) + self._mass_cap() ** 2)
         status, _ = self._floor_sum(c, h, goal, _FLOOR_STRIDE)
         return status in (1, 2)  # 2: the bound is inf
 

@@ -198,10 +198,13 @@ def test_floor_pieces_and_where_it_settles():
     for x, y, rr in zip(rng.uniform(-3, 35, 200), rng.uniform(-3, 27, 200), rng.uniform(0, 6, 200)):
         px, py = np.meshgrid(np.arange(32), np.arange(24))
         inside = int(np.sum(np.hypot(px - x, py - y) <= rr))
-        assert _lattice_count(x, y, rr, 32, 24) == inside  # no pixel within 1e-9 of the circle here
+        assert _lattice_count(x, y, rr, 0, 31, 0, 23) == inside  # none within 1e-9 of the circle
+        tile = (px >= 8) & (px <= 15) & (py >= 4) & (py <= 11)
+        assert _lattice_count(x, y, rr, 8, 15, 4, 11) == int(np.sum(tile & (np.hypot(px - x, py - y) <= rr)))
     # pixels exactly on the circle may be left out (a lower count), never one outside it
-    assert _lattice_count(5.0, 5.0, 2.0, 32, 24) in (9, 13)
-    assert _lattice_count(5.0, 5.0, -1.0, 32, 24) == 0 and _lattice_count(-9.0, 5.0, 3.0, 32, 24) == 0
+    assert _lattice_count(5.0, 5.0, 2.0, 0, 31, 0, 23) in (9, 13)
+    assert _lattice_count(5.0, 5.0, -1.0, 0, 31, 0, 23) == 0
+    assert _lattice_count(-9.0, 5.0, 3.0, 0, 31, 0, 23) == 0
     t, x, y, _ = synthetic_events(DAVIS240C, (1.0, -2.0, 1.5), 3000, 0.01, n_segments=40,
                                   noise_fraction=0.05, seed=3)
     p = Problem.from_events(t, x, y, DAVIS240C, t_ref="middle")

@@ -23,14 +23,14 @@ the workers' engine time and the per-request overhead (wall less the slowest wor
 pickling, pipes, the scheduler) and imbalance (slowest less mean worker).
 
 Projection (how): one box, i.e. 8 children, per worker per step, so a step's time is
-``T(W) = c * W + 2 * o(W) + i + w`` with ``w`` the engine time per worker per step
+``T(W) = c * W + 2 * o(W) + 2 * i + w`` with ``w`` the engine time per worker per step
 (measured, 2 workers), ``c`` the coordinator's own time per expanded box (search time
 less the time inside requests, per box, 2 workers), ``i`` the imbalance per request and
-``o(W) = o2 * W / 2`` the per-request overhead grown linearly from its 2-worker value (all
-of it serial at the coordinator: pessimistic for the local pipes, the usual shape for a
-scheduler's per-task cost). Efficiency ``E(W) = w / T(W)``; a search of ``S`` serial
-core-seconds of bounds takes ``S / (W * E(W))``. Not modelled: the extra boxes a wider
-step expands that best-first one at a time would have pruned (search overhead).
+``o(W)`` the overhead per request: fitted to the 1- and 2-worker runs, ``o1 + (o2 - o1)
+(W - 1)``, or pessimistic, ``o2 * W / 2`` (all of it serial at the coordinator; also the
+Dask column, the usual shape of a scheduler's per-task cost). Efficiency ``E(W) = w /
+T(W)``; a search of ``S`` serial core-seconds of bounds takes ``S / (W * E(W))``. Wider
+steps expand no extra boxes once the incumbent is final (see the search check).
 
 Search overhead (``--no-search-check`` skips it): a simulated 1000-event window certified
 in this process with 1 and with 256 boxes per step, boxes and bounds compared (the report
@@ -265,8 +265,8 @@ def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1, che
               "scheduler's cost per task). Efficiency `E = w / T(W)`. The time of a 1 % "
               f"certificate of a 30k window, {CERTIFY_CORE_S[0]:.0e}-{CERTIFY_CORE_S[1]:.0e} "
               "serial core-seconds of bounds (issue 25's extrapolation of the measured gap "
-              "curve, not measured here), is that over `W E` (fitted). Not modelled: the extra "
-              "boxes a wider step expands that one-at-a-time best-first would have pruned.", "",
+              "curve, not measured here), is that over `W E` (fitted), with no extra boxes for "
+              "the wider steps (next section).", "",
               "| workers | step ms (fit) | efficiency (fit) | efficiency (serial overhead) | "
               + ("efficiency (Dask) | " if has_dask else "") + "bounds/s (fit) | 1 % certificate, h |",
               "|---|---|---|---|" + ("---|" if has_dask else "") + "---|---|"]

@@ -23,8 +23,11 @@ setup does.
   second loads what the first cached.
 
 Columns: **ready s** -- launch to the ``ready:`` line (``ros2 run`` included for the
-install space); **warm-up s** -- the node's own ``solver pool ready ... in X s`` (its
-workers' warm-up); **kernels** -- the line's note (from the cache, or compiling N and why);
+install space); **CPU s** -- the CPU time (user + system) the node's process group (the
+node, its workers, ``ros2 run``) had used by then: the work a start needs whatever the
+load (on 2 idle cores a start takes at least half of it); **warm-up s** -- the node's own
+``solver pool ready ... in X s`` (its workers' warm-up); **kernels** -- the line's note
+(from the cache, or compiling N and why);
 the 1-min load average before the start (the machine is shared with other work).
 Target (issue 24): ready within 5 s after setup.
 
@@ -88,6 +91,22 @@ def _build_workspace(checkout: Path, home: Path, env: dict) -> Path:
     return home / "ros2_ws"
 
 
+def _group_cpu_s(pgid: int) -> float:
+    """CPU seconds (user + system) used so far by the live processes of group ``pgid``."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        if int(fields[2]) == pgid:  # fields after the name: state, ppid, pgrp, ...
+            total += int(fields[11]) + int(fields[12])  # utime, stime
+    return total / tick
+
+
 def _start(args: list[str], env: dict, log: Path, cwd: Path) -> dict:
     """Launch the node, time it to its ``ready:`` line, stop it (SIGINT to its group)."""
     load = os.getloadavg()[0]
@@ -100,6 +119,7 @@ def _start(args: list[str], env: dict, log: Path, cwd: Path) -> dict:
             while time.perf_counter() - t0 < 300:
                 if READY in log.read_text(errors="replace").replace("solver pool ready: ", ""):
                     ready = time.perf_counter() - t0
+                    cpu = _group_cpu_s(p.pid)
                     break
                 if p.poll() is not None:
                     break
@@ -116,7 +136,8 @@ def _start(args: list[str], env: dict, log: Path, cwd: Path) -> dict:
     if ready is None:
         raise SystemExit(f"the node did not get ready ({' '.join(args)}):\n{text}")
     m = POOL.search(text)
-    return {"ready_s": round(ready, 2), "warm_up_s": float(m.group(1)) if m else None,
+    return {"ready_s": round(ready, 2), "cpu_s": round(cpu, 2),
+            "warm_up_s": float(m.group(1)) if m else None,
             "kernels": (m.group(2) or "") if m else "", "load_1m": round(load, 2),
             "exit": p.returncode}
 
@@ -172,6 +193,7 @@ def main() -> None:
     total = time.perf_counter() - t_all
     after = [r["ready_s"] for r in rows if r["case"] == "after setup"]
     worst = max(after)
+    cpu = statistics.median(r["cpu_s"] for r in rows if r["case"] == "after setup")
     lines = [
         "# First start after setup: launch to ready",
         "",
@@ -185,13 +207,16 @@ def main() -> None:
         f"(median of {len(after)}; at most {worst:.1f} s) from the venv and from a colcon "
         f"install space: target {TARGET_S:g} s {'met' if worst <= TARGET_S else 'NOT met'}. "
         f"Without the precompile its first start takes "
-        f"{rows[-2]['ready_s']:.1f} s (compiling), its second {rows[-1]['ready_s']:.1f} s.",
+        f"{rows[-2]['ready_s']:.1f} s (compiling), its second {rows[-1]['ready_s']:.1f} s. "
+        f"A start after setup uses {cpu:.1f} CPU s (median; the cores were shared with the "
+        "other work the load column counts).",
         "",
-        "| case | copy | round | ready s | warm-up s | kernels | load 1m |",
-        "|---|---|---|---|---|---|---|",
+        "| case | copy | round | ready s | CPU s | warm-up s | kernels | load 1m |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(f"| {r['case']} | {r['copy']} | {r['round']} | {r['ready_s']:.1f} | "
+                     f"{r['cpu_s']:.1f} | "
                      f"{r['warm_up_s'] if r['warm_up_s'] is not None else '-'} | "
                      f"{r['kernels'].replace(str(tmp), '$TMP') or '-'} | {r['load_1m']:.2f} |")
     text = "\n".join(lines)

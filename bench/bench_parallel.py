@@ -114,6 +114,7 @@ def row_of(name: str, workers: int, res, load_before) -> dict:
         row.update(batch=farm["batch"], requests=farm["calls"], steps=steps,
                    overhead_ms=farm["overhead_ms"], imbalance_ms=farm["imbalance_ms"],
                    in_requests_s=farm["seconds_in_calls"], worker_s=farm["worker_seconds"],
+                   worker_cpu_s=farm["worker_cpu_seconds"],
                    coordinator_ms_per_box=1e3 * max(search_s - farm["seconds_in_calls"], 0.0)
                    / max(res.iterations, 1),
                    work_ms_per_worker_step=1e3 * farm["worker_seconds"] / (steps * farm["workers"]),
@@ -224,6 +225,8 @@ def main() -> None:
 
 def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1, check) -> str:
     """The markdown report."""
+    one = next(r for r in rows if r["run"] == "local 1")
+    two = next(r for r in rows if r["run"] == "local 2")
     then = (f"load average (1, 5, 15 min) before {m0['load']}, after {m1['load']} (a shared "
             "machine: other work ran too, so the 2-worker figures are a floor; rerun quiet with "
             "`.venv/bin/python bench/bench_parallel.py --dask`).")
@@ -237,12 +240,13 @@ def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1, che
              "children); overhead = a request's wall time less its slowest worker's engine "
              "time; imbalance = slowest less mean.", "",
              "| run | workers | boxes | bounds | search s | bounds/s | ms/step | overhead "
-             "ms/request | imbalance ms/request | coordinator ms/box | farm's share of a step |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "ms/request | imbalance ms/request | coordinator ms/box | farm's share of a step | "
+             "workers' CPU s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         tail = (f"{r['step_ms']:.1f} | {r['overhead_ms']:.2f} | {r['imbalance_ms']:.2f} | "
-                f"{r['coordinator_ms_per_box']:.2f} | {100 * farm_share(r):.1f} % |" if "batch" in r
-                else "- | - | - | - | - |")
+                f"{r['coordinator_ms_per_box']:.2f} | {100 * farm_share(r):.1f} % | "
+                f"{r['worker_cpu_s']:.2f} |" if "batch" in r else "- | - | - | - | - | - |")
         lines.append(f"| {r['run']} | {r['workers']} | {r['boxes']} | {r['bounds']} | "
                      f"{r['search_s']:.2f} | {r['bounds_per_s']:.1f} | " + tail)
     has_dask = "dask" in proj[0]
@@ -250,7 +254,10 @@ def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1, che
     lines += ["", f"Parallel efficiency 1 -> 2 local workers: **{100 * eff:.0f} %** (target >= "
               "90 %): bounds/s with 2 / (2 x bounds/s with 1). The farm's share of a step is "
               "what it adds to the workers' engine time: two requests' overhead and imbalance "
-              "and the coordinator's time for the step's boxes."
+              "and the coordinator's time for the step's boxes. The workers' CPU seconds for the "
+              f"same bounds, 1 worker / 2 workers: {one['worker_cpu_s'] / two['worker_cpu_s']:.2f} "
+              "(1: splitting the work costs no extra computation; this ratio depends little on "
+              "other load, the wall-clock efficiency does)."
               + (f" The machine was busy (load average {m0['load'][0]}-{m1['load'][0]} on "
                  f"{m0['cores']} cores): the 2-worker run shared its cores with other work, so "
                  "its efficiency measures that load more than the farm; rerun on a quiet machine."

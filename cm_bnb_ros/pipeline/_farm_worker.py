@@ -114,8 +114,10 @@ class SearchState:
         return int(self.engine.evaluations), dict(self.engine.extra())
 
 
-def answer(state: SearchState, kind: str, payload: tuple) -> tuple[np.ndarray, int, dict, float]:
-    """Answer one request with ``state``'s engine: ``(values, evaluations, extra, seconds)``.
+def answer(state: SearchState, kind: str,
+           payload: tuple) -> tuple[np.ndarray, int, dict, float, float]:
+    """Answer one request with ``state``'s engine: ``(values, evaluations, extra, seconds,
+    cpu_seconds)`` (the engine's wall and this thread's CPU time, s).
 
     ``kind`` ``"upper"``: ``payload = (nodes, centres (M, 3), halves (M,), target,
     remaining_s, timed)``, values the bounds (NaN: left unbounded past the deadline);
@@ -127,6 +129,7 @@ def answer(state: SearchState, kind: str, payload: tuple) -> tuple[np.ndarray, i
     set_num_threads(state.threads)  # numba's thread count is per calling thread
     eng = state.engine
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     if kind == "upper":
         nodes, centres, halves, target, remaining, timed = payload
         deadline = Deadline(time.perf_counter, t0, float(remaining))
@@ -140,8 +143,9 @@ def answer(state: SearchState, kind: str, payload: tuple) -> tuple[np.ndarray, i
     else:
         raise ValueError(f"unknown request {kind!r}")
     seconds = time.perf_counter() - t0
+    cpu = time.thread_time() - c0
     evaluations, extra = state.totals()
-    return out, evaluations, extra, seconds
+    return out, evaluations, extra, seconds, cpu
 
 
 # ------------------------------------------------------------------ local spawn worker
@@ -151,7 +155,7 @@ def local_main(conn: Connection, index: int, threads: int) -> None:
 
     Messages in: ``("setup", seq, solve_id, problem, config)`` (build this solve's engine;
     answered ``("setup", seq, setup_s)``) and ``(kind, seq, solve_id, payload)`` (answered
-    ``("done", seq, values, evaluations, extra, seconds)``); a failure is answered
+    ``("done", seq, values, evaluations, extra, seconds, cpu_seconds)``); a failure is answered
     ``("error", seq, "Type: message")`` and the worker goes on.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the coordinator decides when we stop
@@ -228,7 +232,7 @@ def dask_warm(threads: int) -> tuple[int, float]:
 
 
 def dask_answer(farm: str, solve: str, slot: int, problem: Any, config: Any, kind: str,
-                payload: tuple) -> tuple[np.ndarray, int, dict, float, float]:
+                payload: tuple) -> tuple[np.ndarray, int, dict, float, float, float]:
     """The task of one request on a Dask worker: ``answer``'s tuple plus the seconds spent
     building this slot's engine (0 after its first request of the solve). ``problem`` is
     the solve's scattered window (this worker's copy); the engine is built once per

@@ -41,7 +41,8 @@ the Dask workers.
 ``extra["farm"]`` of a farmed solve (JSON-ready): ``backend``, ``workers`` (slots),
 ``processes``, ``threads_per_worker``, ``batch``, ``calls`` (requests: one per step for
 the bounds, one for the centres), ``seconds_in_calls`` (the driver's wall time inside the
-farm), ``worker_seconds`` (the engines' own time, summed over workers), ``overhead_ms``
+farm), ``worker_seconds`` and ``worker_cpu_seconds`` (the engines' own wall and CPU time,
+summed over workers), ``overhead_ms``
 (mean per call of the wall time less the slowest worker's engine time: pickling, pipes or
 the scheduler), ``imbalance_ms`` (mean per call of the slowest less the mean worker time),
 ``setup_seconds`` (shipping the window and building the engines) and
@@ -82,6 +83,7 @@ class _Calls:
     value_calls: int = 0
     wall: float = 0.0  # seconds inside the farm's calls
     work: float = 0.0  # the workers' engine seconds, summed
+    cpu: float = 0.0  # the workers' CPU seconds in their engines, summed
     overhead: float = 0.0  # sum over calls of wall - slowest worker
     imbalance: float = 0.0  # sum over calls of slowest - mean worker
     setup: float = 0.0
@@ -183,7 +185,7 @@ class SearchFarm:
 
     def run(self, kind: str, parts: list[tuple[int, tuple]]) -> list[tuple]:
         """Send each ``(slot, payload)`` of ``parts`` as one request of ``kind`` and wait for
-        all: one ``(values, evaluations, extra, seconds)`` per part, in order; the call's
+        all: one ``(values, evaluations, extra, seconds, cpu_seconds)`` per part, in order; the call's
         costs are added to :attr:`calls`.
 
         Raises:
@@ -204,6 +206,7 @@ class SearchFarm:
         secs = [r[3] for r in out]
         c.wall += wall
         c.work += sum(secs)
+        c.cpu += sum(r[4] for r in out)
         if secs:
             c.overhead += max(0.0, wall - max(secs))
             c.imbalance += max(secs) - sum(secs) / len(secs)
@@ -228,6 +231,7 @@ class SearchFarm:
                 "threads_per_worker": self.threads, "calls": c.calls,
                 "upper_calls": c.upper_calls, "value_calls": c.value_calls,
                 "seconds_in_calls": c.wall, "worker_seconds": c.work,
+                "worker_cpu_seconds": c.cpu,
                 "overhead_ms": 1e3 * c.overhead / n, "imbalance_ms": 1e3 * c.imbalance / n,
                 "setup_seconds": c.setup,
                 "bounds_per_worker": [int(c.evaluations.get(s, 0)) for s in range(self.workers)]}
@@ -651,10 +655,10 @@ class DaskFarm(SearchFarm):
                 for (s, p), a in zip(parts, addrs)]
         out = self._wait(futs, addrs, "bounding" if kind == "upper" else "valuing centres")
         for r in out:
-            self.calls.setup += r[4]
+            self.calls.setup += r[5]
         for f in futs:
             f.release()
-        return [r[:4] for r in out]
+        return [r[:5] for r in out]
 
     def _close(self) -> None:
         from cm_bnb_ros.pipeline._farm_worker import dask_forget

@@ -148,6 +148,7 @@ def test_two_workers_certify_like_the_serial_search(window, serial, farm2):
     assert min(f["bounds_per_worker"]) > 0.3 * res.bound_evaluations  # both worked, balanced
     assert sum(f["bounds_per_worker"]) == res.bound_evaluations
     assert f["overhead_ms"] >= 0 and f["seconds_in_calls"] > 0
+    assert 0 < f["worker_cpu_seconds"] <= f["worker_seconds"] + 0.05  # one thread each
 
 
 @needs_two_cores

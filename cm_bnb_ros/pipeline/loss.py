@@ -15,12 +15,14 @@ differ by the recording's latency, so a lost span is placed where the events sho
    overlap the kept ones' times): the packets are counted at the span's start, with no
    time lost.
 
-A packet that could not be decoded is placed by its position among the messages read
-(``t_first_bag + index * period``, then step 2: the hole it left). The result is a list
+A ``seq`` gap lies between the bag times of the messages on either side of it
+(:func:`bag_seq_gaps`, which reads the topic's ``seq`` numbers again, only when the read
+found gaps). A packet that could not be decoded is placed by its position among the
+messages read (``t_first_bag + index * period``, then step 2: the hole it left). The result is a list
 of ``(start_ns, end_ns, packets)`` for
 :meth:`~cm_bnb_ros.pipeline.windows.WindowCutter.mark_loss` (``cut_windows(...,
 losses=...)``). It locates what the bag's reports locate; packets lost to ``seq`` gaps in a
-bag have no position in its report and are not placed (``cm-bnb estimate`` says so).
+bag have no position in its report: :func:`bag_seq_gaps` finds it.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import numpy as np
 
 from cm_bnb_ros.errors import InputError
 
-__all__ = ["locate_losses", "bag_losses"]
+__all__ = ["locate_losses", "bag_losses", "bag_seq_gaps"]
 
 
 def locate_losses(t: np.ndarray, spans: Iterable[tuple[int, int, int]], *, t_first_bag: int,
@@ -79,7 +81,39 @@ def locate_losses(t: np.ndarray, spans: Iterable[tuple[int, int, int]], *, t_fir
     return out
 
 
-def bag_losses(t: np.ndarray, report: object) -> tuple[list[tuple[int, int, int]], int]:
+def bag_seq_gaps(path: object, topic: str) -> list[tuple[int, int, int]]:
+    """The ``EventPacket.seq`` gaps of ``topic`` in the bag ``path``, counted as
+    :class:`~cm_bnb_ros.io.stream.PacketDecoder` counts them (a ``seq`` above the last one
+    plus 1; messages that do not deserialise are passed over): ``(start_ns, end_ns,
+    packets)`` each, in order, the bag times the first and the last missing message would
+    have had (spaced evenly between the messages on either side of the gap); ``[]`` for a
+    topic without ``seq`` (dvs_msgs)."""
+    from cm_bnb_ros.errors import BagError
+    from cm_bnb_ros.io.bags import open_bag
+
+    out: list[tuple[int, int, int]] = []
+    last: tuple[int, int] | None = None
+    with open_bag(path) as bag:
+        for m in bag.raw_messages([topic]):
+            try:
+                seq = getattr(bag.deserialize(m.data, m.msgtype, m.topic), "seq", None)
+            except BagError:
+                continue
+            if seq is None:
+                return []
+            seq = int(seq)
+            if seq < 0:
+                continue
+            k = seq - last[0] - 1 if last is not None else 0
+            if k > 0:  # k messages between: spaced evenly, the first and the last lost
+                step = (int(m.timestamp_ns) - last[1]) // (k + 1)
+                out.append((last[1] + step, int(m.timestamp_ns) - step, k))
+            last = (seq, int(m.timestamp_ns))
+    return out
+
+
+def bag_losses(t: np.ndarray, report: object, seq_gaps: Iterable[tuple[int, int, int]] = ()
+               ) -> tuple[list[tuple[int, int, int]], int]:
     """The lost spans a bag read's report names, in the events' clock, and the packets it
     names that have no position.
 
@@ -88,19 +122,26 @@ def bag_losses(t: np.ndarray, report: object) -> tuple[list[tuple[int, int, int]
         report: a :class:`~cm_bnb_ros.io.bags.events.ReadReport` (its ``lost`` damaged
             chunks, ``bad_packets`` with their message ``index``, ``n_lost`` seq gaps,
             ``t_first_ns``, ``t_last_ns``, ``n_messages``).
+        seq_gaps: the report's seq gaps with their bag times (:func:`bag_seq_gaps`).
 
     Returns:
-        ``(spans, unplaced)``: the :func:`locate_losses` of the damaged chunks and of the
-        undecodable packets; ``unplaced``: packets lost to ``seq`` gaps (no position).
+        ``(spans, unplaced)``: the :func:`locate_losses` of the damaged chunks, the seq
+        gaps (but those within a damaged chunk's span, its own messages) and the
+        undecodable packets; ``unplaced``: packets lost to ``seq`` gaps
+        without a position (``report.n_lost`` less those in ``seq_gaps``).
     """
     first, last = getattr(report, "t_first_ns", None), getattr(report, "t_last_ns", None)
-    unplaced = int(getattr(report, "n_lost", 0) or 0)
+    gaps = [(int(a), int(b), int(k)) for a, b, k in seq_gaps]
+    unplaced = max(0, int(getattr(report, "n_lost", 0) or 0) - sum(k for _, _, k in gaps))
     n = int(getattr(report, "n_messages", 0) or 0)
     if first is None or last is None:
         return [], unplaced
     period = (int(last) - int(first)) // (n - 1) if n > 1 else 0
     spans = [(sp.start_ns, sp.end_ns, sp.messages) for sp in getattr(report, "lost", ())
              if sp.start_ns >= 0 and sp.end_ns >= sp.start_ns]
+    # a damaged chunk's messages are a seq gap too: the chunk's span counts them once
+    spans += [g for g in gaps if not any(a - period <= g[0] and g[1] <= b + period
+                                         for a, b, _ in spans)]
     spans += [(int(first) + e.index * period,) * 2 + (1,)
               for e in getattr(report, "bad_packets", ())]
     return locate_losses(t, spans, t_first_bag=int(first), t_last_bag=int(last),

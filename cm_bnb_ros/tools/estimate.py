@@ -310,9 +310,11 @@ def run_estimate(args: Any) -> dict:
     inp = load_input(args)
     losses, unplaced = [], 0  # a bag's lost chunks and bad packets, in the events' clock
     if inp.read_report is not None:
-        from cm_bnb_ros.pipeline.loss import bag_losses
+        from cm_bnb_ros.pipeline.loss import bag_losses, bag_seq_gaps
 
-        losses, unplaced = bag_losses(inp.events.t, inp.read_report)
+        rep = inp.read_report
+        gaps = bag_seq_gaps(inp.path, rep.topic) if rep.n_lost else []
+        losses, unplaced = bag_losses(inp.events.t, rep, gaps)
     windows, wreport = cut_windows(inp.events, window_s, frame_id=inp.frame_id,
                                    max_events=max_events, seed=seed, losses=losses)
     n_win = len(windows)
@@ -442,7 +444,7 @@ def loss_line(loss: dict) -> str:
             f"{loss['max_loss']:g} of their span: not solved), {loss['solved_with_loss']} solved "
             "with a smaller loss (flagged in their records: lost_packets, lost_ns)")
     if loss["unplaced_packets"]:
-        text += (f"; {loss['unplaced_packets']} packet(s) lost to seq gaps cannot be placed "
+        text += (f"; {loss['unplaced_packets']} packet(s) lost to seq gaps could not be placed "
                  "in time: the windows they fell in are not flagged")
     return text
 

@@ -67,3 +67,18 @@ def test_bag_losses_places_damaged_chunks_and_bad_packets_not_seq_gaps():
     assert 30 not in {w.start_ns // MS for w in windows}  # no events left: no window
     assert rep.lost_packets == 7 and rep.lossy == 4
     assert bag_losses(t, SimpleNamespace(t_first_ns=None, t_last_ns=None, n_lost=2)) == ([], 2)
+
+
+def test_seq_gaps_are_placed_and_a_damaged_chunks_own_gap_counted_once():
+    t = stream([(30, 42), (60, 64)])
+    chunk = SimpleNamespace(start_ns=30 * MS + OFFSET, end_ns=40 * MS + OFFSET, messages=6,
+                            offset=1)
+    report = SimpleNamespace(t_first_ns=OFFSET, t_last_ns=98 * MS + OFFSET, n_messages=44,
+                             n_lost=8, lost=[chunk], bad_packets=[])
+    gaps = [(30 * MS + OFFSET, 40 * MS + OFFSET, 6),   # the chunk's messages, again
+            (60 * MS + OFFSET, 62 * MS + OFFSET, 2)]   # a gap of its own
+    spans, unplaced = bag_losses(t, report, gaps)
+    assert unplaced == 0
+    assert spans == [(int(29.9 * MS) + 1, 42 * MS, 6), (int(59.9 * MS) + 1, 64 * MS, 2)]
+    # without the gaps' times, the seq-gap packets cannot be placed
+    assert bag_losses(t, report)[1] == 8

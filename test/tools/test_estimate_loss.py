@@ -139,3 +139,45 @@ def test_evaluate_says_which_ground_truth_windows_have_no_estimate(runs):
     (row,) = json.loads(out)["methods"]
     assert row["ground_truth_windows"]["missing"] == 0 and row["left_out"]["incomplete"] == 0
     assert row["ground_truth_windows"]["estimated"] == row["ground_truth_windows"]["windows"]
+
+
+def test_seq_gaps_in_a_bag_are_placed_and_flag_their_windows(runs):
+    """A copy of the bag without event packets 20 and 41-42 (their seq numbers missing):
+    the gaps are found again with their bag times, placed at the holes they left, and
+    the windows there flagged (incomplete: a 4 ms packet is 40 % of a 10 ms window); the
+    others are the intact bag's."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from cm_bnb_ros.io.bags import open_bag
+    from cm_bnb_ros.pipeline.loss import bag_seq_gaps
+
+    tmp = runs["tmp"]
+    src, dst = SIM, tmp / "gaps_bag"
+    drop = {20, 41, 42}
+    with open_bag(src) as b, Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.topic: w.add_connection(c.topic, c.msgtype, typestore=b.typestore)
+                 for c in b.connections}
+        k = 0
+        for m in b.raw_messages():
+            if m.topic == "/event_camera/events":
+                k += 1
+                if k - 1 in drop:
+                    continue
+            w.write(conns[m.topic], m.timestamp_ns, bytes(m.data))
+    gaps = bag_seq_gaps(dst, "/event_camera/events")
+    assert [g[2] for g in gaps] == [1, 2] and all(a <= b for a, b, _ in gaps)
+    rc, out, err = run_captured(["estimate", dst, *ARGS, "--out", tmp / "gaps.mcap", "--json"])
+    assert rc == 0, err
+    s = json.loads(out)
+    assert s["read_report"]["n_lost"] == 3
+    assert (s["loss"]["spans"], s["loss"]["packets"], s["loss"]["unplaced_packets"]) == (2, 3, 0)
+    intact = {r.start_ns: r for r in runs["intact"]["records"]}
+    recs = read_results_mcap(tmp / "gaps.mcap")
+    flagged = [r for r in recs if r.lost]
+    assert 2 <= len(flagged) <= 4 and {r.lost_packets for r in flagged} == {1, 2}, flagged
+    assert all(r.lost_ns > 0 for r in flagged)
+    for r in recs:
+        if not r.lost:
+            assert np.array_equal(r.omega, intact[r.start_ns].omega)
+        elif r.loss_fraction > 0.1:
+            assert r.status is Status.INCOMPLETE

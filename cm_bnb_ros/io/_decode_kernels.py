@@ -1,9 +1,10 @@
 """Numba kernels of the packet decoders (private; called from :mod:`cm_bnb_ros.io.decoders`).
 
 Each kernel takes a contiguous ``uint16`` word array (the packet's little-endian bytes
-viewed as words) and scalars, allocates its outputs itself (after a cheap counting pass
-that bounds the number of events) and returns them sliced to the decoded length, plus an
-error code and the index of the offending word. Kernels never raise: the Python wrapper
+viewed as words) and scalars, allocates its outputs itself (``_decode_libcaer_cmp`` after
+a cheap counting pass that bounds the number of events, ``_decode_evt3`` with one slot
+per word, grown where vector words need more) and returns them sliced to the decoded
+length, plus an error code and the index of the offending word. Kernels never raise: the Python wrapper
 turns the error code into a :class:`~cm_bnb_ros.errors.DecodeError`.
 
 Error code ``-1`` means success; otherwise it is the offending word's 4-bit type code.
@@ -29,6 +30,9 @@ EVT3_STATE_SIZE = 8
 # A new TIME_HIGH more than this far below the previous one is a 24-bit time wrap.
 EVT3_ROLLOVER_MIN_DISTANCE = 10
 
+# bit c set for the evt3 word types c decoded by selects: ADDR_Y (0), ADDR_X (2), TIME_LOW (6)
+_PLAIN_CODES = (1 << 0x0) | (1 << 0x2) | (1 << 0x6)
+
 
 @kernel
 def _popcount16(v):
@@ -40,40 +44,43 @@ def _popcount16(v):
 
 
 @kernel
+def _grow(a, size, keep):
+    """A new array of ``a``'s dtype, ``size`` long, holding ``a[:keep]``."""
+    b = np.empty(size, a.dtype)
+    b[:keep] = a[:keep]
+    return b
+
+
+@kernel
 def _decode_evt3(words, width, height, time_base_ns, state):
     """Decode evt3 words; ``state`` (int64[8]) is read and updated in place.
 
     Returns (x u16, y u16, t i64 ns, p i8, trig_t i64, trig_edge u8, trig_id u8,
     n_dropped, err_code, err_index). ``width``/``height`` <= 0 disables the bounds check.
-    On error the outputs are empty and ``state`` is partially updated (callers pass a copy).
+    On error the outputs are empty and ``state`` is unchanged.
+
+    One pass over the words (no counting pass first). The three words of a plain event
+    stream (ADDR_Y, ADDR_X, TIME_LOW) are told apart by one bit test and decoded without a
+    branch between them: each updates the row, the time and a tentative output slot by
+    selects, and the output count advances only for an ADDR_X that is kept (branches on
+    the word type, mispredicted where a TIME_LOW breaks the Y/X alternation, cost more than
+    the rest of the word's work); the slot is addressed by an unsigned index (no
+    negative-index wraparound code). Every other word type takes the branch. The outputs
+    are allocated with room for one event per word (``cap >= n + words left`` holds
+    throughout: the tentative slot is always in bounds); a vector word grows them first
+    if its bits could overflow that room. The arrays returned are views of length ``n``
+    (of at most one slot per word plus one). ``bench/results/intake.md`` has the figures.
     """
     n_words = words.shape[0]
-    # Counting pass: an upper bound on emitted events and triggers; also finds bad words.
-    cap = 0
-    cap_trig = 0
-    for i in range(n_words):
-        w = np.int64(words[i])
-        code = w >> 12
-        if code == 0x2:
-            cap += 1
-        elif code == 0x4:
-            cap += _popcount16(w & 0xFFF)
-        elif code == 0x5:
-            cap += _popcount16(w & 0xFF)
-        elif code == 0xA:
-            cap_trig += 1
-        elif code == 0x1 or code == 0x9 or code == 0xB or code == 0xC or code == 0xD:
-            return (np.empty(0, np.uint16), np.empty(0, np.uint16), np.empty(0, np.int64),
-                    np.empty(0, np.int8), np.empty(0, np.int64), np.empty(0, np.uint8),
-                    np.empty(0, np.uint8), 0, code, i)
-
+    cap = n_words + 1
     xs = np.empty(cap, np.uint16)
     ys = np.empty(cap, np.uint16)
     ts = np.empty(cap, np.int64)
     ps = np.empty(cap, np.int8)
-    tt = np.empty(cap_trig, np.int64)
-    te = np.empty(cap_trig, np.uint8)
-    ti = np.empty(cap_trig, np.uint8)
+    cap_trig = 0
+    tt = np.empty(0, np.int64)
+    te = np.empty(0, np.uint8)
+    ti = np.empty(0, np.uint8)
 
     time_high = state[EVT3_TIME_HIGH]
     time_low = state[EVT3_TIME_LOW]
@@ -83,11 +90,11 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     pol = state[EVT3_POL]
     have_high = state[EVT3_HAVE_HIGH]
     have_time = state[EVT3_HAVE_TIME]
-    check = width > 0 and height > 0
-
-    t_ns = np.int64(0)
-    if have_time:
-        t_ns = time_base_ns + ((rollovers << 24) + (time_high << 12) + time_low) * 1000
+    # width/height <= 0: no bounds check (every coordinate is below 2**11 + 12)
+    wlim = width if width > 0 and height > 0 else np.int64(1 << 30)
+    hlim = height if width > 0 and height > 0 else np.int64(1 << 30)
+    t_hi = (rollovers << 24) + (time_high << 12)  # the time's high part, us
+    t_ns = time_base_ns + (t_hi + time_low) * 1000
 
     n = 0
     m = 0
@@ -95,30 +102,43 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     for i in range(n_words):
         w = np.int64(words[i])
         code = w >> 12
-        if code == 0x0:  # ADDR_Y
-            cur_y = w & 0x7FF
-        elif code == 0x2:  # ADDR_X: one event
-            if have_time:
-                x = w & 0x7FF
-                if check and (x >= width or cur_y >= height):
-                    dropped += 1
-                else:
-                    xs[n] = x
-                    ys[n] = cur_y
-                    ts[n] = t_ns
-                    ps[n] = (w >> 11) & 1
-                    n += 1
+        if (_PLAIN_CODES >> code) & 1:  # ADDR_Y, ADDR_X, TIME_LOW (one test): selects
+            is_x = np.int64(code == 0x2)
+            is_y = code == 0x0
+            is_tl = code == 0x6
+            payload = w & 0x7FF
+            cur_y = payload if is_y else cur_y
+            time_low = (w & 0xFFF) if is_tl else time_low
+            have_time = have_time | (np.int64(is_tl) & have_high)
+            t_ns = time_base_ns + (t_hi + time_low) * 1000
+            j = np.uint64(n)  # an unsigned index: no negative-index wraparound code
+            xs[j] = payload
+            ys[j] = cur_y
+            ts[j] = t_ns
+            ps[j] = (w >> 11) & 1
+            live = is_x & have_time
+            inside = np.int64(payload < wlim) & np.int64(cur_y < hlim)
+            keep = live & inside
+            n += keep
+            dropped += live - keep
         elif code == 0x3:  # VECT_BASE_X
             base_x = w & 0x7FF
             pol = (w >> 11) & 1
         elif code == 0x4 or code == 0x5:  # VECT_12 / VECT_8
             nbits = 12 if code == 0x4 else 8
             if have_time:
+                need = n + nbits + (n_words - i)
+                if need > cap:
+                    cap = max(2 * cap, need)
+                    xs = _grow(xs, cap, n)
+                    ys = _grow(ys, cap, n)
+                    ts = _grow(ts, cap, n)
+                    ps = _grow(ps, cap, n)
                 bits = w & ((1 << nbits) - 1)
                 for b in range(nbits):
                     if (bits >> b) & 1:
                         x = base_x + b
-                        if check and (x >= width or cur_y >= height):
+                        if x >= wlim or cur_y >= hlim:
                             dropped += 1
                         else:
                             xs[n] = x
@@ -127,26 +147,29 @@ def _decode_evt3(words, width, height, time_base_ns, state):
                             ps[n] = pol
                             n += 1
             base_x += nbits
-        elif code == 0x6:  # TIME_LOW
-            time_low = w & 0xFFF
-            if have_high:
-                have_time = 1
-            if have_time:
-                t_ns = time_base_ns + ((rollovers << 24) + (time_high << 12) + time_low) * 1000
         elif code == 0x8:  # TIME_HIGH
             th = w & 0xFFF
             if th + EVT3_ROLLOVER_MIN_DISTANCE < time_high:
                 rollovers += 1
             time_high = th
             have_high = 1
-            if have_time:
-                t_ns = time_base_ns + ((rollovers << 24) + (time_high << 12) + time_low) * 1000
+            t_hi = (rollovers << 24) + (time_high << 12)
+            t_ns = time_base_ns + (t_hi + time_low) * 1000
         elif code == 0xA:  # EXT_TRIGGER
             if have_time:
+                if m == cap_trig:
+                    cap_trig = max(16, 2 * cap_trig)
+                    tt = _grow(tt, cap_trig, m)
+                    te = _grow(te, cap_trig, m)
+                    ti = _grow(ti, cap_trig, m)
                 tt[m] = t_ns
                 te[m] = w & 1
                 ti[m] = (w >> 8) & 0xF
                 m += 1
+        elif code == 0x1 or code == 0x9 or code == 0xB or code == 0xC or code == 0xD:
+            return (np.empty(0, np.uint16), np.empty(0, np.uint16), np.empty(0, np.int64),
+                    np.empty(0, np.int8), np.empty(0, np.int64), np.empty(0, np.uint8),
+                    np.empty(0, np.uint8), 0, code, i)
         # 0x7 CONTINUED_4, 0xE OTHERS, 0xF CONTINUED_12: ignored
 
     state[EVT3_TIME_HIGH] = time_high

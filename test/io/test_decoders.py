@@ -403,6 +403,33 @@ def test_evt3_drops_and_counts_out_of_sensor_events() -> None:
     assert len(decode_event_packet("evt3", w, 0, 0, 0)) == 15
 
 
+def test_evt3_outputs_grow_past_one_event_per_word() -> None:
+    """The single-pass evt3 kernel allocates one slot per word and grows where vector
+    words emit more (12 per VECT_12, 8 per VECT_8) and where triggers come: a packet of
+    only vectors (12x the words), of vectors among plain events, and 40 triggers, each
+    equal to the reference decoder's output, split anywhere or not."""
+    rng = np.random.default_rng(11)
+    head = [0x8003, 0x6010, 0x0002, 0x3000]
+    packets = [
+        head + [0x4FFF] * 200,  # 2400 events from 204 words
+        head + [int(v) for v in rng.choice([0x4FFF, 0x50FF, 0x2005, 0x0004, 0x3001, 0x6011], 3000)],
+        head + [0xA001 | (k % 16) << 8 for k in range(40)] + [0x2003],
+    ]
+    for words in packets:
+        w = np.array(words, np.uint16)
+        evs, trig, dropped, _s = ref_evt3(w, 4000, 4000)
+        res = decode_packet("evt3", w, 4000, 4000, 0)
+        assert as_tuples(res.events) == evs and res.n_dropped == dropped
+        assert list(zip(res.triggers.t.tolist(), res.triggers.edge.tolist(),
+                        res.triggers.id.tolist())) == trig
+        state = Evt3State()
+        cut = len(words) // 3
+        a = decode_packet("evt3", w[:cut], 4000, 4000, 0, state=state)
+        b = decode_packet("evt3", w[cut:], 4000, 4000, 0, state=state)
+        assert as_tuples(a.events) + as_tuples(b.events) == evs
+    assert len(decode_packet("evt3", np.array(packets[0], np.uint16), 0, 0, 0).events) == 2400
+
+
 @pytest.mark.parametrize("code", [0x1, 0x9, 0xB, 0xC, 0xD])
 def test_evt3_invalid_word_type(code: int) -> None:
     w = np.array([0x8000, 0x6000, 0x2001, (code << 12) | 5, 0x2002], np.uint16)

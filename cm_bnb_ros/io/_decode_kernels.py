@@ -56,8 +56,10 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     """Decode evt3 words; ``state`` (int64[8]) is read and updated in place.
 
     Returns (x u16, y u16, t i64 ns, p i8, trig_t i64, trig_edge u8, trig_id u8,
-    n_dropped, err_code, err_index). ``width``/``height`` <= 0 disables the bounds check.
-    On error the outputs are empty and ``state`` is unchanged.
+    n_dropped, err_code, err_index, ordered): ``ordered`` is 1 when the events' times do
+    not decrease (then ``t[0]`` and ``t[-1]`` are their range; evt3 streams are in time
+    order), else 0. ``width``/``height`` <= 0 disables the bounds check. On error the
+    outputs are empty and ``state`` is unchanged.
 
     One pass over the words (no counting pass first). The three words of a plain event
     stream (ADDR_Y, ADDR_X, TIME_LOW) are told apart by one bit test and decoded without a
@@ -99,6 +101,8 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     n = 0
     m = 0
     dropped = 0
+    t_last = np.int64(-2**62)  # the latest kept event's time
+    back = np.int64(0)  # 1 once a kept event's time is below an earlier one's
     for i in range(n_words):
         w = np.int64(words[i])
         code = w >> 12
@@ -121,6 +125,8 @@ def _decode_evt3(words, width, height, time_base_ns, state):
             keep = live & inside
             n += keep
             dropped += live - keep
+            back |= keep & np.int64(t_ns < t_last)
+            t_last = t_ns if keep else t_last
         elif code == 0x3:  # VECT_BASE_X
             base_x = w & 0x7FF
             pol = (w >> 11) & 1
@@ -146,6 +152,8 @@ def _decode_evt3(words, width, height, time_base_ns, state):
                             ts[n] = t_ns
                             ps[n] = pol
                             n += 1
+                            back |= np.int64(t_ns < t_last)
+                            t_last = t_ns
             base_x += nbits
         elif code == 0x8:  # TIME_HIGH
             th = w & 0xFFF
@@ -169,7 +177,7 @@ def _decode_evt3(words, width, height, time_base_ns, state):
         elif code == 0x1 or code == 0x9 or code == 0xB or code == 0xC or code == 0xD:
             return (np.empty(0, np.uint16), np.empty(0, np.uint16), np.empty(0, np.int64),
                     np.empty(0, np.int8), np.empty(0, np.int64), np.empty(0, np.uint8),
-                    np.empty(0, np.uint8), 0, code, i)
+                    np.empty(0, np.uint8), 0, code, i, 0)
         # 0x7 CONTINUED_4, 0xE OTHERS, 0xF CONTINUED_12: ignored
 
     state[EVT3_TIME_HIGH] = time_high
@@ -180,7 +188,7 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     state[EVT3_POL] = pol
     state[EVT3_HAVE_HIGH] = have_high
     state[EVT3_HAVE_TIME] = have_time
-    return xs[:n], ys[:n], ts[:n], ps[:n], tt[:m], te[:m], ti[:m], dropped, -1, -1
+    return xs[:n], ys[:n], ts[:n], ps[:n], tt[:m], te[:m], ti[:m], dropped, -1, -1, 1 - back
 
 
 @kernel

@@ -302,15 +302,19 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
                               f"{type(state).__name__}")
         words = _words(arr, "<u2")
         st = (state or Evt3State()).to_array()
-        x, y, t, p, tt, te, ti, dropped, err, idx = _k._decode_evt3(
+        x, y, t, p, tt, te, ti, dropped, err, idx, ordered = _k._decode_evt3(
             words, np.int64(w), np.int64(h), np.int64(tb), st)
         if err >= 0:
             raise DecodeError(f"{message_where(topic, seq)}: invalid evt3 word type 0x{int(err):X} "
                               f"(word 0x{int(words[idx]):04X}) at byte offset {2 * int(idx)}; "
                               f"{SKIP_HINT}")
-        # the packet's own times are >= 0: a time below time_base wrapped int64
+        # the packet's own times are >= 0: a time below time_base wrapped int64. Times in
+        # order (the kernel says so): their range is the first and the last, and the check's
+        # two passes over t are needed only where that range fails
         where = message_where(topic, seq)
-        t_range = check_event_times(t, where, f"time_base {tb} ns + the packet's time", low=tb)
+        t_range = (int(t[0]), int(t[-1])) if ordered and t.size else None
+        if t_range is None or t_range[0] < tb:
+            t_range = check_event_times(t, where, f"time_base {tb} ns + the packet's time", low=tb)
         if tt.size:
             check_event_times(tt, where, f"time_base {tb} ns + the trigger time", low=tb)
         if state is not None:

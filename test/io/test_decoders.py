@@ -430,6 +430,20 @@ def test_evt3_outputs_grow_past_one_event_per_word() -> None:
     assert len(decode_packet("evt3", np.array(packets[0], np.uint16), 0, 0, 0).events) == 2400
 
 
+def test_evt3_time_range_in_and_out_of_order() -> None:
+    """t_range is (min, max) of the times whether the kernel found them in order (then
+    taken from the ends) or not (a TIME_LOW going back: the full check's range)."""
+    ordered = np.array([0x8001, 0x6005, 0x0001, 0x2001, 0x6007, 0x2002, 0x8002, 0x6000, 0x2003],
+                       np.uint16)
+    back = np.array([0x8001, 0x6009, 0x0001, 0x2001, 0x6003, 0x2002, 0x600A, 0x2003], np.uint16)
+    for w in (ordered, back):
+        res = decode_packet("evt3", w, 10, 10, 5000)
+        t = res.events.t
+        assert len(t) == 3 and res.t_range == (int(t.min()), int(t.max()))
+    assert list(decode_packet("evt3", back, 10, 10, 0).events.t) == [4105000, 4099000, 4106000]
+    assert decode_packet("evt3", np.array([0x8001, 0x6005], np.uint16), 10, 10, 0).t_range is None
+
+
 @pytest.mark.parametrize("code", [0x1, 0x9, 0xB, 0xC, 0xD])
 def test_evt3_invalid_word_type(code: int) -> None:
     w = np.array([0x8000, 0x6000, 0x2001, (code << 12) | 5, 0x2002], np.uint16)

@@ -21,12 +21,17 @@ machine is shared. Every mode's bounds are checked equal (to the bit) to ``today
 A profile of one box per half-width (which part of a bound takes the time) precedes the
 table.
 
-Run:  .venv/bin/python bench/bench_batched.py [--quick] [--threads 2] [--baseline 44974c4]
+With ``--search N`` the first ``N`` boxes of a certificate run (``solve_bnb``, heuristics
+included) are timed too: ``today`` in the subprocess, this tree on 1 and ``--threads``
+threads, the results compared.
+
+Run:  .venv/bin/python bench/bench_batched.py [--quick] [--threads 2] [--baseline 44974c4] [--search 200]
 Writes ``bench/results/batched.md`` and ``bench/results/batched.json``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -87,6 +92,22 @@ def _deadline():
     return Deadline(time.perf_counter, time.perf_counter(), math.inf)
 
 
+def search(name: str, iterations: int, threads: int = 1) -> dict:
+    """A certificate run's first ``iterations`` boxes (``solve_bnb``, the settings of
+    :func:`_config`, compiled on a 2-box run first): wall and CPU seconds, the result."""
+    from cm_bnb_ros.core.search.bnb import solve_bnb
+
+    p = _problem(name)
+    solve_bnb(p, dataclasses.replace(_config(threads), max_iterations=2))
+    cfg = dataclasses.replace(_config(threads), max_iterations=iterations)
+    w0, c0 = time.perf_counter(), time.process_time()
+    r = solve_bnb(p, cfg)
+    return {"wall": time.perf_counter() - w0, "cpu": time.process_time() - c0,
+            "bound_evaluations": r.bound_evaluations, "iterations": r.iterations,
+            "heuristic_s": r.extra["heuristic_seconds"],
+            "result": [float(v) for v in (*r.omega, r.contrast, r.upper_bound, r.extra["queue_size"])]}
+
+
 # ---------------------------------------------------------------------------- today's side
 def old_runner(task: dict) -> None:
     """Entry of the baseline subprocess: the baseline tree's engine, one box after another."""
@@ -110,10 +131,13 @@ def old_runner(task: dict) -> None:
             best, cpu, vals = min(best, w), min(cpu, c), v
         res[str(half)] = {"wall": best, "cpu": cpu, "values": [float(x) for x in vals]}
     res["evaluations"] = eng.evaluations
+    if task["search"]:
+        res["search"] = search(task["window"], task["search"])
     print(json.dumps(res))
 
 
-def run_baseline(commit: str, window: str, halves: list[float], parents: int, repeats: int) -> dict:
+def run_baseline(commit: str, window: str, halves: list[float], parents: int, repeats: int,
+                 iterations: int = 0) -> dict:
     """``today``'s timings and bounds, from the baseline tree in a subprocess."""
     with tempfile.TemporaryDirectory(prefix="cm-bnb-baseline-") as tmp:
         tree = Path(tmp) / "tree"
@@ -125,7 +149,7 @@ def run_baseline(commit: str, window: str, halves: list[float], parents: int, re
         env["NUMBA_CACHE_DIR"] = str(REPO / ".cache" / f"numba-baseline-{commit}")
         env.pop("CM_BNB_NUMBA_CACHE_DIR", None)
         task = {"tree": str(tree), "window": window, "halves": halves, "parents": parents,
-                "repeats": repeats}
+                "repeats": repeats, "search": iterations}
         me = str(Path(__file__).resolve())
         out = subprocess.run([sys.executable, me, "--old-runner", json.dumps(task)],
                              check=True, capture_output=True, text=True, cwd=tmp, env=env).stdout
@@ -206,6 +230,38 @@ def profile(p, halves: list[float]) -> list[dict]:
     return rows
 
 
+#: Near the optimum of the bench windows (bench_pairs.py's estimates).
+NEAR_NAME = "stppp_dynamic_rotation"
+NEAR = {"stppp_dynamic_rotation": (0.4918, -2.1268, -0.6579),
+        "stppp_shapes_rotation": (1.8165, -0.647, 1.4227)}
+
+
+def taylor_vs_mass(p, name: str = "stppp_dynamic_rotation", k: int = 3) -> list[dict]:
+    """Where the engine takes the second-order bound (``h <= taylor_half``): at fractions of
+    ``taylor_half``, ``k`` boxes around the window's optimum (0, 1 and 3 rad/s off, seed 1)
+    -- the second-order bound, its floor and the mass-coupled bound, and whether the floor
+    settles the box (so its pixel loop is skipped)."""
+    from cm_bnb_ros.core.search.engine import ContinuousEngine
+
+    eng = ContinuousEngine(p, _config())
+    tb, b = eng.taylor, eng.bounder
+    th = eng._taylor_half
+    w = np.array(NEAR.get(name, (0.0, 0.0, 0.0)))
+    rng = np.random.default_rng(1)
+    rows = []
+    for f in (0.1, 0.2, 0.25, 0.3, 0.4, 0.5, 0.8, 1.0):
+        h = f * th
+        r = {"fraction": f, "half": round(h, 4), "taylor_over_mass": [], "floor_over_mass": [], "settled": 0}
+        for d in (0.0, 1.0, 3.0)[:k]:
+            c = w + d * rng.normal(size=3) / math.sqrt(3.0) + rng.uniform(-h, h, 3)
+            q = b.upper(c, h)
+            r["taylor_over_mass"].append(round(tb.upper(c, h) / q, 3))
+            r["floor_over_mass"].append(round(tb.floor(c, h) / q, 3))
+            r["settled"] += bool(tb.settles(c, h, q))
+        rows.append(r)
+    return rows
+
+
 # ---------------------------------------------------------------------------- main
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "--old-runner":
@@ -221,6 +277,8 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--baseline", default="44974c4", help="today's commit ('' for none)")
+    ap.add_argument("--search", type=int, default=0,
+                    help="also time a certificate run's first N boxes (today, 1 and --threads threads)")
     args = ap.parse_args()
     halves = [float(v) for v in args.halves.split(",")]
     if args.quick:
@@ -230,7 +288,7 @@ def main() -> int:
 
     m0 = machine()
     p = _problem(args.window)
-    baseline = (run_baseline(args.baseline, args.window, halves, args.parents, args.repeats)
+    baseline = (run_baseline(args.baseline, args.window, halves, args.parents, args.repeats, args.search)
                 if args.baseline else None)
     prof = profile(p, halves)
     engines = {1: ContinuousEngine(p, _config(1)), args.threads: ContinuousEngine(p, _config(args.threads))}
@@ -245,11 +303,14 @@ def main() -> int:
                  f"batched x{args.threads}": (args.threads, lambda: engines[args.threads].children_upper(
                      nodes, cs, hs, -math.inf, dl))}
         res = {k: [math.inf, math.inf, None] for k in modes}
+        floored0 = {t: e.floored for t, e in engines.items()}
         for _ in range(args.repeats):
             for k, (_t, fn) in modes.items():
                 w, c, v = _timed(fn)
                 r = res[k]
                 r[0], r[1], r[2] = min(r[0], w), min(r[1], c), v
+        runs = {t: args.repeats * (2 if t == 1 else 1) for t in engines}  # engines[1]: two modes
+        floored = {t: (e.floored - floored0[t]) / runs[t] for t, e in engines.items()}
         ref = np.array(baseline[str(half)]["values"]) if baseline else res["one-box"][2]
         if baseline:
             res = {"today": [baseline[str(half)]["wall"], baseline[str(half)]["cpu"], ref], **res}
@@ -262,13 +323,23 @@ def main() -> int:
                                ms_per_box=round(1e3 * wall / cs.shape[0], 2),
                                bounds_per_s=round(cs.shape[0] / wall, 2),
                                bounds_per_s_per_core=round(cs.shape[0] / wall / threads, 2),
-                               bounds_per_cpu_s=round(cs.shape[0] / cpu, 2), same_values=same))
+                               bounds_per_cpu_s=round(cs.shape[0] / cpu, 2), same_values=same,
+                               taylor_floored=(None if k == "today" else floored[threads])))
+    near = taylor_vs_mass(p)
+    runs = {}
+    if args.search:
+        if baseline:
+            runs["today"] = baseline["search"]
+        for t in dict.fromkeys((1, args.threads)):
+            runs[f"this tree, {t} thread{'s' if t > 1 else ''}"] = search(args.window, args.search, t)
+        for k, v in runs.items():
+            print(json.dumps({"search": k, **v}), flush=True)
     m1 = machine()
-    write(args, p, halves, prof, rows, baseline, m0, m1)
+    write(args, p, halves, prof, rows, baseline, m0, m1, near, runs)
     return 0 if all(r["same_values"] for r in rows) else 1
 
 
-def write(args, p, halves, prof, rows, baseline, m0, m1) -> None:
+def write(args, p, halves, prof, rows, baseline, m0, m1, near, runs) -> None:
     modes = list(dict.fromkeys(r["mode"] for r in rows))
     lines = ["# Batched bounds: one-box vs batched vs batched on threads (bench/bench_batched.py)", ""]
     then = f"load average {m0['load']} at the start, {m1['load']} at the end"
@@ -283,13 +354,29 @@ def write(args, p, halves, prof, rows, baseline, m0, m1) -> None:
         f"the threaded ones most of all; CPU seconds count all threads.")
     lines.append("")
     lines += ["| h (rad/s) | mode | threads | boxes | ms / box | bounds/s | bounds/s per core | "
-              "bounds per CPU s | vs today per core | same bounds |", "|" + "---|" * 10]
+              "bounds per CPU s | vs today per core | same bounds | floor settled |", "|" + "---|" * 11]
     for r in rows:
         base = next((q for q in rows if q["half"] == r["half"] and q["mode"] == modes[0]), r)
         ratio = r["bounds_per_s_per_core"] / base["bounds_per_s_per_core"]
+        fl = "-" if r["taylor_floored"] is None else f"{r['taylor_floored']:g}"
         lines.append(f"| {r['half']:g} | {r['mode']} | {r['threads']} | {r['boxes']} | {r['ms_per_box']} | "
                      f"{r['bounds_per_s']} | {r['bounds_per_s_per_core']} | {r['bounds_per_cpu_s']} | "
-                     f"{ratio:.2f} | {'yes' if r['same_values'] else 'NO'} |")
+                     f"{ratio:.2f} | {'yes' if r['same_values'] else 'NO'} | "
+                     f"{fl} |")
+    if runs:
+        first = next(iter(runs.values()))
+        lines += ["", f"## A certificate run's first {args.search} boxes", "",
+                  "`solve_bnb` on the same window and settings, `max_iterations` "
+                  f"{args.search} (heuristics included, compiled first): the same search on every row "
+                  "(same estimate, bound, queue) or it says so.", "",
+                  "| run | wall s | CPU s | bound evaluations | evaluations per CPU s | "
+                  "per CPU s vs first row | same result |", "|---|---|---|---|---|---|---|"]
+        for k, v in runs.items():
+            rate = v["bound_evaluations"] / v["cpu"]
+            base = first["bound_evaluations"] / first["cpu"]
+            same = "yes" if v["result"] == first["result"] else "NO"
+            lines.append(f"| {k} | {v['wall']:.1f} | {v['cpu']:.1f} | {v['bound_evaluations']} | "
+                         f"{rate:.1f} | {rate / base:.2f} | {same} |")
     lines += ["", "## Profile: one box per half-width (seconds, best of 3)", ""]
     lines += ["| h | block | engine | Taylor (expansion / fields / corners) | parts | discs | cone table | "
               "median | kernel | knapsack | Python in parts | px updates | ns / update | Taylor < parts |",
@@ -306,35 +393,58 @@ def write(args, p, halves, prof, rows, baseline, m0, m1) -> None:
                      f"{r['kernel_s'] * 1e3:.1f} | {r['knapsack_s'] * 1e3:.2f} | {py * 1e3:.2f} | "
                      f"{r.get('pixel_updates', '-')} | {r.get('ns_per_update', '-')} | "
                      f"{r.get('taylor_smaller', '-')} |")
+    lines += ["", "## Where both bounds are taken: second-order vs mass-coupled near the optimum", "",
+              f"Window `{NEAR_NAME}`, boxes of half-width `fraction x taylor_half` at the optimum and 1 "
+              "and 3 rad/s from it (the engine takes the second-order bound alone up to 0.25 "
+              "taylor_half, both above it up to taylor_half): ratios to the mass-coupled bound, and how "
+              "many boxes the floor settles.", "",
+              "| fraction of taylor_half | h (rad/s) | second-order / mass | floor / mass | floor settles |",
+              "|---|---|---|---|---|"]
+    for r in near:
+        lines.append(f"| {r['fraction']:g} | {r['half']:g} | {', '.join(map(str, r['taylor_over_mass']))} | "
+                     f"{', '.join(map(str, r['floor_over_mass']))} | "
+                     f"{r['settled']}/{len(r['floor_over_mass'])} |")
     lines += ["", "## Findings", ""] + FINDINGS
     write_report(args.out, "\n".join(lines), {"machine_start": m0, "machine_end": m1, "window": args.window,
                                               "n_events": p.n_events, "baseline": args.baseline,
-                                              "rows": rows, "profile": prof})
+                                              "rows": rows, "profile": prof, "near_optimum": near,
+                                              "search": runs})
     print("\n".join(lines))
 
 
-#: What the profile and the kernel experiments showed (kept with the table they explain).
+#: What the profile and the kernel experiments showed (kept with the tables they explain).
 FINDINGS = [
-    "- Where a bound's time goes: the pixel loops. In the mass-coupled bound the kernel over each event's "
-    "dilated disc is 85-90 % of the bound at every half-width (discs 1.2 ms, their median 0.2 ms, the "
-    "knapsack 0.01-0.1 ms, Python 0.1-0.3 ms per bound); at s = 1 it costs ~6 ns per pixel of the "
-    "bounding squares (the issue's ~13 ns per update counted both bounds). The second-order bound is "
-    "about half event expansion (rotation, atan2/tan and two Jacobian rows per event, ~7 ms on 30k "
-    "events) and half its pixel loop; the corner maximum is 0.5-1.7 ms.",
-    "- At large half-widths (blocks of 2-8 px) the kernel visits fewer, coarser cells but every event; "
-    "at h <= 1.2 rad/s the engine computes both bounds (the costliest boxes, ~40-50 ms on this machine), "
-    "below 0.3 rad/s only the second-order one.",
-    "- Shared across a batch: only the cone tables (alpha_i and tan alpha_i per half-width, one `tan` "
-    "per event per box before): ~0.3-0.5 ms of a 12-50 ms bound. The rotated bearings at a box centre "
-    "differ per box (exp([w t]x) of another w), so nothing larger is shared without changing values.",
-    "- Kernel experiments (not kept): the `exp` of the cut Gaussian is ~40 % of the kernel (the kernel "
-    "with a cheap stand-in for it ran 1.6x faster); a vectorisable polynomial exp (Cody-Waite, degree 13, "
-    "3e-16 relative to math.exp) ran 3.5x faster than math.exp in a long flat loop, but the event-pixel "
-    "loops are short rows (6-8 px) that LLVM does not vectorise, and a two-stage layout (pixels gathered "
-    "into buffers, values in one vector loop, then accumulated) spent more in gathering and "
-    "accumulating than the fused loop saved; pruning each row to the disc's exact span (bit-identical) "
-    "did not help either (branches were not the cost). So one core bounds about as fast as before; the "
-    "batch's gain is its threads.",
+    "- Where a bound's time goes (profile): the pixel loops. The mass-coupled bound is 85-95 % its kernel "
+    "over each event's dilated disc (discs ~1 ms, their median 0.2 ms, knapsack <= 0.1 ms, Python < 0.5 ms "
+    "per bound); at s = 1 the kernel spends ~6-12 ns per pixel of the bounding squares on this loaded "
+    "machine, about 40 % of it in `exp` (a cheap stand-in made the kernel 1.6x faster). The second-order "
+    "bound is ~2.5 ms of event expansions per box and its pixel loop (reach 3 sigma + r_i: ~100 px per "
+    "event at h ~ 1 rad/s here); its corner maximum <= 0.4 ms.",
+    "- Where the engine takes both bounds (half-widths in (0.25, 1] taylor_half: the 0.94 and 0.47 rad/s "
+    "levels of this window, the most populous of a search's first minutes), the second-order bound was "
+    "never the smaller (table above and the profile's last column: 1.4-195x the mass-coupled bound), "
+    "so its pixel loop was wasted work. The engine now computes the mass-coupled bound first and skips "
+    "the second-order one where its floor (no pixel loop; proof in core/bounds/taylor.py) already "
+    "exceeds it: from ~0.4 taylor_half on, the same bounds to the bit. That is this change's per-core "
+    "gain (the 0.94 rad/s rows); elsewhere one core bounds as fast as before.",
+    "- Not changed (it would change bounds; the driver's policy): just below 0.25 taylor_half, where the "
+    "engine takes the second-order bound alone, it is looser than the mass-coupled one (1.04-1.4x at "
+    "0.2-0.25 taylor_half in the table above), and tighter only from ~0.15-0.2 down (0.72-0.85x). Taking "
+    "it alone up to ~0.2 taylor_half and not at all above would be cheaper and tighter on these windows.",
+    "- Shared across a batch: the cone tables (alpha_i and tan alpha_i per half-width, one `tan` per "
+    "event per box before): ~0.3 ms of a 12-50 ms bound. The rotated bearings at a box centre differ "
+    "per box (exp([w t]x) of another w), so nothing larger is shared without changing values.",
+    "- Kernel experiments (not kept): a vectorisable polynomial exp (Cody-Waite, degree 13, 3e-16 relative "
+    "to math.exp) ran 3.5x faster than math.exp in a long flat loop, but the event-pixel loops are short "
+    "rows (6-10 px) that LLVM does not vectorise (a fixed 8-lane row was not vectorised either), the same "
+    "polynomial in the scalar loop was 2x slower than libm's exp, and a two-stage layout (pixels gathered "
+    "into buffers, values in one vector loop, then accumulated) spent more in gathering and accumulating "
+    "than the fused loop saved; pruning each row to the disc's exact span (bit-identical) did not help "
+    "(branches were not the cost).",
+    "- Threads: a batch's boxes run on `BnBConfig.threads` threads (the kernels release the GIL). On this "
+    "2-core machine shared with other jobs (load 4-8) the second thread adds little to bounds/s and "
+    "halves bounds/s per core; its gain needs free cores (the CPU-seconds column shows the work per "
+    "bound unchanged).",
 ]
 
 

@@ -140,3 +140,22 @@ def test_warm_up_note_says_why(tmp_path):
     assert many.modules_written_since(empty) == [f"io.m{k}" for k in range(5)]
     assert warm_up_note(empty, many, 20.0).startswith("compiling 5 kernel(s) of io.m0, io.m1, io.m2 "
                                                       "and 2 more: no cache")
+
+
+@pytest.mark.parametrize("xdg", [None, "", "relative/cache", "ABS"])
+def test_the_default_cache_is_the_users_not_the_source_tree(tmp_path, xdg):
+    """Without CM_BNB_NUMBA_CACHE_DIR: ``$XDG_CACHE_HOME/cm_bnb_ros/numba`` when that is an
+    absolute path (the XDG rule), else ``~/.cache/cm_bnb_ros/numba``."""
+    home = tmp_path / "home"
+    env = {"HOME": str(home)}
+    if xdg is not None:
+        env["XDG_CACHE_HOME"] = str(tmp_path / "xdg") if xdg == "ABS" else xdg
+    base = {k: v for k, v in os.environ.items() if k not in ("XDG_CACHE_HOME", "HOME")}
+    out = subprocess.run([sys.executable, "-c", "import cm_bnb_ros._numba as nb; print(nb.CACHE_DIR)"],
+                         capture_output=True, text=True, timeout=120, cwd=REPO,
+                         env={k: v for k, v in base.items()
+                              if k not in ("NUMBA_CACHE_DIR", "CM_BNB_NUMBA_CACHE_DIR")}
+                         | {"PYTHONPATH": str(REPO)} | env)
+    assert out.returncode == 0, out.stderr
+    want = (tmp_path / "xdg" if xdg == "ABS" else home / ".cache") / "cm_bnb_ros" / "numba"
+    assert out.stdout.strip() == str(want)

@@ -542,11 +542,12 @@ def test_a_packet_whose_times_do_not_fit_a_ros_time_is_skipped_not_fatal(bag, ru
     assert s["read_report"]["n_bad"] == 2 and s["windows"] == len(OMEGAS)
     assert all("seq 77" in r and "time_base" in r for r in s["read_report"]["bad_packets"])
     # the same estimates; the window the skipped packets came in (message 20: 40 ms into
-    # window 0) is flagged: they may have held its events (2 packets, at most a packet's
-    # 2 ms of its 100 ms)
+    # window 0) is flagged: they may have held its events (the 2 packets, and the seq gap
+    # their seq 77 opens, at most a packet's 2 ms of its 100 ms)
     got = read_results_mcap(work / "bad_tb.mcap")
-    assert [r.lost_packets for r in got] == [2, 0, 0, 0] and 0 <= got[0].lost_ns <= 2_000_000
-    assert s["loss"]["packets"] == 2 and s["loss"]["solved_with_loss"] == 1
+    n = 2 + s["read_report"]["n_lost"]
+    assert [r.lost_packets for r in got] == [n, 0, 0, 0] and 0 <= got[0].lost_ns <= 2_000_000
+    assert s["loss"]["packets"] == n and s["loss"]["solved_with_loss"] == 1
     assert without_loss(got) == without_seconds(runs["gd"]["records"])
 
 

@@ -659,7 +659,8 @@ output: OUT.mcap is one MCAP file (ros2 bag play / info read it) with the topics
   the counts, how many solved windows are certified, the median and max relative
   gap (upper_bound - contrast) / |contrast| of the method's objective and of the
   certified radius (rad/s: no omega farther than it from the estimate is better than
-  it beyond the tolerance; 0 when certified; also in each record), the windowing
+  it beyond the tolerance; 0 when certified; also in each record), the loss (windows
+  incomplete or flagged, the lost packets placed in time), the windowing
   report (gaps, time resets, late events, capped windows) and the bag read report (bad
   packets skipped, lost packets).
 

@@ -152,6 +152,13 @@ def farm_share(r: dict) -> float:
     return add / r["step_ms"]
 
 
+def free_core_estimate(one: dict, two: dict) -> float:
+    """The 1 -> 2 worker efficiency on free cores, estimated from figures that depend little
+    on other load: the workers' CPU seconds for the same bounds (1 worker / 2 workers) times
+    the ratio of the steps' shares not spent on the farm's own costs."""
+    return one["worker_cpu_s"] / two["worker_cpu_s"] * (1 - farm_share(two)) / (1 - farm_share(one))
+
+
 def load_now() -> list[float]:
     """The load average now (1, 5, 15 min)."""
     return [round(v, 2) for v in os.getloadavg()]
@@ -219,7 +226,8 @@ def main() -> None:
                                   "events": problem.n_events, "boxes": boxes,
                                   "batch": args.batch, "repeats": args.repeats, "rows": rows,
                                   "efficiency_1_to_2": eff, "projection": proj,
-                                  "certify_core_s": CERTIFY_CORE_S, "search_check": check})
+                                  "certify_core_s": CERTIFY_CORE_S, "search_check": check,
+                                  "free_core_estimate": free_core_estimate(one, two)})
     print(text)
 
 
@@ -257,7 +265,10 @@ def report(window, n_events, boxes, batch, repeats, rows, eff, proj, m0, m1, che
               "and the coordinator's time for the step's boxes. The workers' CPU seconds for the "
               f"same bounds, 1 worker / 2 workers: {one['worker_cpu_s'] / two['worker_cpu_s']:.2f} "
               "(1: splitting the work costs no extra computation; this ratio depends little on "
-              "other load, the wall-clock efficiency does)."
+              "other load, the wall-clock efficiency does). An estimate for free cores, that "
+              "ratio x (1 - share with 2) / (1 - share with 1): "
+              f"{100 * free_core_estimate(one, two):.0f} % (the workers given whole cores; the "
+              "shares measured under load are if anything too high)."
               + (f" The machine was busy (load average {m0['load'][0]}-{m1['load'][0]} on "
                  f"{m0['cores']} cores): the 2-worker run shared its cores with other work, so "
                  "its efficiency measures that load more than the farm; rerun on a quiet machine."

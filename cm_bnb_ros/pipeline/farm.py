@@ -185,8 +185,8 @@ class SearchFarm:
 
     def run(self, kind: str, parts: list[tuple[int, tuple]]) -> list[tuple]:
         """Send each ``(slot, payload)`` of ``parts`` as one request of ``kind`` and wait for
-        all: one ``(values, evaluations, extra, seconds, cpu_seconds)`` per part, in order; the call's
-        costs are added to :attr:`calls`.
+        all: one ``(values, evaluations, extra, seconds, cpu_seconds)`` per part, in order;
+        the call's costs are added to :attr:`calls`.
 
         Raises:
             SolverError: a worker failed or died (the farm is closed first).
@@ -297,7 +297,13 @@ class FarmEngine:
         """The exact objective at ``w`` (3,) rad/s (here)."""
         return self.local.value(node, w, in_box)
 
+    def _current(self) -> None:
+        """Refuse to run once the farm serves a newer solve (its workers hold that one)."""
+        if self.farm._solve != self.solve:
+            raise SolverError("this engine's solve is over: its farm now serves another one")
+
     def _parts(self, nodes: Sequence[Any], groups: list[np.ndarray]) -> list[list]:
+        self._current()
         if not self._discrete:
             return [[None] * len(g) for g in groups]
         memo: dict[int, Any] = {}

@@ -212,6 +212,9 @@ def test_children_upper_values_and_late_children(window, farm2):
     assert np.array_equal(got, want) and np.all(np.isfinite(got))
     k, v, n = eng.best_point(none, centres, [True] * halves.size, -math.inf)
     assert (k, v, n) == ref.best_point(none, centres, [True] * halves.size, -math.inf)
+    farm2.engine(window, CONT)  # a newer solve: this engine's workers now hold that one
+    with pytest.raises(SolverError, match="solve is over"):
+        eng.children_upper(none, centres, halves, -math.inf, now)
 
 
 # --------------------------------------------------------------------- failures

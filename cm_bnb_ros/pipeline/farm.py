@@ -152,7 +152,7 @@ class SearchFarm:
 
     @property
     def workers(self) -> int:
-        """Worker slots: requests handled at once (0 before :meth:`start`)."""
+        """Worker slots: requests handled at once (Dask: 0 before :meth:`start`)."""
         return len(self._slots())
 
     # ------------------------------------------------------------------- engine
@@ -408,7 +408,7 @@ class LocalFarm(SearchFarm):
         self._procs: list[_Local] = []
 
     def _slots(self) -> list:
-        return self._procs
+        return list(range(self.n_workers))
 
     def _processes(self) -> int:
         return len(self._procs)

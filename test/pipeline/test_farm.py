@@ -274,7 +274,7 @@ def test_engine_checks_its_arguments(window):
     with pytest.raises(ConfigError) as e:
         farm.engine(window, {"r_max": 3})
     assert e.value.key == "config"
-    assert farm.worker_pids == []  # nothing was started for bad arguments
+    assert farm.worker_pids == [] and farm.workers == 1  # nothing started for bad arguments
     farm.close()
 
 

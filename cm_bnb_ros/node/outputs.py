@@ -30,6 +30,8 @@ _OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 _NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+#: The name the ROS graph gives an endpoint whose node it has not discovered yet.
+_UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 _DIAG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
@@ -62,7 +64,9 @@ class Outputs:
         """Warn once per (topic, subscriber node) whose QoS cannot receive from the
         publisher. Both profiles as the ROS graph reports them (``node``'s
         ``get_publishers_info_by_topic`` / ``get_subscriptions_info_by_topic``), so that
-        their default durations compare alike."""
+        their default durations compare alike. A subscriber whose node is not yet
+        discovered (``_NODE_NAME_UNKNOWN_``) waits for the next check, so that it is
+        named, and warned about, once."""
         me = (node.get_namespace().rstrip("/"), node.get_name())
         for p in (self.twist, self.cov, self.cert, self.diag, self.image):
             if p is None:
@@ -73,6 +77,8 @@ class Outputs:
             mine = [i.qos_profile for i in node.get_publishers_info_by_topic(p.topic_name)
                     if (i.node_namespace.rstrip("/"), i.node_name) == me]
             for info in subs if mine else ():
+                if info.node_name == _UNKNOWN_NODE:  # discovery not complete: next check
+                    continue
                 who = (p.topic_name, f"{info.node_namespace.rstrip('/')}/{info.node_name}")
                 if who in self._incompatible:
                     continue

@@ -6,20 +6,26 @@ What the node's main thread does with every message of the events topic
 ``WindowCutter.push``), timed stage by stage on the serialised messages of a bundled bag,
 read into memory first (the bag's reading is not timed: the node receives the bytes):
 
-* ``cdr``: :func:`~cm_bnb_ros.io.stream.read_event_packet_cdr` of every message (the
+* ``cdr``: :func:`~cm_bnb_ros.io.stream.read_event_packet_cdr` of each message (the
   fields and a view of the payload);
-* ``decode``: :meth:`~cm_bnb_ros.io.stream.PacketDecoder.decode` of those packets (the
+* ``decode``: :meth:`~cm_bnb_ros.io.stream.PacketDecoder.decode` of the packet (the
   evt3 kernel, the stream's checks and bookkeeping);
-* ``cut``: :class:`~cm_bnb_ros.pipeline.windows.WindowCutter` with the shipped YAML's
-  ``window_s`` and no cap, every decoded packet pushed in order;
-* ``cut+cap``: the same with the YAML's ``max_events`` and ``seed`` (the node's cutter):
-  ``cap`` = ``cut+cap`` - ``cut`` is the subsampling (the random subset of each window
-  and its gather).
+* ``cut+cap``: ``WindowCutter.push`` of the decoded packet into the node's cutter (the
+  shipped YAML's ``window_s``, ``max_events``, ``seed``): cutting, and each emitted
+  window's random subset and its gather;
+* ``cut``: the same packets pushed into a cutter without the cap (another pass): the
+  windows concatenated whole. (``cut+cap`` can be the cheaper: the cap gathers 3000
+  events where the plain cut concatenates them all.)
 
-Each stage runs ``--repeats`` times over the whole bag (fresh decoder / cutter each time);
-given is the minimum (the machine is shared: the least disturbed pass) and the median, in
-seconds per million events decoded (s/Mev; the bag's rate in Mev/s times that is the
-fraction of a core the stage takes in real time) and CPU time (``time.process_time``).
+Every message is parsed, decoded and pushed before the next, as the node does (the
+packets' memory is freed as their windows are emitted: decoding every packet first and
+keeping them all would add the first touch of ~13 MB of fresh pages per Mev, ~5 ms/Mev
+here, that the node does not pay). Each call is timed (``perf_counter`` and
+``process_time``, summed per stage). The pass runs ``--repeats`` times (fresh decoder and
+cutter each time); given is the minimum (the machine is shared: the least disturbed
+pass) and the median, in seconds per million events decoded (s/Mev; the bag's rate in
+Mev/s times that is the fraction of a core the stage takes in real time), and the
+minimum CPU time.
 
 Usage::
 
@@ -41,7 +47,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 from _harness import machine, machine_line, parser, use_this_tree, write_report  # noqa: E402
 
 REPO = use_this_tree()
-STAGES = ("cdr", "decode", "cut", "cut+cap")
+STAGES = ("cdr", "decode", "cut+cap", "cut")
 
 
 def load(bag: str, config: str) -> tuple[list[bytes], dict, float]:
@@ -64,36 +70,44 @@ def load(bag: str, config: str) -> tuple[list[bytes], dict, float]:
     return [d for d, _ts in raws], settings, span
 
 
-def timed(fn) -> tuple[float, float, object]:
-    """``(wall s, CPU s, result)`` of ``fn()``."""
-    c0, t0 = time.process_time(), time.perf_counter()
-    out = fn()
-    return time.perf_counter() - t0, time.process_time() - c0, out
-
-
 def stages(data: list[bytes], s: dict) -> dict[str, tuple[float, float]]:
-    """One pass of each stage: ``{stage: (wall s, CPU s)}``, and the events and windows."""
+    """One pass over the messages as the node takes them (each parsed, decoded and pushed
+    into the cutter before the next; a window's packets are freed once it is emitted, as
+    in the node), every call timed: ``{stage: (wall s, CPU s)}`` summed over the
+    messages, ``cut+cap`` the push into the node's cutter; then ``cut``, the same packets
+    (decoded again) pushed into a cutter without the cap, timed alike. ``_n``: events,
+    windows."""
     from cm_bnb_ros.io.stream import PacketDecoder, read_event_packet_cdr
     from cm_bnb_ros.pipeline.windows import WindowCutter
 
     topic = s["events_topic"]
-    out = {}
-    w, c, packets = timed(lambda: [read_event_packet_cdr(d, topic) for d in data])
-    out["cdr"] = (w, c)
-    dec = PacketDecoder(topic, skip_bad=True, keep_triggers=False)
-    w, c, events = timed(lambda: [dec.decode(p) for p in packets])
-    out["decode"] = (w, c)
-
-    def cut(cap):
+    clock, cpu = time.perf_counter, time.process_time
+    out: dict[str, list[float]] = {k: [0.0, 0.0] for k in STAGES}
+    n_ev = n_win = 0
+    for cap, stage in ((s["max_events"], "cut+cap"), (None, "cut")):
+        dec = PacketDecoder(topic, skip_bad=True, keep_triggers=False)
         cutter = WindowCutter(s["window_s"], max_events=cap, seed=s["seed"])
-        return [win for ev in events for win in cutter.push(ev, "")]
-
-    w, c, wins = timed(lambda: cut(None))
-    out["cut"] = (w, c)
-    w, c, capped = timed(lambda: cut(s["max_events"]))
-    out["cut+cap"] = (w, c)
-    out["_n"] = (sum(len(e) for e in events), len(wins), len(capped))
-    return out
+        for d in data:
+            w0, c0 = clock(), cpu()
+            packet = read_event_packet_cdr(d, topic)
+            w1, c1 = clock(), cpu()
+            ev = dec.decode(packet)
+            w2, c2 = clock(), cpu()
+            wins = cutter.push(ev, "")
+            w3, c3 = clock(), cpu()
+            out[stage][0] += w3 - w2
+            out[stage][1] += c3 - c2
+            if stage == "cut+cap":
+                out["cdr"][0] += w1 - w0
+                out["cdr"][1] += c1 - c0
+                out["decode"][0] += w2 - w1
+                out["decode"][1] += c2 - c1
+                n_ev += len(ev)
+                n_win += len(wins)
+            del ev, wins
+    res: dict = {k: (v[0], v[1]) for k, v in out.items()}
+    res["_n"] = (n_ev, n_win, 0)
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,8 +139,6 @@ def main(argv: list[str] | None = None) -> int:
         for st in STAGES:
             walls = [r[st][0] for r in runs]
             cpus = [r[st][1] for r in runs]
-            if st == "cut+cap":
-                pass
             row = {"bag": Path(bag).name, "stage": st, "events": n_ev, "windows": n_win,
                    "messages": len(data), "mev_per_s": rate,
                    "s_per_mev_min": min(walls) / mev, "s_per_mev_median": statistics.median(walls) / mev,
@@ -146,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
                          f"{m1['load'][0]:.1f} at the end (the machine is shared: minimum of "
                          f"{a.repeats} passes)."), "",
             f"Settings of {Path(a.config).name}: window_s {s['window_s']}, max_events "
-            f"{s['max_events']}, seed {s['seed']}. `cap` = `cut+cap` - `cut`.", ""]
+            f"{s['max_events']}, seed {s['seed']}; the total is the node's path (`cut` is "
+            f"the uncapped cutter, for comparison).", ""]
     text = "\n".join(head + lines + ([""] + [a.note] if a.note else []))
     write_report(a.out, text, {"machine": m0, "machine_end": m1, "rows": rows})
     print(text)

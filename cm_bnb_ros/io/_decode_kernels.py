@@ -70,8 +70,9 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     negative-index wraparound code). Every other word type takes the branch. The outputs
     are allocated with room for one event per word (``cap >= n + words left`` holds
     throughout: the tentative slot is always in bounds); a vector word grows them first
-    if its bits could overflow that room. The arrays returned are views of length ``n``
-    (of at most one slot per word plus one). ``bench/results/intake.md`` has the figures.
+    if its bits could overflow that room. The arrays returned are copies of the decoded
+    length (views of the larger buffers slowed the cutter's later concatenations and
+    gathers by ~1 ms/Mev: bench/results/intake.md has the figures).
     """
     n_words = words.shape[0]
     cap = n_words + 1
@@ -188,7 +189,10 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     state[EVT3_POL] = pol
     state[EVT3_HAVE_HIGH] = have_high
     state[EVT3_HAVE_TIME] = have_time
-    return xs[:n], ys[:n], ts[:n], ps[:n], tt[:m], te[:m], ti[:m], dropped, -1, -1, 1 - back
+    # copies of the decoded length: the arrays a packet's events keep alive are no
+    # larger than its events (the slots past n were never needed)
+    return (xs[:n].copy(), ys[:n].copy(), ts[:n].copy(), ps[:n].copy(), tt[:m].copy(),
+            te[:m].copy(), ti[:m].copy(), dropped, -1, -1, 1 - back)
 
 
 @kernel

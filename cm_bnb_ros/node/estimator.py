@@ -43,6 +43,7 @@ from cm_bnb_ros.node.outputs import Outputs
 from cm_bnb_ros.node.schedule import WindowBook
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.pool import SolverPool
+from cm_bnb_ros.pipeline.event_cap import CAP_SHARE, AdaptiveCap
 from cm_bnb_ros.pipeline.windows import WindowCutter
 
 __all__ = ["RotationEstimator", "EVENTS_QOS", "EVENT_TYPES"]
@@ -88,6 +89,10 @@ class RotationEstimator(Node):
         self.decoder = PacketDecoder(cfg.events_topic, skip_bad=True, keep_triggers=False)
         self.cutter = WindowCutter(cfg.window_s, max_events=cfg.max_events or None,
                                    seed=cfg.seed)
+        # the cap follows the first solves' time (pipeline.event_cap); none without a cap
+        self.cap = (AdaptiveCap(cfg.max_events, min(cfg.max_events_floor, cfg.max_events),
+                                CAP_SHARE * cfg.window_s * cfg.pool.pool_size)
+                    if cfg.max_events and cfg.adapt_max_events else None)
         self.intake = EventIntake(self.decoder, self.cutter, self.stats,
                                   lambda text: self.get_logger().warning(text))
         g = cfg.global_search
@@ -279,6 +284,8 @@ class RotationEstimator(Node):
                 if s.failed <= _LOG_FIRST or s.failed % _LOG_EVERY == 0:
                     self.get_logger().error(f"window {r.index} failed ({s.failed} so far): "
                                             f"{r.error}")
+            if self.cap is not None and r.ok:
+                self.cutter.max_events = self.cap.observe(r.n_events, r.seconds)
             book.first_done(r, now)
         if hasattr(pool, "search"):
             for r in pool.take_searched():
@@ -296,10 +303,14 @@ class RotationEstimator(Node):
 
     def diagnostics_values(self) -> dict[str, str]:
         """The key/values of the diagnostics status (strings)."""
-        return self.stats.values(pool=self.pool, decoder=self.decoder, cutter=self.cutter,
-                                 max_in_flight=self.config.pool.max_in_flight,
-                                 method=self.config.solver.method,
-                                 calibrated=self.camera is not None)
+        values = self.stats.values(pool=self.pool, decoder=self.decoder, cutter=self.cutter,
+                                   max_in_flight=self.config.pool.max_in_flight,
+                                   method=self.config.solver.method,
+                                   calibrated=self.camera is not None)
+        if self.cap is not None:  # the adaptive cap now, and the least it has been
+            values["event_cap"] = str(self.cap.cap)
+            values["event_cap_lowest"] = str(self.cap.lowest)
+        return values
 
     def publish_diagnostics(self) -> None:
         """Publish the diagnostics status now (see :class:`~cm_bnb_ros.node.diagnostics.Stats`)."""

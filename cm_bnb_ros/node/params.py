@@ -213,6 +213,8 @@ class NodeConfig:
     covariance_topic: str = ""
     certificate_topic: str = ""
     scheduler_address: str = ""
+    adapt_max_events: bool = True  # pipeline.event_cap: the cap follows the solve time
+    max_events_floor: int = 1000
 
     @property
     def publish_image(self) -> bool:
@@ -347,7 +349,8 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
                        catch_up_s=0.5 * v["deadline_s"] if v["deadline_s"] > 0 else math.inf,
                        device=v["device"] if v["method"] == "bnb-continuous" else "cpu",
                        taylor_radius=v["taylor_radius"], pair_radius=v["pair_radius"],
-                       pair_tile=v["pair_tile"], max_loss=v["max_loss"])
+                       pair_tile=v["pair_tile"], max_loss=v["max_loss"],
+                       order=v["search_order"])
     search = None
     if searching:
         try:
@@ -366,6 +369,7 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
         camera_info_topic=v["camera_info_topic"].strip(),
         camera_info_timeout_s=v["camera_info_timeout_s"], camera=camera,
         window_s=v["window_s"], max_events=v["max_events"], seed=v["seed"],
+        adapt_max_events=v["adapt_max_events"], max_events_floor=v["max_events_floor"],
         solver=solver, pool=pool, frame_id=v["frame_id"],
         twist_topic=v["twist_topic"], image_topic=v["image_topic"],
         diagnostics_topic=v["diagnostics_topic"],

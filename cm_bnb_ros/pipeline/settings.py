@@ -218,6 +218,14 @@ WINDOW_SETTINGS: tuple[Setting, ...] = (
             lo=0, hi=100_000_000, option="--max-events", param="max_events", metavar="N"),
     Setting("seed", 0, "seed of the max_events subsets (window k uses seed + k)", lo=0,
             hi=2**31 - 1, option="--seed", param="seed", metavar="N"),
+    Setting("adapt_max_events", True,
+            "node, with a max_events cap: lower the cap while the first solves take longer "
+            "than real time allows (60 % of window_s x pool_size per window: a loaded machine), "
+            "and raise it back to max_events as they speed up (pipeline/event_cap.py)",
+            param="adapt_max_events"),
+    Setting("max_events_floor", 1000,
+            "node: the least value the adaptive cap falls to (at most max_events)",
+            unit="events", lo=1, hi=100_000_000, param="max_events_floor"),
 )
 
 SETTINGS: tuple[Setting, ...] = SOLVER_SETTINGS + POOL_SETTINGS + WINDOW_SETTINGS

@@ -143,13 +143,19 @@ def test_config_holds_the_solve_settings_and_the_pool_config():
                                   drop_policy="block", global_workers=1, cores=2)
     assert cfg.publish_image is True
     assert config_from_values(INTR).publish_image is False
+    # the search order reaches both searches; the adaptive cap's settings the config
+    far = config_from_values({**INTR, "search_order": "farthest-first", "max_events_floor": 700,
+                              "adapt_max_events": False}, cores=2)
+    assert far.solver.order == far.global_search.order == "farthest-first"
+    assert (far.adapt_max_events, far.max_events_floor) == (False, 700)
+    assert (cfg.adapt_max_events, cfg.max_events_floor) == (True, 1000)
 
 
 def test_setting_names_are_parameters():
     names = {p.name for p in PARAMETERS}
     fields = ({f.name for f in dataclasses.fields(SolveSettings)}
               | {f.name for f in dataclasses.fields(PoolConfig)})
-    windows = {"window_s", "max_events", "seed"}  # the window cutter's, in NodeConfig
+    windows = {"window_s", "max_events", "seed", "adapt_max_events", "max_events_floor"}  # NodeConfig
     assert set(SETTING_PARAMETERS) <= fields | windows
     assert set(SETTING_PARAMETERS.values()) <= names
     # every SolveSettings / PoolConfig field the node sets from a parameter is mapped

@@ -28,14 +28,30 @@ solves against the bag's ground truth (``cm-bnb evaluate``'s: the mean of
 ``/ground_truth/twist`` over each window, deg/s), and the mean of ``e^T C^-1 e`` (``e`` that
 error, ``C`` the window's covariance; 3 for a calibrated one) with the windows that have one.
 
+With ``--sizes 15000,50000`` (no other timing) the warm local solve alone, issue 23's
+target (<= 10 ms on 15k events, <= 30 ms on 50k; one core, in process):
+:func:`~cm_bnb_ros.core.local.solve_local` with the YAML's first-solve settings (method,
+``max_evaluations``, ``time_limit_s``, ``r_max``, ``t_ref``) and the pipeline's
+``LOCAL_XTOL``, no covariance, on windows of each size: the real windows of
+``../shared/data/real`` uniformly subsampled to it (seed 0; those that hold it) and the
+synthetic DAVIS240C window of that many events, each started at its own optimum (from
+zero, xtol 1e-8) moved by 0.05 rad/s along (1, -1, 1)/sqrt(3) (bench_local.py's warm
+start); and ``sim_fast_dense``'s 10 ms windows capped at that size, chained as the node
+chains them (each from the previous estimate; the first from zero, not counted). Per
+solve the minimum and the median over ``--repeats`` of the CPU time (``process_time``)
+and the wall time, with the evaluations (those with the Hessian); the end points are
+written to ``--omega-out`` (``.npz``) so two trees' runs can be compared.
+
 Usage::
 
     .venv/bin/python bench/bench_first_solve.py [--bag bags/sim_slow_dense.mcap]
         [--windows 60] [--repeats 5] [--parts] [--search] [--kernels] [--accuracy]
+        [--sizes 15000,50000 [--omega-out FILE.npz]]
 """
 
 from __future__ import annotations
 
+import math
 import os
 import statistics
 import time
@@ -215,6 +231,88 @@ def accuracy(bags: list[str], config: str) -> None:
               f"evaluations per window mean {np.mean(ev):.2f}")
 
 
+def warm_sizes(sizes: list[int], config: str, repeats: int, omega_out: str | None) -> None:
+    """The warm local solve on windows of each size (see the module docstring): one line
+    per window or chain."""
+    import tempfile
+
+    import yaml
+
+    from _windows import REAL, real_events, real_problem, synthetic_window
+    from cm_bnb_ros.core.local import LocalConfig, solve_local
+    from cm_bnb_ros.core.local import warm_up as local_warm_up
+    from cm_bnb_ros.core.model.problem import Problem
+    from cm_bnb_ros.pipeline import solving
+
+    settings, camera, _jobs, _t = load(str(REPO / "bags" / "sim_slow_dense.mcap"), config, 1)
+    xtol = getattr(solving, "LOCAL_XTOL", 1e-6)
+    cfg = LocalConfig(method=settings.method, r_max=settings.r_max,
+                      max_iterations=int(settings.max_evaluations),
+                      time_limit=settings.time_limit_s, xtol=xtol)
+    local_warm_up()
+    perturb = 0.05 * np.array([1.0, -1.0, 1.0]) / np.sqrt(3.0)
+    cases = []
+    for n in sizes:
+        for name in REAL:
+            d = real_events(name)
+            if d is not None and len(d) >= n:
+                cases.append((f"{name} {n // 1000}k", [real_problem(d, max_events=n, t_ref=settings.t_ref)],
+                              False))
+        cases.append((f"synthetic {n // 1000}k", [synthetic_window(n, 0, t_ref=settings.t_ref)], False))
+        values = yaml.safe_load(Path(config).read_text())
+        values["rotation_estimator"]["ros__parameters"]["max_events"] = n
+        with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+            yaml.safe_dump(values, f)
+        _s, cam, jobs, _t = load(str(REPO / "bags" / "sim_fast_dense.mcap"), f.name, None)
+        os.unlink(f.name)
+        cases.append((f"sim_fast_dense x{len(jobs) - 1} chained, cap {n // 1000}k",
+                      [Problem.from_events(j.t, j.x, j.y, cam, t0=0.0, t_ref=settings.t_ref)
+                       for j in jobs], True))
+    m = machine()
+    print(f"warm local solve: method {cfg.method}, xtol {cfg.xtol:g} rad/s, max_evaluations "
+          f"{cfg.max_iterations}, t_ref {settings.t_ref}, r_max {cfg.r_max}; {repeats} passes; "
+          f"{m['cpu']}, nproc {m['nproc']}, load average {m['load'][0]:.1f}")
+    omegas = {}
+    for label, probs, chained in cases:
+        if chained:
+            starts = None
+        else:
+            ref = solve_local(probs[0], LocalConfig(method=cfg.method, r_max=cfg.r_max,
+                                                    max_iterations=200, time_limit=math.inf,
+                                                    xtol=1e-8), start=None).omega
+            starts = [ref + perturb]
+
+        def one_pass():
+            cpu, wall, res, init = [], [], [], None
+            for k, p in enumerate(probs):
+                st = starts[k] if starts is not None else init
+                c0, t0 = time.process_time(), time.perf_counter()
+                r = solve_local(p, cfg, start=None if st is None else np.asarray(st))
+                wall.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
+                res.append(r)
+                init = r.omega
+            return cpu, wall, res
+
+        one_pass()
+        runs = [one_pass() for _ in range(max(1, repeats))]
+        skip = 1 if chained else 0  # the chain's first window starts from zero
+        cpu = np.array([r[0] for r in runs])[:, skip:] * 1e3
+        wall = np.array([r[1] for r in runs])[:, skip:] * 1e3
+        res = runs[-1][2][skip:]
+        ev = np.mean([r.bound_evaluations for r in res])
+        hs = np.mean([r.extra["hessian_evaluations"] for r in res])
+        n_ev = int(np.median([p.n_events for p in probs]))
+        per = "per window, median over the windows of " if chained else ""
+        print(f"  {label:44s} N {n_ev:6d}: CPU {per}min {np.median(cpu.min(axis=0)):6.2f} ms, median "
+              f"{np.median(np.median(cpu, axis=0)):6.2f}; wall min {np.median(wall.min(axis=0)):6.2f}, "
+              f"median {np.median(np.median(wall, axis=0)):6.2f}; evaluations {ev:.2f} "
+              f"(Hessian {hs:.2f})", flush=True)
+        omegas[label] = np.array([r.omega for r in res])
+    if omega_out:
+        np.savez(omega_out, **omegas)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = parser(__doc__, None)  # it prints, writes nothing: no --out
     ap.add_argument("--bag", default=str(REPO / "bags" / "sim_slow_dense.mcap"))
@@ -228,10 +326,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="only the first solves' error against the bags' ground truth")
     ap.add_argument("--accuracy-bags", nargs="+",
                     default=[str(REPO / "bags" / f"sim_{k}_dense.mcap") for k in ("slow", "fast")])
+    ap.add_argument("--sizes", default="",
+                    help="only the warm local solve on windows of these sizes (e.g. 15000,50000)")
+    ap.add_argument("--omega-out", default=None, help="with --sizes: the end points as .npz")
     a = ap.parse_args(argv)
     import cm_bnb_ros
 
     print(f"package: {Path(cm_bnb_ros.__file__).parent}")
+    if a.sizes:
+        warm_sizes([int(v) for v in a.sizes.split(",")], a.config, a.repeats, a.omega_out)
+        return 0
     if a.accuracy:
         accuracy(a.accuracy_bags, a.config)
         return 0

@@ -79,15 +79,15 @@ it. A lower bound of the bound ``max_k F(d_k)`` from the events' expansions alon
 * Over square tiles ``t`` of pixels (``|t|`` pixels each), ``sum_j rho_j^2 >= sum_t
   (sum_{j in t} rho_j)^2 / |t|`` (Cauchy-Schwarz in each tile), and ``sum_{j in t} rho_j
   = 1.5 h^2 sum_{j in t} sum_i K_ij >= 1.5 h^2 R_t`` for any lower sum ``R_t >= 0``.
-* ``R_t``: each event gives its share to one tile, that of (the pixel nearest) its centre
-  ``u_i(c)`` (the nearest tile if outside the image), layer by layer: for ``0 = delta_0 <
-  delta_1 < ... < R`` every pixel of the tile within ``r_i + delta_l`` of ``u_i(c)`` has
+* ``R_t``: each event gives a share to every tile its disc of radius ``r_i + delta_L``
+  meets, layer by layer: for ``0 = delta_0 < delta_1 < ... < delta_L < R`` every pixel of
+  the tile within ``r_i + delta_l`` of ``u_i(c)`` has
   ``dmin_ij <= delta_l``, so it is one of the kernel's pixels and (the tables are
   non-increasing) ``K_ij >= K_i(delta_l) = phi2[k_l] a_i^2 + phi1[k_l] b_i`` with the
   kernel's index ``k_l`` of ``delta_l``. With ``n_l`` a lower count of those pixels (each
   row's span shrunk by a relative and an absolute 1e-9 against rounding), the share
   ``sum_l (n_l - n_{l-1}) K_i(delta_l)`` is at most event ``i``'s ``sum_{j in t} K_ij``
-  (all terms are >= 0).
+  (all terms are >= 0), and the tiles are disjoint.
 
 Hence ``floor = (1.5 h^2)^2 S / P - m^2 <= max_k F(d_k)`` with ``S = sum_t R_t^2 / |t|``,
 ``T = sum_t R_t`` and ``m = max((N L_max - 1.5 h^2 T) / P, 0)``, at the cost of the
@@ -341,9 +341,8 @@ def _taylor_floor(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, phi1, phi2, ste
                   height, tile, mass, goal, stride):
     """``(status, floor)`` (module docstring) of the box with centre ``(wx, wy, wz)`` and
     half-width ``half``: ``S = sum_t R_t^2 / |t|`` over the ``tile x tile`` pixel tiles ``t``
-    (``|t|`` their pixels), ``R_t`` the sum over the events whose centre ``u_i(c)`` falls in
-    ``t`` (the nearest tile if outside the image) of their layered lower sum of ``K_ij``
-    over the pixels of ``t``, ``T = sum_t R_t``; ``mass >= N L_max``; ``layers``: float64
+    (``|t|`` their pixels), ``R_t`` the sum over the events of their layered lower sum of
+    ``K_ij`` over the pixels of ``t``, ``T = sum_t R_t``; ``mass >= N L_max``; ``layers``: float64
     distances ``delta_l`` (pixels, increasing from 0, below the cut). The events are taken
     in ``stride`` passes (``i = q mod stride`` in pass ``q``) and the sum stopped early:
     status 1 once the floor reaches ``goal``; -1 when after the first pass the floor of
@@ -366,26 +365,31 @@ def _taylor_floor(bearings, t, wx, wy, wz, half, fx, fy, cx, cy, phi1, phi2, ste
             if not ok:
                 return 2, math.inf
             ri = ai * sq3h * (1.0 + 1e-12) + 1e-12  # the radius of _taylor_fields
-            tx = min(max(int(math.floor(x + 0.5)), 0), width - 1) // tile
-            ty = min(max(int(math.floor(y + 0.5)), 0), height - 1) // tile
-            xa, ya = tx * tile, ty * tile
-            xb, yb = min(xa + tile, width) - 1, min(ya + tile, height) - 1
-            prev = 0
-            share = 0.0
-            for m in range(layers.shape[0]):
-                dl = layers[m]
-                cnt = _lattice_count(x, y, ri + dl, xa, xb, ya, yb)
-                k = min(int(dl / step), last)
-                share += (cnt - prev) * (phi2[k] * ai * ai + phi1[k] * bi)
-                prev = cnt
-            if share > 0.0:
-                b = ty * ntx + tx
-                old = acc[b]
-                acc[b] = old + share
-                big += share * (2.0 * old + share) / ((xb - xa + 1) * (yb - ya + 1))
-                total += share
-                if _floor_value(big * (1.0 - 1e-9), total * (1.0 - 1e-9), half, n_pix, mass) >= goal:
-                    return 1, _floor_value(big * (1.0 - 1e-9), total * (1.0 - 1e-9), half, n_pix, mass)
+            reach = ri + layers[layers.shape[0] - 1]
+            tx0 = max(int(math.floor(x - reach)), 0) // tile
+            tx1 = min(int(math.ceil(x + reach)), width - 1) // tile
+            ty0 = max(int(math.floor(y - reach)), 0) // tile
+            ty1 = min(int(math.ceil(y + reach)), height - 1) // tile
+            for ty in range(ty0, ty1 + 1):
+                for tx in range(tx0, tx1 + 1):
+                    xa, ya = tx * tile, ty * tile
+                    xb, yb = min(xa + tile, width) - 1, min(ya + tile, height) - 1
+                    prev = 0
+                    share = 0.0
+                    for m in range(layers.shape[0]):
+                        dl = layers[m]
+                        cnt = _lattice_count(x, y, ri + dl, xa, xb, ya, yb)
+                        k = min(int(dl / step), last)
+                        share += (cnt - prev) * (phi2[k] * ai * ai + phi1[k] * bi)
+                        prev = cnt
+                    if share > 0.0:
+                        b = ty * ntx + tx
+                        old = acc[b]
+                        acc[b] = old + share
+                        big += share * (2.0 * old + share) / ((xb - xa + 1) * (yb - ya + 1))
+                        total += share
+            if _floor_value(big * (1.0 - 1e-9), total * (1.0 - 1e-9), half, n_pix, mass) >= goal:
+                return 1, _floor_value(big * (1.0 - 1e-9), total * (1.0 - 1e-9), half, n_pix, mass)
         if q == 0 and stride > 1 and math.isfinite(goal) and _floor_value(
                 stride * stride * big, stride * total, half, n_pix, mass) < goal:
             return -1, -math.inf

@@ -261,7 +261,8 @@ def _process_cpu(node_pid: int, rec_pid: int) -> dict[str, float]:
     return out
 
 
-def run_one(info: BagInfo, k: int, tmp: Path, env: dict, params: list[str]) -> RunResult:
+def run_one(info: BagInfo, k: int, tmp: Path, env: dict, params: list[str],
+            rate: float = 1.0) -> RunResult:
     res = RunResult(bag=Path(info.path).stem, round=k, mev_s=info.event_rate / 1e6,
                     expected=info.expected)
     res.load_before = list(os.getloadavg())
@@ -280,11 +281,11 @@ def run_one(info: BagInfo, k: int, tmp: Path, env: dict, params: list[str]) -> R
         pc0 = _process_cpu(node.p.pid, rec.p.pid)
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         r = subprocess.run([PY, "-m", "cm_bnb_ros.tools.cli", "replay", str(REPO / info.path),
-                            "--rate", "1", "--wait-subscribers", "1", "--wait-topic",
+                            "--rate", f"{rate:g}", "--wait-subscribers", "1", "--wait-topic",
                             EVENTS_TOPIC, "--wait-timeout", "60", "--start-delay",
                             str(START_DELAY_S), "--timing", str(tmp / "timing.csv"), "--json",
                             "--quiet"], env=env, cwd=REPO,
-                           capture_output=True, text=True, timeout=120 + info.duration_s)
+                           capture_output=True, text=True, timeout=120 + info.duration_s / rate)
         if r.returncode != 0:
             raise RuntimeError(f"replay failed ({r.returncode}): {r.stderr[-2000:]}")
         time.sleep(SETTLE_S)
@@ -492,7 +493,10 @@ def write_results(results: list[RunResult], out: Path, meta: dict) -> str:
         "",
         "The node runs as the README says, `.venv/bin/rotation_estimator --ros-args "
         "--params-file config/rotation_estimator.yaml`, nothing overridden; each bag is "
-        "replayed at 1x by `cm-bnb replay`, recorded by `cm-bnb record` on the same 2 cores"
+        f"replayed at {meta.get('rate', 1.0):g}x by `cm-bnb replay`, recorded by `cm-bnb record` "
+        "on the same 2 cores"
+        + (f", **with {meta['hogs']} CPU-bound processes at nice 19 running throughout**"
+           if meta.get("hogs") else "")
         + (f" (**node parameters over the YAML: {' '.join(meta['params'])}**)" if meta.get("params")
            else "") + ". "
         f"Targets (issue 11): every complete window published, none dropped or failed, "
@@ -554,6 +558,10 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", action="store_true", help="keep the run folders (logs, recordings)")
     ap.add_argument("--note", action="append", default=[], metavar="TEXT",
                     help="a paragraph added to the report (e.g. earlier runs' figures)")
+    ap.add_argument("--hogs", type=int, default=0, metavar="N",
+                    help="run N CPU-bound processes at nice 19 during the runs (a loaded "
+                         "robot computer's mildest load; the targets: 2)")
+    ap.add_argument("--rate", type=float, default=1.0, help="replay rate (default 1x)")
     ap.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                     help="a node parameter over the shipped YAML (repeatable; the targets are "
                          "measured without any)")
@@ -577,10 +585,14 @@ def main(argv=None) -> int:
               f"({i.event_rate / 1e6:.2f} Mev/s), {i.expected} complete windows", flush=True)
     root = Path(tempfile.mkdtemp(prefix="bench_node_"))
     results = []
+    meta["hogs"], meta["rate"] = args.hogs, args.rate
+    hogs = [subprocess.Popen(["nice", "-n", "19", PY, "-c", "while True: pass"])
+            for _ in range(args.hogs)]
     try:
         for k in range(args.rounds):
             for b in args.bags:
-                r = run_one(infos[b], k, root / f"{Path(b).stem}_{k}", env, args.param)
+                r = run_one(infos[b], k, root / f"{Path(b).stem}_{k}", env, args.param,
+                            args.rate)
                 results.append(r)
                 print(f"[bench] {r.bag} round {k}: " + (
                     f"published {r.published}/{r.expected}, dropped {r.dropped}, failed "
@@ -590,6 +602,9 @@ def main(argv=None) -> int:
                     + (f" [{r.error}]" if r.error else "") if r.ok else f"FAILED: {r.error}"),
                     flush=True)
     finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
         if args.keep:
             print(f"[bench] run folders kept in {root}")
         else:

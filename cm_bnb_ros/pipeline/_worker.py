@@ -5,9 +5,9 @@ worker process and the pool's handle of one (private to :mod:`cm_bnb_ros.pipelin
   workers run, with how many threads, against the available cores
   (:func:`available_cores`; ``global_workers`` :data:`AUTO_GLOBAL_WORKERS` takes the
   cores the first solves leave), and the pool's queue limits.
-* :func:`worker_main` -- what a spawned worker runs: numba threads, warm-up, its priority
-  (global-search workers then run at a lower one), ``ready``, then ``(job, init, init_index,
-  chain)`` messages in, ``("result", WindowResult)`` messages out. With
+* :func:`worker_main` -- what a spawned worker runs: numba threads, warm-up, ``ready``
+  (a global-search worker: its lower priority, ``ready``, then its warm-up), then ``(job,
+  init, init_index, chain)`` messages in, ``("result", WindowResult)`` messages out. With
   ``chain`` the worker starts from its own latest estimate when that is of a later window
   than ``init_index`` (the pool's latest when it sent the job): a job queued behind
   another in the worker's pipe starts from the estimate of the window just before.
@@ -121,13 +121,17 @@ class PoolConfig:
 # --------------------------------------------------------------------------- worker
 def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, warm: bool,
                 camera: Any, nice: int = 0) -> None:
-    """Worker process: warm up, lower its priority by ``nice``, say ready (with the seconds
-    its warm-up took), then solve jobs until told to stop (None/EOF).
+    """Worker process: warm up and say ready (with the seconds its warm-up took), then solve
+    jobs until told to stop (None/EOF); with ``nice`` (a global-search worker), lower its
+    priority and say ready first, then warm up.
 
-    The warm-up runs at the parent's priority: the pool (and the node, which subscribes to
-    nothing before it) waits for every worker, and a global-search worker warming up at
-    +:data:`GLOBAL_NICE` on a busy machine would hold the start-up back for as long as
-    other work keeps the cores (the first start's "ready" within seconds, issue 24)."""
+    The pool (and the node, which subscribes to nothing before it) waits for every worker's
+    ready. A first solve must not pay for its worker's warm-up; a global search may: it runs
+    on what the first solves leave, and its first job waits in the pipe until the warm-up is
+    done. Warming up before ready, a global-search worker, niced, held a busy machine's
+    start-up back (and, at the parent's priority, still took its share of the cores the
+    others warm up on). A failing deferred warm-up is left to its jobs to report, window by
+    window (a startup_error after ready would have the pool replace the worker forever)."""
     # Ctrl-C in a terminal reaches the whole process group: the parent decides when the
     # workers stop (it finishes or reports the windows in flight first).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -137,7 +141,7 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
 
         set_num_threads(numba_threads)
         t0 = time.perf_counter()
-        if warm:
+        if warm and not nice:
             warm_up(settings, camera)
         took = time.perf_counter() - t0
         if nice:
@@ -148,6 +152,11 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
             conn.send(("startup_error", pid, f"{type(e).__name__}: {e}"))
         finally:
             return
+    if warm and nice:
+        try:
+            warm_up(settings, camera)
+        except Exception:  # noqa: BLE001 - its jobs report what fails, window by window
+            pass
     seen = camera  # the camera model whose cached tables this worker keeps
     own_index, own = -1, None  # this worker's latest estimate and its window
     while True:

@@ -90,9 +90,10 @@ class RotationEstimator(Node):
         self.cutter = WindowCutter(cfg.window_s, max_events=cfg.max_events or None,
                                    seed=cfg.seed)
         # the cap follows the first solves' time (pipeline.event_cap); none without a cap
+        # or a deadline (no real time asked for: every window gets max_events)
         self.cap = (AdaptiveCap(cfg.max_events, min(cfg.max_events_floor, cfg.max_events),
                                 CAP_SHARE * cfg.window_s * cfg.pool.pool_size)
-                    if cfg.max_events and cfg.adapt_max_events else None)
+                    if cfg.max_events and cfg.adapt_max_events and cfg.deadline_s > 0 else None)
         self.intake = EventIntake(self.decoder, self.cutter, self.stats,
                                   lambda text: self.get_logger().warning(text))
         g = cfg.global_search

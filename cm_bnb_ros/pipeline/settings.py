@@ -219,7 +219,8 @@ WINDOW_SETTINGS: tuple[Setting, ...] = (
     Setting("seed", 0, "seed of the max_events subsets (window k uses seed + k)", lo=0,
             hi=2**31 - 1, option="--seed", param="seed", metavar="N"),
     Setting("adapt_max_events", True,
-            "node, with a max_events cap: lower the cap while the first solves take longer "
+            "node, with a max_events cap and a deadline_s: lower the cap while the first solves "
+            "take longer "
             "than real time allows (60 % of window_s x pool_size per window: a loaded machine), "
             "and raise it back to max_events as they speed up (pipeline/event_cap.py)",
             param="adapt_max_events"),

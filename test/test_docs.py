@@ -54,7 +54,10 @@ RECORD = (".venv/bin/cm-bnb record out/node.mcap --topics /rotation_estimator/an
           "/rotation_estimator/certificate /diagnostics")
 REPLAY = ".venv/bin/cm-bnb replay bags/sim_slow_dense.mcap"
 EVALUATE = ".venv/bin/cm-bnb evaluate out/node.mcap --ground-truth bags/sim_slow_dense.mcap"
-RECIPES = {*QUICK_START, DEMO, LIVE, NODE, RECORD, REPLAY, EVALUATE, *WORKSPACE_RECIPES}
+CERTIFY = (".venv/bin/cm-bnb certify bags/sim_slow_dense.mcap --rmax 6 --windows 10-11 "
+           "--max-events 400 --max-iterations 300 --workers 2 --checkpoint out/ck "
+           "--out out/cert.jsonl")
+RECIPES = {*QUICK_START, DEMO, CERTIFY, LIVE, NODE, RECORD, REPLAY, EVALUATE, *WORKSPACE_RECIPES}
 #: Complete 10 ms windows of bags/sim_slow_dense.mcap (the last, partial one is not solved).
 SLOW_DENSE_WINDOWS = 99
 #: Event packets of bags/sim_slow_dense.mcap: the plain replay delivers every one.
@@ -157,6 +160,26 @@ def test_readme_certified_demo_is_certified():
     assert any(re.match(r"status\s+optimal: ", x) for x in lines), r.stdout
     bound = next(x for x in lines if x.startswith("bound"))
     assert bound.endswith("certified)") and "relative 1 %" in bound, bound
+
+
+def test_readme_certify_recipe(tmp_path):
+    """The long-search recipe as written (two windows, two local workers, checkpoints), then
+    the same with ``--resume`` as the README says: nothing is searched again."""
+    if not (REPO_ROOT / ".venv" / "bin" / "cm-bnb").exists():
+        pytest.skip("no .venv/bin/cm-bnb (scripts/setup.sh makes it)")
+    box = _sandbox(tmp_path)
+    r = subprocess.run(shlex.split(CERTIFY), cwd=box, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    recs = [json.loads(x) for x in (box / "out" / "cert.jsonl").read_text().splitlines()]
+    assert [x["index"] for x in recs] == [10, 11]
+    assert all(x["certified_radius"] is not None and x["iterations"] <= 300 for x in recs)
+    assert sorted(p.name for p in (box / "out" / "ck").iterdir()) == [
+        "window-000010.npz", "window-000011.npz"]
+    assert "certify    bags/sim_slow_dense.mcap: 2 of 2 chosen window(s) finished" in r.stdout
+    again = subprocess.run(shlex.split(CERTIFY) + ["--resume"], cwd=box, capture_output=True,
+                           text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert [json.loads(x) for x in (box / "out" / "cert.jsonl").read_text().splitlines()] == recs
 
 
 # ------------------------------------------------------------------ the node's recipes

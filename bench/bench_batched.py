@@ -14,8 +14,8 @@ pair bound), r_max 15 rad/s. At each half-width ``h`` (the search's levels ``15 
 * ``batched``: this tree's ``engine.children_upper`` on the whole batch, 1 thread;
 * ``batched xT``: the same with ``BnBConfig.threads = T`` (``--threads``).
 
-Each mode runs ``--repeats`` times (the modes interleaved; ``today`` in its subprocess
-before them); the best wall time is kept. Bounds per second = boxes / wall; per core =
+Each mode runs ``--repeats`` times, ``today`` (a subprocess each time) and this tree's
+modes in turn; the best wall and CPU times are kept. Bounds per second = boxes / wall; per core =
 that / threads; CPU seconds (``time.process_time``, all threads) are given too, since the
 machine is shared. Every mode's bounds are checked equal (to the bit) to ``today``'s.
 A profile of one box per half-width (which part of a bound takes the time) precedes the
@@ -82,6 +82,12 @@ def _timed(fn) -> tuple[float, float, object]:
     return time.perf_counter() - w0, time.process_time() - c0, v
 
 
+def keep(best: dict, key, wall: float, cpu: float, values) -> None:
+    """Keep the best wall and CPU seconds of ``key``'s runs (and its last values)."""
+    w, c, _ = best.get(key, (math.inf, math.inf, None))
+    best[key] = [min(w, wall), min(c, cpu), values]
+
+
 def _one_box(eng, cs: np.ndarray, half: float, deadline) -> np.ndarray:
     return np.array([eng.upper(None, c, half, -math.inf, deadline) for c in cs])
 
@@ -121,7 +127,8 @@ def old_runner(task: dict) -> None:
     p = _problem(task["window"])
     eng = ContinuousEngine(p, _config())
     dl = _deadline()
-    _one_box(eng, boxes(task["halves"][0], 1)[:1], task["halves"][0], dl)  # compile
+    if task["halves"]:
+        _one_box(eng, boxes(task["halves"][0], 1)[:1], task["halves"][0], dl)  # compile
     res = {}
     for half in task["halves"]:
         cs = boxes(half, task["parents"])
@@ -262,6 +269,37 @@ def taylor_vs_mass(p, name: str = "stppp_dynamic_rotation", k: int = 3) -> list[
     return rows
 
 
+def floor_ab(p, halves: list[float], parents: int, repeats: int = 3) -> list[dict]:
+    """The floor's gain alone, in one process: ``engine.upper`` on each level's children with
+    the floor and with it switched off (``TaylorBounder._settles`` always False: both bounds
+    computed, as before it), interleaved, best CPU seconds of ``repeats``; the bounds compared."""
+    from cm_bnb_ros.core.bounds.taylor import TaylorBounder
+    from cm_bnb_ros.core.search.engine import ContinuousEngine
+
+    eng = ContinuousEngine(p, _config())
+    orig = TaylorBounder._settles
+    rows = []
+    try:
+        for half in halves:
+            cs = boxes(half, parents)
+            cpu = {"floor": math.inf, "off": math.inf}
+            vals = {}
+            for _ in range(repeats):
+                for k in cpu:
+                    TaylorBounder._settles = orig if k == "floor" else (lambda self, c, h, b: False)
+                    c0 = time.process_time()
+                    vals[k] = [eng.upper(None, c, half) for c in cs]
+                    cpu[k] = min(cpu[k], time.process_time() - c0)
+            TaylorBounder._settles = orig
+            rows.append({"half": half, "ms_per_box_floor": round(1e3 * cpu["floor"] / len(cs), 2),
+                         "ms_per_box_off": round(1e3 * cpu["off"] / len(cs), 2),
+                         "speedup": round(cpu["off"] / cpu["floor"], 2),
+                         "same": vals["floor"] == vals["off"]})
+    finally:
+        TaylorBounder._settles = orig
+    return rows
+
+
 # ---------------------------------------------------------------------------- main
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "--old-runner":
@@ -288,58 +326,65 @@ def main() -> int:
 
     m0 = machine()
     p = _problem(args.window)
-    baseline = (run_baseline(args.baseline, args.window, halves, args.parents, args.repeats, args.search)
-                if args.baseline else None)
     prof = profile(p, halves)
     engines = {1: ContinuousEngine(p, _config(1)), args.threads: ContinuousEngine(p, _config(args.threads))}
     dl = _deadline()
+    sets = {half: boxes(half, args.parents) for half in halves}
+    best: dict = {}  # (half, mode) -> [wall, cpu, values]
+    floored = {half: {} for half in halves}
+    names = (["today"] if args.baseline else []) + ["one-box", "batched", f"batched x{args.threads}"]
+    threads_of = {"today": 1, "one-box": 1, "batched": 1, f"batched x{args.threads}": args.threads}
+    for _ in range(args.repeats):  # the baseline and this tree in turn, so that both see the load
+        if args.baseline:
+            base = run_baseline(args.baseline, args.window, halves, args.parents, 1)
+            for half in halves:
+                b = base[str(half)]
+                keep(best, (half, "today"), b["wall"], b["cpu"], np.array(b["values"]))
+        for half in halves:
+            cs = sets[half]
+            hs = np.full(cs.shape[0], half)
+            nodes = [None] * cs.shape[0]
+            modes = {"one-box": (engines[1], lambda e: _one_box(e, cs, half, dl)),
+                     "batched": (engines[1], lambda e: e.children_upper(nodes, cs, hs, -math.inf, dl)),
+                     f"batched x{args.threads}": (engines[args.threads], lambda e: e.children_upper(
+                         nodes, cs, hs, -math.inf, dl))}
+            for k, (eng, fn) in modes.items():
+                f0 = eng.floored
+                w, c, v = _timed(lambda: fn(eng))
+                keep(best, (half, k), w, c, v)
+                floored[half][k] = eng.floored - f0
     rows: list[dict] = []
     for half in halves:
-        cs = boxes(half, args.parents)
-        hs = np.full(cs.shape[0], half)
-        nodes = [None] * cs.shape[0]
-        modes = {"one-box": (1, lambda: _one_box(engines[1], cs, half, dl)),
-                 "batched": (1, lambda: engines[1].children_upper(nodes, cs, hs, -math.inf, dl)),
-                 f"batched x{args.threads}": (args.threads, lambda: engines[args.threads].children_upper(
-                     nodes, cs, hs, -math.inf, dl))}
-        res = {k: [math.inf, math.inf, None] for k in modes}
-        floored0 = {t: e.floored for t, e in engines.items()}
-        for _ in range(args.repeats):
-            for k, (_t, fn) in modes.items():
-                w, c, v = _timed(fn)
-                r = res[k]
-                r[0], r[1], r[2] = min(r[0], w), min(r[1], c), v
-        runs = {t: args.repeats * (2 if t == 1 else 1) for t in engines}  # engines[1]: two modes
-        floored = {t: (e.floored - floored0[t]) / runs[t] for t, e in engines.items()}
-        ref = np.array(baseline[str(half)]["values"]) if baseline else res["one-box"][2]
-        if baseline:
-            res = {"today": [baseline[str(half)]["wall"], baseline[str(half)]["cpu"], ref], **res}
-            modes = {"today": (1, None), **modes}
-        for k, (threads, _fn) in modes.items():
-            wall, cpu, vals = res[k]
-            same = bool(np.array_equal(np.asarray(vals), ref, equal_nan=True))
-            add_row(rows, dict(half=half, mode=k, threads=threads, boxes=int(cs.shape[0]),
+        n_boxes = sets[half].shape[0]
+        ref = best[(half, names[0])][2]
+        for k in names:
+            wall, cpu, vals = best[(half, k)]
+            threads = threads_of[k]
+            add_row(rows, dict(half=half, mode=k, threads=threads, boxes=int(n_boxes),
                                wall_s=round(wall, 4), cpu_s=round(cpu, 4),
-                               ms_per_box=round(1e3 * wall / cs.shape[0], 2),
-                               bounds_per_s=round(cs.shape[0] / wall, 2),
-                               bounds_per_s_per_core=round(cs.shape[0] / wall / threads, 2),
-                               bounds_per_cpu_s=round(cs.shape[0] / cpu, 2), same_values=same,
-                               taylor_floored=(None if k == "today" else floored[threads])))
+                               ms_per_box=round(1e3 * wall / n_boxes, 2),
+                               bounds_per_s=round(n_boxes / wall, 2),
+                               bounds_per_s_per_core=round(n_boxes / wall / threads, 2),
+                               bounds_per_cpu_s=round(n_boxes / cpu, 2),
+                               same_values=bool(np.array_equal(np.asarray(vals), ref, equal_nan=True)),
+                               taylor_floored=floored[half].get(k)))
     near = taylor_vs_mass(p)
+    ab = floor_ab(p, halves, args.parents)
     runs = {}
     if args.search:
-        if baseline:
-            runs["today"] = baseline["search"]
+        if args.baseline:
+            today = run_baseline(args.baseline, args.window, [], args.parents, 1, args.search)
+            runs["today"] = today["search"]
         for t in dict.fromkeys((1, args.threads)):
             runs[f"this tree, {t} thread{'s' if t > 1 else ''}"] = search(args.window, args.search, t)
         for k, v in runs.items():
             print(json.dumps({"search": k, **v}), flush=True)
     m1 = machine()
-    write(args, p, halves, prof, rows, baseline, m0, m1, near, runs)
-    return 0 if all(r["same_values"] for r in rows) else 1
+    write(args, p, halves, prof, rows, m0, m1, near, runs, ab)
+    return 0 if all(r["same_values"] for r in rows) and all(r["same"] for r in ab) else 1
 
 
-def write(args, p, halves, prof, rows, baseline, m0, m1, near, runs) -> None:
+def write(args, p, halves, prof, rows, m0, m1, near, runs, ab) -> None:
     modes = list(dict.fromkeys(r["mode"] for r in rows))
     lines = ["# Batched bounds: one-box vs batched vs batched on threads (bench/bench_batched.py)", ""]
     then = f"load average {m0['load']} at the start, {m1['load']} at the end"
@@ -363,6 +408,14 @@ def write(args, p, halves, prof, rows, baseline, m0, m1, near, runs) -> None:
                      f"{r['bounds_per_s']} | {r['bounds_per_s_per_core']} | {r['bounds_per_cpu_s']} | "
                      f"{ratio:.2f} | {'yes' if r['same_values'] else 'NO'} | "
                      f"{fl} |")
+    lines += ["", "## The floor's gain alone (one process, interleaved, CPU seconds)", "",
+              "The same children as above, `engine.upper` box after box with the second-order floor and "
+              "with it switched off (both bounds computed, as before it); best CPU seconds of 3.", "",
+              "| h (rad/s) | ms / box with the floor | ms / box without | speed-up | same bounds |",
+              "|---|---|---|---|---|"]
+    for r in ab:
+        lines.append(f"| {r['half']:g} | {r['ms_per_box_floor']} | {r['ms_per_box_off']} | {r['speedup']} | "
+                     f"{'yes' if r['same'] else 'NO'} |")
     if runs:
         first = next(iter(runs.values()))
         lines += ["", f"## A certificate run's first {args.search} boxes", "",
@@ -408,7 +461,7 @@ def write(args, p, halves, prof, rows, baseline, m0, m1, near, runs) -> None:
     write_report(args.out, "\n".join(lines), {"machine_start": m0, "machine_end": m1, "window": args.window,
                                               "n_events": p.n_events, "baseline": args.baseline,
                                               "rows": rows, "profile": prof, "near_optimum": near,
-                                              "search": runs})
+                                              "search": runs, "floor_ab": ab})
     print("\n".join(lines))
 
 
@@ -425,7 +478,7 @@ FINDINGS = [
     "never the smaller (table above and the profile's last column: 1.4-195x the mass-coupled bound), "
     "so its pixel loop was wasted work. The engine now computes the mass-coupled bound first and skips "
     "the second-order one where its floor (no pixel loop; proof in core/bounds/taylor.py) already "
-    "exceeds it: from ~0.4 taylor_half on, the same bounds to the bit. That is this change's per-core "
+    "exceeds it: from ~0.38 taylor_half on, the same bounds to the bit. That is this change's per-core "
     "gain (the 0.94 rad/s rows); elsewhere one core bounds as fast as before.",
     "- Not changed (it would change bounds; the driver's policy): just below 0.25 taylor_half, where the "
     "engine takes the second-order bound alone, it is looser than the mass-coupled one (1.04-1.4x at "

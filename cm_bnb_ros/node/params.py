@@ -214,7 +214,7 @@ class NodeConfig:
     certificate_topic: str = ""
     scheduler_address: str = ""
     adapt_max_events: bool = True  # pipeline.event_cap: the cap follows the solve time
-    max_events_floor: int = 1000
+    max_events_floor: int = 2000
 
     @property
     def publish_image(self) -> bool:

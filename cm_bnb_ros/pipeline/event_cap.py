@@ -17,9 +17,10 @@ window, so one slow solve (a page fault, a preemption) does not halve it, and it
 back as the load goes away.
 
 Accuracy cost: a window subsampled to ``n`` of its ``N`` events is estimated from a
-uniform random subset; the smooth contrast's optimum moves by the subset's noise,
-which grows roughly as ``1 / sqrt(n)`` (bench/results/node.md gives AVG(eps) at the caps
-the benchmarks reached).
+uniform random subset, and the optimum of a subset's contrast moves with its noise.
+Measured on ``bags/sim_slow_dense.mcap`` (~18k events per window; ``cm-bnb estimate
+--method gd --start previous``, AVG(eps) against the bag's truth): 10.7 deg/s at 3000
+events, 16.9 at 2000, 22.9 at 1500, 43.1 at 1000 -- hence the node's floor of 2000.
 
 ROS-free and numba-free: the node calls :meth:`AdaptiveCap.observe` with each first
 solve's result and gives :attr:`AdaptiveCap.cap` to its window cutter.
@@ -35,7 +36,7 @@ __all__ = ["AdaptiveCap", "CAP_SHARE"]
 
 #: The node's target for a first solve: this share of ``window_s x pool_size`` (the rest is
 #: the margin for intake, publishing and the solves' spread).
-CAP_SHARE = 0.6
+CAP_SHARE = 0.8
 
 #: Weight of the newest window in the cost mean.
 _ALPHA = 0.3

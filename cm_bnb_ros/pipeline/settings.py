@@ -221,11 +221,13 @@ WINDOW_SETTINGS: tuple[Setting, ...] = (
     Setting("adapt_max_events", True,
             "node, with a max_events cap and a deadline_s: lower the cap while the first solves "
             "take longer "
-            "than real time allows (60 % of window_s x pool_size per window: a loaded machine), "
+            "than real time allows (80 % of window_s x pool_size per window: a loaded machine), "
             "and raise it back to max_events as they speed up (pipeline/event_cap.py)",
             param="adapt_max_events"),
-    Setting("max_events_floor", 1000,
-            "node: the least value the adaptive cap falls to (at most max_events)",
+    Setting("max_events_floor", 2000,
+            "node: the least value the adaptive cap falls to (at most max_events; fewer "
+            "events cost accuracy: AVG(eps) 10.7 / 16.9 / 43.1 deg/s at 3000 / 2000 / 1000 "
+            "events on sim_slow_dense)",
             unit="events", lo=1, hi=100_000_000, param="max_events_floor"),
 )
 

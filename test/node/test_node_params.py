@@ -148,7 +148,7 @@ def test_config_holds_the_solve_settings_and_the_pool_config():
                               "adapt_max_events": False}, cores=2)
     assert far.solver.order == far.global_search.order == "farthest-first"
     assert (far.adapt_max_events, far.max_events_floor) == (False, 700)
-    assert (cfg.adapt_max_events, cfg.max_events_floor) == (True, 1000)
+    assert (cfg.adapt_max_events, cfg.max_events_floor) == (True, 2000)
 
 
 def test_setting_names_are_parameters():

@@ -97,9 +97,15 @@ def fit_power(reports: list[dict]) -> tuple[float, float] | None:
     return float(math.exp(icpt)), float(-slope)
 
 
+def sliced(d: np.ndarray, span_ms: float | None) -> np.ndarray:
+    """The events of the first ``span_ms`` milliseconds of ``d`` (all: None)."""
+    return d if span_ms is None else d[d[:, 0] < d[0, 0] + span_ms * 1e-3]
+
+
 def part_curve(args, out: dict) -> list[str]:
-    d = real_events(args.curve_window)
+    d = sliced(real_events(args.curve_window), args.span_ms)
     p = real_problem(d, t_ref="middle")
+    span = 1e3 * float(d[-1, 0] - d[0, 0])
     farm, engine = farm_engine(args.workers)
     try:
         res, reps = run(p, config(args.rmax, args.curve_seconds), engine, 5.0)
@@ -115,14 +121,15 @@ def part_curve(args, out: dict) -> list[str]:
     except (OSError, ValueError):
         pass
     t64 = None if t1 is None else t1 * args.workers / 64 / (eff or 1.0)
-    out["curve"] = {"window": args.curve_window, "n_events": p.n_events, "workers": args.workers,
+    out["curve"] = {"window": args.curve_window, "span_ms": span, "n_events": p.n_events,
+                    "workers": args.workers,
                     "seconds": args.curve_seconds, "status": str(res.status),
                     "iterations": res.iterations, "bound_evaluations": res.bound_evaluations,
                     "rel_gap": res.extra["rel_gap"], "certified_radius": res.extra["certified_radius"],
                     "fit_a": fit and fit[0], "fit_b": fit and fit[1], "t_1pct_s": t1,
                     "efficiency_2": eff, "t_1pct_64_workers_s": t64, "reports": reps}
-    lines = [f"## The gap over time: {args.curve_window} ({p.n_events} events), best first, "
-             f"{args.workers} worker(s), {args.curve_seconds:g} s", "",
+    lines = [f"## The gap over time: {args.curve_window} ({p.n_events} events, {span:.1f} ms), "
+             f"best first, {args.workers} worker(s), {args.curve_seconds:g} s", "",
              "| s | boxes | bounds | rel gap | certified radius (rad/s) |", "|---|---|---|---|---|"]
     marks = sorted({t for t in (10, 30, 60, 120, 300, 600, 1200, args.curve_seconds)
                     if t <= args.curve_seconds})
@@ -218,7 +225,7 @@ class _ZoneEngine:
 
 
 def part_zones(args, out: dict) -> list[str]:
-    d = real_events(args.curve_window)
+    d = sliced(real_events(args.curve_window), args.span_ms)
     p = real_problem(d, t_ref="middle")
     holder: dict = {}
 
@@ -258,6 +265,8 @@ def main() -> int:
     ap.add_argument("--parts", default="curve,orders,zones")
     ap.add_argument("--windows", default=",".join(WINDOWS))
     ap.add_argument("--curve-window", default="stppp_dynamic_rotation")
+    ap.add_argument("--span-ms", type=float, default=None,
+                    help="curve and zones: only the first S ms of the window (default: all)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--rmax", type=float, default=15.0)
     ap.add_argument("--curve-seconds", type=float, default=600.0)

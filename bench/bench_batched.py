@@ -127,8 +127,8 @@ def old_runner(task: dict) -> None:
     p = _problem(task["window"])
     eng = ContinuousEngine(p, _config())
     dl = _deadline()
-    if task["halves"]:
-        _one_box(eng, boxes(task["halves"][0], 1)[:1], task["halves"][0], dl)  # compile
+    for half in task["halves"]:  # load (or compile) every kernel of every level before timing
+        _one_box(eng, boxes(half, 1)[:1], half, dl)
     res = {}
     for half in task["halves"]:
         cs = boxes(half, task["parents"])

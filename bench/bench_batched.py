@@ -46,6 +46,8 @@ import numpy as np
 from _harness import REPO, add_row, machine, machine_line, parser, use_this_tree, write_report
 
 R_MAX = 15.0
+#: Half-widths whose kernels a run loads before it is timed (rad/s).
+WARM = (3.75, 1.875, 0.9375, 0.46875, 0.234375, 0.1171875)
 OFFSETS = np.array([[(k >> 0) & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], np.float64) * 2.0 - 1.0
 
 
@@ -127,7 +129,7 @@ def old_runner(task: dict) -> None:
     p = _problem(task["window"])
     eng = ContinuousEngine(p, _config())
     dl = _deadline()
-    for half in task["halves"]:  # load (or compile) every kernel of every level before timing
+    for half in task["halves"] or WARM:  # load (or compile) every level's kernels before timing
         _one_box(eng, boxes(half, 1)[:1], half, dl)
     res = {}
     for half in task["halves"]:

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import os
 import signal
-import sys
 import threading
 import time
 from dataclasses import replace
@@ -40,6 +39,8 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
+
+from cm_bnb_ros.pipeline._worker import _exit_now  # the window pool's: the same ending
 
 __all__ = ["SearchState", "answer", "detach", "warm", "local_main", "dask_warm", "dask_answer",
            "dask_forget", "dask_held"]
@@ -199,21 +200,6 @@ def local_main(conn: Connection, index: int, threads: int) -> None:
             conn.send(reply)
         except (OSError, BrokenPipeError):
             return
-
-
-def _exit_now(conn: Connection) -> None:
-    """End a stopped worker at once (its answers are sent; tearing the compiled kernels
-    down at interpreter exit would only make the coordinator's close wait)."""
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError, AttributeError):
-            pass
-    try:
-        conn.close()
-    except OSError:
-        pass
-    os._exit(0)
 
 
 # ------------------------------------------------------------------------ Dask tasks

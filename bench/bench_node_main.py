@@ -36,7 +36,11 @@ ROS_DOMAIN_ID or one derived from the pid), each bag's events replayed into it N
 1x; its main thread's CPU (Linux schedstat, sampled every 5 ms) from the first packet
 published to 0.5 s after the last, per window. That holds what the offline figures leave
 out: the rclpy executor (a wake-up per packet or timer, ~0.3-0.5 ms of CPU each here), the
-pool's dispatch and polling, the schedule and the global searches' bookkeeping.
+pool's dispatch and polling, the schedule and the global searches' bookkeeping. Per
+second of bag: the CPU only while a replay plays (its first packet to ``TAIL_S`` after its
+last) over the bag seconds played, the seconds between replays (each replay's start-up)
+left out; and the main thread's idle CPU per second between replays (the executor's own
+timeouts and timers).
 
 Usage::
 
@@ -66,6 +70,7 @@ ROOT = REPO
 BAGS = ["bags/sim_slow_dense.mcap", "bags/sim_fast_dense.mcap"]
 EVENTS_TOPIC = "/event_camera/events"
 STAGES = ("intake", "job", "publish")
+TAIL_S = 0.3  # after a replay's last packet, s: the node's last windows and searches
 
 
 # ------------------------------------------------------------------ measuring (child)
@@ -271,6 +276,7 @@ def live(tree: Path, bag: Path, replays: int, env: dict, log: Path) -> dict:
             sampler = threading.Thread(target=sample, daemon=True)
             sampler.start()
             first = last = None
+            spans: list[tuple[int, int]] = []  # each replay's first and last packet, ns
             with tempfile.TemporaryDirectory() as tmp:
                 for k in range(replays):
                     timing = Path(tmp) / f"timing{k}.csv"
@@ -283,6 +289,8 @@ def live(tree: Path, bag: Path, replays: int, env: dict, log: Path) -> dict:
                     walls = [int(r.split(",")[1]) for r in timing.read_text().splitlines()[1:]]
                     first = walls[0] if first is None else first
                     last = walls[-1]
+                    spans.append((walls[0], walls[-1]))
+                    time.sleep(TAIL_S + 0.1)  # the tail counted below ends before the next replay
             time.sleep(0.6)
             stop.set()
             sampler.join()
@@ -304,8 +312,25 @@ def live(tree: Path, bag: Path, replays: int, env: dict, log: Path) -> dict:
 
     m0, a0 = at(first)
     m1, a1 = at(last + 500_000_000)
+    # per second of bag: only while a replay plays (its first packet to TAIL_S after its
+    # last), so that the gaps between replays (a replay's start-up, seconds) do not count
+    tail = int(TAIL_S * 1e9)
+    active_main = active_all = bag_ns = active_ns = 0.0
+    for f, la in spans:
+        (mf, af), (ml, al) = at(f), at(la + tail)
+        active_main, active_all = active_main + ml - mf, active_all + al - af
+        bag_ns, active_ns = bag_ns + la - f, active_ns + la + tail - f
+    # idle: between a replay's tail and the next replay's first packet
+    idle_main = idle_ns = 0.0
+    for (_, la), (f, _) in zip(spans, spans[1:]):
+        if f - (la + tail) > 200_000_000:
+            idle_main += at(f)[0] - at(la + tail)[0]
+            idle_ns += f - (la + tail)
     return {"main_cpu_s": (m1 - m0) / 1e9, "process_cpu_s": (a1 - a0) / 1e9,
-            "span_s": (last + 500_000_000 - first) / 1e9, "replays": replays}
+            "span_s": (last + 500_000_000 - first) / 1e9, "replays": replays,
+            "active_main_cpu_s": active_main / 1e9, "active_process_cpu_s": active_all / 1e9,
+            "bag_s": bag_ns / 1e9, "active_s": active_ns / 1e9,
+            "idle_main_cpu_s": idle_main / 1e9, "idle_s": idle_ns / 1e9}
 
 
 # ---------------------------------------------------------------------- driving (parent)
@@ -419,15 +444,26 @@ def main(argv: list[str] | None = None) -> int:
                   "plus the rclpy executor (each wake-up: a packet, the poll timer) and the "
                   "result handling; process: also the DDS threads (the solver workers are "
                   "other processes).", "",
-                  "| bag | tree | main thread ms/window | whole node process ms/window |",
-                  "|---|---|---|---|"]
+                  "Per second of bag: the CPU only while a replay plays (its first packet "
+                  f"to {TAIL_S:g} s after its last; a replay's start-up, seconds between "
+                  "them, left out) over the bag's seconds played; idle: the main thread's "
+                  "CPU between replays (nothing arriving: the executor's own wake-ups and "
+                  "timers), per second.", "",
+                  "| bag | tree | main thread ms/window | whole node process ms/window | "
+                  "main thread CPU s per s of bag | whole process CPU s per s of bag | "
+                  "idle main thread CPU s per s |",
+                  "|---|---|---|---|---|---|---|"]
         for bag, b, af, *_ in rows:
             for name, r in (("before", b), ("after", af)):
                 lv, n = r["live"], r["windows"] * r["live"]["replays"]
+                idle = (f"{lv['idle_main_cpu_s'] / lv['idle_s']:.3f}" if lv["idle_s"] else "-")
                 lines.append(f"| {Path(bag).name} | {name} | {lv['main_cpu_s'] / n * 1e3:.2f} | "
-                             f"{lv['process_cpu_s'] / n * 1e3:.2f} |")
+                             f"{lv['process_cpu_s'] / n * 1e3:.2f} | "
+                             f"{lv['active_main_cpu_s'] / lv['bag_s']:.3f} | "
+                             f"{lv['active_process_cpu_s'] / lv['bag_s']:.3f} | {idle} |")
             ratio = (af["live"]["main_cpu_s"] / b["live"]["main_cpu_s"])
-            lines.append(f"| | after / before (main thread) | {ratio:.2f} | |")
+            per_bag = (af["live"]["active_main_cpu_s"] / b["live"]["active_main_cpu_s"])
+            lines.append(f"| | after / before (main thread) | {ratio:.2f} | | {per_bag:.2f} | | |")
     lines += ["", "Raw figures:", "", "```json",
               json.dumps({bag: {"before": b, "after": af} for bag, b, af, *_ in rows}, indent=1),
               "```", ""]

@@ -481,7 +481,8 @@ FINDINGS = [
     "so its pixel loop was wasted work. The engine now computes the mass-coupled bound first and skips "
     "the second-order one where its floor (no pixel loop; proof in core/bounds/taylor.py) already "
     "exceeds it: from ~0.38 taylor_half on, the same bounds to the bit. That is this change's per-core "
-    "gain (the 0.94 rad/s rows); elsewhere one core bounds as fast as before.",
+    "gain (the 0.94 and 0.47 rad/s rows: 1.7-2x; the floor alone, in one process: 1.8x and 1.24x); "
+    "elsewhere one core bounds as fast as before.",
     "- Not changed (it would change bounds; the driver's policy): just below 0.25 taylor_half, where the "
     "engine takes the second-order bound alone, it is looser than the mass-coupled one (1.04-1.4x at "
     "0.2-0.25 taylor_half in the table above), and tighter only from ~0.15-0.2 down (0.72-0.85x). Taking "

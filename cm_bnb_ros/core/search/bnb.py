@@ -426,7 +426,8 @@ def solve_bnb(problem: Problem, config: BnBConfig, init: ArrayLike | None = None
     unbounded when the limit has passed are queued with their parent's bound (valid for
     them: a child's maximum is at most its parent's) and the search stops with status
     ``time_limit``; so ``upper_bound`` stays valid over the whole ball, and the search ends
-    at most one child bound (or one step's classification and centre values) after the
+    at most one child bound (with ``threads = T``: the T bounds running side by side; or
+    one step's classification and centre values; on a search farm, one request) after the
     limit; ``extra["unbounded_children"]`` counts those children. The pair-coupled bound
     (``pair_radius``), the one that can take seconds, reads the clock between its tiles and
     is abandoned once the limit has passed (the box keeps its other bounds;

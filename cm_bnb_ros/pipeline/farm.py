@@ -96,7 +96,7 @@ class SearchFarm:
     (see the module docstring). Use :class:`LocalFarm` or :class:`DaskFarm`.
 
     Args:
-        threads: numba threads of each worker (an integer >= 1; a solve's
+        threads: bound threads of each worker (its engines' ``BnBConfig.threads``) (an integer >= 1; a solve's
             ``config.threads`` is replaced by it in the workers).
         boxes_per_worker: boxes a step expands per worker (an integer >= 1), or None: the
             CPU engine's own batch (1 today).
@@ -532,7 +532,7 @@ class DaskFarm(SearchFarm):
 
     Args:
         scheduler_address: e.g. ``"tcp://10.0.0.5:8786"``.
-        threads: numba threads per slot; each Dask worker gives ``max(1, nthreads //
+        threads: bound threads per slot; each Dask worker gives ``max(1, nthreads //
             threads)`` slots.
         boxes_per_worker, batch: see :class:`SearchFarm`.
         connect_timeout: seconds to wait for the scheduler (> 0).

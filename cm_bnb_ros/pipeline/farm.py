@@ -96,8 +96,8 @@ class SearchFarm:
     (see the module docstring). Use :class:`LocalFarm` or :class:`DaskFarm`.
 
     Args:
-        threads: bound threads of each worker (its engines' ``BnBConfig.threads``) (an integer >= 1; a solve's
-            ``config.threads`` is replaced by it in the workers).
+        threads: bound threads of each worker (an integer >= 1; a solve's
+            ``config.threads`` is replaced by it in the workers' engines).
         boxes_per_worker: boxes a step expands per worker (an integer >= 1), or None: the
             CPU engine's own batch (1 today).
         batch: boxes a step expands in all (overrides ``boxes_per_worker``), or None.

@@ -162,7 +162,10 @@ def measure(bag: Path, repeats: int) -> dict:
     from types import SimpleNamespace
 
     from cm_bnb_ros.io.stream import PacketDecoder
-    from cm_bnb_ros.node import messages as conv
+    try:
+        from cm_bnb_ros.node import messages as conv
+    except ImportError:  # a tree from before node/conversions.py was renamed messages.py
+        from cm_bnb_ros.node import conversions as conv
     from cm_bnb_ros.node.diagnostics import Stats
     from cm_bnb_ros.node.intake import EventIntake
     from cm_bnb_ros.node.outputs import Outputs

@@ -6,7 +6,8 @@ deadline on an idle machine misses it on a busy one: windows queue, the latency 
 the pool drops them. :class:`AdaptiveCap` measures the cost per event of the first solves
 as they come back (an exponentially weighted mean of ``seconds / n``, over windows that
 were subsampled or near the cap: their solve time says what the cap costs) and sets the
-cap to what fits ``target_s``:
+cap to what fits ``target_s`` (:data:`CAP_SHARE` of the wall time between windows, per
+worker: ``window_s`` live, less in a fast replay; :meth:`AdaptiveCap.pace`):
 
     ``cap = clamp(target_s / cost, floor, ceiling)``
 
@@ -53,10 +54,12 @@ class AdaptiveCap:
     Args:
         ceiling: the configured cap, events (>= 1).
         floor: the least cap, events (1 <= floor <= ceiling).
-        target_s: the first solve's time to fit, s (> 0).
+        target_s: the first solve's time to fit, s (> 0), until :meth:`pace` says how
+            often windows come.
+        workers: the processes solving the first solves (what :meth:`pace` multiplies by).
     """
 
-    def __init__(self, ceiling: int, floor: int, target_s: float) -> None:
+    def __init__(self, ceiling: int, floor: int, target_s: float, workers: int = 1) -> None:
         for name, v in (("ceiling", ceiling), ("floor", floor)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"must be an integer >= 1; got {v!r}", key=name)
@@ -67,9 +70,17 @@ class AdaptiveCap:
             raise ConfigError(f"must be a positive number of seconds; got {target_s!r}",
                               key="target_s")
         self.ceiling, self.floor, self.target_s = int(ceiling), int(floor), float(target_s)
+        self.workers = max(1, int(workers))
         self.cost = math.nan  # s per event, the weighted mean
         self._cap = float(ceiling)
         self.lowest = int(ceiling)  # the least cap set so far (reported)
+
+    def pace(self, period_s: float) -> None:
+        """The windows now arrive every ``period_s`` seconds of wall time (a mean): the
+        target becomes :data:`CAP_SHARE` of it per worker, as the node sets it (a replay at
+        4x brings a 10 ms window every 2.5 ms). Non-positive or non-finite: ignored."""
+        if period_s > 0 and math.isfinite(period_s):
+            self.target_s = CAP_SHARE * float(period_s) * self.workers
 
     @property
     def cap(self) -> int:

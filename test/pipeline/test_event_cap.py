@@ -56,3 +56,17 @@ def test_bad_settings_are_refused(args, key):
     with pytest.raises(ConfigError) as e:
         AdaptiveCap(*args)
     assert e.value.key == key
+
+
+def test_faster_windows_lower_the_target():
+    """``pace``: windows every 2.5 ms (a 4x replay) leave a quarter of the time per window."""
+    cap = AdaptiveCap(3000, 500, 0.008, workers=1)
+    solve = lambda n: 1.3e-6 * n  # noqa: E731 - 3.9 ms for 3000 events
+    assert run(cap, solve)[-1] == 3000  # fits 8 ms
+    cap.pace(0.0025)
+    assert cap.target_s == pytest.approx(0.002)
+    caps = run(cap, solve)
+    assert 1400 <= caps[-1] <= 1600  # 2 ms at 1.3 us per event
+    cap.pace(float("nan"))
+    cap.pace(-1.0)
+    assert cap.target_s == pytest.approx(0.002)

@@ -68,9 +68,6 @@ def _radius_sets(n: int) -> np.ndarray:
     return r
 
 
-# the plain per-event bound alone (mass_bound=False, no second-order bound), on both devices
-BNB_CONFIG = dict(r_max=4.0, tol=0.0, rel_tol=0.3, objective="continuous", multistart=False,
-                  mass_bound=False, taylor_radius=0.0)
 # the default bounds (mass-coupled, second-order with taylor_radius 2), on both devices
 BNB_DEFAULT = dict(r_max=4.0, tol=0.0, rel_tol=0.3, objective="continuous", multistart=False)
 
@@ -270,7 +267,10 @@ def _sim_bnb(out: str) -> None:
 
     cuda = CudaConfig(batch=128, threads=1, max_blocks=1)
     res = {}
-    for name, kw in (("plain", BNB_CONFIG), ("default", BNB_DEFAULT)):
+    # the default bounds' search only: the plain bound is compared box by box in
+    # test_simulated_bounds_equal_the_cpu_bounds_never_below (a second simulated search
+    # doubled this test's ~2 min)
+    for name, kw in (("default", BNB_DEFAULT),):
         r = solve_bnb(_bnb_window(), bnb_config(**kw), engine=partial(CudaEngine, cuda_config=cuda))
         got = dict(omega=r.omega, contrast=r.contrast, upper=r.upper_bound, gap=r.gap,
                    status=str(r.status), iterations=r.iterations, evaluations=r.bound_evaluations,
@@ -425,7 +425,7 @@ def test_simulated_bnb_certifies_the_cpu_optimum(tmp_path):
     p = _bnb_window()
     sim = _run_sim("bnb", tmp_path)
     assert str(sim["device_name"]) == "simulator"
-    for name, kw in (("plain", BNB_CONFIG), ("default", BNB_DEFAULT)):
+    for name, kw in (("default", BNB_DEFAULT),):
         cfg = bnb_config(**kw)
         cpu = solve_bnb(p, cfg)
         gpu = {key[len(name) + 1:]: v for key, v in sim.items() if key.startswith(name + "_")}

@@ -83,33 +83,16 @@ def _disc_of(bx, by, bz, ti, wx, wy, wz, half_diag, fx, fy, cx, cy):
     """(ok, centre x, centre y, radius) in pixels of one event's disc for the box with
     centre omega_c = (wx, wy, wz) and half diagonal ``half_diag``; ok is False when the
     cone reaches behind the camera."""
-    vx, vy, vz = _rotate_one(bx, by, bz, wx * ti, wy * ti, wz * ti)
-    nrm = math.sqrt(vx * vx + vy * vy + vz * vz)
-    vx /= nrm
-    vy /= nrm
-    vz /= nrm
     alpha = half_diag * abs(ti)
-    if vz <= 0.0 or alpha >= 1.5:
-        return False, 0.0, 0.0, 0.0
-    rho = math.sqrt(vx * vx + vy * vy)
-    t0 = rho / vz
-    ta = math.tan(alpha)
-    den = 1.0 - t0 * t0 * ta * ta
-    if den <= 1e-9:
-        return False, 0.0, 0.0, 0.0
-    rc = t0 * (1.0 + ta * ta) / den
-    a = ta * (1.0 + t0 * t0) / den
-    ux = vx / rho if rho > 0.0 else 0.0
-    uy = vy / rho if rho > 0.0 else 0.0
-    return (True, fx * rc * ux + cx, fy * rc * uy + cy,
-            max(fx, fy) * a * (1.0 + _REL_INFLATE) + _ABS_INFLATE)
+    return _disc_at(bx, by, bz, ti, alpha, math.tan(alpha) if alpha < 1.5 else 0.0,
+                    wx, wy, wz, fx, fy, cx, cy)
 
 
 @kernel
 def _disc_at(bx, by, bz, ti, alpha, ta, wx, wy, wz, fx, fy, cx, cy):
     """:func:`_disc_of` with the cone's half-angle ``alpha = half_diag |t_i|`` and ``ta =
-    tan(alpha)`` given (from :func:`_cone_table`; ``ta`` unused when ``alpha >= 1.5``): the
-    same operations on the same values, so the same disc to the bit."""
+    tan(alpha)`` given (from :func:`_cone_table`, or :func:`_disc_of` itself; ``ta`` unused
+    when ``alpha >= 1.5``): one code for both, so the same disc to the bit."""
     vx, vy, vz = _rotate_one(bx, by, bz, wx * ti, wy * ti, wz * ti)
     nrm = math.sqrt(vx * vx + vy * vy + vz * vz)
     vx /= nrm

@@ -34,7 +34,7 @@ from cm_bnb_ros.pipeline.solving import SolveSettings
 
 __all__ = ["INPUT_TYPES", "GLOBAL_METHODS", "ParamSpec", "PARAMETERS", "SETTING_PARAMETERS", "NodeConfig",
            "config_from_values", "declare_and_load", "NODE_NAME", "nearest_parameter",
-           "ros_arg_sources", "check_parameter_sources"]
+           "ros_arg_sources", "check_parameter_sources", "CATCH_UP_SHARE", "WAIT_SHARE"]
 
 NODE_NAME = "rotation_estimator"
 INPUT_TYPES = ("event_packet", "dvs")
@@ -45,9 +45,18 @@ INPUT_TYPES = ("event_packet", "dvs")
 #: ``cores``, ``local_time_limit``, ``covariance``, ``local_incumbent`` and ``catch_up_s``
 #: have no parameter (the node solves every window, each seeded with the latest estimate,
 #: on the cores it may run on; its gd/rw stop at time_limit_s, with the covariance unless
-#: the window's solve starts later than half ``deadline_s`` after it was complete; its
-#: global search is seeded by that solve).
+#: the window's solve starts later than :data:`CATCH_UP_SHARE` of ``deadline_s`` after it
+#: was complete; its global search is seeded by that solve). ``max_wait_s`` has none either:
+#: a window that waited :data:`WAIT_SHARE` of ``deadline_s`` for a worker is dropped.
 SETTING_PARAMETERS: Mapping[str, str] = PARAMETER_NAMES
+#: A window whose first solve starts later than this share of ``deadline_s`` after it was
+#: complete is solved without the covariance (``SolveSettings.catch_up_s``): one 10 ms
+#: window late at the shipped 0.1 s. A worker that fell behind by a window sheds ~25 % of
+#: its solve per window until it has caught up (a 4x replay: a window every 2.5 ms).
+CATCH_UP_SHARE = 0.1
+#: A window that has waited this share of ``deadline_s`` for a worker is dropped
+#: (``PoolConfig.max_wait_s``): its solve and release would come after its deadline.
+WAIT_SHARE = 0.8
 #: Values of the ``global_method`` parameter (``"none"``: no global search).
 GLOBAL_METHODS = ("bnb-continuous", "bnb", "none")
 #: SolveSettings.min_events of the node: every window the cutter emits (it never emits an
@@ -338,6 +347,7 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
     pool = _settings(PoolConfig, pool_size=v["pool_size"], numba_threads=v["numba_threads"],
                      max_in_flight=v["max_in_flight"], drop_policy=v["drop_policy"],
                      warm_start=True, cores=cores,
+                     max_wait_s=WAIT_SHARE * v["deadline_s"] if v["deadline_s"] > 0 else math.inf,
                      global_workers=0 if glob == "none" or dask else v["global_workers"])
     searching = pool.global_workers > 0
     solver = _settings(SolveSettings, method=v["method"], r_max=v["r_max"], tol=v["tol"],
@@ -346,7 +356,7 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
                        max_iterations=v["max_iterations"], multistart=v["multistart"],
                        local_time_limit=local, max_evaluations=v["max_evaluations"],
                        covariance=bool(v["covariance_topic"].strip()),
-                       catch_up_s=0.5 * v["deadline_s"] if v["deadline_s"] > 0 else math.inf,
+                       catch_up_s=CATCH_UP_SHARE * v["deadline_s"] if v["deadline_s"] > 0 else math.inf,
                        device=v["device"] if v["method"] == "bnb-continuous" else "cpu",
                        taylor_radius=v["taylor_radius"], pair_radius=v["pair_radius"],
                        pair_tile=v["pair_tile"], max_loss=v["max_loss"],

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -175,6 +176,7 @@ class OrderedPool:
             self.start()
         out: list[WindowResult] = []
         self.stats.submitted += 1
+        self._expire()
         if self.in_flight >= self.max_in_flight:
             limit = self.max_in_flight
             if self.config.drop_policy == "block":
@@ -204,6 +206,7 @@ class OrderedPool:
         """Results ready now (waiting up to ``timeout`` s for something to happen)."""
         if self._closed or not self._started:
             return []
+        self._expire()
         self._collect(timeout)
         return self._release()
 
@@ -238,6 +241,24 @@ class OrderedPool:
         """The ``error`` result of ``job`` (``pid``: the worker process that had it)."""
         return job.unsolved(self.settings.method, Status.ERROR, reason, init=init,
                             worker_pid=pid)
+
+    def _expire(self) -> None:
+        """Drop the waiting windows that have waited more than ``config.max_wait_s`` for a
+        worker (oldest first: the queue is in arrival order, so the first young one ends
+        the scan)."""
+        limit = self.config.max_wait_s
+        if limit == math.inf or not self._pending:
+            return
+        now = time.monotonic()
+        while self._pending:
+            job = self._pending[0]
+            if not job.received_at or now - job.received_at <= limit:
+                break
+            self._pending.popleft()
+            self._order.remove(job.index)
+            self._drop(job, f"it waited {(now - job.received_at) * 1e3:.0f} ms for a worker "
+                            f"(more than {limit * 1e3:g} ms): it could no longer meet its "
+                            "deadline")
 
     def _drop(self, job: WindowJob, reason: str) -> None:
         self.stats.dropped += 1

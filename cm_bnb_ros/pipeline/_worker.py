@@ -17,6 +17,7 @@ worker process and the pool's handle of one (private to :mod:`cm_bnb_ros.pipelin
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
 import signal
@@ -76,6 +77,12 @@ class PoolConfig:
             cores, 0 (no global search) on one. Resolved here, once: the attribute holds
             the number of workers, never -1. An explicit number is checked against the
             cores like ``pool_size``.
+        max_wait_s: a window that has waited longer than this for a worker (since its
+            job's ``received_at``, on ``time.monotonic()``; jobs without one never) is
+            dropped before it is handed out: it could no longer meet its deadline, and its
+            solve would delay the windows behind it (> 0 s, may be inf: never; the node sets
+            0.8 of its ``deadline_s``: ``node.params.WAIT_SHARE``). The count bound
+            ``max_in_flight`` applies as well.
 
     Raises:
         ConfigError: the first bad value, ``key`` its field name (the cores check:
@@ -89,6 +96,7 @@ class PoolConfig:
     warm_start: bool = True
     cores: int | None = None
     global_workers: int = default("global_workers")
+    max_wait_s: float = math.inf
 
     def __post_init__(self) -> None:
         for key in ("pool_size", "numba_threads", "max_in_flight"):
@@ -101,6 +109,11 @@ class PoolConfig:
             raise ConfigError(f"must be one of {', '.join(DROP_POLICIES)}; "
                               f"got {self.drop_policy!r}", key="drop_policy")
         check_flag(self.warm_start, "warm_start")
+        w = self.max_wait_s
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not w > 0:
+            raise ConfigError(f"must be a positive number of seconds (inf: never); got {w!r}",
+                              key="max_wait_s")
+        object.__setattr__(self, "max_wait_s", float(w))
         cores = available_cores() if self.cores is None else check_count(self.cores, "cores")
         n, k = self.pool_size, self.numba_threads
         if g == AUTO_GLOBAL_WORKERS:

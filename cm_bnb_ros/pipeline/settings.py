@@ -193,8 +193,9 @@ POOL_SETTINGS: tuple[Setting, ...] = (
     Setting("numba_threads", 1,
             "numba threads per worker; (pool_size + global_workers) * numba_threads must not "
             "exceed the cores", lo=1, hi=256, param="numba_threads"),
-    Setting("max_in_flight", 16,
-            "windows queued or being solved at most; beyond that drop_policy applies", lo=1,
+    Setting("max_in_flight", 64,
+            "windows queued or being solved at most; beyond that drop_policy applies (the "
+            "node also drops a window that waited 80 % of deadline_s for a worker)", lo=1,
             hi=100_000, param="max_in_flight"),
     Setting("drop_policy", "drop_oldest",
             "when max_in_flight windows are in flight: 'drop_oldest' (discard the oldest "

@@ -12,7 +12,8 @@ import yaml
 
 from cm_bnb_ros.core.model.camera import CameraModel
 from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.node.params import (NODE_NAME, PARAMETERS, SETTING_PARAMETERS, NodeConfig,
+from cm_bnb_ros.node.params import (CATCH_UP_SHARE, NODE_NAME, PARAMETERS, SETTING_PARAMETERS,
+                                    WAIT_SHARE, NodeConfig,
                                     config_from_values)
 from cm_bnb_ros.pipeline.pool import PoolConfig
 from cm_bnb_ros.pipeline.solving import SolveSettings
@@ -129,18 +130,23 @@ def test_config_holds_the_solve_settings_and_the_pool_config():
                                        time_limit_s=0.5, make_image=True, min_events=1,
                                        t_ref="middle", multistart=False, local_time_limit=True,
                                        max_evaluations=12, covariance=True,
-                                       catch_up_s=0.05)  # half the 0.1 s deadline
+                                       catch_up_s=CATCH_UP_SHARE * 0.1)  # of the 0.1 s deadline
     assert cfg.global_search == SolveSettings(
         method="bnb-continuous", r_max=4.0, tol=0.01, rel_tol=0.1, time_limit_s=0.25,
         min_events=1, t_ref="middle", multistart=False, local_incumbent=False,
-        max_evaluations=12, catch_up_s=0.05)
+        max_evaluations=12, catch_up_s=CATCH_UP_SHARE * 0.1)
     # no deadline: the first solve never skips its covariance
     assert config_from_values({**INTR, "deadline_s": 0.0}, cores=2).solver.catch_up_s == math.inf
-    assert config_from_values({**INTR, "deadline_s": 0.3}, cores=2).solver.catch_up_s == 0.15
+    slow = config_from_values({**INTR, "deadline_s": 0.3}, cores=2)
+    assert slow.solver.catch_up_s == pytest.approx(0.03)
+    # a window that waited 80 % of the deadline for a worker is dropped; none without one
+    assert slow.pool.max_wait_s == pytest.approx(0.24) and cfg.pool.max_wait_s == pytest.approx(0.08)
+    assert config_from_values({**INTR, "deadline_s": 0.0}, cores=2).pool.max_wait_s == math.inf
     # the node solves every window, each from the latest estimate
     assert cfg.solver.min_events == 1 and cfg.pool.warm_start is True
     assert cfg.pool == PoolConfig(pool_size=1, numba_threads=1, max_in_flight=7,
-                                  drop_policy="block", global_workers=1, cores=2)
+                                  drop_policy="block", global_workers=1, cores=2,
+                                  max_wait_s=WAIT_SHARE * 0.1)
     assert cfg.publish_image is True
     assert config_from_values(INTR).publish_image is False
     # the search order reaches both searches; the adaptive cap's settings the config
@@ -161,7 +167,8 @@ def test_setting_names_are_parameters():
     # every SolveSettings / PoolConfig field the node sets from a parameter is mapped
     assert fields - set(SETTING_PARAMETERS) == {"min_events", "warm_start", "cores",
                                                 "local_time_limit", "covariance",
-                                                "local_incumbent", "catch_up_s", "threads"}
+                                                "local_incumbent", "catch_up_s", "threads",
+                                                "max_wait_s"}
 
 
 @pytest.mark.parametrize("values, match", [

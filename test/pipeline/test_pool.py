@@ -7,6 +7,7 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -150,6 +151,32 @@ def test_drop_policy_drops_the_new_window_when_all_are_running():
     assert dropped == [1] and [r.index for r in out] == [0]
 
 
+def test_a_window_that_waited_longer_than_max_wait_is_dropped_before_it_is_solved():
+    drops = []
+    with pool_of(SLOW, pool_size=1, max_in_flight=8, max_wait_s=0.5,
+                 on_drop=lambda j, why: drops.append((j.index, why))) as pool:
+        out = pool.submit(job(0, n=600)) + pool.submit(job(1))  # both with the worker
+        old = replace(job(2), received_at=time.monotonic() - 2.0)  # complete 2 s ago
+        out += pool.submit(old)  # waits: the worker has two already
+        # the next submit finds window 2 too old; window 3 has no time: it never expires
+        out += pool.submit(replace(job(3), received_at=0.0))
+        out += pool.submit(job(4))
+        out += pool.drain(60)
+        st = pool.stats
+    assert [i for i, _ in drops] == [2] and st.dropped == 1 and st.solved == 4
+    assert "waited 2" in drops[0][1] and "more than 500 ms" in drops[0][1]
+    assert "no longer meet its deadline" in drops[0][1]
+    assert [r.index for r in out] == [0, 1, 3, 4] and all(r.ok for r in out)
+    # a young window is never expired, however long the queue
+    with pool_of(SLOW, pool_size=1, max_in_flight=8, max_wait_s=60.0,
+                 on_drop=lambda j, why: drops.append((j.index, why))) as pool:
+        out = []
+        for i in range(5):
+            out += pool.submit(job(i, n=600))
+        out += pool.drain(60)
+    assert len(drops) == 1 and [r.index for r in out] == list(range(5))
+
+
 def test_block_policy_waits_and_loses_nothing():
     with pool_of(pool_size=1, max_in_flight=1, drop_policy="block") as pool:
         out = []
@@ -237,6 +264,11 @@ def test_bad_pool_configuration():
     assert exc.value.key == "max_in_flight"
     with pytest.raises(ConfigError, match="warm_start"):
         PoolConfig(max_in_flight=4, global_workers=0, warm_start=1)
+    for bad in (0.0, -1.0, math.nan, True, "1"):
+        with pytest.raises(ConfigError, match="positive number of seconds") as exc:
+            PoolConfig(max_in_flight=4, global_workers=0, max_wait_s=bad)
+        assert exc.value.key == "max_wait_s"
+    assert PoolConfig(max_in_flight=4, global_workers=0).max_wait_s == math.inf
     assert PoolConfig(max_in_flight=4, global_workers=0, pool_size=2.0, cores=2).pool_size == 2
     with pytest.raises(ConfigError, match="PoolConfig"):
         SolverPool(GD, {"pool_size": 1})

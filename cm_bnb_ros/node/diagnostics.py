@@ -9,6 +9,8 @@ report, while the calibration is missing, or while the events topic has publishe
 another type and no event arrived (``input_problem``); OK otherwise.
 
 Loss: ``packets_lost`` counts the packets missing by ``EventPacket.seq`` gaps,
+``event_time_jumps`` the jumps in the events' clock of a stream without ``seq`` (dvs:
+:class:`~cm_bnb_ros.node.intake.EventIntake`),
 ``windows_incomplete`` the windows not solved nor published because they lost events over
 more than ``max_loss`` of their span, ``windows_published_with_loss`` those published with
 a smaller loss (flagged in their certificates, their covariance inflated).
@@ -85,6 +87,8 @@ class Stats:
         self.lossy = 0
         self.reported_incomplete = 0
         self.reported_lost = 0
+        self.time_jumps = 0       # possible losses of a stream without seq (the intake's)
+        self.reported_jumps = 0
         self.input_problem = ""   # why no events arrive (the intake's; WARN while set)
 
     def add_published(self, r: WindowResult, latency_s: float = math.nan) -> None:
@@ -134,6 +138,7 @@ class Stats:
             "packets_received": str(self.packets),
             "packets_malformed": str(self.malformed),
             "packets_lost": str(decoder.n_lost),
+            "event_time_jumps": str(self.time_jumps),
             "events_received": str(self.events),
             "events_outside_sensor": str(decoder.n_dropped),
             "events_late_dropped": str(cutter.report.late_dropped),
@@ -182,6 +187,9 @@ class Stats:
         lost = int(values.get("packets_lost", "0"))
         if lost > self.reported_lost:
             problems.append(f"{lost - self.reported_lost} packet(s) lost")
+        if self.time_jumps > self.reported_jumps:
+            problems.append(f"{self.time_jumps - self.reported_jumps} jump(s) in the events' "
+                            "time (packets may be lost)")
         if self.incomplete > self.reported_incomplete:
             problems.append(f"{self.incomplete - self.reported_incomplete} window(s) "
                             "incomplete (lost events, not published)")
@@ -195,6 +203,7 @@ class Stats:
         self.reported_failed = self.failed
         self.reported_malformed = self.malformed
         self.reported_lost, self.reported_incomplete = lost, self.incomplete
+        self.reported_jumps = self.time_jumps
         st = DiagnosticStatus()
         st.level = level
         st.name = name

@@ -97,7 +97,8 @@ class RotationEstimator(Node):
         self._window_at = None  # monotonic time of the latest window cut
         self._period = cfg.window_s  # mean wall time between windows, s (weighted)
         self.intake = EventIntake(self.decoder, self.cutter, self.stats,
-                                  lambda text: self.get_logger().warning(text))
+                                  lambda text: self.get_logger().warning(text),
+                                  sequenced=cfg.input_type != "dvs")
         g = cfg.global_search
         self.book = WindowBook(cfg.deadline_s, cfg.solver.tol, cfg.solver.rel_tol,
                                search_limit_s=g.time_limit_s if g else 0.0,

@@ -11,6 +11,16 @@ malformed packets skipped since the last packet with events -- so that the windo
 may have lost their events carry it (:class:`~cm_bnb_ros.pipeline.windows.WindowCutter`,
 ``lost_before``; a malformed message whose ``seq`` could not be read may also be in the
 next gap, so a loss can be counted once too often, never missed).
+
+A stream without sequence numbers (``dvs_msgs/EventArray``: a ROS 2 header has no ``seq``)
+shows its lost packets only as a jump in the events' clock: where the earliest event of a
+packet comes more than :data:`_JUMP_PERIODS` packet periods (at least
+:data:`_JUMP_MIN_NS`) after the latest event before it, about ``round(step / period) - 1``
+packets are taken as lost over that span (``step``: from the previous packet's earliest
+event to this one's; ``period``: the running mean of those steps, trusted after :data:`_PERIOD_PACKETS` packets; a jump does
+not enter it). A scene that goes quiet for that long is flagged too: its windows may have
+lost events, and a window without events over most of its span says little of the motion
+anyway. A stream with ``seq`` numbers is not judged by its times: its gaps say what it lost.
 """
 
 from __future__ import annotations
@@ -27,6 +37,14 @@ __all__ = ["EventIntake"]
 _LOG_FIRST = 10      # log the first N malformed packets, then every Nth
 _LOG_EVERY = 100
 _PACKETS_KEPT = 256  # recent packets whose arrival times are kept
+#: A stream without ``seq``: a gap of more than this many packet periods between packets'
+#: events is a possible loss (module docstring) ...
+_JUMP_PERIODS = 5
+#: ... and of at least this much, ns.
+_JUMP_MIN_NS = 1_000_000
+#: Packets whose steps make the period before a jump is judged by it.
+_PERIOD_PACKETS = 8
+_PERIOD_WEIGHT = 0.1  # of the newest step in the running period
 
 
 class EventIntake:
@@ -38,14 +56,21 @@ class EventIntake:
         stats: the node's :class:`~cm_bnb_ros.node.diagnostics.Stats` (``packets``,
             ``malformed``, ``events`` are counted here, ``input_problem`` set).
         warn: logs one warning line.
+        sequenced: the packets carry sequence numbers (``EventPacket.seq``); False: their
+            losses are found by the jumps in the events' clock (module docstring;
+            ``stats.time_jumps`` counts them).
     """
 
     def __init__(self, decoder: PacketDecoder, cutter: WindowCutter, stats: Any,
-                 warn: Callable[[str], None]) -> None:
+                 warn: Callable[[str], None], *, sequenced: bool = True) -> None:
         self.decoder, self.cutter, self.stats, self.warn = decoder, cutter, stats, warn
+        self.sequenced = bool(sequenced)
         self._packets: deque[tuple[int, float]] = deque(maxlen=_PACKETS_KEPT)
         self._size_warned = self._type_warned = False
         self._lost = 0  # packets lost since the last packet with events
+        self._first = self._last = None  # the previous packet's earliest, the latest event, ns
+        self._period = 0.0  # running mean step between packets' earliest events, ns
+        self._steps = 0  # steps in it
 
     def check_publishers(self, publishers: Any, topic: str, want: str, input_type: str) -> None:
         """Warn once when ``publishers`` (the ROS graph's endpoint infos of ``topic``, with
@@ -122,8 +147,33 @@ class EventIntake:
         self._packets.append((int(events.t[0]), now))
         out = []
         lost, self._lost = self._lost, 0
+        if not self.sequenced:
+            lost += self._jump(int(events.t.min()), int(events.t.max()))
         for w in self.cutter.push(events, frame_id, lost_before=lost):
             # the window's last event came in the latest packet that began before its end
             last = next((at for t0, at in reversed(self._packets) if t0 < w.end_ns), now)
             out.append((w, last))
         return out
+
+    def _jump(self, first: int, last: int) -> int:
+        """The packets probably lost just before one whose events run from ``first`` to
+        ``last`` (ns), by the jump in the events' clock (module docstring); 0: none."""
+        prev_first, prev_last = self._first, self._last
+        self._first, self._last = first, last if prev_last is None else max(last, prev_last)
+        if prev_first is None:
+            return 0
+        gap, step, p = first - prev_last, first - prev_first, self._period
+        if self._steps >= _PERIOD_PACKETS and gap > max(_JUMP_MIN_NS, _JUMP_PERIODS * p):
+            k = max(1, round(step / p) - 1)
+            s = self.stats
+            s.time_jumps += 1
+            if s.time_jumps <= _LOG_FIRST or s.time_jumps % _LOG_EVERY == 0:
+                self.warn(f"the events jump {gap / 1e6:.1f} ms between two packets ({s.time_jumps} "
+                          f"so far; packets come every {p / 1e6:.2f} ms and carry no sequence "
+                          f"numbers): about {k} packet(s) may be lost there; the windows over "
+                          "that span carry the loss")
+            return k
+        if step > 0:
+            self._period = float(step) if not self._steps else p + _PERIOD_WEIGHT * (step - p)
+            self._steps += 1
+        return 0

@@ -443,7 +443,7 @@ def test_diagnostics_values_and_level():
         "windows_received", "windows_solved", "windows_dropped",
         "windows_dropped_no_calibration", "windows_failed", "windows_time_limited",
         "queue_depth", "max_in_flight", "packets_received", "packets_malformed",
-        "packets_lost", "events_received", "events_outside_sensor", "events_late_dropped",
+        "packets_lost", "event_time_jumps", "events_received", "events_outside_sensor", "events_late_dropped",
         "latency_ms_last", "latency_ms_mean", "solve_time_ms_last", "solve_time_ms_mean",
         "solve_time_ms_max", "gap_last", "status_last", "omega_last", "worker_restarts",
         "method", "calibrated", "latency_ms_p95", "deadline_misses",
@@ -482,6 +482,58 @@ def test_diagnostics_values_and_level():
         "report")
     assert s.status(v, pool_dropped=2, calibrated=True, name="n",
                     hardware_id="/ev").level == DiagnosticStatus.OK
+    s.time_jumps = 2  # a stream without seq jumped in time twice
+    st = s.status(s.values(**kw, calibrated=True), pool_dropped=2, calibrated=True, name="n",
+                  hardware_id="/ev")
+    assert st.level == DiagnosticStatus.WARN and st.message == (
+        "2 jump(s) in the events' time (packets may be lost) since the last report")
+    assert dict((kv.key, kv.value) for kv in st.values)["event_time_jumps"] == "2"
+
+
+def _steady_packets(n: int, period_ns: int, *, skip: range = range(0), slow_from: int = 0):
+    """``n`` packets of 50 events every ``period_ns`` (from 1 s; the period doubles from
+    packet ``slow_from`` on, 0: never), leaving out the packets in ``skip``."""
+    out, t0 = [], 1_000_000_000
+    for k in range(n):
+        if k not in skip:
+            t = t0 + np.linspace(0, period_ns - 1000, 50).astype(np.int64)
+            out.append(Events.from_arrays(np.full(50, 10), np.full(50, 20), t, np.zeros(50)))
+        t0 += period_ns * (2 if slow_from and k >= slow_from else 1)
+    return out
+
+
+@pytest.mark.parametrize("sequenced", [False, True])
+def test_intake_takes_a_jump_in_a_stream_without_seq_as_a_loss(sequenced):
+    """dvs EventArrays carry no seq: the 10 packets missing between packets 29 and 40 show
+    only as a 10 ms jump in the events' time, and the windows over it carry the loss; a
+    stream with seq numbers is judged by them only."""
+    from cm_bnb_ros.io.stream import PacketDecoder
+    from cm_bnb_ros.node.diagnostics import Stats
+    from cm_bnb_ros.node.intake import EventIntake
+
+    stats, warned = Stats(), []
+    intake = EventIntake(PacketDecoder("/ev", skip_bad=True), WindowCutter(WINDOW_S), stats,
+                         warned.append, sequenced=sequenced)
+    wins = [w for p in _steady_packets(100, 1_000_000, skip=range(30, 40))
+            for w, _ in intake.push(lambda p=p: p, "cam", 0.0)]
+    lossy = [(w.index, w.lost_packets, w.lost_ns) for w in wins if w.lost_packets or w.lost_ns]
+    if sequenced:
+        assert lossy == [] and stats.time_jumps == 0 and warned == []
+        return
+    assert stats.time_jumps == 1 and len(warned) == 1, warned
+    assert "jump 10.0 ms" in warned[0] and "about 10 packet(s) may be lost" in warned[0]
+    # the span runs from packet 29's last event (29.999 ms) to packet 40's first (40 ms):
+    # window 2 carries its last microsecond; 30-40 ms lost every event, so no window is cut
+    # there: the next one starts where the events resume
+    assert lossy == [(2, 10, 1000)], lossy
+    assert [w.start_ns - 1_000_000_000 for w in wins[2:4]] == [20_000_000, 40_000_000]
+    # a stream that slows down gradually (its period doubling once) is no jump
+    stats2 = Stats()
+    intake = EventIntake(PacketDecoder("/ev", skip_bad=True), WindowCutter(WINDOW_S), stats2,
+                         warned.append, sequenced=False)
+    for p in _steady_packets(100, 1_000_000, slow_from=50):
+        intake.push(lambda p=p: p, "cam", 0.0)
+    assert stats2.time_jumps == 0 and len(warned) == 1
 
 
 # ------------------------------------------------------------------------------- tests

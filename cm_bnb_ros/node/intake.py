@@ -17,10 +17,11 @@ shows its lost packets only as a jump in the events' clock: where the earliest e
 packet comes more than :data:`_JUMP_PERIODS` packet periods (at least
 :data:`_JUMP_MIN_NS`) after the latest event before it, about ``round(step / period) - 1``
 packets are taken as lost over that span (``step``: from the previous packet's earliest
-event to this one's; ``period``: the running mean of those steps, trusted after :data:`_PERIOD_PACKETS` packets; a jump does
-not enter it). A scene that goes quiet for that long is flagged too: its windows may have
-lost events, and a window without events over most of its span says little of the motion
-anyway. A stream with ``seq`` numbers is not judged by its times: its gaps say what it lost.
+event to this one's; ``period``: the running mean of those steps, trusted after
+:data:`_PERIOD_PACKETS` packets; a jump does not enter it). A scene that goes quiet for
+that long is flagged too: its windows may have lost events, and a window without events
+over most of its span says little of the motion anyway. A stream with ``seq`` numbers is
+not judged by its times: its gaps say what it lost.
 """
 
 from __future__ import annotations

@@ -504,7 +504,7 @@ def _steady_packets(n: int, period_ns: int, *, skip: range = range(0), slow_from
 
 @pytest.mark.parametrize("sequenced", [False, True])
 def test_intake_takes_a_jump_in_a_stream_without_seq_as_a_loss(sequenced):
-    """dvs EventArrays carry no seq: the 10 packets missing between packets 29 and 40 show
+    """A dvs EventArray carries no seq: the 10 packets missing between packets 29 and 40 show
     only as a 10 ms jump in the events' time, and the windows over it carry the loss; a
     stream with seq numbers is judged by them only."""
     from cm_bnb_ros.io.stream import PacketDecoder

@@ -61,7 +61,8 @@ measures it: a search's overrun is its wall time (start to the poll that took it
 less the solver's own time capped at the limit (``min(result.seconds, limit)``: a search
 that ended early, certified or out of boxes, shows the rest of its overrun all the same),
 and the expected time is the limit plus the largest overrun of the latest
-:data:`OVERRUNS_KEPT` searches that did not fail. The largest rather than a mean: a search
+:data:`OVERRUNS_KEPT` searches that did not fail, each for :data:`OVERRUN_TTL_S` after it
+was measured. The largest rather than a mean: a search
 started with too little time holds its window until the deadline, while one search too
 few costs only a certificate; and with the limit honoured the overruns are small and
 alike, so the largest is not far above the typical one. (Before the search honoured its
@@ -80,11 +81,17 @@ import numpy as np
 from cm_bnb_ros.core.result import Status, Tolerance, WindowResult
 from cm_bnb_ros.pipeline.jobs import WindowJob
 
-__all__ = ["Certificate", "Publication", "WindowBook", "OVERRUNS_KEPT", "SEARCH_SHARE"]
+__all__ = ["Certificate", "Publication", "WindowBook", "OVERRUNS_KEPT", "OVERRUN_TTL_S",
+           "SEARCH_SHARE"]
 
 #: The latest searches whose overrun (wall time past the limit) the expected search time
 #: takes the largest of.
 OVERRUNS_KEPT = 8
+#: An overrun measured more than this long ago (s) no longer counts: one search that
+#: overran badly (the global worker's deferred warm-up is in its first search; a burst of
+#: load) would otherwise keep every later search from starting -- and so from measuring a
+#: new overrun -- for the rest of the run. Once it has aged out, a search is tried again.
+OVERRUN_TTL_S = 2.0
 #: The share of a window's deadline a global search may use (from its last event's arrival):
 #: a search must be expected to end by then to start.
 SEARCH_SHARE = 0.5
@@ -187,7 +194,7 @@ class WindowBook:
             raise ValueError(f"search_limit_s must be finite and >= 0 s; got {search_limit_s!r}")
         self._initial_wall_s = (self.search_limit_s if search_wall_s is None
                                 else float(search_wall_s))
-        self._overruns: deque[float] = deque(maxlen=OVERRUNS_KEPT)
+        self._overruns: deque[tuple[float, float]] = deque(maxlen=OVERRUNS_KEPT)  # (when, s)
         self._entries: dict[int, _Entry] = {}
         self._certificates: list[Certificate] = []
 
@@ -198,10 +205,11 @@ class WindowBook:
     def search_wall_s(self) -> float:
         """The wall time a search is expected to take, s: ``search_limit_s`` plus the
         largest overrun of the latest :data:`OVERRUNS_KEPT` searches (the initial
-        ``search_wall_s`` until one has been measured)."""
+        ``search_wall_s`` until one has been measured, and again once every one measured
+        has aged out: :meth:`next_search`)."""
         if not self._overruns:
             return self._initial_wall_s
-        return self.search_limit_s + max(self._overruns)
+        return self.search_limit_s + max(o for _, o in self._overruns)
 
     @property
     def waiting(self) -> int:
@@ -240,7 +248,10 @@ class WindowBook:
         """The window to search next: the newest one not yet published whose first solve
         is back, that has had no search, and where the time a search takes
         (:attr:`search_wall_s`) ends within the first :data:`SEARCH_SHARE` of its
-        deadline (module docstring); None if there is none."""
+        deadline (module docstring); None if there is none. Overruns measured more than
+        :data:`OVERRUN_TTL_S` before ``now`` are forgotten first."""
+        while self._overruns and now - self._overruns[0][0] > OVERRUN_TTL_S:
+            self._overruns.popleft()
         for index in sorted(self._entries, reverse=True):
             e = self._entries[index]
             if e.first is not None and not e.search and e.published is None:
@@ -270,7 +281,7 @@ class WindowBook:
             return
         if math.isfinite(e.search_at) and result.ok:
             own = min(float(result.seconds), self.search_limit_s)
-            self._overruns.append(max(0.0, now - e.search_at - own))
+            self._overruns.append((now, max(0.0, now - e.search_at - own)))
         e.search, e.found = "done", result
         if e.published is not None:
             self._finalise(result.index)

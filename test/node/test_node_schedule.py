@@ -249,6 +249,28 @@ def test_expected_search_time_is_the_limit_plus_the_largest_recent_overrun():
         WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=-1.0)
 
 
+def test_one_slow_search_stops_the_searches_only_until_its_overrun_ages_out():
+    """The first search pays the global worker's warm-up (1.2 s): while that overrun
+    counts, no window leaves a search its time; OVERRUN_TTL_S after it was measured it no
+    longer does, and the next window is searched again."""
+    from cm_bnb_ros.node.schedule import OVERRUN_TTL_S
+
+    b = WindowBook(0.1, tol=0.0, rel_tol=0.01, search_limit_s=0.03)
+    search(b, 0, 0.0, wall=1.23, seconds=0.0305)  # measured at t = 1.23 s
+    assert b.search_wall_s == pytest.approx(1.23)
+
+    def window(i: int, at: float):
+        b.add(job(i), last_event_at=at, completed_at=at)
+        b.first_done(first(i), now=at + 0.003)
+        return b.next_search(at + 0.003)
+
+    assert window(1, 1.3) is None and window(2, 1.23 + OVERRUN_TTL_S - 0.01) is None
+    assert b.search_wall_s == pytest.approx(1.23)  # still counted
+    got = window(3, 1.23 + OVERRUN_TTL_S + 0.01)
+    assert got is not None and got.index == 3
+    assert b.search_wall_s == 0.03  # back to the limit until the next one is measured
+
+
 def test_the_publication_says_whether_the_first_solve_caught_up():
     b = WindowBook(0.1, tol=0.0, rel_tol=0.01)
     for i in range(2):

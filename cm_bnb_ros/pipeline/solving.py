@@ -45,10 +45,15 @@ from cm_bnb_ros.pipeline.settings import DEVICES, METHODS, T_REFS, default
 __all__ = ["METHODS", "SolveSettings", "bnb_config", "solve_problem", "solve_job", "loss_reason",
            "curvature_covariance", "warm_up"]
 
-#: ``LocalConfig.xtol`` of the local methods here, rad/s: 1e-4 (0.006 deg/s, ~1/1000 of a
-#: 10 ms window's statistical error) saves the evaluation that would only confirm a finer
-#: tolerance (bench/results/first_solve.md: the node's first solves move by < 0.001 deg/s).
-LOCAL_XTOL = 1e-4
+#: ``LocalConfig.xtol`` of the local methods here, rad/s: 3e-3 (0.17 deg/s, ~1/60 of a
+#: 10 ms window's statistical error, 10-15 deg/s on the bundled bags; added in quadrature it
+#: changes that by < 0.02 %). It saves the evaluations that would only confirm a finer
+#: tolerance, and its chord radius (``10 sqrt(xtol h)``, ~0.55 rad/s at h ~ 1 rad/s: the
+#: ascent's Hessian reuse) covers a warm start's first step, so most windows take one
+#: Hessian (bench/results/first_solve.md, 2026-12-25: the end points move by at most
+#: 2.8e-3 rad/s from 1e-4's, the first solves' mean error against the truth by < 0.004 deg/s,
+#: and 15k-event windows take 10-30 % less time).
+LOCAL_XTOL = 3e-3
 
 
 @dataclass(frozen=True)

@@ -327,13 +327,13 @@ def test_solve_job_covariance_uses_the_ascent_and_matches_the_old_one():
 
 
 def test_local_methods_converge_to_the_pipeline_xtol():
-    """gd/rw through solve_problem run the ascent to LOCAL_XTOL (1e-4 rad/s): the same
+    """gd/rw through solve_problem run the ascent to LOCAL_XTOL (3e-3 rad/s): the same
     result as solve_local with that xtol, within it of the 1e-9 optimum, in fewer or as
     many evaluations."""
     from cm_bnb_ros.core.local import solve_local
     from cm_bnb_ros.pipeline.solving import LOCAL_XTOL, solve_problem
 
-    assert LOCAL_XTOL == 1e-4
+    assert LOCAL_XTOL == 3e-3
     prob = _window(3000, 1)
     start = np.array([2.3, -2.7, 1.2])
     for method in ("gd", "rw"):

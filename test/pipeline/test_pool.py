@@ -153,7 +153,8 @@ def test_drop_policy_drops_the_new_window_when_all_are_running():
 
 def test_a_window_that_waited_longer_than_max_wait_is_dropped_before_it_is_solved():
     drops = []
-    with pool_of(SLOW, pool_size=1, max_in_flight=8, max_wait_s=0.5,
+    slow = replace(SLOW, time_limit_s=0.25)  # the worker stays busy while the queue waits
+    with pool_of(slow, pool_size=1, max_in_flight=8, max_wait_s=0.5,
                  on_drop=lambda j, why: drops.append((j.index, why))) as pool:
         out = pool.submit(job(0, n=600)) + pool.submit(job(1))  # both with the worker
         old = replace(job(2), received_at=time.monotonic() - 2.0)  # complete 2 s ago
@@ -168,7 +169,7 @@ def test_a_window_that_waited_longer_than_max_wait_is_dropped_before_it_is_solve
     assert "no longer meet its deadline" in drops[0][1]
     assert [r.index for r in out] == [0, 1, 3, 4] and all(r.ok for r in out)
     # a young window is never expired, however long the queue
-    with pool_of(SLOW, pool_size=1, max_in_flight=8, max_wait_s=60.0,
+    with pool_of(slow, pool_size=1, max_in_flight=8, max_wait_s=5.0,
                  on_drop=lambda j, why: drops.append((j.index, why))) as pool:
         out = []
         for i in range(5):

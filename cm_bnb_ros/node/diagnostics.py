@@ -21,7 +21,7 @@ the latest :data:`LATENCY_WINDOWS` published windows. ``deadline_misses`` counts
 with no estimate by their deadline (published late), ``windows_published_at_deadline``
 those published at their deadline while their global search still ran,
 ``windows_certified`` the certificates that certify their published estimate,
-``windows_caught_up`` those whose first solve started later than half the deadline after
+``windows_caught_up`` those whose first solve started later than a tenth of the deadline after
 the window was complete and so skipped the covariance
 (:attr:`~cm_bnb_ros.core.result.WindowResult.caught_up`), ``covariance_undefined`` the
 others published without a covariance (the curvature defines none).

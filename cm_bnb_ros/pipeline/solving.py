@@ -102,7 +102,7 @@ class SolveSettings:
             ``time.monotonic()``; jobs without one never) is solved without the covariance
             (~20 % of the first solve), its result marked ``caught_up``: a worker that fell
             behind catches up instead of falling further behind (> 0 s, may be inf: never;
-            the node sets half its ``deadline_s``).
+            the node sets a tenth of its ``deadline_s``: ``node.params.CATCH_UP_SHARE``).
         taylor_radius, pair_radius, pair_tile: ``bnb-continuous`` on the cpu: where its
             second-order and pair-coupled bounds apply, and the pair bound's tile side
             (:class:`~cm_bnb_ros.core.search.bnb.BnBConfig`, which documents and checks them:

@@ -19,8 +19,10 @@ mkdir -p "$CM_BNB_NUMBA_CACHE_DIR"
 
 echo "[tests] ROS_DOMAIN_ID=$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$ROS_AUTOMATIC_DISCOVERY_RANGE CM_BNB_NUMBA_CACHE_DIR=$CM_BNB_NUMBA_CACHE_DIR"
 rc=0
-# --durations: the slowest tests at the end of every run (what keeps CI near its 20 min)
-"$VPY" -m pytest -q --durations=25 test "$@" || rc=$?
+# --durations: the slowest tests at the end of every run (what keeps CI near its 20 min).
+# No path here: pytest.ini's testpaths (test/) applies when none is given, and a path given
+# (bash scripts/run_tests.sh test/node) runs just that.
+"$VPY" -m pytest -q --durations=25 "$@" || rc=$?
 if [[ $rc -eq 5 ]]; then
     echo "[tests] ERROR: pytest collected no tests (exit 5); treated as a failure" >&2
 fi

@@ -94,8 +94,6 @@ class RotationEstimator(Node):
         self.cap = (AdaptiveCap(cfg.max_events, min(cfg.max_events_floor, cfg.max_events),
                                 CAP_SHARE * cfg.window_s * cfg.pool.pool_size, cfg.pool.pool_size)
                     if cfg.max_events and cfg.adapt_max_events and cfg.deadline_s > 0 else None)
-        self._window_at = None  # monotonic time of the latest window cut
-        self._period = cfg.window_s  # mean wall time between windows, s (weighted)
         self.intake = EventIntake(self.decoder, self.cutter, self.stats,
                                   lambda text: self.get_logger().warning(text),
                                   sequenced=cfg.input_type != "dvs")
@@ -247,10 +245,7 @@ class RotationEstimator(Node):
         for w, last_event_at in self.intake.push(decode, frame_id, now):
             self.stats.windows += 1
             if self.cap is not None:  # how often windows come (a replay may be faster)
-                if self._window_at is not None:
-                    self._period += 0.1 * (now - self._window_at - self._period)
-                    self.cap.pace(self._period)
-                self._window_at = now
+                self.cap.arrived(now)
             if self.camera is None:
                 self.stats.no_calibration += 1
                 self.get_logger().warning(

@@ -23,8 +23,9 @@ Measured on ``bags/sim_slow_dense.mcap`` (~18k events per window; ``cm-bnb estim
 --method gd --start previous``, AVG(eps) against the bag's truth): 10.7 deg/s at 3000
 events, 16.9 at 2000, 22.9 at 1500, 43.1 at 1000 -- hence the node's floor of 2000.
 
-ROS-free and numba-free: the node calls :meth:`AdaptiveCap.observe` with each first
-solve's result and gives :attr:`AdaptiveCap.cap` to its window cutter.
+ROS-free and numba-free: the node calls :meth:`AdaptiveCap.arrived` with each window it
+cuts and :meth:`AdaptiveCap.observe` with each first solve's result, and gives
+:attr:`AdaptiveCap.cap` to its window cutter.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ _DOWN, _UP = 0.5, 1.125
 #: Windows with fewer events than this fraction of the cap do not inform the cost (their
 #: fixed part dominates).
 _NEAR_CAP = 0.5
+#: Weight of the newest interval in the mean wall time between windows (:meth:`arrived`).
+_PERIOD_WEIGHT = 0.1
 
 
 class AdaptiveCap:
@@ -54,8 +57,8 @@ class AdaptiveCap:
     Args:
         ceiling: the configured cap, events (>= 1).
         floor: the least cap, events (1 <= floor <= ceiling).
-        target_s: the first solve's time to fit, s (> 0), until :meth:`pace` says how
-            often windows come.
+        target_s: the first solve's time to fit, s (> 0), until :meth:`pace` or
+            :meth:`arrived` says how often windows come.
         workers: the processes solving the first solves (what :meth:`pace` multiplies by).
     """
 
@@ -74,6 +77,18 @@ class AdaptiveCap:
         self.cost = math.nan  # s per event, the weighted mean
         self._cap = float(ceiling)
         self.lowest = int(ceiling)  # the least cap set so far (reported)
+        # the mean wall time between windows, s (arrived), from the one target_s stands for
+        self.period_s = self.target_s / (CAP_SHARE * self.workers)
+        self._arrived_at: float | None = None
+
+    def arrived(self, now: float) -> None:
+        """A window was cut at ``now`` (``time.monotonic()``, s): the running mean of the
+        wall time between windows (the newest interval weighted :data:`_PERIOD_WEIGHT`)
+        paces the target (:meth:`pace`)."""
+        if self._arrived_at is not None:
+            self.period_s += _PERIOD_WEIGHT * (now - self._arrived_at - self.period_s)
+            self.pace(self.period_s)
+        self._arrived_at = now
 
     def pace(self, period_s: float) -> None:
         """The windows now arrive every ``period_s`` seconds of wall time (a mean): the

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from cm_bnb_ros.errors import ConfigError
-from cm_bnb_ros.pipeline.event_cap import AdaptiveCap
+from cm_bnb_ros.pipeline.event_cap import CAP_SHARE, AdaptiveCap
 
 
 def run(cap: AdaptiveCap, cost, windows: int = 60) -> list[int]:
@@ -70,3 +70,18 @@ def test_faster_windows_lower_the_target():
     cap.pace(float("nan"))
     cap.pace(-1.0)
     assert cap.target_s == pytest.approx(0.002)
+
+
+def test_the_windows_arrival_paces_the_target():
+    """``arrived``: the running mean of the wall time between windows, from the period the
+    initial target stands for (10 ms here), moves the target towards a 4x replay's."""
+    cap = AdaptiveCap(3000, 500, CAP_SHARE * 0.01 * 2, workers=2)
+    assert cap.period_s == pytest.approx(0.01)
+    cap.arrived(5.0)
+    assert cap.target_s == pytest.approx(CAP_SHARE * 0.01 * 2)  # one window: no interval yet
+    cap.arrived(5.0025)
+    assert cap.period_s == pytest.approx(0.01 - 0.1 * 0.0075)
+    for k in range(2, 80):
+        cap.arrived(5.0 + 0.0025 * k)
+    assert cap.period_s == pytest.approx(0.0025, rel=1e-3)
+    assert cap.target_s == pytest.approx(CAP_SHARE * 0.0025 * 2, rel=1e-3)

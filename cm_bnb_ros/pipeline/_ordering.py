@@ -187,10 +187,9 @@ class OrderedPool:
                     self._collect(0.05)
                     out.extend(self._release())
             elif self._pending:
-                old = self._pending.popleft()
-                self._order.remove(old.index)
-                self._drop(old, f"the pool is behind ({limit} windows in flight); "
-                                f"dropped the oldest waiting window for window {job.index}")
+                self._drop_oldest_waiting(f"the pool is behind ({limit} windows in flight); "
+                                          f"dropped the oldest waiting window for window "
+                                          f"{job.index}")
             else:
                 self._drop(job, f"the pool is behind (all {limit} windows in flight "
                                 f"{self._RUNNING})")
@@ -254,11 +253,16 @@ class OrderedPool:
             job = self._pending[0]
             if not job.received_at or now - job.received_at <= limit:
                 break
-            self._pending.popleft()
-            self._order.remove(job.index)
-            self._drop(job, f"it waited {(now - job.received_at) * 1e3:.0f} ms for a worker "
-                            f"(more than {limit * 1e3:g} ms): it could no longer meet its "
-                            "deadline")
+            self._drop_oldest_waiting(f"it waited {(now - job.received_at) * 1e3:.0f} ms for "
+                                      f"a worker (more than {limit * 1e3:g} ms): it could no "
+                                      "longer meet its deadline")
+
+    def _drop_oldest_waiting(self, reason: str) -> None:
+        """Take the oldest window waiting for a worker out of the queue and the release
+        order, and drop it."""
+        job = self._pending.popleft()
+        self._order.remove(job.index)
+        self._drop(job, reason)
 
     def _drop(self, job: WindowJob, reason: str) -> None:
         self.stats.dropped += 1

@@ -160,7 +160,7 @@ class EventIntake:
         """The packets probably lost just before one whose events run from ``first`` to
         ``last`` (ns), by the jump in the events' clock (module docstring); 0: none."""
         prev_first, prev_last = self._first, self._last
-        self._first, self._last = first, last if prev_last is None else max(last, prev_last)
+        self._first, self._last = first, (last if prev_last is None else max(last, prev_last))
         if prev_first is None:
             return 0
         gap, step, p = first - prev_last, first - prev_first, self._period

@@ -266,18 +266,16 @@ def _sim_bnb(out: str) -> None:
     from cm_bnb_ros.core.search.bnb import solve_bnb
 
     cuda = CudaConfig(batch=128, threads=1, max_blocks=1)
-    res = {}
     # the default bounds' search only: the plain bound is compared box by box in
     # test_simulated_bounds_equal_the_cpu_bounds_never_below (a second simulated search
     # doubled this test's ~2 min)
-    for name, kw in (("default", BNB_DEFAULT),):
-        r = solve_bnb(_bnb_window(), bnb_config(**kw), engine=partial(CudaEngine, cuda_config=cuda))
-        got = dict(omega=r.omega, contrast=r.contrast, upper=r.upper_bound, gap=r.gap,
-                   status=str(r.status), iterations=r.iterations, evaluations=r.bound_evaluations,
-                   method=r.method, objective=r.objective, steps=r.extra["steps"],
-                   profile=r.extra["profile"], extra_keys=np.array(sorted(r.extra)))
-        res.update({f"{name}_{key}": v for key, v in got.items()})
-    np.savez(out, device_name=device.cuda_device_name(), **res)
+    r = solve_bnb(_bnb_window(), bnb_config(**BNB_DEFAULT),
+                  engine=partial(CudaEngine, cuda_config=cuda))
+    np.savez(out, device_name=device.cuda_device_name(), omega=r.omega, contrast=r.contrast,
+             upper=r.upper_bound, gap=r.gap, status=str(r.status), iterations=r.iterations,
+             evaluations=r.bound_evaluations, method=r.method, objective=r.objective,
+             steps=r.extra["steps"], profile=r.extra["profile"],
+             extra_keys=np.array(sorted(r.extra)))
 
 
 def _run_sim(mode: str, tmp_path: Path) -> dict:
@@ -425,11 +423,8 @@ def test_simulated_bnb_certifies_the_cpu_optimum(tmp_path):
     p = _bnb_window()
     sim = _run_sim("bnb", tmp_path)
     assert str(sim["device_name"]) == "simulator"
-    for name, kw in (("default", BNB_DEFAULT),):
-        cfg = bnb_config(**kw)
-        cpu = solve_bnb(p, cfg)
-        gpu = {key[len(name) + 1:]: v for key, v in sim.items() if key.startswith(name + "_")}
-        _check_same_search(p, cfg, cpu, gpu, continuous_contrast)
+    cfg = bnb_config(**BNB_DEFAULT)
+    _check_same_search(p, cfg, solve_bnb(p, cfg), sim, continuous_contrast)
 
 
 def _check_same_search(p, cfg, cpu, gpu: dict, continuous_contrast) -> None:

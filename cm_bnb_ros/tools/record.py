@@ -7,8 +7,13 @@ closes); any other OUT is the rosbag2 bag folder itself (like
 subscribed once its first publisher is discovered, with its published type and a QoS
 adapted to the publishers (RELIABLE only if every publisher is reliable, TRANSIENT_LOCAL
 only if every one is; KeepLast(1000)), and the serialised messages are written as they
-arrive (no deserialisation), stamped with the receive time; when the bag closes, each
-MCAP chunk gets the CRC of its records (:func:`~cm_bnb_ros.io.bags.writing.write_chunk_crcs`).
+arrive (no deserialisation), each stamped with the time the middleware received it (the
+``received_timestamp`` of its message info, on the system clock that ``time.time_ns()``
+reads; the time of the callback where the middleware gives none: :func:`received_ns`), so
+a recorder that falls behind a burst does not shift the times it records; when the bag
+closes, each MCAP chunk gets the CRC of its records
+(:func:`~cm_bnb_ros.io.bags.writing.write_chunk_crcs`). One executor serves every
+subscription for the whole recording.
 
 Recording stops on SIGINT/SIGTERM, after ``--duration`` seconds, or after
 ``--max-messages`` messages; the bag is then closed (its metadata written) and a summary
@@ -27,11 +32,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from cm_bnb_ros.errors import BagError, ConfigError
 from cm_bnb_ros.tools.options import add_command
 
-__all__ = ["RecordOptions", "RecordReport", "run_record", "add_parser", "handle"]
+__all__ = ["RecordOptions", "RecordReport", "run_record", "received_ns", "add_parser", "handle"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,15 @@ class RecordReport:
     @property
     def total(self) -> int:
         return sum(self.counts.values())
+
+
+def received_ns(info: Any) -> int:
+    """When the middleware received a message, ns since the epoch: ``info``'s
+    ``received_timestamp`` (rclpy's message info, a dict, passed to a subscription callback
+    that takes two arguments), or ``time.time_ns()`` where it is missing or 0 (an RMW that
+    does not fill it in)."""
+    t = info.get("received_timestamp") if isinstance(info, dict) else None
+    return int(t) if isinstance(t, int) and t > 0 else time.time_ns()
 
 
 def _log(opts: RecordOptions, text: str) -> None:
@@ -176,6 +191,7 @@ def run_record(opts: RecordOptions) -> RecordReport:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from cm_bnb_ros.tools.replay import message_class, ros_session
@@ -183,11 +199,15 @@ def run_record(opts: RecordOptions) -> RecordReport:
     with ros_session("cm-bnb-record") as stop:
         store = _typestore()
         report = RecordReport(path=str(out))
-        node = None
+        node = executor = None
         writer = Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP)
         writer.open()
         try:
             node = rclpy.create_node("cm_bnb_record")
+            # one executor for the whole recording (rclpy.spin_once(node) would add the node
+            # to the global executor and remove it again at every wake-up)
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
             subs = {}
             pending = list(topics)
             _log(opts, f"recording {', '.join(topics)} into {out} (MCAP)")
@@ -226,10 +246,10 @@ def run_record(opts: RecordOptions) -> RecordReport:
                         report.counts[name] = 0
                         report.types[name] = msgtype
 
-                        def callback(data, _conn=conn, _name=name):
+                        def callback(data, info, *, _conn=conn, _name=name):
                             if opts.max_messages and total["n"] >= opts.max_messages:
                                 return
-                            writer.write(_conn, time.time_ns(), bytes(data))
+                            writer.write(_conn, received_ns(info), bytes(data))
                             report.counts[_name] += 1
                             total["n"] += 1
 
@@ -238,7 +258,7 @@ def run_record(opts: RecordOptions) -> RecordReport:
                         _log(opts, f"subscribed to {name} ({msgtype}, "
                                    f"{'reliable' if reliable else 'best effort'}, {len(infos)} "
                                    "publisher(s))")
-                rclpy.spin_once(node, timeout_sec=0.02)
+                executor.spin_once(timeout_sec=0.02)
             report.seconds = time.monotonic() - t0
         finally:
             try:
@@ -251,6 +271,8 @@ def run_record(opts: RecordOptions) -> RecordReport:
                     (folder / "metadata.yaml").unlink(missing_ok=True)
                     folder.rmdir()
             finally:
+                if executor is not None:
+                    executor.shutdown(timeout_sec=0.0)
                 if node is not None:
                     node.destroy_node()
     missing = [t for t in topics if t not in report.counts]

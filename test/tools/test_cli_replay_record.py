@@ -55,3 +55,17 @@ def test_record_refuses_to_overwrite(tmp_path, capsys):
     assert rc == 2 and "exists already" in err
     rc, _, err = run(["record", str(tmp_path), "--topics", "/a"], capsys)
     assert rc == 2 and "exists already" in err
+
+
+def test_record_stamps_a_message_with_the_middlewares_receive_time():
+    """The middleware's receive time when its message info has one; the time of the call
+    where it has none (0, missing, or no info at all)."""
+    import time
+
+    from cm_bnb_ros.tools.record import received_ns
+
+    assert received_ns({"received_timestamp": 1_700_000_000_123_456_789,
+                        "source_timestamp": 1}) == 1_700_000_000_123_456_789
+    for info in ({"received_timestamp": 0}, {}, None, {"received_timestamp": None}):
+        before = time.time_ns()
+        assert before <= received_ns(info) <= time.time_ns()

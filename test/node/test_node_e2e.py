@@ -587,7 +587,9 @@ def test_malformed_packets_are_counted_and_skipped(tmp_path, ros_env):
     bag = tmp_path / "bad.mcap"
     n_bad = write_bag(bag, pk, bad_after={1, 5, 9}, bad_cdr_after={3, 11})
     expected = offline_estimates(pk)
-    rc, log, twists, diag = run_pipeline(tmp_path, ros_env, bag, rate=0.25)
+    # on rclpy's Python executor (the other tests run the default EventsExecutor)
+    rc, log, twists, diag = run_pipeline(tmp_path, ros_env, bag, rate=0.25,
+                                         executor="single_threaded")
     assert rc == 0, log
     assert diag["packets_malformed"] == str(n_bad), diag
     assert "malformed packet skipped" in log and "malformed EventPacket CDR" in log
@@ -701,15 +703,22 @@ def test_replay_record_round_trip_keeps_types_and_bytes(tmp_path, ros_env):
     rec = start_record(tmp_path, ros_env, out, [EVENTS_TOPIC, "/cam/camera_info"])
     try:
         # the recorder subscribes when it sees the replay's publishers: replay waits for it
+        began = time.time_ns()
         r = subprocess.Popen([PY, "-m", "cm_bnb_ros.tools.cli", "replay", str(bag), "--rate", "0.5",
                               "--start-delay", "1.5", "--wait-subscribers", "1", "--wait-timeout", "60"],
                              env=ros_env, cwd=REPO, stderr=subprocess.PIPE, text=True)
         _, err = r.communicate(timeout=90)
+        ended = time.time_ns()
         assert r.returncode == 0, err
         time.sleep(0.5)
         assert rec.stop(30) == 0, rec.text()
     finally:
         rec.kill()
+    with open_bag(out) as b:  # stamped when received: while the replay ran, in order
+        for topic in (EVENTS_TOPIC, "/cam/camera_info"):
+            stamps = [m.timestamp_ns for m in b.raw_messages([topic])]
+            assert stamps and began < stamps[0] and stamps[-1] < ended, (topic, began, stamps, ended)
+            assert stamps == sorted(stamps), topic
     with open_bag(bag) as a, open_bag(out) as b:
         assert ({t.name: t.msgtype for t in a.topics.values()}
                 == {t.name: t.msgtype for t in b.topics.values()})

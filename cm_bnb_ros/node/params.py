@@ -32,12 +32,15 @@ from cm_bnb_ros.pipeline.settings import (PARAMETER_NAMES, POOL_SETTINGS, SOLVER
                                           WINDOW_SETTINGS, Setting)
 from cm_bnb_ros.pipeline.solving import SolveSettings
 
-__all__ = ["INPUT_TYPES", "GLOBAL_METHODS", "ParamSpec", "PARAMETERS", "SETTING_PARAMETERS", "NodeConfig",
-           "config_from_values", "declare_and_load", "NODE_NAME", "nearest_parameter",
-           "ros_arg_sources", "check_parameter_sources", "CATCH_UP_SHARE", "WAIT_SHARE"]
+__all__ = ["INPUT_TYPES", "EXECUTORS", "GLOBAL_METHODS", "ParamSpec", "PARAMETERS",
+           "SETTING_PARAMETERS", "NodeConfig", "config_from_values", "declare_and_load",
+           "NODE_NAME", "nearest_parameter", "ros_arg_sources", "check_parameter_sources",
+           "CATCH_UP_SHARE", "WAIT_SHARE"]
 
 NODE_NAME = "rotation_estimator"
 INPUT_TYPES = ("event_packet", "dvs")
+#: Values of the ``executor`` parameter: rclpy's executor that runs the node's callbacks.
+EXECUTORS = ("events", "single_threaded")
 
 #: The node's parameter of each SolveSettings / PoolConfig field (``ConfigError.key``),
 #: from the settings table: their checks' errors are renamed with it
@@ -174,6 +177,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "a Dask scheduler (e.g. tcp://10.0.0.5:8786) to solve the first solves on its "
               "cluster instead of the embedded pool (with their covariances); the global "
               "search then stays off; empty: the embedded spawn pool"),
+    ParamSpec("executor", "events",
+              "rclpy executor of the node's callbacks: 'events' (rclpy.experimental."
+              "EventsExecutor: the middleware's events dispatched in C++, ~0.07 ms of the main "
+              "thread per packet here against ~0.35 ms; where the rclpy lacks it, the node "
+              "warns and uses single_threaded) or 'single_threaded' (rclpy's "
+              "SingleThreadedExecutor)", choices=EXECUTORS),
     ParamSpec("strict_parameters", True,
               "a key of this node's own section of a params file (or a -p override) that is "
               "not one of its parameters stops the node (exit status 2, naming the nearest "
@@ -224,6 +233,7 @@ class NodeConfig:
     scheduler_address: str = ""
     adapt_max_events: bool = True  # pipeline.event_cap: the cap follows the solve time
     max_events_floor: int = 2000
+    executor: str = "events"  # EXECUTORS: rclpy's executor of the node's callbacks
 
     @property
     def publish_image(self) -> bool:
@@ -384,7 +394,7 @@ def config_from_values(values: Mapping[str, Any], *, cores: int | None = None) -
         twist_topic=v["twist_topic"], image_topic=v["image_topic"],
         diagnostics_topic=v["diagnostics_topic"],
         diagnostics_period_s=v["diagnostics_period_s"],
-        shutdown_timeout_s=v["shutdown_timeout_s"])
+        shutdown_timeout_s=v["shutdown_timeout_s"], executor=v["executor"])
 
 
 # ------------------------------------------------------------------- parameter sources

@@ -8,6 +8,7 @@ windows in flight are finished or reported within ``shutdown_timeout_s``, 1 s by
 a second signal skips that), 2 for a bad parameter (one line on the log naming it), 1 when
 the node cannot run (no calibration in time, the solver workers cannot start).
 
+The callbacks run on rclpy's EventsExecutor (parameter ``executor``, :func:`make_executor`).
 rclpy is imported only inside :func:`main`: the solver workers are ``spawn`` processes,
 which import this module again as ``__mp_main__``, and must stay free of ROS.
 """
@@ -16,19 +17,38 @@ from __future__ import annotations
 
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
-__all__ = ["main"]
+__all__ = ["main", "make_executor"]
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_CONFIG = 2
 
 
+def make_executor(kind: str, warn: Callable[[str], None]) -> Any:
+    """The rclpy executor of ``kind`` (``node.params.EXECUTORS``): ``"events"``,
+    rclpy.experimental.EventsExecutor (the middleware's events dispatched in C++: a packet
+    costs the main thread a fifth of what the Python executor's wait-set rebuild costs), or,
+    where this rclpy has none (``warn`` says so), and for ``"single_threaded"``, rclpy's
+    SingleThreadedExecutor."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError as e:
+            warn(f"executor 'events' is not available in this rclpy ({e}); using "
+                 "single_threaded")
+        else:
+            return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; returns (and, as a script, exits with) the status."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from cm_bnb_ros.errors import CmBnbError, ConfigError
@@ -69,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             node.get_logger().fatal(f"cannot start: {e}")
             node.pool.close()
             return EXIT_FAILURE
-        executor = SingleThreadedExecutor()
+        executor = make_executor(node.config.executor, node.get_logger().warning)
         executor.add_node(node)
         try:
             while signals["n"] == 0 and node.exit_code is None and rclpy.ok():

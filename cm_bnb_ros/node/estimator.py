@@ -23,6 +23,7 @@ imports rclpy at the top: import it only in the node's own process.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
@@ -37,13 +38,13 @@ from cm_bnb_ros.io.camera_info import camera_from_info
 from cm_bnb_ros.io.stream import PacketDecoder
 from cm_bnb_ros.node import messages as conv
 from cm_bnb_ros.node.diagnostics import Stats
-from cm_bnb_ros.node.intake import EventIntake
+from cm_bnb_ros.node.intake import EventIntake, arrival_time
 from cm_bnb_ros.node.params import NODE_NAME, NodeConfig, declare_and_load
 from cm_bnb_ros.node.outputs import Outputs
 from cm_bnb_ros.node.schedule import WindowBook
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.pool import SolverPool
-from cm_bnb_ros.pipeline.event_cap import CAP_SHARE, AdaptiveCap
+from cm_bnb_ros.pipeline.pool import SolverPool, available_cores
+from cm_bnb_ros.pipeline.event_cap import CAP_SHARE, AdaptiveCap, cap_workers
 from cm_bnb_ros.pipeline.windows import WindowCutter
 
 __all__ = ["RotationEstimator", "EVENTS_QOS", "EVENT_TYPES"]
@@ -90,9 +91,12 @@ class RotationEstimator(Node):
         self.cutter = WindowCutter(cfg.window_s, max_events=cfg.max_events or None,
                                    seed=cfg.seed)
         # the cap follows the first solves' time (pipeline.event_cap); none without a cap
-        # or a deadline (no real time asked for: every window gets max_events)
+        # or a deadline (no real time asked for: every window gets max_events). The solves
+        # it paces may keep every core busy but one: this process's main thread (intake,
+        # publishing) needs it, or packets queue before they are cut (4x on 2 cores)
+        workers = cap_workers(cfg.pool.pool_size, cfg.pool.cores or available_cores())
         self.cap = (AdaptiveCap(cfg.max_events, min(cfg.max_events_floor, cfg.max_events),
-                                CAP_SHARE * cfg.window_s * cfg.pool.pool_size, cfg.pool.pool_size)
+                                CAP_SHARE * cfg.window_s * workers, workers)
                     if cfg.max_events and cfg.adapt_max_events and cfg.deadline_s > 0 else None)
         self.intake = EventIntake(self.decoder, self.cutter, self.stats,
                                   lambda text: self.get_logger().warning(text),
@@ -147,10 +151,12 @@ class RotationEstimator(Node):
             from event_camera_msgs.msg import EventPacket as msg_type
 
             decode = self.decoder.decode_event_packet_cdr
-        # raw: the CDR is read in place (io.stream), no message object is built
+        # raw: the CDR is read in place (io.stream), no message object is built. The message
+        # handed in comes without its info: rclpy 7.1.5's EventsExecutor fails (SystemError)
+        # on a callback that takes two arguments; the ones drained after it carry theirs
         self._events_sub = self.create_subscription(
-            msg_type, cfg.events_topic, lambda data: self._on_raw(data, decode), EVENTS_QOS,
-            raw=True, event_callbacks=_NO_EVENTS)
+            msg_type, cfg.events_topic, lambda data: self._on_raw(data, None, decode),
+            EVENTS_QOS, raw=True, event_callbacks=_NO_EVENTS)
         self._poll_timer = self.create_timer(_POLL_PERIOD_S, self._poll)
         self._timers += [self._poll_timer,
                          self.create_timer(cfg.diagnostics_period_s, self.publish_diagnostics),
@@ -230,17 +236,17 @@ class RotationEstimator(Node):
                 self._events_sub.topic_name), self._events_sub.topic_name,
                 EVENT_TYPES[self.config.input_type], self.config.input_type)
 
-    def _on_raw(self, data: bytes, decode) -> None:
-        for d in EventIntake.waiting(data, self._events_sub, _DRAIN_MAX):
-            self._handle(lambda: decode(d), conv.cdr_frame_id(d))
+    def _on_raw(self, data: bytes, info: Any, decode) -> None:
+        for d, i in EventIntake.waiting(data, info, self._events_sub, _DRAIN_MAX):
+            self._handle(lambda: decode(d), conv.cdr_frame_id(d), arrival_time(i))
 
-    def _handle(self, decode, frame_id: str) -> None:
-        """Decode one message, submit the windows it completes, tick: the poll timer,
-        restarted here, fires only when packets pause (an executor wake-up costs more
-        main-thread CPU than a packet's data)."""
+    def _handle(self, decode, frame_id: str, now: float) -> None:
+        """Decode one message that arrived at ``now`` (``time.monotonic()``: the
+        middleware's receive time, :func:`~cm_bnb_ros.node.intake.arrival_time`), submit the
+        windows it completes, tick: the poll timer, restarted here, fires only when packets
+        pause (an executor wake-up costs more main-thread CPU than a packet's data)."""
         if self.stopping:
             return
-        now = time.monotonic()
         ticked = False
         for w, last_event_at in self.intake.push(decode, frame_id, now):
             self.stats.windows += 1

@@ -26,6 +26,7 @@ not judged by its times: its gaps say what it lost.
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -33,7 +34,7 @@ from typing import Any
 from cm_bnb_ros.io.stream import PacketDecoder
 from cm_bnb_ros.pipeline.windows import WindowCutter
 
-__all__ = ["EventIntake"]
+__all__ = ["EventIntake", "arrival_time"]
 
 _LOG_FIRST = 10      # log the first N malformed packets, then every Nth
 _LOG_EVERY = 100
@@ -46,6 +47,27 @@ _JUMP_MIN_NS = 1_000_000
 #: Packets whose steps make the period before a jump is judged by it.
 _PERIOD_PACKETS = 8
 _PERIOD_WEIGHT = 0.1  # of the newest step in the running period
+#: A receive time older than this (s) is not believed (a clock step): the callback's time
+_MAX_AGE_S = 10.0
+
+
+def arrival_time(info: Any, now: float | None = None, now_ns: int | None = None) -> float:
+    """When a message arrived, on ``time.monotonic()``: the middleware's receive time of it
+    (``info``, rclpy's message info: its ``received_timestamp``, ns on the system clock),
+    moved onto the monotonic clock by the age it had at ``now`` / ``now_ns`` (default: the
+    clocks read here). A message that waited in the subscription's queue while the node was
+    busy arrived when the middleware received it, not when the node took it: its window's
+    latency and deadline count from then (for the messages the node drains from the queue,
+    :meth:`EventIntake.waiting`; the one the executor hands to the callback comes without
+    its info, see ``RotationEstimator.start``). Without a receive time (no info, 0: an RMW that
+    does not fill it in), or with one in the future or more than :data:`_MAX_AGE_S` old
+    (the system clock stepped), ``now``."""
+    mono = time.monotonic() if now is None else now
+    t = info.get("received_timestamp") if isinstance(info, dict) else None
+    if not isinstance(t, int) or t <= 0:
+        return mono
+    age = ((time.time_ns() if now_ns is None else now_ns) - t) * 1e-9
+    return mono - age if 0.0 <= age <= _MAX_AGE_S else mono
 
 
 class EventIntake:
@@ -97,11 +119,11 @@ class EventIntake:
                       f"{camera.height}; events outside the calibrated image make their windows fail")
 
     @staticmethod
-    def waiting(first: bytes, sub: Any, limit: int) -> Iterator[bytes]:
-        """``first``, then the raw messages already waiting on ``sub`` (an rclpy
-        subscription made with ``raw=True``), ``limit`` in all, in order: a node that fell
-        behind catches up without an executor wake-up per message."""
-        yield first
+    def waiting(first: bytes, info: Any, sub: Any, limit: int) -> Iterator[tuple[bytes, Any]]:
+        """``(first, info)``, then the raw messages already waiting on ``sub`` (an rclpy
+        subscription made with ``raw=True``) with their message infos, ``limit`` in all, in
+        order: a node that fell behind catches up without an executor wake-up per message."""
+        yield first, info
         for _ in range(limit - 1):
             if sub is None:
                 return
@@ -109,7 +131,7 @@ class EventIntake:
                 taken = sub.handle.take_message(sub.msg_type, True)
             if taken is None:
                 return
-            yield taken[0]
+            yield taken[0], taken[1]
 
     @staticmethod
     def warm_up() -> None:

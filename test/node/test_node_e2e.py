@@ -536,6 +536,46 @@ def test_intake_takes_a_jump_in_a_stream_without_seq_as_a_loss(sequenced):
     assert stats2.time_jumps == 0 and len(warned) == 1
 
 
+def test_a_packet_arrives_when_the_middleware_received_it():
+    """A packet that waited in the subscription's queue arrived when the middleware
+    received it (its window's latency and deadline count from then); without a receive
+    time, or with one the clocks cannot place (future, over 10 s old), when it is taken.
+    The drain yields each waiting message with its info, after the first."""
+    from cm_bnb_ros.node.intake import EventIntake, arrival_time
+
+    now, now_ns = 1000.0, 5_000_000_000_000
+    assert arrival_time({"received_timestamp": now_ns - 50_000_000}, now, now_ns) == \
+        pytest.approx(now - 0.05, abs=1e-9)
+    for info in (None, {}, {"received_timestamp": 0}, {"received_timestamp": now_ns + 10},
+                 {"received_timestamp": now_ns - 20 * 10**9}):
+        assert arrival_time(info, now, now_ns) == now, info
+    # the clocks read when not given: a message received just now arrived just now
+    t0 = time.monotonic()
+    assert t0 - 0.01 <= arrival_time({"received_timestamp": time.time_ns()}) <= time.monotonic()
+
+    class Handle:  # an rclpy subscription handle holding two more raw messages
+        def __init__(self):
+            self.left = [(b"b", {"received_timestamp": 2}), (b"c", {"received_timestamp": 3})]
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def take_message(self, msg_type, raw):
+            assert raw
+            return self.left.pop(0) if self.left else None
+
+    class Sub:
+        handle, msg_type = Handle(), object
+
+    got = list(EventIntake.waiting(b"a", {"received_timestamp": 1}, Sub(), 16))
+    assert got == [(b"a", {"received_timestamp": 1}), (b"b", {"received_timestamp": 2}),
+                   (b"c", {"received_timestamp": 3})]
+    assert list(EventIntake.waiting(b"a", None, Sub(), 1)) == [(b"a", None)]
+
+
 # ------------------------------------------------------------------------------- tests
 def test_replay_into_node_matches_offline_solve(tmp_path, ros_env):
     ev = synth_stream(6, 400, seed=10)

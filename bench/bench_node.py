@@ -21,9 +21,12 @@ From the recording and the bag:
 * **expected**: the complete 10 ms windows of the bag (the node's cutter run offline; the
   unfinished last one is never published); **published**: TwistStamped received;
   **dropped / failed / deadline misses / searched**: the node's last ``/diagnostics``.
-* **latency** per published window: the recorder's receive time of its TwistStamped minus
-  the wall time at which the replay published the event packet holding the window's last
-  event (``time.time_ns()`` in both processes, from the replay's ``--timing`` CSV).
+* **latency** per published window: the recorder's receive time of its TwistStamped (the
+  middleware's ``received_timestamp``, which ``cm-bnb record`` stamps since 2026-12-25:
+  before, the time of its callback, which a recorder behind a 4x burst delayed by up to
+  ~250 ms) minus the wall time at which the replay published the event packet holding the
+  window's last event (the system clock in both processes, ``time.time_ns()`` for the
+  replay's ``--timing`` CSV).
   **replay late**: how far behind its schedule the replay published (p95 / max over the
   messages, its ``--json`` summary): a starved replay delays the packets, and that delay is
   counted in neither latency.

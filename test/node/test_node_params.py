@@ -26,6 +26,8 @@ REAL_TIME = {k: v for k, v in yaml.safe_load(
     if k not in ("fx", "fy", "cx", "cy", "width", "height", "distortion")}
 #: A calibration plus the real-time overrides: the configuration the tests below start from.
 INTR = {**CAL, **REAL_TIME}
+#: The same with one first-solve worker (the shipped two need two cores).
+INTR1 = {**INTR, "pool_size": 1}
 
 
 def test_defaults_need_a_calibration():
@@ -39,7 +41,7 @@ def test_defaults_need_a_calibration():
 def test_shipped_overrides_are_the_real_time_configuration():
     """The shipped YAML's overrides are the real-time set-up: the smooth local path on
     capped windows, a global search seeded by it, a 100 ms deadline."""
-    cfg = config_from_values(INTR, cores=2)
+    cfg = config_from_values(INTR, cores=4)
     s, g = cfg.solver, cfg.global_search
     assert (s.method, s.local_time_limit, s.covariance, s.t_ref, s.max_evaluations) == \
         ("gd", True, True, "middle", 20)
@@ -47,25 +49,28 @@ def test_shipped_overrides_are_the_real_time_configuration():
     assert (g.method, g.time_limit_s, g.local_incumbent, g.multistart, g.covariance) == \
         ("bnb-continuous", 0.03, False, False, False)
     assert (g.tol, g.rel_tol, g.r_max, g.t_ref) == (0.0, 0.01, s.r_max, "middle")
-    assert cfg.pool.global_workers == 1 and cfg.pool.pool_size == 1
+    # two first-solve workers; the global search on the cores they leave: none on 2 cores
+    assert cfg.pool.global_workers == 2 and cfg.pool.pool_size == 2
+    two = config_from_values(INTR, cores=2)
+    assert two.pool.pool_size == 2 and two.pool.global_workers == 0 and two.global_search is None
     assert cfg.covariance_topic == "~/angular_velocity_cov"
     assert cfg.certificate_topic == "~/certificate" and cfg.scheduler_address == ""
 
 
 def test_global_search_off_and_certified_only_settings():
-    off = config_from_values({**INTR, "global_method": "none"}, cores=1)
+    off = config_from_values({**INTR1, "global_method": "none"}, cores=1)
     assert off.global_search is None and off.pool.global_workers == 0
-    assert config_from_values({**INTR, "global_workers": 0}, cores=1).global_search is None
+    assert config_from_values({**INTR1, "global_workers": 0}, cores=1).global_search is None
     # no covariance topic: no covariance computed either
     assert not config_from_values({**INTR, "covariance_topic": ""}, cores=2).solver.covariance
     # the README's certified-only offline settings: BnB first, no deadline, nothing dropped
     cert = config_from_values({**INTR, "method": "bnb-continuous", "global_method": "none",
                                "deadline_s": 0.0, "time_limit_s": 60.0, "max_events": 0,
-                               "drop_policy": "block"}, cores=1)
+                               "drop_policy": "block", "pool_size": 1}, cores=1)
     assert cert.solver.is_bnb and not cert.solver.local_time_limit and cert.solver.covariance
     assert cert.deadline_s == 0.0 and cert.global_search is None
     # a Dask scheduler: the first solves go there; no global search (it needs this pool)
-    dask = config_from_values({**INTR, "scheduler_address": "tcp://127.0.0.1:8786"}, cores=1)
+    dask = config_from_values({**INTR1, "scheduler_address": "tcp://127.0.0.1:8786"}, cores=1)
     assert dask.scheduler_address == "tcp://127.0.0.1:8786" and dask.global_search is None
     assert dask.pool.global_workers == 0
 
@@ -75,14 +80,15 @@ def test_global_workers_auto_takes_the_cores_the_first_solves_leave():
     as the cores left after the first solves; none on one core, where the node then runs
     without a global search instead of refusing to start."""
     assert next(p for p in PARAMETERS if p.name == "global_workers").default == -1
-    one = config_from_values({**INTR, "global_workers": -1}, cores=1)
+    one = config_from_values({**INTR1, "global_workers": -1}, cores=1)
     assert one.pool.global_workers == 0 and one.global_search is None
-    two = config_from_values({**INTR, "global_workers": -1}, cores=2)
+    two = config_from_values({**INTR1, "global_workers": -1}, cores=2)
     assert two.pool.global_workers == 1 and two.global_search.method == "bnb-continuous"
     four = config_from_values({**INTR, "pool_size": 2}, cores=4)
     assert four.pool.global_workers == 2 and four.global_search is not None
-    threads = config_from_values({**INTR, "numba_threads": 2}, cores=4)
+    threads = config_from_values({**INTR1, "numba_threads": 2}, cores=4)
     assert threads.pool.global_workers == 1
+    assert config_from_values({**INTR, "numba_threads": 2}, cores=4).pool.global_workers == 0
     # no global search wanted (or a Dask scheduler): no workers for one, whatever the cores
     for off in ({"global_method": "none"}, {"scheduler_address": "tcp://127.0.0.1:8786"}):
         cfg = config_from_values({**INTR, **off}, cores=4)
@@ -91,7 +97,7 @@ def test_global_workers_auto_takes_the_cores_the_first_solves_leave():
     with pytest.raises(ConfigError, match=r"^parameter 'numba_threads' is too many: "
                                           r"\(pool_size \+ global_workers\) \* numba_threads "
                                           r"= \(1 \+ 1\) \* 1 = 2 exceeds the 1 available cores"):
-        config_from_values({**INTR, "global_workers": 1}, cores=1)
+        config_from_values({**INTR1, "global_workers": 1}, cores=1)
     # too many first solves is still refused (auto gives them no room)
     with pytest.raises(ConfigError, match=r"pool_size \* numba_threads = 2 \* 1 = 2 exceeds "
                                           "the 1 available cores"):
@@ -106,16 +112,17 @@ def test_valid_config_is_frozen():
     assert cfg.camera.width == 128 and cfg.camera.dist == (0.0,) * 5
     assert cfg.solver.method == "gd"
     assert cfg.solver.t_ref == "middle" and cfg.solver.max_iterations == 1_000_000
-    cfg = config_from_values({**INTR, "t_ref": "start", "max_iterations": 400}, cores=2)
+    cfg = config_from_values({**INTR, "t_ref": "start", "max_iterations": 400}, cores=4)
     assert cfg.solver.t_ref == "start" and cfg.solver.max_iterations == 400
     assert cfg.global_search.t_ref == "start" and cfg.global_search.max_iterations == 400
     assert cfg.solver.multistart is False
     assert config_from_values({**INTR, "multistart": True}).solver.multistart is True
     cfg = config_from_values({**INTR, "pair_radius": 1.5, "pair_tile": 32, "taylor_radius": 0.0},
-                             cores=2)
+                             cores=4)
     for s in (cfg.solver, cfg.global_search):
         assert (s.pair_radius, s.pair_tile, s.taylor_radius) == (1.5, 32, 0.0)
-    assert (config_from_values(INTR).solver.pair_radius, config_from_values(INTR).solver.pair_tile) \
+    assert (config_from_values(INTR, cores=2).solver.pair_radius,
+            config_from_values(INTR, cores=2).solver.pair_tile) \
         == (0.0, 16)
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.window_s = 2.0
@@ -125,7 +132,7 @@ def test_config_holds_the_solve_settings_and_the_pool_config():
     cfg = config_from_values({**INTR, "method": "rw", "r_max": 4, "tol": 0.01, "rel_tol": 0.1,
                               "time_limit_s": 0.5, "publish_image": True, "max_in_flight": 7,
                               "drop_policy": "block", "max_evaluations": 12,
-                              "global_time_limit_s": 0.25}, cores=2)
+                              "global_time_limit_s": 0.25}, cores=4)
     assert cfg.solver == SolveSettings(method="rw", r_max=4.0, tol=0.01, rel_tol=0.1,
                                        time_limit_s=0.5, make_image=True, min_events=1,
                                        t_ref="middle", multistart=False, local_time_limit=True,
@@ -144,14 +151,14 @@ def test_config_holds_the_solve_settings_and_the_pool_config():
     assert config_from_values({**INTR, "deadline_s": 0.0}, cores=2).pool.max_wait_s == math.inf
     # the node solves every window, each from the latest estimate
     assert cfg.solver.min_events == 1 and cfg.pool.warm_start is True
-    assert cfg.pool == PoolConfig(pool_size=1, numba_threads=1, max_in_flight=7,
-                                  drop_policy="block", global_workers=1, cores=2,
+    assert cfg.pool == PoolConfig(pool_size=2, numba_threads=1, max_in_flight=7,
+                                  drop_policy="block", global_workers=2, cores=4,
                                   max_wait_s=WAIT_SHARE * 0.1)
     assert cfg.publish_image is True
-    assert config_from_values(INTR).publish_image is False
+    assert config_from_values(INTR, cores=2).publish_image is False
     # the search order reaches both searches; the adaptive cap's settings the config
     far = config_from_values({**INTR, "search_order": "farthest-first", "max_events_floor": 700,
-                              "adapt_max_events": False}, cores=2)
+                              "adapt_max_events": False}, cores=4)
     assert far.solver.order == far.global_search.order == "farthest-first"
     assert (far.adapt_max_events, far.max_events_floor) == (False, 700)
     assert (cfg.adapt_max_events, cfg.max_events_floor) == (True, 2000)
@@ -216,7 +223,8 @@ def test_setting_names_are_parameters():
 ])
 def test_bad_values_are_one_clear_line(values, match):
     with pytest.raises(ConfigError, match=match) as exc:
-        config_from_values({**INTR, **values}, cores=2)
+        # the cores checks on 2 cores; the others on 4 (the global search's settings too)
+        config_from_values({**INTR, **values}, cores=2 if "available cores" in match else 4)
     assert "\n" not in str(exc.value)
 
 
@@ -230,10 +238,12 @@ def test_config_file_is_calibration_and_real_time_overrides():
     assert not {k for k, v in values.items() if v == defaults[k]}, "values equal to defaults"
     calibration = {"fx", "fy", "cx", "cy", "width", "height", "distortion"}
     assert calibration <= set(values)
-    cfg = config_from_values(values, cores=2)
+    cfg = config_from_values(values, cores=4)
     assert cfg.camera.width == 240
     assert cfg.solver.method == "gd" and cfg.solver.local_time_limit
     assert cfg.global_search is not None and cfg.global_search.method == "bnb-continuous"
+    assert cfg.pool.pool_size == 2 and cfg.pool.global_workers == 2
+    assert config_from_values(values, cores=2).global_search is None  # no core left for it
     assert cfg.max_events == 3000 and cfg.solver.max_evaluations == 20
 
 
@@ -299,3 +309,32 @@ def test_parameters_doc_is_up_to_date():
     text = parameters_markdown()
     assert all(f"| `{p.name}` |" in text for p in PARAMETERS)
     assert (REPO / "docs" / "parameters.md").read_text() == text
+
+
+def test_executor_parameter_and_its_fallback(monkeypatch):
+    """``executor``: events by default, single_threaded on request, nothing else; where the
+    rclpy has no EventsExecutor the node warns and runs on the SingleThreadedExecutor."""
+    import sys
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from cm_bnb_ros.node.rotation_estimator import make_executor
+
+    assert config_from_values(INTR, cores=2).executor == "events"
+    assert config_from_values({**INTR, "executor": "single_threaded"}, cores=2).executor \
+        == "single_threaded"
+    with pytest.raises(ConfigError, match=r"^parameter 'executor' must be one of"):
+        config_from_values({**INTR, "executor": "multi_threaded"}, cores=2)
+    rclpy.init(args=[])
+    try:
+        warned = []
+        ev = make_executor("events", warned.append)
+        assert type(ev).__name__ == "EventsExecutor" and not warned
+        assert isinstance(make_executor("single_threaded", warned.append), SingleThreadedExecutor)
+        assert not warned
+        monkeypatch.setitem(sys.modules, "rclpy.experimental", None)  # an rclpy without it
+        assert isinstance(make_executor("events", warned.append), SingleThreadedExecutor)
+        assert len(warned) == 1 and "using single_threaded" in warned[0], warned
+    finally:
+        rclpy.shutdown()

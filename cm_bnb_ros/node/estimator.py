@@ -43,8 +43,8 @@ from cm_bnb_ros.node.params import NODE_NAME, NodeConfig, declare_and_load
 from cm_bnb_ros.node.outputs import Outputs
 from cm_bnb_ros.node.schedule import WindowBook
 from cm_bnb_ros.pipeline.jobs import WindowJob
-from cm_bnb_ros.pipeline.pool import SolverPool, available_cores
-from cm_bnb_ros.pipeline.event_cap import CAP_SHARE, AdaptiveCap, cap_workers
+from cm_bnb_ros.pipeline.pool import SolverPool
+from cm_bnb_ros.pipeline.event_cap import CAP_SHARE, AdaptiveCap
 from cm_bnb_ros.pipeline.windows import WindowCutter
 
 __all__ = ["RotationEstimator", "EVENTS_QOS", "EVENT_TYPES"]
@@ -91,12 +91,9 @@ class RotationEstimator(Node):
         self.cutter = WindowCutter(cfg.window_s, max_events=cfg.max_events or None,
                                    seed=cfg.seed)
         # the cap follows the first solves' time (pipeline.event_cap); none without a cap
-        # or a deadline (no real time asked for: every window gets max_events). The solves
-        # it paces may keep every core busy but one: this process's main thread (intake,
-        # publishing) needs it, or packets queue before they are cut (4x on 2 cores)
-        workers = cap_workers(cfg.pool.pool_size, cfg.pool.cores or available_cores())
+        # or a deadline (no real time asked for: every window gets max_events)
         self.cap = (AdaptiveCap(cfg.max_events, min(cfg.max_events_floor, cfg.max_events),
-                                CAP_SHARE * cfg.window_s * workers, workers)
+                                CAP_SHARE * cfg.window_s * cfg.pool.pool_size, cfg.pool.pool_size)
                     if cfg.max_events and cfg.adapt_max_events and cfg.deadline_s > 0 else None)
         self.intake = EventIntake(self.decoder, self.cutter, self.stats,
                                   lambda text: self.get_logger().warning(text),

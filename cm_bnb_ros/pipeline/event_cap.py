@@ -7,8 +7,7 @@ the pool drops them. :class:`AdaptiveCap` measures the cost per event of the fir
 as they come back (an exponentially weighted mean of ``seconds / n``, over windows that
 were subsampled or near the cap: their solve time says what the cap costs) and sets the
 cap to what fits ``target_s`` (:data:`CAP_SHARE` of the wall time between windows, per
-worker it paces, :func:`cap_workers`: ``window_s`` live, less in a fast replay;
-:meth:`AdaptiveCap.pace`):
+worker: ``window_s`` live, less in a fast replay; :meth:`AdaptiveCap.pace`):
 
     ``cap = clamp(target_s / cost, floor, ceiling)``
 
@@ -35,10 +34,10 @@ import math
 
 from cm_bnb_ros.errors import ConfigError
 
-__all__ = ["AdaptiveCap", "CAP_SHARE", "cap_workers"]
+__all__ = ["AdaptiveCap", "CAP_SHARE"]
 
-#: The node's target for a first solve: this share of ``window_s x`` the workers it paces
-#: (:func:`cap_workers`; the rest is the margin for intake, publishing and the solves' spread).
+#: The node's target for a first solve: this share of ``window_s x pool_size`` (the rest is
+#: the margin for intake, publishing and the solves' spread).
 CAP_SHARE = 0.8
 
 #: Weight of the newest window in the cost mean.
@@ -50,16 +49,6 @@ _DOWN, _UP = 0.5, 1.125
 _NEAR_CAP = 0.5
 #: Weight of the newest interval in the mean wall time between windows (:meth:`arrived`).
 _PERIOD_WEIGHT = 0.1
-
-
-def cap_workers(pool_size: int, cores: int) -> int:
-    """The first-solve workers whose time the node's cap shares out: ``pool_size``, but at
-    most every core less one (at least 1), which the node's own main thread needs (decoding
-    and cutting the packets, publishing). On 2 cores two workers are paced as one: the
-    second solves the windows that come while the first is busy (a burst), it does not
-    double the time a window may take -- at 4x on 2 cores that would leave the main
-    thread too little CPU, and packets would wait in the subscription's queue."""
-    return max(1, min(int(pool_size), int(cores) - 1))
 
 
 class AdaptiveCap:

@@ -85,16 +85,3 @@ def test_the_windows_arrival_paces_the_target():
         cap.arrived(5.0 + 0.0025 * k)
     assert cap.period_s == pytest.approx(0.0025, rel=1e-3)
     assert cap.target_s == pytest.approx(CAP_SHARE * 0.0025 * 2, rel=1e-3)
-
-
-def test_the_cap_paces_every_core_but_the_main_threads():
-    """The workers the cap shares the time out to: pool_size, at most the cores less one
-    (the node's main thread needs one), at least one."""
-    from cm_bnb_ros.pipeline.event_cap import cap_workers
-
-    assert cap_workers(2, 2) == 1 and cap_workers(1, 2) == 1 and cap_workers(2, 1) == 1
-    assert cap_workers(2, 4) == 2 and cap_workers(4, 4) == 3 and cap_workers(1, 16) == 1
-    # on 2 cores the shipped two workers get the one-worker target at 4x: 2 ms, not 4
-    cap = AdaptiveCap(3000, 2000, CAP_SHARE * 0.01 * cap_workers(2, 2), cap_workers(2, 2))
-    cap.pace(0.0025)
-    assert cap.target_s == pytest.approx(0.002)

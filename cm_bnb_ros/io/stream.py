@@ -14,6 +14,9 @@ every time it returns can stamp a ROS message. The node decodes its subscription
 raw subscription delivers it) in place, without the message object; malformed CDR is a
 :class:`~cm_bnb_ros.errors.DecodeError` naming the field and its byte offset, which
 :meth:`PacketDecoder.decode_event_packet_cdr` records like any bad message.
+:func:`receive_time_ns` reads when the middleware received a message from the message info
+a raw subscription's take gives with it (the node's arrival times, ``cm-bnb record``'s
+stamps).
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ from cm_bnb_ros.io.dvs import decode_dvs_event_array_bytes, decode_dvs_message
 from cm_bnb_ros.io.events import Events, Triggers
 
 __all__ = ["ROS_TIME_MAX_NS", "PacketError", "PacketDecoder", "CdrEventPacket",
-           "read_event_packet_cdr"]
+           "read_event_packet_cdr", "receive_time_ns"]
 
 #: The latest time a ROS ``builtin_interfaces/Time`` holds (int32 seconds), ns.
 ROS_TIME_MAX_NS = (2**31 - 1) * 10**9 + 999_999_999
@@ -109,6 +112,15 @@ def _cdr_field(fmt: struct.Struct, buf: memoryview, off: int, what: str,
                           f"{what} at byte offset {off + 4} lies past the end of the "
                           f"{len(buf) + 4}-byte message; {SKIP_HINT}")
     return fmt.unpack_from(buf, off)
+
+
+def receive_time_ns(info: Any) -> int | None:
+    """When the middleware received a message, ns since the epoch (the system clock that
+    ``time.time_ns()`` reads): ``info``'s ``received_timestamp`` (rclpy's message info, a
+    dict); None where there is no info or it is missing or 0 (an RMW that does not fill it
+    in)."""
+    t = info.get("received_timestamp") if isinstance(info, dict) else None
+    return int(t) if isinstance(t, int) and t > 0 else None
 
 
 def read_event_packet_cdr(data: bytes | bytearray | memoryview, topic: str = ""

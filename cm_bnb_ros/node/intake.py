@@ -31,7 +31,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from cm_bnb_ros.io.stream import PacketDecoder
+from cm_bnb_ros.io.stream import PacketDecoder, receive_time_ns
 from cm_bnb_ros.pipeline.windows import WindowCutter
 
 __all__ = ["EventIntake", "arrival_time"]
@@ -53,7 +53,7 @@ _MAX_AGE_S = 10.0
 
 def arrival_time(info: Any, now: float | None = None, now_ns: int | None = None) -> float:
     """When a message arrived, on ``time.monotonic()``: the middleware's receive time of it
-    (``info``, rclpy's message info: its ``received_timestamp``, ns on the system clock),
+    (``info``, rclpy's message info: :func:`~cm_bnb_ros.io.stream.receive_time_ns`),
     moved onto the monotonic clock by the age it had at ``now`` / ``now_ns`` (default: the
     clocks read here). A message that waited in the subscription's queue while the node was
     busy arrived when the middleware received it, not when the node took it: its window's
@@ -63,8 +63,8 @@ def arrival_time(info: Any, now: float | None = None, now_ns: int | None = None)
     does not fill it in), or with one in the future or more than :data:`_MAX_AGE_S` old
     (the system clock stepped), ``now``."""
     mono = time.monotonic() if now is None else now
-    t = info.get("received_timestamp") if isinstance(info, dict) else None
-    if not isinstance(t, int) or t <= 0:
+    t = receive_time_ns(info)
+    if t is None:
         return mono
     age = ((time.time_ns() if now_ns is None else now_ns) - t) * 1e-9
     return mono - age if 0.0 <= age <= _MAX_AGE_S else mono

@@ -66,12 +66,14 @@ class RecordReport:
 
 
 def received_ns(info: Any) -> int:
-    """When the middleware received a message, ns since the epoch: ``info``'s
-    ``received_timestamp`` (rclpy's message info, a dict, passed to a subscription callback
-    that takes two arguments), or ``time.time_ns()`` where it is missing or 0 (an RMW that
-    does not fill it in)."""
-    t = info.get("received_timestamp") if isinstance(info, dict) else None
-    return int(t) if isinstance(t, int) and t > 0 else time.time_ns()
+    """When the middleware received a message, ns since the epoch
+    (:func:`~cm_bnb_ros.io.stream.receive_time_ns` of ``info``, rclpy's message info passed
+    to a subscription callback that takes two arguments), or ``time.time_ns()`` where it
+    gives none."""
+    from cm_bnb_ros.io.stream import receive_time_ns
+
+    t = receive_time_ns(info)
+    return time.time_ns() if t is None else t
 
 
 def _log(opts: RecordOptions, text: str) -> None:

@@ -148,3 +148,15 @@ def test_read_only_words_are_decoded_in_place_like_writable_ones(enc) -> None:
     b = decode_packet(enc, bytearray(payload), 64, 48, 5)
     assert a.events.equals(b.events) and len(a.events) > 0
     assert a.t_range == b.t_range == (int(a.events.t.min()), int(a.events.t.max()))
+
+
+def test_receive_time_is_read_from_the_message_info():
+    """The middleware's receive time where the info has one (ns); None without info, without
+    the key, with 0 (an RMW that does not fill it in) or a non-integer."""
+    from cm_bnb_ros.io.stream import receive_time_ns
+
+    assert receive_time_ns({"received_timestamp": 1_700_000_000_000_000_001,
+                            "source_timestamp": 5}) == 1_700_000_000_000_000_001
+    for info in (None, {}, {"received_timestamp": 0}, {"received_timestamp": None},
+                 {"received_timestamp": 1.5}, ("b", 1)):
+        assert receive_time_ns(info) is None, info

@@ -65,6 +65,8 @@ from _harness import machine, parser, use_this_tree  # noqa: E402
 
 REPO = use_this_tree()
 
+from cm_bnb_ros.pipeline.warm_start import WarmStart  # noqa: E402  (this tree's)
+
 
 def load(bag: str, config: str, n_windows: int | None):
     """``(settings, camera, jobs)`` of the node's first solve on ``bag``'s windows."""
@@ -93,15 +95,16 @@ def one_pass(settings, camera, jobs) -> tuple[list[float], list[float], list]:
     from cm_bnb_ros.pipeline.solving import solve_job
 
     wall, cpu, out = [], [], []
-    init = None
+    chain = WarmStart()
     for job in jobs:
+        init = chain.start_for(job.index, settings.r_max)
         c0, t0 = time.process_time(), time.perf_counter()
         res = solve_job(settings, camera, job, init)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         out.append(res)
         if res.ok:
-            init = tuple(float(v) for v in res.omega)
+            chain = chain.with_estimate(job.index, res.omega)
     return wall, cpu, out
 
 
@@ -123,8 +126,9 @@ def parts(settings, camera, jobs, results) -> None:
                       max_iterations=int(settings.max_evaluations),
                       time_limit=settings.time_limit_s,
                       xtol=getattr(solving, "LOCAL_XTOL", 1e-6))  # the tree's first solve
-    init = None
+    chain = WarmStart()
     for job, res in zip(jobs, results):
+        init = chain.start_for(job.index, settings.r_max)
         t0 = time.perf_counter()
         p = Problem.from_events(job.t, job.x, job.y, camera, t0=0.0, t_ref=settings.t_ref)
         t1 = time.perf_counter()
@@ -135,7 +139,7 @@ def parts(settings, camera, jobs, results) -> None:
         t_prob.append(t1 - t0)
         t_loc.append(t2 - t1)
         t_cov.append(t3 - t2)
-        init = tuple(float(v) for v in res.omega) if res.ok else init
+        chain = chain.with_estimate(job.index, res.omega) if res.ok else chain
     print(f"  problem:                        {stats(t_prob)}")
     print(f"  solve_local (ascent):           {stats(t_loc)}")
     print(f"  covariance from scratch:        {stats(t_cov)}")
@@ -283,15 +287,15 @@ def warm_sizes(sizes: list[int], config: str, repeats: int, omega_out: str | Non
             starts = [ref + perturb]
 
         def one_pass():
-            cpu, wall, res, init = [], [], [], None
+            cpu, wall, res, chain = [], [], [], WarmStart()
             for k, p in enumerate(probs):
-                st = starts[k] if starts is not None else init
+                st = starts[k] if starts is not None else chain.start_for(k, cfg.r_max)
                 c0, t0 = time.process_time(), time.perf_counter()
                 r = solve_local(p, cfg, start=None if st is None else np.asarray(st))
                 wall.append(time.perf_counter() - t0)
                 cpu.append(time.process_time() - c0)
                 res.append(r)
-                init = r.omega
+                chain = chain.with_estimate(k, r.omega)
             return cpu, wall, res
 
         one_pass()

@@ -10,6 +10,8 @@ Modules:
 * :mod:`cm_bnb_ros.pipeline.solving` -- ``METHODS``, ``SolveSettings`` (every solver
   check), ``solve_problem``, ``solve_job`` (one window to its
   :class:`~cm_bnb_ros.core.result.WindowResult`) and ``warm_up``.
+* :mod:`cm_bnb_ros.pipeline.warm_start` -- ``WarmStart``: where a pool's next window
+  starts (the line through the latest estimates).
 * :mod:`cm_bnb_ros.pipeline.pool` -- THE worker pool (``PoolConfig``, ``SolverPool``,
   ``available_cores``) used by the node and ``cm-bnb estimate``; its worker process is
   in ``_worker``, and the in-order release, drop policy and bookkeeping both backends

@@ -27,6 +27,7 @@ from cm_bnb_ros.errors import ConfigError, SolverError
 from cm_bnb_ros.pipeline._worker import PoolConfig
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.solving import SolveSettings
+from cm_bnb_ros.pipeline.warm_start import WarmStart
 
 __all__ = ["OrderedPool", "PoolStats"]
 
@@ -79,8 +80,7 @@ class OrderedPool:
         self._pending: deque[WindowJob] = deque()  # waiting for a worker, oldest first
         self._order: deque[int] = deque()  # indices awaiting release, in submission order
         self._done: dict[int, WindowResult] = {}  # results held until their turn
-        self._last_omega: tuple | None = None  # the latest estimate (warm start), rad/s
-        self._last_index = -1  # window index of _last_omega
+        self._warm = WarmStart()  # the latest estimates (the warm start)
         self._closed = False
         self._started = False
 
@@ -274,13 +274,11 @@ class OrderedPool:
             self.on_event(text)
 
     def _record(self, res: WindowResult) -> None:
-        """Count a first solve's result, keep its estimate as the latest (when it is of a
-        later window than the latest) and hold it for release."""
+        """Count a first solve's result, keep its estimate (:class:`WarmStart`) and hold it
+        for release."""
         if res.ok:
             self.stats.solved += 1
-            if res.index > self._last_index:
-                self._last_omega = tuple(float(v) for v in res.omega)
-                self._last_index = res.index
+            self._warm = self._warm.with_estimate(res.index, res.omega)
         else:
             self.stats.failed += 1
             self.stats.skipped += int(res.status == Status.SKIPPED)

@@ -7,10 +7,12 @@ worker process and the pool's handle of one (private to :mod:`cm_bnb_ros.pipelin
   cores the first solves leave), and the pool's queue limits.
 * :func:`worker_main` -- what a spawned worker runs: numba threads, warm-up, ``ready``
   (a global-search worker: its lower priority, ``ready``, then its warm-up), then ``(job,
-  init, init_index, chain)`` messages in, ``("result", WindowResult)`` messages out. With
-  ``chain`` the worker starts from its own latest estimate when that is of a later window
-  than ``init_index`` (the pool's latest when it sent the job): a job queued behind
-  another in the worker's pipe starts from the estimate of the window just before.
+  init, warm, chain)`` messages in, ``("result", WindowResult)`` messages out. With
+  ``chain`` the worker merges ``warm`` (the pool's
+  :class:`~cm_bnb_ros.pipeline.warm_start.WarmStart` when it sent the job) with its own
+  latest estimates and starts from what that gives (``init`` is then the pool's guess):
+  a job queued behind another in the worker's pipe starts from the estimates up to the
+  window just before. Without it, ``init`` as sent (a global search's first estimate).
 * :class:`Worker`, :func:`spawn`, :func:`stop_all`, :func:`exit_reason` and
   :func:`release` -- the parent's handle of a worker: starting, stopping and closing it.
 """
@@ -34,6 +36,7 @@ from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.settings import AUTO_GLOBAL_WORKERS, DROP_POLICIES, default
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job, warm_up
+from cm_bnb_ros.pipeline.warm_start import WarmStart
 
 __all__ = ["Worker", "release", "spawn", "stop_all", "exit_reason", "worker_main",
            "SOLVE", "GLOBAL", "GLOBAL_NICE", "DROP_POLICIES", "PoolConfig",
@@ -67,8 +70,9 @@ class PoolConfig:
         max_in_flight: windows queued or being solved at most (an integer >=
             ``pool_size``, or workers would stay idle).
         drop_policy: ``"drop_oldest"`` or ``"block"`` (see the module docstring).
-        warm_start: seed each window with the latest estimate (see the module docstring);
-            False: every window starts from zero.
+        warm_start: seed each window from the latest estimates
+            (:class:`~cm_bnb_ros.pipeline.warm_start.WarmStart`: the line through them at
+            its window; see the module docstring); False: every window starts from zero.
         cores: the cores to check the workers against; None: :func:`available_cores` (a
             front end may say how many it was given).
         global_workers: worker processes of the global search (an integer >= 0; 0: none),
@@ -171,7 +175,7 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
         except Exception:  # noqa: BLE001 - its jobs report what fails, window by window
             pass
     seen = camera  # the camera model whose cached tables this worker keeps
-    own_index, own = -1, None  # this worker's latest estimate and its window
+    own = WarmStart()  # the latest estimates this worker knows
     while True:
         try:
             msg = conn.recv()
@@ -179,9 +183,10 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
             _exit_now(conn)
         if msg is None:
             _exit_now(conn)
-        job, init, init_index, chain = msg
-        if chain and own is not None and own_index > init_index:
-            init = own
+        job, init, sent, chain = msg
+        if chain:
+            own = own.merged(sent) if sent is not None else own
+            init = own.start_for(job.index, settings.r_max)
         try:
             cam = job.camera
             if cam is None:
@@ -191,8 +196,8 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
             else:
                 seen = cam
             res = replace(solve_job(settings, cam, job, init), worker_pid=pid)
-            if res.ok and res.index > own_index:
-                own_index, own = res.index, tuple(float(v) for v in res.omega)
+            if res.ok and chain:
+                own = own.with_estimate(res.index, res.omega)
         except Exception as e:  # noqa: BLE001 - a failed window, not a dead worker
             res = job.unsolved(settings.method, Status.ERROR, f"{type(e).__name__}: {e}",
                                init=init, worker_pid=pid)

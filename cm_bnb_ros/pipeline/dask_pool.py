@@ -22,7 +22,8 @@ How it works:
   :func:`~cm_bnb_ros.pipeline.solving.solve_job`. Jobs travel as numpy arrays.
 * Windows wait here until a worker thread of the cluster is free (at most one more per
   thread is handed to the scheduler ahead, none with ``warm_start``: then ``init`` is the
-  estimate of the latest window solved when a job is handed out, as in ``SolverPool``).
+  start :class:`~cm_bnb_ros.pipeline.warm_start.WarmStart` gives from the windows solved
+  when a job is handed out, as in ``SolverPool``).
   At most ``max_in_flight`` windows are waiting here or handed out (with
   ``in_flight_per_thread``: that many per worker thread of the cluster, as it is now, if
   more); beyond, ``"drop_oldest"`` drops the oldest window still waiting here (or the new
@@ -261,7 +262,8 @@ class DaskPool(OrderedPool):
 
         while self._pending and len(self._running) < limit:
             job = self._pending.popleft()
-            init = self._last_omega if self.config.warm_start else None
+            init = (self._warm.start_for(job.index, self.settings.r_max) if self.config.warm_start
+                    else None)
             fut = self._client.submit(solve_task, self._name, job, init,
                                       key=f"{self._name}-window-{job.index}", pure=False)
             self._running[fut] = (job, init)

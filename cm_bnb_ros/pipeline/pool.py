@@ -25,13 +25,13 @@ How it behaves:
   ``"block"`` makes :meth:`SolverPool.submit` wait for a free slot (nothing is dropped).
   Every dropped window is counted and passed to the ``on_drop`` callback (the node logs
   it).
-* With ``warm_start`` the previous window's estimate is the initial incumbent of the next
-  solve (``init`` of :func:`~cm_bnb_ros.core.search.bnb.solve_bnb`, the start of the local
-  methods): the estimate of the latest window solved *when the worker starts the job*
-  (the pool's latest when it sent the job, or the worker's own when that is of a later
-  window). With one worker that is always the window just before (unless it was dropped
-  or unsolved), so results do not depend on timing. Without it every window starts from
-  zero (results never depend on timing).
+* With ``warm_start`` the estimates of the windows before are the initial incumbent of
+  the next solve (``init`` of :func:`~cm_bnb_ros.core.search.bnb.solve_bnb`, the start of
+  the local methods): :class:`~cm_bnb_ros.pipeline.warm_start.WarmStart`'s line through
+  the latest estimates known *when the worker starts the job* (the pool's when it sent
+  the job, merged with the worker's own). With one worker those are always the windows
+  just before (unless dropped or unsolved), so results do not depend on timing. Without
+  it every window starts from zero (results never depend on timing).
 * Results (:class:`~cm_bnb_ros.core.result.WindowResult`) come back in window order: a
   result is released once every earlier window has its result (dropped windows are
   skipped); each carries its solve's objective values and covariance.
@@ -187,7 +187,7 @@ class SolverPool(OrderedPool):
         for w in self._workers:
             if w.role == GLOBAL and w.ready and w.job is None:
                 try:
-                    w.conn.send((job, init_t, -1, False))
+                    w.conn.send((job, init_t, None, False))
                 except (OSError, BrokenPipeError):
                     continue  # the death is noticed by _collect
                 w.tasks.append((job, init_t))
@@ -229,9 +229,9 @@ class SolverPool(OrderedPool):
                 if w.role != SOLVE or not w.ready or len(w.tasks) != depth:
                     continue
                 job = self._pending.popleft()
-                init = self._last_omega if chain else None
+                init = self._warm.start_for(job.index, self.settings.r_max) if chain else None
                 try:
-                    w.conn.send((job, init, self._last_index if chain else -1, chain))
+                    w.conn.send((job, init, self._warm if chain else None, chain))
                 except (OSError, BrokenPipeError):
                     self._pending.appendleft(job)
                     continue  # the death is noticed by _collect

@@ -20,6 +20,7 @@ from cm_bnb_ros.errors import ConfigError
 from cm_bnb_ros.pipeline.jobs import WindowJob
 from cm_bnb_ros.pipeline.pool import AUTO_GLOBAL_WORKERS, PoolConfig, SolverPool, available_cores
 from cm_bnb_ros.pipeline.solving import SolveSettings, solve_job
+from cm_bnb_ros.pipeline.warm_start import WarmStart
 
 CAM = CameraModel(100.0, 100.0, 63.5, 47.5, 128, 96)
 GD = SolveSettings(method="gd", r_max=6.0, min_events=1)
@@ -59,7 +60,9 @@ def pool_of(settings: SolveSettings = GD, **config) -> SolverPool:
     return SolverPool(settings, PoolConfig(**config), **on)
 
 
-def test_results_in_order_with_previous_estimate_as_init():
+def test_results_in_order_started_from_the_line_through_the_estimates_before():
+    """One worker: each window starts where ``WarmStart`` of the windows before it says (the
+    first from zero, the second from the first's estimate, then the fitted line)."""
     jobs = [job(i) for i in range(5)]
     with pool_of(pool_size=1, max_in_flight=8) as pool:
         out = []
@@ -69,9 +72,10 @@ def test_results_in_order_with_previous_estimate_as_init():
         pids = pool.worker_pids
     assert [r.index for r in out] == [0, 1, 2, 3, 4]
     assert all(isinstance(r, WindowResult) and r.ok for r in out)
-    assert out[0].init is None
-    prev = None
+    assert out[0].init is None and out[1].init == tuple(out[0].omega)
+    chain = WarmStart()
     for j, r in zip(jobs, out):
+        prev = chain.start_for(j.index, GD.r_max)
         assert r.init == prev
         want = solve_job(GD, CAM, j, prev)
         assert np.array_equal(r.omega, want.omega)  # same code, same inputs: bit for bit
@@ -79,7 +83,8 @@ def test_results_in_order_with_previous_estimate_as_init():
         assert r.objective == want.objective and r.covariance is None  # not asked for
         assert r.centre_ns == j.start_ns + 5_000_000 and r.worker_pid in pids
         assert r.latency_s >= r.seconds > 0
-        prev = tuple(float(v) for v in r.omega)
+        chain = chain.with_estimate(j.index, r.omega)
+    assert out[4].init != tuple(out[3].omega)  # a line, not the latest estimate
     assert all(_gone(p) for p in pids)
     assert mp.active_children() == []
 

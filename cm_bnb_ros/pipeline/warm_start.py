@@ -6,25 +6,32 @@ the latest :data:`KEPT` of them, by window index, and :meth:`WarmStart.start_for
 them into the start of window ``k``:
 
 * none: None (the solver's zero);
-* fewer than two of windows ``k - MAX_AGE .. k - 1`` (:data:`MAX_AGE`; e.g. after dropped
-  windows): the latest estimate;
+* fewer than three of windows ``k - MAX_AGE .. k - 1`` (:data:`MAX_AGE`; e.g. after
+  dropped windows): the latest estimate of a window before ``k`` (the latest of all when
+  none is before ``k``);
 * otherwise the least-squares line through those estimates (each component against the
-  window index), at ``k``; moved radially onto the ``r_max`` ball when it falls outside.
+  window index: mean ``m``, slope ``b``, at the mean index ``i0``), its slope shrunk by
+  how far it stands out of the estimates' noise, at ``k``:
+  ``m + lam * b * (k - i0)``, ``lam = b^2 / (b^2 + var(b))`` per component, ``var(b)``
+  from the fit's residuals (pooled over the three components); moved radially onto the
+  ``r_max`` ball when it falls outside.
 
 Why a line: the windows are consecutive 10 ms spans and the camera's angular velocity is
 smooth over a few of them (a constant angular acceleration is a line through the
 optima), so the line's value is nearer the next window's optimum than the latest estimate
-whenever the motion accelerates. Why three: each estimate carries its window's noise
-(``sigma`` per component, ~10 deg/s on 3000 events); at the next window the latest
-estimate has ``sigma``, the line through the latest two ``sqrt(5) sigma``, the fitted
-line through three ``sqrt(7/3) sigma`` (1.53). Measured (2026-12-25,
-bench/results/first_solve.md; the node's first solves, evaluations per window, the
-latest estimate -> this start): ``sim_fast_dense`` at 3000 events 4.13 -> 3.43, at 15k
-3.96 -> 2.83; ``sim_slow_dense`` (slow motion: the latest estimate is already near) 2.76 ->
-2.99 at 3000 and 2.08 -> 2.11 at 15k; the errors against the truth within 0.02 deg/s. A
-start is only where an ascent begins: the local methods never return less than the
-objective at it and BnB's certificate does not depend on it, so a poor start (a wrong
-estimate before it) costs evaluations, never validity.
+when the motion accelerates. Why shrunk: each estimate carries its window's noise
+(``sigma`` per component, ~10 deg/s on 3000 events), which the line carries on
+(``sqrt(7/3) sigma`` at the next window from three estimates, against ``sigma`` for the
+latest); where the trend does not stand out of that noise (slow motion) ``lam`` goes to 0
+and the start is the mean of the three (``sigma / sqrt(3)``), where it does (fast motion)
+to 1, the line. Measured (2026-12-25, bench/results/first_solve.md; the node's first
+solves, evaluations per window, the latest estimate -> this start): ``sim_fast_dense``
+at 3000 events 4.13 -> 3.48, at 15k 3.96 -> 2.83; ``sim_slow_dense`` (slow motion: the
+latest estimate is already near) 2.76 -> 2.84 at 3000 and 2.08 -> 2.07 at 15k (the
+unshrunk line: 2.99 and 2.11); the errors against the truth within 0.01 deg/s. A start is
+only where an ascent begins: the local methods never return less than the objective at
+it and BnB's certificate does not depend on it, so a poor start (a wrong estimate before
+it) costs evaluations, never validity.
 
 The pool's parent keeps one, updated from the results it records; a worker merges it
 with its own (:meth:`WarmStart.merged`: a job queued behind another in its pipe starts
@@ -81,18 +88,27 @@ class WarmStart:
         estimate), inside the ``r_max`` ball (rad/s; None: no ball)."""
         if not self.estimates:
             return None
-        near = [(i, w) for i, w in self.estimates if index - MAX_AGE <= i < index]
-        start = self.estimates[-1][1]
-        if len(near) >= 2:
-            xm = sum(i for i, _ in near) / len(near)
-            sxx = sum((i - xm) ** 2 for i, _ in near)
-            line = []
-            for c in range(3):
-                ym = sum(w[c] for _, w in near) / len(near)
-                slope = sum((i - xm) * (w[c] - ym) for i, w in near) / sxx
-                line.append(ym + slope * (index - xm))
-            start = tuple(line)
+        earlier = [(i, w) for i, w in self.estimates if i < index] or [self.estimates[-1]]
+        near = [(i, w) for i, w in earlier if i >= index - MAX_AGE]
+        start = _shrunk_line(near, index) if len(near) >= 3 else earlier[-1][1]
         norm = math.sqrt(sum(v * v for v in start))
         if r_max is not None and norm > r_max:
             start = tuple(v * (r_max / norm) for v in start)
         return start
+
+
+def _shrunk_line(points: list[Estimate], index: int) -> tuple[float, float, float]:
+    """The shrunk least-squares line through ``points`` (three or more ``(index, omega)``
+    of distinct windows), at ``index`` (the module docstring)."""
+    n = len(points)
+    i0 = sum(i for i, _ in points) / n
+    sxx = sum((i - i0) ** 2 for i, _ in points)
+    means = [sum(w[c] for _, w in points) / n for c in range(3)]
+    slopes = [sum((i - i0) * (w[c] - means[c]) for i, w in points) / sxx for c in range(3)]
+    rss = sum((w[c] - means[c] - slopes[c] * (i - i0)) ** 2 for i, w in points for c in range(3))
+    var_b = rss / (3 * (n - 2)) / sxx
+    out = []
+    for m, b in zip(means, slopes):
+        lam = 1.0 if var_b == 0.0 else b * b / (b * b + var_b)
+        out.append(m + lam * b * (index - i0))
+    return tuple(out)

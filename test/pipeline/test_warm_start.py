@@ -18,10 +18,18 @@ def chain_of(pairs) -> WarmStart:
 
 
 def reference_line(pairs, index: int) -> np.ndarray:
-    """numpy's least-squares line (polyfit, degree 1) of each component, at ``index``."""
+    """numpy's least-squares line (polyfit, degree 1) of each component, its slope shrunk by
+    ``b^2 / (b^2 + var b)`` (``var b`` from the pooled residuals), at ``index``."""
     x = np.array([i for i, _ in pairs], float)
     y = np.array([w for _, w in pairs], float)
-    return np.array([np.polyval(np.polyfit(x, y[:, c], 1), index) for c in range(3)])
+    fits = [np.polyfit(x, y[:, c], 1) for c in range(3)]
+    res = np.concatenate([y[:, c] - np.polyval(f, x) for c, f in enumerate(fits)])
+    var_b = (res @ res) / (3 * (len(x) - 2)) / np.sum((x - x.mean()) ** 2)
+    out = []
+    for c, (b, _a) in enumerate(fits):
+        lam = b * b / (b * b + var_b)
+        out.append(y[:, c].mean() + lam * b * (index - x.mean()))
+    return np.array(out)
 
 
 def test_no_estimate_is_no_start_and_one_is_that_estimate():
@@ -40,7 +48,7 @@ def test_a_constant_acceleration_is_continued_exactly():
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_the_line_is_numpys_least_squares_fit_of_the_latest_three(seed):
+def test_the_start_is_the_shrunk_least_squares_line_through_the_latest_three(seed):
     rng = np.random.default_rng(seed)
     idx = np.sort(rng.choice(20, size=6, replace=False))
     pairs = [(int(i), tuple(rng.normal(size=3))) for i in idx]
@@ -50,28 +58,40 @@ def test_the_line_is_numpys_least_squares_fit_of_the_latest_three(seed):
     k = kept[-1][0] + 1
     near = [(i, o) for i, o in kept if i >= k - MAX_AGE]
     got = np.array(w.start_for(k))
-    if len(near) >= 2:
+    if len(near) >= 3:
         assert np.allclose(got, reference_line(near, k), atol=1e-12)
     else:
         assert np.array_equal(got, kept[-1][1])
 
 
 def test_old_estimates_are_not_extrapolated_from():
-    w = chain_of([(0, (0.0, 0.0, 0.0)), (1, (1.0, 1.0, 1.0))])
-    assert w.start_for(2) == pytest.approx((2.0, 2.0, 2.0))
-    # window 1 is more than MAX_AGE before: the latest estimate, not a line across the gap
-    assert w.start_for(1 + MAX_AGE + 1) == (1.0, 1.0, 1.0)
+    w = chain_of([(0, (0.0, 0.0, 0.0)), (1, (1.0, 1.0, 1.0)), (2, (2.0, 2.0, 2.0))])
+    assert w.start_for(3) == pytest.approx((3.0, 3.0, 3.0))
+    # window 0 is more than MAX_AGE before: two estimates are left, the latest is the start
+    assert w.start_for(MAX_AGE + 1) == (2.0, 2.0, 2.0)
+    assert chain_of(w.estimates[1:]).start_for(3) == (2.0, 2.0, 2.0)  # two: the latest
     # only the estimates of earlier windows are fitted (a window started behind the latest)
-    w3 = chain_of([(0, (0.0, 0.0, 0.0)), (1, (1.0, 0.0, 0.0)), (3, (9.0, 0.0, 0.0))])
-    assert w3.start_for(2) == pytest.approx((2.0, 0.0, 0.0))
+    w4 = chain_of([(0, (0.0, 0.0, 0.0)), (1, (1.0, 0.0, 0.0)), (3, (9.0, 0.0, 0.0))])
+    assert w4.start_for(2) == (1.0, 0.0, 0.0)
+    assert chain_of([(5, (1.0, 2.0, 3.0))]).start_for(2) == (1.0, 2.0, 3.0)  # none before
+
+
+def test_a_slope_lost_in_the_noise_is_shrunk_to_the_mean():
+    # no trend in x, a clear one in z; noise in every component
+    pairs = [(0, (0.10, 0.0, 0.0)), (1, (-0.12, 0.01, 1.0)), (2, (0.11, -0.01, 2.0))]
+    s = chain_of(pairs).start_for(3)
+    ref = reference_line(pairs, 3)
+    assert np.allclose(s, ref, atol=1e-12)
+    assert abs(s[0] - np.mean([0.10, -0.12, 0.11])) < 0.02  # near the mean, not the line
+    assert s[2] == pytest.approx(3.0, abs=0.02)  # the trend is continued (lam ~ 0.99)
 
 
 def test_the_start_is_kept_inside_the_r_max_ball():
-    w = chain_of([(0, (0.0, 0.0, 5.0)), (1, (0.0, 0.0, 5.9))])
-    assert w.start_for(2) == pytest.approx((0.0, 0.0, 6.8))
-    s = w.start_for(2, r_max=6.0)
+    w = chain_of([(0, (0.0, 0.0, 5.0)), (1, (0.0, 0.0, 5.5)), (2, (0.0, 0.0, 6.0))])
+    assert w.start_for(3) == pytest.approx((0.0, 0.0, 6.5))
+    s = w.start_for(3, r_max=6.0)
     assert math.isclose(math.sqrt(sum(v * v for v in s)), 6.0) and s[2] > 0
-    assert w.start_for(2, r_max=10.0) == pytest.approx((0.0, 0.0, 6.8))
+    assert w.start_for(3, r_max=10.0) == pytest.approx((0.0, 0.0, 6.5))
 
 
 def test_merged_keeps_the_latest_of_both_and_a_repeated_window_once():

@@ -33,6 +33,7 @@ from cm_bnb_ros.node.params import config_from_values  # noqa: E402
 from cm_bnb_ros.pipeline.jobs import WindowJob  # noqa: E402
 from cm_bnb_ros.pipeline.pool import available_cores  # noqa: E402
 from cm_bnb_ros.pipeline.solving import solve_job, warm_up  # noqa: E402
+from cm_bnb_ros.pipeline.warm_start import WarmStart  # noqa: E402
 from cm_bnb_ros.pipeline.windows import WindowCutter  # noqa: E402
 
 from cm_bnb_ros.io.encoders import Evt3EncoderState, encode_evt3  # noqa: E402
@@ -156,19 +157,23 @@ def write_bag(path: Path, packets: list[Events], *, bad_after: set[int] = frozen
 
 
 def offline_estimates(packets: list[Events], **params) -> list[tuple[int, np.ndarray]]:
-    """(window centre ns, omega) of every complete window, solved in order with the previous
-    estimate as start, with the first solve of the node's configuration (``params`` over
-    :func:`params_values`): what the node publishes with one worker and no global search."""
+    """(window centre ns, omega) of every complete window, solved in order, each started
+    where :class:`~cm_bnb_ros.pipeline.warm_start.WarmStart` of the estimates before it says
+    (as the pool chains them), with the first solve of the node's configuration (``params``
+    over :func:`params_values`): what the node publishes with one worker and no global
+    search."""
     cfg = config_from_values(params_values(**params), cores=2)
     warm_up(cfg.solver)  # as the node's workers do: compiling must not eat the time limit
     cutter = WindowCutter(WINDOW_S, max_events=cfg.max_events or None, seed=cfg.seed)
     out = []
-    prev = None
+    chain = WarmStart()
     for ev in packets:
         for w in cutter.push(ev, "cam_optical"):
-            res = solve_job(cfg.solver, CAM, WindowJob.from_window(w), prev)
-            prev = np.asarray(res.omega)
-            out.append(((w.start_ns + w.end_ns) // 2, prev.copy()))
+            res = solve_job(cfg.solver, CAM, WindowJob.from_window(w),
+                            chain.start_for(w.index, cfg.solver.r_max))
+            if res.ok:
+                chain = chain.with_estimate(w.index, res.omega)
+            out.append(((w.start_ns + w.end_ns) // 2, np.array(res.omega)))
     return out
 
 

@@ -6,18 +6,22 @@ One simulated recording (``cm_bnb_ros.sim``: a DAVIS240C turning with the ``fast
 
 * estimated offline by ``cm-bnb estimate --method gd --start previous`` (10 ms windows,
   ``--max-events`` cap, ``--rmax``, ``--t-ref middle`` as the node's default), and each
-  window also solved offline, in order from the previous estimate, by the node's own first
+  window also solved offline, in order from the estimates before it (``WarmStart``, as the
+  pool chains them), by the node's own first
   solve (:func:`cm_bnb_ros.pipeline.solving.solve_job` with the node's settings: the same
   local path with the node's budget);
 * replayed (``cm-bnb replay``, separate process, loopback DDS) into the
   ``rotation_estimator`` node (same settings, one solver worker so every solve starts from
-  the previous window's estimate whatever the timing; no global search and no deadline,
+  the estimates of the windows just before whatever the timing; no global search and no deadline,
   so the published estimate is the first solve's; calibration from ``/camera_info``),
   whose ``TwistStamped`` output ``cm-bnb record`` records; the node is stopped with SIGINT.
 
 Checks: one estimate per complete window, in window order, stamped at the offline windows'
-centres; the same omegas (to 1e-9 rad/s) as both; and ``cm-bnb evaluate`` against the
-bag's ground truth gives the same AVG(eps) for both, below a bound for this clean data.
+centres; the same omegas (to 1e-9 rad/s) as the node's first solve offline, and to within
+the ascent's tolerance as ``cm-bnb estimate``'s (its windows start from the previous
+estimate, the node's from the pool's line through the latest ones); and ``cm-bnb
+evaluate`` against the bag's ground truth gives the same AVG(eps) for both (to what that
+difference allows), below a bound for this clean data.
 The one systematic difference: the node never solves the last, partial window (no event
 after its end ever arrives), while ``cm-bnb estimate`` does; exactly that window is left
 out.
@@ -42,6 +46,7 @@ pytest.importorskip("event_camera_msgs.msg")
 from cm_bnb_ros.core.result import Status, WindowResult  # noqa: E402
 from cm_bnb_ros.io.bags import open_bag  # noqa: E402
 from cm_bnb_ros.io.results import read_results_mcap, write_results_mcap  # noqa: E402
+from cm_bnb_ros.pipeline.solving import LOCAL_XTOL  # noqa: E402
 from ros_procs import Proc  # noqa: E402
 from ros_procs import ros_env as make_ros_env  # noqa: E402
 
@@ -98,6 +103,7 @@ def node_solves(bag: Path) -> list:
     from cm_bnb_ros.node.params import config_from_values
     from cm_bnb_ros.pipeline.jobs import WindowJob
     from cm_bnb_ros.pipeline.solving import solve_job, warm_up
+    from cm_bnb_ros.pipeline.warm_start import WarmStart
     from cm_bnb_ros.pipeline.windows import WindowCutter
 
     cfg = config_from_values(NODE_PARAMS, cores=1)
@@ -105,11 +111,13 @@ def node_solves(bag: Path) -> list:
         camera = camera_from_info(next(b.messages([INFO_TOPIC])).message)
     warm_up(cfg.solver)
     cutter = WindowCutter(WINDOW_S, max_events=cfg.max_events, seed=cfg.seed)
-    out, prev = [], None
+    out, chain = [], WarmStart()
     for w in cutter.push(read_events(bag, EVENTS_TOPIC)[0], "camera_optical_frame"):
-        r = solve_job(cfg.solver, camera, WindowJob.from_window(w), prev)
+        r = solve_job(cfg.solver, camera, WindowJob.from_window(w),
+                      chain.start_for(w.index, cfg.solver.r_max))
         out.append(r)
-        prev = r.omega
+        if r.ok:
+            chain = chain.with_estimate(w.index, r.omega)
     return out
 
 
@@ -216,10 +224,12 @@ def test_node_matches_offline_estimate_and_ground_truth(tmp_path, ros_env):
     assert [r.stamp_ns for r in solved] == stamps and all(r.ok for r in solved)
     node_omega = np.array([t[2] for t in twists])
     np.testing.assert_allclose(node_omega, np.array([r.omega for r in solved]), rtol=0, atol=1e-9)
-    # ... which is cm-bnb estimate's gd (core.local.solve_local) but for the node's budget
-    # (max_evaluations 20, time_limit_s; never reached on these windows)
-    np.testing.assert_allclose(node_omega, np.array([rec.omega for rec in complete]), rtol=0,
-                               atol=1e-9)
+    # ... which is cm-bnb estimate's gd (core.local.solve_local, the paper's CMGD2: each
+    # window from the previous estimate) but for the node's budget (max_evaluations 20,
+    # time_limit_s; never reached on these windows) and its start (the pool's WarmStart
+    # line): the same optima, to within the ascent's tolerance (LOCAL_XTOL, 3e-3 rad/s)
+    diff = np.abs(node_omega - np.array([rec.omega for rec in complete])).max()
+    assert diff < 10 * LOCAL_XTOL, diff
 
     # (c) the same evaluation against the ground truth, by cm-bnb evaluate on both: the
     # node's estimates as results records over their windows [stamp - w/2, stamp + w/2).
@@ -239,8 +249,11 @@ def test_node_matches_offline_estimate_and_ground_truth(tmp_path, ros_env):
     rows = {row["label"]: row for row in res["methods"]}
     full, comp, live = rows["offline"], rows["offline-complete"], rows["node"]
     assert full["n"] == len(offline) and comp["n"] == live["n"] == len(complete), rows
+    # every window's error moves by at most |d omega| <= sqrt(3) diff: so do their means and
+    # (the sample SD's sqrt(n / (n - 1)) < 1.1 here) their SDs
+    bound = float(np.degrees(np.sqrt(3.0) * diff)) * 1.1 + 1e-9
     for key in ("avg_eps", "avg_phi", "sd_eps", "sd_phi"):
-        assert live[key] == pytest.approx(comp[key], rel=0, abs=1e-9), (key, rows)
+        assert live[key] == pytest.approx(comp[key], rel=0, abs=bound), (key, rows)
     print(f"\nAVG(eps) deg/s: node {live['avg_eps']:.3f} (N {live['n']}), offline "
           f"complete windows {comp['avg_eps']:.3f}, offline all {full['avg_eps']:.3f} "
           f"(N {full['n']}); SD(eps) node {live['sd_eps']:.3f}; "

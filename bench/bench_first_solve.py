@@ -6,8 +6,9 @@ The windows are cut as the node cuts them (``WindowCutter`` with the shipped YAM
 node never publishes it), and solved one after another with the node's first-solve
 settings (``config_from_values`` of the YAML: ``SolveSettings`` of method ``gd``, its
 ``max_evaluations``, ``time_limit_s``, ``t_ref``, the covariance on) by
-:func:`~cm_bnb_ros.pipeline.solving.solve_job`, each started from the previous window's
-estimate (the pool's ``warm_start`` chain; the first window from zero), after
+:func:`~cm_bnb_ros.pipeline.solving.solve_job`, each started where the pool's warm start
+says (:class:`~cm_bnb_ros.pipeline.warm_start.WarmStart` of the estimates before it; a
+tree without it: the previous estimate; the first window from zero), after
 :func:`~cm_bnb_ros.pipeline.solving.warm_up` and one untimed pass over the windows.
 ``NUMBA_NUM_THREADS=1`` (the YAML's ``numba_threads``).
 
@@ -37,7 +38,7 @@ target (<= 10 ms on 15k events, <= 30 ms on 50k; one core, in process):
 synthetic DAVIS240C window of that many events, each started at its own optimum (from
 zero, xtol 1e-8) moved by 0.05 rad/s along (1, -1, 1)/sqrt(3) (bench_local.py's warm
 start); and ``sim_fast_dense``'s 10 ms windows capped at that size, chained as the node
-chains them (each from the previous estimate; the first from zero, not counted). Per
+chains them (``WarmStart``; the first from zero, not counted). Per
 solve the minimum and the median over ``--repeats`` of the CPU time (``process_time``)
 and the wall time, with the evaluations (those with the Hessian); the end points are
 written to ``--omega-out`` (``.npz``) so two trees' runs can be compared.
@@ -65,7 +66,20 @@ from _harness import machine, parser, use_this_tree  # noqa: E402
 
 REPO = use_this_tree()
 
-from cm_bnb_ros.pipeline.warm_start import WarmStart  # noqa: E402  (this tree's)
+try:  # the pool's warm start of the tree measured
+    from cm_bnb_ros.pipeline.warm_start import WarmStart  # noqa: E402
+except ImportError:  # a tree before it: every window started from the latest estimate
+    class WarmStart:  # type: ignore[no-redef]
+        """The latest estimate (the rule of the trees before ``pipeline/warm_start.py``)."""
+
+        def __init__(self, latest=None):
+            self.latest = latest
+
+        def with_estimate(self, _index, omega):
+            return WarmStart(tuple(float(v) for v in omega))
+
+        def start_for(self, _index, _r_max=None):
+            return self.latest
 
 
 def load(bag: str, config: str, n_windows: int | None):

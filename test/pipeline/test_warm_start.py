@@ -18,7 +18,7 @@ def chain_of(pairs) -> WarmStart:
 
 
 def reference_line(pairs, index: int) -> np.ndarray:
-    """numpy's least-squares line (polyfit, degree 1) of each component, its slope shrunk by
+    """The least-squares line (numpy polyfit, degree 1) of each component, its slope shrunk by
     ``b^2 / (b^2 + var b)`` (``var b`` from the pooled residuals), at ``index``."""
     x = np.array([i for i, _ in pairs], float)
     y = np.array([w for _, w in pairs], float)

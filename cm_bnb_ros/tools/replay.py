@@ -24,6 +24,24 @@ drivers' profile for event topics (BEST_EFFORT, KeepLast(1000), VOLATILE) and RE
 KeepLast(100) VOLATILE for the rest (a RELIABLE publisher serves RELIABLE and BEST_EFFORT
 subscribers alike).
 
+Transport (Fast DDS, the default RMW): a publisher on the same machine hands each message
+to its subscribers through its participant's shared-memory segment, 512 KiB by default.
+A message's buffer stays taken until every subscriber's receive thread has copied it out,
+so a subscriber held up for a moment (a loaded machine, a GC pause) fills the segment
+within four packets of ``sim_fast_dense`` (118 KB each, 250 per second): the next
+BEST_EFFORT samples are not sent to anyone and are lost. Measured here
+(bench/results/replay_shm.md, 3 runs each): a recorder stopped for 100 ms during a 1x
+replay of ``sim_fast_dense`` got 41 of its 63 packets with the default segment, 63 with
+32 MiB; stopped for 250 ms, 3-8 against 63. So the replay gives its own participant a ``--shm-mib`` segment (default
+:data:`SHM_MIB`; 0 keeps the middleware's): :func:`fastdds_profile` writes a Fast DDS
+profile (the shared-memory transport with that segment and UDPv4, as Fast DDS's built-in
+pair) and points ``FASTRTPS_DEFAULT_PROFILES_FILE`` at it for this process -- unless the
+user has a profile of their own (``FASTRTPS_DEFAULT_PROFILES_FILE`` or
+``FASTDDS_DEFAULT_PROFILES_FILE`` set) or another RMW is chosen (``RMW_IMPLEMENTATION``).
+Discovery is unchanged (``ROS_AUTOMATIC_DISCOVERY_RANGE`` is applied by the RMW on top of
+the profile). The segment's pages are taken as it fills: up to ``--shm-mib`` MiB of
+``/dev/shm`` while the replay runs.
+
 :func:`add_parser` builds the subcommand's options and :func:`handle` runs it. rclpy is
 imported by :func:`run_replay` only (``replay`` and ``record`` are the tools that use it).
 """
@@ -35,8 +53,10 @@ import contextlib
 import importlib
 import json
 import math
+import os
 import signal
 import sys
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -47,11 +67,77 @@ from cm_bnb_ros.errors import BagError, CmBnbError, ConfigError, DecodeError
 from cm_bnb_ros.tools.options import add_command
 
 __all__ = ["ReplayOptions", "ReplayReport", "NoSubscriberError", "run_replay", "message_class",
-           "EVENT_MSG_TYPES", "wait_topics", "parse_remaps", "ros_session", "add_parser", "handle"]
+           "EVENT_MSG_TYPES", "wait_topics", "parse_remaps", "ros_session", "add_parser", "handle",
+           "SHM_MIB", "fastdds_profile"]
 
 #: Types published with the drivers' event QoS.
 EVENT_MSG_TYPES = ("event_camera_msgs/msg/EventPacket", "event_array_msgs/msg/EventArray",
                    "dvs_msgs/msg/EventArray")
+
+
+#: The replay's default shared-memory segment, MiB (module docstring, "Transport").
+SHM_MIB = 32
+
+#: The environment variables that name a Fast DDS profile file of the user's own.
+_PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+#: The RMW implementations that are Fast DDS ("" : the default RMW, Fast DDS in Jazzy).
+_FASTDDS_RMWS = ("", "rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp")
+
+_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>cm_bnb_replay_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>{segment}</segment_size>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>cm_bnb_replay_udp</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="cm_bnb_replay" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>cm_bnb_replay_shm</transport_id>
+        <transport_id>cm_bnb_replay_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+
+
+def fastdds_profile(environ: dict[str, str], shm_mib: int, folder: str) -> tuple[str, str]:
+    """The Fast DDS profile for the replay's participant (module docstring, "Transport").
+
+    Args:
+        environ: the environment the replay runs in (read only).
+        shm_mib: the shared-memory segment, MiB (an integer >= 0; 0: none written).
+        folder: where to write the profile file.
+
+    Returns:
+        ``(path, why)``: the profile written (``path``; ``why`` says what it sets), or
+        ``("", why)`` with the reason none is (the user's own profile, another RMW, 0).
+
+    Raises:
+        ConfigError: ``shm_mib`` is not an integer >= 0 (``--shm-mib``).
+    """
+    check_count(shm_mib, "--shm-mib", 0, " MiB (0: the middleware's segment)")
+    if shm_mib == 0:
+        return "", "--shm-mib 0: the middleware's shared-memory segment"
+    own = next((v for v in _PROFILE_VARS if environ.get(v)), "")
+    if own:
+        return "", f"{own} is set: its Fast DDS profile is used as it is"
+    rmw = environ.get("RMW_IMPLEMENTATION", "")
+    if rmw not in _FASTDDS_RMWS:
+        return "", f"RMW_IMPLEMENTATION is {rmw}, not Fast DDS: no transport profile"
+    path = os.path.join(folder, "cm_bnb_replay_fastdds.xml")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(_PROFILE_XML.format(segment=int(shm_mib) << 20))
+    return path, f"a {shm_mib} MiB shared-memory segment (Fast DDS profile {path})"
 
 
 class NoSubscriberError(CmBnbError):
@@ -81,6 +167,7 @@ class ReplayOptions:
     limit: int = 0
     quiet: bool = False
     timing: str = ""            # CSV of every message's publication time ("": none)
+    shm_mib: int = SHM_MIB      # the participant's shared-memory segment, MiB (0: the RMW's)
 
 
 @dataclass
@@ -303,11 +390,30 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
     check_nonnegative(opts.settle_s, "--settle", " seconds")
     check_count(opts.wait_subscribers, "--wait-subscribers", 0, " (0: do not wait)")
     check_count(opts.limit, "--limit", 0, " (0: every message)")
+    check_count(opts.shm_mib, "--shm-mib", 0, " MiB (0: the middleware's segment)")
     if opts.timing:
         _write_timing(opts.timing, [], {})  # fail now, not after the whole replay
     from cm_bnb_ros.io.bags import open_bag
 
     bag = open_bag(opts.bag)
+    with tempfile.TemporaryDirectory(prefix="cm_bnb_replay_") as folder:
+        profile, why = fastdds_profile(dict(os.environ), opts.shm_mib, folder)
+        _log(opts, f"transport: {why}")
+        old = os.environ.get(_PROFILE_VARS[0])
+        if profile:
+            os.environ[_PROFILE_VARS[0]] = profile  # read when the participant is made
+        try:
+            return _replay(opts, bag)
+        finally:
+            if profile:
+                if old is None:
+                    os.environ.pop(_PROFILE_VARS[0], None)
+                else:  # pragma: no cover - a profile of the user's own is never replaced
+                    os.environ[_PROFILE_VARS[0]] = old
+
+
+def _replay(opts: ReplayOptions, bag: Any) -> ReplayReport:
+    """:func:`run_replay` once the options are checked, the bag open and the transport set."""
     import rclpy
 
     with ros_session("cm-bnb-replay") as stop:
@@ -481,6 +587,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="stop after N messages (default: all)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+    p.add_argument("--shm-mib", type=int, default=SHM_MIB, metavar="MIB",
+                   help=f"the replay's Fast DDS shared-memory segment, MiB (default {SHM_MIB}: "
+                        "a subscriber held up for a moment loses no packet; 0: the "
+                        "middleware's, 512 KiB; a profile of your own "
+                        "(FASTRTPS_DEFAULT_PROFILES_FILE) is used as it is)")
     p.add_argument("--timing", default="", metavar="CSV",
                    help="write every message's publication time to CSV (bag_ns, wall_ns: "
                         "time.time_ns() as it was published, topic), e.g. to measure latency")
@@ -495,7 +606,7 @@ def handle(args: argparse.Namespace) -> int:
         wait_subscribers=args.wait_subscribers, wait_topic=args.wait_topic,
         wait_timeout_s=args.wait_timeout, wait=not args.no_wait, settle_s=args.settle,
         remap=parse_remaps(args.remap), limit=args.limit,
-        quiet=args.quiet, timing=args.timing))
+        quiet=args.quiet, timing=args.timing, shm_mib=args.shm_mib))
     if args.json:
         print(json.dumps({"counts": rep.counts, "total": rep.total, "seconds": rep.seconds,
                           "interrupted": rep.interrupted, "late_max_s": rep.late_max_s,

@@ -128,3 +128,87 @@ def test_replay_without_subscriber_names_the_events_topic(tmp_path, ros_env):
     r = subprocess.run([PY, "-m", "cm_bnb_ros.tools.cli", "replay", str(bag.path), "--wait-topic",
                         "/nope"], env=ros_env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--wait-topic '/nope' is not a replayed topic" in r.stderr
+
+
+def test_fastdds_profile_gives_the_segment_unless_the_user_chose_otherwise(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    from cm_bnb_ros.errors import ConfigError
+    from cm_bnb_ros.tools.replay import SHM_MIB, fastdds_profile
+
+    path, why = fastdds_profile({}, SHM_MIB, str(tmp_path))
+    assert path and f"{SHM_MIB} MiB" in why and path in why
+    ns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.parse(path).getroot()
+    shm = [d for d in root.iterfind("f:transport_descriptors/f:transport_descriptor", ns)
+           if d.findtext("f:type", namespaces=ns) == "SHM"]
+    assert [int(d.findtext("f:segment_size", namespaces=ns)) for d in shm] == [SHM_MIB << 20]
+    part = root.find("f:participant", ns)
+    assert part.get("is_default_profile") == "true"
+    assert part.findtext("f:rtps/f:useBuiltinTransports", namespaces=ns) == "false"
+    used = [t.text for t in part.iterfind("f:rtps/f:userTransports/f:transport_id", ns)]
+    kinds = {d.findtext("f:transport_id", namespaces=ns): d.findtext("f:type", namespaces=ns)
+             for d in root.iterfind("f:transport_descriptors/f:transport_descriptor", ns)}
+    assert sorted(kinds[t] for t in used) == ["SHM", "UDPv4"]  # Fast DDS's built-in pair
+    assert fastdds_profile({"RMW_IMPLEMENTATION": "rmw_fastrtps_cpp"}, 4, str(tmp_path))[0]
+    for env, needle in (({"FASTRTPS_DEFAULT_PROFILES_FILE": "/x.xml"}, "FASTRTPS_DEFAULT"),
+                        ({"FASTDDS_DEFAULT_PROFILES_FILE": "/x.xml"}, "FASTDDS_DEFAULT"),
+                        ({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}, "rmw_cyclonedds_cpp")):
+        got, why = fastdds_profile(env, SHM_MIB, str(tmp_path / "none"))  # nothing written
+        assert got == "" and needle in why
+    assert fastdds_profile({}, 0, str(tmp_path / "none")) == (
+        "", "--shm-mib 0: the middleware's shared-memory segment")
+    for bad in (-1, 1.5, "8", True):
+        with pytest.raises(ConfigError, match="--shm-mib"):
+            fastdds_profile({}, bad, str(tmp_path))
+
+
+def _replay_with_a_stalled_recorder(tmp_path, ros_env, extra, stall_s):
+    """The bundled ``sim_fast_dense`` events (63 packets of ~118 KB) replayed at 0.5x into
+    ``cm-bnb record``, the recorder stopped (SIGSTOP) for ``stall_s`` while the replay
+    publishes: ``(recorded, overlapped)``, the packets recorded and whether the stop fell
+    within the publishing (by the replay's ``--timing`` wall times)."""
+    import signal
+
+    bag = "bags/sim_fast_dense.mcap"
+    tmp_path.mkdir()
+    timing = tmp_path / "timing.csv"
+    rec = Proc([PY, "-m", "cm_bnb_ros.tools.cli", "record", str(tmp_path / "rec.mcap"), "--topics",
+                "/event_camera/events", "--json"], ros_env, tmp_path / "record.log")
+    rep = Proc([PY, "-m", "cm_bnb_ros.tools.cli", "replay", bag, "--topics", "/event_camera/events",
+                "--rate", "0.5", "--timing", str(timing), *extra], ros_env, tmp_path / "replay.log")
+    try:
+        rep.wait_for("publishing in 1 s", 90)
+        time.sleep(1.15)  # the replay publishes from ~1 s to ~1.5 s after that line
+        t_stop = time.time_ns()
+        rec.p.send_signal(signal.SIGSTOP)
+        time.sleep(stall_s)
+        t_cont = time.time_ns()
+        rec.p.send_signal(signal.SIGCONT)
+        assert rep.p.wait(90) == 0, rep.text()
+        time.sleep(0.5)
+        assert rec.stop(30) == 0, rec.text()
+    finally:
+        rec.p.send_signal(signal.SIGCONT)
+        rep.kill()
+        rec.kill()
+    with open(timing, newline="") as f:
+        wall = [int(x["wall_ns"]) for x in csv.DictReader(f)]
+    summary = json.loads(rec.text().strip().splitlines()[-1])
+    overlapped = sum(t_stop <= w <= t_cont for w in wall) >= 10
+    return summary["counts"].get("/event_camera/events", 0), overlapped, rep.text()
+
+
+def test_a_subscriber_held_up_for_a_moment_loses_no_packet(tmp_path, ros_env):
+    """The plain replay (its 32 MiB shared-memory segment) into a recorder stopped for
+    0.25 s while ~30 packets (3.7 MB) are published: every packet arrives. With the
+    middleware's 512 KiB segment (``--shm-mib 0``) the same stall loses packets: the
+    check above is not one that passes anyway."""
+    n, overlapped, log = _replay_with_a_stalled_recorder(tmp_path / "a", ros_env, [], 0.25)
+    assert overlapped, log  # the stall fell within the publishing
+    assert "transport: a 32 MiB shared-memory segment" in log, log
+    assert n == 63, log
+    n0, overlapped0, log0 = _replay_with_a_stalled_recorder(tmp_path / "b", ros_env,
+                                                            ["--shm-mib", "0"], 0.25)
+    assert overlapped0 and "--shm-mib 0" in log0, log0
+    assert n0 < 63, log0

@@ -32,8 +32,9 @@ within four packets of ``sim_fast_dense`` (118 KB each, 250 per second): the nex
 BEST_EFFORT samples are not sent to anyone and are lost. Measured here
 (bench/results/replay_shm.md, 3 runs each): a recorder stopped for 100 ms during a 1x
 replay of ``sim_fast_dense`` got 41 of its 63 packets with the default segment, 63 with
-32 MiB; stopped for 250 ms, 3-8 against 63. So the replay gives its own participant a ``--shm-mib`` segment (default
-:data:`SHM_MIB`; 0 keeps the middleware's): :func:`fastdds_profile` writes a Fast DDS
+32 MiB; stopped for 250 ms, 3-8 against 63. So the replay gives its own participant a
+``--shm-mib`` segment (default :data:`SHM_MIB`; 0 keeps the middleware's):
+:func:`fastdds_profile` writes a Fast DDS
 profile (the shared-memory transport with that segment and UDPv4, as Fast DDS's built-in
 pair) and points ``FASTRTPS_DEFAULT_PROFILES_FILE`` at it for this process -- unless the
 user has a profile of their own (``FASTRTPS_DEFAULT_PROFILES_FILE`` or

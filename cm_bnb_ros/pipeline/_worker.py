@@ -185,7 +185,7 @@ def worker_main(conn: Connection, settings: SolveSettings, numba_threads: int, w
             _exit_now(conn)
         job, init, sent, chain = msg
         if chain:
-            own = own.merged(sent) if sent is not None else own
+            own = own.merged(sent)  # a chained job always carries the pool's
             init = own.start_for(job.index, settings.r_max)
         try:
             cam = job.camera

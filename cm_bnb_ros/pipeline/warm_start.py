@@ -63,11 +63,6 @@ class WarmStart:
 
     estimates: tuple[Estimate, ...] = ()
 
-    @property
-    def latest_index(self) -> int:
-        """The window index of the latest estimate (-1: none)."""
-        return self.estimates[-1][0] if self.estimates else -1
-
     def with_estimate(self, index: int, omega: Any) -> WarmStart:
         """This with window ``index``'s estimate ``omega`` ((3,) rad/s) added (unless one of
         that window is here; the latest :data:`KEPT` kept)."""

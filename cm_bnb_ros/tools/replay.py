@@ -34,9 +34,9 @@ BEST_EFFORT samples are not sent to anyone and are lost. Measured here
 replay of ``sim_fast_dense`` got 41 of its 63 packets with the default segment, 63 with
 32 MiB; stopped for 250 ms, 3-8 against 63. So the replay gives its own participant a
 ``--shm-mib`` segment (default :data:`SHM_MIB`; 0 keeps the middleware's):
-:func:`fastdds_profile` writes a Fast DDS
-profile (the shared-memory transport with that segment and UDPv4, as Fast DDS's built-in
-pair) and points ``FASTRTPS_DEFAULT_PROFILES_FILE`` at it for this process -- unless the
+:func:`fastdds_profile` writes a Fast DDS profile (the shared-memory transport with that
+segment and UDPv4, as Fast DDS's built-in pair) and points
+``FASTRTPS_DEFAULT_PROFILES_FILE`` at it for this process -- unless the
 user has a profile of their own (``FASTRTPS_DEFAULT_PROFILES_FILE`` or
 ``FASTDDS_DEFAULT_PROFILES_FILE`` set) or another RMW is chosen (``RMW_IMPLEMENTATION``).
 Discovery is unchanged (``ROS_AUTOMATIC_DISCOVERY_RANGE`` is applied by the RMW on top of
@@ -391,26 +391,23 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
     check_nonnegative(opts.settle_s, "--settle", " seconds")
     check_count(opts.wait_subscribers, "--wait-subscribers", 0, " (0: do not wait)")
     check_count(opts.limit, "--limit", 0, " (0: every message)")
-    check_count(opts.shm_mib, "--shm-mib", 0, " MiB (0: the middleware's segment)")
     if opts.timing:
         _write_timing(opts.timing, [], {})  # fail now, not after the whole replay
     from cm_bnb_ros.io.bags import open_bag
 
-    bag = open_bag(opts.bag)
     with tempfile.TemporaryDirectory(prefix="cm_bnb_replay_") as folder:
+        # checks --shm-mib; a profile is only written where none of the user's is set, so
+        # the variable is unset before and is unset again after
         profile, why = fastdds_profile(dict(os.environ), opts.shm_mib, folder)
+        bag = open_bag(opts.bag)
         _log(opts, f"transport: {why}")
-        old = os.environ.get(_PROFILE_VARS[0])
         if profile:
             os.environ[_PROFILE_VARS[0]] = profile  # read when the participant is made
         try:
             return _replay(opts, bag)
         finally:
             if profile:
-                if old is None:
-                    os.environ.pop(_PROFILE_VARS[0], None)
-                else:  # pragma: no cover - a profile of the user's own is never replaced
-                    os.environ[_PROFILE_VARS[0]] = old
+                os.environ.pop(_PROFILE_VARS[0], None)
 
 
 def _replay(opts: ReplayOptions, bag: Any) -> ReplayReport:

@@ -33,16 +33,16 @@ def reference_line(pairs, index: int) -> np.ndarray:
 
 
 def test_no_estimate_is_no_start_and_one_is_that_estimate():
-    assert WarmStart().start_for(0) is None and WarmStart().latest_index == -1
+    assert WarmStart().start_for(0) is None and WarmStart().estimates == ()
     w = chain_of([(4, (0.1, -0.2, 0.3))])
-    assert w.start_for(5) == (0.1, -0.2, 0.3) and w.latest_index == 4
+    assert w.start_for(5) == (0.1, -0.2, 0.3) and w.estimates[-1][0] == 4
 
 
 def test_a_constant_acceleration_is_continued_exactly():
     acc = np.array([0.3, -0.1, 0.05])  # rad/s per window
     pairs = [(i, tuple(1.0 + acc * i)) for i in range(6)]
     w = chain_of(pairs)
-    assert len(w.estimates) == KEPT and w.latest_index == 5
+    assert len(w.estimates) == KEPT and w.estimates[-1][0] == 5
     assert np.allclose(w.start_for(6), 1.0 + acc * 6, atol=1e-12)
     assert np.allclose(w.start_for(7), 1.0 + acc * 7, atol=1e-12)  # a window dropped between
 

@@ -22,7 +22,9 @@ imports rclpy at the top: import it only in the node's own process.
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -47,7 +49,7 @@ from cm_bnb_ros.pipeline.pool import SolverPool
 from cm_bnb_ros.pipeline.event_cap import CAP_SHARE, AdaptiveCap
 from cm_bnb_ros.pipeline.windows import WindowCutter
 
-__all__ = ["RotationEstimator", "EVENTS_QOS", "EVENT_TYPES"]
+__all__ = ["RotationEstimator", "EVENTS_QOS", "EVENT_TYPES", "TimerGuard"]
 
 #: QoS of the event drivers (metavision_driver, libcaer_driver): a RELIABLE subscriber
 #: would not match them.
@@ -64,10 +66,47 @@ _CAMERA_INFO_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
 #: publisher, and a wrong type is _check_type's warning.
 _NO_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
 _POLL_PERIOD_S = 0.005
+_POLL_RESET_NS = int(0.5e9 * _POLL_PERIOD_S)  # a packet resets the poll timer this close to firing
 _DRAIN_MAX = 16      # packets taken in one callback at most
 _TYPE_CHECK_PERIOD_S = 1.0
-_LOG_FIRST = 10      # log the first N failed windows, then every Nth
+_LOG_FIRST = 10      # log the first N failed (dropped, incomplete) windows, then every Nth
 _LOG_EVERY = 100
+
+
+class TimerGuard:
+    """A timer's callback, run at most once per half its period (the calls closer than
+    that to the last one it ran are dropped, counted in :attr:`dropped`).
+
+    rclpy's EventsExecutor (7.1) queues a timer's dispatch each time it re-checks its
+    timers while that timer is due, and it re-checks them on every ``Timer.reset()`` --
+    which the node calls on its poll timer for each packet. In a burst of packets the
+    main thread is behind, many re-checks wait in the queue, and a due timer is dispatched
+    once for each of them: a 1 s diagnostics timer was measured firing 224 times in 0.12 s
+    during a 4x replay, each time building and publishing ``/diagnostics``. Every
+    dispatch runs the callback (``rcl_timer_call`` only moves the next call time on), so
+    the guard drops the extra ones here: a due timer's legitimate calls come a whole
+    period apart.
+
+    Args:
+        period_s: the timer's period, s (> 0).
+        fn: the callback (no arguments).
+        clock: the clock read at each call, s (default ``time.monotonic``).
+    """
+
+    def __init__(self, period_s: float, fn: Callable[[], None],
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.min_gap_s = 0.5 * float(period_s)
+        self.fn, self.clock = fn, clock
+        self.last = -math.inf
+        self.dropped = 0
+
+    def __call__(self) -> None:
+        now = self.clock()
+        if now - self.last < self.min_gap_s:
+            self.dropped += 1
+            return
+        self.last = now
+        self.fn()
 
 
 class RotationEstimator(Node):
@@ -154,10 +193,14 @@ class RotationEstimator(Node):
         self._events_sub = self.create_subscription(
             msg_type, cfg.events_topic, lambda data: self._on_raw(data, None, decode),
             EVENTS_QOS, raw=True, event_callbacks=_NO_EVENTS)
-        self._poll_timer = self.create_timer(_POLL_PERIOD_S, self._poll)
-        self._timers += [self._poll_timer,
-                         self.create_timer(cfg.diagnostics_period_s, self.publish_diagnostics),
-                         self.create_timer(_TYPE_CHECK_PERIOD_S, self._check_type)]
+        # each timer's callback behind a TimerGuard: the EventsExecutor may dispatch a due
+        # timer many times over while packets reset the poll timer (TimerGuard)
+        guarded = [(_POLL_PERIOD_S, self._poll),
+                   (cfg.diagnostics_period_s, self.publish_diagnostics),
+                   (_TYPE_CHECK_PERIOD_S, self._check_type)]
+        self._timers += [self.create_timer(period, TimerGuard(period, fn))
+                         for period, fn in guarded]
+        self._poll_timer = self._timers[-3]
         log.info(f"ready: {cfg.input_type} events on {self._events_sub.topic_name}, "
                  f"{cfg.window_s * 1e3:g} ms windows, deadline {cfg.deadline_s * 1e3:g} ms; "
                  f"estimates on {self.out.twist.topic_name}")
@@ -263,11 +306,21 @@ class RotationEstimator(Node):
         if len(self.book) or self.pool.in_flight:
             if not ticked:
                 self._tick(self.pool.poll(0.0))
-            self._poll_timer.reset()  # restarts its period (and re-arms it if cancelled)
+            # restart its period (re-arm it if cancelled) once it is within half a period of
+            # firing: it fires 2.5-5 ms after the packets pause. A reset per packet cost a
+            # wake-up of the EventsExecutor's timer thread each (1,000 a second at 4x)
+            left = self._poll_timer.time_until_next_call()
+            if left is None or left < _POLL_RESET_NS:
+                self._poll_timer.reset()
 
     def _on_drop(self, job: WindowJob, reason: str) -> None:
         self.book.drop(job.index)
-        self.get_logger().warning(f"window {job.index} dropped ({self.pool.stats.dropped} so far): {reason}")
+        # the first few, then every 100th: a node that fell behind drops windows in runs, and
+        # each rclpy log call costs ~1 ms of the main thread here (it inspects the caller's
+        # frame), time the windows behind them then lack; /diagnostics counts every one
+        n = self.pool.stats.dropped
+        if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
+            self.get_logger().warning(f"window {job.index} dropped ({n} so far): {reason}")
 
     def _poll(self) -> None:  # 5 ms after the last packet or poll while windows are in flight
         if self.exit_code is None:

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from cm_bnb_ros.errors import ConfigError, InputError
 from cm_bnb_ros.io.events import Events
+from cm_bnb_ros.core.model.problem import subsample_indices
 from cm_bnb_ros.pipeline.windows import FLAGS, Window, WindowCutter, WindowReport, cut_windows
 
 HYP = settings(max_examples=60, deadline=None,
@@ -223,7 +224,7 @@ def test_cap_subsamples_with_fixed_seed() -> None:
     for f, w in zip(full, wins, strict=True):
         assert w.n_total == f.n_total and w.n_events == min(50, f.n_total)
         assert w.capped == (f.n_total > 50)
-        keep = np.sort(np.random.default_rng(7 + w.index).choice(f.n_total, 50, replace=False))
+        keep = subsample_indices(f.n_total, 50, 7 + w.index)  # the one rule, window k: seed + k
         assert w.events.equals(f.events[keep])
         assert np.all(np.diff(w.events.x.astype(int)) > 0)   # arrival order kept
     assert rep.capped == sum(w.capped for w in wins) >= 2

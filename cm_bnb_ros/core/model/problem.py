@@ -1,7 +1,8 @@
 """A solver problem: one window of events, undistorted into bearings, plus its camera.
 
-Also the one rule for subsampling a window's events (:func:`subsample_indices`), used by
-:meth:`Problem.from_events` and the BnB's multistart heuristic.
+Also the one rule for subsampling a window's events (:func:`subsample_indices`, one compiled
+call), used by the window cutter's cap, :meth:`Problem.from_events` and the BnB's multistart
+heuristic.
 """
 
 from __future__ import annotations
@@ -19,31 +20,89 @@ from cm_bnb_ros.errors import InputError
 __all__ = ["Problem", "subsample_indices"]
 
 
+#: SplitMix64's constants (Steele, Lea & Flood 2014), the generator of :func:`subsample_indices`.
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_MASK64 = (1 << 64) - 1
+
+
 def subsample_indices(n: int, k: int, seed) -> np.ndarray:
     """Indices of a uniform random subset of ``k`` of ``n`` events, in increasing order.
 
-    The subset is ``np.sort(np.random.default_rng(seed).choice(n, size=k, replace=False))``:
-    the same ``(n, k, seed)`` always gives the same indices. With ``k >= n`` every index is
-    kept (``arange(n)``, no random draws).
+    The rule (one compiled call, :func:`_floyd_subset`, then a sort): Floyd's algorithm --
+    for ``j`` from ``n - k`` to ``n - 1``, draw ``r`` uniformly in ``[0, j]`` and take
+    ``r``, or ``j`` where ``r`` is taken already -- gives every ``k``-subset the same
+    probability. The
+    draws come from SplitMix64 seeded with ``seed`` (mod 2**64), each made uniform in
+    ``[0, j]`` without bias by Lemire's multiply-and-reject on its upper 32 bits. The same
+    ``(n, k, seed)`` always gives the same indices, on every machine (numba's integer
+    arithmetic is exact). With ``k >= n`` every index is kept (``arange(n)``, no draws).
+
+    (Until 2026-12-25 the subset was ``numpy.random.default_rng(seed).choice(n, k,
+    replace=False)``, sorted: 75-100 us per 10 ms window of 13k-71k events, a tenth of
+    the node's main thread at a 4x replay; this rule takes ~20 us.)
 
     Args:
-        n: number of events (>= 0).
+        n: number of events (0 <= n < 2**32).
         k: events to keep (>= 1).
-        seed: seed of :func:`numpy.random.default_rng` (an int).
+        seed: an int (taken mod 2**64).
 
     Returns:
         int64 (min(n, k),) sorted, distinct indices into ``range(n)``.
 
     Raises:
-        InputError: ``n`` or ``k`` is not an integer, ``n < 0`` or ``k < 1``.
+        InputError: ``n`` or ``k`` is not an integer, ``n`` outside ``[0, 2**32)``,
+            ``k < 1``, or ``seed`` not an integer.
     """
     for name, v, lo in (("n", n, 0), ("k", k, 1)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
             raise InputError(f"subsample_indices: {name} must be an integer >= {lo}; got {v!r}")
+    if n >= 1 << 32:
+        raise InputError(f"subsample_indices: n must be below 2**32; got {n}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise InputError(f"subsample_indices: seed must be an integer; got {seed!r}")
+    n, k = int(n), int(k)
     if k >= n:
-        return np.arange(int(n), dtype=np.int64)
-    keep = np.random.default_rng(seed).choice(int(n), size=int(k), replace=False)
-    return np.sort(keep).astype(np.int64, copy=False)
+        return np.arange(n, dtype=np.int64)
+    out = np.empty(k, np.int64)
+    _floyd_subset(n, k, np.uint64(int(seed) & _MASK64), np.zeros(n, np.uint8), out)
+    out.sort()
+    return out
+
+
+@kernel
+def _splitmix(state):
+    """SplitMix64's next ``(state, output)`` (uint64)."""
+    state += _GOLDEN
+    z = state
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return state, z ^ (z >> np.uint64(31))
+
+
+@kernel
+def _floyd_subset(n, k, seed, taken, out):
+    """Floyd's ``k``-of-``n`` subset into ``out`` (int64 (k,), in the order drawn), from
+    SplitMix64 at ``seed`` (uint64); ``taken``: uint8 (n,) zeros (scratch)."""
+    state = seed
+    for m in range(k):
+        j = n - k + m
+        bound = np.uint64(j + 1)
+        # Lemire: r = floor(x * bound / 2**32) for a uniform 32-bit x, rejecting the low
+        # words below 2**32 mod bound (which would favour some r)
+        state, z = _splitmix(state)
+        prod = (z >> np.uint64(32)) * bound
+        if (prod & np.uint64(0xFFFFFFFF)) < bound:
+            floor = (np.uint64(0x100000000) - bound) % bound
+            while (prod & np.uint64(0xFFFFFFFF)) < floor:
+                state, z = _splitmix(state)
+                prod = (z >> np.uint64(32)) * bound
+        r = np.int64(prod >> np.uint64(32))
+        if taken[r]:
+            r = j
+        taken[r] = 1
+        out[m] = r
 
 
 @kernel

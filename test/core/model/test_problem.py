@@ -15,14 +15,81 @@ from cm_bnb_ros.errors import InputError
 CAM = CameraModel(60.0, 60.0, 30.0, 20.0, 64, 48)
 
 
-@pytest.mark.parametrize("n,k,seed", [(10, 3, 0), (1000, 17, 5), (5000, 4999, 123), (2, 1, 7)])
+_M64 = (1 << 64) - 1
+
+
+def _splitmix_ref(state: int) -> tuple[int, int]:
+    """SplitMix64 in Python integers: the next (state, output)."""
+    state = (state + 0x9E3779B97F4A7C15) & _M64
+    z = state
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
+    return state, z ^ (z >> 31)
+
+
+def _subset_ref(n: int, k: int, seed: int) -> np.ndarray:
+    """The documented rule in plain Python: Floyd's algorithm on SplitMix64 draws made
+    uniform by Lemire's multiply-and-reject."""
+    state, taken = seed & _M64, set()
+    for j in range(n - k, n):
+        bound = j + 1
+        state, z = _splitmix_ref(state)
+        prod = (z >> 32) * bound
+        if (prod & 0xFFFFFFFF) < bound:
+            floor = ((1 << 32) - bound) % bound
+            while (prod & 0xFFFFFFFF) < floor:
+                state, z = _splitmix_ref(state)
+                prod = (z >> 32) * bound
+        r = prod >> 32
+        taken.add(j if r in taken else r)
+    return np.array(sorted(taken), np.int64)
+
+
+def test_the_reference_generator_is_splitmix64():
+    """The reference's generator gives SplitMix64's published outputs for seed 1234567."""
+    state, out = 1234567, []
+    for _ in range(3):
+        state, z = _splitmix_ref(state)
+        out.append(z)
+    assert out == [6457827717110365317, 3203168211198807973, 9817491932198370423]
+
+
+@pytest.mark.parametrize("n,k,seed", [(10, 3, 0), (1000, 17, 5), (5000, 4999, 123), (2, 1, 7),
+                                      (13000, 3000, 42), (71000, 3000, 2**63 + 5), (40, 7, -3)])
 def test_subsample_indices_is_the_documented_rule(n, k, seed):
+    """The compiled subset is the plain-Python reference's, index for index."""
     idx = subsample_indices(n, k, seed)
     assert idx.dtype == np.int64 and idx.shape == (k,)
     assert np.all(np.diff(idx) > 0) and idx[0] >= 0 and idx[-1] < n
-    ref = np.sort(np.random.default_rng(seed).choice(n, size=k, replace=False))
-    np.testing.assert_array_equal(idx, ref)
+    np.testing.assert_array_equal(idx, _subset_ref(n, k, seed))
     np.testing.assert_array_equal(subsample_indices(n, k, seed), idx)  # same seed, same subset
+
+
+def test_subsample_indices_is_uniform():
+    """Over many seeds every index is kept k/n of the time and every pair (k/n)(k-1)/(n-1):
+    within 5 standard deviations of a uniform subset's frequencies."""
+    n, k, runs = 12, 4, 30_000
+    single, pair = np.zeros(n), np.zeros((n, n))
+    for seed in range(runs):
+        keep = np.zeros(n)
+        keep[subsample_indices(n, k, seed)] = 1
+        single += keep
+        pair += np.outer(keep, keep)
+    p1 = k / n
+    assert np.all(np.abs(single / runs - p1) < 5 * np.sqrt(p1 * (1 - p1) / runs))
+    p2 = p1 * (k - 1) / (n - 1)
+    off = ~np.eye(n, dtype=bool)
+    assert np.all(np.abs(pair[off] / runs - p2) < 5 * np.sqrt(p2 * (1 - p2) / runs))
+    # a biased rule (always the first k) fails the same check
+    assert not np.all(np.abs(np.r_[np.ones(k), np.zeros(n - k)] - p1) < 0.05)
+
+
+def test_subsample_indices_rejects_a_window_too_large_and_a_bad_seed():
+    """A window must hold fewer than 2**32 events (the draws are 32-bit); a seed must be an integer."""
+    with pytest.raises(InputError, match="below 2"):
+        subsample_indices(1 << 32, 3, 0)
+    with pytest.raises(InputError, match="seed must be an integer"):
+        subsample_indices(10, 3, 1.5)
 
 
 def test_subsample_indices_differs_with_the_seed():

@@ -56,11 +56,12 @@ The queue, the drop policy and the in-order release are shared with the Dask bac
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
+import select
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from multiprocessing.connection import wait
 from typing import Any
 
 from cm_bnb_ros.core.result import WindowResult
@@ -80,6 +81,32 @@ _MAX_START_FAILURES = 3
 # Jobs sent ahead to a first-solve worker: the next one waits in its pipe, so the worker
 # never idles while the caller has not collected the previous result yet.
 _PREFETCH = 2
+
+
+class _Poller:
+    """A ``select.poll`` kept from call to call over the workers' pipes and process
+    sentinels (file descriptors), registered again only when they change.
+
+    ``multiprocessing.connection.wait`` builds a selector and registers every descriptor
+    at each call; the node's main thread polls the pool a few times per window (a 4x
+    replay: ~1,600 times a second), where that set-up cost more than the poll itself."""
+
+    def __init__(self) -> None:
+        self._poll = select.poll()
+        self._fds: set[int] = set()
+
+    def wait(self, fds: list[int], timeout: float | None) -> list[int]:
+        """The descriptors of ``fds`` that are readable, or closed at the other end,
+        within ``timeout`` s (None: no limit; 0: now)."""
+        want = set(fds)
+        if want != self._fds:
+            for fd in self._fds - want:
+                self._poll.unregister(fd)
+            for fd in want - self._fds:
+                self._poll.register(fd, select.POLLIN)
+            self._fds = want
+        ms = None if timeout is None else max(0, math.ceil(timeout * 1000.0))
+        return [fd for fd, _event in self._poll.poll(ms)]
 
 
 class SolverPool(OrderedPool):
@@ -116,6 +143,7 @@ class SolverPool(OrderedPool):
         self._workers: list[Worker] = []
         self._searched: list[WindowResult] = []
         self._start_failures = 0
+        self._poller = _Poller()
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, timeout: float = 300.0) -> None:
@@ -241,21 +269,21 @@ class SolverPool(OrderedPool):
         """Receive what the workers sent (waiting up to ``timeout``), handle deaths."""
         if not self._workers:
             return
-        conns = {w.conn: w for w in self._workers}
+        pipes = {w.conn.fileno(): w for w in self._workers}
         sentinels = {w.proc.sentinel: w for w in self._workers}
         try:
-            ready = wait(list(conns) + list(sentinels), timeout)
+            ready = self._poller.wait(list(pipes) + list(sentinels), timeout)
         except OSError:  # pragma: no cover - a handle closed under us
             ready = []
         dead: list[Worker] = []
-        for r in ready:
-            w = conns.get(r) or sentinels[r]
+        for fd in ready:
+            w = pipes.get(fd) or sentinels[fd]
             try:  # read what it sent (also before it exited)
                 while w.conn.poll():
                     self._handle(w, w.conn.recv(), starting)
             except (EOFError, OSError):
                 dead.append(w)
-            if r in sentinels:
+            if fd in sentinels:
                 dead.append(w)
         seen: list[Worker] = []
         for w in dead:

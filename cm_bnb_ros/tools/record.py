@@ -12,8 +12,12 @@ arrive (no deserialisation), each stamped with the time the middleware received 
 reads; the time of the callback where the middleware gives none: :func:`received_ns`), so
 a recorder that falls behind a burst does not shift the times it records; when the bag
 closes, each MCAP chunk gets the CRC of its records
-(:func:`~cm_bnb_ros.io.bags.writing.write_chunk_crcs`). One executor serves every
-subscription for the whole recording.
+(:func:`~cm_bnb_ros.io.bags.writing.write_chunk_crcs`). The recording loop waits
+on a wait set of every subscription (rclpy's ``WaitSet``, as ``rclpy.wait_for_message``
+uses it) and, at each wake-up, takes every message waiting on each (a burst costs one
+wake-up, not one per message). No executor: a wake-up of rclpy's SingleThreadedExecutor
+cost ~0.75 ms of CPU here (its wait set built again in Python), and at the former 50
+wake-ups per second the idle recorder took 4 % of a core from the node it records.
 
 Recording stops on SIGINT/SIGTERM, after ``--duration`` seconds, or after
 ``--max-messages`` messages; the bag is then closed (its metadata written) and a summary
@@ -74,6 +78,26 @@ def received_ns(info: Any) -> int:
 
     t = receive_time_ns(info)
     return time.time_ns() if t is None else t
+
+
+#: The recording loop's longest wait for a message, s: how soon it notices a signal,
+#: ``--duration`` or a new topic's publisher when nothing arrives.
+_WAKE_S = 0.1
+_WAKE_NS = int(_WAKE_S * 1e9)
+#: Messages taken from one subscription after a wake-up at most (:func:`_drain`).
+_DRAIN_MAX = 64
+
+
+def _drain(sub: Any, callback: Any) -> None:
+    """Write the messages already waiting on ``sub`` (an rclpy subscription made with
+    ``raw=True``) through ``callback`` (``(data, info)``), :data:`_DRAIN_MAX` at most: a
+    burst costs one wake-up, not one per message."""
+    for _ in range(_DRAIN_MAX):
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, True)
+        if taken is None:
+            return
+        callback(taken[0], taken[1])
 
 
 def _log(opts: RecordOptions, text: str) -> None:
@@ -193,7 +217,7 @@ def run_record(opts: RecordOptions) -> RecordReport:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from cm_bnb_ros.tools.replay import message_class, ros_session
@@ -201,16 +225,13 @@ def run_record(opts: RecordOptions) -> RecordReport:
     with ros_session("cm-bnb-record") as stop:
         store = _typestore()
         report = RecordReport(path=str(out))
-        node = executor = None
+        node = None
         writer = Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP)
         writer.open()
         try:
             node = rclpy.create_node("cm_bnb_record")
-            # one executor for the whole recording (rclpy.spin_once(node) would add the node
-            # to the global executor and remove it again at every wake-up)
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
             subs = {}
+            wait_set = None  # over every subscription; made again when one is added
             pending = list(topics)
             _log(opts, f"recording {', '.join(topics)} into {out} (MCAP)")
             t0 = time.monotonic()
@@ -255,12 +276,22 @@ def run_record(opts: RecordOptions) -> RecordReport:
                             report.counts[_name] += 1
                             total["n"] += 1
 
-                        subs[name] = node.create_subscription(cls, name, callback, qos, raw=True)
+                        subs[name] = (node.create_subscription(cls, name, callback, qos, raw=True),
+                                      callback)
+                        wait_set = _rclpy.WaitSet(len(subs), 0, 0, 0, 0, 0, node.context.handle)
                         pending.remove(name)
                         _log(opts, f"subscribed to {name} ({msgtype}, "
                                    f"{'reliable' if reliable else 'best effort'}, {len(infos)} "
                                    "publisher(s))")
-                executor.spin_once(timeout_sec=0.02)
+                if wait_set is None:  # nothing subscribed yet
+                    time.sleep(_WAKE_S)
+                    continue
+                wait_set.clear_entities()
+                for sub, _callback in subs.values():
+                    wait_set.add_subscription(sub.handle)
+                wait_set.wait(_WAKE_NS)
+                for sub, callback in subs.values():
+                    _drain(sub, callback)
             report.seconds = time.monotonic() - t0
         finally:
             try:
@@ -273,8 +304,6 @@ def run_record(opts: RecordOptions) -> RecordReport:
                     (folder / "metadata.yaml").unlink(missing_ok=True)
                     folder.rmdir()
             finally:
-                if executor is not None:
-                    executor.shutdown(timeout_sec=0.0)
                 if node is not None:
                     node.destroy_node()
     missing = [t for t in topics if t not in report.counts]

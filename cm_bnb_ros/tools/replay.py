@@ -1,7 +1,11 @@
 """``cm-bnb replay BAG``: publish a bag's messages on live ROS 2 topics (rclpy + rosbags).
 
 Every message of the chosen topics (default: all) is published with its original type,
-in bag order, at its original spacing (bag time stamps) divided by ``--rate``.
+in bag order, at its original spacing (bag time stamps) divided by ``--rate``; the
+messages due within :data:`BATCH_S` of the one the replay woke up for go out with it
+(up to 1 ms early), not after a sleep each: a sleep costs ~34 us of CPU here, and at 4x
+``sim_slow_dense`` (1,455 messages a second of bag, its IMU at 1 kHz) one per message took a
+fifth of a core from the node the replay feeds.
 
 * rosbag2 / MCAP bags hold CDR: the serialised bytes are published as they are
   (``Publisher.publish(bytes)``, rclpy's raw publishing), so nothing is deserialised and
@@ -43,6 +47,13 @@ Discovery is unchanged (``ROS_AUTOMATIC_DISCOVERY_RANGE`` is applied by the RMW 
 the profile). The segment's pages are taken as it fills: up to ``--shm-mib`` MiB of
 ``/dev/shm`` while the replay runs.
 
+Reading: the bag's first :data:`READ_AHEAD_MIB` MiB of messages are read before the first
+one is published (while the replay waits for its subscribers), the rest as the replay
+goes. Reading a chunked MCAP bag costs CPU (zstd, records parsed in Python: ~35 ms per
+second of ``sim_slow_dense``): read while publishing, it takes cores from the node the
+replay feeds, most at a high ``--rate``. A bag that cannot be read further fails where it
+fails, after the messages before it are published, as without the read-ahead.
+
 :func:`add_parser` builds the subcommand's options and :func:`handle` runs it. rclpy is
 imported by :func:`run_replay` only (``replay`` and ``record`` are the tools that use it).
 """
@@ -69,7 +80,7 @@ from cm_bnb_ros.tools.options import add_command
 
 __all__ = ["ReplayOptions", "ReplayReport", "NoSubscriberError", "run_replay", "message_class",
            "EVENT_MSG_TYPES", "wait_topics", "parse_remaps", "ros_session", "add_parser", "handle",
-           "SHM_MIB", "fastdds_profile"]
+           "SHM_MIB", "READ_AHEAD_MIB", "BATCH_S", "fastdds_profile", "read_ahead"]
 
 #: Types published with the drivers' event QoS.
 EVENT_MSG_TYPES = ("event_camera_msgs/msg/EventPacket", "event_array_msgs/msg/EventArray",
@@ -78,6 +89,12 @@ EVENT_MSG_TYPES = ("event_camera_msgs/msg/EventPacket", "event_array_msgs/msg/Ev
 
 #: The replay's default shared-memory segment, MiB (module docstring, "Transport").
 SHM_MIB = 32
+#: A message due within this many seconds is published now, without a sleep (module
+#: docstring): never more than this early.
+BATCH_S = 0.001
+#: Messages read before the first is published, MiB of their data (module docstring,
+#: "Reading").
+READ_AHEAD_MIB = 64
 
 #: The environment variables that name a Fast DDS profile file of the user's own.
 _PROFILE_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
@@ -410,6 +427,32 @@ def run_replay(opts: ReplayOptions) -> ReplayReport:
                 os.environ.pop(_PROFILE_VARS[0], None)
 
 
+def read_ahead(messages: Iterator[Any], limit_bytes: int) -> Iterator[Any]:
+    """``messages`` (raw bag messages, each with ``data``), the first of them read now, up to
+    ``limit_bytes`` of data (at least one message), and the rest as they are asked for.
+    An error reading ahead (:class:`~cm_bnb_ros.errors.BagError`: a damaged bag) is raised
+    where it happened, after the messages read before it."""
+    ahead: list[Any] = []
+    size, failure = 0, None
+    try:
+        for m in messages:
+            ahead.append(m)
+            size += len(m.data)
+            if size >= limit_bytes:
+                break
+    except BagError as e:
+        failure = e
+
+    def rest() -> Iterator[Any]:
+        yield from ahead
+        ahead.clear()
+        if failure is not None:
+            raise failure
+        yield from messages
+
+    return rest()
+
+
 def _replay(opts: ReplayOptions, bag: Any) -> ReplayReport:
     """:func:`run_replay` once the options are checked, the bag open and the transport set."""
     import rclpy
@@ -436,6 +479,7 @@ def _replay(opts: ReplayOptions, bag: Any) -> ReplayReport:
                     best_effort = pub.qos_profile.reliability.name == "BEST_EFFORT"
                     _log(opts, f"{name} -> {out} ({info.msgtype}, {info.count} msgs, "
                                f"{'best effort' if best_effort else 'reliable'})")
+                messages = read_ahead(bag.raw_messages(names), READ_AHEAD_MIB << 20)
                 if opts.wait and opts.wait_subscribers > 0:
                     if opts.wait_topic:
                         waits = [_resolve_wait_topic(opts.wait_topic, pubs, remap)]
@@ -455,7 +499,7 @@ def _replay(opts: ReplayOptions, bag: Any) -> ReplayReport:
                 n = 0
                 late: list[float] = []
                 timing: list[tuple[int, int, str]] = []
-                for m in bag.raw_messages(names):
+                for m in messages:
                     if stop["n"]:
                         report.interrupted = True
                         break
@@ -464,7 +508,7 @@ def _replay(opts: ReplayOptions, bag: Any) -> ReplayReport:
                     due = t_wall0 + (m.timestamp_ns - t_bag0) / 1e9 / opts.rate
                     while True:
                         left = due - time.perf_counter()
-                        if left <= 0 or stop["n"]:
+                        if left <= BATCH_S or stop["n"]:
                             break
                         time.sleep(min(left, 0.05))
                     pub, conv = pubs[m.topic]

@@ -19,7 +19,8 @@ from ros_procs import Proc
 from ros_procs import ros_env as make_ros_env
 from rosbags.highlevel import AnyReader
 
-from cm_bnb_ros.tools.replay import wait_topics
+from cm_bnb_ros.errors import BagError
+from cm_bnb_ros.tools.replay import BATCH_S, read_ahead, wait_topics
 
 PY = sys.executable
 
@@ -47,13 +48,15 @@ def test_timing_lists_every_message_in_order_at_its_spacing(tmp_path, ros_env):
     assert [(int(x["bag_ns"]), x["topic"]) for x in rows] == expected
     wall = [int(x["wall_ns"]) for x in rows]
     assert wall == sorted(wall) and t0 <= wall[0] and wall[-1] <= t1
-    # published at the bag's spacing (rate 1): each message is late on its schedule by
-    # 0..late_max, so against the first one it is off by at most late_max either way
-    # (plus 2 ms: time.time_ns against the perf_counter schedule)
+    # published at the bag's spacing (rate 1): each message is off its schedule by
+    # -BATCH_S..late_max (up to BATCH_S early: the messages due just after the one the
+    # replay woke up for go out with it), so against the first one it is off by at most
+    # late_max + BATCH_S either way (plus 2 ms: time.time_ns against the perf_counter
+    # schedule)
     bag_ns = [int(x["bag_ns"]) for x in rows]
     offsets = np.array([(w - wall[0]) - (b - bag_ns[0]) for w, b in zip(wall, bag_ns)]) / 1e9
     assert 0 <= summary["late_p95_s"] <= summary["late_max_s"]
-    assert np.abs(offsets).max() <= summary["late_max_s"] + 0.002
+    assert np.abs(offsets).max() <= summary["late_max_s"] + BATCH_S + 0.002
     assert bag_ns[-1] - bag_ns[0] > 0.05e9  # a span the check means something on
 
 
@@ -75,6 +78,47 @@ def test_wait_topics_are_the_event_topics_else_those_told():
     plain = {k: v for k, v in types.items() if "Event" not in v}
     assert wait_topics(plain, ["/imu"]) == ["/imu"]
     assert wait_topics(plain) == []
+
+
+class _Msg:
+    def __init__(self, k: int, size: int) -> None:
+        self.k, self.data = k, bytes(size)
+
+
+def _source(n: int, size: int, log: list, fail_at: int = -1):
+    for k in range(n):
+        if k == fail_at:
+            raise BagError(f"message {k} is damaged")
+        log.append(k)
+        yield _Msg(k, size)
+
+
+def test_read_ahead_reads_the_first_messages_now_and_the_rest_later():
+    """Messages up to the byte limit are read before the first is asked for; every
+    message comes out once, in order."""
+    log: list[int] = []
+    out = read_ahead(_source(10, 100, log), 350)
+    assert log == [0, 1, 2, 3]  # 400 bytes: the one that reaches the limit is read too
+    got = [m.k for m in out]
+    assert got == list(range(10)) and log == list(range(10))
+
+
+def test_read_ahead_raises_a_damage_after_the_messages_before_it():
+    """A read error met while reading ahead comes where it happened, not at once."""
+    log: list[int] = []
+    out = read_ahead(_source(10, 100, log, fail_at=2), 10_000)
+    assert log == [0, 1]
+    assert next(out).k == 0 and next(out).k == 1
+    with pytest.raises(BagError, match="message 2 is damaged"):
+        next(out)
+
+
+def test_read_ahead_reads_at_least_one_message():
+    """A limit below one message's size still reads that message ahead."""
+    log: list[int] = []
+    out = read_ahead(_source(3, 100, log), 1)
+    assert log == [0]
+    assert [m.k for m in out] == [0, 1, 2]
 
 
 def test_replay_waits_for_a_subscriber_on_the_events_topic(tmp_path, ros_env):

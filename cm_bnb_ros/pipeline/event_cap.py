@@ -20,8 +20,10 @@ back as the load goes away.
 Accuracy cost: a window subsampled to ``n`` of its ``N`` events is estimated from a
 uniform random subset, and the optimum of a subset's contrast moves with its noise.
 Measured on ``bags/sim_slow_dense.mcap`` (~18k events per window; ``cm-bnb estimate
---method gd --start previous``, AVG(eps) against the bag's truth): 10.7 deg/s at 3000
-events, 16.9 at 2000, 22.9 at 1500, 43.1 at 1000 -- hence the node's floor of 2000.
+--method gd --start previous``, AVG(eps) against the bag's truth, seed 0): 12.6 deg/s at
+3000 events, 15.7 at 2000, 24.6 at 1500, 36.8 at 1000 -- hence the node's floor of 2000.
+The subset's draw moves these by about a degree per second: 11.2-12.8 at 3000 over seeds
+0-4 (with numpy's ``choice``, the rule before 2026-12-25, 10.7-12.0).
 
 ROS-free and numba-free: the node calls :meth:`AdaptiveCap.arrived` with each window it
 cuts and :meth:`AdaptiveCap.observe` with each first solve's result, and gives

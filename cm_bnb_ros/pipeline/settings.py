@@ -227,7 +227,7 @@ WINDOW_SETTINGS: tuple[Setting, ...] = (
             param="adapt_max_events"),
     Setting("max_events_floor", 2000,
             "node: the least value the adaptive cap falls to (at most max_events; fewer "
-            "events cost accuracy: AVG(eps) 10.7 / 16.9 / 43.1 deg/s at 3000 / 2000 / 1000 "
+            "events cost accuracy: AVG(eps) 12.6 / 15.7 / 36.8 deg/s at 3000 / 2000 / 1000 "
             "events on sim_slow_dense)",
             unit="events", lo=1, hi=100_000_000, param="max_events_floor"),
 )

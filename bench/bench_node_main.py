@@ -25,7 +25,8 @@ Each tree runs in its own process, ``--baseline REV``'s package extracted with `
 archive`` into a temporary folder and put first on ``PYTHONPATH``; the working tree's as it
 is. Both read the same bags and must give identical output: the same windows (every job's
 index, span, events and subsample; compared as a digest of the job fields) and the same
-messages (a digest of each message's fields); the script fails otherwise. Times are per
+messages (a digest of each message's fields); the script fails otherwise (``--subsets-differ``:
+the windows' subsets may differ, for a baseline with another subsample rule). Times are per
 complete window (the packets' intake divided by the windows), the best and the median of
 ``--repeats`` passes over the bag after one warm-up pass, ``time.perf_counter``, in two
 processes per tree (before, after, before, after).
@@ -381,6 +382,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--live", type=int, default=2, metavar="N",
                     help="also run each tree's node on real DDS, replaying each bag N times "
                          "at 1x (0: offline only; default 2)")
+    ap.add_argument("--subsets-differ", action="store_true",
+                    help="the two trees draw the event cap's subsets differently (the "
+                         "baseline before 2026-12-25's subsample rule): compare their times; "
+                         "the table still says whether the windows are identical")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
@@ -402,7 +407,8 @@ def main(argv: list[str] | None = None) -> int:
                 r["passes_ms"] += again["passes_ms"]
             same_jobs = before["jobs_digest"] == after["jobs_digest"]
             same_msgs = before["messages_digest"] == after["messages_digest"]
-            ok &= same_jobs and same_msgs and before["windows"] == after["windows"]
+            ok &= ((same_jobs or a.subsets_differ) and same_msgs
+                   and before["windows"] == after["windows"])
             if a.live:
                 env = _ros_env()
                 for name, tree, r in (("before", Path(tmp), before), ("after", ROOT, after)):

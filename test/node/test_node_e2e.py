@@ -246,6 +246,21 @@ def read_outputs(bag: Path):
     return twists, (diags[-1] if diags else {})
 
 
+def diagnostics_stamps(bag: Path) -> np.ndarray:
+    """The node's /diagnostics messages' header stamps in a recording, s, in order."""
+    out = []
+    with open_bag(bag) as b:
+        for m in b.messages(["/diagnostics"]):
+            if any(s.name.startswith("rotation_estimator") for s in m.message.status):
+                st = m.message.header.stamp
+                out.append(st.sec + st.nanosec * 1e-9)
+    return np.sort(np.array(out))
+
+
+#: The flood test's diagnostics period, s (short: several periods while the node is behind).
+DIAG_PERIOD_S = 0.25
+
+
 def _children(pid: int) -> list[int]:
     try:
         return [int(x) for x in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
@@ -654,8 +669,15 @@ def test_flood_triggers_drop_policy(tmp_path, ros_env):
     # real-time local path (a few ms on these windows) would keep up
     rc, log, twists, diag = run_pipeline(tmp_path, ros_env, bag, rate=1.0, max_in_flight=2,
                                          drop_policy="drop_oldest", sig=signal.SIGTERM,
-                                         method="bnb", time_limit_s=0.05)
+                                         method="bnb", time_limit_s=0.05,
+                                         diagnostics_period_s=DIAG_PERIOD_S)
     assert rc == 0, log
+    # a node behind its packets still publishes /diagnostics once a period: rclpy's
+    # EventsExecutor may dispatch a due timer once per poll-timer reset (TimerGuard). The
+    # last message is the shutdown's own, at any time
+    stamps = diagnostics_stamps(tmp_path / "out.mcap")[:-1]
+    assert len(stamps) >= 3, stamps
+    assert min(np.diff(stamps)) >= 0.5 * DIAG_PERIOD_S - 1e-3, np.diff(stamps)
     dropped = int(diag["windows_dropped"])
     solved = int(diag["windows_solved"])
     received = int(diag["windows_received"])

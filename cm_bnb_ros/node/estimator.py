@@ -79,10 +79,11 @@ class TimerGuard:
 
     rclpy's EventsExecutor (7.1) queues a timer's dispatch each time it re-checks its
     timers while that timer is due, and it re-checks them on every ``Timer.reset()`` --
-    which the node calls on its poll timer for each packet. In a burst of packets the
-    main thread is behind, many re-checks wait in the queue, and a due timer is dispatched
-    once for each of them: a 1 s diagnostics timer was measured firing 224 times in 0.12 s
-    during a 4x replay, each time building and publishing ``/diagnostics``. Every
+    which the node called on its poll timer for each packet (now only near its firing).
+    In a burst of packets the main thread is behind, many re-checks wait in the queue, and
+    a due timer is dispatched once for each of them: a 1 s diagnostics timer was measured
+    firing 224 times in 0.12 s during a 4x replay, each time building and publishing
+    ``/diagnostics``. Every
     dispatch runs the callback (``rcl_timer_call`` only moves the next call time on), so
     the guard drops the extra ones here: a due timer's legitimate calls come a whole
     period apart.
@@ -307,8 +308,9 @@ class RotationEstimator(Node):
             if not ticked:
                 self._tick(self.pool.poll(0.0))
             # restart its period (re-arm it if cancelled) once it is within half a period of
-            # firing: it fires 2.5-5 ms after the packets pause. A reset per packet cost a
-            # wake-up of the EventsExecutor's timer thread each (1,000 a second at 4x)
+            # firing: it fires 2.5-5 ms after the packets pause. Each reset makes the
+            # EventsExecutor re-check every timer and reschedule its timer thread, and a
+            # reset per packet was 1,000 of them a second at 4x (TimerGuard)
             left = self._poll_timer.time_until_next_call()
             if left is None or left < _POLL_RESET_NS:
                 self._poll_timer.reset()

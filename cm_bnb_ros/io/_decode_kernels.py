@@ -70,16 +70,21 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     negative-index wraparound code). Every other word type takes the branch. The outputs
     are allocated with room for one event per word (``cap >= n + words left`` holds
     throughout: the tentative slot is always in bounds); a vector word grows them first
-    if its bits could overflow that room. The arrays returned are copies of the decoded
-    length (views of the larger buffers slowed the cutter's later concatenations and
-    gathers by ~1 ms/Mev: bench/results/intake.md has the figures).
+    if its bits could overflow that room.
+
+    The loop stores two values per word: the event's column, row and polarity packed in
+    one uint64 (``x | y << 16 | p << 32``) and its time. A second pass over the decoded
+    events unpacks them into the returned arrays, of the decoded length (views of the
+    larger buffers slowed the cutter's later concatenations and gathers by ~1 ms/Mev:
+    bench/results/intake.md), and a third copies the times and finds whether they are in
+    order. Both later passes are simple loops over arrays, and the word loop keeps fewer
+    values live: 1.13-1.16x faster than four stores per word plus the order test in the
+    word loop (bench/results/intake.md).
     """
     n_words = words.shape[0]
     cap = n_words + 1
-    xs = np.empty(cap, np.uint16)
-    ys = np.empty(cap, np.uint16)
+    packed = np.empty(cap, np.uint64)  # x | y << 16 | p << 32
     ts = np.empty(cap, np.int64)
-    ps = np.empty(cap, np.int8)
     cap_trig = 0
     tt = np.empty(0, np.int64)
     te = np.empty(0, np.uint8)
@@ -102,8 +107,6 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     n = 0
     m = 0
     dropped = 0
-    t_last = np.int64(-2**62)  # the latest kept event's time
-    back = np.int64(0)  # 1 once a kept event's time is below an earlier one's
     for i in range(n_words):
         w = np.int64(words[i])
         code = w >> 12
@@ -117,17 +120,13 @@ def _decode_evt3(words, width, height, time_base_ns, state):
             have_time = have_time | (np.int64(is_tl) & have_high)
             t_ns = time_base_ns + (t_hi + time_low) * 1000
             j = np.uint64(n)  # an unsigned index: no negative-index wraparound code
-            xs[j] = payload
-            ys[j] = cur_y
+            packed[j] = np.uint64(payload | (cur_y << 16) | (((w >> 11) & 1) << 32))
             ts[j] = t_ns
-            ps[j] = (w >> 11) & 1
             live = is_x & have_time
             inside = np.int64(payload < wlim) & np.int64(cur_y < hlim)
             keep = live & inside
             n += keep
             dropped += live - keep
-            back |= keep & np.int64(t_ns < t_last)
-            t_last = t_ns if keep else t_last
         elif code == 0x3:  # VECT_BASE_X
             base_x = w & 0x7FF
             pol = (w >> 11) & 1
@@ -137,10 +136,8 @@ def _decode_evt3(words, width, height, time_base_ns, state):
                 need = n + nbits + (n_words - i)
                 if need > cap:
                     cap = max(2 * cap, need)
-                    xs = _grow(xs, cap, n)
-                    ys = _grow(ys, cap, n)
+                    packed = _grow(packed, cap, n)
                     ts = _grow(ts, cap, n)
-                    ps = _grow(ps, cap, n)
                 bits = w & ((1 << nbits) - 1)
                 for b in range(nbits):
                     if (bits >> b) & 1:
@@ -148,13 +145,9 @@ def _decode_evt3(words, width, height, time_base_ns, state):
                         if x >= wlim or cur_y >= hlim:
                             dropped += 1
                         else:
-                            xs[n] = x
-                            ys[n] = cur_y
+                            packed[n] = np.uint64(x | (cur_y << 16) | (pol << 32))
                             ts[n] = t_ns
-                            ps[n] = pol
                             n += 1
-                            back |= np.int64(t_ns < t_last)
-                            t_last = t_ns
             base_x += nbits
         elif code == 0x8:  # TIME_HIGH
             th = w & 0xFFF
@@ -189,10 +182,26 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     state[EVT3_POL] = pol
     state[EVT3_HAVE_HIGH] = have_high
     state[EVT3_HAVE_TIME] = have_time
-    # copies of the decoded length: the arrays a packet's events keep alive are no
-    # larger than its events (the slots past n were never needed)
-    return (xs[:n].copy(), ys[:n].copy(), ts[:n].copy(), ps[:n].copy(), tt[:m].copy(),
-            te[:m].copy(), ti[:m].copy(), dropped, -1, -1, 1 - back)
+    # arrays of the decoded length: the arrays a packet's events keep alive are no larger
+    # than its events (the slots past n were never needed)
+    xs = np.empty(n, np.uint16)
+    ys = np.empty(n, np.uint16)
+    ps = np.empty(n, np.int8)
+    for k in range(n):
+        v = packed[k]
+        xs[k] = np.uint16(v & np.uint64(0xFFFF))
+        ys[k] = np.uint16((v >> np.uint64(16)) & np.uint64(0xFFFF))
+        ps[k] = np.int8((v >> np.uint64(32)) & np.uint64(1))
+    t_out = np.empty(n, np.int64)
+    back = np.int64(0)  # 1 once an event's time is below the one before it
+    t_last = np.int64(-2**62)
+    for k in range(n):
+        tk = ts[k]
+        t_out[k] = tk
+        back |= np.int64(tk < t_last)
+        t_last = tk
+    return (xs, ys, t_out, ps, tt[:m].copy(), te[:m].copy(), ti[:m].copy(), dropped, -1, -1,
+            1 - back)
 
 
 @kernel

@@ -320,7 +320,8 @@ def decode_packet(encoding: str, data: bytes | bytearray | memoryview | np.ndarr
         if state is not None:
             state.load_array(st)
         trig = Triggers(tt, te, ti) if tt.size else _NO_TRIGGERS
-        return DecodedPacket(Events(x, y, t, p), trig, int(dropped), w, h,
+        # the kernel's arrays have the dtypes, shape and length of Events: no checks
+        return DecodedPacket(Events._of_checked(x, y, t, p), trig, int(dropped), w, h,
                              t_range)
 
     if enc == "libcaer_cmp":

@@ -97,6 +97,19 @@ class Events:
 
     # ----------------------------------------------------------------- construction
     @classmethod
+    def _of_checked(cls, x: np.ndarray, y: np.ndarray, t: np.ndarray, p: np.ndarray) -> Events:
+        """An event set of arrays known to pass :meth:`__post_init__`'s checks (the right
+        dtypes, 1-D, C-contiguous, equal lengths): a slice of an event set's arrays, or
+        arrays a kernel of this package filled. Built without the checks (~7 us each):
+        the window cutter makes several per packet."""
+        ev = object.__new__(cls)
+        object.__setattr__(ev, "x", x)
+        object.__setattr__(ev, "y", y)
+        object.__setattr__(ev, "t", t)
+        object.__setattr__(ev, "p", p)
+        return ev
+
+    @classmethod
     def empty(cls) -> Events:
         """An empty event set (all four arrays of length 0)."""
         return cls(np.empty(0, _X_DTYPE), np.empty(0, _Y_DTYPE), np.empty(0, _T_DTYPE),
@@ -155,6 +168,9 @@ class Events:
         if isinstance(index, (int, np.integer)):
             raise InputError("index Events with a slice, mask or index array "
                              "(a single integer would not give arrays)")
+        if isinstance(index, slice) and index.step in (None, 1):
+            # a contiguous run of C-contiguous 1-D arrays of equal length: the same holds
+            return Events._of_checked(self.x[index], self.y[index], self.t[index], self.p[index])
         return Events(np.ascontiguousarray(self.x[index]), np.ascontiguousarray(self.y[index]),
                       np.ascontiguousarray(self.t[index]), np.ascontiguousarray(self.p[index]))
 

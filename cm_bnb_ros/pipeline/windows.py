@@ -352,7 +352,7 @@ class WindowCutter:
             keep = labels >= 0
             labels = labels[keep]
             events = events[keep]
-        bounds = np.searchsorted(labels, np.arange(n_closed + 1), side="left")
+        bounds = labels.searchsorted(np.arange(n_closed + 1), side="left")
         out: list[Window] = []
         for j in range(n_closed):
             part = events[int(bounds[j]):int(bounds[j + 1])]
@@ -467,7 +467,7 @@ def _gather(parts: list[Events], keep: np.ndarray) -> Events:
             _gather_part(part.x, part.y, part.t, part.p, keep, np.int64(off - len(part)),
                          x, y, t, p, lo, hi)
         lo = hi
-    return Events(x, y, t, p)
+    return Events._of_checked(x, y, t, p)  # made here: the dtypes and length of Events
 
 
 def cut_windows(events: Events | Iterable[Events], duration_s: float = default("window_s"), *,

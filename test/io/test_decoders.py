@@ -308,6 +308,25 @@ def test_events_are_stored_contiguous() -> None:
     assert ev.t is t and ev.p is p
 
 
+@pytest.mark.parametrize("index", [slice(1, 4), slice(None, 2), slice(4, 2), slice(None, None, 2),
+                                   slice(5, 0, -2), np.array([0, 3, 5]),
+                                   np.array([True, False, True, True, False, True])])
+def test_events_selections_are_contiguous_views_or_copies(index) -> None:
+    """Every selection is an :class:`Events` of the right dtypes, C-contiguous, of equal
+    lengths, with the values numpy's indexing gives; a unit-step slice (the cutter's, built
+    without the constructor's checks) shares the arrays' memory, the rest are copies."""
+    base = Events.from_arrays([1, 2, 3, 4, 5, 6], [7, 8, 9, 10, 11, 12], [0, 1, 2, 3, 4, 5],
+                              [1, 0, 1, 1, 0, 0])
+    sel = base[index]
+    for k in "xytp":
+        a, full = getattr(sel, k), getattr(base, k)
+        assert a.dtype == full.dtype and a.ndim == 1 and a.flags.c_contiguous
+        assert a.tolist() == full[index].tolist()
+        unit = isinstance(index, slice) and index.step in (None, 1)
+        assert np.shares_memory(a, full) == (unit and a.size > 0)
+    assert len({len(getattr(sel, k)) for k in "xytp"}) == 1
+
+
 # ============================================================================== evt3
 @HYP
 @given(st.lists(st.tuples(st.integers(0, 3000), st.integers(0, 99), st.integers(0, 49),

@@ -78,7 +78,7 @@ def _decode_evt3(words, width, height, time_base_ns, state):
     larger buffers slowed the cutter's later concatenations and gathers by ~1 ms/Mev:
     bench/results/intake.md), and a third copies the times and finds whether they are in
     order. Both later passes are simple loops over arrays, and the word loop keeps fewer
-    values live: 1.13-1.16x faster than four stores per word plus the order test in the
+    values live: 1.17-1.21x faster than four stores per word plus the order test in the
     word loop (bench/results/intake.md).
     """
     n_words = words.shape[0]

@@ -40,7 +40,7 @@ from cm_bnb_ros.io.camera_info import camera_from_info
 from cm_bnb_ros.io.stream import PacketDecoder
 from cm_bnb_ros.node import messages as conv
 from cm_bnb_ros.node.diagnostics import Stats
-from cm_bnb_ros.node.intake import EventIntake, arrival_time
+from cm_bnb_ros.node.intake import EventIntake
 from cm_bnb_ros.node.params import NODE_NAME, NodeConfig, declare_and_load
 from cm_bnb_ros.node.outputs import Outputs
 from cm_bnb_ros.node.schedule import WindowBook
@@ -278,8 +278,8 @@ class RotationEstimator(Node):
                 EVENT_TYPES[self.config.input_type], self.config.input_type)
 
     def _on_raw(self, data: bytes, info: Any, decode) -> None:
-        for d, i in EventIntake.waiting(data, info, self._events_sub, _DRAIN_MAX):
-            self._handle(lambda: decode(d), conv.cdr_frame_id(d), arrival_time(i))
+        for d, at in self.intake.arrivals(data, info, self._events_sub, _DRAIN_MAX):
+            self._handle(lambda: decode(d), conv.cdr_frame_id(d), at)
 
     def _handle(self, decode, frame_id: str, now: float) -> None:
         """Decode one message that arrived at ``now`` (``time.monotonic()``: the

@@ -94,6 +94,8 @@ class EventIntake:
         self._first = self._last = None  # the previous packet's earliest, the latest event, ns
         self._period = 0.0  # running mean step between packets' earliest events, ns
         self._steps = 0  # steps in it
+        # the arrival of the last message of a drain that stopped at its limit (arrivals)
+        self._drain_cut_at: float | None = None
 
     def check_publishers(self, publishers: Any, topic: str, want: str, input_type: str) -> None:
         """Warn once when ``publishers`` (the ROS graph's endpoint infos of ``topic``, with
@@ -117,6 +119,32 @@ class EventIntake:
             self._size_warned = True
             self.warn(f"the events are {dw}x{dh} but the calibration is {camera.width}x"
                       f"{camera.height}; events outside the calibrated image make their windows fail")
+
+    def arrivals(self, first: bytes, info: Any, sub: Any, limit: int,
+                 clock: Callable[[], float] = time.monotonic) -> Iterator[tuple[bytes, float]]:
+        """:meth:`waiting`'s messages with the time each arrived (:func:`arrival_time`, on
+        ``clock``, ``time.monotonic()``).
+
+        The first message comes without its info where the executor took it (see
+        ``RotationEstimator.start``), and :func:`arrival_time` then says "now". That is
+        close to the truth when the previous drain ended on an empty queue: the message
+        came after it, and the executor hands it over as soon as it can. It is not when the
+        previous drain stopped at ``limit`` with messages still waiting: the first of them
+        waited in the queue (measured: 10-15 ms during a 4x replay, so the window ending in
+        it showed that much less latency than the ones around it, and its deadline came
+        late). Such a message arrived after the last one that drain took (the queue is in
+        order), so it is given that one's arrival time. The latency can then be too long by
+        at most the time between the two packets, never too short."""
+        behind, self._drain_cut_at = self._drain_cut_at, None
+        n, last = 0, 0.0
+        for data, i in self.waiting(first, info, sub, limit):
+            at = arrival_time(i, clock())
+            if n == 0 and i is None and behind is not None:
+                at = min(at, behind)
+            n, last = n + 1, at
+            yield data, at
+        if n >= limit:  # stopped at the limit: more may be waiting
+            self._drain_cut_at = last
 
     @staticmethod
     def waiting(first: bytes, info: Any, sub: Any, limit: int) -> Iterator[tuple[bytes, Any]]:

@@ -596,6 +596,58 @@ def test_a_packet_arrives_when_the_middleware_received_it():
     assert list(EventIntake.waiting(b"a", None, Sub(), 1)) == [(b"a", None)]
 
 
+def test_a_drain_cut_at_its_limit_dates_the_next_first_message_back(monkeypatch):
+    """After a drain that stopped at its limit, the next callback's first message (no info:
+    the executor took it) waited in the queue: it gets the arrival of the last message that
+    drain took, not the time it is handed over; after a drain that emptied the queue it
+    gets the time it is handed over."""
+    from cm_bnb_ros.node.intake import EventIntake
+
+    mono, wall = 1000.0, 5_000_000_000_000  # the node's clocks when the messages are taken
+    shift = wall - int(mono * 1e9)  # wall - monotonic, ns
+
+    def info(at):  # the middleware received the message at monotonic time `at`
+        return {"received_timestamp": int(at * 1e9) + shift}
+
+    class Handle:
+        def __init__(self, left):
+            self.left = list(left)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def take_message(self, msg_type, raw):
+            return self.left.pop(0) if self.left else None
+
+    def sub(*left):
+        s = type("Sub", (), {})()
+        s.handle, s.msg_type = Handle(left), object
+        return s
+
+    intake = EventIntake(None, None, None, print)
+    clock = lambda: mono  # noqa: E731
+    monkeypatch.setattr(time, "time_ns", lambda: wall)
+    # 1 handed over + 2 drained = the limit 3: cut, more were waiting
+    got = list(intake.arrivals(b"a", None, sub((b"b", info(999.990)), (b"c", info(999.992))),
+                               3, clock))
+    assert [d for d, _ in got] == [b"a", b"b", b"c"]
+    assert got[0][1] == mono and got[1][1] == pytest.approx(999.990, abs=1e-6)
+    assert got[2][1] == pytest.approx(999.992, abs=1e-6)
+    # the next callback's first message: dated back to the cut drain's last one
+    got = list(intake.arrivals(b"d", None, sub(), 3, clock))
+    assert got == [(b"d", pytest.approx(999.992, abs=1e-6))]
+    # that drain emptied the queue: the next first message is dated when handed over
+    assert list(intake.arrivals(b"e", None, sub(), 3, clock)) == [(b"e", mono)]
+    # with its info, a first message keeps its own receive time even after a cut drain
+    list(intake.arrivals(b"f", None, sub((b"g", info(999.995)), (b"h", info(999.996))), 3,
+                         clock))
+    got = list(intake.arrivals(b"i", info(999.997), sub(), 3, clock))
+    assert got == [(b"i", pytest.approx(999.997, abs=1e-6))]
+
+
 # ------------------------------------------------------------------------------- tests
 def test_replay_into_node_matches_offline_solve(tmp_path, ros_env):
     ev = synth_stream(6, 400, seed=10)

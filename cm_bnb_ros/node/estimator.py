@@ -40,7 +40,7 @@ from cm_bnb_ros.io.camera_info import camera_from_info
 from cm_bnb_ros.io.stream import PacketDecoder
 from cm_bnb_ros.node import messages as conv
 from cm_bnb_ros.node.diagnostics import Stats
-from cm_bnb_ros.node.intake import EventIntake
+from cm_bnb_ros.node.intake import EventIntake, worth_logging
 from cm_bnb_ros.node.params import NODE_NAME, NodeConfig, declare_and_load
 from cm_bnb_ros.node.outputs import Outputs
 from cm_bnb_ros.node.schedule import WindowBook
@@ -69,8 +69,6 @@ _POLL_PERIOD_S = 0.005
 _POLL_RESET_NS = int(0.5e9 * _POLL_PERIOD_S)  # a packet resets the poll timer this close to firing
 _DRAIN_MAX = 16      # packets taken in one callback at most
 _TYPE_CHECK_PERIOD_S = 1.0
-_LOG_FIRST = 10      # log the first N failed (dropped, incomplete) windows, then every Nth
-_LOG_EVERY = 100
 
 
 class TimerGuard:
@@ -199,9 +197,9 @@ class RotationEstimator(Node):
         guarded = [(_POLL_PERIOD_S, self._poll),
                    (cfg.diagnostics_period_s, self.publish_diagnostics),
                    (_TYPE_CHECK_PERIOD_S, self._check_type)]
-        self._timers += [self.create_timer(period, TimerGuard(period, fn))
-                         for period, fn in guarded]
-        self._poll_timer = self._timers[-3]
+        timers = [self.create_timer(period, TimerGuard(period, fn)) for period, fn in guarded]
+        self._poll_timer = timers[0]
+        self._timers += timers
         log.info(f"ready: {cfg.input_type} events on {self._events_sub.topic_name}, "
                  f"{cfg.window_s * 1e3:g} ms windows, deadline {cfg.deadline_s * 1e3:g} ms; "
                  f"estimates on {self.out.twist.topic_name}")
@@ -317,11 +315,9 @@ class RotationEstimator(Node):
 
     def _on_drop(self, job: WindowJob, reason: str) -> None:
         self.book.drop(job.index)
-        # the first few, then every 100th: a node that fell behind drops windows in runs, and
-        # each rclpy log call costs ~1 ms of the main thread here (it inspects the caller's
-        # frame), time the windows behind them then lack; /diagnostics counts every one
+        # drops come in runs when the node falls behind: the first few, then every 100th
         n = self.pool.stats.dropped
-        if n <= _LOG_FIRST or n % _LOG_EVERY == 0:
+        if worth_logging(n):
             self.get_logger().warning(f"window {job.index} dropped ({n} so far): {reason}")
 
     def _poll(self) -> None:  # 5 ms after the last packet or poll while windows are in flight
@@ -338,12 +334,12 @@ class RotationEstimator(Node):
         for r in results:
             if r.status is Status.INCOMPLETE:  # lost too much: a certificate, no estimate
                 s.incomplete += 1
-                if s.incomplete <= _LOG_FIRST or s.incomplete % _LOG_EVERY == 0:
+                if worth_logging(s.incomplete):
                     self.get_logger().warning(f"window {r.index} incomplete ({s.incomplete} "
                                               f"so far): {r.error}")
             elif not r.ok:
                 s.failed += 1
-                if s.failed <= _LOG_FIRST or s.failed % _LOG_EVERY == 0:
+                if worth_logging(s.failed):
                     self.get_logger().error(f"window {r.index} failed ({s.failed} so far): "
                                             f"{r.error}")
             if self.cap is not None and r.ok:

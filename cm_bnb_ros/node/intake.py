@@ -34,9 +34,9 @@ from typing import Any
 from cm_bnb_ros.io.stream import PacketDecoder, receive_time_ns
 from cm_bnb_ros.pipeline.windows import WindowCutter
 
-__all__ = ["EventIntake", "arrival_time"]
+__all__ = ["EventIntake", "arrival_time", "worth_logging"]
 
-_LOG_FIRST = 10      # log the first N malformed packets, then every Nth
+_LOG_FIRST = 10      # log the first N of a kind of incident, then every Nth (worth_logging)
 _LOG_EVERY = 100
 _PACKETS_KEPT = 256  # recent packets whose arrival times are kept
 #: A stream without ``seq``: a gap of more than this many packet periods between packets'
@@ -49,6 +49,14 @@ _PERIOD_PACKETS = 8
 _PERIOD_WEIGHT = 0.1  # of the newest step in the running period
 #: A receive time older than this (s) is not believed (a clock step): the callback's time
 _MAX_AGE_S = 10.0
+
+
+def worth_logging(n: int) -> bool:
+    """Whether the ``n``-th incident of a kind (``n`` >= 1: a malformed packet, a dropped
+    window, ...) is logged: the first :data:`_LOG_FIRST`, then every :data:`_LOG_EVERY`-th.
+    A node that falls behind has them in runs, and each rclpy log call costs ~1 ms of the
+    main thread (it inspects the caller's frame); /diagnostics counts every one."""
+    return n <= _LOG_FIRST or n % _LOG_EVERY == 0
 
 
 def arrival_time(info: Any, now: float | None = None, now_ns: int | None = None) -> float:
@@ -187,7 +195,7 @@ class EventIntake:
             events = None
         for err in self.decoder.errors[n_err:]:
             s.malformed += 1
-            if s.malformed <= _LOG_FIRST or s.malformed % _LOG_EVERY == 0:
+            if worth_logging(s.malformed):
                 self.warn(f"malformed packet skipped ({s.malformed} so far): {err.reason}")
         self._lost += self.decoder.n_lost - gaps + len(self.decoder.errors) - n_err
         self.decoder.errors.clear()
@@ -218,7 +226,7 @@ class EventIntake:
             k = max(1, round(step / p) - 1)
             s = self.stats
             s.time_jumps += 1
-            if s.time_jumps <= _LOG_FIRST or s.time_jumps % _LOG_EVERY == 0:
+            if worth_logging(s.time_jumps):
                 self.warn(f"the events jump {gap / 1e6:.1f} ms between two packets ({s.time_jumps} "
                           f"so far; packets come every {p / 1e6:.2f} ms and carry no sequence "
                           f"numbers): about {k} packet(s) may be lost there; the windows over "

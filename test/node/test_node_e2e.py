@@ -740,7 +740,7 @@ def test_flood_triggers_drop_policy(tmp_path, ros_env):
     assert solved + dropped + int(diag["windows_failed"]) == received, diag
     assert diag["queue_depth"] == "0", diag
     assert len(twists) == solved
-    # the first 10 drops are logged, then every 100th (estimator._LOG_FIRST, _LOG_EVERY)
+    # the first 10 drops are logged, then every 100th (intake.worth_logging)
     assert log.count("dropped (") == sum(1 for k in range(1, dropped + 1) if k <= 10 or k % 100 == 0)
     stamps = [t[0] for t in twists]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
